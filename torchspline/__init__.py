@@ -1,0 +1,28 @@
+"""torchspline: cumulative B-spline trajectories on SO(3), SE(3), R^d and SO(3)×R³ for PyTorch.
+
+    import torchspline as ts
+    spline = ts.SO3Spline(knots, order=4, dt=0.1)      # knots (*B, N, 3, 3)
+    out = spline.evaluate(t, derivatives=2)            # value, velocity, acceleration
+
+Conventions (time, frames, tangent order, left perturbations) are documented in README.md.
+"""
+
+from . import basis
+from .lie import se3, so3
+from .splines import RdSpline, SE3Spline, SO3Spline, SO3xR3Spline, SplineEvaluation, UniformSpline
+from ._validation import manifold_tolerance
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "so3",
+    "se3",
+    "basis",
+    "RdSpline",
+    "SO3Spline",
+    "SE3Spline",
+    "SO3xR3Spline",
+    "SplineEvaluation",
+    "UniformSpline",
+    "manifold_tolerance",
+]

@@ -1,0 +1,112 @@
+"""Input checks shared by the spline modules: every bad input raises a ValueError or TypeError
+that names the offending argument, its shape or value — never a silent clamp or NaN."""
+
+from __future__ import annotations
+
+import math
+import numbers
+
+import torch
+from torch import Tensor
+
+SUPPORTED_DTYPES = (torch.float32, torch.float64)
+
+
+def manifold_tolerance(dtype: torch.dtype) -> float:
+    """Max |RᵀR - I| (and |bottom row - [0,0,0,1]|) accepted for a knot: 1e-6 in float64, 1e-4 in float32.
+
+    Loose enough for rotations read from files with ~7 significant digits or composed in float32,
+    tight enough that a non-rotation is never accepted; ``torchspline.so3.project`` cleans data
+    that is further off.
+    """
+    return 1e-6 if dtype == torch.float64 else 1e-4
+
+
+def check_order(order: object) -> int:
+    if isinstance(order, bool) or not isinstance(order, int) or order < 2:
+        raise ValueError(f"order must be an integer >= 2 (k = degree + 1), got {order!r}")
+    return order
+
+
+def _as_real(value: object, name: str) -> float:
+    if isinstance(value, Tensor):
+        if value.numel() != 1:
+            raise ValueError(f"{name} must be a scalar, got a tensor of shape {tuple(value.shape)}")
+        value = value.item()
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value}")
+    return value
+
+
+def check_time_parameters(dt: object, t0: object) -> tuple[float, float]:
+    """dt finite and > 0, t0 finite; both returned as Python floats (double precision)."""
+    dt, t0 = _as_real(dt, "dt"), _as_real(t0, "t0")
+    if dt <= 0:
+        raise ValueError(f"dt must be > 0, got {dt}")
+    return dt, t0
+
+
+def check_tensor(x: object, name: str) -> Tensor:
+    if not isinstance(x, Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
+    if x.dtype not in SUPPORTED_DTYPES:
+        raise TypeError(f"{name} must be float32 or float64, got {x.dtype}")
+    return x
+
+
+def check_finite(x: Tensor, name: str) -> None:
+    if not bool(torch.isfinite(x).all()):
+        bad = (~torch.isfinite(x)).nonzero()[0].tolist()
+        raise ValueError(f"{name} contains non-finite values (first at index {bad})")
+
+
+def check_knot_shape(knots: Tensor, name: str, trailing: tuple[int, ...], order: int) -> None:
+    """knots must be (*B, N, *trailing) with N >= order."""
+    expected = "(*B, N, " + ", ".join(map(str, trailing)) + ")"
+    if knots.ndim < 1 + len(trailing) or tuple(knots.shape[knots.ndim - len(trailing):]) != trailing:
+        raise ValueError(f"{name} must have shape {expected}, got {tuple(knots.shape)}")
+    n = knots.shape[-1 - len(trailing)]
+    if n < order:
+        raise ValueError(f"{name}: a spline of order {order} needs at least {order} knots, got N = {n}")
+
+
+def check_rotations(R: Tensor, name: str) -> None:
+    """R (..., 3, 3) must be orthonormal with det +1 within :func:`manifold_tolerance`."""
+    tol = manifold_tolerance(R.dtype)
+    eye = torch.eye(3, dtype=R.dtype, device=R.device)
+    ortho = (R.transpose(-1, -2) @ R - eye).abs().amax() if R.numel() else torch.tensor(0.0)
+    if float(ortho) > tol:
+        raise ValueError(
+            f"{name} are not rotation matrices: max |RᵀR - I| = {float(ortho):.3g} > {tol:g} "
+            "(use torchspline.so3.project to clean noisy rotations)"
+        )
+    if R.numel() and bool((torch.linalg.det(R) < 0).any()):
+        raise ValueError(f"{name} contain reflections (det = -1), not rotations")
+
+
+def check_transforms(T: Tensor, name: str) -> None:
+    """T (..., 4, 4) must be [[R, p], [0, 0, 0, 1]] with R a rotation."""
+    tol = manifold_tolerance(T.dtype)
+    bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=T.dtype, device=T.device)
+    err = (T[..., 3, :] - bottom).abs().amax() if T.numel() else torch.tensor(0.0)
+    if float(err) > tol:
+        raise ValueError(f"{name} are not SE(3) matrices: last row differs from [0, 0, 0, 1] by {float(err):.3g}")
+    check_rotations(T[..., :3, :3], f"{name} rotation blocks")
+
+
+def check_placement(x: Tensor, name: str, dtype: torch.dtype, device: torch.device, other: str) -> None:
+    """x must have the given dtype and device (those of ``other``)."""
+    if x.dtype != dtype:
+        raise TypeError(f"{name} ({x.dtype}) must have the same dtype as {other} ({dtype})")
+    if x.device != device:
+        raise ValueError(f"{name} (on {x.device}) must be on the same device as {other} ({device})")
+
+
+def broadcast_batch(batch: tuple[int, ...], other: tuple[int, ...], what: str) -> tuple[int, ...]:
+    try:
+        return tuple(torch.broadcast_shapes(batch, other))
+    except RuntimeError:
+        raise ValueError(f"batch shapes do not broadcast: knots {batch} vs {what} {other}") from None

@@ -1,0 +1,88 @@
+"""Uniform B-spline blending matrices of any order k ≥ 2 (paper 000 eq. 17–21, after Qin 2000).
+
+For a segment with normalized time u ∈ [0, 1] and monomials 𝐮 = [1, u, …, u^{k-1}]ᵀ:
+
+    basis weights       b(u) = M^(k) 𝐮,   p(u) = Σ_j b_j(u) p_{i+j}                (eq. 17)
+    cumulative weights  λ(u) = M̃^(k) 𝐮,  m̃_{j,n} = Σ_{s ≥ j} m_{s,n}, λ_0 ≡ 1     (eq. 19–21)
+
+    m_{s,n} = C(k-1, n)/(k-1)! · Σ_{l=s}^{k-1} (-1)^{l-s} C(k, l-s) (k-1-l)^{k-1-n}  (eq. 18)
+
+Derivatives w.r.t. u act on the monomials only: d𝐮/du = D 𝐮 with D[n, n-1] = n, so the r-th
+derivative weights are (M D^r) 𝐮. The matrices are computed exactly in rational arithmetic and
+cached per (k, kind, derivative order, dtype, device).
+"""
+
+from __future__ import annotations
+
+import functools
+from fractions import Fraction
+from math import comb, factorial
+
+import torch
+from torch import Tensor
+
+
+def _check_order(order: int) -> None:
+    if isinstance(order, bool) or not isinstance(order, int) or order < 2:
+        raise ValueError(f"spline order k must be an integer >= 2, got {order!r}")
+
+
+@functools.lru_cache(maxsize=None)
+def blending_fractions(order: int, cumulative: bool = False, derivative: int = 0) -> tuple[tuple[Fraction, ...], ...]:
+    """Exact entries of M^(k) D^r (or M̃^(k) D^r) as nested tuples of Fractions, indexed [row j][power n]."""
+    _check_order(order)
+    if derivative < 0:
+        raise ValueError(f"derivative order must be >= 0, got {derivative}")
+    k = order
+    m = [
+        [
+            Fraction(comb(k - 1, n), factorial(k - 1))
+            * sum((-1) ** (l - s) * comb(k, l - s) * (k - 1 - l) ** (k - 1 - n) for l in range(s, k))
+            for n in range(k)
+        ]
+        for s in range(k)
+    ]
+    if cumulative:
+        m = [[sum((m[s][n] for s in range(j, k)), Fraction(0)) for n in range(k)] for j in range(k)]
+    for _ in range(derivative):
+        # (M D)[j, n] = M[j, n+1] · (n+1): differentiating u^{n+1} gives (n+1) u^n.
+        m = [[m[j][n + 1] * (n + 1) if n + 1 < k else Fraction(0) for n in range(k)] for j in range(k)]
+    return tuple(tuple(row) for row in m)
+
+
+@functools.lru_cache(maxsize=None)
+def _coefficient_stack(order: int, cumulative: bool, max_derivative: int, dtype: torch.dtype, device: torch.device) -> Tensor:
+    rows = [blending_fractions(order, cumulative, r) for r in range(max_derivative + 1)]
+    values = [[[float(x) for x in row] for row in matrix] for matrix in rows]
+    return torch.tensor(values, dtype=dtype, device=device)  # (R+1, k, k)
+
+
+def blending_matrix(
+    order: int,
+    *,
+    cumulative: bool = False,
+    derivative: int = 0,
+    dtype: torch.dtype = torch.float64,
+    device: torch.device | str | None = None,
+) -> Tensor:
+    """M^(k) D^r (or the cumulative M̃^(k) D^r) as a (k, k) tensor; cached, do not modify in place."""
+    device = torch.device(device) if device is not None else torch.device("cpu")
+    return _coefficient_stack(order, cumulative, derivative, dtype, device)[derivative]
+
+
+def monomials(u: Tensor, order: int) -> Tensor:
+    """[1, u, …, u^{k-1}]: (...) -> (..., k), by repeated products (finite gradient at u = 0)."""
+    powers = [torch.ones_like(u), u]
+    for _ in range(order - 2):
+        powers.append(powers[-1] * u)
+    return torch.stack(powers, dim=-1)
+
+
+def weights(u: Tensor, order: int, max_derivative: int, *, cumulative: bool) -> Tensor:
+    """Blending weights and their u-derivatives at u: (...) -> (..., R+1, k) for r = 0..R.
+
+    ``weights(...)[..., r, j]`` is d^r b_j / du^r (or d^r λ_j / du^r when ``cumulative``).
+    """
+    coeffs = _coefficient_stack(order, cumulative, max_derivative, u.dtype, u.device)  # (R+1, k, k)
+    U = monomials(u, order)  # (..., k)
+    return torch.einsum("...n,rjn->...rj", U, coeffs)

@@ -1,0 +1,101 @@
+"""Guarded closed forms for the scalar coefficients of SO(3)/SE(3) maps.
+
+Every coefficient used by Exp, Log and the Jacobians is a function of θ² that is analytic at 0 but
+whose closed form is 0/0 (or loses all digits to cancellation) there. Each one is evaluated as
+
+    where(θ² < θ_s², Taylor(θ²), closed_form(θ_safe))
+
+with the "safe value" trick: the closed form only ever sees θ_safe = 1 inside the Taylor region, so
+the unused branch never produces inf/NaN, and neither does its gradient (the failure mode of
+kornia#4404 at the identity).
+
+Thresholds θ_s depend on the dtype. Five Taylor terms (through θ⁸) are kept, so the truncation error
+at θ_s is below θ_s¹⁰/9! (≈ 3e-20 in float64 at 0.05, ≈ 2e-11 in float32 at 0.3), while the
+closed forms stay accurate just above θ_s (the worst, c3 of the SE(3) Q-matrix, loses ~60·eps/θ⁴
+relative digits: 8e-9 in float64 at 0.05, 4e-3 relative in float32 at 0.3, i.e. below eps once
+multiplied by its θ⁴-sized matrix). The series were generated with sympy and are checked against
+mpmath in tests/lie/test_series.py.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+#: Taylor coefficients in powers of θ² (c0 + c1 θ² + c2 θ⁴ + ...), generated with sympy.
+SINC = (1.0, -1 / 6, 1 / 120, -1 / 5040, 1 / 362880)  # sin θ / θ
+ONE_MINUS_COS = (1 / 2, -1 / 24, 1 / 720, -1 / 40320, 1 / 3628800)  # (1 - cos θ) / θ²
+THETA_MINUS_SIN = (1 / 6, -1 / 120, 1 / 5040, -1 / 362880, 1 / 39916800)  # (θ - sin θ) / θ³
+JR_INV = (1 / 12, 1 / 720, 1 / 30240, 1 / 1209600, 1 / 47900160)  # 1/θ² - cot(θ/2) / (2θ)
+SE3_Q2 = (1 / 24, -1 / 720, 1 / 40320, -1 / 3628800, 1 / 479001600)  # (θ² + 2cos θ - 2) / (2θ⁴)
+SE3_Q3 = (1 / 120, -1 / 2520, 1 / 120960, -1 / 9979200, 1 / 1245404160)  # (2θ - 3sin θ + θcos θ)/(2θ⁵)
+ATAN = (1.0, -1 / 3, 1 / 5, -1 / 7, 1 / 9)  # atan(x) / x, in powers of x²
+
+
+def small_angle_threshold(dtype: torch.dtype) -> float:
+    """θ_s below which the Taylor branch is used (see the module docstring for the error budget)."""
+    return 0.05 if dtype == torch.float64 else 0.3
+
+
+def horner(x: Tensor, coefficients: tuple[float, ...]) -> Tensor:
+    """Σ_n coefficients[n] · xⁿ by Horner's rule."""
+    result = torch.full_like(x, coefficients[-1])
+    for c in reversed(coefficients[:-1]):
+        result = result * x + c
+    return result
+
+
+def split_small(theta2: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Return (small, θ²_safe, θ_safe): the Taylor mask and a θ that is 1 wherever the mask is set."""
+    threshold = small_angle_threshold(theta2.dtype)
+    small = theta2 < threshold * threshold
+    theta2_safe = torch.where(small, torch.ones_like(theta2), theta2)
+    return small, theta2_safe, torch.sqrt(theta2_safe)
+
+
+def sinc(theta2: Tensor) -> Tensor:
+    """sin θ / θ as a function of θ²."""
+    small, _, theta = split_small(theta2)
+    return torch.where(small, horner(theta2, SINC), torch.sin(theta) / theta)
+
+
+def one_minus_cos(theta2: Tensor) -> Tensor:
+    """(1 - cos θ) / θ², written as 2 sin²(θ/2)/θ² to avoid cancellation."""
+    small, theta2_safe, theta = split_small(theta2)
+    closed = 2.0 * torch.sin(0.5 * theta) ** 2 / theta2_safe
+    return torch.where(small, horner(theta2, ONE_MINUS_COS), closed)
+
+
+def theta_minus_sin(theta2: Tensor) -> Tensor:
+    """(θ - sin θ) / θ³."""
+    small, theta2_safe, theta = split_small(theta2)
+    closed = (theta - torch.sin(theta)) / (theta2_safe * theta)
+    return torch.where(small, horner(theta2, THETA_MINUS_SIN), closed)
+
+
+def jr_inv_coefficient(theta2: Tensor) -> Tensor:
+    """1/θ² - cot(θ/2)/(2θ), the φ^² coefficient of J_r⁻¹(φ).
+
+    The textbook form 1/θ² - (1 + cos θ)/(2θ sin θ) is 0/0 at θ = π; with cot(θ/2) =
+    cos(θ/2)/sin(θ/2) it is regular on (0, 2π) and exactly 1/π² at θ = π.
+    """
+    small, theta2_safe, theta = split_small(theta2)
+    half = 0.5 * theta
+    closed = 1.0 / theta2_safe - torch.cos(half) / (2.0 * theta * torch.sin(half))
+    return torch.where(small, horner(theta2, JR_INV), closed)
+
+
+def se3_q2(theta2: Tensor) -> Tensor:
+    """(θ² + 2cos θ - 2) / (2θ⁴), second coefficient of the SE(3) Q-matrix."""
+    small, theta2_safe, theta = split_small(theta2)
+    closed = (theta2_safe - 4.0 * torch.sin(0.5 * theta) ** 2) / (2.0 * theta2_safe**2)
+    return torch.where(small, horner(theta2, SE3_Q2), closed)
+
+
+def se3_q3(theta2: Tensor) -> Tensor:
+    """(2θ - 3 sin θ + θ cos θ) / (2θ⁵), third coefficient of the SE(3) Q-matrix."""
+    small, theta2_safe, theta = split_small(theta2)
+    closed = (2.0 * theta - 3.0 * torch.sin(theta) + theta * torch.cos(theta)) / (
+        2.0 * theta2_safe**2 * theta
+    )
+    return torch.where(small, horner(theta2, SE3_Q3), closed)

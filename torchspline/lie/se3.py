@@ -1,0 +1,166 @@
+"""SE(3): rigid transforms as 4×4 homogeneous matrices [[R, p], [0, 1]] (body → world).
+
+Tangent vectors are ordered ξ = [v, ω] (translation first, as in Sophus), shape (..., 6):
+
+    ξ^      = [[ω^, v], [0, 0]]
+    Exp(ξ)  = [[Exp(ω), J_l(ω) v], [0, 1]]
+    Adj_T   = [[R, p^ R], [0, R]]                    (T Exp(ξ) = Exp(Adj_T ξ) T)
+    ad_ξ    = [[ω^, v^], [0, ω^]]                    ([ξ₁^, ξ₂^]^∨ = ad_{ξ₁} ξ₂)
+    J_l(ξ)  = [[J_l(ω), Q(v, ω)], [0, J_l(ω)]],      J_r(ξ) = J_l(-ξ)
+
+with Barfoot's Q-matrix (State Estimation for Robotics, eq. 7.86). All functions are batched over
+leading dimensions and differentiable with finite gradients at ω = 0 and |ω| = π.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from . import _series, so3
+
+
+def _split(xi: Tensor) -> tuple[Tensor, Tensor]:
+    return xi[..., :3], xi[..., 3:]
+
+
+def _assemble(R: Tensor, p: Tensor) -> Tensor:
+    """[[R, p], [0, 1]] from (..., 3, 3) and (..., 3)."""
+    top = torch.cat((R, p.unsqueeze(-1)), dim=-1)
+    bottom = torch.zeros(*top.shape[:-2], 1, 4, dtype=R.dtype, device=R.device)
+    bottom[..., 0, 3] = 1
+    return torch.cat((top, bottom), dim=-2)
+
+
+def from_rotation_translation(R: Tensor, p: Tensor) -> Tensor:
+    """Homogeneous matrices (..., 4, 4) from rotations (..., 3, 3) and translations (..., 3)."""
+    batch = torch.broadcast_shapes(R.shape[:-2], p.shape[:-1])
+    return _assemble(R.expand(*batch, 3, 3), p.expand(*batch, 3))
+
+
+def rotation(T: Tensor) -> Tensor:
+    """R block (..., 3, 3) of (..., 4, 4)."""
+    return T[..., :3, :3]
+
+
+def translation(T: Tensor) -> Tensor:
+    """p column (..., 3) of (..., 4, 4)."""
+    return T[..., :3, 3]
+
+
+def hat(xi: Tensor) -> Tensor:
+    """ξ^: (..., 6) [v, ω] -> (..., 4, 4) = [[ω^, v], [0, 0]]."""
+    v, w = _split(xi)
+    top = torch.cat((so3.hat(w), v.unsqueeze(-1)), dim=-1)
+    return torch.cat((top, torch.zeros_like(top[..., :1, :])), dim=-2)
+
+
+def vee(X: Tensor) -> Tensor:
+    """X^∨: (..., 4, 4) -> (..., 6) [v, ω], the inverse of :func:`hat`."""
+    return torch.cat((X[..., :3, 3], so3.vee(X[..., :3, :3])), dim=-1)
+
+
+def exp(xi: Tensor) -> Tensor:
+    """Exp(ξ): (..., 6) [v, ω] -> (..., 4, 4) = [[Exp(ω), J_l(ω) v], [0, 1]]."""
+    v, w = _split(xi)
+    p = (so3.left_jacobian(w) @ v.unsqueeze(-1)).squeeze(-1)
+    return _assemble(so3.exp(w), p)
+
+
+def log(T: Tensor) -> Tensor:
+    """Log(T): (..., 4, 4) -> (..., 6) [v, ω] with ω = Log(R) (angle in [0, π]) and v = J_l⁻¹(ω) p."""
+    w = so3.log(T[..., :3, :3])
+    v = (so3.left_jacobian_inv(w) @ T[..., :3, 3:]).squeeze(-1)
+    return torch.cat((v, w), dim=-1)
+
+
+def inverse(T: Tensor) -> Tensor:
+    """T⁻¹ = [[Rᵀ, -Rᵀ p], [0, 1]]: (..., 4, 4) -> (..., 4, 4)."""
+    Rt = T[..., :3, :3].transpose(-1, -2)
+    return _assemble(Rt, -(Rt @ T[..., :3, 3:]).squeeze(-1))
+
+
+def adjoint(T: Tensor) -> Tensor:
+    """Adj_T = [[R, p^ R], [0, R]]: (..., 4, 4) -> (..., 6, 6), so that T Exp(ξ) = Exp(Adj_T ξ) T."""
+    R = T[..., :3, :3]
+    top = torch.cat((R, so3.hat(T[..., :3, 3]) @ R), dim=-1)
+    bottom = torch.cat((torch.zeros_like(R), R), dim=-1)
+    return torch.cat((top, bottom), dim=-2)
+
+
+def inverse_adjoint_apply(T: Tensor, xi: Tensor) -> Tensor:
+    """Adj_{T⁻¹} ξ = [Rᵀ(v - p × ω), Rᵀ ω]: (..., 4, 4), (..., 6) -> (..., 6), without forming 6×6."""
+    v, w = _split(xi)
+    R, p = T[..., :3, :3], T[..., :3, 3]
+    Rt = R.transpose(-1, -2)
+    v_out = (Rt @ (v - torch.linalg.cross(p, w, dim=-1)).unsqueeze(-1)).squeeze(-1)
+    w_out = (Rt @ w.unsqueeze(-1)).squeeze(-1)
+    return torch.cat((v_out, w_out), dim=-1)
+
+
+def ad(xi: Tensor) -> Tensor:
+    """ad_ξ = [[ω^, v^], [0, ω^]]: (..., 6) -> (..., 6, 6)."""
+    v, w = _split(xi)
+    W = so3.hat(w)
+    top = torch.cat((W, so3.hat(v)), dim=-1)
+    bottom = torch.cat((torch.zeros_like(W), W), dim=-1)
+    return torch.cat((top, bottom), dim=-2)
+
+
+def bracket(a: Tensor, b: Tensor) -> Tensor:
+    """[a^, b^]^∨ = ad_a b = [ω_a × v_b + v_a × ω_b, ω_a × ω_b]: (..., 6), (..., 6) -> (..., 6)."""
+    va, wa = _split(a)
+    vb, wb = _split(b)
+    cross = torch.linalg.cross
+    return torch.cat((cross(wa, vb, dim=-1) + cross(va, wb, dim=-1), cross(wa, wb, dim=-1)), dim=-1)
+
+
+def q_matrix(xi: Tensor) -> Tensor:
+    """Barfoot's Q(v, ω) (..., 3, 3): the upper-right block of J_l(ξ).
+
+    Q = ½ V + c1 (ΩV + VΩ + ΩVΩ) + c2 (Ω²V + VΩ² - 3ΩVΩ) + c3 (ΩVΩ² + Ω²VΩ),
+    V = v^, Ω = ω^, c1 = (θ - sin θ)/θ³, c2 = (θ² + 2cos θ - 2)/(2θ⁴), c3 = (2θ - 3sin θ + θcos θ)/(2θ⁵).
+    """
+    v, w = _split(xi)
+    theta2 = (w * w).sum(-1)
+    V, W = so3.hat(v), so3.hat(w)
+    WV, VW = W @ V, V @ W
+    WVW = WV @ W
+    W2 = W @ W
+    c1 = _series.theta_minus_sin(theta2)[..., None, None]
+    c2 = _series.se3_q2(theta2)[..., None, None]
+    c3 = _series.se3_q3(theta2)[..., None, None]
+    return (
+        0.5 * V
+        + c1 * (WV + VW + WVW)
+        + c2 * (W @ WV + VW @ W - 3.0 * WVW)
+        + c3 * (WVW @ W + W @ WVW)
+    )
+
+
+def _block_upper(A: Tensor, B: Tensor) -> Tensor:
+    """[[A, B], [0, A]] (..., 6, 6) from 3×3 blocks."""
+    top = torch.cat((A, B), dim=-1)
+    bottom = torch.cat((torch.zeros_like(A), A), dim=-1)
+    return torch.cat((top, bottom), dim=-2)
+
+
+def left_jacobian(xi: Tensor) -> Tensor:
+    """J_l(ξ): (..., 6) -> (..., 6, 6); Exp(ξ + δ) ≈ Exp(J_l(ξ) δ) Exp(ξ)."""
+    return _block_upper(so3.left_jacobian(xi[..., 3:]), q_matrix(xi))
+
+
+def right_jacobian(xi: Tensor) -> Tensor:
+    """J_r(ξ) = J_l(-ξ): (..., 6) -> (..., 6, 6); Exp(ξ + δ) ≈ Exp(ξ) Exp(J_r(ξ) δ)."""
+    return left_jacobian(-xi)
+
+
+def left_jacobian_inv(xi: Tensor) -> Tensor:
+    """J_l⁻¹(ξ) = [[J⁻¹, -J⁻¹ Q J⁻¹], [0, J⁻¹]] with J = J_l(ω): (..., 6) -> (..., 6, 6)."""
+    J_inv = so3.left_jacobian_inv(xi[..., 3:])
+    return _block_upper(J_inv, -J_inv @ q_matrix(xi) @ J_inv)
+
+
+def right_jacobian_inv(xi: Tensor) -> Tensor:
+    """J_r⁻¹(ξ) = J_l⁻¹(-ξ): (..., 6) -> (..., 6, 6)."""
+    return left_jacobian_inv(-xi)

@@ -1,0 +1,185 @@
+"""SO(3): rotation matrices, body → world.
+
+Storage: (..., 3, 3) rotation matrices; tangent vectors φ are (..., 3) axis-angle with θ = |φ|.
+Quaternions are Hamilton, ordered (w, x, y, z) like pytorch-kinematics. Every function is batched
+over arbitrary leading dimensions, works in float32 and float64 on any device, and is
+differentiable with finite gradients at θ = 0 and θ = π (see ``_series`` for the branching).
+
+Formulas (Barfoot, *State Estimation for Robotics*, §7.1; Sola et al. 2018):
+
+    Exp(φ)   = I + (sin θ/θ) φ^ + ((1 - cos θ)/θ²) φ^²
+    J_l(φ)   = I + ((1 - cos θ)/θ²) φ^ + ((θ - sin θ)/θ³) φ^²,   J_r(φ) = J_l(-φ)
+    J_l⁻¹(φ) = I - ½ φ^ + (1/θ² - cot(θ/2)/(2θ)) φ^²,           J_r⁻¹(φ) = J_l⁻¹(-φ)
+    Adj_R    = R
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from . import _series
+
+
+def hat(phi: Tensor) -> Tensor:
+    """φ^: (..., 3) -> (..., 3, 3) skew-symmetric matrix with φ^ a = φ × a."""
+    x, y, z = phi.unbind(-1)
+    zero = torch.zeros_like(x)
+    return torch.stack((zero, -z, y, z, zero, -x, -y, x, zero), dim=-1).unflatten(-1, (3, 3))
+
+
+def vee(W: Tensor) -> Tensor:
+    """W^∨: (..., 3, 3) -> (..., 3), the inverse of :func:`hat` (reads the lower off-diagonal entries)."""
+    return torch.stack((W[..., 2, 1], W[..., 0, 2], W[..., 1, 0]), dim=-1)
+
+
+def _hat_squared(phi: Tensor, theta2: Tensor) -> Tensor:
+    """(φ^)² = φ φᵀ - θ² I without forming φ^ twice."""
+    eye = torch.eye(3, dtype=phi.dtype, device=phi.device)
+    return phi.unsqueeze(-1) * phi.unsqueeze(-2) - theta2[..., None, None] * eye
+
+
+def _compose(a: Tensor, b: Tensor, phi: Tensor) -> Tensor:
+    """I + a φ^ + b (φ^)² for per-element scalars a, b of shape (...)."""
+    theta2 = (phi * phi).sum(-1)
+    eye = torch.eye(3, dtype=phi.dtype, device=phi.device)
+    return eye + a[..., None, None] * hat(phi) + b[..., None, None] * _hat_squared(phi, theta2)
+
+
+def exp(phi: Tensor) -> Tensor:
+    """Exp(φ): (..., 3) -> (..., 3, 3), Rodrigues' formula."""
+    theta2 = (phi * phi).sum(-1)
+    return _compose(_series.sinc(theta2), _series.one_minus_cos(theta2), phi)
+
+
+def log(R: Tensor) -> Tensor:
+    """Log(R): (..., 3, 3) -> (..., 3), with the angle θ in [0, π].
+
+    Computed through the unit quaternion (Shepperd's method picks the best-conditioned of four
+    extractions), then φ = 2 atan2(|v|, w) · v/|v| with w ≥ 0. Unlike the trace formula
+    θ = acos((tr R - 1)/2), this keeps full precision near θ = 0 and θ = π (the pytorch3d
+    ``so3_log_map`` failure, pytorch3d#188/#262). At exactly θ = π the sign of φ is that of the
+    extracted quaternion's vector part: Log is discontinuous there and both signs are correct.
+    """
+    return log_from_quaternion(to_quaternion(R))
+
+
+def log_from_quaternion(q: Tensor) -> Tensor:
+    """Log of the rotation of a unit quaternion (..., 4) (w, x, y, z) -> (..., 3), θ in [0, π]."""
+    w = q[..., 0]
+    v = q[..., 1:]
+    # q and -q are the same rotation; w ≥ 0 selects θ = 2 atan2(|v|, w) ∈ [0, π].
+    sign = torch.where(w < 0, -torch.ones_like(w), torch.ones_like(w))
+    w = w * sign
+    v = v * sign[..., None]
+    n2 = (v * v).sum(-1)
+    small, _, n = _series.split_small(n2)
+    # Small |v|: 2 atan(|v|/w)/|v| = (2/w) · atan(x)/x with x = |v|/w (w ≈ 1 there).
+    w_safe = torch.where(small, w, torch.ones_like(w))
+    series = 2.0 / w_safe * _series.horner(n2 / (w_safe * w_safe), _series.ATAN)
+    closed = 2.0 * torch.atan2(n, w) / n
+    factor = torch.where(small, series, closed)
+    return factor[..., None] * v
+
+
+def inverse(R: Tensor) -> Tensor:
+    """R⁻¹ = Rᵀ: (..., 3, 3) -> (..., 3, 3)."""
+    return R.transpose(-1, -2)
+
+
+def adjoint(R: Tensor) -> Tensor:
+    """Adj_R = R: (..., 3, 3) -> (..., 3, 3), so that R Exp(v) = Exp(R v) R."""
+    return R.clone()
+
+
+def inverse_adjoint_apply(R: Tensor, v: Tensor) -> Tensor:
+    """Adj_{R⁻¹} v = Rᵀ v: (..., 3, 3), (..., 3) -> (..., 3)."""
+    return (R.transpose(-1, -2) @ v.unsqueeze(-1)).squeeze(-1)
+
+
+def bracket(a: Tensor, b: Tensor) -> Tensor:
+    """Lie bracket [a^, b^]^∨ = a × b: (..., 3), (..., 3) -> (..., 3) (paper 000 eq. 7)."""
+    return torch.linalg.cross(a, b, dim=-1)
+
+
+def left_jacobian(phi: Tensor) -> Tensor:
+    """J_l(φ): (..., 3) -> (..., 3, 3); Exp(φ + δ) ≈ Exp(J_l(φ) δ) Exp(φ)."""
+    theta2 = (phi * phi).sum(-1)
+    return _compose(_series.one_minus_cos(theta2), _series.theta_minus_sin(theta2), phi)
+
+
+def right_jacobian(phi: Tensor) -> Tensor:
+    """J_r(φ) = J_l(-φ): (..., 3) -> (..., 3, 3); Exp(φ + δ) ≈ Exp(φ) Exp(J_r(φ) δ) (paper 000 eq. 10)."""
+    return left_jacobian(-phi)
+
+
+def left_jacobian_inv(phi: Tensor) -> Tensor:
+    """J_l⁻¹(φ): (..., 3) -> (..., 3, 3); regular for θ < 2π, including θ = π."""
+    theta2 = (phi * phi).sum(-1)
+    half = torch.full_like(theta2, -0.5)
+    return _compose(half, _series.jr_inv_coefficient(theta2), phi)
+
+
+def right_jacobian_inv(phi: Tensor) -> Tensor:
+    """J_r⁻¹(φ) = J_l⁻¹(-φ): (..., 3) -> (..., 3, 3); Log(Exp(φ) Exp(δ)) ≈ φ + J_r⁻¹(φ) δ (eq. 9)."""
+    return left_jacobian_inv(-phi)
+
+
+def from_quaternion(q: Tensor) -> Tensor:
+    """Rotation matrix of a quaternion (..., 4) (w, x, y, z) -> (..., 3, 3); q is normalized first."""
+    q = q / torch.linalg.vector_norm(q, dim=-1, keepdim=True)
+    w, x, y, z = q.unbind(-1)
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz = x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    entries = (
+        1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
+        2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx),
+        2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy),
+    )  # fmt: skip
+    return torch.stack(entries, dim=-1).unflatten(-1, (3, 3))
+
+
+def to_quaternion(R: Tensor) -> Tensor:
+    """Unit quaternion (..., 4) (w, x, y, z) with w ≥ 0 of rotation matrices (..., 3, 3).
+
+    Shepperd's method: of the four algebraically equivalent extractions, use the one whose
+    square root has the largest argument (that argument is always ≥ 1, so the division is
+    well conditioned). The unused candidates see a clamped argument and stay finite, so their
+    gradients are exactly zero rather than NaN.
+    """
+    r00, r11, r22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    r01, r02, r10 = R[..., 0, 1], R[..., 0, 2], R[..., 1, 0]
+    r12, r20, r21 = R[..., 1, 2], R[..., 2, 0], R[..., 2, 1]
+    # 4·(w², x², y², z²) up to the common factor; their sum is 4.
+    args = torch.stack(
+        (1 + r00 + r11 + r22, 1 + r00 - r11 - r22, 1 - r00 + r11 - r22, 1 - r00 - r11 + r22), dim=-1
+    )
+    roots = torch.sqrt(args.clamp_min(torch.finfo(R.dtype).tiny)) * 0.5  # (..., 4)
+    inv4 = 0.25 / roots
+    s_x, s_y, s_z = r21 - r12, r02 - r20, r10 - r01  # 4w·(x, y, z)
+    a_xy, a_xz, a_yz = r01 + r10, r02 + r20, r12 + r21  # 4·(xy, xz, yz)
+    rw, rx, ry, rz = roots.unbind(-1)
+    iw, ix, iy, iz = inv4.unbind(-1)
+    candidates = torch.stack(
+        (
+            torch.stack((rw, s_x * iw, s_y * iw, s_z * iw), dim=-1),
+            torch.stack((s_x * ix, rx, a_xy * ix, a_xz * ix), dim=-1),
+            torch.stack((s_y * iy, a_xy * iy, ry, a_yz * iy), dim=-1),
+            torch.stack((s_z * iz, a_xz * iz, a_yz * iz, rz), dim=-1),
+        ),
+        dim=-2,
+    )  # (..., 4 candidates, 4 components)
+    best = args.argmax(dim=-1, keepdim=True)  # (..., 1)
+    q = torch.take_along_dim(candidates, best[..., None].expand(*best.shape, 4), dim=-2).squeeze(-2)
+    q = torch.where(q[..., :1] < 0, -q, q)
+    return q / torch.linalg.vector_norm(q, dim=-1, keepdim=True)
+
+
+def project(M: Tensor) -> Tensor:
+    """Nearest rotation (Frobenius) to each (..., 3, 3) matrix, via SVD; use it to clean noisy data."""
+    U, _, Vh = torch.linalg.svd(M)
+    det = torch.linalg.det(U @ Vh)
+    ones = torch.ones_like(det)
+    S = torch.diag_embed(torch.stack((ones, ones, det), dim=-1))
+    return U @ S @ Vh
