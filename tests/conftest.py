@@ -1,0 +1,76 @@
+"""Shared fixtures and factories: random knots for every spline kind, and the oracles that compare
+values on each kind's manifold."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import torchspline as ts
+
+KINDS = ("rd", "so3", "se3", "so3xr3")
+LIE_KINDS = ("so3", "se3", "so3xr3")
+ORDERS = tuple(range(2, 8))
+
+
+def random_walk_knots(kind, num_knots, batch=(), dtype=torch.float64, generator=None, step=0.6, dim=3):
+    """Knots whose consecutive relative motions have size ~ ``step`` (so d_j stay well below π).
+
+    Returns the positional arguments of the spline constructor as a tuple.
+    """
+    g = generator if generator is not None else torch.Generator().manual_seed(0)
+
+    def randn(*shape):
+        return torch.randn(*batch, *shape, generator=g, dtype=torch.float64)
+
+    if kind == "rd":
+        return (randn(num_knots, dim).cumsum(-2).to(dtype),)
+    start = ts.so3.exp(randn(3) * 2.0)
+    steps = ts.so3.exp(randn(num_knots - 1, 3) * step / 3**0.5)
+    rotations = [start]
+    for n in range(num_knots - 1):
+        rotations.append(rotations[-1] @ steps[..., n, :, :])
+    R = torch.stack(rotations, dim=-3)
+    if kind == "so3":
+        return (R.to(dtype),)
+    p = randn(num_knots, 3).cumsum(-2)
+    if kind == "se3":
+        return (ts.se3.from_rotation_translation(R, p).to(dtype),)
+    return (R.to(dtype), p.to(dtype))
+
+
+def make_spline(kind, *knots, order=4, dt=1.0, t0=0.0):
+    cls = {"rd": ts.RdSpline, "so3": ts.SO3Spline, "se3": ts.SE3Spline, "so3xr3": ts.SO3xR3Spline}[kind]
+    return cls(*knots, order=order, dt=dt, t0=t0)
+
+
+def random_spline(kind, order=4, num_knots=9, batch=(), dtype=torch.float64, seed=0, dt=0.7, t0=-1.3, step=0.6):
+    g = torch.Generator().manual_seed(seed)
+    knots = random_walk_knots(kind, num_knots, batch, dtype, g, step)
+    return make_spline(kind, *knots, order=order, dt=dt, t0=t0)
+
+
+def tangent_difference(kind, a, b):
+    """The tangent from value a to value b (per unit), the oracle for finite differences:
+    Rd: b - a; SO3: Log(aᵀb); SE3: Log(a⁻¹b); SO3xR3: [p_b - p_a, Log(R_aᵀR_b)]."""
+    if kind == "rd":
+        return b - a
+    if kind == "so3":
+        return ts.so3.log(a.transpose(-1, -2) @ b)
+    if kind == "se3":
+        return ts.se3.log(ts.se3.inverse(a) @ b)
+    rot = ts.so3.log(a[..., :3, :3].transpose(-1, -2) @ b[..., :3, :3])
+    return torch.cat((b[..., :3, 3] - a[..., :3, 3], rot), dim=-1)
+
+
+def interior_times(spline, count, generator, margin=0.05):
+    """Times strictly inside segments (u in [margin, 1 - margin]), as float64 Python-side values."""
+    segments = spline.num_knots - spline.order + 1
+    i = torch.randint(0, segments, (count,), generator=generator)
+    u = margin + (1 - 2 * margin) * torch.rand(count, generator=generator, dtype=torch.float64)
+    return (spline.t0 + (i + u) * spline.dt).to(spline.dtype)
+
+
+@pytest.fixture
+def generator():
+    return torch.Generator().manual_seed(1234)
