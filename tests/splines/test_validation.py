@@ -1,0 +1,204 @@
+"""Every bad input named in the Core issue raises a ValueError/TypeError that names the problem."""
+
+import math
+
+import pytest
+import torch
+
+import torchspline as ts
+
+from ..conftest import KINDS, random_spline, random_walk_knots
+
+F64 = torch.float64
+
+
+def rotations(n=6, batch=()):
+    return random_walk_knots("so3", n, batch)[0]
+
+
+def transforms(n=6):
+    return random_walk_knots("se3", n)[0]
+
+
+@pytest.mark.parametrize(
+    "build, match",
+    [
+        (lambda: ts.RdSpline(torch.zeros(6, dtype=F64)), r"\(\*B, N, d\)"),
+        (lambda: ts.SO3Spline(torch.zeros(6, 3, 4, dtype=F64)), r"\(\*B, N, 3, 3\), got \(6, 3, 4\)"),
+        (lambda: ts.SO3Spline(torch.eye(3, dtype=F64)), r"\(\*B, N, 3, 3\), got \(3, 3\)"),
+        (lambda: ts.SE3Spline(rotations()), r"\(\*B, N, 4, 4\), got \(6, 3, 3\)"),
+        (lambda: ts.SO3xR3Spline(rotations(), torch.zeros(6, 2, dtype=F64)), r"positions must have shape"),
+        (lambda: ts.SO3xR3Spline(rotations(), torch.zeros(5, 3, dtype=F64)), r"same batch shape and number"),
+        (lambda: ts.SO3xR3Spline(rotations(batch=(2,)), torch.zeros(3, 6, 3, dtype=F64)), r"same batch shape"),
+    ],
+)
+def test_wrong_knot_shapes(build, match):
+    with pytest.raises(ValueError, match=match):
+        build()
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("k", [2, 4, 7])
+def test_too_few_knots(kind, k):
+    knots = random_walk_knots(kind, k - 1)
+    cls = {"rd": ts.RdSpline, "so3": ts.SO3Spline, "se3": ts.SE3Spline, "so3xr3": ts.SO3xR3Spline}[kind]
+    with pytest.raises(ValueError, match=f"order {k} needs at least {k} knots, got N = {k - 1}"):
+        cls(*knots, order=k)
+    cls(*random_walk_knots(kind, k), order=k)  # exactly k knots is fine: one segment
+
+
+@pytest.mark.parametrize("order", [1, 0, -2, 4.0, True, None])
+def test_bad_order(order):
+    with pytest.raises(ValueError, match="order must be an integer >= 2"):
+        ts.SO3Spline(rotations(), order=order)
+
+
+@pytest.mark.parametrize("dt, exc, match", [
+    (0.0, ValueError, "dt must be > 0"),
+    (-1.0, ValueError, "dt must be > 0"),
+    (math.nan, ValueError, "dt must be finite"),
+    (math.inf, ValueError, "dt must be finite"),
+    ("1", TypeError, "dt must be a real number"),
+    (torch.tensor([1.0, 2.0]), ValueError, "dt must be a scalar"),
+])
+def test_bad_dt(dt, exc, match):
+    with pytest.raises(exc, match=match):
+        ts.RdSpline(torch.zeros(6, 2, dtype=F64), dt=dt)
+
+
+def test_bad_t0():
+    with pytest.raises(ValueError, match="t0 must be finite"):
+        ts.RdSpline(torch.zeros(6, 2, dtype=F64), t0=math.nan)
+    assert ts.RdSpline(torch.zeros(6, 2, dtype=F64), dt=torch.tensor(0.5), t0=torch.tensor(2.0)).t0 == 2.0
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_non_finite_knots(kind, bad):
+    knots = [k.clone() for k in random_walk_knots(kind, 6)]
+    knots[-1][2, 0, ...] = bad
+    cls = {"rd": ts.RdSpline, "so3": ts.SO3Spline, "se3": ts.SE3Spline, "so3xr3": ts.SO3xR3Spline}[kind]
+    with pytest.raises(ValueError, match="non-finite"):
+        cls(*knots)
+
+
+def test_non_orthonormal_rotation():
+    R = rotations()
+    R[3] = R[3] * 1.001
+    with pytest.raises(ValueError, match=r"not rotation matrices: max \|RᵀR - I\| = 0.002"):
+        ts.SO3Spline(R)
+    R = rotations()
+    R[1, 0, 1] += 1e-3
+    with pytest.raises(ValueError, match="not rotation matrices"):
+        ts.SO3Spline(R)
+
+
+def test_reflection():
+    R = rotations()
+    R[2] = -R[2]  # orthonormal, det = -1
+    with pytest.raises(ValueError, match="reflections"):
+        ts.SO3Spline(R)
+    with pytest.raises(ValueError, match="reflections"):
+        ts.SO3xR3Spline(R, torch.zeros(6, 3, dtype=F64))
+
+
+def test_se3_last_row_and_rotation_block():
+    T = transforms()
+    T[4, 3, 0] = 0.1
+    with pytest.raises(ValueError, match=r"last row differs from \[0, 0, 0, 1\]"):
+        ts.SE3Spline(T)
+    T = transforms()
+    T[4, 3, 3] = 2.0
+    with pytest.raises(ValueError, match="last row"):
+        ts.SE3Spline(T)
+    T = transforms()
+    T[1, :3, :3] *= 1.01
+    with pytest.raises(ValueError, match="rotation blocks are not rotation matrices"):
+        ts.SE3Spline(T)
+
+
+def test_manifold_tolerance_depends_on_dtype():
+    R = rotations()
+    R[3] = ts.so3.project(R[3]) * (1 + 2e-5)  # 4e-5 off: fine in float32, not in float64
+    ts.SO3Spline(R.float())
+    with pytest.raises(ValueError, match="not rotation matrices"):
+        ts.SO3Spline(R)
+    assert ts.manifold_tolerance(torch.float64) < ts.manifold_tolerance(torch.float32)
+
+
+def test_project_cleans_noisy_rotations():
+    R = rotations() + 1e-3 * torch.randn(6, 3, 3, generator=torch.Generator().manual_seed(0), dtype=F64)
+    ts.SO3Spline(ts.so3.project(R))
+
+
+@pytest.mark.parametrize("knots, exc", [
+    (torch.zeros(6, 2, dtype=torch.int64), TypeError),
+    (torch.zeros(6, 2, dtype=torch.float16), TypeError),
+    ([[0.0, 1.0]] * 6, TypeError),
+])
+def test_bad_knot_types(knots, exc):
+    with pytest.raises(exc, match="knots must be"):
+        ts.RdSpline(knots)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_times_outside_the_valid_range(kind):
+    spline = random_spline(kind, order=4, num_knots=7, dt=0.5, t0=2.0)
+    assert spline.t_max == 4.0
+    for t in ([1.99, 3.0], [3.0, 4.0 + 1e-9], [-1e9]):
+        with pytest.raises(ValueError, match=r"\[t0, t_max\] = \[2.0, 4.0\]"):
+            spline.evaluate(torch.tensor(t, dtype=F64))
+    spline.evaluate(torch.tensor([2.0, 4.0], dtype=F64))  # both ends are valid
+
+
+def test_float32_ends_of_the_range_are_valid():
+    spline = random_spline("so3", order=4, num_knots=10, dt=0.1, t0=0.3, dtype=torch.float32)
+    out = spline.evaluate(torch.tensor([spline.t0, spline.t_max], dtype=torch.float32))
+    assert torch.isfinite(out.velocity).all()
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_times(bad):
+    spline = random_spline("se3")
+    with pytest.raises(ValueError, match="query times t contains non-finite values"):
+        spline.evaluate(torch.tensor([0.0, bad], dtype=F64))
+
+
+def test_times_with_another_dtype_or_device():
+    spline = random_spline("so3")
+    with pytest.raises(TypeError, match=r"query times t \(torch.float32\) must have the same dtype as the knots"):
+        spline.evaluate(torch.zeros(3, dtype=torch.float32))
+    with pytest.raises(TypeError, match="floating-point"):
+        spline.evaluate(torch.zeros(3, dtype=torch.int64))
+    with pytest.raises(ValueError, match="same device"):
+        spline.evaluate(torch.zeros(3, dtype=F64, device="meta"))
+
+
+def test_times_that_do_not_broadcast():
+    spline = random_spline("so3", batch=(2,))
+    with pytest.raises(ValueError, match=r"batch shapes do not broadcast: knots \(2,\) vs query times \(3,\)"):
+        spline.evaluate(torch.zeros(3, 4, dtype=F64) + spline.t0)
+
+
+def test_scalar_times():
+    spline = random_spline("rd")
+    with pytest.raises(ValueError, match="0-d"):
+        spline.evaluate(torch.tensor(0.0, dtype=F64))
+    # Python sequences are converted to the knots' dtype and device.
+    assert spline.evaluate([0.0, 0.5]).value.dtype == F64
+
+
+@pytest.mark.parametrize("derivatives", [-1, 4, 1.0, True])
+def test_bad_derivative_count(derivatives):
+    with pytest.raises(ValueError, match="derivatives must be an integer in 0..3"):
+        random_spline("so3").evaluate(torch.zeros(1, dtype=F64), derivatives=derivatives)
+
+
+def test_bad_method():
+    with pytest.raises(ValueError, match="method must be one of"):
+        random_spline("so3").evaluate(torch.zeros(1, dtype=F64), method="fast")
+
+
+def test_so3xr3_mixed_dtypes():
+    with pytest.raises(TypeError, match="positions .* same dtype as rotations"):
+        ts.SO3xR3Spline(rotations(), torch.zeros(6, 3, dtype=torch.float32))

@@ -1,0 +1,20 @@
+"""The README's usage example runs as written and prints what its comments say."""
+
+import contextlib
+import io
+import re
+from pathlib import Path
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def test_usage_example_runs():
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+    assert blocks, "README has no python example"
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        exec(compile(blocks[0], "README.md", "exec"), {})
+    lines = printed.getvalue().splitlines()
+    assert lines[:3] == ["torch.Size([3, 1000, 4, 4])", "torch.Size([3, 1000, 6])", "torch.Size([3, 1000, 6])"]
+    assert lines[3] == "True"
+    assert "1.5708" in lines[4] and "0.7071" in lines[5]
