@@ -5,21 +5,29 @@ SO(3)/SE(3) maps (sinc: φ^, p = 1; one_minus_cos, theta_minus_sin, jr_inv_coeff
 se3_q2: Ω²V, p = 2; se3_q3: ΩVΩ², p = 3). The mpmath reference is evaluated at the exact value
 of the θ² that the function receives (the float64/float32 number), so input rounding plays no part.
 
-Tolerances measured on this grid (log grid 1e-8..3.1, π, and thr·(1 ± 1e-9), thr·(1 ± 1e-6)):
+The switch θ_s is read from ``_series.small_angle_threshold(dtype)`` (0.3 in float64, 0.6 in
+float32; seven Taylor terms, through θ¹²), and which branch a point took from ``split_small``.
 
-float64 (thr = 0.05)
-  * |c - c_ref| · θ^p ≤ 3.1e-15 everywhere (worst: se3_q3 just above thr); asserted ≤ 1e-14.
+Tolerances measured on this grid (log grid 1e-8..3.1, and thr·(1 ± 1e-9), thr·(1 ± 1e-6),
+thr·(1 ± 1e-3), thr, 2·thr, 1, 3), asserted with 2-5× margin:
+
+float64 (thr = 0.3)
+  * |c - c_ref| · θ^p ≤ 7.6e-16 everywhere (worst: se3_q3 just above thr); asserted ≤ 2e-15.
   * Taylor branch (θ < thr), relative: ≤ 1.4e-16 for all six; asserted ≤ 5e-16.
-  * Closed forms, relative: sinc and one_minus_cos ≤ 3e-16 for θ ≤ 3 (sinc near π is
-    ill-conditioned: 2.6e-15 at 3.1); theta_minus_sin 1.4e-13, jr_inv_coefficient 3.7e-13,
-    se3_q2 5.2e-13, se3_q3 3.0e-9, all just above thr (cancellation in the closed form, ~eps/θ^k,
-    documented in the module docstring); above θ = 1 all are ≤ 1.2e-14.
-float32 (thr = 0.3)
-  * |c - c_ref| · θ^p ≤ 1.9e-7; asserted ≤ 5e-7 (≈ 4 ulp of 1).
+  * Closed forms, relative: sinc and one_minus_cos ≤ 2.2e-16 for θ ≤ 3 (sinc near π is
+    ill-conditioned: 2.6e-15 at 3.1); theta_minus_sin 5.3e-15, jr_inv_coefficient 3.2e-14,
+    se3_q2 2.7e-14, se3_q3 3.4e-12, all just above thr (cancellation in the closed form, ~eps/θ^k,
+    documented in the module docstring); for 1 ≤ θ ≤ 3 all are ≤ 1.0e-15 except se3_q3
+    (1.7e-14 at θ = 1).
+  * d c/d(θ²) vs mpmath: Taylor side ≤ 9.3e-16 relative; closed side ≤ 1.3e-9 relative just
+    above thr (se3_q3 at θ = 1.05·thr), ≤ 2.2e-11 for 0.5 ≤ θ < 2, ≤ 7.3e-15 for θ ≥ 2;
+    weighted by θ^(p+2), ≤ 1.6e-15.
+float32 (thr = 0.6)
+  * |c - c_ref| · θ^p ≤ 1.6e-7; asserted ≤ 5e-7 (≈ 4 ulp of 1).
   * Taylor branch relative ≤ 1.1e-7; asserted ≤ 2.5e-7.
-  * Closed forms relative: ≤ 1.1e-6 except the cancelling ones just above thr
-    (theta_minus_sin 1.5e-6, jr_inv_coefficient 6.2e-6, se3_q2 1.8e-5, se3_q3 1.1e-3; se3_q3
-    is still 1.1e-5 near θ = 3).
+  * Closed forms relative: sinc ≤ 1.3e-7 for θ ≤ 3 (1.0e-6 at 3.1, near π), one_minus_cos
+    1.4e-7, and the cancelling ones just above thr: theta_minus_sin 5.7e-7, jr_inv_coefficient
+    3.9e-6, se3_q2 4.2e-6, se3_q3 6.2e-5. For 1 ≤ θ ≤ 3: ≤ 7.3e-7, se3_q3 7.2e-6 (at θ = 1).
 """
 
 from __future__ import annotations
@@ -38,7 +46,7 @@ from torchspline.lie import _series
 mpmath.mp.dps = 50
 
 
-# name -> (reference c(θ) in mpmath, power p of the matrix it multiplies, sympy expression)
+# The closed forms as sympy expressions (for the exact Taylor coefficients and the limits at 0).
 def _sympy_exprs():
     t = sympy.Symbol("t", positive=True)
     return t, {
@@ -78,26 +86,29 @@ POWER = {
 }
 NAMES = list(POWER)
 
-# Relative tolerances of the closed forms over the whole grid (θ ≤ 3.1), measured values × ~2.
+# Relative tolerances of the closed forms over the whole grid (θ ≤ 3.1): measured × 2-3.
 REL_CLOSED = {
     torch.float64: {
         "sinc": 6e-15,  # ill-conditioned near π only (2.6e-15 at 3.1)
-        "one_minus_cos": 1e-15,
-        "theta_minus_sin": 3e-13,
-        "jr_inv_coefficient": 1e-12,
-        "se3_q2": 1e-12,
-        "se3_q3": 6e-9,
+        "one_minus_cos": 6e-16,  # 2.2e-16
+        "theta_minus_sin": 1.5e-14,  # 5.3e-15 just above thr
+        "jr_inv_coefficient": 1e-13,  # 3.2e-14
+        "se3_q2": 8e-14,  # 2.7e-14
+        "se3_q3": 1e-11,  # 3.4e-12
     },
     torch.float32: {
-        "sinc": 2.5e-6,
-        "one_minus_cos": 5e-7,
-        "theta_minus_sin": 3e-6,
-        "jr_inv_coefficient": 1.2e-5,
-        "se3_q2": 3.5e-5,
-        "se3_q3": 2.5e-3,
+        "sinc": 2.5e-6,  # 1.0e-6 at 3.1
+        "one_minus_cos": 4e-7,  # 1.4e-7
+        "theta_minus_sin": 1.5e-6,  # 5.7e-7
+        "jr_inv_coefficient": 1e-5,  # 3.9e-6
+        "se3_q2": 1e-5,  # 4.2e-6
+        "se3_q3": 1.5e-4,  # 6.2e-5
     },
 }
-ABS_WEIGHTED = {torch.float64: 1e-14, torch.float32: 5e-7}
+# For 1 ≤ θ ≤ 3 (away from the cancellation): measured f64 ≤ 1.0e-15 (se3_q3 1.7e-14),
+# f32 ≤ 7.3e-7 (se3_q3 7.2e-6).
+REL_FAR = {torch.float64: (2.5e-15, 5e-14), torch.float32: (2e-6, 2e-5)}  # (others, se3_q3)
+ABS_WEIGHTED = {torch.float64: 2e-15, torch.float32: 5e-7}
 REL_TAYLOR = {torch.float64: 5e-16, torch.float32: 2.5e-7}
 
 
@@ -107,7 +118,7 @@ def _grid(dtype: torch.dtype) -> torch.Tensor:
         [
             np.logspace(-8, math.log10(3.1), 120),
             [thr * (1 - 1e-9), thr * (1 + 1e-9), thr * (1 - 1e-6), thr * (1 + 1e-6), thr],
-            [thr * 0.999, thr * 1.001, 2 * thr, 1.0, 3.0],
+            [thr * (1 - 1e-3), thr * (1 + 1e-3), 2 * thr, 1.0, 3.0],
         ]
     )
     return torch.tensor(theta, dtype=torch.float64).square().to(dtype)
@@ -124,14 +135,15 @@ def _errors(name: str, dtype: torch.dtype):
     abs_err = np.array([float(abs(e)) for e in err])
     rel_err = np.array([float(abs(e / r)) for e, r in zip(err, ref)])
     ref_f = np.array([float(r) for r in ref])
-    return theta, abs_err, rel_err, ref_f
+    small = _series.split_small(theta2)[0].numpy()  # the branch the library actually took
+    return theta, abs_err, rel_err, ref_f, small
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
 @pytest.mark.parametrize("name", NAMES)
 def test_weighted_absolute_error(name, dtype):
     """|c - c_ref| · θ^p: the error the coefficient contributes to its matrix term."""
-    theta, abs_err, _, _ = _errors(name, dtype)
+    theta, abs_err, _, _, _ = _errors(name, dtype)
     weighted = abs_err * theta ** POWER[name]
     worst = weighted.argmax()
     assert weighted.max() <= ABS_WEIGHTED[dtype], (
@@ -142,11 +154,13 @@ def test_weighted_absolute_error(name, dtype):
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
 @pytest.mark.parametrize("name", NAMES)
 def test_taylor_branch_relative_error(name, dtype):
-    """Below the switch the five-term series must be exact to a few ulp (checks every coefficient)."""
+    """Below the switch the seven-term series must be exact to a few ulp (checks every coefficient)."""
     thr = _series.small_angle_threshold(dtype)
-    theta, _, rel_err, _ = _errors(name, dtype)
-    small = theta < thr
+    theta, _, rel_err, _, small = _errors(name, dtype)
     assert small.sum() > 50
+    assert (theta[small] < thr * (1 + 1e-6)).all() and (theta[~small] > thr * (1 - 1e-6)).all()
+    # Both sides of the switch are on the grid, within 1e-6 relative of thr.
+    assert (small & (theta > thr * (1 - 2e-6))).any() and (~small & (theta < thr * (1 + 2e-6))).any()
     assert rel_err[small].max() <= REL_TAYLOR[dtype], (
         f"{name}: {rel_err[small].max():.3g} at θ={theta[small][rel_err[small].argmax()]!r}"
     )
@@ -155,17 +169,16 @@ def test_taylor_branch_relative_error(name, dtype):
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
 @pytest.mark.parametrize("name", NAMES)
 def test_closed_form_relative_error(name, dtype):
-    theta, _, rel_err, ref = _errors(name, dtype)
-    thr = _series.small_angle_threshold(dtype)
-    big = (theta >= thr) & (np.abs(ref) > 1e-3)  # sinc(π) ≈ 0: relative error meaningless there
+    theta, _, rel_err, ref, small = _errors(name, dtype)
+    big = ~small & (np.abs(ref) > 1e-3)  # sinc(π) ≈ 0: relative error meaningless there
     assert rel_err[big].max() <= REL_CLOSED[dtype][name], (
         f"{name}: {rel_err[big].max():.3g} at θ={theta[big][rel_err[big].argmax()]!r}"
     )
-    # Away from the cancellation region every closed form is accurate to a few ulp of O(1).
+    # Away from the cancellation region every closed form is accurate to a few ulp of O(1)
+    # (se3_q3's numerator still cancels ~30× at θ = 1).
     far = big & (theta >= 1.0) & (theta <= 3.0)
-    # float32: se3_q3 reaches 1.1e-5 near θ = 3 (its numerator still cancels ~30×), others ≤ 1.2e-6.
-    tol_far = 2e-14 if dtype == torch.float64 else (2.5e-5 if name == "se3_q3" else 2.5e-6)
-    assert rel_err[far].max() <= tol_far
+    tol_far = REL_FAR[dtype][1 if name == "se3_q3" else 0]
+    assert rel_err[far].max() <= tol_far, f"{name}: {rel_err[far].max():.3g}"
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -185,16 +198,22 @@ def test_value_at_zero(name):
 def test_gradient_matches_mpmath(name):
     """d c / d(θ²) from autograd (both branches) against mpmath's numerical derivative."""
     f = getattr(_series, name)
-    for theta in [1e-4, 0.03, 0.07, 0.5, 2.0, 3.0]:
+    thr = _series.small_angle_threshold(torch.float64)
+    for theta in [1e-4, 0.03, 0.07, thr * (1 - 1e-6), thr * (1 + 1e-6), 1.05 * thr, 0.5, 2 * thr, 2.0, 3.0]:
         x = torch.tensor(theta**2, dtype=torch.float64, requires_grad=True)
         (g,) = torch.autograd.grad(f(x), x)
-        ref = mpmath.diff(lambda s: _ref(name, s), mpmath.mpf(theta**2))
-        # Just above the switch the closed forms' derivatives cancel (se3_q3 at θ = 0.07: 2.9e-6
-        # relative), so weight by θ^(p+2), the size of d(c θ^p)/d(θ²)·θ²: measured ≤ 2e-15.
+        ref = mpmath.diff(lambda s: _ref(name, s), mpmath.mpf(x.item()))
         err = abs(g.item() - float(ref))
-        assert err * theta ** (POWER[name] + 2) <= 1e-14
-        if theta < _series.small_angle_threshold(torch.float64) or theta >= 0.5:
-            assert err <= 1e-10 * abs(float(ref))
+        rel = err / abs(float(ref))
+        # Weighted by θ^(p+2), the size of d(c θ^p)/d(θ²)·θ²: measured ≤ 1.6e-15 (se3_q3, 1.05·thr).
+        assert err * theta ** (POWER[name] + 2) <= 5e-15, (theta, err)
+        if _series.split_small(x.detach())[0]:
+            assert rel <= 3e-15, (theta, rel)  # Taylor side: measured ≤ 9.3e-16
+        else:
+            # Just above the switch the closed forms' derivatives cancel: measured ≤ 1.3e-9
+            # (se3_q3 at θ = 1.05·thr), ≤ 2.2e-11 for 0.5 ≤ θ < 2, ≤ 7.3e-15 for θ ≥ 2.
+            tol = 5e-9 if theta < 0.5 else (5e-11 if theta < 2.0 else 2e-14)
+            assert rel <= tol, (theta, rel)
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -222,15 +241,18 @@ def test_atan_coefficients_exact():
 
 
 def test_thresholds_and_split_small():
-    assert _series.small_angle_threshold(torch.float64) == 0.05
-    assert _series.small_angle_threshold(torch.float32) == 0.3
+    assert _series.small_angle_threshold(torch.float64) == 0.3
+    assert _series.small_angle_threshold(torch.float32) == 0.6
     for dtype in (torch.float64, torch.float32):
         thr = _series.small_angle_threshold(dtype)
-        theta2 = torch.tensor([0.0, (0.5 * thr) ** 2, (2 * thr) ** 2, 4.0], dtype=dtype)
+        theta = [0.0, 0.5 * thr, thr * (1 - 1e-5), thr * (1 + 1e-5), 2 * thr, 2.0]
+        theta2 = torch.tensor(theta, dtype=torch.float64).square().to(dtype)
         small, theta2_safe, theta_safe = _series.split_small(theta2)
-        assert small.tolist() == [True, True, False, False]
-        torch.testing.assert_close(theta2_safe, torch.tensor([1, 1, theta2[2], 4.0], dtype=dtype))
-        torch.testing.assert_close(theta_safe, theta2_safe.sqrt())
+        assert small.tolist() == [True, True, True, False, False, False]
+        expected = torch.where(small, torch.ones_like(theta2), theta2)
+        torch.testing.assert_close(theta2_safe, expected, rtol=0, atol=0)
+        torch.testing.assert_close(theta_safe, theta2_safe.sqrt(), rtol=0, atol=0)
+        assert (theta2_safe[small] == 1).all()
 
 
 def test_horner():

@@ -9,12 +9,11 @@ with the "safe value" trick: the closed form only ever sees θ_safe = 1 inside t
 the unused branch never produces inf/NaN, and neither does its gradient (the failure mode of
 kornia#4404 at the identity).
 
-Thresholds θ_s depend on the dtype. Five Taylor terms (through θ⁸) are kept, so the truncation error
-at θ_s is below θ_s¹⁰/9! (≈ 3e-20 in float64 at 0.05, ≈ 2e-11 in float32 at 0.3), while the
-closed forms stay accurate just above θ_s (the worst, c3 of the SE(3) Q-matrix, loses ~60·eps/θ⁴
-relative digits: 8e-9 in float64 at 0.05, 4e-3 relative in float32 at 0.3, i.e. below eps once
-multiplied by its θ⁴-sized matrix). The series were generated with sympy and are checked against
-mpmath in tests/lie/test_series.py.
+Thresholds θ_s depend on the dtype: 0.3 in float64, 0.6 in float32. Seven Taylor terms (through
+θ¹²) are kept, so the truncation error at θ_s is below θ_s¹⁴/15! (≈ 4e-20 in float64, ≈ 6e-16 in
+float32), while the closed forms just above θ_s lose few digits to cancellation (the worst, c3 of
+the SE(3) Q-matrix, ~250·eps/θ⁴ relative: 3e-12 measured in float64, 6e-5 in float32 — below
+eps once multiplied by its θ⁴-sized matrix; the others far less). The series were generated with sympy and are checked against mpmath in tests/lie/test_series.py.
 """
 
 from __future__ import annotations
@@ -22,19 +21,18 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-#: Taylor coefficients in powers of θ² (c0 + c1 θ² + c2 θ⁴ + ...), generated with sympy.
-SINC = (1.0, -1 / 6, 1 / 120, -1 / 5040, 1 / 362880)  # sin θ / θ
-ONE_MINUS_COS = (1 / 2, -1 / 24, 1 / 720, -1 / 40320, 1 / 3628800)  # (1 - cos θ) / θ²
-THETA_MINUS_SIN = (1 / 6, -1 / 120, 1 / 5040, -1 / 362880, 1 / 39916800)  # (θ - sin θ) / θ³
-JR_INV = (1 / 12, 1 / 720, 1 / 30240, 1 / 1209600, 1 / 47900160)  # 1/θ² - cot(θ/2) / (2θ)
-SE3_Q2 = (1 / 24, -1 / 720, 1 / 40320, -1 / 3628800, 1 / 479001600)  # (θ² + 2cos θ - 2) / (2θ⁴)
-SE3_Q3 = (1 / 120, -1 / 2520, 1 / 120960, -1 / 9979200, 1 / 1245404160)  # (2θ - 3sin θ + θcos θ)/(2θ⁵)
-ATAN = (1.0, -1 / 3, 1 / 5, -1 / 7, 1 / 9)  # atan(x) / x, in powers of x²
-
+#: Taylor coefficients in powers of θ² (c0 + c1 θ² + … + c6 θ¹²), generated with sympy.
+SINC = (1.0, -1 / 6, 1 / 120, -1 / 5040, 1 / 362880, -1 / 39916800, 1 / 6227020800)  # sin θ / θ
+ONE_MINUS_COS = (1 / 2, -1 / 24, 1 / 720, -1 / 40320, 1 / 3628800, -1 / 479001600, 1 / 87178291200)  # (1 - cos θ)/θ²
+THETA_MINUS_SIN = (1 / 6, -1 / 120, 1 / 5040, -1 / 362880, 1 / 39916800, -1 / 6227020800, 1 / 1307674368000)  # (θ - sin θ)/θ³
+JR_INV = (1 / 12, 1 / 720, 1 / 30240, 1 / 1209600, 1 / 47900160, 691 / 1307674368000, 1 / 74724249600)  # 1/θ² - cot(θ/2)/(2θ)
+SE3_Q2 = (1 / 24, -1 / 720, 1 / 40320, -1 / 3628800, 1 / 479001600, -1 / 87178291200, 1 / 20922789888000)  # (θ² + 2cos θ - 2)/(2θ⁴)
+SE3_Q3 = (1 / 120, -1 / 2520, 1 / 120960, -1 / 9979200, 1 / 1245404160, -1 / 217945728000, 1 / 50812489728000)  # (2θ - 3sin θ + θcos θ)/(2θ⁵)
+ATAN = (1.0, -1 / 3, 1 / 5, -1 / 7, 1 / 9)  # atan(x) / x, in powers of x² (used only for x < 1e-3)
 
 def small_angle_threshold(dtype: torch.dtype) -> float:
     """θ_s below which the Taylor branch is used (see the module docstring for the error budget)."""
-    return 0.05 if dtype == torch.float64 else 0.3
+    return 0.3 if dtype == torch.float64 else 0.6
 
 
 def horner(x: Tensor, coefficients: tuple[float, ...]) -> Tensor:

@@ -164,3 +164,4 @@ def left_jacobian_inv(xi: Tensor) -> Tensor:
 def right_jacobian_inv(xi: Tensor) -> Tensor:
     """J_r⁻¹(ξ) = J_l⁻¹(-ξ): (..., 6) -> (..., 6, 6)."""
     return left_jacobian_inv(-xi)
+

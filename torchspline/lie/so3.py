@@ -73,8 +73,10 @@ def log_from_quaternion(q: Tensor) -> Tensor:
     w = w * sign
     v = v * sign[..., None]
     n2 = (v * v).sum(-1)
-    small, _, n = _series.split_small(n2)
-    # Small |v|: 2 atan(|v|/w)/|v| = (2/w) · atan(x)/x with x = |v|/w (w ≈ 1 there).
+    # atan2(|v|, w)/|v| is accurate for any |v| > 0; only |v| → 0 (0/0) needs the series
+    # 2 atan(x)/(x w) with x = |v|/w, whose 5 terms are exact to x¹⁰/11 < 1e-30 for x < 1e-3.
+    small = n2 < 1e-6
+    n = torch.sqrt(torch.where(small, torch.ones_like(n2), n2))
     w_safe = torch.where(small, w, torch.ones_like(w))
     series = 2.0 / w_safe * _series.horner(n2 / (w_safe * w_safe), _series.ATAN)
     closed = 2.0 * torch.atan2(n, w) / n
@@ -145,8 +147,8 @@ def to_quaternion(R: Tensor) -> Tensor:
 
     Shepperd's method: of the four algebraically equivalent extractions, use the one whose
     square root has the largest argument (that argument is always ≥ 1, so the division is
-    well conditioned). The unused candidates see a clamped argument and stay finite, so their
-    gradients are exactly zero rather than NaN.
+    well conditioned). The unused candidates see the safe argument 1 and stay finite, so their
+    first and second derivatives are exactly zero rather than NaN.
     """
     r00, r11, r22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
     r01, r02, r10 = R[..., 0, 1], R[..., 0, 2], R[..., 1, 0]
@@ -155,7 +157,11 @@ def to_quaternion(R: Tensor) -> Tensor:
     args = torch.stack(
         (1 + r00 + r11 + r22, 1 + r00 - r11 - r22, 1 - r00 + r11 - r22, 1 - r00 - r11 + r22), dim=-1
     )
-    roots = torch.sqrt(args.clamp_min(torch.finfo(R.dtype).tiny)) * 0.5  # (..., 4)
+    best = args.argmax(dim=-1, keepdim=True)  # (..., 1)
+    # Safe value 1 for the three unused candidates: their arguments may be 0, and even a clamp to
+    # a tiny positive number would make the second derivative of 1/root overflow (NaN Hessians).
+    chosen = torch.zeros_like(args, dtype=torch.bool).scatter_(-1, best, True)
+    roots = torch.sqrt(torch.where(chosen, args, torch.ones_like(args))) * 0.5  # (..., 4)
     inv4 = 0.25 / roots
     s_x, s_y, s_z = r21 - r12, r02 - r20, r10 - r01  # 4w·(x, y, z)
     a_xy, a_xz, a_yz = r01 + r10, r02 + r20, r12 + r21  # 4·(xy, xz, yz)
@@ -170,7 +176,6 @@ def to_quaternion(R: Tensor) -> Tensor:
         ),
         dim=-2,
     )  # (..., 4 candidates, 4 components)
-    best = args.argmax(dim=-1, keepdim=True)  # (..., 1)
     q = torch.take_along_dim(candidates, best[..., None].expand(*best.shape, 4), dim=-2).squeeze(-2)
     q = torch.where(q[..., :1] < 0, -q, q)
     return q / torch.linalg.vector_norm(q, dim=-1, keepdim=True)
@@ -183,3 +188,4 @@ def project(M: Tensor) -> Tensor:
     ones = torch.ones_like(det)
     S = torch.diag_embed(torch.stack((ones, ones, det), dim=-1))
     return U @ S @ Vh
+

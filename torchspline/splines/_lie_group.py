@@ -48,6 +48,7 @@ from typing import Callable
 import torch
 from torch import Tensor
 
+from .. import _validation as V
 from .. import basis
 from .base import UniformSpline, gather_windows
 
@@ -93,8 +94,6 @@ class LieGroupSpline(UniformSpline):
 
     def __init__(self, knots: Tensor, order: int = 4, dt: float = 1.0, t0: float = 0.0) -> None:
         super().__init__(order, dt, t0)
-        from .. import _validation as V
-
         n = self.group.matrix_size
         knots = V.check_tensor(knots, "knots")
         V.check_knot_shape(knots, "knots", (n, n), self.order)
