@@ -135,13 +135,14 @@ def _knot_tensors(spline):
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_float32_agrees_with_float64(kind, generator):
-    """float32 agreement, measured: value ≤ 2e-6, velocity ≤ 1e-5, acceleration ≤ 1e-4, jerk ≤ 1e-3
-    (relative to 1 + |x|, dt = 0.7, steps ~0.6 rad; observed ~10x below these bounds)."""
+    """float32 agreement relative to 1 + |x| (dt = 0.7, knot steps ~0.6 rad). Measured over the four
+    kinds: value ≤ 4.6e-7, velocity ≤ 9.6e-7, acceleration ≤ 2.7e-6, jerk ≤ 6.0e-6; asserted with
+    ~3-5x margin."""
     spline64 = random_spline(kind, order=5, batch=(2,), seed=50)
     spline32 = type(spline64)(*(k.float() for k in _knot_tensors(spline64)), order=5, dt=spline64.dt, t0=spline64.t0)
     t = torch.linspace(spline64.t0, spline64.t_max, 200, dtype=torch.float64)
     a, b = spline64.evaluate(t, derivatives=3), spline32.evaluate(t.float(), derivatives=3)
-    bounds = {"value": 2e-6, "velocity": 1e-5, "acceleration": 1e-4, "jerk": 1e-3}
+    bounds = {"value": 1.5e-6, "velocity": 3e-6, "acceleration": 1e-5, "jerk": 3e-5}
     for name, bound in bounds.items():
         x64, x32 = getattr(a, name), getattr(b, name)
         assert x32.dtype == torch.float32
