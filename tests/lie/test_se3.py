@@ -30,6 +30,8 @@ from scipy.spatial.transform import Rotation
 
 from torchspline.lie import _series, se3, so3
 
+from .oracles import block_series
+
 F64 = torch.float64
 PI = math.pi
 THR64 = _series.small_angle_threshold(F64)  # Taylor switch of the coefficients (θ), 0.3
@@ -113,15 +115,6 @@ def fd_jacobian(xi: torch.Tensor, side: str, eps: float = 1e-6) -> torch.Tensor:
             out.append(se3.vee(series_log_near_identity(M)))
         cols.append((out[0] - out[1]) / (2 * eps))
     return torch.stack(cols, dim=-1)
-
-
-def block_series(A: torch.Tensor) -> torch.Tensor:
-    """Σ Aⁿ/(n+1)! as the top-right block of matrix_exp([[A, I], [0, 0]])."""
-    n = A.shape[-1]
-    big = torch.zeros(*A.shape[:-2], 2 * n, 2 * n, dtype=A.dtype)
-    big[..., :n, :n] = A
-    big[..., :n, n:] = torch.eye(n, dtype=A.dtype)
-    return torch.linalg.matrix_exp(big)[..., :n, n:]
 
 
 # ----------------------------------------------------------------------------------------------

@@ -39,6 +39,8 @@ from scipy.spatial.transform import Rotation
 
 from torchspline.lie import _series, so3
 
+from .oracles import block_series
+
 F64 = torch.float64
 F32 = torch.float32
 PI = math.pi
@@ -176,15 +178,6 @@ def angle_batch(angles, n_dirs: int = 16, seed: int = 0) -> torch.Tensor:
 
 def assert_close(a, b, atol, rtol=0.0):
     torch.testing.assert_close(a, b, atol=atol, rtol=rtol)
-
-
-def block_series_left_jacobian(A: torch.Tensor) -> torch.Tensor:
-    """Σ Aⁿ/(n+1)! as the top-right block of matrix_exp([[A, I], [0, 0]])."""
-    n = A.shape[-1]
-    big = torch.zeros(*A.shape[:-2], 2 * n, 2 * n, dtype=A.dtype)
-    big[..., :n, :n] = A
-    big[..., :n, n:] = torch.eye(n, dtype=A.dtype)
-    return torch.linalg.matrix_exp(big)[..., :n, n:]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -354,30 +347,17 @@ def test_log_from_quaternion_negative_w():
 # Jacobians
 
 
-def fd_right_jacobian(phi: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
-    """Columns (Log(Exp(φ)⁻¹ Exp(φ + ε e_k)) - Log(Exp(φ)⁻¹ Exp(φ - ε e_k))) / 2ε via scipy."""
+def fd_jacobian(phi: torch.Tensor, side: str, eps: float = 1e-6) -> torch.Tensor:
+    """Central differences via scipy: right, columns of Log(Exp(φ)⁻¹ Exp(φ ± ε e_k))/2ε (eq. 8);
+    left, columns of Log(Exp(φ ± ε e_k) Exp(φ)⁻¹)/2ε."""
     p = phi.numpy()
     base_inv = Rotation.from_rotvec(p).inv()
     cols = []
     for k in range(3):
         e = np.zeros(3)
         e[k] = eps
-        plus = (base_inv * Rotation.from_rotvec(p + e)).as_rotvec()
-        minus = (base_inv * Rotation.from_rotvec(p - e)).as_rotvec()
-        cols.append((plus - minus) / (2 * eps))
-    return torch.tensor(np.stack(cols, axis=-1))
-
-
-def fd_left_jacobian(phi: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
-    """Columns of Log(Exp(φ + ε e_k) Exp(φ)⁻¹)/ε (central), via scipy."""
-    p = phi.numpy()
-    base_inv = Rotation.from_rotvec(p).inv()
-    cols = []
-    for k in range(3):
-        e = np.zeros(3)
-        e[k] = eps
-        plus = (Rotation.from_rotvec(p + e) * base_inv).as_rotvec()
-        minus = (Rotation.from_rotvec(p - e) * base_inv).as_rotvec()
+        moved = [Rotation.from_rotvec(p + s * e) for s in (1.0, -1.0)]
+        plus, minus = ((base_inv * m if side == "right" else m * base_inv).as_rotvec() for m in moved)
         cols.append((plus - minus) / (2 * eps))
     return torch.tensor(np.stack(cols, axis=-1))
 
@@ -401,8 +381,8 @@ def test_jacobians_vs_finite_differences(angle):
     phi = angle_batch([angle], n_dirs=8, seed=41)
     for i in range(phi.shape[0]):
         # Measured ≤ 3.1e-10 (rounding eps/ε plus ε² truncation), J_r⁻¹ ≤ 4.2e-10.
-        assert_close(so3.right_jacobian(phi[i]), fd_right_jacobian(phi[i]), atol=1e-9)
-        assert_close(so3.left_jacobian(phi[i]), fd_left_jacobian(phi[i]), atol=1e-9)
+        assert_close(so3.right_jacobian(phi[i]), fd_jacobian(phi[i], "right"), atol=1e-9)
+        assert_close(so3.left_jacobian(phi[i]), fd_jacobian(phi[i], "left"), atol=1e-9)
         if angle < PI - 1e-7 or angle == PI - 1e-6:
             # Keep Exp(φ) Exp(±ε e_k) below the cut of Log at π.
             eps = min(1e-6, (PI - angle) / 20)
@@ -415,8 +395,8 @@ def test_left_jacobian_vs_series(angle):
     """J_l(φ) = Σ (φ^)ⁿ/(n+1)!, J_r(φ) = Σ (-φ^)ⁿ/(n+1)!."""
     phi = angle_batch([angle], n_dirs=8, seed=42)
     A = so3.hat(phi)
-    assert_close(so3.left_jacobian(phi), block_series_left_jacobian(A), atol=2e-15)
-    assert_close(so3.right_jacobian(phi), block_series_left_jacobian(-A), atol=2e-15)
+    assert_close(so3.left_jacobian(phi), block_series(A), atol=2e-15)
+    assert_close(so3.right_jacobian(phi), block_series(-A), atol=2e-15)
 
 
 @pytest.mark.parametrize("angle", JAC_ANGLES)
