@@ -29,7 +29,7 @@ def random_trajectory(num_knots: int, order: int, dt: float, seed: int) -> ts.SO
         rotations.append(rotations[-1] @ step)
     velocity = torch.randn(num_knots, 3, generator=g, dtype=torch.float64).cumsum(0) * 0.3
     positions = (velocity * dt).cumsum(0)
-    return ts.SO3xR3Spline(torch.stack(rotations), positions, order=order, dt=dt)
+    return ts.SO3xR3Spline(torch.stack(rotations), positions, order=order, dt=dt, trainable=False)
 
 
 def run(queries: int = 100_000, order: int = 4, num_knots: int = 60, dt: float = 0.25, seed: int = 0,

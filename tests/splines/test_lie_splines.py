@@ -56,8 +56,9 @@ def test_continuous_across_knot_boundaries(kind, k):
     segments = spline.num_knots - k + 1
     i = torch.arange(segments - 1)
     R = min(3, k - 1)
-    left = spline._evaluate_segments(i, torch.ones(segments - 1, dtype=torch.float64), R, "recursive")
-    right = spline._evaluate_segments(i + 1, torch.zeros(segments - 1, dtype=torch.float64), R, "recursive")
+    knots = spline._knot_tensors()
+    left = spline._evaluate_segments(knots, i, torch.ones(segments - 1, dtype=torch.float64), R, "recursive")
+    right = spline._evaluate_segments(knots, i + 1, torch.zeros(segments - 1, dtype=torch.float64), R, "recursive")
     for r in range(R + 1):
         gap = (left[r] - right[r]).abs().max()
         if r <= k - 2:

@@ -37,7 +37,7 @@ def test_t_max_is_the_end_of_the_last_segment():
     spline = ts.RdSpline(torch.arange(6.0, dtype=torch.float64)[:, None] ** 2, order=3, dt=2.0, t0=1.0)
     assert spline.t_max == 1.0 + (6 - 3 + 1) * 2.0
     # scipy: the last valid point of this knot vector.
-    ref = BSpline(1.0 + 2.0 * (np.arange(9) - 2), spline.knots.numpy(), 2)
+    ref = BSpline(1.0 + 2.0 * (np.arange(9) - 2), spline.knots.detach().numpy(), 2)
     out = spline.evaluate(torch.tensor([spline.t_max], dtype=torch.float64), derivatives=1)
     assert torch.allclose(out.value[0], torch.as_tensor(ref(spline.t_max)), atol=1e-12)
 

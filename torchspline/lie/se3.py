@@ -165,3 +165,66 @@ def right_jacobian_inv(xi: Tensor) -> Tensor:
     """J_r⁻¹(ξ) = J_l⁻¹(-ξ): (..., 6) -> (..., 6, 6)."""
     return left_jacobian_inv(-xi)
 
+
+# ---- operations for analytic backward passes (left-perturbation convention) -----------------
+
+
+def inverse_adjoint_transpose_apply(T: Tensor, g: Tensor) -> Tensor:
+    """Adj_{T⁻¹}ᵀ g = [R g_v, p × (R g_v) + R g_ω]: (..., 4, 4), (..., 6) -> (..., 6)."""
+    R, p = T[..., :3, :3], T[..., :3, 3]
+    gv = (R @ g[..., :3].unsqueeze(-1)).squeeze(-1)
+    gw = (R @ g[..., 3:].unsqueeze(-1)).squeeze(-1)
+    return torch.cat((gv, torch.linalg.cross(p, gv, dim=-1) + gw), dim=-1)
+
+
+def ad_transpose_apply(xi: Tensor, g: Tensor) -> Tensor:
+    """ad_ξᵀ g = [g_v × ω, g_v × v + g_ω × ω]: (..., 6), (..., 6) -> (..., 6)."""
+    v, w = _split(xi)
+    gv, gw = _split(g)
+    cross = torch.linalg.cross
+    return torch.cat((cross(gv, w, dim=-1), cross(gv, v, dim=-1) + cross(gw, w, dim=-1)), dim=-1)
+
+
+def right_jacobian_transpose_apply(xi: Tensor, y: Tensor) -> Tensor:
+    """J_r(ξ)ᵀ y: (..., 6), (..., 6) -> (..., 6)."""
+    return (right_jacobian(xi).transpose(-1, -2) @ y.unsqueeze(-1)).squeeze(-1)
+
+
+def right_jacobian_inv_transpose_apply(xi: Tensor, y: Tensor) -> Tensor:
+    """J_r⁻¹(ξ)ᵀ y: (..., 6), (..., 6) -> (..., 6)."""
+    return (right_jacobian_inv(xi).transpose(-1, -2) @ y.unsqueeze(-1)).squeeze(-1)
+
+
+def right_tangent_gradient(T: Tensor, G: Tensor) -> Tensor:
+    """Cotangent g = [Rᵀ G_p, (M - Mᵀ)^∨] (M = Rᵀ G_R) of a right perturbation T Exp(ε), from G = dL/dT."""
+    R = T[..., :3, :3]
+    Rt = R.transpose(-1, -2)
+    M = Rt @ G[..., :3, :3]
+    gv = (Rt @ G[..., :3, 3:]).squeeze(-1)
+    return torch.cat((gv, so3.vee(M - M.transpose(-1, -2))), dim=-1)
+
+
+def left_tangent_gradient(T: Tensor, G: Tensor) -> Tensor:
+    """Cotangent g = [G_p, (M - Mᵀ)^∨ + p × G_p] (M = G_R Rᵀ) of a left perturbation Exp(δ) T."""
+    R, p = T[..., :3, :3], T[..., :3, 3]
+    M = G[..., :3, :3] @ R.transpose(-1, -2)
+    gv = G[..., :3, 3]
+    return torch.cat((gv, so3.vee(M - M.transpose(-1, -2)) + torch.linalg.cross(p, gv, dim=-1)), dim=-1)
+
+
+def tangential_matrix_gradient(T: Tensor, g: Tensor) -> Tensor:
+    """The tangential matrix gradient [[½ (g_ω - p × g_v)^ R, g_v], [0, 0]] whose left cotangent is g.
+
+    Tangent vectors at T are [[W R, q], [0, 0]] (W skew); this is the one with <G, ξ^ T> = g·ξ for
+    all ξ, so the chain rule through any on-manifold parameterization of T is exact.
+    """
+    R, p = T[..., :3, :3], T[..., :3, 3]
+    gv, gw = _split(g)
+    w = 0.5 * (gw - torch.linalg.cross(p, gv, dim=-1))
+    top = torch.cat((so3.hat(w) @ R, gv.unsqueeze(-1)), dim=-1)
+    return torch.cat((top, torch.zeros_like(top[..., :1, :])), dim=-2)
+
+
+def normalize(T: Tensor) -> Tensor:
+    """Re-orthonormalize the rotation block and reset the last row to [0, 0, 0, 1] exactly."""
+    return _assemble(so3.normalize(T[..., :3, :3]), T[..., :3, 3])

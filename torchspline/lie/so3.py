@@ -189,3 +189,67 @@ def project(M: Tensor) -> Tensor:
     S = torch.diag_embed(torch.stack((ones, ones, det), dim=-1))
     return U @ S @ Vh
 
+
+# ---- operations for analytic backward passes (left-perturbation convention) -----------------
+
+
+def inverse_adjoint_transpose_apply(R: Tensor, g: Tensor) -> Tensor:
+    """Adj_{R⁻¹}ᵀ g = R g: (..., 3, 3), (..., 3) -> (..., 3) (pulls a cotangent back through Adj_{R⁻¹})."""
+    return (R @ g.unsqueeze(-1)).squeeze(-1)
+
+
+def ad_transpose_apply(v: Tensor, g: Tensor) -> Tensor:
+    """ad_vᵀ g = (v^)ᵀ g = g × v: (..., 3), (..., 3) -> (..., 3)."""
+    return torch.linalg.cross(g, v, dim=-1)
+
+
+def _compose_apply(a: Tensor, b: Tensor, phi: Tensor, y: Tensor) -> Tensor:
+    """(I + a φ^ + b φ^²) y without forming the matrix."""
+    cross = torch.linalg.cross
+    phi_y = cross(phi, y, dim=-1)
+    return y + a.unsqueeze(-1) * phi_y + b.unsqueeze(-1) * cross(phi, phi_y, dim=-1)
+
+
+def right_jacobian_transpose_apply(phi: Tensor, y: Tensor) -> Tensor:
+    """J_r(φ)ᵀ y = J_l(φ) y: (..., 3), (..., 3) -> (..., 3)."""
+    theta2 = (phi * phi).sum(-1)
+    return _compose_apply(_series.one_minus_cos(theta2), _series.theta_minus_sin(theta2), phi, y)
+
+
+def right_jacobian_inv_transpose_apply(phi: Tensor, y: Tensor) -> Tensor:
+    """J_r⁻¹(φ)ᵀ y = J_l⁻¹(φ) y: (..., 3), (..., 3) -> (..., 3)."""
+    theta2 = (phi * phi).sum(-1)
+    return _compose_apply(torch.full_like(theta2, -0.5), _series.jr_inv_coefficient(theta2), phi, y)
+
+
+def right_tangent_gradient(R: Tensor, G: Tensor) -> Tensor:
+    """Cotangent g (..., 3) of a right perturbation R Exp(ε), from a matrix gradient G = dL/dR (..., 3, 3).
+
+    g_a = <G, R ê_a> = <RᵀG, ê_a>, i.e. g = (M - Mᵀ)^∨ with M = RᵀG.
+    """
+    M = R.transpose(-1, -2) @ G
+    return vee(M - M.transpose(-1, -2))
+
+
+def left_tangent_gradient(R: Tensor, G: Tensor) -> Tensor:
+    """Cotangent g (..., 3) of a left perturbation Exp(δ) R: g = (M - Mᵀ)^∨ with M = G Rᵀ."""
+    M = G @ R.transpose(-1, -2)
+    return vee(M - M.transpose(-1, -2))
+
+
+def tangential_matrix_gradient(R: Tensor, g: Tensor) -> Tensor:
+    """The tangential matrix gradient ½ g^ R (..., 3, 3) whose left-tangent cotangent is g (..., 3).
+
+    It is the unique G in the tangent space at R with <G, ê_a R> = g_a, so chaining it through any
+    on-manifold parameterization of R (e.g. R = Exp(δ) R̄) gives the exact gradient.
+    """
+    return 0.5 * hat(g) @ R
+
+
+def normalize(R: Tensor) -> Tensor:
+    """Re-orthonormalize nearly-rotation matrices (..., 3, 3) through the unit quaternion.
+
+    Exact to rounding for inputs that are rotations up to rounding drift (e.g. after many
+    compositions); use :func:`project` for matrices that are far from SO(3).
+    """
+    return from_quaternion(to_quaternion(R))

@@ -1,9 +1,19 @@
-"""Shared machinery of all uniform splines: the time grid, query location and input checks.
+"""Shared machinery of all uniform splines: the time grid, query location, knot storage with
+tangent-space parameters, and the evaluation entry points.
 
 Time convention (DESIGN.md): knots X_0 … X_{N-1} at spacing dt from t0. A query t has
 s = (t - t0)/dt, segment i = floor(s) and u = s - i ∈ [0, 1); knots X_i … X_{i+k-1} contribute.
 Valid times are [t0, t_max] with t_max = t0 + (N - k + 1)·dt, and t_max itself is evaluated in the
 last segment with u = 1.
+
+Each spline kind implements a small functional "kernel" on explicit knot tensors:
+
+- ``_kernel_forward(knots, start, u, R, keep_state)`` → ([value, d/du, …, d^R/du^R], state);
+- ``_kernel_backward(knots, start, u, state, grads, need_u)`` → (knot gradients, gradient w.r.t. u),
+  the analytic vector–Jacobian product used by :class:`._function.SplineEvaluate`;
+- ``_kernel_jacobians(knots, start, u, R)`` → Jacobian blocks w.r.t. the k active knots;
+- ``_evaluate_segments(knots, start, u, R, method)`` → the outputs from plain torch ops (autograd
+  records them), for ``method="product"`` and ``backward="autograd"``.
 """
 
 from __future__ import annotations
@@ -16,6 +26,7 @@ from torch import Tensor, nn
 from .. import _validation as V
 
 METHODS = ("recursive", "product")
+BACKWARDS = ("analytic", "autograd")
 
 
 @dataclass(frozen=True)
@@ -34,6 +45,29 @@ class SplineEvaluation:
     jerk: Tensor | None = None
 
 
+@dataclass(frozen=True)
+class SplineJacobians:
+    """Result of :meth:`UniformSpline.jacobians`: blocks w.r.t. the k knots active at each query.
+
+    start_index: (*B, M) long, the index of the first active knot; block j belongs to knot
+    start_index + j. value, velocity, acceleration: (*B, M, k, D_out, D) with D the knot tangent
+    size (Rd d, SO3 3, SE3 6, SO3xR3 6 as [translation, rotation]). For Lie groups the value block is
+    d Log(X'(t) X(t)⁻¹) / dδ for the left perturbation X_n ← Exp(δ) X_n; velocity and acceleration
+    blocks are derivatives of the vectors themselves (per second). velocity / acceleration are None
+    when derivatives < 1 / < 2.
+    """
+
+    start_index: Tensor
+    value: Tensor
+    velocity: Tensor | None = None
+    acceleration: Tensor | None = None
+
+
+def window_index(start: Tensor, width: int) -> Tensor:
+    """start + [0, …, width-1]: (...) -> (..., width)."""
+    return start.unsqueeze(-1) + torch.arange(width, device=start.device)
+
+
 def gather_windows(x: Tensor, start: Tensor, width: int, feature_dims: int) -> Tensor:
     """Consecutive rows x[..., start + j, *F] for j < width.
 
@@ -41,8 +75,7 @@ def gather_windows(x: Tensor, start: Tensor, width: int, feature_dims: int) -> T
     *Bs broadcastable with *B. Returns (*B', M, width, *F) with *B' the broadcast batch shape.
     """
     row_dim = x.ndim - 1 - feature_dims
-    offsets = torch.arange(width, device=start.device)
-    index = start.unsqueeze(-1) + offsets  # (..., M, width)
+    index = window_index(start, width)  # (..., M, width)
     if start.ndim == 1:
         return x.index_select(row_dim, index.reshape(-1)).unflatten(row_dim, index.shape)
     batch = torch.broadcast_shapes(x.shape[:row_dim], start.shape[:-1])
@@ -53,17 +86,93 @@ def gather_windows(x: Tensor, start: Tensor, width: int, feature_dims: int) -> T
     return torch.gather(x, len(batch), index).unflatten(len(batch), (start.shape[-1], width))
 
 
+def scatter_windows(values: Tensor, start: Tensor, length: int, feature_dims: int) -> Tensor:
+    """The adjoint of :func:`gather_windows`: sums values (*B', M, width, *F) into rows (*B', length, *F).
+
+    Out-of-place and differentiable (used inside backward passes that support double backward).
+    """
+    width = values.shape[-1 - feature_dims]
+    batch = values.shape[: values.ndim - 2 - feature_dims]
+    features = values.shape[values.ndim - feature_dims:]
+    flat = values.reshape(*batch, -1, *features)  # (*B', M·width, *F)
+    out = torch.zeros(*batch, length, *features, dtype=values.dtype, device=values.device)
+    index = window_index(start, width)
+    if start.ndim == 1:
+        return out.index_add(len(batch), index.reshape(-1), flat)
+    index = index.expand(*batch, *index.shape[-2:]).reshape(*batch, -1)
+    index = index.view(*index.shape, *([1] * feature_dims)).expand(flat.shape)
+    return out.scatter_add(len(batch), index, flat)
+
+
+def sum_to_batch(x: Tensor, batch: tuple[int, ...], trailing: int) -> Tensor:
+    """Sum a gradient (*B', *T) over the dimensions that broadcasting added to reach *B' from *B."""
+    lead = x.ndim - trailing - len(batch)
+    if lead:
+        x = x.sum(dim=tuple(range(lead)))
+    dims = tuple(i for i, n in enumerate(batch) if n == 1 and x.shape[i] != 1)
+    return x.sum(dim=dims, keepdim=True) if dims else x
+
+
 class UniformSpline(nn.Module):
     """Base class: a batch of uniform B-splines of order k sharing dt and t0.
 
-    Subclasses store their knots and implement :meth:`_evaluate_segments`, which returns the value
-    and the derivatives w.r.t. u (not t) for given segment indices and normalized times.
+    Knot storage (for single-tensor kinds): ``base_knots`` (a buffer) and, when ``trainable``, a
+    tangent-space parameter ``delta`` (*B, N, D) initialised to zero, with
+    ``knots = retract(base_knots, delta)`` (Exp(δ)·X̄ on Lie groups, X̄ + δ on R^d). Stock torch
+    optimizers update ``delta``; the knots stay on the manifold by construction, and
+    :meth:`retract_` folds the step into ``base_knots`` (X̄ ← Exp(δ)X̄, δ ← 0).
     """
+
+    tangent_dim: int  # D, set per kind
+    knot_trailing_ndim: int  # 1 for R^d (d), 2 for matrix groups (n, n)
 
     def __init__(self, order: int, dt: float, t0: float) -> None:
         super().__init__()
         self._order = V.check_order(order)
         self._dt, self._t0 = V.check_time_parameters(dt, t0)
+
+    # ---- knot storage -----------------------------------------------------------------------
+    def _init_knot_storage(self, knots: Tensor, trainable: bool) -> None:
+        self.register_buffer("base_knots", knots)
+        if trainable:
+            shape = knots.shape[: knots.ndim - self.knot_trailing_ndim] + (self.tangent_dim,)
+            self.delta = nn.Parameter(torch.zeros(shape, dtype=knots.dtype, device=knots.device))
+        else:
+            self.register_parameter("delta", None)
+
+    def _retract(self, base: Tensor, delta: Tensor) -> Tensor:
+        """knots from base knots and a tangent step (per kind)."""
+        raise NotImplementedError
+
+    def _project(self, knots: Tensor) -> Tensor:
+        """Remove rounding drift from knots (per kind; identity on R^d)."""
+        return knots
+
+    @property
+    def knots(self) -> Tensor:
+        """The current knots, on the manifold: base_knots with the pending tangent step applied."""
+        if self.delta is None:
+            return self.base_knots
+        return self._retract(self.base_knots, self.delta)
+
+    def _knot_tensors(self) -> tuple[Tensor, ...]:
+        """The knot tensors the kernels take (one tensor, or (rotations, positions) for SO3xR3)."""
+        return (self.knots,)
+
+    @torch.no_grad()
+    def retract_(self) -> "UniformSpline":
+        """Fold the pending tangent step into the knots: X̄ ← Exp(δ)·X̄ (re-orthonormalized), δ ← 0.
+
+        The knots (and so every evaluation) are unchanged up to rounding; call it after optimizer
+        steps to keep δ small. A no-op for non-trainable splines.
+        """
+        if self.delta is None:
+            return self
+        if self.base_knots.requires_grad:
+            raise RuntimeError("retract_() would overwrite base knots that carry an autograd graph")
+        self.base_knots.copy_(self._project(self._retract(self.base_knots, self.delta)))
+        self.delta.zero_()
+        return self
 
     # ---- properties -----------------------------------------------------------------------
     @property
@@ -84,20 +193,20 @@ class UniformSpline(nn.Module):
     @property
     def num_knots(self) -> int:
         """N, the number of knots per trajectory."""
-        raise NotImplementedError
+        return self.base_knots.shape[-1 - self.knot_trailing_ndim]
 
     @property
     def batch_shape(self) -> tuple[int, ...]:
         """*B, the leading batch shape of the knots."""
-        raise NotImplementedError
+        return tuple(self.base_knots.shape[: self.base_knots.ndim - 1 - self.knot_trailing_ndim])
 
     @property
     def dtype(self) -> torch.dtype:
-        raise NotImplementedError
+        return self.base_knots.dtype
 
     @property
     def device(self) -> torch.device:
-        raise NotImplementedError
+        return self.base_knots.device
 
     @property
     def t_max(self) -> float:
@@ -110,15 +219,9 @@ class UniformSpline(nn.Module):
             f"batch_shape={self.batch_shape}, dtype={self.dtype}"
         )
 
-    # ---- evaluation -----------------------------------------------------------------------
-    def locate(self, t: Tensor) -> tuple[Tensor, Tensor]:
-        """Segment indices and normalized times of query times t.
-
-        t: (M,) shared by all trajectories, or (*Bt, M) with *Bt broadcastable against the batch
-        shape. Returns ``start`` (long, same shape as t): the index of the first active knot, and
-        ``u`` in [0, 1]. Raises for non-finite t, t outside [t0, t_max] (beyond a few ulps of
-        rounding), and for a dtype or device that differs from the knots'.
-        """
+    # ---- query location ---------------------------------------------------------------------
+    def _as_times(self, t: object) -> Tensor:
+        """Validated query-time tensor (M,) or (*Bt, M) with the knots' dtype and device."""
         if not isinstance(t, Tensor):
             t = torch.as_tensor(t, dtype=self.dtype, device=self.device)
         if not t.is_floating_point():
@@ -129,22 +232,45 @@ class UniformSpline(nn.Module):
         if t.ndim > 1:
             V.broadcast_batch(self.batch_shape, tuple(t.shape[:-1]), "query times")
         if t.numel():
-            V.check_finite(t, "query times t")
-            t_min, t_max = float(t.min()), float(t.max())
+            values = t.detach()
+            V.check_finite(values, "query times t")
+            t_min, t_max = float(values.min()), float(values.max())
             slack = 8 * torch.finfo(t.dtype).eps * max(abs(self.t0), abs(self.t_max), self.dt)
             if t_min < self.t0 - slack or t_max > self.t_max + slack:
                 raise ValueError(
                     f"query times must lie in [t0, t_max] = [{self.t0!r}, {self.t_max!r}], "
                     f"got values in [{t_min!r}, {t_max!r}]"
                 )
-        s = (t - self.t0) / self.dt
-        last = self.num_knots - self.order
-        start = torch.floor(s).clamp(0, last)
-        # The clamps only absorb rounding at t0 and t_max: the range was checked above.
-        u = (s - start).clamp(0.0, 1.0)
-        return start.long(), u
+        return t
 
-    def evaluate(self, t: Tensor, derivatives: int = 2, method: str = "recursive") -> SplineEvaluation:
+    def segment_start(self, t: Tensor) -> Tensor:
+        """Index of the first active knot (long, same shape as t) for validated times t."""
+        s = (t.detach() - self.t0) / self.dt
+        return torch.floor(s).clamp(0, self.num_knots - self.order).long()
+
+    def normalized_time(self, t: Tensor, start: Tensor) -> Tensor:
+        """u = (t - t0)/dt - start ∈ [0, 1] (differentiable in t).
+
+        The clamp only absorbs rounding at t0 and t_max: the range was checked in :meth:`locate`.
+        """
+        return ((t - self.t0) / self.dt - start).clamp(0.0, 1.0)
+
+    def locate(self, t: Tensor) -> tuple[Tensor, Tensor]:
+        """Segment indices and normalized times of query times t.
+
+        t: (M,) shared by all trajectories, or (*Bt, M) with *Bt broadcastable against the batch
+        shape. Returns ``start`` (long, same shape as t): the index of the first active knot, and
+        ``u`` in [0, 1]. Raises for non-finite t, t outside [t0, t_max] (beyond a few ulps of
+        rounding), and for a dtype or device that differs from the knots'.
+        """
+        t = self._as_times(t)
+        start = self.segment_start(t)
+        return start, self.normalized_time(t, start)
+
+    # ---- evaluation -------------------------------------------------------------------------
+    def evaluate(
+        self, t: Tensor, derivatives: int = 2, method: str = "recursive", backward: str = "analytic"
+    ) -> SplineEvaluation:
         """Value and time derivatives at times t.
 
         Args:
@@ -152,6 +278,10 @@ class UniformSpline(nn.Module):
             derivatives: 0..3, how many time derivatives to compute (3 = jerk).
             method: ``"recursive"`` — the O(k) recurrences of Sommer et al. (default);
                 ``"product"`` — the classic product rule, kept as baseline and test oracle.
+            backward: ``"analytic"`` (default) — outputs come from one custom autograd Function
+                whose backward is the O(k) analytic vector–Jacobian product; ``"autograd"`` —
+                the recursive forward in plain torch ops, differentiated by autograd (a
+                reference and benchmark baseline). ``method="product"`` always uses autograd.
         Returns:
             :class:`SplineEvaluation` with derivatives per second (chain rule through u = (t-t0)/dt).
         """
@@ -159,17 +289,60 @@ class UniformSpline(nn.Module):
             raise ValueError(f"derivatives must be an integer in 0..3, got {derivatives!r}")
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-        start, u = self.locate(t)
-        outputs = self._evaluate_segments(start, u, derivatives, method)
-        scaled = [outputs[0]] + [x / self.dt**r for r, x in enumerate(outputs[1:], start=1)]
-        scaled += [None] * (4 - len(scaled))
-        return SplineEvaluation(*scaled)
+        if backward not in BACKWARDS:
+            raise ValueError(f"backward must be one of {BACKWARDS}, got {backward!r}")
+        t = self._as_times(t)
+        start = self.segment_start(t)
+        knots = self._knot_tensors()
+        needs_grad = torch.is_grad_enabled() and (t.requires_grad or any(k.requires_grad for k in knots))
+        if method == "recursive" and backward == "analytic" and needs_grad:
+            from ._function import SplineEvaluate
+
+            outputs = list(SplineEvaluate.apply(self, derivatives, start, t, *knots))
+        else:
+            u = self.normalized_time(t, start)
+            if method == "recursive" and backward == "analytic":
+                raw, _ = self._kernel_forward(knots, start, u, derivatives, False)
+            else:
+                raw = self._evaluate_segments(knots, start, u, derivatives, method)
+            outputs = self._per_second(raw)
+        return SplineEvaluation(*(outputs + [None] * (4 - len(outputs))))
 
     def forward(self, t: Tensor, derivatives: int = 2, method: str = "recursive") -> SplineEvaluation:
         """Same as :meth:`evaluate`, so a spline can be used as a layer."""
         return self.evaluate(t, derivatives, method)
 
-    def _evaluate_segments(self, start: Tensor, u: Tensor, derivatives: int, method: str) -> list[Tensor]:
-        """[value, d/du, …, d^r/du^r] for segments ``start`` at normalized times ``u``."""
+    def jacobians(self, t: Tensor, derivatives: int = 2) -> SplineJacobians:
+        """Jacobian blocks of value, velocity and acceleration w.r.t. the k active knots (O(k) per query).
+
+        See :class:`SplineJacobians` for shapes and conventions; blocks are computed analytically
+        from the same reverse recursion as the backward pass, never as a dense N-wide matrix.
+        """
+        if isinstance(derivatives, bool) or derivatives not in (0, 1, 2):
+            raise ValueError(f"derivatives must be an integer in 0..2 for jacobians, got {derivatives!r}")
+        t = self._as_times(t)
+        start = self.segment_start(t)
+        with torch.no_grad():
+            knots = tuple(k.detach() for k in self._knot_tensors())
+            blocks = self._kernel_jacobians(knots, start, self.normalized_time(t.detach(), start), derivatives)
+        blocks = [b / self.dt**r for r, b in enumerate(blocks)]
+        batch = blocks[0].shape[:-4]
+        start_index = start.expand(*batch, start.shape[-1])
+        return SplineJacobians(start_index, *(blocks + [None] * (3 - len(blocks))))
+
+    def _per_second(self, outputs: list[Tensor]) -> list[Tensor]:
+        """Chain rule through u = (t - t0)/dt: the r-th u-derivative divided by dt^r."""
+        return [outputs[0]] + [x / self.dt**r for r, x in enumerate(outputs[1:], start=1)]
+
+    # ---- kernels (per kind) -------------------------------------------------------------------
+    def _kernel_forward(self, knots, start, u, derivatives, keep_state):
         raise NotImplementedError
 
+    def _kernel_backward(self, knots, start, u, state, grads, need_u):
+        raise NotImplementedError
+
+    def _kernel_jacobians(self, knots, start, u, derivatives):
+        raise NotImplementedError
+
+    def _evaluate_segments(self, knots, start, u, derivatives, method):
+        raise NotImplementedError

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from torch import Tensor
-
 from .. import _validation as V
 from ..lie import se3
 from ._lie_group import LieGroupSpline, MatrixLieGroup
@@ -17,8 +15,16 @@ SE3_GROUP = MatrixLieGroup(
     inverse=se3.inverse,
     hat=se3.hat,
     vee=se3.vee,
+    adjoint=se3.adjoint,
     inverse_adjoint_apply=se3.inverse_adjoint_apply,
+    inverse_adjoint_transpose_apply=se3.inverse_adjoint_transpose_apply,
     bracket=se3.bracket,  # ad_a b
+    ad_transpose_apply=se3.ad_transpose_apply,
+    right_jacobian_transpose_apply=se3.right_jacobian_transpose_apply,
+    right_jacobian_inv_transpose_apply=se3.right_jacobian_inv_transpose_apply,
+    right_tangent_gradient=se3.right_tangent_gradient,
+    tangential_matrix_gradient=se3.tangential_matrix_gradient,
+    project=se3.normalize,
     check=V.check_transforms,
 )
 
@@ -30,11 +36,10 @@ class SE3Spline(LieGroupSpline):
     ξ = [v, ω] with Ṫ = T ξ^ (per second), acceleration dξ/dt, jerk d²ξ/dt².
 
     Args:
-        knots: (*B, N, 4, 4) homogeneous transforms [[R, p], [0, 1]], N ≥ order.
+        knots: (*B, N, 4, 4) homogeneous transforms [[R, p], [0, 1]], N ≥ order. May carry an
+            autograd graph; gradients reach it as tangential matrices.
         order: k ≥ 2. dt: knot spacing (> 0, seconds). t0: time of knot 0.
+        trainable: add the tangent-space parameter ``delta`` (*B, N, 6) [v, ω], knots = Exp(δ)·T̄.
     """
 
     group = SE3_GROUP
-
-    def __init__(self, knots: Tensor, order: int = 4, dt: float = 1.0, t0: float = 0.0) -> None:
-        super().__init__(knots, order, dt, t0)

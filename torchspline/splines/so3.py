@@ -1,8 +1,6 @@
-"""Cumulative B-splines on SO(3) (paper 000 §5, SO(3) forms eq. 38 and 46)."""
+"""Cumulative B-splines on SO(3) (paper 000 §5, SO(3) forms eq. 38 and 46; Jacobians eq. 47–61)."""
 
 from __future__ import annotations
-
-from torch import Tensor
 
 from .. import _validation as V
 from ..lie import so3
@@ -17,8 +15,16 @@ SO3_GROUP = MatrixLieGroup(
     inverse=so3.inverse,
     hat=so3.hat,
     vee=so3.vee,
+    adjoint=so3.adjoint,
     inverse_adjoint_apply=so3.inverse_adjoint_apply,  # Adj_{A⁻¹} ω = Aᵀ ω
+    inverse_adjoint_transpose_apply=so3.inverse_adjoint_transpose_apply,  # A g
     bracket=so3.bracket,  # [a, b] = a × b
+    ad_transpose_apply=so3.ad_transpose_apply,
+    right_jacobian_transpose_apply=so3.right_jacobian_transpose_apply,
+    right_jacobian_inv_transpose_apply=so3.right_jacobian_inv_transpose_apply,
+    right_tangent_gradient=so3.right_tangent_gradient,
+    tangential_matrix_gradient=so3.tangential_matrix_gradient,
+    project=so3.normalize,
     check=V.check_rotations,
 )
 
@@ -31,11 +37,11 @@ class SO3Spline(LieGroupSpline):
 
     Args:
         knots: (*B, N, 3, 3) rotation matrices (body → world), N ≥ order; checked to be
-            orthonormal with det +1 within ``manifold_tolerance(dtype)``.
+            orthonormal with det +1 within ``manifold_tolerance(dtype)``. May carry an autograd
+            graph (e.g. ``so3.exp`` of a network's output); gradients reach it as tangential
+            matrices ½ g^ R.
         order: k ≥ 2. dt: knot spacing (> 0, seconds). t0: time of knot 0.
+        trainable: add the tangent-space parameter ``delta`` (*B, N, 3), knots = Exp(δ)·R̄.
     """
 
     group = SO3_GROUP
-
-    def __init__(self, knots: Tensor, order: int = 4, dt: float = 1.0, t0: float = 0.0) -> None:
-        super().__init__(knots, order, dt, t0)

@@ -19,16 +19,23 @@ class SO3xR3Spline(UniformSpline):
     The value is assembled as the homogeneous matrix [[R, p], [0, 1]] (*B, M, 4, 4). Derivatives
     are 6-vectors [translational (world frame), rotational (body frame)]: velocity [ṗ, ω],
     acceleration [p̈, ω̇], jerk [p⃛, ω̈] — translation first, like the SE(3) twist, but note the
-    translational part is in the world frame (unlike the SE(3) body twist).
+    translational part is in the world frame (unlike the SE(3) body twist). Jacobian blocks use the
+    tangent [translation, rotation] (D = 6) and are block diagonal; the value block is that of the
+    error [p' - p, Log(R' Rᵀ)].
 
     Args:
         rotations: (*B, N, 3, 3) rotation knots (body → world).
         positions: (*B, N, 3) position knots (world frame), same *B and N.
         order: k ≥ 2. dt: knot spacing (> 0, seconds). t0: time of knot 0.
+        trainable: the parts ``rotation`` (an :class:`SO3Spline`) and ``position`` (an
+            :class:`RdSpline`) each get their tangent parameter ``delta``.
     """
 
+    tangent_dim = 6
+
     def __init__(
-        self, rotations: Tensor, positions: Tensor, order: int = 4, dt: float = 1.0, t0: float = 0.0
+        self, rotations: Tensor, positions: Tensor, order: int = 4, dt: float = 1.0, t0: float = 0.0,
+        trainable: bool = True,
     ) -> None:
         super().__init__(order, dt, t0)
         rotations = V.check_tensor(rotations, "rotations")
@@ -41,8 +48,8 @@ class SO3xR3Spline(UniformSpline):
                 "the same batch shape and number of knots: (*B, N, 3, 3) and (*B, N, 3)"
             )
         V.check_placement(positions, "positions", rotations.dtype, rotations.device, "rotations")
-        self.rotation = SO3Spline(rotations, order, dt, t0)
-        self.position = RdSpline(positions, order, dt, t0)
+        self.rotation = SO3Spline(rotations, order, dt, t0, trainable)
+        self.position = RdSpline(positions, order, dt, t0, trainable)
 
     @property
     def rotations(self) -> Tensor:
@@ -58,6 +65,16 @@ class SO3xR3Spline(UniformSpline):
     def knots(self) -> Tensor:
         """(*B, N, 4, 4) knots assembled as homogeneous matrices [[R_n, p_n], [0, 1]]."""
         return se3.from_rotation_translation(self.rotations, self.positions)
+
+    def _knot_tensors(self) -> tuple[Tensor, Tensor]:
+        return (self.rotations, self.positions)
+
+    @torch.no_grad()
+    def retract_(self) -> "SO3xR3Spline":
+        """Fold the pending steps of both parts into their knots (see :meth:`UniformSpline.retract_`)."""
+        self.rotation.retract_()
+        self.position.retract_()
+        return self
 
     @property
     def num_knots(self) -> int:
@@ -75,9 +92,45 @@ class SO3xR3Spline(UniformSpline):
     def device(self) -> torch.device:
         return self.rotation.device
 
-    def _evaluate_segments(self, start: Tensor, u: Tensor, derivatives: int, method: str) -> list[Tensor]:
-        rot = self.rotation._evaluate_segments(start, u, derivatives, method)
-        pos = self.position._evaluate_segments(start, u, derivatives, method)
+    # ---- kernels: the two parts side by side --------------------------------------------------
+    @staticmethod
+    def _combine(rot: list[Tensor], pos: list[Tensor]) -> list[Tensor]:
         # Per-trajectory times may broadcast one of the parts to a larger batch than the other.
         value = se3.from_rotation_translation(rot[0], pos[0])
         return [value] + [torch.cat(torch.broadcast_tensors(p, w), dim=-1) for p, w in zip(pos[1:], rot[1:])]
+
+    def _evaluate_segments(self, knots, start, u, derivatives, method):
+        R, p = knots
+        rot = self.rotation._evaluate_segments((R,), start, u, derivatives, method)
+        pos = self.position._evaluate_segments((p,), start, u, derivatives, method)
+        return self._combine(rot, pos)
+
+    def _kernel_forward(self, knots, start, u, derivatives, keep_state):
+        R, p = knots
+        rot, rot_state = self.rotation._kernel_forward((R,), start, u, derivatives, keep_state)
+        pos, pos_state = self.position._kernel_forward((p,), start, u, derivatives, keep_state)
+        return self._combine(rot, pos), ((rot_state, pos_state) if keep_state else None)
+
+    def _kernel_backward(self, knots, start, u, state, grads, need_u):
+        R, p = knots
+        rot_state, pos_state = state
+        g_value = grads[0]
+        rot_grads = [None if g_value is None else g_value[..., :3, :3]] + [None if g is None else g[..., 3:] for g in grads[1:]]
+        pos_grads = [None if g_value is None else g_value[..., :3, 3]] + [None if g is None else g[..., :3] for g in grads[1:]]
+        (g_R,), u_rot = self.rotation._kernel_backward((R,), start, u, rot_state, rot_grads, need_u)
+        (g_p,), u_pos = self.position._kernel_backward((p,), start, u, pos_state, pos_grads, need_u)
+        grad_u = u_rot if u_pos is None else (u_pos if u_rot is None else u_rot + u_pos)
+        return [g_R, g_p], grad_u
+
+    def _kernel_jacobians(self, knots, start, u, derivatives):
+        R, p = knots
+        rot = self.rotation._kernel_jacobians((R,), start, u, derivatives)
+        pos = self.position._kernel_jacobians((p,), start, u, derivatives)
+        blocks = []
+        for jr, jp in zip(rot, pos):
+            jr, jp = torch.broadcast_tensors(jr, jp)  # both (*B, M, k, 3, 3)
+            zero = torch.zeros_like(jr)
+            top = torch.cat((jp, zero), dim=-1)  # rows: translation
+            bottom = torch.cat((zero, jr), dim=-1)  # rows: rotation
+            blocks.append(torch.cat((top, bottom), dim=-2))
+        return blocks
