@@ -18,6 +18,7 @@ import torch
 from torch import Tensor
 
 from . import _series, so3
+from .so3 import cross
 
 
 def _split(xi: Tensor) -> tuple[Tensor, Tensor]:
@@ -93,7 +94,7 @@ def inverse_adjoint_apply(T: Tensor, xi: Tensor) -> Tensor:
     v, w = _split(xi)
     R, p = T[..., :3, :3], T[..., :3, 3]
     Rt = R.transpose(-1, -2)
-    v_out = (Rt @ (v - torch.linalg.cross(p, w, dim=-1)).unsqueeze(-1)).squeeze(-1)
+    v_out = (Rt @ (v - cross(p, w, dim=-1)).unsqueeze(-1)).squeeze(-1)
     w_out = (Rt @ w.unsqueeze(-1)).squeeze(-1)
     return torch.cat((v_out, w_out), dim=-1)
 
@@ -111,7 +112,6 @@ def bracket(a: Tensor, b: Tensor) -> Tensor:
     """[a^, b^]^∨ = ad_a b = [ω_a × v_b + v_a × ω_b, ω_a × ω_b]: (..., 6), (..., 6) -> (..., 6)."""
     va, wa = _split(a)
     vb, wb = _split(b)
-    cross = torch.linalg.cross
     return torch.cat((cross(wa, vb, dim=-1) + cross(va, wb, dim=-1), cross(wa, wb, dim=-1)), dim=-1)
 
 
@@ -174,14 +174,13 @@ def inverse_adjoint_transpose_apply(T: Tensor, g: Tensor) -> Tensor:
     R, p = T[..., :3, :3], T[..., :3, 3]
     gv = (R @ g[..., :3].unsqueeze(-1)).squeeze(-1)
     gw = (R @ g[..., 3:].unsqueeze(-1)).squeeze(-1)
-    return torch.cat((gv, torch.linalg.cross(p, gv, dim=-1) + gw), dim=-1)
+    return torch.cat((gv, cross(p, gv, dim=-1) + gw), dim=-1)
 
 
 def ad_transpose_apply(xi: Tensor, g: Tensor) -> Tensor:
     """ad_ξᵀ g = [g_v × ω, g_v × v + g_ω × ω]: (..., 6), (..., 6) -> (..., 6)."""
     v, w = _split(xi)
     gv, gw = _split(g)
-    cross = torch.linalg.cross
     return torch.cat((cross(gv, w, dim=-1), cross(gv, v, dim=-1) + cross(gw, w, dim=-1)), dim=-1)
 
 
@@ -209,7 +208,7 @@ def left_tangent_gradient(T: Tensor, G: Tensor) -> Tensor:
     R, p = T[..., :3, :3], T[..., :3, 3]
     M = G[..., :3, :3] @ R.transpose(-1, -2)
     gv = G[..., :3, 3]
-    return torch.cat((gv, so3.vee(M - M.transpose(-1, -2)) + torch.linalg.cross(p, gv, dim=-1)), dim=-1)
+    return torch.cat((gv, so3.vee(M - M.transpose(-1, -2)) + cross(p, gv, dim=-1)), dim=-1)
 
 
 def tangential_matrix_gradient(T: Tensor, g: Tensor) -> Tensor:
@@ -220,7 +219,7 @@ def tangential_matrix_gradient(T: Tensor, g: Tensor) -> Tensor:
     """
     R, p = T[..., :3, :3], T[..., :3, 3]
     gv, gw = _split(g)
-    w = 0.5 * (gw - torch.linalg.cross(p, gv, dim=-1))
+    w = 0.5 * (gw - cross(p, gv, dim=-1))
     top = torch.cat((so3.hat(w) @ R, gv.unsqueeze(-1)), dim=-1)
     return torch.cat((top, torch.zeros_like(top[..., :1, :])), dim=-2)
 

@@ -21,6 +21,12 @@ from torch import Tensor
 from . import _series
 
 
+def cross(a: Tensor, b: Tensor, dim: int = -1) -> Tensor:
+    """a × b over the last dimension, broadcasting leading dimensions (torch.linalg.cross needs equal ndim)."""
+    a, b = torch.broadcast_tensors(a, b)
+    return torch.linalg.cross(a, b, dim=dim)
+
+
 def hat(phi: Tensor) -> Tensor:
     """φ^: (..., 3) -> (..., 3, 3) skew-symmetric matrix with φ^ a = φ × a."""
     x, y, z = phi.unbind(-1)
@@ -101,7 +107,7 @@ def inverse_adjoint_apply(R: Tensor, v: Tensor) -> Tensor:
 
 def bracket(a: Tensor, b: Tensor) -> Tensor:
     """Lie bracket [a^, b^]^∨ = a × b: (..., 3), (..., 3) -> (..., 3) (paper 000 eq. 7)."""
-    return torch.linalg.cross(a, b, dim=-1)
+    return cross(a, b, dim=-1)
 
 
 def left_jacobian(phi: Tensor) -> Tensor:
@@ -200,12 +206,11 @@ def inverse_adjoint_transpose_apply(R: Tensor, g: Tensor) -> Tensor:
 
 def ad_transpose_apply(v: Tensor, g: Tensor) -> Tensor:
     """ad_vᵀ g = (v^)ᵀ g = g × v: (..., 3), (..., 3) -> (..., 3)."""
-    return torch.linalg.cross(g, v, dim=-1)
+    return cross(g, v, dim=-1)
 
 
 def _compose_apply(a: Tensor, b: Tensor, phi: Tensor, y: Tensor) -> Tensor:
     """(I + a φ^ + b φ^²) y without forming the matrix."""
-    cross = torch.linalg.cross
     phi_y = cross(phi, y, dim=-1)
     return y + a.unsqueeze(-1) * phi_y + b.unsqueeze(-1) * cross(phi, phi_y, dim=-1)
 
