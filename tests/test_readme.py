@@ -18,3 +18,12 @@ def test_usage_example_runs():
     assert lines[:3] == ["torch.Size([3, 1000, 4, 4])", "torch.Size([3, 1000, 6])", "torch.Size([3, 1000, 6])"]
     assert lines[3] == "True"
     assert "1.5708" in lines[4] and "0.7071" in lines[5]
+
+
+def test_gradient_example_fits_the_trajectory():
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        exec(compile(blocks[1], "README.md", "exec"), {})
+    error = float(re.search(r"max angle error ([0-9.]+) rad", printed.getvalue()).group(1))
+    assert error < 0.03  # measured 0.0124; the perturbed start is ~0.5 rad off
