@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import operator
 
 import torch
 from torch import Tensor
@@ -23,9 +24,21 @@ def manifold_tolerance(dtype: torch.dtype) -> float:
 
 
 def check_order(order: object) -> int:
-    if isinstance(order, bool) or not isinstance(order, int) or order < 2:
+    """k as a Python int (numpy integers accepted); bools, floats and k < 2 are rejected."""
+    try:
+        k = operator.index(order) if not isinstance(order, bool) else None
+    except TypeError:
+        k = None
+    if k is None or k < 2:
         raise ValueError(f"order must be an integer >= 2 (k = degree + 1), got {order!r}")
-    return order
+    return k
+
+
+def check_derivatives(derivatives: object, highest: int) -> int:
+    """The number of time derivatives requested: an int in 0..highest."""
+    if isinstance(derivatives, bool) or not isinstance(derivatives, int) or not 0 <= derivatives <= highest:
+        raise ValueError(f"derivatives must be an integer in 0..{highest}, got {derivatives!r}")
+    return derivatives
 
 
 def _as_real(value: object, name: str) -> float:

@@ -21,16 +21,13 @@ from math import comb, factorial
 import torch
 from torch import Tensor
 
-
-def _check_order(order: int) -> None:
-    if isinstance(order, bool) or not isinstance(order, int) or order < 2:
-        raise ValueError(f"spline order k must be an integer >= 2, got {order!r}")
+from ._validation import check_order
 
 
 @functools.lru_cache(maxsize=None)
 def blending_fractions(order: int, cumulative: bool = False, derivative: int = 0) -> tuple[tuple[Fraction, ...], ...]:
     """Exact entries of M^(k) D^r (or M̃^(k) D^r) as nested tuples of Fractions, indexed [row j][power n]."""
-    _check_order(order)
+    order = check_order(order)
     if derivative < 0:
         raise ValueError(f"derivative order must be >= 0, got {derivative}")
     k = order

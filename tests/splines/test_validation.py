@@ -202,3 +202,39 @@ def test_bad_method():
 def test_so3xr3_mixed_dtypes():
     with pytest.raises(TypeError, match="positions .* same dtype as rotations"):
         ts.SO3xR3Spline(rotations(), torch.zeros(6, 3, dtype=torch.float32))
+
+
+def test_so3xr3_errors_name_the_argument():
+    p = torch.zeros(6, 3, dtype=F64)
+    p[2, 1] = math.nan
+    with pytest.raises(ValueError, match="positions contains non-finite"):
+        ts.SO3xR3Spline(rotations(), p)
+    R = rotations()
+    R[1] *= 1.01
+    with pytest.raises(ValueError, match="rotations are not rotation matrices"):
+        ts.SO3xR3Spline(R, torch.zeros(6, 3, dtype=F64))
+
+
+def test_float32_times_that_cannot_resolve_u():
+    """float32 near t = 1e5 s has a resolution of ~8 ms: with dt = 1 ms, u would be meaningless."""
+    R = rotations(10).float()
+    with pytest.raises(ValueError, match="cannot resolve the segment position"):
+        ts.SO3Spline(R, dt=1e-3, t0=1e5).evaluate(torch.tensor([1e5], dtype=torch.float32))
+    ts.SO3Spline(R.double(), dt=1e-3, t0=1e5).evaluate(torch.tensor([1e5 + 1e-3], dtype=F64))
+
+
+def test_order_accepts_numpy_integers():
+    import numpy as np
+
+    assert ts.RdSpline(torch.zeros(6, 2, dtype=F64), order=np.int64(5)).order == 5
+
+
+@pytest.mark.parametrize("derivatives", [3, -1, 2.0, True])
+def test_bad_jacobian_derivative_count(derivatives):
+    with pytest.raises(ValueError, match="derivatives must be an integer in 0..2"):
+        random_spline("so3").jacobians(torch.zeros(1, dtype=F64), derivatives=derivatives)
+
+
+def test_bad_backward_choice():
+    with pytest.raises(ValueError, match="backward must be one of"):
+        random_spline("so3")(torch.zeros(1, dtype=F64), 2, "recursive", "numeric")

@@ -44,8 +44,7 @@ class SplineEvaluate(torch.autograd.Function):
             _, state = spline._kernel_forward(tuple(knots), start, u, ctx.derivatives, True)
         else:
             u, state = ctx.u, ctx.state
-        need_u = ctx.needs_input_grad[3]
-        knot_grads, grad_u = spline._kernel_backward(tuple(knots), start, u, state, grads, need_u)
-        knot_grads = [g if need else None for g, need in zip(knot_grads, ctx.needs_input_grad[4:])]
+        need_u, need_knots = ctx.needs_input_grad[3], tuple(ctx.needs_input_grad[4:])
+        knot_grads, grad_u = spline._kernel_backward(tuple(knots), start, u, state, grads, need_u, need_knots)
         grad_t = grad_u / spline.dt if need_u and grad_u is not None else None
         return (None, None, None, grad_t, *knot_grads)

@@ -76,7 +76,7 @@ from torch import Tensor
 
 from .. import _validation as V
 from .. import basis
-from .base import UniformSpline, gather_windows, scatter_windows, sum_to_batch, window_index
+from .base import UniformSpline, gather_windows, scatter_windows, sum_to_batch
 
 Op = Callable[..., Tensor]
 
@@ -181,8 +181,7 @@ def recursive_backward(G: MatrixLieGroup, A: Tensor, d: Tensor, lam: Tensor, sta
     ∂L/∂η (…, M, D) for X_i Exp(η), ∂L/∂λ^(r) as a list over r of (…, M, k-1) or None).
     """
     steps = A.shape[-3]
-    levels = [g is not None for g in (g_vel, g_acc, g_jerk)]
-    top = max([r + 1 for r, on in enumerate(levels) if on], default=0)
+    top = max((r for r, g in enumerate((g_vel, g_acc, g_jerk), start=1) if g is not None), default=0)
     gV, gw, gwd, gwdd = g_value, g_vel, g_acc, g_jerk
     g_d = [None] * steps
     g_lam = [[None] * steps for _ in range(top + 1)]
@@ -196,10 +195,10 @@ def recursive_backward(G: MatrixLieGroup, A: Tensor, d: Tensor, lam: Tensor, sta
         g_abar = None
         if gwdd is not None:  # ω̈ = b̄ + λ̈[ω, d] + λ̇[ω̇ + ā, d] + λ⃛ d
             wd1, abar, bbar = state["omega_dot"][j], state["abar"][j], state["bbar"][j]
-            t = G.ad_transpose_apply(dj, gwdd)
-            gw = _add(gw, -lj[2] * t)
-            gwd = _add(gwd, -lj[1] * t)
-            g_abar = -lj[1] * t if j else None
+            pulled = G.ad_transpose_apply(dj, gwdd)  # VJP of [·, d_j] is -ad_{d_j}ᵀ
+            gw = _add(gw, -lj[2] * pulled)
+            gwd = _add(gwd, -lj[1] * pulled)
+            g_abar = -lj[1] * pulled if j else None
             mixed = wd1 if abar is None else wd1 + abar
             gd = lj[3] * gwdd + lj[2] * G.ad_transpose_apply(w1, gwdd) + lj[1] * G.ad_transpose_apply(mixed, gwdd)
             glam[3] = _dot(gwdd, dj)
@@ -209,8 +208,8 @@ def recursive_backward(G: MatrixLieGroup, A: Tensor, d: Tensor, lam: Tensor, sta
                 y = G.ad_transpose_apply(bbar, gwdd)
                 gwdd = G.inverse_adjoint_transpose_apply(Aj, gwdd)
         if gwd is not None:  # ω̇ = λ̇[ω, d] + ā + λ̈ d
-            t = G.ad_transpose_apply(dj, gwd)
-            gw = _add(gw, -lj[1] * t)
+            pulled = G.ad_transpose_apply(dj, gwd)
+            gw = _add(gw, -lj[1] * pulled)
             gd = _add(gd, lj[2] * gwd + lj[1] * G.ad_transpose_apply(w1, gwd))
             glam[2] = _add(glam[2], _dot(gwd, dj))
             glam[1] = _add(glam[1], _dot(gwd, G.bracket(w1, dj)))
@@ -268,7 +267,9 @@ class LieGroupSpline(UniformSpline):
     group: MatrixLieGroup
     knot_trailing_ndim = 2
 
-    def __init__(self, knots: Tensor, order: int = 4, dt: float = 1.0, t0: float = 0.0, trainable: bool = True) -> None:
+    def __init__(
+        self, knots: Tensor, order: int = 4, dt: float = 1.0, t0: float = 0.0, trainable: bool | None = None
+    ) -> None:
         super().__init__(order, dt, t0)
         n = self.group.matrix_size
         knots = V.check_tensor(knots, "knots")
@@ -319,7 +320,7 @@ class LieGroupSpline(UniformSpline):
             state.update(d_all=d_all, d=d, X0=X0, lam=lam, A=A)
         return outputs, state
 
-    def _kernel_backward(self, knots, start, u, state, grads, need_u):
+    def _kernel_backward(self, knots, start, u, state, grads, need_u, need_knots):
         (X,) = knots
         G = self.group
         grads = list(grads) + [None] * (4 - len(grads))
@@ -328,21 +329,28 @@ class LieGroupSpline(UniformSpline):
             return [None], None
         g_d, g_eta, g_lam = recursive_backward(G, state["A"], state["d"], state["lam"], state, g_value, *grads[1:])
         grad_u = weights_gradient_to_u(g_lam, state["lam"]) if need_u else None
+        if not need_knots[0]:  # e.g. only a time offset is being estimated: skip the O(N) pullback
+            return [None], grad_u
         g_X0 = None if g_eta is None else G.inverse_adjoint_transpose_apply(state["X0"], g_eta)
-        g_left = self._knot_cotangents(X, state["d_all"], start, g_d, g_X0)
-        return [G.tangential_matrix_gradient(X, g_left)], grad_u
-
-    def _knot_cotangents(self, X: Tensor, d_all: Tensor, start: Tensor, g_d: Tensor, g_X0: Tensor | None) -> Tensor:
-        """Per-knot left cotangents (*B, N, D) from per-query cotangents of the d_j and X_i."""
         N = self.num_knots
         # Sum over queries (and broadcast batch dims) first: the pullback through d_m is linear.
         g_diff = sum_to_batch(scatter_windows(g_d, start, N - 1, 1), self.batch_shape, 2)  # (*B, N-1, D)
-        z = self._difference_pullback(X[..., 1:, :, :], d_all, g_diff)  # K_mᵀ ḡ_{d_m}
+        g_first = None if g_X0 is None else sum_to_batch(scatter_windows(g_X0.unsqueeze(-2), start, N, 1), self.batch_shape, 2)
+        g_left = self._difference_cotangents_to_knots(X[..., 1:, :, :], state["d_all"], g_diff, g_first)
+        return [G.tangential_matrix_gradient(X, g_left)], grad_u
+
+    def _difference_cotangents_to_knots(self, X_next, d, g_d, g_first):
+        """Left cotangents of consecutive knots from cotangents of the differences between them.
+
+        X_next, d, g_d: (…, L-1, ·) — the second knot of each difference, the difference, and its
+        cotangent; g_first: extra cotangent (…, D) or (…, L, D) on the knots or None. Knot j gets
+        +K_{j-1}ᵀ ḡ_{d_{j-1}} - K_jᵀ ḡ_{d_j} (paper eq. 47–49), for the whole knot sequence (the
+        backward, L = N) or for a query's window of k knots (Jacobian blocks, L = k).
+        """
+        z = self._difference_pullback(X_next, d, g_d)
         pad = torch.zeros_like(z[..., :1, :])
         g_knot = torch.cat((pad, z), dim=-2) - torch.cat((z, pad), dim=-2)
-        if g_X0 is not None:
-            g_knot = g_knot + sum_to_batch(scatter_windows(g_X0.unsqueeze(-2), start, N, 1), self.batch_shape, 2)
-        return g_knot
+        return g_knot if g_first is None else g_knot + g_first
 
     def _difference_pullback(self, X_next: Tensor, d: Tensor, g: Tensor) -> Tensor:
         """K_mᵀ g = Adj_{X_{m+1}⁻¹}ᵀ J_r⁻¹(d_m)ᵀ g (paper eq. 47 for any group)."""
@@ -353,8 +361,9 @@ class LieGroupSpline(UniformSpline):
         (X,) = knots
         G, D, k = self.group, self.tangent_dim, self.order
         outputs, state = self._kernel_forward(knots, start, u, derivatives, True)
-        eye = torch.eye(D, dtype=X.dtype, device=X.device)
-        probes = eye.view(D, *([1] * (outputs[1].ndim - 1 if derivatives else 0)), D) if derivatives else None
+        query_dims = state["value"].ndim - 2  # (*B, M)
+        # One probe per output component: row a of each block is the VJP with cotangent e_a.
+        probes = torch.eye(D, dtype=X.dtype, device=X.device).view(D, *([1] * query_dims), D)
         # Value: left error Log(X' X⁻¹) = Adj_X (right error), so its rows are the cotangents Adj_X[a, :].
         adj_rows = G.adjoint(state["value"]).movedim(-2, 0)  # (D, *B, M, D)
         Xw = gather_windows(X, start, k, 2)  # (*B, M, k, n, n) window knots
@@ -363,12 +372,12 @@ class LieGroupSpline(UniformSpline):
             cot = [None, None, None, None]
             cot[r] = adj_rows if r == 0 else probes
             g_d, g_eta, _ = recursive_backward(G, state["A"], state["d"], state["lam"], state, *cot)
-            z = self._difference_pullback(Xw[..., 1:, :, :], state["d"], g_d)  # (D, *B, M, k-1, D)
-            pad = torch.zeros_like(z[..., :1, :])
-            J = torch.cat((pad, z), dim=-2) - torch.cat((z, pad), dim=-2)  # knot j: +z_{j-1} - z_j
-            if g_eta is not None:
-                J[..., 0, :] = J[..., 0, :] + G.inverse_adjoint_transpose_apply(state["X0"], g_eta)
-            blocks.append(J.movedim(0, -2))  # (*B, M, k, D_out, D)
+            g_first = None
+            if g_eta is not None:  # only the value depends on X_i explicitly
+                g_X0 = G.inverse_adjoint_transpose_apply(state["X0"], g_eta)
+                g_first = torch.cat((g_X0.unsqueeze(-2), torch.zeros_like(g_d[..., :1, :]).expand_as(g_d)), dim=-2)
+            J = self._difference_cotangents_to_knots(Xw[..., 1:, :, :], state["d"], g_d, g_first)
+            blocks.append(J.movedim(0, -2))  # (D_out, *B, M, k, D) -> (*B, M, k, D_out, D)
         return blocks
 
     def _product(self, X0: Tensor, A: Tensor, d: Tensor, lam: Tensor, R: int) -> list[Tensor]:

@@ -9,7 +9,8 @@ last segment with u = 1.
 Each spline kind implements a small functional "kernel" on explicit knot tensors:
 
 - ``_kernel_forward(knots, start, u, R, keep_state)`` → ([value, d/du, …, d^R/du^R], state);
-- ``_kernel_backward(knots, start, u, state, grads, need_u)`` → (knot gradients, gradient w.r.t. u),
+- ``_kernel_backward(knots, start, u, state, grads, need_u, need_knots)`` → (knot gradients,
+  gradient w.r.t. u), skipping what is not needed,
   the analytic vector–Jacobian product used by :class:`._function.SplineEvaluate`;
 - ``_kernel_jacobians(knots, start, u, R)`` → Jacobian blocks w.r.t. the k active knots;
 - ``_evaluate_segments(knots, start, u, R, method)`` → the outputs from plain torch ops (autograd
@@ -113,14 +114,29 @@ def sum_to_batch(x: Tensor, batch: tuple[int, ...], trailing: int) -> Tensor:
     return x.sum(dim=dims, keepdim=True) if dims else x
 
 
+def resolve_trainable(trainable: bool | None, knots_require_grad: bool) -> bool:
+    """``trainable=None`` (the default) means trainable unless the knots carry an autograd graph."""
+    if trainable is None:
+        return not knots_require_grad
+    if trainable and knots_require_grad:
+        raise ValueError(
+            "knots that require grad (e.g. a network's output) cannot also get a trainable tangent "
+            "parameter; pass trainable=False (gradients then flow to the knots' producer)"
+        )
+    return bool(trainable)
+
+
 class UniformSpline(nn.Module):
     """Base class: a batch of uniform B-splines of order k sharing dt and t0.
 
-    Knot storage (for single-tensor kinds): ``base_knots`` (a buffer) and, when ``trainable``, a
-    tangent-space parameter ``delta`` (*B, N, D) initialised to zero, with
+    Knot storage (for single-tensor kinds): ``base_knots`` (a buffer holding a copy of the given
+    knots) and, when ``trainable``, a tangent-space parameter ``delta`` (*B, N, D) initialised to
+    zero, with
     ``knots = retract(base_knots, delta)`` (Exp(δ)·X̄ on Lie groups, X̄ + δ on R^d). Stock torch
     optimizers update ``delta``; the knots stay on the manifold by construction, and
-    :meth:`retract_` folds the step into ``base_knots`` (X̄ ← Exp(δ)X̄, δ ← 0).
+    :meth:`retract_` folds the step into ``base_knots`` (X̄ ← Exp(δ)X̄, δ ← 0). ``trainable=None``
+    (default) means trainable unless the given knots require grad (a network's output), in which
+    case gradients flow to them instead.
     """
 
     tangent_dim: int  # D, set per kind
@@ -132,7 +148,13 @@ class UniformSpline(nn.Module):
         self._dt, self._t0 = V.check_time_parameters(dt, t0)
 
     # ---- knot storage -----------------------------------------------------------------------
-    def _init_knot_storage(self, knots: Tensor, trainable: bool) -> None:
+    def _init_knot_storage(self, knots: Tensor, trainable: bool | None) -> None:
+        trainable = resolve_trainable(trainable, knots.requires_grad)
+        # A private contiguous copy: retract_() and load_state_dict write into it, which must never
+        # reach the caller's tensor (or fail on an expanded one). Knots that carry an autograd graph
+        # are kept as given, so that the graph of an output stays the Function and its inputs.
+        if not knots.requires_grad:
+            knots = knots.clone(memory_format=torch.contiguous_format)
         self.register_buffer("base_knots", knots)
         if trainable:
             shape = knots.shape[: knots.ndim - self.knot_trailing_ndim] + (self.tangent_dim,)
@@ -166,10 +188,8 @@ class UniformSpline(nn.Module):
         The knots (and so every evaluation) are unchanged up to rounding; call it after optimizer
         steps to keep δ small. A no-op for non-trainable splines.
         """
-        if self.delta is None:
+        if self.delta is None:  # also the case for knots that carry a graph (see resolve_trainable)
             return self
-        if self.base_knots.requires_grad:
-            raise RuntimeError("retract_() would overwrite base knots that carry an autograd graph")
         self.base_knots.copy_(self._project(self._retract(self.base_knots, self.delta)))
         self.delta.zero_()
         return self
@@ -236,12 +256,23 @@ class UniformSpline(nn.Module):
             V.check_finite(values, "query times t")
             t_min, t_max = float(values.min()), float(values.max())
             slack = 8 * torch.finfo(t.dtype).eps * max(abs(self.t0), abs(self.t_max), self.dt)
+            if slack > 1e-3 * self.dt:
+                raise ValueError(
+                    f"{t.dtype} times cannot resolve the segment position: |t| up to "
+                    f"{max(abs(self.t0), abs(self.t_max)):g} s with dt = {self.dt:g} s; use float64 "
+                    "or times relative to a nearby t0"
+                )
             if t_min < self.t0 - slack or t_max > self.t_max + slack:
                 raise ValueError(
                     f"query times must lie in [t0, t_max] = [{self.t0!r}, {self.t_max!r}], "
                     f"got values in [{t_min!r}, {t_max!r}]"
                 )
         return t
+
+    def _query(self, t: object) -> tuple[Tensor, Tensor]:
+        """Validated times and their segment indices."""
+        t = self._as_times(t)
+        return t, self.segment_start(t)
 
     def segment_start(self, t: Tensor) -> Tensor:
         """Index of the first active knot (long, same shape as t) for validated times t."""
@@ -251,7 +282,8 @@ class UniformSpline(nn.Module):
     def normalized_time(self, t: Tensor, start: Tensor) -> Tensor:
         """u = (t - t0)/dt - start ∈ [0, 1] (differentiable in t).
 
-        The clamp only absorbs rounding at t0 and t_max: the range was checked in :meth:`locate`.
+        The clamp only absorbs rounding at t0 and t_max: callers validate the range first
+        (:meth:`_as_times`).
         """
         return ((t - self.t0) / self.dt - start).clamp(0.0, 1.0)
 
@@ -263,8 +295,7 @@ class UniformSpline(nn.Module):
         ``u`` in [0, 1]. Raises for non-finite t, t outside [t0, t_max] (beyond a few ulps of
         rounding), and for a dtype or device that differs from the knots'.
         """
-        t = self._as_times(t)
-        start = self.segment_start(t)
+        t, start = self._query(t)
         return start, self.normalized_time(t, start)
 
     # ---- evaluation -------------------------------------------------------------------------
@@ -285,14 +316,12 @@ class UniformSpline(nn.Module):
         Returns:
             :class:`SplineEvaluation` with derivatives per second (chain rule through u = (t-t0)/dt).
         """
-        if isinstance(derivatives, bool) or not isinstance(derivatives, int) or not 0 <= derivatives <= 3:
-            raise ValueError(f"derivatives must be an integer in 0..3, got {derivatives!r}")
+        V.check_derivatives(derivatives, 3)
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         if backward not in BACKWARDS:
             raise ValueError(f"backward must be one of {BACKWARDS}, got {backward!r}")
-        t = self._as_times(t)
-        start = self.segment_start(t)
+        t, start = self._query(t)
         knots = self._knot_tensors()
         needs_grad = torch.is_grad_enabled() and (t.requires_grad or any(k.requires_grad for k in knots))
         if method == "recursive" and backward == "analytic" and needs_grad:
@@ -308,20 +337,22 @@ class UniformSpline(nn.Module):
             outputs = self._per_second(raw)
         return SplineEvaluation(*(outputs + [None] * (4 - len(outputs))))
 
-    def forward(self, t: Tensor, derivatives: int = 2, method: str = "recursive") -> SplineEvaluation:
+    def forward(
+        self, t: Tensor, derivatives: int = 2, method: str = "recursive", backward: str = "analytic"
+    ) -> SplineEvaluation:
         """Same as :meth:`evaluate`, so a spline can be used as a layer."""
-        return self.evaluate(t, derivatives, method)
+        return self.evaluate(t, derivatives, method, backward)
 
     def jacobians(self, t: Tensor, derivatives: int = 2) -> SplineJacobians:
         """Jacobian blocks of value, velocity and acceleration w.r.t. the k active knots (O(k) per query).
 
         See :class:`SplineJacobians` for shapes and conventions; blocks are computed analytically
         from the same reverse recursion as the backward pass, never as a dense N-wide matrix.
+        They are w.r.t. a fresh left perturbation of the current knots; for a trainable spline with
+        a pending step δ ≠ 0 that is not d/dδ (they differ by J_l(δ)): call :meth:`retract_` first.
         """
-        if isinstance(derivatives, bool) or derivatives not in (0, 1, 2):
-            raise ValueError(f"derivatives must be an integer in 0..2 for jacobians, got {derivatives!r}")
-        t = self._as_times(t)
-        start = self.segment_start(t)
+        V.check_derivatives(derivatives, 2)
+        t, start = self._query(t)
         with torch.no_grad():
             knots = tuple(k.detach() for k in self._knot_tensors())
             blocks = self._kernel_jacobians(knots, start, self.normalized_time(t.detach(), start), derivatives)
@@ -338,7 +369,7 @@ class UniformSpline(nn.Module):
     def _kernel_forward(self, knots, start, u, derivatives, keep_state):
         raise NotImplementedError
 
-    def _kernel_backward(self, knots, start, u, state, grads, need_u):
+    def _kernel_backward(self, knots, start, u, state, grads, need_u, need_knots):
         raise NotImplementedError
 
     def _kernel_jacobians(self, knots, start, u, derivatives):

@@ -20,7 +20,8 @@ class RdSpline(UniformSpline):
     Args:
         knots: (*B, N, d) control points, float32 or float64, N ≥ order. May carry an autograd graph.
         order: k ≥ 2. dt: knot spacing (> 0, seconds). t0: time of knot 0.
-        trainable: add the parameter ``delta`` (*B, N, d), knots = base_knots + δ.
+        trainable: add the parameter ``delta`` (*B, N, d), knots = base_knots + δ (default: unless
+            the knots require grad).
 
     ``method="recursive"`` blends the k control points directly (eq. 17); ``method="product"``
     uses the cumulative form p_i + Σ_j λ_j(u) (p_{i+j} - p_{i+j-1}) (eq. 19), an algebraically
@@ -30,12 +31,14 @@ class RdSpline(UniformSpline):
 
     knot_trailing_ndim = 1
 
-    def __init__(self, knots: Tensor, order: int = 4, dt: float = 1.0, t0: float = 0.0, trainable: bool = True) -> None:
+    def __init__(
+        self, knots: Tensor, order: int = 4, dt: float = 1.0, t0: float = 0.0, trainable: bool | None = None
+    ) -> None:
         super().__init__(order, dt, t0)
         knots = V.check_tensor(knots, "knots")
         if knots.ndim < 2:
             raise ValueError(f"knots must have shape (*B, N, d), got {tuple(knots.shape)}")
-        V.check_knot_shape(knots, "knots", (knots.shape[-1],), self.order)
+        V.check_knot_shape(knots, "knots", (knots.shape[-1],), self.order)  # N >= order
         V.check_finite(knots.detach(), "knots")
         self._dim = knots.shape[-1]
         self._init_knot_storage(knots, trainable)
@@ -64,20 +67,21 @@ class RdSpline(UniformSpline):
         outputs = [(w[..., r : r + 1, :] @ window).squeeze(-2) for r in range(derivatives + 1)]
         return outputs, ({"w": w, "window": window} if keep_state else None)
 
-    def _kernel_backward(self, knots, start, u, state, grads, need_u):
+    def _kernel_backward(self, knots, start, u, state, grads, need_u, need_knots):
         (P,) = knots
         w, window = state["w"], state["window"]
         g_window = grad_u = None
         for r, g in enumerate(grads):
             if g is None:
                 continue
-            term = w[..., r, :, None] * g.unsqueeze(-2)  # (*B, M, k, d)
-            g_window = term if g_window is None else g_window + term
+            if need_knots[0]:
+                term = w[..., r, :, None] * g.unsqueeze(-2)  # (*B, M, k, d)
+                g_window = term if g_window is None else g_window + term
             if need_u:
                 du = ((window @ g.unsqueeze(-1)).squeeze(-1) * w[..., r + 1, :]).sum(-1)
                 grad_u = du if grad_u is None else grad_u + du
         if g_window is None:
-            return [None], None
+            return [None], grad_u
         g_knots = sum_to_batch(scatter_windows(g_window, start, self.num_knots, 1), self.batch_shape, 2)
         return [g_knots], grad_u
 

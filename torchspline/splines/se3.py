@@ -39,7 +39,7 @@ class SE3Spline(LieGroupSpline):
         knots: (*B, N, 4, 4) homogeneous transforms [[R, p], [0, 1]], N ≥ order. May carry an
             autograd graph; gradients reach it as tangential matrices.
         order: k ≥ 2. dt: knot spacing (> 0, seconds). t0: time of knot 0.
-        trainable: add the tangent-space parameter ``delta`` (*B, N, 6) [v, ω], knots = Exp(δ)·T̄.
+        trainable: (default: unless the knots require grad) add the tangent-space parameter ``delta`` (*B, N, 6) [v, ω], knots = Exp(δ)·T̄.
     """
 
     group = SE3_GROUP

@@ -41,7 +41,7 @@ class SO3Spline(LieGroupSpline):
             graph (e.g. ``so3.exp`` of a network's output); gradients reach it as tangential
             matrices ½ g^ R.
         order: k ≥ 2. dt: knot spacing (> 0, seconds). t0: time of knot 0.
-        trainable: add the tangent-space parameter ``delta`` (*B, N, 3), knots = Exp(δ)·R̄.
+        trainable: (default: unless the knots require grad) add the tangent-space parameter ``delta`` (*B, N, 3), knots = Exp(δ)·R̄.
     """
 
     group = SO3_GROUP

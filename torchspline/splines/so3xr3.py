@@ -8,6 +8,7 @@ from torch import Tensor
 
 from .. import _validation as V
 from ..lie import se3
+from ._lie_group import _add
 from .base import UniformSpline
 from .rd import RdSpline
 from .so3 import SO3Spline
@@ -35,7 +36,7 @@ class SO3xR3Spline(UniformSpline):
 
     def __init__(
         self, rotations: Tensor, positions: Tensor, order: int = 4, dt: float = 1.0, t0: float = 0.0,
-        trainable: bool = True,
+        trainable: bool | None = None,
     ) -> None:
         super().__init__(order, dt, t0)
         rotations = V.check_tensor(rotations, "rotations")
@@ -48,6 +49,10 @@ class SO3xR3Spline(UniformSpline):
                 "the same batch shape and number of knots: (*B, N, 3, 3) and (*B, N, 3)"
             )
         V.check_placement(positions, "positions", rotations.dtype, rotations.device, "rotations")
+        # Checked here too so that errors name the argument (the parts call everything "knots").
+        V.check_finite(rotations.detach(), "rotations")
+        V.check_finite(positions.detach(), "positions")
+        V.check_rotations(rotations.detach(), "rotations")
         self.rotation = SO3Spline(rotations, order, dt, t0, trainable)
         self.position = RdSpline(positions, order, dt, t0, trainable)
 
@@ -111,15 +116,15 @@ class SO3xR3Spline(UniformSpline):
         pos, pos_state = self.position._kernel_forward((p,), start, u, derivatives, keep_state)
         return self._combine(rot, pos), ((rot_state, pos_state) if keep_state else None)
 
-    def _kernel_backward(self, knots, start, u, state, grads, need_u):
+    def _kernel_backward(self, knots, start, u, state, grads, need_u, need_knots):
         R, p = knots
         rot_state, pos_state = state
         g_value = grads[0]
         rot_grads = [None if g_value is None else g_value[..., :3, :3]] + [None if g is None else g[..., 3:] for g in grads[1:]]
         pos_grads = [None if g_value is None else g_value[..., :3, 3]] + [None if g is None else g[..., :3] for g in grads[1:]]
-        (g_R,), u_rot = self.rotation._kernel_backward((R,), start, u, rot_state, rot_grads, need_u)
-        (g_p,), u_pos = self.position._kernel_backward((p,), start, u, pos_state, pos_grads, need_u)
-        grad_u = u_rot if u_pos is None else (u_pos if u_rot is None else u_rot + u_pos)
+        (g_R,), u_rot = self.rotation._kernel_backward((R,), start, u, rot_state, rot_grads, need_u, need_knots[:1])
+        (g_p,), u_pos = self.position._kernel_backward((p,), start, u, pos_state, pos_grads, need_u, need_knots[1:])
+        grad_u = _add(u_rot, u_pos) if u_pos is not None else u_rot
         return [g_R, g_p], grad_u
 
     def _kernel_jacobians(self, knots, start, u, derivatives):
