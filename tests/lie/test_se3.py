@@ -413,3 +413,12 @@ def test_float32_matches_float64():
         assert a.dtype == torch.float32, name
         err = (a.double() - b).abs().max().item()
         assert err <= tol, (name, err)
+
+
+@pytest.mark.parametrize(
+    "call, arg",
+    [(se3.exp, torch.zeros(3)), (se3.hat, torch.zeros(2, 3)), (se3.log, torch.eye(3))],
+)
+def test_wrong_trailing_shapes_raise(call, arg):
+    with pytest.raises(ValueError, match="se3.* input must have shape"):
+        call(arg)

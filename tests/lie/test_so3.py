@@ -844,3 +844,18 @@ def test_project():
         np.testing.assert_allclose(Pm, U @ D @ Vt, atol=1e-14)
     # A reflection is mapped to a proper rotation.
     assert torch.linalg.det(so3.project(torch.diag(torch.tensor([1.0, 1.0, -1.0], dtype=F64)))) > 0
+
+
+@pytest.mark.parametrize(
+    "call, arg, match",
+    [
+        (so3.exp, torch.zeros(2, 4), r"so3.exp input must have shape \(..., 3\), got \(2, 4\)"),
+        (so3.hat, torch.zeros(4), r"so3.hat input must have shape"),
+        (so3.log, torch.eye(4), r"so3.log input must have shape \(..., 3, 3\), got \(4, 4\)"),
+        (so3.from_quaternion, torch.zeros(3), r"from_quaternion input must have shape \(..., 4\)"),
+        (so3.to_quaternion, torch.zeros(3, 4), r"to_quaternion input must have shape"),
+    ],
+)
+def test_wrong_trailing_shapes_raise(call, arg, match):
+    with pytest.raises(ValueError, match=match):
+        call(arg)

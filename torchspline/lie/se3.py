@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 from . import _series, so3
-from .so3 import cross
+from .so3 import check_trailing, cross
 
 
 def _split(xi: Tensor) -> tuple[Tensor, Tensor]:
@@ -51,6 +51,7 @@ def translation(T: Tensor) -> Tensor:
 
 def hat(xi: Tensor) -> Tensor:
     """ξ^: (..., 6) [v, ω] -> (..., 4, 4) = [[ω^, v], [0, 0]]."""
+    check_trailing(xi, (6,), "se3.hat input")
     v, w = _split(xi)
     top = torch.cat((so3.hat(w), v.unsqueeze(-1)), dim=-1)
     return torch.cat((top, torch.zeros_like(top[..., :1, :])), dim=-2)
@@ -63,6 +64,7 @@ def vee(X: Tensor) -> Tensor:
 
 def exp(xi: Tensor) -> Tensor:
     """Exp(ξ): (..., 6) [v, ω] -> (..., 4, 4) = [[Exp(ω), J_l(ω) v], [0, 1]]."""
+    check_trailing(xi, (6,), "se3.exp input")
     v, w = _split(xi)
     p = (so3.left_jacobian(w) @ v.unsqueeze(-1)).squeeze(-1)
     return _assemble(so3.exp(w), p)
@@ -70,6 +72,7 @@ def exp(xi: Tensor) -> Tensor:
 
 def log(T: Tensor) -> Tensor:
     """Log(T): (..., 4, 4) -> (..., 6) [v, ω] with ω = Log(R) (angle in [0, π]) and v = J_l⁻¹(ω) p."""
+    check_trailing(T, (4, 4), "se3.log input")
     w = so3.log(T[..., :3, :3])
     v = (so3.left_jacobian_inv(w) @ T[..., :3, 3:]).squeeze(-1)
     return torch.cat((v, w), dim=-1)

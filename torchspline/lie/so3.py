@@ -21,6 +21,15 @@ from torch import Tensor
 from . import _series
 
 
+def check_trailing(x: Tensor, shape: tuple[int, ...], what: str) -> None:
+    """Raise ValueError unless x has the trailing shape ``shape`` (cheap: no data is read)."""
+    if not isinstance(x, Tensor):
+        raise TypeError(f"{what} must be a torch.Tensor, got {type(x).__name__}")
+    if x.ndim < len(shape) or tuple(x.shape[x.ndim - len(shape):]) != shape:
+        expected = "(..., " + ", ".join(map(str, shape)) + ")"
+        raise ValueError(f"{what} must have shape {expected}, got {tuple(x.shape)}")
+
+
 def cross(a: Tensor, b: Tensor, dim: int = -1) -> Tensor:
     """a × b over the last dimension, broadcasting leading dimensions (torch.linalg.cross needs equal ndim)."""
     a, b = torch.broadcast_tensors(a, b)
@@ -29,6 +38,7 @@ def cross(a: Tensor, b: Tensor, dim: int = -1) -> Tensor:
 
 def hat(phi: Tensor) -> Tensor:
     """φ^: (..., 3) -> (..., 3, 3) skew-symmetric matrix with φ^ a = φ × a."""
+    check_trailing(phi, (3,), "so3.hat input")
     x, y, z = phi.unbind(-1)
     zero = torch.zeros_like(x)
     return torch.stack((zero, -z, y, z, zero, -x, -y, x, zero), dim=-1).unflatten(-1, (3, 3))
@@ -54,6 +64,7 @@ def _compose(a: Tensor, b: Tensor, phi: Tensor) -> Tensor:
 
 def exp(phi: Tensor) -> Tensor:
     """Exp(φ): (..., 3) -> (..., 3, 3), Rodrigues' formula."""
+    check_trailing(phi, (3,), "so3.exp input")
     theta2 = (phi * phi).sum(-1)
     return _compose(_series.sinc(theta2), _series.one_minus_cos(theta2), phi)
 
@@ -67,6 +78,7 @@ def log(R: Tensor) -> Tensor:
     ``so3_log_map`` failure, pytorch3d#188/#262). At exactly θ = π the sign of φ is that of the
     extracted quaternion's vector part: Log is discontinuous there and both signs are correct.
     """
+    check_trailing(R, (3, 3), "so3.log input")
     return log_from_quaternion(to_quaternion(R))
 
 
@@ -134,7 +146,9 @@ def right_jacobian_inv(phi: Tensor) -> Tensor:
 
 
 def from_quaternion(q: Tensor) -> Tensor:
-    """Rotation matrix of a quaternion (..., 4) (w, x, y, z) -> (..., 3, 3); q is normalized first."""
+    """Rotation matrix of a quaternion (..., 4) (w, x, y, z) -> (..., 3, 3); q is normalized first
+    (so it must be nonzero)."""
+    check_trailing(q, (4,), "so3.from_quaternion input")
     q = q / torch.linalg.vector_norm(q, dim=-1, keepdim=True)
     w, x, y, z = q.unbind(-1)
     xx, yy, zz = x * x, y * y, z * z
@@ -156,6 +170,7 @@ def to_quaternion(R: Tensor) -> Tensor:
     well conditioned). The unused candidates see the safe argument 1 and stay finite, so their
     first and second derivatives are exactly zero rather than NaN.
     """
+    check_trailing(R, (3, 3), "so3.to_quaternion input")
     r00, r11, r22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
     r01, r02, r10 = R[..., 0, 1], R[..., 0, 2], R[..., 1, 0]
     r12, r20, r21 = R[..., 1, 2], R[..., 2, 0], R[..., 2, 1]
