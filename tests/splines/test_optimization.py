@@ -557,3 +557,13 @@ def test_retract_never_writes_into_the_callers_knots(kind):
         spline.retract_()
     for k, o in zip(knots, originals):
         assert torch.equal(k, o)
+
+
+def test_retract_refuses_a_diverged_step():
+    spline = make_spline("so3", *random_walk_knots("so3", 6), trainable=True)
+    before = spline.base_knots.clone()
+    with torch.no_grad():
+        spline.delta[2, 1] = float("nan")
+    with pytest.raises(ValueError, match="non-finite"):
+        spline.retract_()
+    assert torch.equal(spline.base_knots, before)

@@ -190,6 +190,8 @@ class UniformSpline(nn.Module):
         """
         if self.delta is None:  # also the case for knots that carry a graph (see resolve_trainable)
             return self
+        if not bool(torch.isfinite(self.delta).all()):
+            raise ValueError("delta contains non-finite values (the optimizer diverged); the knots were not changed")
         self.base_knots.copy_(self._project(self._retract(self.base_knots, self.delta)))
         self.delta.zero_()
         return self
