@@ -67,7 +67,7 @@ from __future__ import annotations
 
 import functools
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from math import factorial
 from typing import Callable
 
@@ -104,6 +104,15 @@ class MatrixLieGroup:
     tangential_matrix_gradient: Op  # (X, g) -> tangential G with left cotangent g
     project: Op  # nearest group element (removes rounding drift)
     check: Callable[[Tensor, str], None]  # raises if not on the manifold
+
+    @classmethod
+    def from_module(cls, module, name: str, matrix_size: int, tangent_dim: int, check) -> "MatrixLieGroup":
+        """The group whose operations are the same-named functions of a functional module
+        (``torchspline.lie.so3`` or ``se3``); ``project`` is the module's ``normalize``."""
+        fixed = {"name", "matrix_size", "tangent_dim", "project", "check"}
+        ops = {f.name: getattr(module, f.name) for f in fields(cls) if f.name not in fixed}
+        return cls(name=name, matrix_size=matrix_size, tangent_dim=tangent_dim, project=module.normalize,
+                   check=check, **ops)
 
 
 @functools.lru_cache(maxsize=None)

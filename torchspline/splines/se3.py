@@ -6,27 +6,7 @@ from .. import _validation as V
 from ..lie import se3
 from ._lie_group import LieGroupSpline, MatrixLieGroup
 
-SE3_GROUP = MatrixLieGroup(
-    name="SE3",
-    matrix_size=4,
-    tangent_dim=6,
-    exp=se3.exp,
-    log=se3.log,
-    inverse=se3.inverse,
-    hat=se3.hat,
-    vee=se3.vee,
-    adjoint=se3.adjoint,
-    inverse_adjoint_apply=se3.inverse_adjoint_apply,
-    inverse_adjoint_transpose_apply=se3.inverse_adjoint_transpose_apply,
-    bracket=se3.bracket,  # ad_a b
-    ad_transpose_apply=se3.ad_transpose_apply,
-    right_jacobian_transpose_apply=se3.right_jacobian_transpose_apply,
-    right_jacobian_inv_transpose_apply=se3.right_jacobian_inv_transpose_apply,
-    right_tangent_gradient=se3.right_tangent_gradient,
-    tangential_matrix_gradient=se3.tangential_matrix_gradient,
-    project=se3.normalize,
-    check=V.check_transforms,
-)
+SE3_GROUP = MatrixLieGroup.from_module(se3, "SE3", matrix_size=4, tangent_dim=6, check=V.check_transforms)
 
 
 class SE3Spline(LieGroupSpline):

@@ -6,27 +6,7 @@ from .. import _validation as V
 from ..lie import so3
 from ._lie_group import LieGroupSpline, MatrixLieGroup
 
-SO3_GROUP = MatrixLieGroup(
-    name="SO3",
-    matrix_size=3,
-    tangent_dim=3,
-    exp=so3.exp,
-    log=so3.log,
-    inverse=so3.inverse,
-    hat=so3.hat,
-    vee=so3.vee,
-    adjoint=so3.adjoint,
-    inverse_adjoint_apply=so3.inverse_adjoint_apply,  # Adj_{A⁻¹} ω = Aᵀ ω
-    inverse_adjoint_transpose_apply=so3.inverse_adjoint_transpose_apply,  # A g
-    bracket=so3.bracket,  # [a, b] = a × b
-    ad_transpose_apply=so3.ad_transpose_apply,
-    right_jacobian_transpose_apply=so3.right_jacobian_transpose_apply,
-    right_jacobian_inv_transpose_apply=so3.right_jacobian_inv_transpose_apply,
-    right_tangent_gradient=so3.right_tangent_gradient,
-    tangential_matrix_gradient=so3.tangential_matrix_gradient,
-    project=so3.normalize,
-    check=V.check_rotations,
-)
+SO3_GROUP = MatrixLieGroup.from_module(so3, "SO3", matrix_size=3, tangent_dim=3, check=V.check_rotations)
 
 
 class SO3Spline(LieGroupSpline):
