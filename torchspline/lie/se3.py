@@ -187,14 +187,32 @@ def ad_transpose_apply(xi: Tensor, g: Tensor) -> Tensor:
     return torch.cat((cross(gv, w, dim=-1), cross(gv, v, dim=-1) + cross(gw, w, dim=-1)), dim=-1)
 
 
+def _matvec(M: Tensor, y: Tensor) -> Tensor:
+    return (M @ y.unsqueeze(-1)).squeeze(-1)
+
+
 def right_jacobian_transpose_apply(xi: Tensor, y: Tensor) -> Tensor:
-    """J_r(ξ)ᵀ y: (..., 6), (..., 6) -> (..., 6)."""
-    return (right_jacobian(xi).transpose(-1, -2) @ y.unsqueeze(-1)).squeeze(-1)
+    """J_r(ξ)ᵀ y = [J_r(ω)ᵀ y_v, Q(-ξ)ᵀ y_v + J_r(ω)ᵀ y_ω]: (..., 6), (..., 6) -> (..., 6).
+
+    Blockwise from J_r(ξ) = J_l(-ξ) = [[J_r(ω), Q(-ξ)], [0, J_r(ω)]], without forming the 6×6 matrix.
+    """
+    yv, yw = _split(y)
+    w = xi[..., 3:]
+    top = so3.right_jacobian_transpose_apply(w, yv)
+    bottom = _matvec(q_matrix(-xi).transpose(-1, -2), yv) + so3.right_jacobian_transpose_apply(w, yw)
+    return torch.cat(torch.broadcast_tensors(top, bottom), dim=-1)
 
 
 def right_jacobian_inv_transpose_apply(xi: Tensor, y: Tensor) -> Tensor:
-    """J_r⁻¹(ξ)ᵀ y: (..., 6), (..., 6) -> (..., 6)."""
-    return (right_jacobian_inv(xi).transpose(-1, -2) @ y.unsqueeze(-1)).squeeze(-1)
+    """J_r⁻¹(ξ)ᵀ y = [J⁻ᵀ y_v, J⁻ᵀ (y_ω - Qᵀ J⁻ᵀ y_v)] with J = J_r(ω), Q = Q(-ξ): (..., 6), (..., 6) -> (..., 6).
+
+    Blockwise from J_r⁻¹(ξ) = [[J⁻¹, -J⁻¹ Q J⁻¹], [0, J⁻¹]], without forming the 6×6 matrix.
+    """
+    yv, yw = _split(y)
+    w = xi[..., 3:]
+    top = so3.right_jacobian_inv_transpose_apply(w, yv)
+    bottom = so3.right_jacobian_inv_transpose_apply(w, yw - _matvec(q_matrix(-xi).transpose(-1, -2), top))
+    return torch.cat(torch.broadcast_tensors(top, bottom), dim=-1)
 
 
 def right_tangent_gradient(T: Tensor, G: Tensor) -> Tensor:
