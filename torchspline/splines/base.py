@@ -25,6 +25,7 @@ import torch
 from torch import Tensor, nn
 
 from .. import _validation as V
+from ._function import SplineEvaluate
 
 METHODS = ("recursive", "product")
 BACKWARDS = ("analytic", "autograd")
@@ -327,8 +328,6 @@ class UniformSpline(nn.Module):
         knots = self._knot_tensors()
         needs_grad = torch.is_grad_enabled() and (t.requires_grad or any(k.requires_grad for k in knots))
         if method == "recursive" and backward == "analytic" and needs_grad:
-            from ._function import SplineEvaluate
-
             outputs = list(SplineEvaluate.apply(self, derivatives, start, t, *knots))
         else:
             u = self.normalized_time(t, start)
