@@ -259,7 +259,7 @@ class UniformSpline(nn.Module):
             V.check_finite(values, "query times t")
             t_min, t_max = float(values.min()), float(values.max())
             slack = 8 * torch.finfo(t.dtype).eps * max(abs(self.t0), abs(self.t_max), self.dt)
-            if slack > 1e-3 * self.dt:
+            if slack > 0.1 * self.dt:  # 8 ulps of |t| exceed a tenth of a segment: u is meaningless
                 raise ValueError(
                     f"{t.dtype} times cannot resolve the segment position: |t| up to "
                     f"{max(abs(self.t0), abs(self.t_max)):g} s with dt = {self.dt:g} s; use float64 "
