@@ -19,6 +19,7 @@ Each spline kind implements a small functional "kernel" on explicit knot tensors
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -255,9 +256,10 @@ class UniformSpline(nn.Module):
         if t.ndim > 1:
             V.broadcast_batch(self.batch_shape, tuple(t.shape[:-1]), "query times")
         if t.numel():
-            values = t.detach()
-            V.check_finite(values, "query times t")
-            t_min, t_max = float(values.min()), float(values.max())
+            # One host sync: NaN propagates through min/max, so finite extremes mean finite times.
+            t_min, t_max = torch.stack(torch.aminmax(t.detach())).tolist()
+            if not (math.isfinite(t_min) and math.isfinite(t_max)):
+                V.check_finite(t.detach(), "query times t")
             slack = 8 * torch.finfo(t.dtype).eps * max(abs(self.t0), abs(self.t_max), self.dt)
             if slack > 0.1 * self.dt:  # 8 ulps of |t| exceed a tenth of a segment: u is meaningless
                 raise ValueError(
