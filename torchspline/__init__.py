@@ -9,7 +9,7 @@ Conventions (time, frames, tangent order, left perturbations) are documented in 
 
 from . import basis
 from .lie import se3, so3
-from .splines import RdSpline, SE3Spline, SO3Spline, SO3xR3Spline, SplineEvaluation, UniformSpline
+from .splines import RdSpline, SE3Spline, SO3Spline, SO3xR3Spline, SplineEvaluation, SplineJacobians, UniformSpline
 from ._validation import manifold_tolerance
 
 __version__ = "0.1.0"
@@ -23,6 +23,7 @@ __all__ = [
     "SE3Spline",
     "SO3xR3Spline",
     "SplineEvaluation",
+    "SplineJacobians",
     "UniformSpline",
     "manifold_tolerance",
 ]
