@@ -49,24 +49,31 @@ def vee(W: Tensor) -> Tensor:
     return torch.stack((W[..., 2, 1], W[..., 0, 2], W[..., 1, 0]), dim=-1)
 
 
-def _hat_squared(phi: Tensor, theta2: Tensor) -> Tensor:
-    """(φ^)² = φ φᵀ - θ² I without forming φ^ twice."""
-    eye = torch.eye(3, dtype=phi.dtype, device=phi.device)
-    return phi.unsqueeze(-1) * phi.unsqueeze(-2) - theta2[..., None, None] * eye
+def _compose(a: Tensor, b: Tensor, phi: Tensor, theta2: Tensor) -> Tensor:
+    """I + a φ^ + b (φ^)² for per-element scalars a, b of shape (...), entry by entry.
 
-
-def _compose(a: Tensor, b: Tensor, phi: Tensor) -> Tensor:
-    """I + a φ^ + b (φ^)² for per-element scalars a, b of shape (...)."""
-    theta2 = (phi * phi).sum(-1)
-    eye = torch.eye(3, dtype=phi.dtype, device=phi.device)
-    return eye + a[..., None, None] * hat(phi) + b[..., None, None] * _hat_squared(phi, theta2)
+    With (φ^)² = φφᵀ - θ² I the nine entries are c δ_ij + b φ_i φ_j ± a φ_k (c = 1 - b θ²), which
+    costs a few ops on (...)-shaped tensors instead of several broadcasts over (..., 3, 3).
+    """
+    # Contiguous components: elementwise ops on the stride-3 views of phi[..., i] are several times slower.
+    x, y, z = phi.movedim(-1, 0).contiguous().unbind(0)
+    c = 1 - b * theta2
+    bx, by, bz = b * x, b * y, b * z
+    bxy, bxz, byz = bx * y, bx * z, by * z
+    ax, ay, az = a * x, a * y, a * z
+    entries = (
+        c + bx * x, bxy - az, bxz + ay,
+        bxy + az, c + by * y, byz - ax,
+        bxz - ay, byz + ax, c + bz * z,
+    )  # fmt: skip
+    return torch.stack(entries, dim=-1).unflatten(-1, (3, 3))
 
 
 def exp(phi: Tensor) -> Tensor:
     """Exp(φ): (..., 3) -> (..., 3, 3), Rodrigues' formula."""
     check_trailing(phi, (3,), "so3.exp input")
     theta2 = (phi * phi).sum(-1)
-    return _compose(_series.sinc(theta2), _series.one_minus_cos(theta2), phi)
+    return _compose(_series.sinc(theta2), _series.one_minus_cos(theta2), phi, theta2)
 
 
 def log(R: Tensor) -> Tensor:
@@ -125,7 +132,7 @@ def bracket(a: Tensor, b: Tensor) -> Tensor:
 def left_jacobian(phi: Tensor) -> Tensor:
     """J_l(φ): (..., 3) -> (..., 3, 3); Exp(φ + δ) ≈ Exp(J_l(φ) δ) Exp(φ)."""
     theta2 = (phi * phi).sum(-1)
-    return _compose(_series.one_minus_cos(theta2), _series.theta_minus_sin(theta2), phi)
+    return _compose(_series.one_minus_cos(theta2), _series.theta_minus_sin(theta2), phi, theta2)
 
 
 def right_jacobian(phi: Tensor) -> Tensor:
@@ -137,7 +144,7 @@ def left_jacobian_inv(phi: Tensor) -> Tensor:
     """J_l⁻¹(φ): (..., 3) -> (..., 3, 3); regular for θ < 2π, including θ = π."""
     theta2 = (phi * phi).sum(-1)
     half = torch.full_like(theta2, -0.5)
-    return _compose(half, _series.jr_inv_coefficient(theta2), phi)
+    return _compose(half, _series.jr_inv_coefficient(theta2), phi, theta2)
 
 
 def right_jacobian_inv(phi: Tensor) -> Tensor:
