@@ -181,13 +181,17 @@ def recursive_forward(G: MatrixLieGroup, X0: Tensor, A: Tensor, d: Tensor, lam: 
     return [value, omega, omega_dot, omega_ddot][: R + 1], state
 
 
-def recursive_backward(G: MatrixLieGroup, A: Tensor, d: Tensor, lam: Tensor, state: dict, g_value, g_vel, g_acc, g_jerk):
+def recursive_backward(
+    G: MatrixLieGroup, A: Tensor, d: Tensor, lam: Tensor, state: dict, g_value, g_vel, g_acc, g_jerk,
+    need_weights: bool = True,
+):
     """Vector–Jacobian product of :func:`recursive_forward` (see the module docstring).
 
     g_value: cotangent of the right perturbation of the value (…, M, D) or None; g_vel, g_acc,
     g_jerk: cotangents of the u-derivatives (…, M, D) or None. Leading probe dimensions in front
     of the cotangents broadcast (used for Jacobian blocks). Returns (∂L/∂d (…, M, k-1, D),
-    ∂L/∂η (…, M, D) for X_i Exp(η), ∂L/∂λ^(r) as a list over r of (…, M, k-1) or None).
+    ∂L/∂η (…, M, D) for X_i Exp(η), ∂L/∂λ^(r) as a list over r of (…, M, k-1) or None). With
+    ``need_weights=False`` (no gradient w.r.t. t wanted) the ∂L/∂λ terms are not computed.
     """
     steps = A.shape[-3]
     top = max((r for r, g in enumerate((g_vel, g_acc, g_jerk), start=1) if g is not None), default=0)
@@ -210,9 +214,10 @@ def recursive_backward(G: MatrixLieGroup, A: Tensor, d: Tensor, lam: Tensor, sta
             g_abar = -lj[1] * pulled if j else None
             mixed = wd1 if abar is None else wd1 + abar
             gd = lj[3] * gwdd + lj[2] * G.ad_transpose_apply(w1, gwdd) + lj[1] * G.ad_transpose_apply(mixed, gwdd)
-            glam[3] = _dot(gwdd, dj)
-            glam[2] = _dot(gwdd, G.bracket(w1, dj))
-            glam[1] = _dot(gwdd, G.bracket(mixed, dj))
+            if need_weights:
+                glam[3] = _dot(gwdd, dj)
+                glam[2] = _dot(gwdd, G.bracket(w1, dj))
+                glam[1] = _dot(gwdd, G.bracket(mixed, dj))
             if j:
                 y = G.ad_transpose_apply(bbar, gwdd)
                 gwdd = G.inverse_adjoint_transpose_apply(Aj, gwdd)
@@ -220,15 +225,17 @@ def recursive_backward(G: MatrixLieGroup, A: Tensor, d: Tensor, lam: Tensor, sta
             pulled = G.ad_transpose_apply(dj, gwd)
             gw = _add(gw, -lj[1] * pulled)
             gd = _add(gd, lj[2] * gwd + lj[1] * G.ad_transpose_apply(w1, gwd))
-            glam[2] = _add(glam[2], _dot(gwd, dj))
-            glam[1] = _add(glam[1], _dot(gwd, G.bracket(w1, dj)))
+            if need_weights:
+                glam[2] = _add(glam[2], _dot(gwd, dj))
+                glam[1] = _add(glam[1], _dot(gwd, G.bracket(w1, dj)))
             if j:
                 g_abar = _add(g_abar, gwd)
                 y = _add(y, G.ad_transpose_apply(state["abar"][j], g_abar))
                 gwd = G.inverse_adjoint_transpose_apply(Aj, g_abar)
         if gw is not None:  # ω = ω̄ + λ̇ d
             gd = _add(gd, lj[1] * gw)
-            glam[1] = _add(glam[1], _dot(gw, dj))
+            if need_weights:
+                glam[1] = _add(glam[1], _dot(gw, dj))
             if j:
                 wbar = w1 - lj[1] * dj
                 y = _add(y, G.ad_transpose_apply(wbar, gw))
@@ -238,7 +245,8 @@ def recursive_backward(G: MatrixLieGroup, A: Tensor, d: Tensor, lam: Tensor, sta
             gV = G.inverse_adjoint_transpose_apply(Aj, gV)
         if y is not None:  # everything that reaches d_j and λ_j through A_j = Exp(λ_j d_j)
             gd = _add(gd, lj[0] * G.right_jacobian_transpose_apply(lj[0] * dj, y))
-            glam[0] = _dot(y, dj)
+            if need_weights:
+                glam[0] = _dot(y, dj)
         g_d[j] = gd
         for r in range(top + 1):
             g_lam[r][j] = glam[r]
@@ -336,7 +344,9 @@ class LieGroupSpline(UniformSpline):
         g_value = None if grads[0] is None else G.right_tangent_gradient(state["value"], grads[0])
         if all(g is None for g in [g_value] + grads[1:]):
             return [None], None
-        g_d, g_eta, g_lam = recursive_backward(G, state["A"], state["d"], state["lam"], state, g_value, *grads[1:])
+        g_d, g_eta, g_lam = recursive_backward(
+            G, state["A"], state["d"], state["lam"], state, g_value, *grads[1:], need_weights=need_u
+        )
         grad_u = weights_gradient_to_u(g_lam, state["lam"]) if need_u else None
         if not need_knots[0]:  # e.g. only a time offset is being estimated: skip the O(N) pullback
             return [None], grad_u
@@ -380,7 +390,7 @@ class LieGroupSpline(UniformSpline):
         for r in range(derivatives + 1):
             cot = [None, None, None, None]
             cot[r] = adj_rows if r == 0 else probes
-            g_d, g_eta, _ = recursive_backward(G, state["A"], state["d"], state["lam"], state, *cot)
+            g_d, g_eta, _ = recursive_backward(G, state["A"], state["d"], state["lam"], state, *cot, need_weights=False)
             g_first = None
             if g_eta is not None:  # only the value depends on X_i explicitly
                 g_X0 = G.inverse_adjoint_transpose_apply(state["X0"], g_eta)
