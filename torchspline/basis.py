@@ -69,10 +69,14 @@ def blending_matrix(
 
 def monomials(u: Tensor, order: int) -> Tensor:
     """[1, u, …, u^{k-1}]: (...) -> (..., k), by repeated products (finite gradient at u = 0)."""
+    return torch.stack(_powers(u, order), dim=-1)
+
+
+def _powers(u: Tensor, order: int) -> list[Tensor]:
     powers = [torch.ones_like(u), u]
     for _ in range(order - 2):
         powers.append(powers[-1] * u)
-    return torch.stack(powers, dim=-1)
+    return powers
 
 
 def weights(u: Tensor, order: int, max_derivative: int, *, cumulative: bool) -> Tensor:
@@ -83,3 +87,13 @@ def weights(u: Tensor, order: int, max_derivative: int, *, cumulative: bool) -> 
     coeffs = _coefficient_stack(order, cumulative, max_derivative, u.dtype, u.device)  # (R+1, k, k)
     U = monomials(u, order)  # (..., k)
     return torch.einsum("...n,rjn->...rj", U, coeffs)
+
+
+def weights_leading(u: Tensor, order: int, max_derivative: int, *, cumulative: bool) -> Tensor:
+    """The same weights in component-major layout: (...) -> (R+1, k, ...), for the spline kernels.
+
+    ``weights_leading(...)[r, j]`` is a contiguous (...) block, like ``weights(...)[..., r, j]``.
+    """
+    coeffs = _coefficient_stack(order, cumulative, max_derivative, u.dtype, u.device)  # (R+1, k, k)
+    U = torch.stack(_powers(u, order)).flatten(1)  # (k, numel)
+    return (coeffs.flatten(0, 1) @ U).view(max_derivative + 1, order, *u.shape)

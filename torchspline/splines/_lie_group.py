@@ -61,6 +61,16 @@ O(k) per query. ∂L/∂u = Σ_j Σ_r ∂L/∂λ_j^(r) · λ_j^(r+1). The knot X
 
 applied once per knot difference after the per-query cotangents are summed (O(N)). The matrix
 gradient returned for a knot is the tangential one with that left cotangent (DESIGN.md).
+
+Storage: the per-query work (the recursions above and their reverse) runs in the component-major
+layout of :mod:`torchspline.lie.component_major` — tangent vectors (D, *b), group elements
+(n, n, *b) (SE(3): its top rows (3, 4, *b)) — on chunks of at most ``CHUNK_ELEMENTS`` queries ×
+trajectories, so a chunk's intermediates stay in cache and nothing per call is larger than
+O(M·k). Per-knot quantities (the knots in that layout and, per segment, X_i with d_i … d_{i+k-2})
+are computed once per call, or reused from the previous call while the knots are unchanged. The
+backward recomputes each chunk's forward intermediates instead of storing them (checkpointing), so
+the memory an evaluation keeps for backward is O(M + N). The product rule keeps the public
+component-last functions of ``torchspline.so3`` / ``se3`` and stays an independent oracle.
 """
 
 from __future__ import annotations
@@ -68,7 +78,7 @@ from __future__ import annotations
 import functools
 import itertools
 from dataclasses import dataclass, fields
-from math import factorial
+from math import factorial, prod
 from typing import Callable
 
 import torch
@@ -76,14 +86,51 @@ from torch import Tensor
 
 from .. import _validation as V
 from .. import basis
-from .base import UniformSpline, gather_windows, scatter_windows, sum_to_batch
+from .base import UniformSpline, VersionedCache, gather_windows, sum_to_batch
 
 Op = Callable[..., Tensor]
+
+#: Queries × trajectories per chunk of the per-query kernels: small enough that a chunk's
+#: intermediates stay in the L2 cache, large enough to amortize the per-op overhead and to use
+#: torch's intra-op threads (benchmarks/speed.py measures the choice).
+CHUNK_ELEMENTS = 1 << 15
+
+
+@dataclass(frozen=True)
+class KernelOps:
+    """Per-query group operations in one storage layout, as used by the recursions.
+
+    The splines use a module of :mod:`torchspline.lie.component_major` (:meth:`from_module`);
+    the tests also run the recursions on the component-last functions of ``torchspline.so3``.
+    """
+
+    element_shape: tuple[int, ...]  # leading (component) dims of a group element
+    exp: Op  # tangent (D, *b) -> element
+    compose: Op  # (X, Y) -> X Y
+    inverse_adjoint_apply: Op  # (X, v) -> Adj_{X⁻¹} v
+    inverse_adjoint_transpose_apply: Op  # (X, g) -> Adj_{X⁻¹}ᵀ g
+    bracket: Op  # (a, b) -> [a^, b^]^∨ = ad_a b
+    ad_transpose_apply: Op  # (a, g) -> ad_aᵀ g
+    right_jacobian_transpose_apply: Op  # (φ, y) -> J_r(φ)ᵀ y
+    right_tangent_gradient: Op  # (X, G) -> cotangent of X Exp(ε) from a matrix gradient
+    dot: Op  # (a, b) -> a · b over the components
+    from_matrices: Op  # standard (..., n, n) -> element
+    to_matrices: Op  # element -> standard (*b, n, n)
+
+    @classmethod
+    def from_module(cls, module) -> "KernelOps":
+        ops = {f.name: getattr(module, f.name) for f in fields(cls) if f.name != "element_shape"}
+        return cls(element_shape=module.ELEMENT_SHAPE, **ops)
+
+    @property
+    def component_dims(self) -> int:
+        return len(self.element_shape)
 
 
 @dataclass(frozen=True)
 class MatrixLieGroup:
-    """The operations a cumulative spline and its analytic backward need from a matrix Lie group."""
+    """What a cumulative spline needs from a matrix Lie group: the per-knot operations in the
+    standard component-last layout (``torchspline.so3`` / ``se3``) and the per-query ``kernel``."""
 
     name: str
     matrix_size: int
@@ -94,25 +141,22 @@ class MatrixLieGroup:
     hat: Op
     vee: Op
     adjoint: Op  # X -> Adj_X (D, D)
-    inverse_adjoint_apply: Op  # (X, v) -> Adj_{X⁻¹} v
     inverse_adjoint_transpose_apply: Op  # (X, g) -> Adj_{X⁻¹}ᵀ g
-    bracket: Op  # (a, b) -> [a^, b^]^∨ = ad_a b
-    ad_transpose_apply: Op  # (a, g) -> ad_aᵀ g
-    right_jacobian_transpose_apply: Op  # (φ, y) -> J_r(φ)ᵀ y
     right_jacobian_inv_transpose_apply: Op  # (φ, y) -> J_r⁻¹(φ)ᵀ y
-    right_tangent_gradient: Op  # (X, G) -> cotangent of X Exp(ε)
     tangential_matrix_gradient: Op  # (X, g) -> tangential G with left cotangent g
     project: Op  # nearest group element (removes rounding drift)
     check: Callable[[Tensor, str], None]  # raises if not on the manifold
+    kernel: KernelOps
 
     @classmethod
-    def from_module(cls, module, name: str, matrix_size: int, tangent_dim: int, check) -> "MatrixLieGroup":
+    def from_modules(cls, module, kernel_module, name: str, matrix_size: int, tangent_dim: int, check) -> "MatrixLieGroup":
         """The group whose operations are the same-named functions of a functional module
-        (``torchspline.lie.so3`` or ``se3``); ``project`` is the module's ``normalize``."""
-        fixed = {"name", "matrix_size", "tangent_dim", "project", "check"}
+        (``torchspline.lie.so3`` or ``se3``; ``project`` is its ``normalize``) and whose kernel
+        is ``kernel_module`` (``torchspline.lie.component_major.so3`` or ``se3``)."""
+        fixed = {"name", "matrix_size", "tangent_dim", "project", "check", "kernel"}
         ops = {f.name: getattr(module, f.name) for f in fields(cls) if f.name not in fixed}
         return cls(name=name, matrix_size=matrix_size, tangent_dim=tangent_dim, project=module.normalize,
-                   check=check, **ops)
+                   check=check, kernel=KernelOps.from_module(kernel_module), **ops)
 
 
 @functools.lru_cache(maxsize=None)
@@ -128,48 +172,48 @@ def _compositions(total: int, parts: int) -> tuple[tuple[tuple[int, ...], int], 
     return tuple(out)
 
 
-def _dot(a: Tensor, b: Tensor) -> Tensor:
-    return (a * b).sum(-1)
-
-
 def _add(a: Tensor | None, b: Tensor) -> Tensor:
     return b if a is None else a + b
 
 
-def recursive_forward(G: MatrixLieGroup, X0: Tensor, A: Tensor, d: Tensor, lam: Tensor, R: int, keep: bool):
-    """Theorems 5.2/5.3 and the jerk recursion.
+def _fma(acc: Tensor | None, scale: Tensor, v: Tensor, value: float = 1.0) -> Tensor:
+    """acc + value · scale · v (one fused op), or value · scale · v when acc is None."""
+    if acc is None:
+        return v * scale if value == 1.0 else v * (scale * value)
+    return torch.addcmul(acc, scale, v, value=value)
 
-    X0 (*B, M, n, n), A (*B, M, k-1, n, n), d (*B, M, k-1, D), lam (…, M, ≥R+1, k-1) with
-    lam[..., r, j] = d^r λ_{j+1}/du^r. Returns [value, ω, ω̇, ω̈][:R+1] (u-derivatives) and, if
-    ``keep``, the per-step intermediates the reverse recursion needs.
+
+def recursive_forward(ops: KernelOps, X0, A: list, d: list, lam: list, R: int, keep: bool):
+    """Theorems 5.2/5.3 and the jerk recursion, in the layout of ``ops``.
+
+    X0: the first knot of each query's window; A[j], d[j] (j < k-1): the factors A_j and the
+    differences d_j; lam[r][j] = d^r λ_{j+1}/du^r, broadcasting against a tangent vector. Returns
+    [value, ω, ω̇, ω̈][:R+1] (u-derivatives) and, if ``keep``, the per-step intermediates the
+    reverse recursion needs.
     """
-    steps = A.shape[-3]
     value = X0
-    for j in range(steps):
-        value = value @ A[..., j, :, :]
+    for Aj in A:
+        value = ops.compose(value, Aj)
     state = {"value": value, "omega": [], "omega_dot": [], "abar": [], "bbar": []} if keep else None
     if R == 0:
         return [value], state
-    coeff = [lam[..., r, :, None] for r in range(R + 1)]  # (..., M, k-1, 1)
     omega = omega_dot = omega_ddot = None
-    for j in range(steps):
-        Aj, dj = A[..., j, :, :], d[..., j, :]
-        l1 = coeff[1][..., j, :]
+    for j, (Aj, dj) in enumerate(zip(A, d)):
+        l1 = lam[1][j]
         # j = 0: ω^(1) = ω̇^(1) = ω̈^(1) = 0, so the adjoint and bracket terms vanish.
-        wbar = G.inverse_adjoint_apply(Aj, omega) if j else None
-        omega = _add(wbar, l1 * dj)
+        omega = _fma(ops.inverse_adjoint_apply(Aj, omega) if j else None, l1, dj)
         if R >= 2:
-            l2 = coeff[2][..., j, :]
-            abar = G.inverse_adjoint_apply(Aj, omega_dot) if j else None
-            new_omega_dot = (l2 * dj) if not j else l1 * G.bracket(omega, dj) + abar + l2 * dj
+            l2 = lam[2][j]
+            abar = ops.inverse_adjoint_apply(Aj, omega_dot) if j else None
+            new_omega_dot = _fma(_fma(abar, l1, ops.bracket(omega, dj)) if j else None, l2, dj)
             if R >= 3:
-                l3 = coeff[3][..., j, :]
-                bbar = G.inverse_adjoint_apply(Aj, omega_ddot) if j else None
-                omega_ddot = (
-                    l3 * dj
-                    if not j
-                    else bbar + l2 * G.bracket(omega, dj) + l1 * G.bracket(new_omega_dot + abar, dj) + l3 * dj
-                )
+                l3 = lam[3][j]
+                bbar = ops.inverse_adjoint_apply(Aj, omega_ddot) if j else None
+                if j:
+                    jerk = _fma(_fma(bbar, l2, ops.bracket(omega, dj)), l1, ops.bracket(new_omega_dot + abar, dj))
+                    omega_ddot = _fma(jerk, l3, dj)
+                else:
+                    omega_ddot = dj * l3
                 if keep:
                     state["bbar"].append(bbar)
             omega_dot = new_omega_dot
@@ -182,25 +226,25 @@ def recursive_forward(G: MatrixLieGroup, X0: Tensor, A: Tensor, d: Tensor, lam: 
 
 
 def recursive_backward(
-    G: MatrixLieGroup, A: Tensor, d: Tensor, lam: Tensor, state: dict, g_value, g_vel, g_acc, g_jerk,
+    ops: KernelOps, A: list, d: list, lam: list, state: dict, g_value, g_vel, g_acc, g_jerk,
     need_weights: bool = True,
 ):
     """Vector–Jacobian product of :func:`recursive_forward` (see the module docstring).
 
-    g_value: cotangent of the right perturbation of the value (…, M, D) or None; g_vel, g_acc,
-    g_jerk: cotangents of the u-derivatives (…, M, D) or None. Leading probe dimensions in front
-    of the cotangents broadcast (used for Jacobian blocks). Returns (∂L/∂d (…, M, k-1, D),
-    ∂L/∂η (…, M, D) for X_i Exp(η), ∂L/∂λ^(r) as a list over r of (…, M, k-1) or None). With
-    ``need_weights=False`` (no gradient w.r.t. t wanted) the ∂L/∂λ terms are not computed.
+    g_value: cotangent of the right perturbation of the value (a tangent vector) or None; g_vel,
+    g_acc, g_jerk: cotangents of the u-derivatives or None. Extra probe dimensions in the
+    cotangents broadcast (used for Jacobian blocks). Returns (∂L/∂d_j as a list over j, ∂L/∂η for
+    X_i Exp(η), ∂L/∂λ^(r)_j as lists [r][j] with None for zero). With ``need_weights=False`` (no
+    gradient w.r.t. t wanted) the ∂L/∂λ terms are not computed.
     """
-    steps = A.shape[-3]
+    steps = len(A)
     top = max((r for r, g in enumerate((g_vel, g_acc, g_jerk), start=1) if g is not None), default=0)
     gV, gw, gwd, gwdd = g_value, g_vel, g_acc, g_jerk
     g_d = [None] * steps
     g_lam = [[None] * steps for _ in range(top + 1)]
     for j in reversed(range(steps)):
-        Aj, dj = A[..., j, :, :], d[..., j, :]
-        lj = [lam[..., r, j, None] for r in range(top + 1)]
+        Aj, dj = A[j], d[j]
+        lj = [lam[r][j] for r in range(top + 1)]
         gd = y = None
         glam = [None] * (top + 1)
         if top >= 1:
@@ -208,69 +252,81 @@ def recursive_backward(
         g_abar = None
         if gwdd is not None:  # ω̈ = b̄ + λ̈[ω, d] + λ̇[ω̇ + ā, d] + λ⃛ d
             wd1, abar, bbar = state["omega_dot"][j], state["abar"][j], state["bbar"][j]
-            pulled = G.ad_transpose_apply(dj, gwdd)  # VJP of [·, d_j] is -ad_{d_j}ᵀ
-            gw = _add(gw, -lj[2] * pulled)
-            gwd = _add(gwd, -lj[1] * pulled)
-            g_abar = -lj[1] * pulled if j else None
+            pulled = ops.ad_transpose_apply(dj, gwdd)  # VJP of [·, d_j] is -ad_{d_j}ᵀ
+            gw = _fma(gw, lj[2], pulled, -1.0)
+            gwd = _fma(gwd, lj[1], pulled, -1.0)
+            g_abar = pulled * (-lj[1]) if j else None
             mixed = wd1 if abar is None else wd1 + abar
-            gd = lj[3] * gwdd + lj[2] * G.ad_transpose_apply(w1, gwdd) + lj[1] * G.ad_transpose_apply(mixed, gwdd)
+            gd = _fma(_fma(gwdd * lj[3], lj[2], ops.ad_transpose_apply(w1, gwdd)), lj[1], ops.ad_transpose_apply(mixed, gwdd))
             if need_weights:
-                glam[3] = _dot(gwdd, dj)
-                glam[2] = _dot(gwdd, G.bracket(w1, dj))
-                glam[1] = _dot(gwdd, G.bracket(mixed, dj))
+                glam[3] = ops.dot(gwdd, dj)
+                glam[2] = ops.dot(gwdd, ops.bracket(w1, dj))
+                glam[1] = ops.dot(gwdd, ops.bracket(mixed, dj))
             if j:
-                y = G.ad_transpose_apply(bbar, gwdd)
-                gwdd = G.inverse_adjoint_transpose_apply(Aj, gwdd)
+                y = ops.ad_transpose_apply(bbar, gwdd)
+                gwdd = ops.inverse_adjoint_transpose_apply(Aj, gwdd)
         if gwd is not None:  # ω̇ = λ̇[ω, d] + ā + λ̈ d
-            pulled = G.ad_transpose_apply(dj, gwd)
-            gw = _add(gw, -lj[1] * pulled)
-            gd = _add(gd, lj[2] * gwd + lj[1] * G.ad_transpose_apply(w1, gwd))
+            pulled = ops.ad_transpose_apply(dj, gwd)
+            gw = _fma(gw, lj[1], pulled, -1.0)
+            gd = _fma(_fma(gd, lj[2], gwd), lj[1], ops.ad_transpose_apply(w1, gwd))
             if need_weights:
-                glam[2] = _add(glam[2], _dot(gwd, dj))
-                glam[1] = _add(glam[1], _dot(gwd, G.bracket(w1, dj)))
+                glam[2] = _add(glam[2], ops.dot(gwd, dj))
+                glam[1] = _add(glam[1], ops.dot(gwd, ops.bracket(w1, dj)))
             if j:
                 g_abar = _add(g_abar, gwd)
-                y = _add(y, G.ad_transpose_apply(state["abar"][j], g_abar))
-                gwd = G.inverse_adjoint_transpose_apply(Aj, g_abar)
+                y = _add(y, ops.ad_transpose_apply(state["abar"][j], g_abar))
+                gwd = ops.inverse_adjoint_transpose_apply(Aj, g_abar)
         if gw is not None:  # ω = ω̄ + λ̇ d
-            gd = _add(gd, lj[1] * gw)
+            gd = _fma(gd, lj[1], gw)
             if need_weights:
-                glam[1] = _add(glam[1], _dot(gw, dj))
+                glam[1] = _add(glam[1], ops.dot(gw, dj))
             if j:
-                wbar = w1 - lj[1] * dj
-                y = _add(y, G.ad_transpose_apply(wbar, gw))
-                gw = G.inverse_adjoint_transpose_apply(Aj, gw)
+                wbar = _fma(w1, lj[1], dj, -1.0)
+                y = _add(y, ops.ad_transpose_apply(wbar, gw))
+                gw = ops.inverse_adjoint_transpose_apply(Aj, gw)
         if gV is not None:
             y = _add(y, gV)
-            gV = G.inverse_adjoint_transpose_apply(Aj, gV)
+            gV = ops.inverse_adjoint_transpose_apply(Aj, gV)
         if y is not None:  # everything that reaches d_j and λ_j through A_j = Exp(λ_j d_j)
-            gd = _add(gd, lj[0] * G.right_jacobian_transpose_apply(lj[0] * dj, y))
+            gd = _fma(gd, lj[0], ops.right_jacobian_transpose_apply(dj * lj[0], y))
             if need_weights:
-                glam[0] = _dot(y, dj)
+                glam[0] = ops.dot(y, dj)
         g_d[j] = gd
         for r in range(top + 1):
             g_lam[r][j] = glam[r]
-    shape = torch.broadcast_shapes(*(g.shape for g in g_d if g is not None))
-    g_d = torch.stack([g.expand(shape) for g in g_d], dim=-2)
-    return g_d, gV, [_stack_or_none(col, shape[:-1]) for col in g_lam]
+    return g_d, gV, g_lam
 
 
-def _stack_or_none(values: list, shape: torch.Size) -> Tensor | None:
-    """Stack per-step values (None = 0) along a new last dim, or None if all are None."""
-    present = [v for v in values if v is not None]
-    if not present:
-        return None
-    zeros = present[0].new_zeros(())
-    return torch.stack([(zeros if v is None else v).expand(shape) for v in values], dim=-1)
-
-
-def weights_gradient_to_u(g_lam: list, lam: Tensor) -> Tensor:
+def weights_gradient_to_u(g_lam: list, lam: list) -> Tensor | None:
     """∂L/∂u = Σ_r Σ_j ∂L/∂λ_j^(r) · λ_j^(r+1); lam must hold derivatives up to len(g_lam)."""
     total = None
-    for r, g in enumerate(g_lam):
-        if g is not None:
-            total = _add(total, (g * lam[..., r + 1, :]).sum(-1))
+    for r, column in enumerate(g_lam):
+        for j, g in enumerate(column):
+            if g is not None:
+                total = _fma(total, g, lam[r + 1][j])
     return total
+
+
+def _scatter_add(acc: Tensor, index: Tensor, values: Tensor) -> Tensor:
+    """acc[..., index[..., q]] += values[..., q] along the last dim (in place unless grad mode is on).
+
+    acc (C, *B', L); index (m,) shared or (*Bs, m); values broadcastable to (C, *B', m).
+    """
+    values = values.expand(*acc.shape[:-1], index.shape[-1])
+    inplace = not torch.is_grad_enabled()
+    if index.ndim == 1:
+        return acc.index_add_(-1, index, values) if inplace else acc.index_add(-1, index, values)
+    index = index.expand(values.shape)
+    return acc.scatter_add_(-1, index, values) if inplace else acc.scatter_add(-1, index, values)
+
+
+def _take(table: Tensor, index: Tensor) -> Tensor:
+    """table[..., index] along the last dim: (C, *B, L), (m,) or (*Bs, m) -> (C, *B', m)."""
+    if index.ndim == 1:
+        return table.index_select(-1, index)
+    batch = torch.broadcast_shapes(table.shape[1:-1], index.shape[:-1])
+    shape = (table.shape[0], *batch, index.shape[-1])
+    return torch.gather(table.expand(*shape[:-1], table.shape[-1]), -1, index.expand(shape))
 
 
 class LieGroupSpline(UniformSpline):
@@ -294,6 +350,7 @@ class LieGroupSpline(UniformSpline):
         V.check_finite(knots.detach(), "knots")
         self.group.check(knots.detach(), "knots")
         self._init_knot_storage(knots, trainable)
+        self._tables_cache = VersionedCache()
 
     @property
     def tangent_dim(self) -> int:
@@ -311,51 +368,118 @@ class LieGroupSpline(UniformSpline):
         X = self.knots if knots is None else knots
         return G.log(G.inverse(X[..., :-1, :, :]) @ X[..., 1:, :, :])
 
+    # ---- per-knot tables -----------------------------------------------------------------------
+    def _knot_tables(self, X: Tensor) -> dict:
+        """What the kernels need from the knots, once per call (reused while X is unchanged).
+
+        ``d_all`` (*B, N-1, D): the differences (standard layout, for the O(N) pullback);
+        ``segments`` (C + D(k-1), *B, N-k+1): per segment i, the component-major X_i (C entries)
+        followed by d_i … d_{i+k-2}, so one gather per chunk fetches a query's whole window.
+        """
+        if X.requires_grad:  # a graph to differentiate through (or a new X every step): no reuse
+            return self._compute_knot_tables(X)
+        return self._tables_cache.get((X,), lambda: self._compute_knot_tables(X))
+
+    def _compute_knot_tables(self, X: Tensor) -> dict:
+        k, K = self.order, self.group.kernel
+        d_all = self.knot_differences(X)
+        d = d_all.movedim(-1, 0)  # (D, *B, N-1)
+        count = self.num_knots - k + 1
+        X_first = K.from_matrices(X[..., :count, :, :]).flatten(0, K.component_dims - 1)
+        segments = torch.cat([X_first] + [d[..., j:j + count] for j in range(k - 1)], dim=0)
+        return {"d_all": d_all, "segments": segments}
+
     # ---- kernels -----------------------------------------------------------------------------
-    def _prepare(self, X: Tensor, start: Tensor, u: Tensor, max_weight_derivative: int):
-        k = self.order
-        d_all = self.knot_differences(X)  # once per call, for all knots (not per query)
-        d = gather_windows(d_all, start, k - 1, 1)  # (*B, M, k-1, D)
-        X0 = gather_windows(X, start, 1, 2).squeeze(-3)  # (*B, M, n, n)
-        lam = basis.weights(u, k, max_weight_derivative, cumulative=True)[..., 1:]  # (..., M, R+1, k-1)
-        A = self.group.exp(lam[..., 0, :, None] * d)  # (*B, M, k-1, n, n)
-        return d_all, d, X0, lam, A
+    def _query_batch(self, start: Tensor) -> tuple[int, ...]:
+        """*B', the batch shape of the outputs for segment indices ``start``."""
+        return torch.broadcast_shapes(self.batch_shape, start.shape[:-1])
+
+    def _chunks(self, start: Tensor) -> list[slice]:
+        """Slices of the query dimension with at most ~CHUNK_ELEMENTS queries × trajectories each."""
+        M = start.shape[-1]
+        size = max(1, CHUNK_ELEMENTS // max(1, prod(self._query_batch(start))))
+        return [slice(i, min(i + size, M)) for i in range(0, M, size)] or [slice(0, 0)]
+
+    def _chunk_forward(self, tables: dict, start: Tensor, u: Tensor, R: int, keep: bool):
+        """Component-major outputs [value, ω, …][:R+1] for one chunk of queries and, if ``keep``,
+        the intermediates of the reverse recursion (with one more weight derivative, for ∂/∂u)."""
+        K, k, D = self.group.kernel, self.order, self.tangent_dim
+        batch = self._query_batch(start)
+        window = _take(tables["segments"], start)  # (C + D(k-1), *B', m)
+        C = window.shape[0] - D * (k - 1)
+        X0 = window[:C].unflatten(0, K.element_shape)
+        d_steps = window[C:].unflatten(0, (k - 1, D)).movedim(1, 0)  # (D, k-1, *B', m)
+        u = u.view((1,) * (len(batch) + 1 - u.ndim) + u.shape)  # align batch dims with the window
+        lam = basis.weights_leading(u, k, R + keep, cumulative=True)[:, 1:]  # (R'+1, k-1, *Bt, m)
+        A = K.exp(lam[0] * d_steps).unbind(K.component_dims)
+        d = d_steps.unbind(1)
+        lam = [row.unbind(0) for row in lam.unbind(0)]
+        outputs, state = recursive_forward(K, X0, A, d, lam, R, keep)
+        if keep:
+            state.update(X0=X0, A=A, d=d, d_steps=d_steps, lam=lam)
+        return outputs, state
+
+    def _standard_outputs(self, pieces: list[list[Tensor]]) -> list[Tensor]:
+        """Concatenate per-chunk component-major outputs into the standard layout along M."""
+        K = self.group.kernel
+        outputs = []
+        for r, chunk_outputs in enumerate(zip(*pieces)):
+            parts = [K.to_matrices(x) if r == 0 else x.movedim(0, -1) for x in chunk_outputs]
+            dim = -3 if r == 0 else -2
+            outputs.append(parts[0].contiguous() if len(parts) == 1 else torch.cat(parts, dim=dim))
+        return outputs
 
     def _evaluate_segments(self, knots, start, u, derivatives, method):
+        if method == "recursive":  # the same kernel, recorded by autograd when grad mode is on
+            return self._kernel_forward(knots, start, u, derivatives, False)[0]
         (X,) = knots
-        _, d, X0, lam, A = self._prepare(X, start, u, derivatives)
-        if method == "recursive":
-            return recursive_forward(self.group, X0, A, d, lam, derivatives, False)[0]
+        G, k = self.group, self.order
+        d = gather_windows(self.knot_differences(X), start, k - 1, 1)  # (*B, M, k-1, D)
+        X0 = gather_windows(X, start, 1, 2).squeeze(-3)  # (*B, M, n, n)
+        lam = basis.weights(u, k, derivatives, cumulative=True)[..., 1:]  # (..., M, R+1, k-1)
+        A = G.exp(lam[..., 0, :, None] * d)  # (*B, M, k-1, n, n)
         return self._product(X0, A, d, lam, derivatives)
 
     def _kernel_forward(self, knots, start, u, derivatives, keep_state):
         (X,) = knots
-        # One more weight derivative than outputs: the backward's ∂/∂u needs λ^(R+1).
-        d_all, d, X0, lam, A = self._prepare(X, start, u, derivatives + (1 if keep_state else 0))
-        outputs, state = recursive_forward(self.group, X0, A, d, lam, derivatives, keep_state)
-        if keep_state:
-            state.update(d_all=d_all, d=d, X0=X0, lam=lam, A=A)
-        return outputs, state
+        tables = self._knot_tables(X)
+        pieces = [self._chunk_forward(tables, start[..., s], u[..., s], derivatives, False)[0] for s in self._chunks(start)]
+        # The backward recomputes each chunk's intermediates from these tables (see the module docstring).
+        return self._standard_outputs(pieces), ({"tables": tables} if keep_state else None)
 
     def _kernel_backward(self, knots, start, u, state, grads, need_u, need_knots):
         (X,) = knots
-        G = self.group
-        grads = list(grads) + [None] * (4 - len(grads))
-        g_value = None if grads[0] is None else G.right_tangent_gradient(state["value"], grads[0])
-        if all(g is None for g in [g_value] + grads[1:]):
+        G, K, k, D = self.group, self.group.kernel, self.order, self.tangent_dim
+        top = max((r for r, g in enumerate(grads) if g is not None), default=None)
+        if top is None:
             return [None], None
-        g_d, g_eta, g_lam = recursive_backward(
-            G, state["A"], state["d"], state["lam"], state, g_value, *grads[1:], need_weights=need_u
-        )
-        grad_u = weights_gradient_to_u(g_lam, state["lam"]) if need_u else None
-        if not need_knots[0]:  # e.g. only a time offset is being estimated: skip the O(N) pullback
+        grads = list(grads) + [None] * (4 - len(grads))
+        tables, N = state["tables"], self.num_knots
+        batch = self._query_batch(start)
+        g_diff = X.new_zeros(D, *batch, N - 1) if need_knots[0] else None
+        g_first = X.new_zeros(D, *batch, N) if need_knots[0] and grads[0] is not None else None
+        grad_u = []
+        for s in self._chunks(start):
+            start_c = start[..., s]
+            _, st = self._chunk_forward(tables, start_c, u[..., s], top, True)
+            cot = [None if g is None else g[..., s, :].movedim(-1, 0) for g in grads[1:]]
+            g_value = None if grads[0] is None else K.right_tangent_gradient(st["value"], K.from_matrices(grads[0][..., s, :, :]))
+            g_d, g_eta, g_lam = recursive_backward(K, st["A"], st["d"], st["lam"], st, g_value, *cot, need_weights=need_u)
+            if need_u:
+                grad_u.append(weights_gradient_to_u(g_lam, st["lam"]))
+            if g_diff is not None:
+                for j, g in enumerate(g_d):
+                    g_diff = _scatter_add(g_diff, start_c + j, g)
+                if g_first is not None:
+                    g_first = _scatter_add(g_first, start_c, K.inverse_adjoint_transpose_apply(st["X0"], g_eta))
+        grad_u = (grad_u[0] if len(grad_u) == 1 else torch.cat(grad_u, dim=-1)) if need_u else None
+        if g_diff is None:  # e.g. only a time offset is being estimated: skip the O(N) pullback
             return [None], grad_u
-        g_X0 = None if g_eta is None else G.inverse_adjoint_transpose_apply(state["X0"], g_eta)
-        N = self.num_knots
-        # Sum over queries (and broadcast batch dims) first: the pullback through d_m is linear.
-        g_diff = sum_to_batch(scatter_windows(g_d, start, N - 1, 1), self.batch_shape, 2)  # (*B, N-1, D)
-        g_first = None if g_X0 is None else sum_to_batch(scatter_windows(g_X0.unsqueeze(-2), start, N, 1), self.batch_shape, 2)
-        g_left = self._difference_cotangents_to_knots(X[..., 1:, :, :], state["d_all"], g_diff, g_first)
+        # Summed over queries first: the pullback through d_m is linear (O(N), standard layout).
+        g_diff = sum_to_batch(g_diff.movedim(0, -1), self.batch_shape, 2)  # (*B, N-1, D)
+        if g_first is not None:
+            g_first = sum_to_batch(g_first.movedim(0, -1), self.batch_shape, 2)
+        g_left = self._difference_cotangents_to_knots(X[..., 1:, :, :], tables["d_all"], g_diff, g_first)
         return [G.tangential_matrix_gradient(X, g_left)], grad_u
 
     def _difference_cotangents_to_knots(self, X_next, d, g_d, g_first):
@@ -378,25 +502,36 @@ class LieGroupSpline(UniformSpline):
 
     def _kernel_jacobians(self, knots, start, u, derivatives):
         (X,) = knots
-        G, D, k = self.group, self.tangent_dim, self.order
-        outputs, state = self._kernel_forward(knots, start, u, derivatives, True)
-        query_dims = state["value"].ndim - 2  # (*B, M)
+        G, K, D, k = self.group, self.group.kernel, self.tangent_dim, self.order
+        _, st = self._chunk_forward(self._knot_tables(X), start, u, derivatives, True)
+        # A probe dimension P = D right after the components: vectors (D, P, *B', M).
+        probe = {
+            "A": [a.unsqueeze(K.component_dims) for a in st["A"]],
+            "d": [x.unsqueeze(1) for x in st["d"]],
+            **{key: [None if x is None else x.unsqueeze(1) for x in st[key]] for key in ("omega", "omega_dot", "abar", "bbar")},
+        }
+        value = st["value"]
+        query_dims = value.ndim - K.component_dims  # (*B', M)
         # One probe per output component: row a of each block is the VJP with cotangent e_a.
-        probes = torch.eye(D, dtype=X.dtype, device=X.device).view(D, *([1] * query_dims), D)
+        probes = torch.eye(D, dtype=X.dtype, device=X.device).view(D, D, *([1] * query_dims))
         # Value: left error Log(X' X⁻¹) = Adj_X (right error), so its rows are the cotangents Adj_X[a, :].
-        adj_rows = G.adjoint(state["value"]).movedim(-2, 0)  # (D, *B, M, D)
-        Xw = gather_windows(X, start, k, 2)  # (*B, M, k, n, n) window knots
+        adj_rows = G.adjoint(K.to_matrices(value)).movedim((-2, -1), (1, 0))  # [c, a] = Adj_X[a, c]
+        Xw = gather_windows(X, start, k, 2)  # (*B', M, k, n, n) window knots
+        d_window = st["d_steps"].movedim(0, -1).movedim(0, -2)  # (*B', M, k-1, D)
+        X0 = st["X0"].unsqueeze(K.component_dims)
         blocks = []
         for r in range(derivatives + 1):
             cot = [None, None, None, None]
             cot[r] = adj_rows if r == 0 else probes
-            g_d, g_eta, _ = recursive_backward(G, state["A"], state["d"], state["lam"], state, *cot, need_weights=False)
+            g_d, g_eta, _ = recursive_backward(K, probe["A"], probe["d"], st["lam"], probe, *cot, need_weights=False)
+            shape = torch.broadcast_shapes(*(g.shape for g in g_d))
+            g_d = torch.stack([g.expand(shape) for g in g_d], dim=-1).movedim(0, -1)  # (P, *B', M, k-1, D)
             g_first = None
             if g_eta is not None:  # only the value depends on X_i explicitly
-                g_X0 = G.inverse_adjoint_transpose_apply(state["X0"], g_eta)
-                g_first = torch.cat((g_X0.unsqueeze(-2), torch.zeros_like(g_d[..., :1, :]).expand_as(g_d)), dim=-2)
-            J = self._difference_cotangents_to_knots(Xw[..., 1:, :, :], state["d"], g_d, g_first)
-            blocks.append(J.movedim(0, -2))  # (D_out, *B, M, k, D) -> (*B, M, k, D_out, D)
+                g_X0 = K.inverse_adjoint_transpose_apply(X0, g_eta).movedim(0, -1)  # (P, *B', M, D)
+                g_first = torch.cat((g_X0.unsqueeze(-2), torch.zeros_like(g_d)), dim=-2)
+            J = self._difference_cotangents_to_knots(Xw[..., 1:, :, :], d_window, g_d, g_first)
+            blocks.append(J.movedim(0, -2))  # (P, *B', M, k, D) -> (*B', M, k, D_out, D)
         return blocks
 
     def _product(self, X0: Tensor, A: Tensor, d: Tensor, lam: Tensor, R: int) -> list[Tensor]:

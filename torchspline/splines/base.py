@@ -116,6 +116,28 @@ def sum_to_batch(x: Tensor, batch: tuple[int, ...], trailing: int) -> Tensor:
     return x.sum(dim=dims, keepdim=True) if dims else x
 
 
+class VersionedCache:
+    """One value derived from some tensors, reused while they are the same objects, unmodified.
+
+    Tensors count as unmodified while their ``_version`` (bumped by every in-place op, including
+    optimizer steps, ``copy_`` and ``load_state_dict``) is unchanged. The cache holds references
+    to its source tensors, so their ids cannot be reused by other tensors while it is alive.
+    """
+
+    def __init__(self) -> None:
+        self._sources: tuple[Tensor, ...] = ()
+        self._versions: tuple[int, ...] = ()
+        self._value = None
+
+    def get(self, sources: tuple[Tensor, ...], compute):
+        versions = tuple(s._version for s in sources)
+        hit = len(sources) == len(self._sources) and all(a is b for a, b in zip(sources, self._sources))
+        if not (hit and versions == self._versions):
+            self._value = compute()
+            self._sources, self._versions = sources, versions
+        return self._value
+
+
 def resolve_trainable(trainable: bool | None, knots_require_grad: bool) -> bool:
     """``trainable=None`` (the default) means trainable unless the knots carry an autograd graph."""
     if trainable is None:
@@ -147,6 +169,7 @@ class UniformSpline(nn.Module):
     def __init__(self, order: int, dt: float, t0: float) -> None:
         super().__init__()
         self._order = V.check_order(order)
+        self._knots_cache = VersionedCache()
         self._dt, self._t0 = V.check_time_parameters(dt, t0)
 
     # ---- knot storage -----------------------------------------------------------------------
@@ -177,7 +200,11 @@ class UniformSpline(nn.Module):
         """The current knots, on the manifold: base_knots with the pending tangent step applied."""
         if self.delta is None:
             return self.base_knots
-        return self._retract(self.base_knots, self.delta)
+        if torch.is_grad_enabled() and self.delta.requires_grad:  # recorded for autograd: always fresh
+            return self._retract(self.base_knots, self.delta)
+        # Evaluation without grad: the same tensor while nothing changed, so that per-knot tables
+        # computed from it are reused too.
+        return self._knots_cache.get((self.base_knots, self.delta), lambda: self._retract(self.base_knots, self.delta))
 
     def _knot_tensors(self) -> tuple[Tensor, ...]:
         """The knot tensors the kernels take (one tensor, or (rotations, positions) for SO3xR3)."""

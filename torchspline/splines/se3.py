@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from .. import _validation as V
-from ..lie import se3
+from ..lie import component_major, se3
 from ._lie_group import LieGroupSpline, MatrixLieGroup
 
-SE3_GROUP = MatrixLieGroup.from_module(se3, "SE3", matrix_size=4, tangent_dim=6, check=V.check_transforms)
+SE3_GROUP = MatrixLieGroup.from_modules(
+    se3, component_major.se3, "SE3", matrix_size=4, tangent_dim=6, check=V.check_transforms
+)
 
 
 class SE3Spline(LieGroupSpline):

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from .. import _validation as V
-from ..lie import so3
+from ..lie import component_major, so3
 from ._lie_group import LieGroupSpline, MatrixLieGroup
 
-SO3_GROUP = MatrixLieGroup.from_module(so3, "SO3", matrix_size=3, tangent_dim=3, check=V.check_rotations)
+SO3_GROUP = MatrixLieGroup.from_modules(
+    so3, component_major.so3, "SO3", matrix_size=3, tangent_dim=3, check=V.check_rotations
+)
 
 
 class SO3Spline(LieGroupSpline):
