@@ -6,7 +6,7 @@ se3_q2: Ω²V, p = 2; se3_q3: ΩVΩ², p = 3). The mpmath reference is evaluated
 of the θ² that the function receives (the float64/float32 number), so input rounding plays no part.
 
 The switch θ_s is read from ``_series.small_angle_threshold(dtype)`` (0.3 in float64, 0.6 in
-float32; seven Taylor terms, through θ¹²), and which branch a point took from ``split_small``.
+float32; seven Taylor terms, through θ¹²), and which branch a point took from ``is_small``.
 
 Tolerances measured on this grid (log grid 1e-8..3.1, and thr·(1 ± 1e-9), thr·(1 ± 1e-6),
 thr·(1 ± 1e-3), thr, 2·thr, 1, 3), asserted with 2-5× margin:
@@ -124,9 +124,9 @@ def _grid(dtype: torch.dtype) -> torch.Tensor:
     return torch.tensor(theta, dtype=torch.float64).square().to(dtype)
 
 
-def _errors(name: str, dtype: torch.dtype):
+def _errors(name: str, dtype: torch.dtype, function=None):
     theta2 = _grid(dtype)
-    got = getattr(_series, name)(theta2)
+    got = (function or getattr(_series, name))(theta2)
     assert got.dtype == dtype and got.shape == theta2.shape
     theta2_exact = theta2.double().tolist()  # the value the function actually received
     ref = [_ref(name, x) for x in theta2_exact]
@@ -135,7 +135,7 @@ def _errors(name: str, dtype: torch.dtype):
     abs_err = np.array([float(abs(e)) for e in err])
     rel_err = np.array([float(abs(e / r)) for e, r in zip(err, ref)])
     ref_f = np.array([float(r) for r in ref])
-    small = _series.split_small(theta2)[0].numpy()  # the branch the library actually took
+    small = _series.is_small(theta2).numpy()  # the branch the library actually took
     return theta, abs_err, rel_err, ref_f, small
 
 
@@ -207,7 +207,7 @@ def test_gradient_matches_mpmath(name):
         rel = err / abs(float(ref))
         # Weighted by θ^(p+2), the size of d(c θ^p)/d(θ²)·θ²: measured ≤ 1.6e-15 (se3_q3, 1.05·thr).
         assert err * theta ** (POWER[name] + 2) <= 5e-15, (theta, err)
-        if _series.split_small(x.detach())[0]:
+        if _series.is_small(x.detach()):
             assert rel <= 3e-15, (theta, rel)  # Taylor side: measured ≤ 9.3e-16
         else:
             # Just above the switch the closed forms' derivatives cancel: measured ≤ 1.3e-9
@@ -240,19 +240,14 @@ def test_atan_coefficients_exact():
         assert c == pytest.approx((-1) ** n / (2 * n + 1), rel=1e-15)
 
 
-def test_thresholds_and_split_small():
+def test_thresholds_and_is_small():
     assert _series.small_angle_threshold(torch.float64) == 0.3
     assert _series.small_angle_threshold(torch.float32) == 0.6
     for dtype in (torch.float64, torch.float32):
         thr = _series.small_angle_threshold(dtype)
         theta = [0.0, 0.5 * thr, thr * (1 - 1e-5), thr * (1 + 1e-5), 2 * thr, 2.0]
         theta2 = torch.tensor(theta, dtype=torch.float64).square().to(dtype)
-        small, theta2_safe, theta_safe = _series.split_small(theta2)
-        assert small.tolist() == [True, True, True, False, False, False]
-        expected = torch.where(small, torch.ones_like(theta2), theta2)
-        torch.testing.assert_close(theta2_safe, expected, rtol=0, atol=0)
-        torch.testing.assert_close(theta_safe, theta2_safe.sqrt(), rtol=0, atol=0)
-        assert (theta2_safe[small] == 1).all()
+        assert _series.is_small(theta2).tolist() == [True, True, True, False, False, False]
 
 
 def test_horner():
@@ -277,3 +272,27 @@ def test_batch_shapes_and_no_nan_gradients(name):
             assert y.shape == shape and y.dtype == dtype
             (g,) = torch.autograd.grad(y.sum(), x)
             assert torch.isfinite(y).all() and torch.isfinite(g).all()
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
+def test_skipped_branches_give_the_same_values(dtype):
+    """On CPU a batch that is all-small or all-large evaluates one branch only: same bits as mixed."""
+    theta2 = _grid(dtype)
+    small = _series.is_small(theta2)
+    assert small.any() and (~small).any()
+    for name in NAMES + ["rotation_coefficients"]:
+        f = getattr(_series, name)
+        mixed, alone_small, alone_large = (f(theta2), f(theta2[small]), f(theta2[~small]))
+        for m, a, b in zip(*(x if isinstance(x, tuple) else (x,) for x in (mixed, alone_small, alone_large))):
+            assert torch.equal(m[small], a) and torch.equal(m[~small], b), name
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
+@pytest.mark.parametrize("index, name", list(enumerate(("sinc", "one_minus_cos", "theta_minus_sin"))))
+def test_rotation_coefficients_against_mpmath(index, name, dtype):
+    """The shared-sin/cos closed forms meet the same error budget as the single functions."""
+    theta, abs_err, rel_err, ref, small = _errors(name, dtype, lambda x: _series.rotation_coefficients(x)[index])
+    assert (abs_err * theta ** POWER[name]).max() <= ABS_WEIGHTED[dtype]
+    assert rel_err[small].max() <= REL_TAYLOR[dtype]
+    big = ~small & (np.abs(ref) > 1e-3)
+    assert rel_err[big].max() <= REL_CLOSED[dtype][name]

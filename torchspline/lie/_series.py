@@ -14,9 +14,15 @@ Thresholds θ_s depend on the dtype: 0.3 in float64, 0.6 in float32. Seven Taylo
 float32), while the closed forms just above θ_s lose few digits to cancellation (the worst, c3 of
 the SE(3) Q-matrix, ~250·eps/θ⁴ relative: 3e-12 measured in float64, 6e-5 in float32 — below
 eps once multiplied by its θ⁴-sized matrix; the others far less). The series were generated with sympy and are checked against mpmath in tests/lie/test_series.py.
+
+On CPU, :func:`guarded` counts the Taylor entries first (one cheap reduction) and skips a branch
+that no entry takes, which gives the same values at a fraction of the ops for the usual all-large
+or all-small batches; elsewhere (GPU, torch.compile) both branches are evaluated.
 """
 
 from __future__ import annotations
+
+from typing import Callable
 
 import torch
 from torch import Tensor
@@ -43,32 +49,62 @@ def horner(x: Tensor, coefficients: tuple[float, ...]) -> Tensor:
     return result
 
 
-def split_small(theta2: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """Return (small, θ²_safe, θ_safe): the Taylor mask and a θ that is 1 wherever the mask is set."""
-    threshold = small_angle_threshold(theta2.dtype)
-    small = theta2 < threshold * threshold
+def is_small(theta2: Tensor) -> Tensor:
+    """The entries that take the Taylor branch: θ² < θ_s²."""
+    return theta2 < small_angle_threshold(theta2.dtype) ** 2
+
+
+def _small_count(small: Tensor) -> int | None:
+    """How many entries take the Taylor branch, where asking is cheap (CPU, eager); else None."""
+    if small.device.type != "cpu" or torch.compiler.is_compiling():
+        return None  # a device sync (or a graph break) costs more than evaluating both branches
+    return int(small.sum())
+
+
+def guarded(
+    theta2: Tensor, taylor: tuple[tuple[float, ...], ...], closed: Callable[[Tensor, Tensor], tuple[Tensor, ...]]
+) -> tuple[Tensor, ...]:
+    """Coefficients where(θ² < θ_s², Taylor series, closed form at θ_safe), one per entry of ``taylor``.
+
+    ``closed(θ², θ)`` returns all closed forms at once, so they can share sin/cos. On CPU a
+    branch that no entry takes is skipped (the result is the same); the safe-value trick is only
+    needed when both branches are in use.
+    """
+    small = is_small(theta2)
+    count = _small_count(small)
+    if count == 0:
+        return closed(theta2, torch.sqrt(theta2))
+    if count is not None and count == small.numel():
+        return tuple(horner(theta2, c) for c in taylor)
     theta2_safe = torch.where(small, torch.ones_like(theta2), theta2)
-    return small, theta2_safe, torch.sqrt(theta2_safe)
+    closed_forms = closed(theta2_safe, torch.sqrt(theta2_safe))
+    return tuple(torch.where(small, horner(theta2, c), f) for c, f in zip(taylor, closed_forms))
+
+
+def rotation_coefficients(theta2: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """(sin θ/θ, (1 - cos θ)/θ², (θ - sin θ)/θ³) together, sharing one sin/cos pair of θ/2."""
+
+    def closed(t2: Tensor, t: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        s, c = torch.sin(0.5 * t), torch.cos(0.5 * t)
+        sin = 2.0 * s * c
+        return sin / t, 2.0 * s * s / t2, (t - sin) / (t2 * t)
+
+    return guarded(theta2, (SINC, ONE_MINUS_COS, THETA_MINUS_SIN), closed)
 
 
 def sinc(theta2: Tensor) -> Tensor:
     """sin θ / θ as a function of θ²."""
-    small, _, theta = split_small(theta2)
-    return torch.where(small, horner(theta2, SINC), torch.sin(theta) / theta)
+    return guarded(theta2, (SINC,), lambda t2, t: (torch.sin(t) / t,))[0]
 
 
 def one_minus_cos(theta2: Tensor) -> Tensor:
     """(1 - cos θ) / θ², written as 2 sin²(θ/2)/θ² to avoid cancellation."""
-    small, theta2_safe, theta = split_small(theta2)
-    closed = 2.0 * torch.sin(0.5 * theta) ** 2 / theta2_safe
-    return torch.where(small, horner(theta2, ONE_MINUS_COS), closed)
+    return guarded(theta2, (ONE_MINUS_COS,), lambda t2, t: (2.0 * torch.sin(0.5 * t) ** 2 / t2,))[0]
 
 
 def theta_minus_sin(theta2: Tensor) -> Tensor:
     """(θ - sin θ) / θ³."""
-    small, theta2_safe, theta = split_small(theta2)
-    closed = (theta - torch.sin(theta)) / (theta2_safe * theta)
-    return torch.where(small, horner(theta2, THETA_MINUS_SIN), closed)
+    return guarded(theta2, (THETA_MINUS_SIN,), lambda t2, t: ((t - torch.sin(t)) / (t2 * t),))[0]
 
 
 def jr_inv_coefficient(theta2: Tensor) -> Tensor:
@@ -77,23 +113,23 @@ def jr_inv_coefficient(theta2: Tensor) -> Tensor:
     The textbook form 1/θ² - (1 + cos θ)/(2θ sin θ) is 0/0 at θ = π; with cot(θ/2) =
     cos(θ/2)/sin(θ/2) it is regular on (0, 2π) and exactly 1/π² at θ = π.
     """
-    small, theta2_safe, theta = split_small(theta2)
-    half = 0.5 * theta
-    closed = 1.0 / theta2_safe - torch.cos(half) / (2.0 * theta * torch.sin(half))
-    return torch.where(small, horner(theta2, JR_INV), closed)
+
+    def closed(t2: Tensor, t: Tensor) -> tuple[Tensor]:
+        half = 0.5 * t
+        return (1.0 / t2 - torch.cos(half) / (2.0 * t * torch.sin(half)),)
+
+    return guarded(theta2, (JR_INV,), closed)[0]
 
 
 def se3_q2(theta2: Tensor) -> Tensor:
     """(θ² + 2cos θ - 2) / (2θ⁴), second coefficient of the SE(3) Q-matrix."""
-    small, theta2_safe, theta = split_small(theta2)
-    closed = (theta2_safe - 4.0 * torch.sin(0.5 * theta) ** 2) / (2.0 * theta2_safe**2)
-    return torch.where(small, horner(theta2, SE3_Q2), closed)
+    return guarded(theta2, (SE3_Q2,), lambda t2, t: ((t2 - 4.0 * torch.sin(0.5 * t) ** 2) / (2.0 * t2**2),))[0]
 
 
 def se3_q3(theta2: Tensor) -> Tensor:
     """(2θ - 3 sin θ + θ cos θ) / (2θ⁵), third coefficient of the SE(3) Q-matrix."""
-    small, theta2_safe, theta = split_small(theta2)
-    closed = (2.0 * theta - 3.0 * torch.sin(theta) + theta * torch.cos(theta)) / (
-        2.0 * theta2_safe**2 * theta
-    )
-    return torch.where(small, horner(theta2, SE3_Q3), closed)
+
+    def closed(t2: Tensor, t: Tensor) -> tuple[Tensor]:
+        return ((2.0 * t - 3.0 * torch.sin(t) + t * torch.cos(t)) / (2.0 * t2**2 * t),)
+
+    return guarded(theta2, (SE3_Q3,), closed)[0]

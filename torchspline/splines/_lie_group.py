@@ -320,6 +320,17 @@ def _scatter_add(acc: Tensor, index: Tensor, values: Tensor) -> Tensor:
     return acc.scatter_add_(-1, index, values) if inplace else acc.scatter_add(-1, index, values)
 
 
+def _query_dim(r: int) -> int:
+    """The query dimension M of output r in the standard layout: value (*B, M, n, n), derivatives (*B, M, D)."""
+    return -3 if r == 0 else -2
+
+
+def _with_size(shape: torch.Size, dim: int, size: int) -> list[int]:
+    shape = list(shape)
+    shape[dim] = size
+    return shape
+
+
 def _take(table: Tensor, index: Tensor) -> Tensor:
     """table[..., index] along the last dim: (C, *B, L), (m,) or (*Bs, m) -> (C, *B', m)."""
     if index.ndim == 1:
@@ -419,15 +430,10 @@ class LieGroupSpline(UniformSpline):
             state.update(X0=X0, A=A, d=d, d_steps=d_steps, lam=lam)
         return outputs, state
 
-    def _standard_outputs(self, pieces: list[list[Tensor]]) -> list[Tensor]:
-        """Concatenate per-chunk component-major outputs into the standard layout along M."""
+    def _standard_outputs(self, chunk_outputs: list[Tensor]) -> list[Tensor]:
+        """One chunk's component-major outputs as views in the standard layout."""
         K = self.group.kernel
-        outputs = []
-        for r, chunk_outputs in enumerate(zip(*pieces)):
-            parts = [K.to_matrices(x) if r == 0 else x.movedim(0, -1) for x in chunk_outputs]
-            dim = -3 if r == 0 else -2
-            outputs.append(parts[0].contiguous() if len(parts) == 1 else torch.cat(parts, dim=dim))
-        return outputs
+        return [K.to_matrices(x) if r == 0 else x.movedim(0, -1) for r, x in enumerate(chunk_outputs)]
 
     def _evaluate_segments(self, knots, start, u, derivatives, method):
         if method == "recursive":  # the same kernel, recorded by autograd when grad mode is on
@@ -443,9 +449,25 @@ class LieGroupSpline(UniformSpline):
     def _kernel_forward(self, knots, start, u, derivatives, keep_state):
         (X,) = knots
         tables = self._knot_tables(X)
-        pieces = [self._chunk_forward(tables, start[..., s], u[..., s], derivatives, False)[0] for s in self._chunks(start)]
+        chunks = self._chunks(start)
         # The backward recomputes each chunk's intermediates from these tables (see the module docstring).
-        return self._standard_outputs(pieces), ({"tables": tables} if keep_state else None)
+        state = {"tables": tables} if keep_state else None
+        if len(chunks) == 1:
+            outputs = self._chunk_forward(tables, start, u, derivatives, False)[0]
+            return [x.contiguous() for x in self._standard_outputs(outputs)], state
+        pieces, outputs = [], None
+        for s in chunks:
+            chunk = self._standard_outputs(self._chunk_forward(tables, start[..., s], u[..., s], derivatives, False)[0])
+            if torch.is_grad_enabled():  # recorded by autograd: concatenate at the end
+                pieces.append(chunk)
+                continue
+            if outputs is None:  # write each chunk into its slice while it is still in cache
+                outputs = [x.new_empty(_with_size(x.shape, _query_dim(r), start.shape[-1])) for r, x in enumerate(chunk)]
+            for r, (out, x) in enumerate(zip(outputs, chunk)):
+                out.narrow(_query_dim(r), s.start, s.stop - s.start).copy_(x)
+        if outputs is None:
+            outputs = [torch.cat(parts, dim=_query_dim(r)) for r, parts in enumerate(zip(*pieces))]
+        return outputs, state
 
     def _kernel_backward(self, knots, start, u, state, grads, need_u, need_knots):
         (X,) = knots

@@ -120,7 +120,8 @@ class VersionedCache:
     """One value derived from some tensors, reused while they are the same objects, unmodified.
 
     Tensors count as unmodified while their ``_version`` (bumped by every in-place op, including
-    optimizer steps, ``copy_`` and ``load_state_dict``) is unchanged. The cache holds references
+    optimizer steps, ``copy_`` and ``load_state_dict``) is unchanged; writes through ``.data``
+    bypass it (as they bypass autograd's checks). Inference tensors are never cached. The cache holds references
     to its source tensors, so their ids cannot be reused by other tensors while it is alive.
     """
 
@@ -130,6 +131,8 @@ class VersionedCache:
         self._value = None
 
     def get(self, sources: tuple[Tensor, ...], compute):
+        if any(s.is_inference() for s in sources):  # inference tensors have no version counter
+            return compute()
         versions = tuple(s._version for s in sources)
         hit = len(sources) == len(self._sources) and all(a is b for a, b in zip(sources, self._sources))
         if not (hit and versions == self._versions):

@@ -19,7 +19,7 @@ TANGENT_DIM = 6
 
 def compose(A: Tensor, B: Tensor) -> Tensor:
     """A B = [R_A R_B | R_A p_B + p_A]: (3, 4, *b), (3, 4, *b) -> (3, 4, *b)."""
-    rows = torch.addcmul(torch.addcmul(A[:, 0:1] * B[0:1], A[:, 1:2], B[1:2]), A[:, 2:3], B[2:3])
+    rows = so3.compose(A[:, :3], B)
     return torch.cat((rows[:, :3], (rows[:, 3] + A[:, 3]).unsqueeze(1)), dim=1)
 
 
@@ -27,10 +27,10 @@ def exp(xi: Tensor) -> Tensor:
     """Exp([v; ω]) = [Exp(ω) | J_l(ω) v]: (6, *b) -> (3, 4, *b)."""
     v, w = xi[:3], xi[3:]
     theta2 = dot(w, w)
-    one_minus_cos = _series.one_minus_cos(theta2)
-    R = so3._rodrigues(_series.sinc(theta2), one_minus_cos, w, theta2)
+    sinc, one_minus_cos, theta_minus_sin = _series.rotation_coefficients(theta2)
+    R = so3._rodrigues(sinc, one_minus_cos, w, theta2)
     w_v = cross(w, v)
-    p = torch.addcmul(torch.addcmul(v, one_minus_cos, w_v), _series.theta_minus_sin(theta2), cross(w, w_v))
+    p = torch.addcmul(torch.addcmul(v, one_minus_cos, w_v), theta_minus_sin, cross(w, w_v))
     return torch.cat((R, p.unsqueeze(1)), dim=1)
 
 

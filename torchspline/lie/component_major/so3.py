@@ -14,6 +14,11 @@ ELEMENT_SHAPE = (3, 3)  # leading dims of a group element
 TANGENT_DIM = 3
 
 
+def recorded(*tensors: Tensor) -> bool:
+    """Whether autograd records ops on these tensors; if not, results are written in place (out=)."""
+    return torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
+
+
 def dot(a: Tensor, b: Tensor) -> Tensor:
     """a · b over the component dim: (D, *b), (D, *b) -> (*b)."""
     return (a * b).sum(0)
@@ -23,28 +28,39 @@ def cross(a: Tensor, b: Tensor) -> Tensor:
     """a × b: (3, *b), (3, *b) -> (3, *b) (broadcasting the batch dims)."""
     a0, a1, a2 = a.unbind(0)
     b0, b1, b2 = b.unbind(0)
-    return torch.stack((
-        torch.addcmul(a1 * b2, a2, b1, value=-1),
-        torch.addcmul(a2 * b0, a0, b2, value=-1),
-        torch.addcmul(a0 * b1, a1, b0, value=-1),
-    ))
+    if recorded(a, b):
+        return torch.stack((
+            torch.addcmul(a1 * b2, a2, b1, value=-1),
+            torch.addcmul(a2 * b0, a0, b2, value=-1),
+            torch.addcmul(a0 * b1, a1, b0, value=-1),
+        ))
+    out = a.new_empty(torch.broadcast_shapes(a.shape, b.shape))
+    x, y, z = out.unbind(0)
+    torch.mul(a1, b2, out=x).addcmul_(a2, b1, value=-1)
+    torch.mul(a2, b0, out=y).addcmul_(a0, b2, value=-1)
+    torch.mul(a0, b1, out=z).addcmul_(a1, b0, value=-1)
+    return out
+
+
+# The sums below accumulate in place into a fresh product: autograd allows it (no op saves that
+# product for its backward) and it saves an allocation per term.
 
 
 def matvec(R: Tensor, v: Tensor) -> Tensor:
     """R v: (3, 3, *b), (3, *b) -> (3, *b), as a sum of columns times components."""
     v0, v1, v2 = v.unbind(0)
-    return torch.addcmul(torch.addcmul(R[:, 0] * v0, R[:, 1], v1), R[:, 2], v2)
+    return (R[:, 0] * v0).addcmul_(R[:, 1], v1).addcmul_(R[:, 2], v2)
 
 
 def matvec_transpose(R: Tensor, v: Tensor) -> Tensor:
     """Rᵀ v: (3, 3, *b), (3, *b) -> (3, *b), as a sum of rows times components."""
     v0, v1, v2 = v.unbind(0)
-    return torch.addcmul(torch.addcmul(R[0] * v0, R[1], v1), R[2], v2)
+    return (R[0] * v0).addcmul_(R[1], v1).addcmul_(R[2], v2)
 
 
 def compose(A: Tensor, B: Tensor) -> Tensor:
-    """A B: (3, 3, *b), (3, 3, *b) -> (3, 3, *b), as three outer products of columns and rows."""
-    return torch.addcmul(torch.addcmul(A[:, 0:1] * B[0:1], A[:, 1:2], B[1:2]), A[:, 2:3], B[2:3])
+    """A B: (3, 3, *b), (3, n, *b) -> (3, n, *b), as three outer products of columns and rows."""
+    return (A[:, 0:1] * B[0:1]).addcmul_(A[:, 1:2], B[1:2]).addcmul_(A[:, 2:3], B[2:3])
 
 
 def _rodrigues(a: Tensor, b: Tensor, phi: Tensor, theta2: Tensor) -> Tensor:
@@ -54,17 +70,25 @@ def _rodrigues(a: Tensor, b: Tensor, phi: Tensor, theta2: Tensor) -> Tensor:
     bx, by, bz = (b * phi).unbind(0)
     c = 1 - b * theta2
     bxy, bxz, byz = bx * y, bx * z, by * z
-    return torch.stack((
-        torch.addcmul(c, bx, x), bxy - az, bxz + ay,
-        bxy + az, torch.addcmul(c, by, y), byz - ax,
-        bxz - ay, byz + ax, torch.addcmul(c, bz, z),
-    )).unflatten(0, (3, 3))
+    if recorded(a, b, phi):
+        return torch.stack((
+            torch.addcmul(c, bx, x), bxy - az, bxz + ay,
+            bxy + az, torch.addcmul(c, by, y), byz - ax,
+            bxz - ay, byz + ax, torch.addcmul(c, bz, z),
+        )).unflatten(0, (3, 3))
+    out = phi.new_empty((3, 3) + c.shape)
+    e = out.flatten(0, 1).unbind(0)
+    torch.addcmul(c, bx, x, out=e[0]), torch.sub(bxy, az, out=e[1]), torch.add(bxz, ay, out=e[2])
+    torch.add(bxy, az, out=e[3]), torch.addcmul(c, by, y, out=e[4]), torch.sub(byz, ax, out=e[5])
+    torch.sub(bxz, ay, out=e[6]), torch.add(byz, ax, out=e[7]), torch.addcmul(c, bz, z, out=e[8])
+    return out
 
 
 def exp(phi: Tensor) -> Tensor:
     """Exp(φ): (3, *b) -> (3, 3, *b)."""
     theta2 = dot(phi, phi)
-    return _rodrigues(_series.sinc(theta2), _series.one_minus_cos(theta2), phi, theta2)
+    sinc, one_minus_cos, _ = _series.rotation_coefficients(theta2)
+    return _rodrigues(sinc, one_minus_cos, phi, theta2)
 
 
 def inverse_adjoint_apply(R: Tensor, v: Tensor) -> Tensor:
@@ -89,9 +113,8 @@ def ad_transpose_apply(v: Tensor, g: Tensor) -> Tensor:
 
 def right_jacobian_transpose_apply(phi: Tensor, y: Tensor) -> Tensor:
     """J_r(φ)ᵀ y = J_l(φ) y = y + a φ×y + b φ×(φ×y), a = (1-cos θ)/θ², b = (θ-sin θ)/θ³."""
-    theta2 = dot(phi, phi)
+    _, a, b = _series.rotation_coefficients(dot(phi, phi))
     phi_y = cross(phi, y)
-    a, b = _series.one_minus_cos(theta2), _series.theta_minus_sin(theta2)
     return torch.addcmul(torch.addcmul(y, a, phi_y), b, cross(phi, phi_y))
 
 
