@@ -22,7 +22,7 @@ import torch
 import torchspline as ts
 from torchspline import basis
 from torchspline.splines import _lie_group
-from torchspline.splines._lie_group import KernelOps, LieGroupSpline, recursive_backward, recursive_forward, weights_gradient_to_u
+from torchspline.splines._lie_group import KernelOps, recursive_backward, recursive_forward, weights_gradient_to_u
 from torchspline.splines.base import gather_windows
 
 from ..conftest import SPLINE_CLASSES, random_walk_knots
@@ -87,17 +87,17 @@ def assert_all_close(a, b, **tol):
 
 
 class ChunkCounter:
-    """Counts calls of LieGroupSpline._chunk_forward (so a test knows the queries were split)."""
+    """Counts calls of the per-chunk forward kernel (so a test knows the queries were split)."""
 
     def __init__(self, monkeypatch):
         self.calls = 0
-        original = LieGroupSpline._chunk_forward
+        original = _lie_group.window_forward
 
-        def counted(spline, *args, **kwargs):
+        def counted(*args, **kwargs):
             self.calls += 1
-            return original(spline, *args, **kwargs)
+            return original(*args, **kwargs)
 
-        monkeypatch.setattr(LieGroupSpline, "_chunk_forward", counted)
+        monkeypatch.setattr(_lie_group, "window_forward", counted)
 
 
 # ---- a. chunking ---------------------------------------------------------------------------------------

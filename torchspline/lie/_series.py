@@ -67,8 +67,9 @@ def guarded(
     """Coefficients where(θ² < θ_s², Taylor series, closed form at θ_safe), one per entry of ``taylor``.
 
     ``closed(θ², θ)`` returns all closed forms at once, so they can share sin/cos. On CPU a
-    branch that no entry takes is skipped (the result is the same); the safe-value trick is only
-    needed when both branches are in use.
+    branch that no entry takes is skipped, and in a mixed batch the series are evaluated on the
+    small entries only (masked_select / masked_scatter, both differentiable); the values are the
+    same as with ``where``. The safe-value trick is only needed when both branches are in use.
     """
     small = is_small(theta2)
     count = _small_count(small)
@@ -78,7 +79,10 @@ def guarded(
         return tuple(horner(theta2, c) for c in taylor)
     theta2_safe = torch.where(small, torch.ones_like(theta2), theta2)
     closed_forms = closed(theta2_safe, torch.sqrt(theta2_safe))
-    return tuple(torch.where(small, horner(theta2, c), f) for c, f in zip(taylor, closed_forms))
+    if count is None:
+        return tuple(torch.where(small, horner(theta2, c), f) for c, f in zip(taylor, closed_forms))
+    theta2_small = theta2.masked_select(small)
+    return tuple(f.masked_scatter(small, horner(theta2_small, c)) for c, f in zip(taylor, closed_forms))
 
 
 def rotation_coefficients(theta2: Tensor) -> tuple[Tensor, Tensor, Tensor]:

@@ -86,6 +86,7 @@ from torch import Tensor
 
 from .. import _validation as V
 from .. import basis
+from . import _compiled
 from .base import UniformSpline, VersionedCache, gather_windows, sum_to_batch
 
 Op = Callable[..., Tensor]
@@ -183,6 +184,15 @@ def _fma(acc: Tensor | None, scale: Tensor, v: Tensor, value: float = 1.0) -> Te
     return torch.addcmul(acc, scale, v, value=value)
 
 
+def _highest_present(values) -> int:
+    """The largest index r with values[r] not None, or -1 (max(..., default=) breaks torch.compile graphs)."""
+    top = -1
+    for r, v in enumerate(values):
+        if v is not None:
+            top = r
+    return top
+
+
 def recursive_forward(ops: KernelOps, X0, A: list, d: list, lam: list, R: int, keep: bool):
     """Theorems 5.2/5.3 and the jerk recursion, in the layout of ``ops``.
 
@@ -238,7 +248,7 @@ def recursive_backward(
     gradient w.r.t. t wanted) the ∂L/∂λ terms are not computed.
     """
     steps = len(A)
-    top = max((r for r, g in enumerate((g_vel, g_acc, g_jerk), start=1) if g is not None), default=0)
+    top = _highest_present((g_value, g_vel, g_acc, g_jerk))
     gV, gw, gwd, gwdd = g_value, g_vel, g_acc, g_jerk
     g_d = [None] * steps
     g_lam = [[None] * steps for _ in range(top + 1)]
@@ -332,12 +342,54 @@ def _with_size(shape: torch.Size, dim: int, size: int) -> list[int]:
 
 
 def _take(table: Tensor, index: Tensor) -> Tensor:
-    """table[..., index] along the last dim: (C, *B, L), (m,) or (*Bs, m) -> (C, *B', m)."""
-    if index.ndim == 1:
-        return table.index_select(-1, index)
+    """table[..., index] along the last dim: (C, *B, L), (m,) or (*Bs, m) -> (C, *B', m).
+
+    torch.gather with an expanded index: ~5× faster on CPU than index_select along the last dim.
+    """
     batch = torch.broadcast_shapes(table.shape[1:-1], index.shape[:-1])
     shape = (table.shape[0], *batch, index.shape[-1])
     return torch.gather(table.expand(*shape[:-1], table.shape[-1]), -1, index.expand(shape))
+
+
+def window_weights(k: int, u: Tensor, batch_ndim: int, R: int) -> Tensor:
+    """Cumulative weights λ_1 … λ_{k-1} and their u-derivatives 0..R at u (*Bt, m), aligned with a
+    window's batch dims: (R+1, k-1, *Bt', m) with len(*Bt') = batch_ndim."""
+    u = u.view((1,) * (batch_ndim + 1 - u.ndim) + u.shape)
+    return basis.weights_leading(u, k, R, cumulative=True)[:, 1:]
+
+
+def window_forward(K: KernelOps, k: int, D: int, window: Tensor, lam: Tensor, R: int, keep: bool):
+    """Component-major outputs [value, ω, …][:R+1] of queries with windows ``window`` (C + D(k-1),
+    *B', m) (rows of the segment table) and weights ``lam`` (:func:`window_weights`) and, if
+    ``keep``, the intermediates of the reverse recursion (then lam holds one more derivative, for
+    ∂/∂u). A pure function of tensors: the unit that :mod:`._compiled` may compile."""
+    C = window.shape[0] - D * (k - 1)
+    X0 = window[:C].unflatten(0, K.element_shape)
+    d_steps = window[C:].unflatten(0, (k - 1, D)).movedim(1, 0)  # (D, k-1, *B', m)
+    A = K.exp(lam[0] * d_steps).unbind(K.component_dims)
+    d = d_steps.unbind(1)
+    lam = [row.unbind(0) for row in lam.unbind(0)]
+    outputs, state = recursive_forward(K, X0, A, d, lam, R, keep)
+    if keep:
+        state.update(X0=X0, A=A, d=d, d_steps=d_steps, lam=lam)
+    return outputs, state
+
+
+def window_backward(K: KernelOps, k: int, D: int, window: Tensor, lam: Tensor, R: int,
+                    G_value, g_vel, g_acc, g_jerk, need_u: bool):
+    """Recompute :func:`window_forward`'s intermediates and pull the cotangents back.
+
+    G_value: matrix cotangent of the value (element layout) or None; g_vel, g_acc, g_jerk:
+    (D, *B', m) or None. Returns (∂L/∂d_j as a list over j, ∂L/∂δ of the first window knot as a
+    left cotangent or None, ∂L/∂u or None).
+    """
+    _, st = window_forward(K, k, D, window, lam, R, True)
+    g_value = None if G_value is None else K.right_tangent_gradient(st["value"], G_value)
+    g_d, g_eta, g_lam = recursive_backward(K, st["A"], st["d"], st["lam"], st, g_value, g_vel, g_acc, g_jerk,
+                                           need_weights=need_u)
+    grad_u = weights_gradient_to_u(g_lam, st["lam"]) if need_u else None
+    g_first = None if g_eta is None else K.inverse_adjoint_transpose_apply(st["X0"], g_eta)
+    return g_d, g_first, grad_u
 
 
 class LieGroupSpline(UniformSpline):
@@ -412,23 +464,23 @@ class LieGroupSpline(UniformSpline):
         return [slice(i, min(i + size, M)) for i in range(0, M, size)] or [slice(0, 0)]
 
     def _chunk_forward(self, tables: dict, start: Tensor, u: Tensor, R: int, keep: bool):
-        """Component-major outputs [value, ω, …][:R+1] for one chunk of queries and, if ``keep``,
-        the intermediates of the reverse recursion (with one more weight derivative, for ∂/∂u)."""
-        K, k, D = self.group.kernel, self.order, self.tangent_dim
-        batch = self._query_batch(start)
-        window = _take(tables["segments"], start)  # (C + D(k-1), *B', m)
-        C = window.shape[0] - D * (k - 1)
-        X0 = window[:C].unflatten(0, K.element_shape)
-        d_steps = window[C:].unflatten(0, (k - 1, D)).movedim(1, 0)  # (D, k-1, *B', m)
-        u = u.view((1,) * (len(batch) + 1 - u.ndim) + u.shape)  # align batch dims with the window
-        lam = basis.weights_leading(u, k, R + keep, cumulative=True)[:, 1:]  # (R'+1, k-1, *Bt, m)
-        A = K.exp(lam[0] * d_steps).unbind(K.component_dims)
-        d = d_steps.unbind(1)
-        lam = [row.unbind(0) for row in lam.unbind(0)]
-        outputs, state = recursive_forward(K, X0, A, d, lam, R, keep)
-        if keep:
-            state.update(X0=X0, A=A, d=d, d_steps=d_steps, lam=lam)
-        return outputs, state
+        """:func:`window_forward` for one chunk of queries (eager)."""
+        window = _take(tables["segments"], start)
+        lam = window_weights(self.order, u, window.ndim - 2, R + keep)
+        return window_forward(self.group.kernel, self.order, self.tangent_dim, window, lam, R, keep)
+
+    def _chunk_inputs(self, s: slice, size: int, *tensors: Tensor | None) -> list[Tensor | None]:
+        """tensors[..., s] along the last (query) dim; for compiled kernels the ragged last chunk
+        is zero-padded to the chunk size, so that every chunk has the shape of the first graph."""
+        pad = size - (s.stop - s.start) if _compiled.active() else 0
+        out = []
+        for x in tensors:
+            if x is not None:
+                x = x[..., s]
+                if pad > 0:
+                    x = torch.cat((x, x.new_zeros(*x.shape[:-1], pad)), dim=-1)
+            out.append(x)
+        return out
 
     def _standard_outputs(self, chunk_outputs: list[Tensor]) -> list[Tensor]:
         """One chunk's component-major outputs as views in the standard layout."""
@@ -448,16 +500,22 @@ class LieGroupSpline(UniformSpline):
 
     def _kernel_forward(self, knots, start, u, derivatives, keep_state):
         (X,) = knots
+        K, k, D = self.group.kernel, self.order, self.tangent_dim
         tables = self._knot_tables(X)
         chunks = self._chunks(start)
+        size = chunks[0].stop - chunks[0].start
         # The backward recomputes each chunk's intermediates from these tables (see the module docstring).
         state = {"tables": tables} if keep_state else None
-        if len(chunks) == 1:
-            outputs = self._chunk_forward(tables, start, u, derivatives, False)[0]
-            return [x.contiguous() for x in self._standard_outputs(outputs)], state
         pieces, outputs = [], None
         for s in chunks:
-            chunk = self._standard_outputs(self._chunk_forward(tables, start[..., s], u[..., s], derivatives, False)[0])
+            start_c, u_c = self._chunk_inputs(s, size, start, u)
+            window = _take(tables["segments"], start_c)
+            lam = window_weights(k, u_c, window.ndim - 2, derivatives)
+            chunk, _ = _compiled.run(window_forward, K, k, D, window, lam, derivatives, False)
+            chunk = [x[..., : s.stop - s.start] for x in chunk]  # drop the padding, if any
+            chunk = self._standard_outputs(chunk)
+            if len(chunks) == 1:
+                return [x.contiguous() for x in chunk], state
             if torch.is_grad_enabled():  # recorded by autograd: concatenate at the end
                 pieces.append(chunk)
                 continue
@@ -472,28 +530,33 @@ class LieGroupSpline(UniformSpline):
     def _kernel_backward(self, knots, start, u, state, grads, need_u, need_knots):
         (X,) = knots
         G, K, k, D = self.group, self.group.kernel, self.order, self.tangent_dim
-        top = max((r for r, g in enumerate(grads) if g is not None), default=None)
-        if top is None:
+        top = _highest_present(grads)
+        if top < 0:
             return [None], None
         grads = list(grads) + [None] * (4 - len(grads))
+        # Component-major cotangents: (C, *B', M) for the value, (D, *B', M) for the derivatives.
+        G_value = None if grads[0] is None else K.from_matrices(grads[0])
+        cot = [None if g is None else g.movedim(-1, 0) for g in grads[1:]]
         tables, N = state["tables"], self.num_knots
         batch = self._query_batch(start)
         g_diff = X.new_zeros(D, *batch, N - 1) if need_knots[0] else None
         g_first = X.new_zeros(D, *batch, N) if need_knots[0] and grads[0] is not None else None
         grad_u = []
-        for s in self._chunks(start):
-            start_c = start[..., s]
-            _, st = self._chunk_forward(tables, start_c, u[..., s], top, True)
-            cot = [None if g is None else g[..., s, :].movedim(-1, 0) for g in grads[1:]]
-            g_value = None if grads[0] is None else K.right_tangent_gradient(st["value"], K.from_matrices(grads[0][..., s, :, :]))
-            g_d, g_eta, g_lam = recursive_backward(K, st["A"], st["d"], st["lam"], st, g_value, *cot, need_weights=need_u)
+        chunks = self._chunks(start)
+        size = chunks[0].stop - chunks[0].start
+        for s in chunks:
+            start_c, u_c, G_c, *cot_c = self._chunk_inputs(s, size, start, u, G_value, *cot)
+            cot_c = [None if g is None else g.contiguous() for g in cot_c]
+            window = _take(tables["segments"], start_c)
+            lam = window_weights(k, u_c, window.ndim - 2, top + 1)
+            g_d, g_X0, g_u = _compiled.run(window_backward, K, k, D, window, lam, top, G_c, *cot_c, need_u)
             if need_u:
-                grad_u.append(weights_gradient_to_u(g_lam, st["lam"]))
-            if g_diff is not None:
+                grad_u.append(g_u[..., : s.stop - s.start])
+            if g_diff is not None:  # padded queries have zero cotangents: they add nothing
                 for j, g in enumerate(g_d):
                     g_diff = _scatter_add(g_diff, start_c + j, g)
                 if g_first is not None:
-                    g_first = _scatter_add(g_first, start_c, K.inverse_adjoint_transpose_apply(st["X0"], g_eta))
+                    g_first = _scatter_add(g_first, start_c, g_X0)
         grad_u = (grad_u[0] if len(grad_u) == 1 else torch.cat(grad_u, dim=-1)) if need_u else None
         if g_diff is None:  # e.g. only a time offset is being estimated: skip the O(N) pullback
             return [None], grad_u
