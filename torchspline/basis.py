@@ -54,6 +54,12 @@ def _coefficient_stack(order: int, cumulative: bool, max_derivative: int, dtype:
     return torch.tensor(values, dtype=dtype, device=device)  # (R+1, k, k)
 
 
+def coefficient_stack(order: int, max_derivative: int, *, cumulative: bool, dtype: torch.dtype,
+                      device: torch.device) -> Tensor:
+    """The (R+1, k, k) stack of blending matrices M D^r for r = 0..R (cached, do not modify)."""
+    return _coefficient_stack(order, cumulative, max_derivative, dtype, torch.device(device))
+
+
 def blending_matrix(
     order: int,
     *,
@@ -89,11 +95,17 @@ def weights(u: Tensor, order: int, max_derivative: int, *, cumulative: bool) -> 
     return torch.einsum("...n,rjn->...rj", U, coeffs)
 
 
-def weights_leading(u: Tensor, order: int, max_derivative: int, *, cumulative: bool) -> Tensor:
+def weights_leading(
+    u: Tensor, order: int, max_derivative: int, *, cumulative: bool, coefficients: Tensor | None = None
+) -> Tensor:
     """The same weights in component-major layout: (...) -> (R+1, k, ...), for the spline kernels.
 
     ``weights_leading(...)[r, j]`` is a contiguous (...) block, like ``weights(...)[..., r, j]``.
+    ``coefficients`` may pass the (R+1, k, k) stack of ``blending_matrix(order, cumulative=...,
+    derivative=r)`` in (so that torch.compile does not trace the exact rational arithmetic).
     """
-    coeffs = _coefficient_stack(order, cumulative, max_derivative, u.dtype, u.device)  # (R+1, k, k)
+    coeffs = coefficients
+    if coeffs is None:
+        coeffs = _coefficient_stack(order, cumulative, max_derivative, u.dtype, u.device)  # (R+1, k, k)
     U = torch.stack(_powers(u, order)).flatten(1)  # (k, numel)
     return (coeffs.flatten(0, 1) @ U).view(max_derivative + 1, order, *u.shape)

@@ -57,7 +57,7 @@ def test_compiled_kernels_equal_eager(compiled, monkeypatch):
     monkeypatch.setattr(_compiled, "_compiled", lambda fn: calls.append(fn.__name__) or original(fn))
     with _no_warning():  # a failed compilation would warn and fall back silently otherwise
         got = _run(spline, t, cot)
-    assert {"window_forward", "window_backward"} <= set(calls)  # both kernels went through torch.compile
+    assert {"chunk_forward", "chunk_backward"} <= set(calls)  # both kernels went through torch.compile
     for x, y in zip(got, expected):
         torch.testing.assert_close(x, y, rtol=1e-12, atol=1e-12)
 

@@ -346,16 +346,18 @@ def _take(table: Tensor, index: Tensor) -> Tensor:
 
     torch.gather with an expanded index: ~5× faster on CPU than index_select along the last dim.
     """
-    batch = torch.broadcast_shapes(table.shape[1:-1], index.shape[:-1])
+    batch = table.shape[1:-1] if index.ndim == 1 else torch.broadcast_shapes(table.shape[1:-1], index.shape[:-1])
     shape = (table.shape[0], *batch, index.shape[-1])
     return torch.gather(table.expand(*shape[:-1], table.shape[-1]), -1, index.expand(shape))
 
 
-def window_weights(k: int, u: Tensor, batch_ndim: int, R: int) -> Tensor:
+def window_weights(u: Tensor, coefficients: Tensor, batch_ndim: int) -> Tensor:
     """Cumulative weights λ_1 … λ_{k-1} and their u-derivatives 0..R at u (*Bt, m), aligned with a
-    window's batch dims: (R+1, k-1, *Bt', m) with len(*Bt') = batch_ndim."""
+    window's batch dims: (R+1, k-1, *Bt', m) with len(*Bt') = batch_ndim. ``coefficients``: the
+    (R+1, k, k) cumulative blending stack (:func:`torchspline.basis.coefficient_stack`)."""
+    R, k = coefficients.shape[0] - 1, coefficients.shape[1]
     u = u.view((1,) * (batch_ndim + 1 - u.ndim) + u.shape)
-    return basis.weights_leading(u, k, R, cumulative=True)[:, 1:]
+    return basis.weights_leading(u, k, R, cumulative=True, coefficients=coefficients)[:, 1:]
 
 
 def window_forward(K: KernelOps, k: int, D: int, window: Tensor, lam: Tensor, R: int, keep: bool):
@@ -390,6 +392,21 @@ def window_backward(K: KernelOps, k: int, D: int, window: Tensor, lam: Tensor, R
     grad_u = weights_gradient_to_u(g_lam, st["lam"]) if need_u else None
     g_first = None if g_eta is None else K.inverse_adjoint_transpose_apply(st["X0"], g_eta)
     return g_d, g_first, grad_u
+
+
+def chunk_forward(K: KernelOps, k: int, D: int, table: Tensor, start: Tensor, u: Tensor, coefficients: Tensor, R: int):
+    """The outputs of one chunk of queries, from the segment table, segment indices and u: the
+    unit that :mod:`._compiled` may compile (with the gather and the weights inside it)."""
+    window = _take(table, start)
+    return window_forward(K, k, D, window, window_weights(u, coefficients, window.ndim - 2), R, False)[0]
+
+
+def chunk_backward(K: KernelOps, k: int, D: int, table: Tensor, start: Tensor, u: Tensor, coefficients: Tensor,
+                   R: int, G_value, g_vel, g_acc, g_jerk, need_u: bool):
+    """:func:`window_backward` of one chunk (coefficients with R + 2 rows, for ∂/∂u)."""
+    window = _take(table, start)
+    lam = window_weights(u, coefficients, window.ndim - 2)
+    return window_backward(K, k, D, window, lam, R, G_value, g_vel, g_acc, g_jerk, need_u)
 
 
 class LieGroupSpline(UniformSpline):
@@ -455,6 +472,8 @@ class LieGroupSpline(UniformSpline):
     # ---- kernels -----------------------------------------------------------------------------
     def _query_batch(self, start: Tensor) -> tuple[int, ...]:
         """*B', the batch shape of the outputs for segment indices ``start``."""
+        if start.ndim == 1:  # shared times (torch.broadcast_shapes costs ~10 µs a call)
+            return self.batch_shape
         return torch.broadcast_shapes(self.batch_shape, start.shape[:-1])
 
     def _chunks(self, start: Tensor) -> list[slice]:
@@ -466,8 +485,11 @@ class LieGroupSpline(UniformSpline):
     def _chunk_forward(self, tables: dict, start: Tensor, u: Tensor, R: int, keep: bool):
         """:func:`window_forward` for one chunk of queries (eager)."""
         window = _take(tables["segments"], start)
-        lam = window_weights(self.order, u, window.ndim - 2, R + keep)
+        lam = window_weights(u, self._coefficients(R + keep, u), window.ndim - 2)
         return window_forward(self.group.kernel, self.order, self.tangent_dim, window, lam, R, keep)
+
+    def _coefficients(self, R: int, u: Tensor) -> Tensor:
+        return basis.coefficient_stack(self.order, R, cumulative=True, dtype=u.dtype, device=u.device)
 
     def _chunk_inputs(self, s: slice, size: int, *tensors: Tensor | None) -> list[Tensor | None]:
         """tensors[..., s] along the last (query) dim; for compiled kernels the ragged last chunk
@@ -502,6 +524,7 @@ class LieGroupSpline(UniformSpline):
         (X,) = knots
         K, k, D = self.group.kernel, self.order, self.tangent_dim
         tables = self._knot_tables(X)
+        coefficients = self._coefficients(derivatives, u)
         chunks = self._chunks(start)
         size = chunks[0].stop - chunks[0].start
         # The backward recomputes each chunk's intermediates from these tables (see the module docstring).
@@ -509,9 +532,7 @@ class LieGroupSpline(UniformSpline):
         pieces, outputs = [], None
         for s in chunks:
             start_c, u_c = self._chunk_inputs(s, size, start, u)
-            window = _take(tables["segments"], start_c)
-            lam = window_weights(k, u_c, window.ndim - 2, derivatives)
-            chunk, _ = _compiled.run(window_forward, K, k, D, window, lam, derivatives, False)
+            chunk = _compiled.run(chunk_forward, K, k, D, tables["segments"], start_c, u_c, coefficients, derivatives)
             chunk = [x[..., : s.stop - s.start] for x in chunk]  # drop the padding, if any
             chunk = self._standard_outputs(chunk)
             if len(chunks) == 1:
@@ -542,14 +563,15 @@ class LieGroupSpline(UniformSpline):
         g_diff = X.new_zeros(D, *batch, N - 1) if need_knots[0] else None
         g_first = X.new_zeros(D, *batch, N) if need_knots[0] and grads[0] is not None else None
         grad_u = []
+        coefficients = self._coefficients(top + 1, u)
         chunks = self._chunks(start)
         size = chunks[0].stop - chunks[0].start
         for s in chunks:
             start_c, u_c, G_c, *cot_c = self._chunk_inputs(s, size, start, u, G_value, *cot)
             cot_c = [None if g is None else g.contiguous() for g in cot_c]
-            window = _take(tables["segments"], start_c)
-            lam = window_weights(k, u_c, window.ndim - 2, top + 1)
-            g_d, g_X0, g_u = _compiled.run(window_backward, K, k, D, window, lam, top, G_c, *cot_c, need_u)
+            g_d, g_X0, g_u = _compiled.run(
+                chunk_backward, K, k, D, tables["segments"], start_c, u_c, coefficients, top, G_c, *cot_c, need_u
+            )
             if need_u:
                 grad_u.append(g_u[..., : s.stop - s.start])
             if g_diff is not None:  # padded queries have zero cotangents: they add nothing
