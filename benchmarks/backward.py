@@ -35,11 +35,8 @@ memory, backward ≤ 2× forward). Output: ``table.md``, ``results.json`` (raw s
 from __future__ import annotations
 
 import argparse
-import ctypes
-import gc
 import json
 import os
-import platform
 import resource
 import statistics
 import subprocess
@@ -59,93 +56,16 @@ TARGETS = {"speedup": 3.0, "memory_ratio": 3.0, "bwd_over_fwd": 2.0}  # ≥, ≥
 NUM_KNOTS = 100
 
 
-# ---- machine and memory probes --------------------------------------------------------------------
-def _proc_status_bytes(field: str) -> int:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith(field + ":"):
-                return int(line.split()[1]) * 1024
-    raise KeyError(field)
-
-
-def _reset_hwm() -> None:
-    with open("/proc/self/clear_refs", "w") as f:
-        f.write("5")
-
-
-try:
-    _LIBC = ctypes.CDLL("libc.so.6")
-except OSError:  # not glibc: RSS baselines may then include freed-but-cached heap memory
-    _LIBC = None
-
-
-def _release_memory() -> None:
-    gc.collect()
-    if _LIBC is not None and hasattr(_LIBC, "malloc_trim"):
-        _LIBC.malloc_trim(0)
-
-
-def hwm_reset_works() -> bool:
-    """True if writing "5" to /proc/self/clear_refs resets VmHWM to the current RSS (Linux ≥ 4.0)."""
-    try:
-        _release_memory()
-        block = torch.ones(32 * 2**20 // 8, dtype=torch.float64)  # touch 32 MiB
-        high = _proc_status_bytes("VmHWM")
-        del block
-        _release_memory()
-        _reset_hwm()
-        return _proc_status_bytes("VmHWM") < high - 16 * 2**20
-    except (OSError, KeyError, ValueError):
-        return False
-
-
-def _mem_available_bytes() -> int | None:
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return None
-
-
-def machine_info(threads: int) -> dict:
-    model = platform.processor() or "unknown"
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    model = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    try:
-        usable = len(os.sched_getaffinity(0))
-    except AttributeError:
-        usable = os.cpu_count()
-    mem = None
-    try:
-        with open("/proc/meminfo") as f:
-            mem = int(f.readline().split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    return {"nproc": usable, "cpu_count": os.cpu_count(), "cpu_model": model, "torch": torch.__version__,
-            "torchspline": ts.__version__, "python": platform.python_version(), "threads": threads,
-            "mem_total_bytes": mem, "loadavg_start": os.getloadavg(), "git": git_state()}
-
-
-def git_state() -> str | None:
-    """HEAD commit of the checkout, with "+dirty" if tracked library files differ from it."""
-    root = Path(__file__).resolve().parents[1]
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
-                              timeout=5, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "torchspline"],
-                               cwd=root, capture_output=True, text=True, timeout=5, check=True).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return head + ("+dirty" if dirty else "")
+# Machine and memory probes are shared with benchmarks/speed.py.
+from benchmarks.machine import (  # noqa: E402
+    git_state,
+    hwm_reset_works,
+    machine_info,
+    mem_available_bytes as _mem_available_bytes,
+    proc_status_bytes as _proc_status_bytes,
+    release_memory as _release_memory,
+    reset_hwm as _reset_hwm,
+)
 
 
 # ---- cases ----------------------------------------------------------------------------------------

@@ -232,7 +232,6 @@ def test_binary_ops_broadcast_batch_dims(group, name, shapes):
     per-query weights use them: the result equals the op on explicitly expanded inputs and the
     standard-layout reference."""
     K, L = MODULES[group]
-    D = DIM[group]
     g = torch.Generator().manual_seed(21)
     b1, b2 = shapes
     full = torch.broadcast_shapes(b1, b2)

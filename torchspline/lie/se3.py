@@ -129,7 +129,6 @@ def q_matrix(xi: Tensor) -> Tensor:
     V, W = so3.hat(v), so3.hat(w)
     WV, VW = W @ V, V @ W
     WVW = WV @ W
-    W2 = W @ W
     c1 = _series.theta_minus_sin(theta2)[..., None, None]
     c2 = _series.se3_q2(theta2)[..., None, None]
     c3 = _series.se3_q3(theta2)[..., None, None]
