@@ -52,6 +52,7 @@ def test_compiled_kernels_equal_eager(compiled, monkeypatch):
     ts.compile_kernels(True)
     # 2 trajectories × 8 queries per chunk: 6 chunks, the last one zero-padded to the same shape.
     monkeypatch.setattr(_lie_group, "CHUNK_ELEMENTS", 16)
+    monkeypatch.setattr(_lie_group, "MIN_CHUNK_QUERIES", 1)
     calls = []
     original = _compiled._compiled
     monkeypatch.setattr(_compiled, "_compiled", lambda fn: calls.append(fn.__name__) or original(fn))

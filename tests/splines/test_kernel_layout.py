@@ -2,7 +2,7 @@
 component-major layout against a reference layout built from the public component-last
 functions, and invalidation of the per-knot caches when the knots change.
 
-a. Chunking: ``CHUNK_ELEMENTS`` is patched down so that the queries are split into many chunks
+a. Chunking: ``CHUNK_ELEMENTS`` (and ``MIN_CHUNK_QUERIES``) are patched down so that the queries are split into many chunks
    (ragged last chunk; one query per chunk when the value is below the batch size); outputs,
    gradients w.r.t. ``delta`` and t, and Jacobian blocks must equal the unchunked run.
 b. Reference layout: :func:`recursive_forward` / :func:`recursive_backward` are layout-agnostic, so
@@ -133,6 +133,7 @@ def test_chunked_equals_unchunked(kind, order, layout, chunk, monkeypatch):
     _, ref_grads_no_t, _ = forward_and_grads(spline, t, cots, t_grad=False)
 
     monkeypatch.setattr(_lie_group, "CHUNK_ELEMENTS", chunk)
+    monkeypatch.setattr(_lie_group, "MIN_CHUNK_QUERIES", 1)
     counter = ChunkCounter(monkeypatch)
     with torch.no_grad():
         chunked_plain = outputs(spline.evaluate(t, 3))
@@ -176,6 +177,7 @@ def test_chunked_gradient_for_knots_with_a_graph(kind, monkeypatch):
 
     reference = grads()
     monkeypatch.setattr(_lie_group, "CHUNK_ELEMENTS", 3)
+    monkeypatch.setattr(_lie_group, "MIN_CHUNK_QUERIES", 1)
     assert_all_close(grads(), reference)
 
 

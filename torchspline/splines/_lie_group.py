@@ -95,6 +95,7 @@ Op = Callable[..., Tensor]
 #: intermediates stay in the L2 cache, large enough to amortize the per-op overhead and to use
 #: torch's intra-op threads (benchmarks/speed.py measures the choice).
 CHUNK_ELEMENTS = 1 << 15
+MIN_CHUNK_QUERIES = 16
 
 
 @dataclass(frozen=True)
@@ -479,7 +480,9 @@ class LieGroupSpline(UniformSpline):
     def _chunks(self, start: Tensor) -> list[slice]:
         """Slices of the query dimension with at most ~CHUNK_ELEMENTS queries × trajectories each."""
         M = start.shape[-1]
-        size = max(1, CHUNK_ELEMENTS // max(1, prod(self._query_batch(start))))
+        # At least MIN_CHUNK_QUERIES per chunk: with 10⁴ trajectories a cache-sized chunk would hold
+        # 3 queries, and the per-chunk overhead (Python, dispatch, compiled-graph guards) dominates.
+        size = max(MIN_CHUNK_QUERIES, CHUNK_ELEMENTS // max(1, prod(self._query_batch(start))))
         return [slice(i, min(i + size, M)) for i in range(0, M, size)] or [slice(0, 0)]
 
     def _chunk_forward(self, tables: dict, start: Tensor, u: Tensor, R: int, keep: bool):
