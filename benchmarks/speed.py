@@ -289,10 +289,7 @@ def plot(result: dict, out: Path) -> list[Path]:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend()
     fig.suptitle("SO(3) k=4 float64: throughput vs batch size (flat left part: per-call overhead dominates)")
-    fig.tight_layout()
-    written.append(out / "throughput.png")
-    fig.savefig(written[-1], dpi=110)
-    plt.close(fig)
+    written.append(_save(plt, fig, out / "throughput.png"))
 
     fig, ax = plt.subplots(figsize=(9, 4))
     rows = result["table1"]
@@ -304,11 +301,15 @@ def plot(result: dict, out: Path) -> list[Path]:
     ax.set_ylabel("product rule / recursion")
     ax.legend()
     ax.set_title("Speedup of the O(k) recursion over the product rule")
-    fig.tight_layout()
-    written.append(out / "table1.png")
-    fig.savefig(written[-1], dpi=110)
-    plt.close(fig)
+    written.append(_save(plt, fig, out / "table1.png"))
     return written
+
+
+def _save(plt, fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def run(quick: bool, compile_kernels: bool | None, threads: int, log=_log) -> dict:
