@@ -121,8 +121,8 @@ class VersionedCache:
 
     Tensors count as unmodified while their ``_version`` (bumped by every in-place op, including
     optimizer steps, ``copy_`` and ``load_state_dict``) is unchanged; writes through ``.data``
-    bypass it (as they bypass autograd's checks). Inference tensors are never cached. The cache holds references
-    to its source tensors, so their ids cannot be reused by other tensors while it is alive.
+    bypass it (as they bypass autograd's checks). Inference tensors are never cached. The cache
+    holds references to its source tensors, so their ids cannot be reused while it is alive.
     """
 
     def __init__(self) -> None:
@@ -200,7 +200,11 @@ class UniformSpline(nn.Module):
 
     @property
     def knots(self) -> Tensor:
-        """The current knots, on the manifold: base_knots with the pending tangent step applied."""
+        """The current knots, on the manifold: base_knots with the pending tangent step applied.
+
+        Without autograd recording, the same (cached) tensor is returned while base_knots and
+        delta are unchanged: treat it as read-only (change the knots through base_knots/delta).
+        """
         if self.delta is None:
             return self.base_knots
         if torch.is_grad_enabled() and self.delta.requires_grad:  # recorded for autograd: always fresh
