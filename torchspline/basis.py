@@ -95,17 +95,13 @@ def weights(u: Tensor, order: int, max_derivative: int, *, cumulative: bool) -> 
     return torch.einsum("...n,rjn->...rj", U, coeffs)
 
 
-def weights_leading(
-    u: Tensor, order: int, max_derivative: int, *, cumulative: bool, coefficients: Tensor | None = None
-) -> Tensor:
+def weights_leading(u: Tensor, coefficients: Tensor) -> Tensor:
     """The same weights in component-major layout: (...) -> (R+1, k, ...), for the spline kernels.
 
-    ``weights_leading(...)[r, j]`` is a contiguous (...) block, like ``weights(...)[..., r, j]``.
-    ``coefficients`` may pass the (R+1, k, k) stack of ``blending_matrix(order, cumulative=...,
-    derivative=r)`` in (so that torch.compile does not trace the exact rational arithmetic).
+    ``coefficients``: the (R+1, k, k) stack from :func:`coefficient_stack` (passed in, so that
+    torch.compile does not trace the exact rational arithmetic). ``weights_leading(...)[r, j]`` is
+    a contiguous (...) block, like ``weights(...)[..., r, j]``.
     """
-    coeffs = coefficients
-    if coeffs is None:
-        coeffs = _coefficient_stack(order, cumulative, max_derivative, u.dtype, u.device)  # (R+1, k, k)
+    order = coefficients.shape[-1]
     U = torch.stack(_powers(u, order)).flatten(1)  # (k, numel)
-    return (coeffs.flatten(0, 1) @ U).view(max_derivative + 1, order, *u.shape)
+    return (coefficients.flatten(0, 1) @ U).view(*coefficients.shape[:2], *u.shape)

@@ -80,3 +80,13 @@ def test_weights_gradient_is_finite_at_zero():
 def test_bad_order(bad):
     with pytest.raises(ValueError, match="order"):
         basis.blending_fractions(bad)
+
+
+@pytest.mark.parametrize("cumulative", [False, True])
+def test_weights_leading_is_weights_with_leading_dims(cumulative):
+    """The kernels' component-major weights equal basis.weights moved to the front, for any batch shape."""
+    u = torch.rand(2, 3, 5, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    for k in (2, 4, 6):
+        coeffs = basis.coefficient_stack(k, 3, cumulative=cumulative, dtype=u.dtype, device=u.device)
+        expected = basis.weights(u, k, 3, cumulative=cumulative).movedim((-2, -1), (0, 1))
+        torch.testing.assert_close(basis.weights_leading(u, coeffs), expected, rtol=0, atol=1e-15)

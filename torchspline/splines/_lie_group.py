@@ -352,18 +352,19 @@ def _take(table: Tensor, index: Tensor) -> Tensor:
     return torch.gather(table.expand(*shape[:-1], table.shape[-1]), -1, index.expand(shape))
 
 
-def window_weights(u: Tensor, coefficients: Tensor, batch_ndim: int) -> Tensor:
-    """Cumulative weights λ_1 … λ_{k-1} and their u-derivatives 0..R at u (*Bt, m), aligned with a
-    window's batch dims: (R+1, k-1, *Bt', m) with len(*Bt') = batch_ndim. ``coefficients``: the
-    (R+1, k, k) cumulative blending stack (:func:`torchspline.basis.coefficient_stack`)."""
-    R, k = coefficients.shape[0] - 1, coefficients.shape[1]
-    u = u.view((1,) * (batch_ndim + 1 - u.ndim) + u.shape)
-    return basis.weights_leading(u, k, R, cumulative=True, coefficients=coefficients)[:, 1:]
+def window_inputs(table: Tensor, start: Tensor, u: Tensor, coefficients: Tensor) -> tuple[Tensor, Tensor]:
+    """The windows of queries at segments ``start`` (rows of the segment table, (C + D(k-1), *B', m))
+    and the cumulative weights λ_1 … λ_{k-1} with their u-derivatives 0..R at u (*Bt, m), aligned
+    with the window's batch dims: (R+1, k-1, *Bt', m). ``coefficients``: the (R+1, k, k)
+    cumulative blending stack (:func:`torchspline.basis.coefficient_stack`)."""
+    window = _take(table, start)
+    u = u.view((1,) * (window.ndim - 1 - u.ndim) + u.shape)
+    return window, basis.weights_leading(u, coefficients)[:, 1:]
 
 
 def window_forward(K: KernelOps, k: int, D: int, window: Tensor, lam: Tensor, R: int, keep: bool):
     """Component-major outputs [value, ω, …][:R+1] of queries with windows ``window`` (C + D(k-1),
-    *B', m) (rows of the segment table) and weights ``lam`` (:func:`window_weights`) and, if
+    *B', m) (rows of the segment table) and weights ``lam`` (:func:`window_inputs`) and, if
     ``keep``, the intermediates of the reverse recursion (then lam holds one more derivative, for
     ∂/∂u). A pure function of tensors: the unit that :mod:`._compiled` may compile."""
     C = window.shape[0] - D * (k - 1)
@@ -398,15 +399,14 @@ def window_backward(K: KernelOps, k: int, D: int, window: Tensor, lam: Tensor, R
 def chunk_forward(K: KernelOps, k: int, D: int, table: Tensor, start: Tensor, u: Tensor, coefficients: Tensor, R: int):
     """The outputs of one chunk of queries, from the segment table, segment indices and u: the
     unit that :mod:`._compiled` may compile (with the gather and the weights inside it)."""
-    window = _take(table, start)
-    return window_forward(K, k, D, window, window_weights(u, coefficients, window.ndim - 2), R, False)[0]
+    window, lam = window_inputs(table, start, u, coefficients)
+    return window_forward(K, k, D, window, lam, R, False)[0]
 
 
 def chunk_backward(K: KernelOps, k: int, D: int, table: Tensor, start: Tensor, u: Tensor, coefficients: Tensor,
                    R: int, G_value, g_vel, g_acc, g_jerk, need_u: bool):
     """:func:`window_backward` of one chunk (coefficients with R + 2 rows, for ∂/∂u)."""
-    window = _take(table, start)
-    lam = window_weights(u, coefficients, window.ndim - 2)
+    window, lam = window_inputs(table, start, u, coefficients)
     return window_backward(K, k, D, window, lam, R, G_value, g_vel, g_acc, g_jerk, need_u)
 
 
@@ -487,8 +487,7 @@ class LieGroupSpline(UniformSpline):
 
     def _chunk_forward(self, tables: dict, start: Tensor, u: Tensor, R: int, keep: bool):
         """:func:`window_forward` for one chunk of queries (eager)."""
-        window = _take(tables["segments"], start)
-        lam = window_weights(u, self._coefficients(R + keep, u), window.ndim - 2)
+        window, lam = window_inputs(tables["segments"], start, u, self._coefficients(R + keep, u))
         return window_forward(self.group.kernel, self.order, self.tangent_dim, window, lam, R, keep)
 
     def _coefficients(self, R: int, u: Tensor) -> Tensor:
