@@ -7,7 +7,7 @@
 Conventions (time, frames, tangent order, left perturbations) are documented in README.md.
 """
 
-from . import basis
+from . import basis, estimation
 from .lie import se3, so3
 from .splines import RdSpline, SE3Spline, SO3Spline, SO3xR3Spline, SplineEvaluation, SplineJacobians, UniformSpline
 from ._validation import manifold_tolerance
@@ -19,6 +19,7 @@ __all__ = [
     "so3",
     "se3",
     "basis",
+    "estimation",
     "RdSpline",
     "SO3Spline",
     "SE3Spline",

@@ -54,9 +54,16 @@ def is_small(theta2: Tensor) -> Tensor:
     return theta2 < small_angle_threshold(theta2.dtype) ** 2
 
 
-def _small_count(small: Tensor) -> int | None:
+def traced(*tensors: Tensor) -> bool:
+    """Whether these tensors are being traced rather than computed: torch.compile, or a torch.func
+    transform (vmap, jvp, jacfwd/jacrev wrap their inputs). Traced code must avoid data-dependent
+    control flow and out= ops."""
+    return torch.compiler.is_compiling() or any(torch._C._functorch.is_functorch_wrapped_tensor(t) for t in tensors)
+
+
+def _small_count(theta2: Tensor, small: Tensor) -> int | None:
     """How many entries take the Taylor branch, where asking is cheap (CPU, eager); else None."""
-    if small.device.type != "cpu" or torch.compiler.is_compiling():
+    if theta2.device.type != "cpu" or traced(theta2):
         return None  # a device sync (or a graph break) costs more than evaluating both branches
     return int(small.sum())
 
@@ -72,7 +79,7 @@ def guarded(
     same as with ``where``. The safe-value trick is only needed when both branches are in use.
     """
     small = is_small(theta2)
-    count = _small_count(small)
+    count = _small_count(theta2, small)
     if count == 0:
         return closed(theta2, torch.sqrt(theta2))
     if count is not None and count == small.numel():

@@ -17,7 +17,7 @@ TANGENT_DIM = 3
 def recorded(*tensors: Tensor) -> bool:
     """Whether to build results out of place: autograd records ops on these tensors, or torch.compile
     traces them (it fuses the stacks away); otherwise results are written in place (out=)."""
-    return torch.compiler.is_compiling() or (torch.is_grad_enabled() and any(t.requires_grad for t in tensors))
+    return _series.traced(*tensors) or (torch.is_grad_enabled() and any(t.requires_grad for t in tensors))
 
 
 def dot(a: Tensor, b: Tensor) -> Tensor:

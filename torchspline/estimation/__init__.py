@@ -1,0 +1,33 @@
+"""Trajectory estimation: measurement residuals with analytic Jacobians, robust losses, and a
+Levenberg–Marquardt / Gauss–Newton solver over the knots plus extra parameters, exploiting the
+banded structure of spline problems.
+
+    import torchspline.estimation as est
+    problem = est.Problem(spline, [est.PoseResidual(t, poses), est.GyroscopeResidual(t, gyro, bias="b_g")],
+                          parameters={"b_g": torch.zeros(3)})
+    result = est.solve(problem)           # knots and problem.parameters are updated in place
+"""
+
+from .normal_equations import BandedNormalEquations, NotPositiveDefinite
+from .residuals import (
+    AccelerationResidual,
+    AccelerometerResidual,
+    GyroscopeResidual,
+    Linearization,
+    OrientationResidual,
+    PoseResidual,
+    PositionResidual,
+    Residual,
+    TimeOutOfRange,
+    VelocityResidual,
+    spline_kind,
+)
+from .robust import CauchyLoss, HuberLoss, RobustLoss, TrivialLoss
+from .solver import IterationLog, Problem, SolverResult, solve
+
+__all__ = [
+    "AccelerationResidual", "AccelerometerResidual", "BandedNormalEquations", "CauchyLoss", "GyroscopeResidual",
+    "HuberLoss", "IterationLog", "Linearization", "NotPositiveDefinite", "OrientationResidual", "PoseResidual",
+    "PositionResidual", "Problem", "Residual", "RobustLoss", "SolverResult", "TimeOutOfRange", "TrivialLoss",
+    "VelocityResidual", "solve", "spline_kind",
+]

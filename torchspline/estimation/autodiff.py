@@ -1,0 +1,65 @@
+"""Residual Jacobians from torch's forward-mode autograd (``torch.func.jacfwd``), the baseline that
+the analytic blocks of :mod:`.residuals` are compared with.
+
+A dense Jacobian w.r.t. all N knots would cost O(M·N). Instead the knots are coloured by their index
+mod k: each residual touches k consecutive knots, exactly one of each colour, so perturbing every
+knot of colour c by the same tangent c-th input gives, for each residual, the column of its own
+knot of that colour. ``jacfwd`` over the k·D colour inputs plus the E extra parameters therefore
+yields all Jacobian blocks at once (Curtis–Powell–Reid compression).
+
+The spline is evaluated through plain torch ops (``_evaluate_segments``), so both derivative
+formulations can be differentiated: the recursive one and the product rule (``method``).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from ..lie import se3, so3
+from ..splines import SplineEvaluation, UniformSpline
+from .residuals import Linearization, Residual, spline_kind
+
+
+def perturbed_knots(spline: UniformSpline, kind: str, delta: Tensor) -> tuple[Tensor, ...]:
+    """The knot tensors of the spline after the left step δ (N, D), as the kernels take them."""
+    if kind == "so3xr3":
+        R, p = (k.detach() for k in spline._knot_tensors())
+        return (so3.exp(delta[:, 3:]) @ R, p + delta[:, :3])
+    (X,) = (k.detach() for k in spline._knot_tensors())
+    if kind == "rd":
+        return (X + delta,)
+    return ((so3 if kind == "so3" else se3).exp(delta) @ X,)
+
+
+def linearize(residual: Residual, spline: UniformSpline, params: dict[str, Tensor], method: str = "recursive") -> Linearization:
+    """Residuals and Jacobian blocks of one residual block by ``torch.func.jacfwd`` (see the module docstring)."""
+    kind = spline_kind(spline)
+    residual._check_kind(kind)
+    k, D, N = spline.order, spline.tangent_dim, spline.num_knots
+    names = residual.parameter_names()
+    with torch.no_grad():
+        start = spline.segment_start(residual.spline_times(spline, params))
+    colour = torch.arange(N, device=spline.device) % k
+    derivatives = residual.derivatives
+
+    def predict(c: Tensor, *extras: Tensor) -> Tensor:
+        knots = perturbed_knots(spline, kind, c[colour])
+        p = {**params, **dict(zip(names, extras))}
+        t = residual.times.to(spline.dtype)
+        if residual.time_offset:
+            t = t + p[residual.time_offset]
+        u = spline.normalized_time(t, start)
+        outputs = spline._per_second(spline._evaluate_segments(knots, start, u, derivatives, method))
+        return residual.predict(SplineEvaluation(*outputs), kind, p)
+
+    c0 = torch.zeros(k, D, dtype=spline.dtype, device=spline.device)
+    extras0 = tuple(params[n] for n in names)
+    jac = torch.func.jacfwd(predict, argnums=tuple(range(1 + len(names))))(c0, *extras0)
+    with torch.no_grad():
+        r = predict(c0, *extras0)
+    Jc = jac[0]  # (M, m, k colours, D)
+    block_colour = (start.unsqueeze(1) + torch.arange(k, device=start.device)) % k  # (M, k)
+    index = block_colour[:, None, :, None].expand(-1, Jc.shape[1], -1, D)
+    knot = torch.gather(Jc, 2, index).permute(0, 2, 1, 3)  # (M, k, m, D)
+    return Linearization(r, start, knot, dict(zip(names, jac[1:])), residual.information.to(r.dtype))

@@ -1,0 +1,118 @@
+"""Block-banded normal equations of a spline least-squares problem, solved by banded Cholesky.
+
+Each residual touches k consecutive knots of tangent size D, so the knot block A of the
+Gauss–Newton matrix H = Σ Jᵀ W J is banded with lower bandwidth kD − 1: it is stored in LAPACK's
+lower band layout (``band[i − j, j] = A[i, j]``, shape (kD, N·D)) and factorized with
+``scipy.linalg.cholesky_banded`` in O(N (kD)²) — never as a dense (N·D)² matrix. The E extra
+parameters (biases, gravity, time offsets) couple to every knot; they form a dense border
+
+    H = [[A, B], [Bᵀ, C]],   A (ND × ND) banded,  B (ND × E),  C (E × E),
+
+which is eliminated by the Schur complement S = C − Bᵀ A⁻¹ B (E × E, small).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+import torch
+from torch import Tensor
+
+
+class NotPositiveDefinite(RuntimeError):
+    """The (damped) normal equations could not be factorized: the problem is not observable enough."""
+
+
+class BandedNormalEquations:
+    """Accumulates Jᵀ W J and Jᵀ W r from residual blocks, then solves (H + λ·diag) h = −g.
+
+    Args:
+        num_knots: N. knot_dim: D (the knot tangent size). order: k. num_extra: E.
+    """
+
+    def __init__(self, num_knots: int, knot_dim: int, order: int, num_extra: int, dtype: torch.dtype = torch.float64) -> None:
+        self.N, self.D, self.k, self.E = num_knots, knot_dim, order, num_extra
+        n, w = num_knots * knot_dim, order * knot_dim
+        self.band = torch.zeros(w, n, dtype=dtype)
+        self.B = torch.zeros(n, num_extra, dtype=dtype)
+        self.C = torch.zeros(num_extra, num_extra, dtype=dtype)
+        self.g_knots = torch.zeros(n, dtype=dtype)
+        self.g_extra = torch.zeros(num_extra, dtype=dtype)
+        # Lower-triangle entries (a ≥ b) of one residual's (kD × kD) local block, as band positions.
+        a, b = torch.tril_indices(w, w)
+        self._local = a * w + b  # index into the flattened local block
+        self._band_offset = (a - b) * n + b  # position in band.view(-1) for a window starting at 0
+
+    def add(self, start: Tensor, knot_jacobian: Tensor, residual: Tensor, weight: Tensor, extra_jacobian: Tensor | None = None) -> None:
+        """Add residual blocks.
+
+        start: (M,) first active knot. knot_jacobian: (M, k, m, D). residual: (M, m).
+        weight: (M or 1, m, m) the effective information (robust weights applied).
+        extra_jacobian: (M, m, E) or None.
+        """
+        dtype = self.band.dtype
+        M, k, m, D = knot_jacobian.shape
+        J = knot_jacobian.to(dtype).permute(0, 2, 1, 3).reshape(M, m, k * D)  # columns: knot-major
+        W = weight.to(dtype)
+        r = residual.to(dtype)
+        WJ = W @ J  # (M, m, kD)
+        local = (J.transpose(1, 2) @ WJ).reshape(M, -1)[:, self._local]  # (M, L)
+        first_col = start.to(torch.long).unsqueeze(1) * D  # (M, 1)
+        self.band.view(-1).index_add_(0, (self._band_offset + first_col).reshape(-1), local.reshape(-1))
+        Wr = (W @ r.unsqueeze(-1)).squeeze(-1)  # (M, m)
+        cols = (first_col + torch.arange(k * D)).reshape(-1)  # (M·kD,)
+        self.g_knots.index_add_(0, cols, (J.transpose(1, 2) @ Wr.unsqueeze(-1)).reshape(-1))
+        if extra_jacobian is not None and self.E:
+            Je = extra_jacobian.to(dtype)
+            self.B.index_add_(0, cols, (WJ.transpose(1, 2) @ Je).reshape(-1, self.E))
+            self.C += torch.einsum("mae,maf->ef", Je, W @ Je)
+            self.g_extra += torch.einsum("mae,ma->e", Je, Wr)
+
+    @property
+    def gradient(self) -> Tensor:
+        """g = Jᵀ W r over all variables (N·D knot entries, then the E extras)."""
+        return torch.cat((self.g_knots, self.g_extra))
+
+    def diagonal(self) -> Tensor:
+        """diag(H): the knot entries, then the extras."""
+        return torch.cat((self.band[0], self.C.diagonal()))
+
+    def solve(self, damping: float = 0.0, min_diagonal: float = 1e-6, max_diagonal: float = 1e32) -> tuple[Tensor, Tensor]:
+        """h = −(H + λ·Δ)⁻¹ g with Δ = diag(H) clamped to [min_diagonal, max_diagonal] (Marquardt's scaling).
+
+        Returns (h, Δ). Raises :class:`NotPositiveDefinite` if a Cholesky factorization fails.
+        """
+        scale = self.diagonal().clamp(min_diagonal, max_diagonal)
+        n = self.N * self.D
+        band = self.band.numpy().copy()
+        band[0] += damping * scale[:n].numpy()
+        C = self.C.numpy() + np.diag(damping * scale[n:].numpy())
+        try:
+            factor = scipy.linalg.cholesky_banded(band, lower=True, check_finite=False)
+        except np.linalg.LinAlgError as error:
+            raise NotPositiveDefinite(f"knot block of the normal equations is not positive definite ({error})") from None
+        g_k, g_e = self.g_knots.numpy(), self.g_extra.numpy()
+        if self.E == 0:
+            h = -scipy.linalg.cho_solve_banded((factor, True), g_k, check_finite=False)
+            return torch.from_numpy(h), scale
+        B = self.B.numpy()
+        rhs = scipy.linalg.cho_solve_banded((factor, True), np.concatenate((g_k[:, None], B), axis=1), check_finite=False)
+        Ainv_g, Ainv_B = rhs[:, 0], rhs[:, 1:]
+        S = C - B.T @ Ainv_B  # Schur complement of A
+        try:
+            h_e = -scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, lower=True), g_e - B.T @ Ainv_g)
+        except np.linalg.LinAlgError as error:
+            raise NotPositiveDefinite(f"parameter block (Schur complement) is not positive definite ({error})") from None
+        h_k = -(Ainv_g + Ainv_B @ h_e)
+        return torch.from_numpy(np.concatenate((h_k, h_e))), scale
+
+    def dense(self) -> Tensor:
+        """H as a dense matrix ((N·D + E)²) — for tests and small problems only."""
+        n = self.N * self.D
+        H = torch.zeros(n + self.E, n + self.E, dtype=self.band.dtype)
+        for offset in range(self.band.shape[0]):
+            idx = torch.arange(n - offset)
+            H[idx + offset, idx] = self.band[offset, : n - offset]
+        H[:n, :n] = H[:n, :n] + torch.tril(H[:n, :n], -1).T
+        H[:n, n:], H[n:, :n], H[n:, n:] = self.B, self.B.T, self.C
+        return H

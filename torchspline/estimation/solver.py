@@ -1,0 +1,311 @@
+"""Least-squares problems over a spline's knots plus extra parameters, and their solvers.
+
+:class:`Problem` holds the spline (its knots are the main variables), named extra parameters
+(biases, gravity, time offsets: Euclidean vectors) and residual blocks. :func:`solve` runs
+Levenberg–Marquardt (or Gauss–Newton) on it:
+
+- knots are updated on the manifold with left steps X ← Exp(δ) X (R^d: p ← p + δ), extras additively;
+- the normal equations are block-banded in the knots and solved by banded Cholesky with the extras
+  eliminated by a Schur complement (:mod:`.normal_equations`), never a dense N×N system;
+- Jacobians are the analytic O(k) blocks (``jacobians="analytic"``), or come from torch's forward-mode
+  autograd (``jacobians="autograd"``, :mod:`.autodiff`) through the recursive or the product-rule
+  derivatives (``method``) — the baselines of the simulated experiment;
+- robust losses are applied by iteratively reweighted least squares.
+
+Levenberg–Marquardt follows Nielsen's damping update (Madsen, Nielsen & Tingleff, "Methods for
+non-linear least squares problems", 2004, §3.2) with Marquardt's diagonal scaling.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Iterable
+
+import torch
+from torch import Tensor
+
+from ..splines import SO3xR3Spline, UniformSpline
+from . import autodiff
+from .normal_equations import BandedNormalEquations, NotPositiveDefinite
+from .residuals import Residual, TimeOutOfRange, spline_kind
+
+JACOBIANS = ("analytic", "autograd")
+METHODS = ("levenberg-marquardt", "gauss-newton")
+
+
+class Problem:
+    """A spline least-squares problem: minimize ½ Σ ρ(rᵀ W r) over the knots and the free parameters.
+
+    Args:
+        spline: an unbatched spline (batch shape ()); its knots are updated in place by the solver.
+            A trainable spline's pending step is folded in first (``retract_``).
+        residuals: residual blocks (:mod:`.residuals`).
+        parameters: name → initial value (a 1-D tensor, e.g. (3,) biases, (1,) time offset). Every
+            name a residual refers to must be here.
+        fixed: names of parameters to hold constant.
+    """
+
+    def __init__(
+        self, spline: UniformSpline, residuals: Iterable[Residual], parameters: dict[str, Tensor] | None = None,
+        fixed: Iterable[str] = (),
+    ) -> None:
+        if spline.batch_shape != ():
+            raise ValueError(f"the solver fits one trajectory: the spline's batch shape must be (), got {spline.batch_shape}")
+        self.spline = spline
+        self.kind = spline_kind(spline)
+        self.residuals = list(residuals)
+        if not self.residuals:
+            raise ValueError("a problem needs at least one residual block")
+        self.parameters = {
+            name: torch.as_tensor(value, dtype=spline.dtype).detach().clone().reshape(-1)
+            for name, value in (parameters or {}).items()
+        }
+        for name, value in self.parameters.items():
+            if not bool(torch.isfinite(value).all()):
+                raise ValueError(f"parameter {name!r} has non-finite values")
+        missing = {n for r in self.residuals for n in r.parameter_names()} - set(self.parameters)
+        if missing:
+            raise ValueError(f"residuals use parameters that were not given: {sorted(missing)}")
+        self.fixed = set(fixed)
+        unknown = self.fixed - set(self.parameters)
+        if unknown:
+            raise ValueError(f"fixed names unknown parameters: {sorted(unknown)}")
+        self.free = [n for n in self.parameters if n not in self.fixed]
+        self.offsets, total = {}, 0
+        for name in self.free:
+            self.offsets[name] = total
+            total += self.parameters[name].numel()
+        self.num_extra = total
+        with torch.no_grad():
+            spline.retract_()
+
+    @property
+    def knot_dim(self) -> int:
+        return self.spline.tangent_dim
+
+    @property
+    def num_variables(self) -> int:
+        return self.spline.num_knots * self.knot_dim + self.num_extra
+
+    def _knot_buffers(self) -> list[Tensor]:
+        s = self.spline
+        return [s.rotation.base_knots, s.position.base_knots] if isinstance(s, SO3xR3Spline) else [s.base_knots]
+
+    def state(self) -> list[Tensor]:
+        """A copy of every variable (to restore a rejected step)."""
+        return [b.clone() for b in self._knot_buffers()] + [p.clone() for p in self.parameters.values()]
+
+    @torch.no_grad()
+    def restore(self, state: list[Tensor]) -> None:
+        buffers = self._knot_buffers()
+        for b, saved in zip(buffers, state):
+            b.copy_(saved)
+        for p, saved in zip(self.parameters.values(), state[len(buffers):]):
+            p.copy_(saved)
+
+    @torch.no_grad()
+    def apply_step(self, h: Tensor) -> None:
+        """Knots X ← Exp(δ) X (re-orthonormalized), free parameters θ ← θ + Δ."""
+        s, N, D = self.spline, self.spline.num_knots, self.knot_dim
+        h = h.to(s.dtype)
+        step = h[: N * D].view(N, D)
+        if isinstance(s, SO3xR3Spline):
+            s.position.base_knots.add_(step[:, :3])
+            s.rotation.base_knots.copy_(s.rotation._project(s.rotation._retract(s.rotation.base_knots, step[:, 3:])))
+        else:
+            s.base_knots.copy_(s._project(s._retract(s.base_knots, step)))
+        for name, offset in self.offsets.items():
+            p = self.parameters[name]
+            p.add_(h[N * D + offset : N * D + offset + p.numel()])
+
+    @torch.no_grad()
+    def cost(self, method: str = "recursive") -> float:
+        """½ Σ ρ(rᵀ W r) over all residual blocks; inf if a time offset moved measurements out of range."""
+        total = 0.0
+        try:
+            for res in self.residuals:
+                total += float(res.cost(res.residuals(self.spline, self.parameters, method)))
+        except TimeOutOfRange:
+            return math.inf
+        return total
+
+    def residual_costs(self, method: str = "recursive") -> dict[str, float]:
+        """The cost of each residual block by name (blocks with the same name are summed)."""
+        costs: dict[str, float] = {}
+        with torch.no_grad():
+            for res in self.residuals:
+                costs[res.name] = costs.get(res.name, 0.0) + float(res.cost(res.residuals(self.spline, self.parameters, method)))
+        return costs
+
+    @torch.no_grad()
+    def linearize(self, jacobians: str = "analytic", method: str = "recursive") -> tuple[float, BandedNormalEquations]:
+        """The cost and the (robustly reweighted) normal equations at the current estimate."""
+        if jacobians not in JACOBIANS:
+            raise ValueError(f"jacobians must be one of {JACOBIANS}, got {jacobians!r}")
+        if jacobians == "analytic" and method != "recursive":
+            raise ValueError("analytic Jacobians are the recursive ones; use jacobians='autograd' with method='product'")
+        s = self.spline
+        normal = BandedNormalEquations(s.num_knots, self.knot_dim, s.order, self.num_extra)
+        cost = 0.0
+        for res in self.residuals:
+            if jacobians == "analytic":
+                lin = res.linearize(s, self.parameters)
+            else:
+                lin = autodiff.linearize(res, s, self.parameters, method)
+            squared = res.squared_norms(lin.residual)
+            cost += 0.5 * float(res.loss.rho(squared).sum())
+            weight = res.loss.weight(squared)[:, None, None] * lin.information
+            extra = None
+            if self.num_extra:
+                extra = lin.residual.new_zeros(len(lin.residual), res.dim, self.num_extra)
+                for name, J in lin.parameter_jacobians.items():
+                    if name in self.offsets:
+                        o = self.offsets[name]
+                        extra[:, :, o : o + J.shape[-1]] = J
+            normal.add(lin.start_index, lin.knot_jacobian, lin.residual, weight, extra)
+        return cost, normal
+
+
+@dataclass
+class IterationLog:
+    """One solver iteration: the cost after it, its change, the step, the damping used, wall time."""
+
+    iteration: int
+    cost: float
+    cost_change: float
+    step_norm: float
+    gradient_max: float
+    damping: float
+    accepted: bool
+    seconds: float
+
+
+@dataclass
+class SolverResult:
+    """Outcome of :func:`solve`: costs, the per-iteration log, why it stopped and the time taken."""
+
+    initial_cost: float
+    cost: float
+    iterations: list[IterationLog] = field(default_factory=list)
+    termination: str = ""
+    converged: bool = False
+    seconds: float = 0.0
+
+    @property
+    def num_iterations(self) -> int:
+        """Accepted steps."""
+        return sum(1 for it in self.iterations if it.accepted)
+
+    def table(self) -> str:
+        """The iteration log as aligned text."""
+        lines = [f"{'iter':>4} {'cost':>14} {'change':>11} {'|step|':>10} {'|grad|max':>10} {'damping':>9} {'ok':>3} {'s':>7}"]
+        for it in self.iterations:
+            lines.append(
+                f"{it.iteration:4d} {it.cost:14.8g} {it.cost_change:11.3e} {it.step_norm:10.3e} "
+                f"{it.gradient_max:10.3e} {it.damping:9.2e} {'y' if it.accepted else 'n':>3} {it.seconds:7.3f}"
+            )
+        return "\n".join(lines)
+
+
+def solve(
+    problem: Problem,
+    method: str = "levenberg-marquardt",
+    *,
+    jacobians: str = "analytic",
+    derivatives: str = "recursive",
+    max_iterations: int = 50,
+    initial_damping: float = 1e-4,
+    function_tolerance: float = 1e-10,
+    gradient_tolerance: float = 1e-10,
+    step_tolerance: float = 1e-10,
+    callback: Callable[[IterationLog], None] | None = None,
+    verbose: bool = False,
+) -> SolverResult:
+    """Minimize the problem's cost in place; returns a :class:`SolverResult`.
+
+    Args:
+        method: ``"levenberg-marquardt"`` or ``"gauss-newton"`` (undamped, every step taken).
+        jacobians: ``"analytic"`` (the O(k) blocks) or ``"autograd"`` (torch forward mode).
+        derivatives: ``"recursive"`` or ``"product"``, the spline derivative formulation.
+        max_iterations: the most linear solves.
+        initial_damping: λ₀ for Levenberg–Marquardt, relative to diag(H).
+        function_tolerance: stop when an accepted step lowers the cost by less than this fraction.
+        gradient_tolerance: stop when max |Jᵀ W r| is below it.
+        step_tolerance: stop when the RMS step per variable is below it.
+        callback: called with each :class:`IterationLog` (e.g. to drive a progress bar).
+        verbose: print one line per iteration.
+
+    Stops on the first criterion met, or after ``max_iterations`` (``converged`` is then False).
+    Raises :class:`~.normal_equations.NotPositiveDefinite` if Gauss–Newton meets a singular system.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if max_iterations < 0:
+        raise ValueError(f"max_iterations must be >= 0, got {max_iterations}")
+    lm = method == "levenberg-marquardt"
+    started = time.perf_counter()
+    cost, normal = problem.linearize(jacobians, derivatives)
+    if not math.isfinite(cost):
+        raise ValueError(f"the initial cost is not finite ({cost}); check the measurements and the initial guess")
+    result = SolverResult(initial_cost=cost, cost=cost)
+    damping, nu = (initial_damping if lm else 0.0), 2.0
+    if verbose:
+        print(f"initial cost {cost:.8g}, {problem.num_variables} variables")
+    for iteration in range(1, max_iterations + 1):
+        tic = time.perf_counter()
+        g = normal.gradient
+        g_max = float(g.abs().max()) if g.numel() else 0.0
+        if g_max <= gradient_tolerance:
+            result.termination, result.converged = f"gradient below {gradient_tolerance:g}", True
+            break
+        try:
+            h, scale = normal.solve(damping)
+        except NotPositiveDefinite:
+            if not lm:
+                raise
+            damping, nu = damping * nu, nu * 2
+            log = IterationLog(iteration, cost, 0.0, math.nan, g_max, damping, False, time.perf_counter() - tic)
+            result.iterations.append(log)
+            if callback:
+                callback(log)
+            continue
+        step_norm = float(h.norm())
+        if step_norm / math.sqrt(h.numel()) <= step_tolerance:
+            result.termination, result.converged = f"RMS step below {step_tolerance:g}", True
+            break
+        saved = problem.state()
+        problem.apply_step(h)
+        new_cost = problem.cost(derivatives)
+        predicted = 0.5 * float(h @ (damping * scale * h - g))  # L(0) − L(h) of the damped model
+        gain = (cost - new_cost) / predicted if predicted > 0 else -1.0
+        accepted = (not lm and math.isfinite(new_cost)) or (math.isfinite(new_cost) and gain > 0)
+        change = cost - new_cost
+        if accepted:
+            if lm:
+                damping *= max(1 / 3, 1 - (2 * gain - 1) ** 3)
+                nu = 2.0
+            previous, cost = cost, new_cost
+            cost_check, normal = problem.linearize(jacobians, derivatives)
+            cost = cost_check
+        else:
+            problem.restore(saved)
+            if not lm:
+                raise ValueError("Gauss–Newton step left the valid time range; use Levenberg–Marquardt")
+            damping, nu = damping * nu, nu * 2
+        log = IterationLog(iteration, cost, change, step_norm, g_max, damping, accepted, time.perf_counter() - tic)
+        result.iterations.append(log)
+        if callback:
+            callback(log)
+        if verbose:
+            print(f"iter {iteration:3d}  cost {cost:.8g}  change {change:.3e}  |step| {step_norm:.3e}  "
+                  f"damping {damping:.2e}  {'accepted' if accepted else 'rejected'}  {log.seconds:.3f} s")
+        if accepted and abs(change) <= function_tolerance * max(previous, 1e-300):
+            result.termination, result.converged = f"relative cost change below {function_tolerance:g}", True
+            break
+    else:
+        result.termination = f"reached max_iterations = {max_iterations}"
+    result.cost = cost
+    result.seconds = time.perf_counter() - started
+    return result
