@@ -217,7 +217,8 @@ class Residual:
             t = t + params[self.time_offset]
         if len(t):
             lo, hi = float(t.detach().min()), float(t.detach().max())
-            if lo < spline.t0 or hi > spline.t_max:
+            slack = 8 * torch.finfo(t.dtype).eps * max(abs(spline.t0), abs(spline.t_max), spline.dt)  # as evaluate()
+            if lo < spline.t0 - slack or hi > spline.t_max + slack:
                 raise TimeOutOfRange(
                     f"{self.name}: measurement times (with time offset) span [{lo:.6g}, {hi:.6g}] s, outside "
                     f"the spline's valid range [{spline.t0:.6g}, {spline.t_max:.6g}] s"

@@ -1,0 +1,92 @@
+"""The real-data fit (train.fit_imu) on short windows of the bundled BROAD excerpt."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from train import broad, fit_imu
+
+KEYS = ("gyro_rms", "accel_rms", "orientation_rms_rad", "position_rms_m", "time_offset_s", "gyro_bias",
+        "accel_bias", "gravity", "iterations", "seconds")
+
+
+def _window_csv(tmp_path, seconds: float, nan_rows=(), imu_nan_rows=()):
+    """The first `seconds` of the bundled excerpt as a CSV, with chosen rows blanked (mocap / IMU)."""
+    lines = fit_imu.DEFAULT_DATA.read_text().splitlines()
+    header, rows = lines[0], lines[1:]
+    names = header.split(",")
+    t0 = float(rows[0].split(",")[0])
+    rows = [r.split(",") for r in rows if float(r.split(",")[0]) < t0 + seconds]
+    mocap = [names.index(c) for c in broad.COLUMNS["quaternion"] + broad.COLUMNS["position"]]
+    imu = [names.index(c) for c in broad.COLUMNS["gyro"] + broad.COLUMNS["accel"]]
+    for i in nan_rows:
+        for c in mocap:
+            rows[i][c] = "nan"
+    for i in imu_nan_rows:
+        for c in imu:
+            rows[i][c] = "nan"
+    path = tmp_path / "trial.csv"
+    path.write_text("\n".join([header] + [",".join(r) for r in rows]) + "\n")
+    return path
+
+
+def test_fit_writes_summary_and_plots(tmp_path):
+    out = tmp_path / "out"
+    summary = fit_imu.main(["--duration", "3", "--out", str(out), "--quiet"])
+    written = json.loads((out / "summary.json").read_text())
+    for key in KEYS:
+        assert key in written
+    assert summary["converged"] and summary["final_cost"] < 0.05 * summary["initial_cost"]
+    # The fit explains the data to about the sensor noise (measured on this window: gyro 0.02 rad/s,
+    # accel 0.17 m/s², orientation 1.5 mrad, position 0.2 mm); a broken model is off by far more.
+    assert summary["gyro_rms"] < 0.05 and summary["accel_rms"] < 0.4
+    assert summary["orientation_rms_rad"] < 0.005 and summary["position_rms_m"] < 0.002
+    assert abs(summary["time_offset_s"]) < 0.02
+    assert 9.5 < summary["gravity_norm"] < 10.2
+    for name in ("trajectory", "gyroscope", "accelerometer", "residual_histograms", "convergence"):
+        png = out / f"{name}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+def test_nan_rows_are_skipped(tmp_path):
+    path = _window_csv(tmp_path, 2.0, nan_rows=(3, 4, 100), imu_nan_rows=(50,))
+    summary = fit_imu.main(["--data", str(path), "--out", str(tmp_path / "o"), "--quiet", "--no-plots"])
+    assert summary["rows_skipped"] == {"orientation": 3, "position": 3, "gyroscope": 1, "accelerometer": 1}
+    assert all(math.isfinite(summary[k]) for k in ("gyro_rms", "accel_rms", "orientation_rms_rad", "position_rms_m"))
+    assert summary["converged"]
+
+
+def test_se3_group_runs(tmp_path):
+    summary = fit_imu.main(["--duration", "1.5", "--group", "se3", "--out", str(tmp_path), "--quiet", "--no-plots"])
+    assert summary["group"] == "se3" and summary["converged"]
+    assert summary["orientation_rms_rad"] < 0.005 and summary["position_rms_m"] < 0.002
+
+
+def test_fixed_parameters_stay_put(tmp_path):
+    summary = fit_imu.main(["--duration", "1.5", "--fix", "gravity", "time_offset", "--out", str(tmp_path), "--quiet", "--no-plots"])
+    assert summary["gravity"] == [0.0, 0.0, 9.81] and summary["time_offset_s"] == 0.0
+
+
+def test_loader_rejects_bad_files(tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t_s,gyr_x_rad_s\n0,1\n1,2\n")
+    with pytest.raises(ValueError, match="lacks the BROAD columns"):
+        broad.load_trial(bad)
+    with pytest.raises(FileNotFoundError):
+        broad.load_trial(tmp_path / "missing.csv")
+    unsorted = _window_csv(tmp_path, 0.5)
+    lines = unsorted.read_text().splitlines()
+    unsorted.write_text("\n".join([lines[0], lines[2], lines[1]] + lines[3:]) + "\n")
+    with pytest.raises(ValueError, match="strictly increasing"):
+        broad.load_trial(unsorted)
+
+
+def test_loaded_columns_match_the_file():
+    trial = broad.load_trial(fit_imu.DEFAULT_DATA)
+    raw = np.genfromtxt(fit_imu.DEFAULT_DATA, delimiter=",", skip_header=1)
+    assert len(trial) == raw.shape[0] == 8571
+    assert int((~trial.mocap_valid).sum()) == 33  # documented in data/broad/README.md
+    np.testing.assert_array_equal(trial.gyro.numpy(), raw[:, 1:4])
+    np.testing.assert_array_equal(trial.quaternion.numpy(), raw[:, 10:14])

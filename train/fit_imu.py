@@ -1,0 +1,364 @@
+"""Fit a continuous-time trajectory to real IMU + motion-capture data (BROAD trial format).
+
+    python -m train.fit_imu --data data/broad/broad_10_slow_translation_A_30s.csv --out out/fit_imu
+    python -m train.fit_imu --group se3 ...          # a coupled SE(3) spline instead of SO(3)×R³
+    python -m train.fit_imu --compare ...            # also LM with autograd Jacobians, and Adam
+
+Estimates the trajectory of the IMU frame (rotation IMU → ENU world, position of the marker body),
+the gyroscope and accelerometer biases, the gravity vector g (world, "up"; the accelerometer model
+is r_a = Rᵀ(p̈ + g) − ã + b_a) and the time offset τ of the IMU against motion capture (an IMU
+sample stamped t belongs to trajectory time t + τ), by Levenberg–Marquardt over four residual
+blocks: mocap orientation and position, gyroscope, accelerometer. Rows with NaN (mocap dropouts)
+are skipped. Writes DIR/summary.json and PNG plots (trajectory, gyroscope, accelerometer, residual
+histograms, convergence).
+
+Not modelled: the lever arm between the marker body and the IMU (not given by the dataset), scale
+factors and axis misalignment of the IMU; their effect stays in the accelerometer residual.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+import torchspline as ts
+import torchspline.estimation as est
+
+from .broad import Trial, initial_knots, load_trial
+
+DEFAULT_DATA = Path(__file__).resolve().parents[1] / "data" / "broad" / "broad_10_slow_translation_A_30s.csv"
+PARAMETERS = ("gyro_bias", "accel_bias", "gravity", "time_offset")
+
+
+def make_spline(group: str, rotations, positions, order: int, dt: float, t0: float, trainable: bool = False):
+    if group == "so3xr3":
+        return ts.SO3xR3Spline(rotations, positions, order=order, dt=dt, t0=t0, trainable=trainable)
+    return ts.SE3Spline(ts.se3.from_rotation_translation(rotations, positions), order=order, dt=dt, t0=t0, trainable=trainable)
+
+
+def initial_parameters(dtype=torch.float64) -> dict[str, torch.Tensor]:
+    return {
+        "gyro_bias": torch.zeros(3, dtype=dtype),
+        "accel_bias": torch.zeros(3, dtype=dtype),
+        "gravity": torch.tensor([0.0, 0.0, 9.81], dtype=dtype),
+        "time_offset": torch.zeros(1, dtype=dtype),
+    }
+
+
+def build_problem(trial: Trial, args) -> est.Problem:
+    """The spline (initialized from the mocap poses), the four residual blocks and the parameters."""
+    k, margin = args.order, args.max_time_offset
+    t_first, t_last = float(trial.time[0]), float(trial.time[-1])
+    # The spline spans exactly the data: its end knots are weakly observed already (their largest
+    # weight is 1/(k-1)! at the very end), and knots beyond the data would not be observed at all.
+    # dt is adjusted slightly so that a whole number of segments fits.
+    segments = max(1, round((t_last - t_first) / args.dt))
+    t0, dt = t_first, (t_last - t_first) / segments
+    num_knots = segments + k - 1
+    # Knot n has its largest weight near t0 + (n + 1 - k/2)·dt (the middle of its support).
+    knot_times = t0 + (torch.arange(num_knots, dtype=trial.time.dtype) + 1 - k / 2) * dt
+    rotations, positions = initial_knots(trial, knot_times)
+    spline = make_spline(args.group, rotations, positions, k, dt, t0)
+    loss = {"none": None, "huber": est.HuberLoss(args.robust_scale), "cauchy": est.CauchyLoss(args.robust_scale)}[args.robust]
+    t = trial.time
+    # IMU samples within the largest allowed |τ| of either end are left out, so that t + τ stays
+    # inside the spline while τ is estimated; motion capture covers the whole range.
+    imu = (t >= t_first + margin) & (t <= t_last - margin)
+    t_imu = t[imu]
+    residuals = [
+        est.OrientationResidual(t, trial.quaternion, information=args.orientation_sigma**-2, name="orientation"),
+        est.PositionResidual(t, trial.position, information=args.position_sigma**-2, name="position"),
+        est.GyroscopeResidual(t_imu, trial.gyro[imu], bias="gyro_bias", time_offset="time_offset",
+                              information=args.gyro_sigma**-2, loss=loss, name="gyroscope"),
+        est.AccelerometerResidual(t_imu, trial.accel[imu], bias="accel_bias", gravity="gravity", time_offset="time_offset",
+                                  information=args.accel_sigma**-2, loss=loss, name="accelerometer"),
+    ]
+    return est.Problem(spline, residuals, initial_parameters(trial.time.dtype), fixed=args.fix)
+
+
+def _rms(x: torch.Tensor) -> float:
+    """sqrt(mean ‖r‖²) over the rows of x (M, m)."""
+    return float(x.pow(2).sum(-1).mean().sqrt())
+
+
+def residual_table(problem: est.Problem) -> dict[str, torch.Tensor]:
+    with torch.no_grad():
+        return {res.name: res.residuals(problem.spline, problem.parameters) for res in problem.residuals}
+
+
+def summarize(problem: est.Problem, result: est.SolverResult, trial: Trial, args, seconds: float) -> dict:
+    r = residual_table(problem)
+    p = {name: value.tolist() for name, value in problem.parameters.items()}
+    blocks = {res.name: res for res in problem.residuals}
+    return {
+        "data": str(args.data),
+        "group": args.group,
+        "order": args.order,
+        "dt": problem.spline.dt,
+        "num_knots": problem.spline.num_knots,
+        "rows": len(trial),
+        "rows_skipped": {name: res.num_dropped for name, res in blocks.items()},
+        "gyro_rms": _rms(r["gyroscope"]),
+        "accel_rms": _rms(r["accelerometer"]),
+        "orientation_rms_rad": _rms(r["orientation"]),
+        "position_rms_m": _rms(r["position"]),
+        "time_offset_s": p["time_offset"][0],
+        "gyro_bias": p["gyro_bias"],
+        "accel_bias": p["accel_bias"],
+        "gravity": p["gravity"],
+        "gravity_norm": float(problem.parameters["gravity"].norm()),
+        "iterations": result.num_iterations,
+        "seconds": seconds,
+        "initial_cost": result.initial_cost,
+        "final_cost": result.cost,
+        "termination": result.termination,
+        "converged": result.converged,
+        "cost_per_block": problem.residual_costs(),
+        "sigmas": {"orientation_rad": args.orientation_sigma, "position_m": args.position_sigma,
+                   "gyro_rad_s": args.gyro_sigma, "accel_m_s2": args.accel_sigma},
+        "robust_loss": args.robust,
+        "log": [vars(it) for it in result.iterations],
+    }
+
+
+def progress_callback(total: int, enabled: bool):
+    """A tqdm bar over solver iterations (cost and damping in the postfix); a no-op when disabled."""
+    if not enabled:
+        return None, lambda: None
+    try:
+        from tqdm import tqdm
+    except ImportError:  # the progress bar is optional
+        def show(log):
+            print(f"  iteration {log.iteration}: cost {log.cost:.6g}, damping {log.damping:.2e}", file=sys.stderr)
+        return show, lambda: None
+    bar = tqdm(total=total, desc="Levenberg–Marquardt", unit="it", file=sys.stderr)
+
+    def update(log):
+        bar.update(1)
+        bar.set_postfix(cost=f"{log.cost:.6g}", damping=f"{log.damping:.1e}", step=f"{log.step_norm:.1e}")
+
+    return update, bar.close
+
+
+def fit(problem: est.Problem, args, jacobians: str = "analytic", progress: bool = True) -> tuple[est.SolverResult, float]:
+    callback, close = progress_callback(args.max_iterations, progress)
+    tic = time.perf_counter()
+    result = est.solve(problem, jacobians=jacobians, max_iterations=args.max_iterations, callback=callback,
+                       function_tolerance=args.function_tolerance)
+    seconds = time.perf_counter() - tic
+    close()
+    return result, seconds
+
+
+def adam_fit(initial: est.Problem, args) -> dict:
+    """Adam on the same cost from the same start: a trainable copy of the spline and leaf parameters."""
+    s0 = initial.spline
+    if isinstance(s0, ts.SO3xR3Spline):
+        spline = ts.SO3xR3Spline(s0.rotations, s0.positions, order=s0.order, dt=s0.dt, t0=s0.t0, trainable=True)
+        knot_params = [spline.rotation.delta, spline.position.delta]
+    else:
+        spline = ts.SE3Spline(s0.knots, order=s0.order, dt=s0.dt, t0=s0.t0, trainable=True)
+        knot_params = [spline.delta]
+    params = {n: v.clone().requires_grad_(True) for n, v in initial.parameters.items()}
+    optimizer = torch.optim.Adam(
+        [{"params": knot_params, "lr": args.adam_lr},
+         {"params": [params["gyro_bias"], params["accel_bias"]], "lr": args.adam_lr},
+         {"params": [params["gravity"]], "lr": 10 * args.adam_lr},
+         {"params": [params["time_offset"]], "lr": 0.1 * args.adam_lr}]
+    )
+    costs, tic = [], time.perf_counter()
+    for step in range(args.adam_steps):
+        optimizer.zero_grad()
+        try:
+            cost = sum(res.cost(res.residuals(spline, params)) for res in initial.residuals)
+        except est.TimeOutOfRange:
+            break
+        cost.backward()
+        optimizer.step()
+        costs.append(float(cost))
+        if step % 50 == 49:
+            spline.retract_()
+    seconds = time.perf_counter() - tic
+    with torch.no_grad():
+        final = float(sum(res.cost(res.residuals(spline, params)) for res in initial.residuals))
+    return {"steps": len(costs), "seconds": seconds, "final_cost": final, "cost_curve": costs,
+            "time_offset_s": float(params["time_offset"]), "gyro_bias": params["gyro_bias"].tolist()}
+
+
+def compare(initial: est.Problem, analytic: est.SolverResult, analytic_seconds: float, args) -> dict:
+    """LM with analytic Jacobians (done), LM with jacfwd Jacobians, and Adam — same data, same start."""
+    problem = copy.deepcopy(initial)
+    result, seconds = fit(problem, args, jacobians="autograd", progress=False)
+    adam = adam_fit(initial, args)
+    return {
+        "lm_analytic": {"seconds": analytic_seconds, "final_cost": analytic.cost, "iterations": analytic.num_iterations},
+        "lm_autograd": {"seconds": seconds, "final_cost": result.cost, "iterations": result.num_iterations,
+                        "time_offset_s": float(problem.parameters["time_offset"])},
+        "adam": adam,
+    }
+
+
+def plot(problem: est.Problem, trial: Trial, result: est.SolverResult, out: Path, comparison: dict | None = None) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    spline, params = problem.spline, problem.parameters
+    t = trial.time
+    tau = float(params["time_offset"])
+    rel = (t - t[0]).numpy()
+    with torch.no_grad():
+        dense_t = torch.linspace(float(t[0]), float(t[-1]), 4000, dtype=t.dtype)
+        dense = spline.evaluate(dense_t, derivatives=0).value
+        blocks = {res.name: res for res in problem.residuals}
+        imu = {}  # name -> (times, measured, predicted measurement = measured + residual)
+        for name in ("gyroscope", "accelerometer"):
+            res = blocks[name]
+            r = res.residuals(spline, params)
+            imu[name] = ((res.times - t[0]).numpy(), res.measured, res.measured + r)
+        residuals = residual_table(problem)
+    files = []
+    dense_rel = (dense_t - t[0]).numpy()
+
+    fig = plt.figure(figsize=(13, 5))
+    ax = fig.add_subplot(1, 3, 1, projection="3d")
+    ax.plot(*trial.position.T.numpy(), ".", ms=1, color="0.6", label="motion capture")
+    ax.plot(*dense[:, :3, 3].T.numpy(), lw=1.2, color="C3", label="spline")
+    ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.set_title("position (ENU)")
+    ax = fig.add_subplot(1, 3, 2)
+    for i, c in enumerate("xyz"):
+        ax.plot(rel, trial.position[:, i].numpy(), ".", ms=1, color="0.6")
+        ax.plot(dense_rel, dense[:, i, 3].numpy(), lw=1, label=c)
+    ax.set_xlabel("t − t₀ [s]"), ax.set_ylabel("m"), ax.legend(), ax.set_title("position: mocap (grey) vs spline")
+    ax = fig.add_subplot(1, 3, 3)
+    mocap_rv = ts.so3.log(ts.so3.from_quaternion(trial.quaternion.nan_to_num(1.0) / trial.quaternion.nan_to_num(1.0).norm(dim=-1, keepdim=True)))
+    mocap_rv[~trial.mocap_valid] = float("nan")
+    spline_rv = ts.so3.log(dense[:, :3, :3])
+    for i, c in enumerate("xyz"):
+        ax.plot(rel, mocap_rv[:, i].numpy(), ".", ms=1, color="0.6")
+        ax.plot(dense_rel, spline_rv[:, i].numpy(), lw=1, label=f"log(R)_{c}")
+    ax.set_xlabel("t − t₀ [s]"), ax.set_ylabel("rad"), ax.legend(), ax.set_title("orientation (rotation vector)")
+    fig.tight_layout()
+    files.append(_save(fig, out / "trajectory.png"))
+
+    for name, unit in (("gyroscope", "rad/s"), ("accelerometer", "m/s²")):
+        times, measured, predicted = imu[name]
+        # Left: the whole window; right: 2 s from its middle, where the two curves can be told apart.
+        fig, axes = plt.subplots(3, 2, figsize=(14, 7), sharex="col", gridspec_kw={"width_ratios": (2, 1)})
+        middle = 0.5 * float(times[-1])
+        zoom = (times >= middle - 1) & (times <= middle + 1)
+        for i, c in enumerate("xyz"):
+            for ax, rows in ((axes[i, 0], slice(None)), (axes[i, 1], zoom)):
+                ax.plot(times[rows], measured[rows, i].numpy(), lw=0.6, color="0.5", label="measured")
+                ax.plot(times[rows], predicted[rows, i].numpy(), lw=1.0, color="C0", label="predicted (spline + bias)")
+            axes[i, 0].set_ylabel(f"{c} [{unit}]")
+        axes[0, 1].legend(loc="upper right", fontsize=8)
+        axes[0, 0].set_title(f"{name}: measured vs predicted (τ = {1e3 * tau:.2f} ms)")
+        axes[0, 1].set_title("2 s zoom")
+        axes[-1, 0].set_xlabel("t − t₀ [s]"), axes[-1, 1].set_xlabel("t − t₀ [s]")
+        fig.tight_layout()
+        files.append(_save(fig, out / f"{name}.png"))
+
+    fig, axes = plt.subplots(1, 4, figsize=(15, 3.6))
+    units = {"gyroscope": "rad/s", "accelerometer": "m/s²", "orientation": "rad", "position": "m"}
+    for ax, name in zip(axes, ("gyroscope", "accelerometer", "orientation", "position")):
+        r = residuals[name]
+        for i, c in enumerate("xyz"):
+            ax.hist(r[:, i].numpy(), bins=80, histtype="step", label=c)
+        ax.set_title(f"{name} residual"), ax.set_xlabel(units[name]), ax.legend(fontsize=8)
+    fig.tight_layout()
+    files.append(_save(fig, out / "residual_histograms.png"))
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.semilogy([0] + [it.iteration for it in result.iterations], [result.initial_cost] + [it.cost for it in result.iterations], "o-", label="LM (analytic)")
+    ax.set_xlabel("iteration"), ax.set_ylabel("cost ½Σρ(rᵀWr)"), ax.set_title("convergence")
+    if comparison:
+        curve = comparison["adam"]["cost_curve"]
+        ax2 = ax.twiny()
+        ax2.semilogy(range(1, len(curve) + 1), curve, color="C1", lw=1, label="Adam (top axis: steps)")
+        ax2.set_xlabel("Adam step")
+        ax2.legend(loc="upper right")
+    ax.legend(loc="center right")
+    fig.tight_layout()
+    files.append(_save(fig, out / "convergence.png"))
+    return files
+
+
+def _save(fig, path: Path) -> str:
+    fig.savefig(path, dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return str(path)
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--data", type=Path, default=DEFAULT_DATA, help="BROAD trial CSV (or .csv.gz)")
+    p.add_argument("--out", type=Path, default=Path("out/fit_imu"), help="output folder for summary.json and plots")
+    p.add_argument("--group", choices=("so3xr3", "se3"), default="so3xr3", help="split SO(3)×R³ or coupled SE(3) spline")
+    p.add_argument("--order", type=int, default=5, help="spline order k")
+    p.add_argument("--dt", type=float, default=0.025, help="knot spacing [s] (adjusted so whole segments span the data)")
+    p.add_argument("--start", type=float, default=None, help="first sample time to use [s] (default: the first row)")
+    p.add_argument("--duration", type=float, default=None, help="seconds of data to use (default: all)")
+    p.add_argument("--max-time-offset", type=float, default=0.01,
+                   help="the largest |τ| allowed [s]: IMU samples this close to either end are not used")
+    p.add_argument("--orientation-sigma", type=float, default=0.005, help="mocap orientation noise [rad]")
+    p.add_argument("--position-sigma", type=float, default=0.001, help="mocap position noise [m]")
+    p.add_argument("--gyro-sigma", type=float, default=0.02, help="gyroscope noise [rad/s]")
+    p.add_argument("--accel-sigma", type=float, default=0.2, help="accelerometer noise [m/s²]")
+    p.add_argument("--robust", choices=("none", "huber", "cauchy"), default="none", help="robust loss on the IMU residuals")
+    p.add_argument("--robust-scale", type=float, default=3.0, help="whitened residual norm where the robust loss bends")
+    p.add_argument("--max-iterations", type=int, default=30)
+    p.add_argument("--function-tolerance", type=float, default=1e-7, help="stop when the cost changes by less than this fraction")
+    p.add_argument("--fix", nargs="*", default=[], choices=PARAMETERS, metavar="NAME",
+                   help=f"hold parameters at their initial values (zero biases and offset, g = [0, 0, 9.81]): any of {PARAMETERS}")
+    p.add_argument("--compare", action="store_true", help="also run LM with autograd Jacobians and Adam (slow)")
+    p.add_argument("--adam-steps", type=int, default=1000)
+    p.add_argument("--adam-lr", type=float, default=1e-3)
+    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    trial = load_trial(args.data).window(args.start, args.duration)
+    problem = build_problem(trial, args)
+    initial = copy.deepcopy(problem) if args.compare else None
+    print(f"{len(trial)} rows ({int((~trial.mocap_valid).sum())} without mocap), {float(trial.time[-1] - trial.time[0]):.2f} s; "
+          f"{args.group} spline k={args.order}, dt={args.dt} s, {problem.spline.num_knots} knots, {problem.num_variables} variables")
+    result, seconds = fit(problem, args, progress=not args.quiet)
+    summary = summarize(problem, result, trial, args, seconds)
+    if args.compare:
+        summary["comparison"] = compare(initial, result, seconds, args)
+    args.out.mkdir(parents=True, exist_ok=True)
+    if not args.no_plots:
+        summary["plots"] = plot(problem, trial, result, args.out, summary.get("comparison"))
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    print(result.table())
+    print(f"{result.termination} after {result.num_iterations} iterations, {seconds:.2f} s")
+    keys = ("gyro_rms", "accel_rms", "orientation_rms_rad", "position_rms_m", "time_offset_s", "gyro_bias",
+            "accel_bias", "gravity", "gravity_norm", "iterations", "seconds")
+    for key in keys:
+        value = summary[key]
+        print(f"  {key:20s} {[round(v, 5) for v in value] if isinstance(value, list) else round(value, 6)}")
+    if args.compare:
+        for name, c in summary["comparison"].items():
+            print(f"  {name:12s} final cost {c['final_cost']:.6g}  {c['seconds']:.2f} s")
+    print(f"wrote {args.out / 'summary.json'}" + ("" if args.no_plots else " and plots"))
+    return summary
+
+
+if __name__ == "__main__":
+    main()
