@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
-# The project's two entry points; each sets up .venv on first use (scripts/setup_env.sh).
-#   bash run.sh demo [args]   — the main job: a random SO(3)×R³ trajectory, evaluated and plotted
+# The project's entry points; each sets up .venv on first use (scripts/setup_env.sh).
+#   bash run.sh fit [args]    — the main job: the real-data IMU + motion-capture fit (train.fit_imu)
 #   bash run.sh test [args]   — the test suite (pytest)
+#   bash run.sh demo [args]   — a random SO(3)×R³ trajectory, evaluated and plotted
+#   bash run.sh simulated [args] — the paper's simulated experiment (train.fit_simulated)
 #   bash run.sh bench [args]  — the speed benchmark (benchmarks/speed.py; --quick for < 1 min)
 set -euo pipefail
 cd "$(dirname "$0")"
@@ -10,8 +12,10 @@ PY="${TORCHSPLINE_VENV:-.venv}/bin/python"
 cmd="${1:-}"
 shift || true
 case "$cmd" in
+    fit) exec "$PY" -m train.fit_imu "$@" ;;
     demo) exec "$PY" -m torchspline.demo "$@" ;;
+    simulated) exec "$PY" -m train.fit_simulated "$@" ;;
     test) exec "$PY" -m pytest "$@" ;;
     bench) exec "$PY" -m benchmarks.speed "$@" ;;
-    *) echo "usage: bash run.sh {demo|test|bench} [args...]" >&2; exit 2 ;;
+    *) echo "usage: bash run.sh {fit|test|demo|simulated|bench} [args...]" >&2; exit 2 ;;
 esac

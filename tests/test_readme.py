@@ -27,3 +27,13 @@ def test_gradient_example_fits_the_trajectory():
         exec(compile(blocks[1], "README.md", "exec"), {})
     error = float(re.search(r"max angle error ([0-9.]+) rad", printed.getvalue()).group(1))
     assert error < 0.03  # measured 0.0124; the perturbed start is ~0.5 rad off
+
+
+def test_estimation_example_recovers_bias_and_offset():
+    blocks = [b for b in re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S) if "torchspline.estimation" in b]
+    assert blocks, "README has no estimation example"
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        exec(compile(blocks[0], "README.md", "exec"), {})
+    lines = printed.getvalue().splitlines()
+    assert lines == ["True True", "[ 0.01 -0.02  0.03] [-0.005]"]
