@@ -34,7 +34,7 @@ def _window_csv(tmp_path, seconds: float, nan_rows=(), imu_nan_rows=()):
 
 def test_fit_writes_summary_and_plots(tmp_path):
     out = tmp_path / "out"
-    summary = fit_imu.main(["--duration", "3", "--out", str(out), "--quiet"])
+    summary = fit_imu.main(["--duration", "6", "--out", str(out), "--quiet"])
     written = json.loads((out / "summary.json").read_text())
     for key in KEYS:
         assert key in written
@@ -43,7 +43,10 @@ def test_fit_writes_summary_and_plots(tmp_path):
     # accel 0.17 m/s², orientation 1.5 mrad, position 0.2 mm); a broken model is off by far more.
     assert summary["gyro_rms"] < 0.05 and summary["accel_rms"] < 0.4
     assert summary["orientation_rms_rad"] < 0.005 and summary["position_rms_m"] < 0.002
-    assert abs(summary["time_offset_s"]) < 0.02
+    # An independent check (numpy, no spline): the gyroscope agrees best with finite-difference
+    # mocap body rates taken 3.5 ms earlier (RMS 0.080 rad/s at -3.5 ms vs 0.100 at -1.75 and 0.095
+    # at -7 ms, on the whole excerpt); the fit on 6 s gave -3.48 ms.
+    assert -0.0055 < summary["time_offset_s"] < -0.002
     assert 9.5 < summary["gravity_norm"] < 10.2
     for name in ("trajectory", "gyroscope", "accelerometer", "residual_histograms", "convergence"):
         png = out / f"{name}.png"

@@ -52,16 +52,19 @@ class BandedNormalEquations:
         """
         dtype = self.band.dtype
         M, k, m, D = knot_jacobian.shape
+        if M == 0:  # e.g. a block whose rows were all dropped as non-finite
+            return
         J = knot_jacobian.to(dtype).permute(0, 2, 1, 3).reshape(M, m, k * D)  # columns: knot-major
+        Jt = J.transpose(1, 2).contiguous()  # batched matmul is ~50x slower on the transposed view
         W = weight.to(dtype)
         r = residual.to(dtype)
         WJ = W @ J  # (M, m, kD)
-        local = (J.transpose(1, 2) @ WJ).reshape(M, -1)[:, self._local]  # (M, L)
+        local = (Jt @ WJ).reshape(M, -1)[:, self._local]  # (M, L)
         first_col = start.to(torch.long).unsqueeze(1) * D  # (M, 1)
         self.band.view(-1).index_add_(0, (self._band_offset + first_col).reshape(-1), local.reshape(-1))
         Wr = (W @ r.unsqueeze(-1)).squeeze(-1)  # (M, m)
         cols = (first_col + torch.arange(k * D)).reshape(-1)  # (M·kD,)
-        self.g_knots.index_add_(0, cols, (J.transpose(1, 2) @ Wr.unsqueeze(-1)).reshape(-1))
+        self.g_knots.index_add_(0, cols, (Jt @ Wr.unsqueeze(-1)).reshape(-1))
         if extra_jacobian is not None and self.E:
             Je = extra_jacobian.to(dtype)
             self.B.index_add_(0, cols, (WJ.transpose(1, 2) @ Je).reshape(-1, self.E))

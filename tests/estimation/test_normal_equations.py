@@ -1,0 +1,148 @@
+"""BandedNormalEquations against a dense Jᵀ W J assembled by hand from the same blocks."""
+
+import pytest
+import torch
+
+import torchspline.estimation as est
+
+F64 = torch.float64
+
+
+def random_blocks(N, D, k, E, M, m, seed, skip_last_knot=False):
+    g = torch.Generator().manual_seed(seed)
+    high = N - k + 1 - (1 if skip_last_knot else 0)  # skip_last_knot: no residual touches knot N-1
+    start = torch.randint(0, high, (M,), generator=g)
+    start[:2] = torch.tensor([0, high - 1])  # both ends of the band
+    J = torch.randn(M, k, m, D, generator=g, dtype=F64)
+    r = torch.randn(M, m, generator=g, dtype=F64)
+    A = torch.randn(M, m, m, generator=g, dtype=F64)
+    W = A @ A.transpose(-1, -2) + 0.1 * torch.eye(m, dtype=F64)  # SPD per residual
+    extra = torch.randn(M, m, E, generator=g, dtype=F64) if E else None
+    return start, J, r, W, extra
+
+
+def dense_system(N, D, E, start, J, r, W, extra):
+    """Dense Jacobian (M·m, N·D + E) and block-diagonal W, explicitly; returns (H, g)."""
+    M, k, m, _ = J.shape
+    Jd = torch.zeros(M * m, N * D + E, dtype=F64)
+    for i in range(M):
+        for j in range(k):
+            n = int(start[i]) + j
+            Jd[i * m : (i + 1) * m, n * D : (n + 1) * D] = J[i, j]
+        if E:
+            Jd[i * m : (i + 1) * m, N * D :] = extra[i]
+    Wd = torch.block_diag(*W.expand(M, m, m))
+    return Jd.T @ Wd @ Jd, Jd.T @ Wd @ r.reshape(-1)
+
+
+CONFIGS = [(7, 3, 4, 0), (7, 3, 4, 4), (6, 6, 4, 2), (9, 2, 5, 1), (5, 6, 2, 3)]
+
+
+@pytest.mark.parametrize("N,D,k,E", CONFIGS)
+def test_dense_and_gradient_equal_hand_assembled(N, D, k, E):
+    M, m = 23, 3
+    start, J, r, W, extra = random_blocks(N, D, k, E, M, m, seed=N * 10 + E)
+    normal = est.BandedNormalEquations(N, D, k, E)
+    # Two add() calls must accumulate.
+    normal.add(start[:10], J[:10], r[:10], W[:10], None if extra is None else extra[:10])
+    normal.add(start[10:], J[10:], r[10:], W[10:], None if extra is None else extra[10:])
+    H, g = dense_system(N, D, E, start, J, r, W, extra)
+    assert torch.allclose(normal.dense(), H, atol=1e-11, rtol=0)
+    assert torch.allclose(normal.gradient, g, atol=1e-11, rtol=0)
+    assert torch.allclose(normal.diagonal(), H.diagonal(), atol=1e-11, rtol=0)
+    # The documented storage: LAPACK lower band, band[i − j, j] = A[i, j], bandwidth kD.
+    n = N * D
+    assert normal.band.shape == (k * D, n)
+    for offset in range(k * D):
+        idx = torch.arange(n - offset)
+        assert torch.allclose(normal.band[offset, : n - offset], H[idx + offset, idx], atol=1e-11, rtol=0)
+    # Entries beyond the band are zero in the hand-assembled matrix (so nothing was lost).
+    i, j = torch.meshgrid(torch.arange(n), torch.arange(n), indexing="ij")
+    assert torch.all(H[:n, :n][(i - j).abs() >= k * D] == 0)
+
+
+def test_shared_information_broadcasts():
+    N, D, k, E, M, m = 6, 3, 3, 2, 15, 2
+    start, J, r, W, extra = random_blocks(N, D, k, E, M, m, seed=5)
+    shared = W[:1]
+    normal = est.BandedNormalEquations(N, D, k, E)
+    normal.add(start, J, r, shared, extra)
+    H, g = dense_system(N, D, E, start, J, r, shared.expand(M, m, m), extra)
+    assert torch.allclose(normal.dense(), H, atol=1e-11, rtol=0)
+    assert torch.allclose(normal.gradient, g, atol=1e-11, rtol=0)
+
+
+def _expected_step(H, g, damping, lo=1e-6, hi=1e32):
+    scale = H.diagonal().clamp(lo, hi)
+    return -torch.linalg.solve(H + damping * torch.diag(scale), g), scale
+
+
+@pytest.mark.parametrize("damping", [0.0, 1e-3, 2.5])
+@pytest.mark.parametrize("N,D,k,E", CONFIGS)
+def test_solve_equals_dense_solve(N, D, k, E, damping):
+    start, J, r, W, extra = random_blocks(N, D, k, E, 40, 3, seed=N + D + E)
+    normal = est.BandedNormalEquations(N, D, k, E)
+    normal.add(start, J, r, W, extra)
+    H, g = dense_system(N, D, E, start, J, r, W, extra)
+    h, scale = normal.solve(damping)
+    expected, expected_scale = _expected_step(H, g, damping)
+    assert h.shape == (N * D + E,)
+    assert torch.allclose(scale, expected_scale, atol=1e-12, rtol=0)
+    assert torch.allclose(h, expected, atol=1e-9, rtol=1e-9), float((h - expected).abs().max())
+
+
+@pytest.mark.parametrize("E", [0, 2])
+def test_damping_uses_the_clamped_diagonal(E):
+    """A knot no residual touches has a zero diagonal: damping with min_diagonal makes it solvable
+    (its step is 0), with exactly the dense (H + λ·clamp(diag H)) solution; undamped it is singular."""
+    N, D, k = 7, 3, 4
+    start, J, r, W, extra = random_blocks(N, D, k, E, 30, 3, seed=4, skip_last_knot=True)
+    normal = est.BandedNormalEquations(N, D, k, E)
+    normal.add(start, J, r, W, extra)
+    H, g = dense_system(N, D, E, start, J, r, W, extra)
+    assert torch.all(H.diagonal()[(N - 1) * D : N * D] == 0)
+    for lo in (1e-6, 0.5):
+        h, scale = normal.solve(0.7, min_diagonal=lo)
+        expected, _ = _expected_step(H, g, 0.7, lo=lo)
+        assert torch.allclose(h, expected, atol=1e-9, rtol=1e-9)
+        assert torch.all(scale[(N - 1) * D : N * D] == lo)
+        assert torch.all(h[(N - 1) * D : N * D] == 0)
+    # max_diagonal clamps from above.
+    h, scale = normal.solve(0.7, max_diagonal=1.0)
+    assert float(scale.max()) == 1.0
+    assert torch.allclose(h, _expected_step(H, g, 0.7, hi=1.0)[0], atol=1e-9, rtol=1e-9)
+    with pytest.raises(est.NotPositiveDefinite):
+        normal.solve(0.0)
+
+
+def test_singular_extra_block_raises():
+    """The knot block is fine but one extra parameter has no Jacobian: the Schur complement is singular."""
+    N, D, k, E = 6, 3, 4, 2
+    start, J, r, W, extra = random_blocks(N, D, k, E, 30, 3, seed=8)
+    extra[..., 1] = 0
+    normal = est.BandedNormalEquations(N, D, k, E)
+    normal.add(start, J, r, W, extra)
+    with pytest.raises(est.NotPositiveDefinite):
+        normal.solve(0.0)
+    h, _ = normal.solve(1e-3)  # damped: solvable, and the dead parameter does not move
+    assert float(h[-1]) == 0.0
+
+
+def test_empty_system_is_singular():
+    normal = est.BandedNormalEquations(5, 3, 4, 0)
+    assert torch.count_nonzero(normal.dense()) == 0 and torch.count_nonzero(normal.gradient) == 0
+    with pytest.raises(est.NotPositiveDefinite):
+        normal.solve(0.0)
+
+
+@pytest.mark.parametrize("E", [0, 2])
+def test_adding_an_empty_block_is_a_no_op(E):
+    """A residual block can have 0 rows (every row dropped as non-finite): add() must accept it.
+
+    Fails at the time of writing: normal_equations.py line 59 ``.reshape(M, -1)`` cannot infer -1
+    for M = 0 (RuntimeError: cannot reshape tensor of 0 elements into shape [0, -1])."""
+    N, D, k, m = 6, 3, 4, 3
+    normal = est.BandedNormalEquations(N, D, k, E)
+    normal.add(torch.zeros(0, dtype=torch.long), torch.zeros(0, k, m, D, dtype=F64), torch.zeros(0, m, dtype=F64),
+               torch.eye(m, dtype=F64)[None], torch.zeros(0, m, E, dtype=F64) if E else None)
+    assert torch.count_nonzero(normal.dense()) == 0 and torch.count_nonzero(normal.gradient) == 0
