@@ -3,6 +3,8 @@ values on each kind's manifold."""
 
 from __future__ import annotations
 
+import contextlib
+
 import pytest
 import torch
 
@@ -78,3 +80,17 @@ def interior_times(spline, count, generator, margin=0.05):
 @pytest.fixture
 def generator():
     return torch.Generator().manual_seed(1234)
+
+
+@contextlib.contextmanager
+def single_threaded():
+    """torch on one intra-op thread, restored afterwards. For the estimation and fitting tests:
+    they run many small ops, where a second thread only adds synchronization, and on a loaded
+    2-core machine OpenMP contention made small ops up to ~100x slower (measured: a 45k-element
+    polynomial took 280 ms to differentiate with 2 threads under load, 2.3 ms with 1)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)

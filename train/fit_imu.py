@@ -128,7 +128,7 @@ def summarize(problem: est.Problem, result: est.SolverResult, trial: Trial, args
     }
 
 
-def progress_callback(total: int, enabled: bool):
+def progress_callback(total: int, enabled: bool, label: str = "analytic"):
     """A tqdm bar over solver iterations (cost and damping in the postfix); a no-op when disabled."""
     if not enabled:
         return None, lambda: None
@@ -138,7 +138,7 @@ def progress_callback(total: int, enabled: bool):
         def show(log):
             print(f"  iteration {log.iteration}: cost {log.cost:.6g}, damping {log.damping:.2e}", file=sys.stderr)
         return show, lambda: None
-    bar = tqdm(total=total, desc="Levenberg–Marquardt", unit="it", file=sys.stderr)
+    bar = tqdm(total=total, desc=f"Levenberg–Marquardt ({label})", unit="it", file=sys.stderr)
 
     def update(log):
         bar.update(1)
@@ -148,7 +148,7 @@ def progress_callback(total: int, enabled: bool):
 
 
 def fit(problem: est.Problem, args, jacobians: str = "analytic", progress: bool = True) -> tuple[est.SolverResult, float]:
-    callback, close = progress_callback(args.max_iterations, progress)
+    callback, close = progress_callback(args.max_iterations, progress, jacobians)
     tic = time.perf_counter()
     result = est.solve(problem, jacobians=jacobians, max_iterations=args.max_iterations, callback=callback,
                        function_tolerance=args.function_tolerance)
@@ -157,8 +157,11 @@ def fit(problem: est.Problem, args, jacobians: str = "analytic", progress: bool 
     return result, seconds
 
 
-def adam_fit(initial: est.Problem, args) -> dict:
-    """Adam on the same cost from the same start: a trainable copy of the spline and leaf parameters."""
+def adam_fit(initial: est.Problem, args, progress: bool = False) -> dict:
+    """Adam on the same cost from the same start: a trainable copy of the spline and leaf parameters.
+
+    The learning rates are per group (knot tangents and biases ``--adam-lr``, gravity 10×, time
+    offset 0.1×), since Adam's steps are about lr in every coordinate whatever its scale."""
     s0 = initial.spline
     if isinstance(s0, ts.SO3xR3Spline):
         spline = ts.SO3xR3Spline(s0.rotations, s0.positions, order=s0.order, dt=s0.dt, t0=s0.t0, trainable=True)
@@ -173,30 +176,39 @@ def adam_fit(initial: est.Problem, args) -> dict:
          {"params": [params["gravity"]], "lr": 10 * args.adam_lr},
          {"params": [params["time_offset"]], "lr": 0.1 * args.adam_lr}]
     )
-    costs, tic = [], time.perf_counter()
-    for step in range(args.adam_steps):
+    steps = range(args.adam_steps)
+    if progress:
+        try:
+            from tqdm import tqdm
+
+            steps = tqdm(steps, desc="Adam", unit="step", file=sys.stderr)
+        except ImportError:
+            pass
+    costs, stopped, tic = [], "", time.perf_counter()
+    for step in steps:
         optimizer.zero_grad()
         try:
             cost = sum(res.cost(res.residuals(spline, params)) for res in initial.residuals)
-        except est.TimeOutOfRange:
+        except est.TimeOutOfRange as error:
+            stopped = str(error)
             break
         cost.backward()
         optimizer.step()
-        costs.append(float(cost))
+        costs.append(float(cost.detach()))
         if step % 50 == 49:
             spline.retract_()
     seconds = time.perf_counter() - tic
     with torch.no_grad():
         final = float(sum(res.cost(res.residuals(spline, params)) for res in initial.residuals))
-    return {"steps": len(costs), "seconds": seconds, "final_cost": final, "cost_curve": costs,
-            "time_offset_s": float(params["time_offset"]), "gyro_bias": params["gyro_bias"].tolist()}
+    return {"steps": len(costs), "seconds": seconds, "final_cost": final, "cost_curve": costs, "stopped_early": stopped,
+            "time_offset_s": float(params["time_offset"].detach()), "gyro_bias": params["gyro_bias"].detach().tolist()}
 
 
 def compare(initial: est.Problem, analytic: est.SolverResult, analytic_seconds: float, args) -> dict:
     """LM with analytic Jacobians (done), LM with jacfwd Jacobians, and Adam — same data, same start."""
     problem = copy.deepcopy(initial)
-    result, seconds = fit(problem, args, jacobians="autograd", progress=False)
-    adam = adam_fit(initial, args)
+    result, seconds = fit(problem, args, jacobians="autograd", progress=not args.quiet)
+    adam = adam_fit(initial, args, progress=not args.quiet)
     return {
         "lm_analytic": {"seconds": analytic_seconds, "final_cost": analytic.cost, "iterations": analytic.num_iterations},
         "lm_autograd": {"seconds": seconds, "final_cost": result.cost, "iterations": result.num_iterations,
@@ -326,6 +338,7 @@ def parse_args(argv=None):
     p.add_argument("--compare", action="store_true", help="also run LM with autograd Jacobians and Adam (slow)")
     p.add_argument("--adam-steps", type=int, default=1000)
     p.add_argument("--adam-lr", type=float, default=1e-3)
+    p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p.parse_args(argv)
@@ -333,6 +346,8 @@ def parse_args(argv=None):
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
     trial = load_trial(args.data).window(args.start, args.duration)
     problem = build_problem(trial, args)
     initial = copy.deepcopy(problem) if args.compare else None

@@ -93,3 +93,14 @@ def test_loaded_columns_match_the_file():
     assert int((~trial.mocap_valid).sum()) == 33  # documented in data/broad/README.md
     np.testing.assert_array_equal(trial.gyro.numpy(), raw[:, 1:4])
     np.testing.assert_array_equal(trial.quaternion.numpy(), raw[:, 10:14])
+
+
+def test_compare_runs_the_three_optimizers_on_the_same_cost(tmp_path):
+    summary = fit_imu.main(["--duration", "1", "--compare", "--adam-steps", "30", "--out", str(tmp_path), "--quiet", "--no-plots"])
+    c = summary["comparison"]
+    assert set(c) == {"lm_analytic", "lm_autograd", "adam"}
+    # Same problem, same start: the two LM runs reach the same minimum; Adam (30 steps) is above it.
+    assert c["lm_autograd"]["final_cost"] == pytest.approx(c["lm_analytic"]["final_cost"], rel=1e-6)
+    assert c["adam"]["steps"] == 30 and math.isfinite(c["adam"]["final_cost"])
+    assert c["adam"]["final_cost"] > c["lm_analytic"]["final_cost"]
+    assert c["adam"]["cost_curve"][-1] < c["adam"]["cost_curve"][0]
