@@ -7,12 +7,13 @@
 
 The experiment (paper 000 §6.1): a ground-truth spline of KNOTS + k knots 2 s apart (knots: a random
 walk of tangent steps), 25 value measurements and 2020 velocity ("vel") or acceleration ("acc")
-measurements evenly spread over the valid time range, generated from the ground truth (plus optional
-Gaussian noise, ``--noise``). The spline to fit starts from perturbed ground-truth knots, Exp(δ) X with
-δ ~ N(0, σ² I) (``--sigma``), and Levenberg–Marquardt minimizes the sum of squared residuals
-(:class:`~torchspline.estimation.PoseResidual` + :class:`~torchspline.estimation.VelocityResidual` or
-:class:`~torchspline.estimation.AccelerationResidual`). Each case is solved three ways from the same
-initial knots:
+measurements evenly spread over the valid time range, generated from the ground truth plus Gaussian
+noise (``--noise``, default 1e-3, so that the minimum cost is positive and comparable between the
+solvers; 0 gives exact measurements). The spline to fit starts from perturbed ground-truth knots,
+Exp(δ) X with δ ~ N(0, σ² I) (``--sigma``, default 0.3: 5 iterations, like the paper), and
+Levenberg–Marquardt minimizes the sum of squared residuals (:class:`~torchspline.estimation.PoseResidual`
++ :class:`~torchspline.estimation.VelocityResidual` or :class:`~torchspline.estimation.AccelerationResidual`).
+Each case is solved three ways from the same initial knots:
 
 - ``analytic``            recursive derivatives and the O(k) analytic Jacobians;
 - ``autograd-recursive``  forward-mode autograd through the recursive derivatives (the paper's "Ours",
@@ -23,7 +24,9 @@ initial knots:
 The three must reach the same cost and knots with the same number of iterations (checked and
 reported). Times are per complete solve (:func:`~torchspline.estimation.solve`), medians over
 ``--repeats`` rounds that alternate the methods (round-robin, rotating the order) so machine noise
-hits them alike; an untimed warm-up solve per method precedes them. The speedups product / recursive
+hits them alike. Tiny untimed solves first pay torch's one-time costs; ``--warmup N`` adds N untimed
+full solves per method and case (default 0; a default run took 15–25 min on 2 shared, loaded cores).
+The speedups product / recursive
 (autograd) are comparable to the paper's Speedup column; product / analytic shows what the analytic
 Jacobians add. The paper's absolute times (C++, Ceres, one thread on a Xeon E5-1620) are printed
 beside for reference only.
@@ -76,7 +79,7 @@ PAPER_TABLE1 = {
     ("SE3", 6, "acc"): (0.644, 2.332, 3.62), ("SE3", 6, "vel"): (0.590, 0.936, 1.59),
 }
 
-FULL = {"knots": 100, "value_measurements": 25, "derivative_measurements": 2020, "repeats": 3, "warmup": 1,
+FULL = {"knots": 100, "value_measurements": 25, "derivative_measurements": 2020, "repeats": 3, "warmup": 0,
         "orders": list(ORDERS)}
 QUICK = {"knots": 12, "value_measurements": 8, "derivative_measurements": 240, "repeats": 1, "warmup": 0,
          "orders": [4]}
@@ -243,7 +246,7 @@ def environment(threads: int) -> dict:
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+    p = argparse.ArgumentParser(prog="python -m train.fit_simulated", description=__doc__.splitlines()[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog="\n".join(__doc__.splitlines()[2:7]))
     p.add_argument("--quick", action="store_true",
@@ -254,23 +257,28 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--orders", nargs="+", type=int, default=None, help=f"spline orders k (default {list(ORDERS)})")
     p.add_argument("--configs", nargs="+", choices=CONFIGS, default=list(CONFIGS),
                    help="vel: velocity measurements, acc: acceleration measurements")
-    p.add_argument("--methods", nargs="+", choices=list(METHODS), default=list(METHODS),
-                   help="solvers to compare (the first is the reference of the agreement check)")
+    p.add_argument("--methods", nargs="+", choices=list(METHODS), default=list(METHODS), metavar="METHOD",
+                   help=f"solvers to compare, of {', '.join(METHODS)} (default all; the first is the "
+                        "reference of the agreement check)")
     p.add_argument("--knots", type=int, default=None, help=f"the spline has KNOTS + k knots (default {FULL['knots']})")
     p.add_argument("--value-measurements", type=int, default=None, help=f"default {FULL['value_measurements']}")
     p.add_argument("--derivative-measurements", type=int, default=None,
                    help=f"velocity or acceleration measurements (default {FULL['derivative_measurements']})")
     p.add_argument("--sigma", type=float, default=0.3,
-                   help="std of each component of the left perturbation Exp(δ) of the initial knots (default 0.3: 5 LM iterations in every case, as in the paper)")
+                   help="std of each component of the left perturbation Exp(δ) of the initial knots "
+                        "(default 0.3: 5 LM iterations in every case, as in the paper)")
     p.add_argument("--noise", type=float, default=1e-3,
                    help="std of the Gaussian measurement noise (value: left tangent; derivatives: additive); "
                         "0 for exact measurements (default 1e-3)")
-    p.add_argument("--repeats", type=int, default=None, help=f"timed solves per method (median; default {FULL['repeats']})")
-    p.add_argument("--warmup", type=int, default=None, help=f"untimed solves per method first (default {FULL['warmup']})")
+    p.add_argument("--repeats", type=int, default=None,
+                   help=f"timed solves per method (median; default {FULL['repeats']})")
+    p.add_argument("--warmup", type=int, default=None,
+                   help=f"untimed solves per method and case first (default {FULL['warmup']})")
     p.add_argument("--threads", type=int, default=None,
                    help="torch.set_num_threads (default: torch's default; the paper ran single-threaded: --threads 1)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, default=Path("out/fit_simulated"))
+    p.add_argument("--seed", type=int, default=0, help="seed of the ground truth, noise and perturbation (default 0)")
+    p.add_argument("--out", type=Path, default=Path("out/fit_simulated"),
+                   help="output folder for table.md and results.json (default out/fit_simulated)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     base = QUICK if args.quick else FULL
@@ -279,7 +287,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
             setattr(args, name, value)
     if args.repeats < 1 or args.warmup < 0:
         p.error("--repeats must be >= 1 and --warmup >= 0")
-    if any(k < 2 for k in args.orders) or args.knots < 1 or args.value_measurements < 1 or args.derivative_measurements < 1:
+    counts = (args.knots, args.value_measurements, args.derivative_measurements)
+    if any(k < 2 for k in args.orders) or min(counts) < 1:
         p.error("orders must be >= 2 and the knot and measurement counts >= 1")
     if args.threads is not None and args.threads < 1:
         p.error("--threads must be >= 1")

@@ -156,7 +156,8 @@ class Residual:
     def _standardize(self, measured: Tensor) -> Tensor:
         """Check the measurement shape (M, …) and convert to the stored form."""
         if measured.ndim != 2 or measured.shape[1] != self.dim:
-            raise ValueError(f"{type(self).__name__} measurements must have shape (M, {self.dim}), got {tuple(measured.shape)}")
+            expected = f"(M, {self.dim})" if self.dim > 0 else "(M, m)"
+            raise ValueError(f"{type(self).__name__} measurements must have shape {expected}, got {tuple(measured.shape)}")
         return measured
 
     def predict(self, out: SplineEvaluation, kind: str, params: dict[str, Tensor]) -> Tensor:
@@ -389,7 +390,7 @@ class _DerivativeResidual(Residual):
 
     def __init__(self, times, measured, **kwargs) -> None:
         measured = torch.as_tensor(measured)
-        self.dim = measured.shape[-1] if measured.ndim == 2 else -1
+        self.dim = measured.shape[-1] if measured.ndim == 2 else 0  # 0: rejected by _standardize
         super().__init__(times, measured, **kwargs)
 
     def _check_kind(self, kind):
