@@ -25,10 +25,10 @@ The three must reach the same cost and knots with the same number of iterations 
 reported). Times are per complete solve (:func:`~torchspline.estimation.solve`), medians over
 ``--repeats`` rounds that alternate the methods (round-robin, rotating the order) so machine noise
 hits them alike. Tiny untimed solves first pay torch's one-time costs; ``--warmup N`` adds N untimed
-full solves per method and case (default 0; a default run took 15–25 min on 2 shared, loaded cores).
-The speedups product / recursive
-(autograd) are comparable to the paper's Speedup column; product / analytic shows what the analytic
-Jacobians add. The paper's absolute times (C++, Ceres, one thread on a Xeon E5-1620) are printed
+full solves per method and case (default 0; a default run took 4 min on 2 shared cores at load ≈ 1.5–2,
+and 23 min with ``--warmup 1`` at load ≈ 3). The speedups product / recursive (autograd) are
+comparable to the paper's Speedup column; product / analytic shows what the analytic Jacobians add.
+The paper's absolute times (C++, Ceres, one thread on a Xeon E5-1620) are printed
 beside for reference only.
 
 Outputs in ``--out`` (default out/fit_simulated): ``table.md`` (the printed Markdown table) and
