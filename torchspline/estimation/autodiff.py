@@ -16,20 +16,18 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from ..lie import se3, so3
-from ..splines import SplineEvaluation, UniformSpline
+from ..splines import SO3xR3Spline, SplineEvaluation, UniformSpline
 from .residuals import Linearization, Residual, spline_kind
 
 
-def perturbed_knots(spline: UniformSpline, kind: str, delta: Tensor) -> tuple[Tensor, ...]:
-    """The knot tensors of the spline after the left step δ (N, D), as the kernels take them."""
-    if kind == "so3xr3":
-        R, p = (k.detach() for k in spline._knot_tensors())
-        return (so3.exp(delta[:, 3:]) @ R, p + delta[:, :3])
+def retracted_knots(spline: UniformSpline, delta: Tensor) -> tuple[Tensor, ...]:
+    """The spline's knot tensors after the left step δ (N, D), as the kernels take them: Exp(δ)·X
+    (SO3xR3: rotations Exp(δ_R)·R, positions p + δ_p; Rd: p + δ), through each kind's ``_retract``."""
+    if isinstance(spline, SO3xR3Spline):
+        R, p = (k.detach() for k in spline._knot_tensors())  # constants: only δ is differentiated
+        return (spline.rotation._retract(R, delta[..., 3:]), spline.position._retract(p, delta[..., :3]))
     (X,) = (k.detach() for k in spline._knot_tensors())
-    if kind == "rd":
-        return (X + delta,)
-    return ((so3 if kind == "so3" else se3).exp(delta) @ X,)
+    return (spline._retract(X, delta),)
 
 
 def linearize(residual: Residual, spline: UniformSpline, params: dict[str, Tensor], method: str = "recursive") -> Linearization:
@@ -44,7 +42,7 @@ def linearize(residual: Residual, spline: UniformSpline, params: dict[str, Tenso
     derivatives = residual.derivatives
 
     def predict(c: Tensor, *extras: Tensor) -> Tensor:
-        knots = perturbed_knots(spline, kind, c[colour])
+        knots = retracted_knots(spline, c[colour])
         p = {**params, **dict(zip(names, extras))}
         t = residual.times.to(spline.dtype)
         if residual.time_offset:

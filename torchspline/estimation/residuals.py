@@ -88,6 +88,11 @@ def _apply(A: Tensor, x: Tensor) -> Tensor:
     return (A @ x.unsqueeze(-1)).squeeze(-1)
 
 
+def _identity(r: Tensor) -> Tensor:
+    """∂r/∂b = I (M, m, m) for an additive bias b."""
+    return torch.eye(r.shape[-1], dtype=r.dtype, device=r.device).expand(len(r), -1, -1)
+
+
 def _left(A: Tensor, J: Tensor) -> Tensor:
     """A (M, m, n) applied to every knot block J (M, k, n, D)."""
     return A.unsqueeze(-3) @ J
@@ -218,7 +223,7 @@ class Residual:
             t = t + params[self.time_offset]
         if len(t):
             lo, hi = float(t.detach().min()), float(t.detach().max())
-            slack = 8 * torch.finfo(t.dtype).eps * max(abs(spline.t0), abs(spline.t_max), spline.dt)  # as evaluate()
+            slack = spline.time_slack(t.dtype)  # the rounding evaluate() accepts
             if lo < spline.t0 - slack or hi > spline.t_max + slack:
                 raise TimeOutOfRange(
                     f"{self.name}: measurement times (with time offset) span [{lo:.6g}, {hi:.6g}] s, outside "
@@ -449,7 +454,7 @@ class GyroscopeResidual(Residual):
     def _parameter_jacobians(self, out, kind, params, r):
         if not self.bias:
             return {}
-        return {self.bias: torch.eye(3, dtype=r.dtype, device=r.device).expand(len(r), 3, 3)}
+        return {self.bias: _identity(r)}
 
     def _time_derivative(self, out, kind, params, r):
         return _angular(out.acceleration, kind)
@@ -516,7 +521,7 @@ class AccelerometerResidual(Residual):
     def _parameter_jacobians(self, out, kind, params, r):
         jac = {}
         if self.bias:
-            jac[self.bias] = torch.eye(3, dtype=r.dtype, device=r.device).expand(len(r), 3, 3)
+            jac[self.bias] = _identity(r)
         if isinstance(self.gravity, str):
             jac[self.gravity] = _rotation(out.value, kind).transpose(-1, -2)
         return jac

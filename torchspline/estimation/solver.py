@@ -110,12 +110,10 @@ class Problem:
         """Knots X ← Exp(δ) X (re-orthonormalized), free parameters θ ← θ + Δ."""
         s, N, D = self.spline, self.spline.num_knots, self.knot_dim
         h = h.to(s.dtype)
-        step = h[: N * D].view(N, D)
-        if isinstance(s, SO3xR3Spline):
-            s.position.base_knots.add_(step[:, :3])
-            s.rotation.base_knots.copy_(s.rotation._project(s.rotation._retract(s.rotation.base_knots, step[:, 3:])))
-        else:
-            s.base_knots.copy_(s._project(s._retract(s.base_knots, step)))
+        knots = autodiff.retracted_knots(s, h[: N * D].view(N, D))
+        parts = [s.rotation, s.position] if isinstance(s, SO3xR3Spline) else [s]
+        for part, buffer, new in zip(parts, self._knot_buffers(), knots):
+            buffer.copy_(part._project(new))
         for name, offset in self.offsets.items():
             p = self.parameters[name]
             p.add_(h[N * D + offset : N * D + offset + p.numel()])

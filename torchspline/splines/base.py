@@ -294,7 +294,7 @@ class UniformSpline(nn.Module):
             t_min, t_max = torch.stack(torch.aminmax(t.detach())).tolist()
             if not (math.isfinite(t_min) and math.isfinite(t_max)):
                 V.check_finite(t.detach(), "query times t")
-            slack = 8 * torch.finfo(t.dtype).eps * max(abs(self.t0), abs(self.t_max), self.dt)
+            slack = self.time_slack(t.dtype)
             if slack > 0.1 * self.dt:  # 8 ulps of |t| exceed a tenth of a segment: u is meaningless
                 raise ValueError(
                     f"{t.dtype} times cannot resolve the segment position: |t| up to "
@@ -307,6 +307,10 @@ class UniformSpline(nn.Module):
                     f"got values in [{t_min!r}, {t_max!r}]"
                 )
         return t
+
+    def time_slack(self, dtype: torch.dtype) -> float:
+        """How far (s) beyond [t0, t_max] a query may fall as rounding: 8 ulps of the largest |t|."""
+        return 8 * torch.finfo(dtype).eps * max(abs(self.t0), abs(self.t_max), self.dt)
 
     def _query(self, t: object) -> tuple[Tensor, Tensor]:
         """Validated times and their segment indices."""
