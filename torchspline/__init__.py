@@ -11,6 +11,7 @@ from . import basis, estimation
 from .lie import se3, so3
 from .splines import RdSpline, SE3Spline, SO3Spline, SO3xR3Spline, SplineEvaluation, SplineJacobians, UniformSpline
 from ._validation import manifold_tolerance
+from .layers import SplineLayer
 from .splines._compiled import compile_kernels, kernels_compiled
 
 __version__ = "0.1.0"
@@ -27,6 +28,7 @@ __all__ = [
     "SplineEvaluation",
     "SplineJacobians",
     "UniformSpline",
+    "SplineLayer",
     "manifold_tolerance",
     "compile_kernels",
     "kernels_compiled",
