@@ -16,6 +16,15 @@ from .splines._compiled import compile_kernels, kernels_compiled
 
 __version__ = "0.1.0"
 
+
+def __getattr__(name: str):
+    # torchspline.kinematics imports pytorch_kinematics (~3 s), so it loads on first use only.
+    if name == "kinematics":
+        import importlib
+
+        return importlib.import_module(".kinematics", __name__)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 __all__ = [
     "so3",
     "se3",
@@ -29,6 +38,7 @@ __all__ = [
     "SplineJacobians",
     "UniformSpline",
     "SplineLayer",
+    "kinematics",
     "manifold_tolerance",
     "compile_kernels",
     "kernels_compiled",
