@@ -5,6 +5,9 @@
 #   bash run.sh demo [args]   — a random SO(3)×R³ trajectory, evaluated and plotted
 #   bash run.sh simulated [args] — the paper's simulated experiment (train.fit_simulated)
 #   bash run.sh bench [args]  — the speed benchmark (benchmarks/speed.py; --quick for < 1 min)
+#   bash run.sh learn [args]  — a network predicting spline knots from IMU windows (train.learn_layer)
+#   bash run.sh learn-ddp [args] — the same under torchrun, 2 processes, DDP on gloo
+#   bash run.sh robot [args]  — joint-space trajectory optimization through end-effector targets (train.robot_reach)
 set -euo pipefail
 cd "$(dirname "$0")"
 bash scripts/setup_env.sh
@@ -17,5 +20,8 @@ case "$cmd" in
     simulated) exec "$PY" -m train.fit_simulated "$@" ;;
     test) exec "$PY" -m pytest "$@" ;;
     bench) exec "$PY" -m benchmarks.speed "$@" ;;
-    *) echo "usage: bash run.sh {fit|test|demo|simulated|bench} [args...]" >&2; exit 2 ;;
+    learn) exec "$PY" -m train.learn_layer "$@" ;;
+    learn-ddp) exec "$(dirname "$PY")/torchrun" --nproc_per_node=2 -m train.learn_layer "$@" ;;
+    robot) exec "$PY" -m train.robot_reach "$@" ;;
+    *) echo "usage: bash run.sh {fit|test|demo|simulated|bench|learn|learn-ddp|robot} [args...]" >&2; exit 2 ;;
 esac

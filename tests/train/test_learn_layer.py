@@ -158,3 +158,12 @@ def test_ddp_two_processes_match_one_process(tmp_path):
     summary = json.loads((tmp_path / "ddp" / "summary.json").read_text())
     assert summary["world_size"] == 2 and summary["steps"] == 3
     assert summary["final_val_loss"] == pytest.approx(single["final_val_loss"], rel=1e-9)
+
+
+def test_help_lists_the_options(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        learn_layer.main(["--help"])
+    assert exit_info.value.code == 0
+    text = capsys.readouterr().out
+    for option in ("--dataset", "--model", "--group", "--resume", "--quick", "--max-steps", "--save-replicas"):
+        assert option in text
