@@ -37,3 +37,20 @@ def test_estimation_example_recovers_bias_and_offset():
         exec(compile(blocks[0], "README.md", "exec"), {})
     lines = printed.getvalue().splitlines()
     assert lines == ["True True", "[ 0.01 -0.02  0.03] [-0.005]"]
+
+
+def _example(marker):
+    blocks = [b for b in re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S) if marker in b]
+    assert blocks, f"README has no example with {marker!r}"
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        exec(compile(blocks[0], "README.md", "exec"), {})
+    return printed.getvalue().splitlines()
+
+
+def test_spline_layer_example_trains_through_the_layer():
+    assert _example("ts.SplineLayer(") == ["(16, 32, 4, 4) (16, 32, 6)", "True"]
+
+
+def test_kinematics_example_twist_matches_finite_differences():
+    assert _example("kinematics.load_arm6()") == ["(50, 4, 4) (50, 6)", "True", "50"]
