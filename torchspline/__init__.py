@@ -7,7 +7,7 @@
 Conventions (time, frames, tangent order, left perturbations) are documented in README.md.
 """
 
-from . import basis, estimation
+from . import basis, estimation, priors
 from .lie import se3, so3
 from .splines import RdSpline, SE3Spline, SO3Spline, SO3xR3Spline, SplineEvaluation, SplineJacobians, UniformSpline
 from ._validation import manifold_tolerance
@@ -30,6 +30,7 @@ __all__ = [
     "se3",
     "basis",
     "estimation",
+    "priors",
     "RdSpline",
     "SO3Spline",
     "SE3Spline",
