@@ -7,7 +7,7 @@
 Conventions (time, frames, tangent order, left perturbations) are documented in README.md.
 """
 
-from . import basis, estimation, priors
+from . import basis, estimation, fitting, priors
 from .lie import se3, so3
 from .splines import RdSpline, SE3Spline, SO3Spline, SO3xR3Spline, SplineEvaluation, SplineJacobians, UniformSpline
 from ._validation import manifold_tolerance
@@ -31,6 +31,7 @@ __all__ = [
     "basis",
     "estimation",
     "priors",
+    "fitting",
     "RdSpline",
     "SO3Spline",
     "SE3Spline",

@@ -1,0 +1,163 @@
+"""ts.fitting: least-squares fits from samples (R^d against scipy, Lie groups recovering a spline
+of the same order and spacing), the smoothness prior, and the dt suggestions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.interpolate
+import torch
+
+import torchspline as ts
+from torchspline import fitting, priors
+
+from tests.conftest import KINDS, LIE_KINDS, random_spline, single_threaded, tangent_difference
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    with single_threaded():
+        yield
+
+
+def samples_of(spline, count=300, seed=0):
+    """Samples of a spline at random times covering its whole range (the ends included)."""
+    g = torch.Generator().manual_seed(seed)
+    t = spline.t0 + (spline.t_max - spline.t0) * torch.rand(count, generator=g, dtype=torch.float64)
+    t = torch.cat([t, torch.tensor([spline.t0, spline.t_max], dtype=torch.float64)])
+    with torch.no_grad():
+        return t, spline.evaluate(t, 0).value
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("order", [3, 4, 5])
+def test_fit_recovers_a_spline_of_the_same_order_and_spacing(kind, order):
+    truth = random_spline(kind, order=order, num_knots=15, dt=0.2, t0=1.0, step=0.5, seed=order)
+    t, values = samples_of(truth)
+    result = fitting.fit(t, values, kind, order=order, dt=0.2)
+    spline = result.spline
+    assert (spline.num_knots, spline.t0, spline.dt, spline.order) == (15, 1.0, 0.2, order)
+    assert result.converged and result.rms < 1e-9
+    torch.testing.assert_close(spline.knots, truth.knots, atol=1e-8, rtol=0)
+    # The derivatives come along: the point of resampling.
+    probe = torch.linspace(truth.t0, truth.t_max, 57, dtype=torch.float64)
+    fit_out, true_out = spline.evaluate(probe, 2), truth.evaluate(probe, 2)
+    torch.testing.assert_close(fit_out.velocity, true_out.velocity, atol=1e-7, rtol=0)
+    torch.testing.assert_close(fit_out.acceleration, true_out.acceleration, atol=1e-6, rtol=0)
+
+
+def test_rd_fit_matches_scipy_least_squares_spline():
+    """Noisy samples, per-sample weights: the same knots as scipy's make_lsq_spline on our knot vector."""
+    g = torch.Generator().manual_seed(1)
+    t = torch.sort(10 * torch.rand(400, generator=g, dtype=torch.float64)).values
+    y = torch.stack([torch.sin(t), torch.cos(0.7 * t)], -1) + 0.05 * torch.randn(400, 2, generator=g, dtype=torch.float64)
+    w = 0.5 + torch.rand(400, generator=g, dtype=torch.float64)
+    result = fitting.fit(t, y, "rd", order=4, dt=0.5, weights=w)
+    spline = result.spline
+    k, N = spline.order, spline.num_knots
+    vector = spline.t0 + spline.dt * (np.arange(N + k) - (k - 1))
+    reference = scipy.interpolate.make_lsq_spline(t.numpy(), y.numpy(), vector, k - 1, w=np.sqrt(w.numpy()))
+    torch.testing.assert_close(spline.knots, torch.from_numpy(reference.c), atol=1e-10, rtol=0)
+    assert 0.06 < result.rms < 0.075  # the noise level: 0.05 per axis, 0.071 in norm
+
+
+def test_rd_smoothing_solves_the_penalized_normal_equations():
+    g = torch.Generator().manual_seed(2)
+    t = torch.linspace(0, 4, 120, dtype=torch.float64)
+    y = torch.sin(2 * t)[:, None] + 0.1 * torch.randn(120, 1, generator=g, dtype=torch.float64)
+    lam = 1e-3
+    for r in (1, 2, 3):
+        spline = fitting.fit(t, y, "rd", order=4, dt=0.1, smoothness=lam, smoothness_order=r).spline
+        vector = spline.t0 + spline.dt * (np.arange(spline.num_knots + 4) - 3)
+        A = scipy.interpolate.BSpline.design_matrix(t.numpy(), vector, 3).toarray()
+        Q = priors.quadratic_integral_matrix(spline, r).dense().numpy()
+        c = np.linalg.solve(A.T @ A + lam * Q, A.T @ y.numpy())
+        torch.testing.assert_close(spline.knots, torch.from_numpy(c), atol=1e-9, rtol=0)
+    rough = fitting.fit(t, y, "rd", order=4, dt=0.1).spline
+    smooth = fitting.fit(t, y, "rd", order=4, dt=0.1, smoothness=lam).spline
+    assert float(priors.quadratic_integral(smooth, 2)) < 0.1 * float(priors.quadratic_integral(rough, 2))
+
+
+@pytest.mark.parametrize("kind", LIE_KINDS)
+def test_lie_fit_of_noisy_samples_with_smoothness(kind):
+    truth = random_spline(kind, order=4, num_knots=12, dt=0.25, t0=0.0, step=0.4, seed=7)
+    t, values = samples_of(truth, count=400, seed=3)
+    g = torch.Generator().manual_seed(4)
+    noise = 0.01 * torch.randn(len(t), truth.tangent_dim, generator=g, dtype=torch.float64)
+    if kind == "so3":
+        noisy = ts.so3.exp(noise) @ values
+    elif kind == "se3":
+        noisy = ts.se3.exp(noise) @ values
+    else:
+        noisy = ts.se3.from_rotation_translation(ts.so3.exp(noise[:, 3:]) @ values[:, :3, :3], values[:, :3, 3] + noise[:, :3])
+    result = fitting.fit(t, noisy, kind, order=4, dt=0.25)
+    smoothed = fitting.fit(t, noisy, kind, order=4, dt=0.25, smoothness=1e-4, smoothness_order=2)
+    assert result.converged and smoothed.converged
+    dim = truth.tangent_dim
+    assert 0.8 * 0.01 * dim**0.5 < result.rms < 1.2 * 0.01 * dim**0.5  # the noise level
+    probe = torch.linspace(truth.t0, truth.t_max, 200, dtype=torch.float64)
+    for fit in (result, smoothed):
+        error = tangent_difference(kind, truth.evaluate(probe, 0).value, fit.spline.evaluate(probe, 0).value)
+        # Averaging 400 samples over 12 knots: the curve's error is well below the samples' noise.
+        assert float(error.norm(dim=-1).square().mean().sqrt()) < 0.35 * 0.01 * dim**0.5
+    assert (float(priors.quadratic_integral(smoothed.spline, 2))
+            < float(priors.quadratic_integral(result.spline, 2)))
+    if kind != "so3":
+        assert result.rms_rotation is not None and result.rms_position is not None
+
+
+def test_fit_grid_and_errors():
+    t = torch.linspace(0.05, 1.0, 50, dtype=torch.float64)
+    y = torch.stack([t, t**2], -1)
+    spline = fitting.fit(t, y, "rd", order=4, dt=0.3).spline
+    assert spline.t0 == 0.05 and spline.t_max >= 1.0 and spline.num_knots == 4 + 3 - 1 + 1
+    assert fitting.fit(t, y, "rd", order=4, dt=0.3, t0=0.0).spline.t0 == 0.0
+    with pytest.raises(ValueError, match="after the first sample"):
+        fitting.fit(t, y, "rd", t0=0.5)
+    with pytest.raises(ValueError, match="under-determined"):
+        fitting.fit(t[:5], y[:5], "rd", order=4, dt=0.01)
+    assert fitting.fit(t[:5], y[:5], "rd", order=4, dt=0.01, smoothness=1e-6).spline.num_knots > 5
+    with pytest.raises(ValueError, match="kind must be"):
+        fitting.fit(t, y, "sim3")
+    with pytest.raises(ValueError, match=r"\(M, 3, 3\)"):
+        fitting.fit(t, y, "so3")
+    with pytest.raises(ValueError, match="50 times but 49 values"):
+        fitting.fit(t, y[:-1], "rd")
+    bad = y.clone()
+    bad[3, 1] = float("nan")
+    with pytest.raises(ValueError, match="non-finite"):
+        fitting.fit(t, bad, "rd")
+    with pytest.raises(ValueError, match="rotation"):
+        fitting.fit(t, 2 * torch.eye(3, dtype=torch.float64).expand(50, 3, 3), "so3")
+    with pytest.raises(ValueError, match="weights"):
+        fitting.fit(t, y, "rd", weights=-torch.ones(50, dtype=torch.float64))
+    with pytest.raises(ValueError, match="smoothness must be"):
+        fitting.fit(t, y, "rd", smoothness=-1.0)
+
+
+def test_suggest_dt_by_validation_finds_the_generating_spacing():
+    """Samples of a spline with dt = 0.2: coarser grids miss the motion, finer ones gain nothing."""
+    for kind in ("rd", "so3xr3"):
+        truth = random_spline(kind, order=4, num_knots=20, dt=0.2, t0=0.0, step=0.5, seed=1)
+        t, values = samples_of(truth, count=400)
+        suggestion = fitting.suggest_dt(t, values, kind, candidates=[0.05, 0.1, 0.2, 0.4, 0.8])
+        assert suggestion.dt == 0.2, suggestion
+        assert suggestion.errors[2] < 1e-6 < suggestion.errors[3]
+
+
+def test_suggest_dt_by_spectrum_follows_the_bandwidth():
+    t = torch.arange(0, 20, 0.01, dtype=torch.float64)
+    for f in (0.5, 2.0):
+        y = torch.stack([torch.sin(2 * torch.pi * f * t), torch.cos(2 * torch.pi * 0.3 * f * t)], -1)
+        suggestion = fitting.suggest_dt(t, y, "rd", method="spectrum")
+        assert suggestion.cutoff_hz == pytest.approx(f, rel=0.05)
+        assert suggestion.dt == pytest.approx(1 / (4 * f), rel=0.05)
+        # And the suggested spacing does fit the signal to a few percent of its amplitude.
+        assert fitting.fit(t, y, "rd", dt=suggestion.dt).rms < 0.03
+    noisy = y + 0.05 * torch.randn(y.shape, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    assert fitting.suggest_dt(t, noisy, "rd", method="spectrum").dt == pytest.approx(0.02)  # the 2-spacing floor
+    assert fitting.suggest_dt(t, noisy, "rd", candidates=[0.02, 0.05, 0.1, 0.2]).dt >= 0.05
+    with pytest.raises(ValueError, match="near-uniform"):
+        fitting.suggest_dt(t ** 1.5, y, "rd", method="spectrum")
+    with pytest.raises(ValueError, match="method must be"):
+        fitting.suggest_dt(t, y, "rd", method="magic")
