@@ -97,7 +97,9 @@ def test_lie_fit_of_noisy_samples_with_smoothness(kind):
     assert 0.8 * 0.01 * dim**0.5 < result.rms < 1.2 * 0.01 * dim**0.5  # the noise level
     probe = torch.linspace(truth.t0, truth.t_max, 200, dtype=torch.float64)
     for fit in (result, smoothed):
-        error = tangent_difference(kind, truth.evaluate(probe, 0).value, fit.spline.evaluate(probe, 0).value)
+        true, fitted = truth.evaluate(probe, 0).value, fit.spline.evaluate(probe, 0).value
+        # SE(3): the left (world-frame) error that the noise and the fit's cost use.
+        error = ts.se3.log(fitted @ ts.se3.inverse(true)) if kind == "se3" else tangent_difference(kind, true, fitted)
         # Averaging 400 samples over 12 knots: the curve's error is well below the samples' noise.
         assert float(error.norm(dim=-1).square().mean().sqrt()) < 0.35 * 0.01 * dim**0.5
     assert (float(priors.quadratic_integral(smoothed.spline, 2))
