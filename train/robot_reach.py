@@ -15,7 +15,8 @@ forward kinematics of a random walk of joint configurations within the joint lim
 small enough to be reachable in one segment time. The optimization starts from the robot standing
 still at home.
 
-Loss (each term logged; integrals over [t0, t_max] by dense sampling, ``--samples`` points):
+Loss (each term logged; the smoothness integral is exact, :func:`torchspline.priors.quadratic_integral`;
+the penalty integrals over [t0, t_max] are by dense sampling, ``--samples`` points):
 
     target       mean_j ‖p(t_j) − p̂_j‖² / (1 cm)²
     orientation  mean_j ‖Log(R̂_jᵀ R(t_j))‖² / (0.01 rad)²                 (with --orientations)
@@ -123,15 +124,15 @@ class ReachProblem:
         if a.orientations:
             angle = ts.so3.log(self.target_poses[:, :3, :3].transpose(-1, -2) @ pose[:, :3, :3])
             terms["orientation"] = orientation_weight * angle.square().sum(-1).mean() / ORIENTATION_SCALE**2
-        joints = self.spline.evaluate(self.samples, derivatives=3 if a.smoothness == "jerk" else 2)
+        joints = self.spline.evaluate(self.samples, derivatives=2)
         q, qd, qdd = joints.value, joints.velocity, joints.acceleration
-        rough = joints.jerk if a.smoothness == "jerk" else qdd
 
         def integral(x: torch.Tensor) -> torch.Tensor:  # ∫ Σ_i x_i dt over the dense samples
             return x.sum(-1).mean() * self.duration
 
         hinge = torch.nn.functional.relu
-        terms["smoothness"] = a.smooth_weight * integral(rough.square())
+        # Exact (closed form in the knots, ts.priors), not the sampled approximation of the penalties.
+        terms["smoothness"] = a.smooth_weight * ts.priors.quadratic_integral(self.spline, 3 if a.smoothness == "jerk" else 2)
         terms["velocity"] = a.limit_weight * integral(hinge(qd.abs() - tr.velocity_limit).square())
         terms["acceleration"] = a.limit_weight * integral(hinge(qdd.abs() - self.acc_limit).square())
         terms["position"] = a.limit_weight * integral(
