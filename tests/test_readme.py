@@ -54,3 +54,11 @@ def test_spline_layer_example_trains_through_the_layer():
 
 def test_kinematics_example_twist_matches_finite_differences():
     assert _example("kinematics.load_arm6()") == ["(50, 4, 4) (50, 6)", "True", "50"]
+
+
+def test_priors_example():
+    assert _example("ts.priors.quadratic_integral_matrix(") == ["(2,)", "True", "True", "True"]
+
+
+def test_fitting_example_recovers_velocities():
+    assert _example("ts.fitting.fit(") == ["0.4 True 1.7", "True"]
