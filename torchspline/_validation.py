@@ -54,6 +54,11 @@ def _as_real(value: object, name: str) -> float:
     return value
 
 
+def check_real(value: object, name: str) -> float:
+    """A finite real number (or one-element tensor) as a Python float."""
+    return _as_real(value, name)
+
+
 def check_time_parameters(dt: object, t0: object) -> tuple[float, float]:
     """dt finite and > 0, t0 finite; both returned as Python floats (double precision)."""
     dt, t0 = _as_real(dt, "dt"), _as_real(t0, "t0")

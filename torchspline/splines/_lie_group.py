@@ -443,6 +443,21 @@ class LieGroupSpline(UniformSpline):
     def _project(self, knots: Tensor) -> Tensor:
         return self.group.project(knots)
 
+    def _check_on_manifold(self, knots: Tensor, name: str) -> None:
+        self.group.check(knots, name)
+
+    def _extrapolate(self, previous: Tensor, last: Tensor, steps: Tensor) -> Tensor:
+        # X_{N-1+j} = X_{N-1} Exp(j d), d = Log(X_{N-2}⁻¹ X_{N-1}): the last relative motion repeated
+        # (right-multiplied, as the spline composes its d_j), Exp(j d) rather than a j-fold product so
+        # rounding does not compound; projected like every stored knot.
+        G = self.group
+        d = G.log(G.inverse(previous) @ last)  # (*B, 1, D)
+        return G.project(last @ G.exp(steps[:, None] * d))
+
+    def _reset_caches(self) -> None:
+        super()._reset_caches()
+        self._tables_cache = VersionedCache()
+
     def knot_differences(self, knots: Tensor | None = None) -> Tensor:
         """d = Log(X_{n-1}⁻¹ X_n) for n = 1 … N-1: (*B, N-1, D). Depends on the knots only."""
         G = self.group

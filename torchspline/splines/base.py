@@ -20,6 +20,7 @@ Each spline kind implements a small functional "kernel" on explicit knot tensors
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass
 
 import torch
@@ -29,6 +30,7 @@ from .. import _validation as V
 from ._function import SplineEvaluate
 
 METHODS = ("recursive", "product")
+FILLS = ("last", "extrapolate")
 BACKWARDS = ("analytic", "autograd")
 
 
@@ -164,6 +166,9 @@ class UniformSpline(nn.Module):
     :meth:`retract_` folds the step into ``base_knots`` (X̄ ← Exp(δ)X̄, δ ← 0). ``trainable=None``
     (default) means trainable unless the given knots require grad (a network's output), in which
     case gradients flow to them instead.
+
+    Online use (sliding windows): :meth:`append_knots`, :meth:`extend_to` and :meth:`pop_front` grow
+    the spline at the end and drop knots at the front, keeping every remaining knot's time.
     """
 
     tangent_dim: int  # D, set per kind
@@ -174,6 +179,10 @@ class UniformSpline(nn.Module):
         self._order = V.check_order(order)
         self._knots_cache = VersionedCache()
         self._dt, self._t0 = V.check_time_parameters(dt, t0)
+        # t0 = t0 at construction + (knots dropped by pop_front)·dt, recomputed from these two rather
+        # than accumulated, so any sequence of pops totalling c knots gives the same t0 (one rounding).
+        self._t0_at_construction = self._t0
+        self._knots_dropped = 0
 
     # ---- knot storage -----------------------------------------------------------------------
     def _init_knot_storage(self, knots: Tensor, trainable: bool | None) -> None:
@@ -231,6 +240,190 @@ class UniformSpline(nn.Module):
         self.base_knots.copy_(self._project(self._retract(self.base_knots, self.delta)))
         self.delta.zero_()
         return self
+
+    # ---- online knot management ---------------------------------------------------------------
+    # Growing at the end (basalt knots_push_back, kontiki ExtendTo) and dropping at the front (basalt
+    # knots_pop_front) for sliding-window estimation. Each first folds a pending tangent step into the
+    # knots (δ = 0), then replaces ``base_knots`` and ``delta`` by new tensors of the new size; knots
+    # that stay keep their values and their times, so the curve on the overlapping time range is
+    # unchanged up to rounding (~1e-16 relative). Exactly so for R^d after appending with δ = 0; the
+    # Lie groups recompute their per-knot tables on tensors of a new size, whose vectorized kernels
+    # may round the tail elements differently; a pop changes t0 and so (t - t0)/dt by rounding; and
+    # at the old t_max the derivatives of order ≥ k - 1 jump (it is now a knot time, evaluated in the
+    # next segment).
+
+    @torch.no_grad()
+    def append_knots(self, knots: Tensor) -> int:
+        """Append knots at the end (after X_{N-1}); t0 is unchanged and t_max grows by n·dt.
+
+        Args:
+            knots: (*B, n, …) with the knots' trailing shape (Rd (d,), SO3 (3, 3), SE3 (4, 4)), the
+                spline's batch shape, dtype and device; finite and on the manifold (as for the
+                constructor); not requiring grad. They are copied.
+        Returns:
+            n, the number of knots added. For n > 0 the pending step is folded in first
+            (:meth:`retract_`) and ``base_knots`` and ``delta`` become new tensors (see
+            :meth:`pop_front` on optimizers); n = 0 leaves the spline untouched.
+        Raises:
+            ValueError / TypeError for bad knots, and ValueError for a spline whose knots carry an
+            autograd graph (extend the network's output and build a new spline instead).
+        """
+        self._check_resizable()
+        return self._append(self._checked_new_knots(knots, "knots"))
+
+    @torch.no_grad()
+    def extend_to(self, t: float, fill: str = "last") -> int:
+        """Append as few knots as needed for t ≤ t_max (kontiki's ExtendTo); a no-op if t ≤ t_max.
+
+        Args:
+            t: the time that must become valid (seconds; a float or a one-element tensor). The
+                rounding that :meth:`evaluate` absorbs at t_max counts as inside.
+            fill: the new knots' values, an initial guess for a solver —
+                ``"last"``: copies of the last knot X_{N-1} (the curve slows down towards it);
+                ``"extrapolate"``: the last relative motion continued, X_{N-1+j} = X_{N-1} Exp(j d)
+                with d = Log(X_{N-2}⁻¹ X_{N-1}) (so X_N = X_{N-1} X_{N-2}⁻¹ X_{N-1}); R^d:
+                p_{N-1+j} = p_{N-1} + j (p_{N-1} − p_{N-2}). A spline at constant velocity (a straight
+                line, a constant-rate rotation or screw motion) stays at it.
+        Returns:
+            The number of knots added, ceil((t − t_max)/dt) (0: the spline is untouched). When
+            knots are added the pending step is folded in first and ``base_knots`` and ``delta``
+            become new tensors: re-create optimizers (see :meth:`pop_front`).
+        """
+        self._check_resizable()
+        if fill not in FILLS:
+            raise ValueError(f"fill must be one of {FILLS}, got {fill!r}")
+        count = self._knots_needed(t)
+        if count:
+            self._extend(count, fill)
+        return count
+
+    @torch.no_grad()
+    def pop_front(self, count: int = 1) -> int:
+        """Drop the first ``count`` knots (basalt's knots_pop_front); t0 advances by count·dt.
+
+        Every remaining knot keeps its time, so the curve on [t0 + count·dt, t_max] is unchanged
+        (up to the rounding of the new t0); times before the new t0 are no longer valid.
+
+        Args:
+            count: the number of knots to drop (an int ≥ 0); at least ``order`` knots must remain.
+        Returns:
+            ``count``. For count > 0 the pending step is folded in first (:meth:`retract_`) and
+            ``base_knots`` and ``delta`` are replaced by new tensors of the new size (as
+            :meth:`append_knots` and :meth:`extend_to` do whenever they add knots). An optimizer
+            built before still holds the old ``delta``, which no longer belongs to the spline:
+            build a new one from ``spline.parameters()`` (its per-element state, e.g. Adam moments,
+            would belong to shifted knots anyway). Likewise a ``state_dict`` saved afterwards loads
+            only into a spline constructed with the new number of knots (another size raises torch's
+            "size mismatch" RuntimeError), and t0 is not part of it: construct with ``t0=spline.t0``.
+        """
+        self._check_resizable()
+        if isinstance(count, bool):
+            raise ValueError(f"count must be an integer >= 0, got {count!r}")
+        try:
+            count = operator.index(count)
+        except TypeError:
+            raise ValueError(f"count must be an integer >= 0, got {count!r}") from None
+        if count < 0:
+            raise ValueError(f"count must be an integer >= 0, got {count}")
+        if self.num_knots - count < self.order:
+            raise ValueError(
+                f"pop_front({count}) would leave {self.num_knots - count} knots, but a spline of order "
+                f"{self.order} needs at least {self.order} (it has {self.num_knots}); extend it first"
+            )
+        if count:
+            self._pop(count)
+            self._knots_dropped += count
+            self._t0 = self._t0_at_construction + self._knots_dropped * self._dt
+        return count
+
+    def _check_resizable(self) -> None:
+        if self.base_knots.requires_grad:
+            raise ValueError(
+                f"the knots of this {type(self).__name__} require grad (e.g. a network's output, used as "
+                "given): they cannot be resized in place; extend or slice the source tensor and build a "
+                "new spline from it"
+            )
+
+    def _checked_new_knots(self, knots: object, name: str) -> Tensor:
+        """knots to append, validated like the constructor's and against this spline's storage."""
+        knots = V.check_tensor(knots, name)
+        trailing = tuple(self.base_knots.shape[self.base_knots.ndim - self.knot_trailing_ndim:])
+        V.check_knot_shape(knots, name, trailing, 0)
+        batch = tuple(knots.shape[: knots.ndim - 1 - self.knot_trailing_ndim])
+        if batch != self.batch_shape:
+            raise ValueError(
+                f"{name} {tuple(knots.shape)} must have the spline's batch shape {self.batch_shape}: "
+                f"(*B, n, {', '.join(map(str, trailing))}) with *B = {self.batch_shape}"
+            )
+        V.check_placement(knots, name, self.dtype, self.device, "the spline's knots")
+        if knots.requires_grad:
+            raise ValueError(f"{name} to append must not require grad (the spline stores a copy); pass {name}.detach()")
+        V.check_finite(knots, name)
+        self._check_on_manifold(knots, name)
+        return knots
+
+    def _check_on_manifold(self, knots: Tensor, name: str) -> None:
+        """Raise unless knots lie on the manifold within ``manifold_tolerance`` (per kind; R^d: always)."""
+
+    def _knots_needed(self, t: object) -> int:
+        """The fewest knots to append for t ≤ t_max, up to the rounding :meth:`evaluate` absorbs."""
+        t = V.check_real(t, "t")
+        excess = t - self.t_max - 8 * torch.finfo(self.dtype).eps * max(abs(self.t0), abs(t), self.dt)
+        return max(0, math.ceil(excess / self.dt))
+
+    def _fold_step(self) -> None:
+        """retract_() unless δ is already 0 (so knots that are kept stay bit-identical)."""
+        if self.delta is not None and bool(self.delta.detach().any()):
+            self.retract_()
+
+    def _extend(self, count: int, fill: str) -> None:
+        self._fold_step()
+        self._append(self._fill_knots(count, fill))
+
+    def _fill_knots(self, count: int, fill: str) -> Tensor:
+        """(*B, count, …) knots continuing the spline (see :meth:`extend_to`); needs δ = 0."""
+        dim = self.base_knots.ndim - 1 - self.knot_trailing_ndim  # the knot index dimension
+        last = self.base_knots.narrow(dim, self.num_knots - 1, 1)
+        if fill == "last":
+            return last.expand(*last.shape[:dim], count, *last.shape[dim + 1:])
+        previous = self.base_knots.narrow(dim, self.num_knots - 2, 1)
+        steps = torch.arange(1, count + 1, dtype=self.dtype, device=self.device)
+        return self._extrapolate(previous, last, steps)
+
+    def _extrapolate(self, previous: Tensor, last: Tensor, steps: Tensor) -> Tensor:
+        """Knots X_{N-1+j} for j in ``steps`` (count,) from X_{N-2}, X_{N-1} (*B, 1, …): (*B, count, …)."""
+        raise NotImplementedError
+
+    def _append(self, knots: Tensor) -> int:
+        """Append validated knots (*B, n, …); returns n."""
+        dim = knots.ndim - 1 - self.knot_trailing_ndim
+        n = knots.shape[dim]
+        if n:
+            self._fold_step()
+            self._replace_knots(torch.cat((self.base_knots, knots), dim=dim))
+        return n
+
+    def _pop(self, count: int) -> None:
+        """Drop the first ``count`` knots (t0 is advanced by :meth:`pop_front`)."""
+        self._fold_step()
+        dim = self.base_knots.ndim - 1 - self.knot_trailing_ndim
+        # A copy, not a view: the old storage is released and later in-place writes (retract_,
+        # solver steps, load_state_dict) cannot reach it.
+        kept = self.base_knots.narrow(dim, count, self.num_knots - count)
+        self._replace_knots(kept.clone(memory_format=torch.contiguous_format))
+
+    def _replace_knots(self, base: Tensor) -> None:
+        """New knot storage of a new size: the buffer, a zero δ of matching shape, fresh caches."""
+        self.base_knots = base  # stays the registered buffer (nn.Module.__setattr__)
+        if self.delta is not None:
+            shape = base.shape[: base.ndim - self.knot_trailing_ndim] + (self.tangent_dim,)
+            frozen = not self.delta.requires_grad  # keep a parameter the user froze frozen
+            self.delta = nn.Parameter(base.new_zeros(shape), requires_grad=not frozen)
+        self._reset_caches()
+
+    def _reset_caches(self) -> None:
+        # The caches would miss on the new tensors anyway; fresh ones release the old tensors.
+        self._knots_cache = VersionedCache()
 
     # ---- properties -----------------------------------------------------------------------
     @property

@@ -50,6 +50,10 @@ class RdSpline(UniformSpline):
     def _retract(self, base: Tensor, delta: Tensor) -> Tensor:
         return base + delta
 
+    def _extrapolate(self, previous: Tensor, last: Tensor, steps: Tensor) -> Tensor:
+        # p_{N-1+j} = p_{N-1} + j (p_{N-1} - p_{N-2}): the last control-point step, continued.
+        return last + steps[:, None] * (last - previous)
+
     def _evaluate_segments(self, knots, start, u, derivatives, method):
         (P,) = knots
         cumulative = method == "product"

@@ -81,6 +81,36 @@ class SO3xR3Spline(UniformSpline):
         self.position.retract_()
         return self
 
+    # ---- online knot management: both parts alike (see UniformSpline.append_knots) -------------
+    @torch.no_grad()
+    def append_knots(self, rotations: Tensor, positions: Tensor) -> int:
+        """Append knots at the end of both parts; returns n (see :meth:`UniformSpline.append_knots`).
+
+        Args:
+            rotations: (*B, n, 3, 3) rotation knots; positions: (*B, n, 3) position knots, with the
+                spline's batch shape, dtype and device.
+        """
+        self._check_resizable()
+        R = self.rotation._checked_new_knots(rotations, "rotations")
+        p = self.position._checked_new_knots(positions, "positions")
+        if R.shape[-3] != p.shape[-2]:
+            raise ValueError(f"rotations {tuple(R.shape)} and positions {tuple(p.shape)} must append the same number of knots")
+        # Both are validated before either part changes, so a bad argument leaves the spline as it was.
+        self.rotation._append(R)
+        return self.position._append(p)
+
+    def _check_resizable(self) -> None:
+        self.rotation._check_resizable()
+        self.position._check_resizable()
+
+    def _extend(self, count: int, fill: str) -> None:
+        self.rotation._extend(count, fill)
+        self.position._extend(count, fill)
+
+    def _pop(self, count: int) -> None:
+        self.rotation.pop_front(count)  # each part advances its own t0 like this spline's
+        self.position.pop_front(count)
+
     @property
     def num_knots(self) -> int:
         return self.rotation.num_knots
