@@ -8,6 +8,7 @@
 #   bash run.sh learn [args]  — a network predicting spline knots from IMU windows (train.learn_layer)
 #   bash run.sh learn-ddp [args] — the same under torchrun, 2 processes, DDP on gloo
 #   bash run.sh robot [args]  — joint-space trajectory optimization through end-effector targets (train.robot_reach)
+#   bash run.sh sliding [args] — sliding-window estimation with extend_to / pop_front (train.sliding_window)
 set -euo pipefail
 cd "$(dirname "$0")"
 bash scripts/setup_env.sh
@@ -23,5 +24,6 @@ case "$cmd" in
     learn) exec "$PY" -m train.learn_layer "$@" ;;
     learn-ddp) exec "$(dirname "$PY")/torchrun" --nproc_per_node=2 -m train.learn_layer "$@" ;;
     robot) exec "$PY" -m train.robot_reach "$@" ;;
-    *) echo "usage: bash run.sh {fit|test|demo|simulated|bench|learn|learn-ddp|robot} [args...]" >&2; exit 2 ;;
+    sliding) exec "$PY" -m train.sliding_window "$@" ;;
+    *) echo "usage: bash run.sh {fit|test|demo|simulated|bench|learn|learn-ddp|robot|sliding} [args...]" >&2; exit 2 ;;
 esac

@@ -62,3 +62,7 @@ def test_priors_example():
 
 def test_fitting_example_recovers_velocities():
     assert _example("ts.fitting.fit(") == ["0.4 True 1.7", "True"]
+
+
+def test_online_example_keeps_the_curve():
+    assert _example("spline.pop_front(1)") == ["3 0.6", "1 0.1", "True"]

@@ -1,0 +1,413 @@
+"""Sliding-window estimation on a measurement stream: an SO(3)×R³ spline that grows at the front
+with ``extend_to`` and forgets at the back with ``pop_front``.
+
+    python -m train.sliding_window               # 20 s of data, a 2 s window, an update every 0.25 s
+    python -m train.sliding_window --quick       # 4 s of data (a few seconds; for tests)
+    python -m train.sliding_window --window 1 --update 0.1 --iterations 3
+
+Simulation. The ground truth is an analytic trajectory (not a spline, so the estimate also carries
+a representation error): R(t) = Exp(φ(t)) and p(t) with sinusoidal components (up to ~1 rad and
+~1 m, periods 2–9 s), body angular velocity ω = J_r(φ) φ̇, specific force a = Rᵀ(p̈ + g) with
+g = 9.81 e_z (up). Measurements: poses at ``--pose-rate`` Hz (orientation Exp(n_R)·R, n_R ~ N(0,
+σ_R² I); position p + n_p), gyroscope and accelerometer at ``--imu-rate`` Hz with white noise. The
+IMU is calibrated: no biases, gravity known and held fixed.
+
+Estimator. The spline (order ``--order``, knots every ``--knot-dt`` s) starts with k knots at the
+first pose. Every ``--update`` seconds the measurements of that interval arrive, and
+
+1. ``spline.extend_to(t_newest, fill="extrapolate")`` adds the knots the new data needs, initialized
+   by continuing the last relative motion (a constant-velocity prediction);
+2. ``spline.pop_front(c)`` drops the knots that only shape times before t_newest − ``--window``
+   (t0 advances by c·dt, so every remaining knot keeps its time), and the measurements older than
+   the new t0 are discarded;
+3. an :class:`~torchspline.estimation.Problem` is built from the measurements in [t0, t_newest]
+   (pose, gyroscope and accelerometer residuals weighted by their σ⁻²) and at most
+   ``--iterations`` Levenberg–Marquardt iterations run on it, warm-started from the previous window
+   (the kept knots) and the extrapolated new ones.
+
+The problem is rebuilt each update because its variables (the knots) change size; the spline here is
+not trainable, so no optimizer has to be re-created.
+
+No marginalization: popped knots are simply dropped, together with everything the measurements
+before the window said about the knots that remain — there is no prior from the past. Each window's
+estimate uses only its own data (plus the warm start as the initial guess), so (a) the oldest knots of
+a window, constrained by fewer measurements, are less certain than in a full smoother and can move
+between updates; (b) quantities only observable over a longer span (slowly varying biases, or
+position and yaw from an IMU without poses) would not be held by anything outside the window and
+would drift or become unobservable. Here every window has pose measurements, so all knots are
+observable and the window's error stays at the noise level. A marginalization prior (a Gaussian on
+the first kept knots from the Schur complement of the popped ones) would retain that information.
+
+Errors against the truth after every update: of the newest pose (at t_newest, the online estimate,
+extrapolation-free but constrained from one side only) and RMS over the whole window (a dense grid
+in [t0, t_newest]); orientation in degrees |Log(R̂ Rᵀ)|, position in mm. Writes ``summary.json`` and
+``sliding_window.png`` (both errors over time, and the time per update) to ``--out``; the last
+printed line is ``final_error=<RMS position error over the last window, mm>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+import torchspline as ts
+import torchspline.estimation as est
+
+F64 = torch.float64
+GRAVITY = (0.0, 0.0, 9.81)  # world "up", as est.AccelerometerResidual expects
+# Ground truth: per axis amplitude, angular frequency (rad/s) and phase of φ(t) and p(t).
+ROTATION_WAVES = ((0.6, 1.3, 0.0), (0.4, 2.1, 0.5), (1.0, 0.7, 1.0))  # rad
+POSITION_WAVES = ((1.0, 0.9, 0.0), (0.8, 1.4, 1.0), (0.3, 2.9, 0.3))  # m
+SENSORS = ("pose", "gyroscope", "accelerometer")
+
+
+# ---- ground truth and measurements ------------------------------------------------------------
+def _waves(t: Tensor, waves) -> tuple[Tensor, Tensor, Tensor]:
+    """x(t) = A sin(w t + c) per axis and its first two derivatives: three (M, 3)."""
+    A, w, c = (torch.tensor(col, dtype=t.dtype) for col in zip(*waves))
+    arg = w * t[:, None] + c
+    return A * arg.sin(), A * w * arg.cos(), -A * w**2 * arg.sin()
+
+
+def true_state(t: Tensor) -> dict[str, Tensor]:
+    """The ground truth at times t (M,): R (M, 3, 3), p (M, 3), body ω (M, 3), specific force (M, 3)."""
+    phi, phi_dot, _ = _waves(t, ROTATION_WAVES)
+    p, _, p_ddot = _waves(t, POSITION_WAVES)
+    R = ts.so3.exp(phi)
+    # d/dt Exp(φ) = Exp(φ) (J_r(φ) φ̇)^: the body angular velocity.
+    omega = (ts.so3.right_jacobian(phi) @ phi_dot[..., None])[..., 0]
+    g = torch.tensor(GRAVITY, dtype=t.dtype)
+    force = (R.transpose(-1, -2) @ (p_ddot + g)[..., None])[..., 0]
+    return {"R": R, "p": p, "omega": omega, "force": force}
+
+
+def simulate(args) -> dict[str, tuple[Tensor, Tensor]]:
+    """Noisy measurements over [0, duration]: sensor name → (times (M,), values)."""
+    g = torch.Generator().manual_seed(args.seed)
+
+    def noise(*shape, sigma):
+        return sigma * torch.randn(*shape, generator=g, dtype=F64)
+
+    def grid(rate):  # integer multiples of 1/rate, so that the stream splits them exactly
+        return torch.arange(0, math.floor(args.duration * rate + 1e-9) + 1, dtype=F64) / rate
+
+    t_pose, t_imu = grid(args.pose_rate), grid(args.imu_rate)
+    pose, imu = true_state(t_pose), true_state(t_imu)
+    R = ts.so3.exp(noise(len(t_pose), 3, sigma=math.radians(args.orientation_sigma))) @ pose["R"]
+    p = pose["p"] + noise(len(t_pose), 3, sigma=args.position_sigma)
+    return {
+        "pose": (t_pose, ts.se3.from_rotation_translation(R, p)),
+        "gyroscope": (t_imu, imu["omega"] + noise(len(t_imu), 3, sigma=args.gyro_sigma)),
+        "accelerometer": (t_imu, imu["force"] + noise(len(t_imu), 3, sigma=args.accel_sigma)),
+    }
+
+
+def stream(measurements: dict[str, tuple[Tensor, Tensor]], update: float, duration: float):
+    """Yield (t_now, {sensor: (times, values)}) with the measurements of (t_now − update, t_now]
+    (the first batch includes t = 0), as they would arrive online."""
+    steps = math.ceil(duration / update - 1e-9)
+    for n in range(1, steps + 1):
+        lo, hi = (n - 1) * update, min(n * update, duration)
+        batch = {}
+        for name, (t, x) in measurements.items():
+            # Half-sample guards make the split independent of how n·update rounds.
+            sel = (t <= hi + 1e-9) & ((t > lo + 1e-9) if n > 1 else torch.ones_like(t, dtype=torch.bool))
+            batch[name] = (t[sel], x[sel])
+        yield hi, batch
+
+
+# ---- the estimator ----------------------------------------------------------------------------
+@dataclass
+class UpdateLog:
+    """One update: when, the window, the solve, and the errors against the truth."""
+
+    time: float
+    t0: float
+    num_knots: int
+    knots_added: int
+    knots_dropped: int
+    measurements: int
+    iterations: int
+    converged: bool
+    cost: float
+    update_seconds: float
+    solve_seconds: float
+    newest_orientation_deg: float
+    newest_position_mm: float
+    window_orientation_rms_deg: float
+    window_position_rms_mm: float
+
+
+class SlidingWindowEstimator:
+    """An SO(3)×R³ spline over the last ``window`` seconds of pose + IMU data (see the module docstring)."""
+
+    def __init__(self, first_pose: Tensor, t_first: float, args) -> None:
+        k = args.order
+        R = first_pose[:3, :3].expand(k, 3, 3)
+        p = first_pose[:3, 3].expand(k, 3)
+        self.spline = ts.SO3xR3Spline(R, p, order=k, dt=args.knot_dt, t0=t_first, trainable=False)
+        self.args = args
+        self.buffer = {name: [] for name in SENSORS}  # per sensor: a list of (times, values) batches
+        pose_info = torch.tensor([args.position_sigma**-2] * 3 + [math.radians(args.orientation_sigma) ** -2] * 3, dtype=F64)
+        self.information = {"pose": pose_info, "gyroscope": args.gyro_sigma**-2, "accelerometer": args.accel_sigma**-2}
+        self.gravity = torch.tensor(GRAVITY, dtype=F64)
+
+    def _window_data(self, name: str) -> tuple[Tensor, Tensor]:
+        times = torch.cat([t for t, _ in self.buffer[name]])
+        values = torch.cat([x for _, x in self.buffer[name]])
+        return times, values
+
+    def _forget(self) -> None:
+        """Drop buffered measurements before t0 (the knots they constrained are gone)."""
+        t0 = self.spline.t0
+        for name, batches in self.buffer.items():
+            kept = [(t[t >= t0], x[t >= t0]) for t, x in batches]
+            self.buffer[name] = [(t, x) for t, x in kept if len(t)]
+
+    def residuals(self) -> list[est.Residual]:
+        info = self.information
+        t_pose, poses = self._window_data("pose")
+        t_gyro, gyro = self._window_data("gyroscope")
+        t_acc, acc = self._window_data("accelerometer")
+        return [
+            est.PoseResidual(t_pose, poses, information=info["pose"], name="pose"),
+            est.GyroscopeResidual(t_gyro, gyro, information=info["gyroscope"], name="gyroscope"),
+            est.AccelerometerResidual(t_acc, acc, gravity=self.gravity, information=info["accelerometer"],
+                                      name="accelerometer"),
+        ]
+
+    def update(self, t_now: float, batch: dict[str, tuple[Tensor, Tensor]]) -> tuple[est.SolverResult, dict]:
+        """Take the new measurements, move the window to end at the newest one, and re-solve."""
+        s, args = self.spline, self.args
+        for name, (t, x) in batch.items():
+            if len(t):
+                self.buffer[name].append((t, x))
+        t_newest = max(float(t[-1]) for batches in self.buffer.values() for t, _ in batches)
+        added = s.extend_to(t_newest, fill="extrapolate")
+        # Knot 0 shapes only [t0, t0 + dt): pop while that lies wholly before the window start,
+        # keeping t0 ≤ t_newest − window (and at least k knots).
+        stale = math.floor((t_newest - args.window - s.t0) / s.dt + 1e-9)
+        dropped = s.pop_front(max(0, min(stale, s.num_knots - s.order)))
+        self._forget()
+        residuals = self.residuals()
+        problem = est.Problem(s, residuals)
+        result = est.solve(problem, max_iterations=args.iterations, function_tolerance=args.function_tolerance)
+        info = {"t_newest": t_newest, "added": added, "dropped": dropped,
+                "measurements": sum(len(r) for r in residuals)}
+        return result, info
+
+
+# ---- errors -----------------------------------------------------------------------------------
+@torch.no_grad()
+def errors(spline: ts.SO3xR3Spline, t: Tensor) -> tuple[Tensor, Tensor]:
+    """Orientation error (deg) and position error (mm) of the estimate at times t (M,)."""
+    value = spline.evaluate(t, 0).value
+    truth = true_state(t)
+    angle = ts.so3.log(value[..., :3, :3] @ truth["R"].transpose(-1, -2)).norm(dim=-1)
+    return torch.rad2deg(angle), 1e3 * (value[..., :3, 3] - truth["p"]).norm(dim=-1)
+
+
+def _rms(x: Tensor) -> float:
+    return float(x.square().mean().sqrt())
+
+
+def run(args, progress: bool = True) -> list[UpdateLog]:
+    measurements = simulate(args)
+    t_pose, poses = measurements["pose"]
+    estimator = SlidingWindowEstimator(poses[0], float(t_pose[0]), args)
+    updates = list(stream(measurements, args.update, args.duration))
+    bar = _progress(len(updates), progress)
+    logs = []
+    for t_now, batch in updates:
+        tic = time.perf_counter()
+        result, info = estimator.update(t_now, batch)
+        seconds = time.perf_counter() - tic
+        s = estimator.spline
+        t_new = torch.tensor([info["t_newest"]], dtype=F64)
+        t_win = torch.linspace(s.t0, info["t_newest"], max(2, round((info["t_newest"] - s.t0) * 100) + 1), dtype=F64)
+        new_rot, new_pos = errors(s, t_new)
+        win_rot, win_pos = errors(s, t_win)
+        logs.append(UpdateLog(
+            time=info["t_newest"], t0=s.t0, num_knots=s.num_knots, knots_added=info["added"],
+            knots_dropped=info["dropped"], measurements=info["measurements"], iterations=result.num_iterations,
+            converged=result.converged, cost=result.cost, update_seconds=seconds, solve_seconds=result.seconds,
+            newest_orientation_deg=float(new_rot[0]), newest_position_mm=float(new_pos[0]),
+            window_orientation_rms_deg=_rms(win_rot), window_position_rms_mm=_rms(win_pos),
+        ))
+        bar.update(1)
+        bar.set_postfix(t=f"{t_now:.2f}", knots=s.num_knots, pos_mm=f"{logs[-1].window_position_rms_mm:.2f}",
+                        ms=f"{1e3 * seconds:.0f}")
+    bar.close()
+    return logs
+
+
+class _NoBar:
+    def update(self, n):
+        pass
+
+    def set_postfix(self, **kwargs):
+        pass
+
+    def close(self):
+        pass
+
+
+def _progress(total: int, enabled: bool):
+    if not enabled:
+        return _NoBar()
+    try:
+        from tqdm import tqdm
+    except ImportError:  # the progress bar is optional
+        return _NoBar()
+    return tqdm(total=total, desc="sliding window", unit="update", file=sys.stderr, dynamic_ncols=True)
+
+
+def plot(logs: list[UpdateLog], args, path: Path) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = [log.time for log in logs]
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    axes[0].plot(t, [log.newest_orientation_deg for log in logs], ".-", label="newest pose")
+    axes[0].plot(t, [log.window_orientation_rms_deg for log in logs], ".-", label="window RMS")
+    axes[0].axhline(args.orientation_sigma, color="gray", ls=":", label="pose noise σ")
+    axes[0].set_ylabel("orientation error [deg]")
+    axes[1].plot(t, [log.newest_position_mm for log in logs], ".-", label="newest pose")
+    axes[1].plot(t, [log.window_position_rms_mm for log in logs], ".-", label="window RMS")
+    axes[1].axhline(1e3 * args.position_sigma, color="gray", ls=":", label="pose noise σ")
+    axes[1].set_ylabel("position error [mm]")
+    for ax in axes[:2]:
+        ax.set_yscale("log")
+        ax.legend(loc="upper right", fontsize=8)
+        ax.grid(alpha=0.3)
+    width = 0.8 * args.update
+    axes[2].bar(t, [1e3 * log.update_seconds for log in logs], width=width, color="tab:green", label="update (extend, pop, solve)")
+    axes[2].bar(t, [1e3 * log.solve_seconds for log in logs], width=width * 0.5, color="tab:olive", label="solve")
+    axes[2].set_ylabel("time per update [ms]")
+    axes[2].set_xlabel("time of the newest measurement [s]")
+    axes[2].legend(loc="upper right", fontsize=8)
+    axes[2].grid(alpha=0.3)
+    fig.suptitle(f"sliding window {args.window:g} s, update every {args.update:g} s, k = {args.order}, "
+                 f"knots every {args.knot_dt:g} s, ≤ {args.iterations} LM iterations")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)
+
+
+# ---- command line -----------------------------------------------------------------------------
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows defaults, except None (resolved per --quick, as the help text says) and flags."""
+
+    def _get_help_string(self, action):
+        if action.default is None or action.default is False:
+            return action.help
+        return super()._get_help_string(action)
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=_HelpFormatter)
+    p.add_argument("--out", type=Path, default=Path("out/sliding_window"), help="output folder for summary.json and the plot")
+    p.add_argument("--quick", action="store_true", help="4 s of data (a few seconds; for tests)")
+    p.add_argument("--duration", type=float, default=None, help="seconds of data (default: 20, quick 4)")
+    p.add_argument("--window", type=float, default=2.0, help="window length [s]")
+    p.add_argument("--update", type=float, default=0.25, help="seconds of new data per update")
+    p.add_argument("--iterations", type=int, default=5, help="the most Levenberg–Marquardt iterations per update")
+    p.add_argument("--function-tolerance", type=float, default=1e-6,
+                   help="stop an update's solve when a step lowers the cost by less than this fraction")
+    p.add_argument("--order", type=int, default=4, help="spline order k")
+    p.add_argument("--knot-dt", type=float, default=0.1, help="knot spacing [s]")
+    p.add_argument("--pose-rate", type=float, default=20.0, help="pose measurements per second")
+    p.add_argument("--imu-rate", type=float, default=200.0, help="gyroscope and accelerometer samples per second")
+    p.add_argument("--orientation-sigma", type=float, default=0.5, help="pose orientation noise [deg]")
+    p.add_argument("--position-sigma", type=float, default=0.005, help="pose position noise [m]")
+    p.add_argument("--gyro-sigma", type=float, default=0.005, help="gyroscope noise [rad/s]")
+    p.add_argument("--accel-sigma", type=float, default=0.05, help="accelerometer noise [m/s²]")
+    p.add_argument("--seed", type=int, default=0, help="seed of the measurement noise")
+    p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (small ops: 1 is fastest)")
+    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = p.parse_args(argv)
+    if args.duration is None:
+        args.duration = 4.0 if args.quick else 20.0
+    if args.knot_dt <= 0 or args.update <= 0 or args.duration <= 0:
+        p.error("--knot-dt, --update and --duration must be positive")
+    if args.window < args.order * args.knot_dt:
+        p.error(f"--window must span at least k knots ({args.order * args.knot_dt:g} s)")
+    if args.iterations < 1:
+        p.error("--iterations must be at least 1")
+    return args
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    torch.set_num_threads(args.threads)
+    print(f"sliding window: {args.duration:g} s of data (poses {args.pose_rate:g} Hz, IMU {args.imu_rate:g} Hz), "
+          f"window {args.window:g} s, update every {args.update:g} s, SO(3)×R³ spline k={args.order}, "
+          f"knots every {args.knot_dt:g} s, ≤ {args.iterations} LM iterations")
+    tic = time.perf_counter()
+    logs = run(args, progress=not args.quiet)
+    seconds = time.perf_counter() - tic
+    update_ms = [1e3 * log.update_seconds for log in logs]
+    last = logs[-1]
+    summary = {
+        "duration": args.duration,
+        "window": args.window,
+        "update": args.update,
+        "order": args.order,
+        "knot_dt": args.knot_dt,
+        "iterations_max": args.iterations,
+        "rates": {"pose_hz": args.pose_rate, "imu_hz": args.imu_rate},
+        "sigmas": {"orientation_deg": args.orientation_sigma, "position_m": args.position_sigma,
+                   "gyro_rad_s": args.gyro_sigma, "accel_m_s2": args.accel_sigma},
+        "threads": args.threads,
+        "num_updates": len(logs),
+        "seconds": seconds,
+        "update_ms_median": statistics.median(update_ms),
+        "update_ms_max": max(update_ms),
+        "iterations_mean": statistics.fmean(log.iterations for log in logs),
+        "converged_fraction": statistics.fmean(log.converged for log in logs),
+        "newest_orientation_rms_deg": math.sqrt(statistics.fmean(log.newest_orientation_deg**2 for log in logs)),
+        "newest_position_rms_mm": math.sqrt(statistics.fmean(log.newest_position_mm**2 for log in logs)),
+        "newest_position_max_mm": max(log.newest_position_mm for log in logs),
+        "window_orientation_rms_deg_max": max(log.window_orientation_rms_deg for log in logs),
+        "window_position_rms_mm_max": max(log.window_position_rms_mm for log in logs),
+        "final_window_orientation_rms_deg": last.window_orientation_rms_deg,
+        "final_window_position_rms_mm": last.window_position_rms_mm,
+        "final_t0": last.t0,
+        "final_num_knots": last.num_knots,
+        "final_error": last.window_position_rms_mm,
+        "updates": [vars(log) for log in logs],
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    if not args.no_plots:
+        summary["plot"] = plot(logs, args, args.out / "sliding_window.png")
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+
+    print(f"{len(logs)} updates in {seconds:.2f} s; per update median {summary['update_ms_median']:.1f} ms, "
+          f"max {summary['update_ms_max']:.1f} ms, {summary['iterations_mean']:.1f} LM iterations on average "
+          f"({100 * summary['converged_fraction']:.0f}% converged); last window: {last.num_knots} knots from "
+          f"t0 = {last.t0:.2f} s")
+    print(f"  newest pose error (RMS over updates): {summary['newest_orientation_rms_deg']:.3f} deg, "
+          f"{summary['newest_position_rms_mm']:.2f} mm (max {summary['newest_position_max_mm']:.2f} mm)")
+    print(f"  window RMS error, worst update: {summary['window_orientation_rms_deg_max']:.3f} deg, "
+          f"{summary['window_position_rms_mm_max']:.2f} mm; last window: {last.window_orientation_rms_deg:.3f} deg, "
+          f"{last.window_position_rms_mm:.2f} mm")
+    print(f"wrote {args.out / 'summary.json'}" + ("" if args.no_plots else " and sliding_window.png"))
+    print(f"final_error={summary['final_error']:.6g}")
+    return summary
+
+
+if __name__ == "__main__":
+    main()
