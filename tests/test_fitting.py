@@ -163,3 +163,29 @@ def test_suggest_dt_by_spectrum_follows_the_bandwidth():
         fitting.suggest_dt(t ** 1.5, y, "rd", method="spectrum")
     with pytest.raises(ValueError, match="method must be"):
         fitting.suggest_dt(t, y, "rd", method="magic")
+
+
+def test_resampled_motion_capture_matches_the_gyroscope():
+    """Real data: angular velocity from a fit of 5 s of BROAD mocap poses against the IMU's gyroscope
+    (an independent sensor; its stamps are 3.8 ms late, see train/RESULTS.md)."""
+    from pathlib import Path
+
+    from train.broad import load_trial
+
+    trial = load_trial(Path(__file__).resolve().parents[1] / "data" / "broad" / "broad_10_slow_translation_A_30s.csv")
+    trial = trial.window(40.0, 5.0)
+    ok = trial.mocap_valid
+    poses = ts.se3.from_rotation_translation(ts.so3.project(ts.so3.from_quaternion(trial.quaternion[ok])),
+                                             trial.position[ok])
+    t = trial.time[ok]
+    fit = fitting.fit(t, poses, "so3xr3", order=5, dt=0.025, smoothness=1e-7)
+    inside = (trial.time > t[0] + 0.05) & (trial.time < t[-1] - 0.05)
+    omega = fit.spline.evaluate(trial.time[inside] - 0.0038, 1).velocity[:, 3:]
+    gyro = trial.gyro[inside]
+    difference = float((omega - gyro).norm(dim=-1).square().mean().sqrt())
+    assert float(gyro.norm(dim=-1).square().mean().sqrt()) > 0.5  # the IMU does rotate
+    assert difference < 0.08  # measured 0.053 rad/s (gyroscope noise ≈ 0.02)
+    assert fit.rms_rotation < 1e-3 and fit.rms_position < 1e-4  # mocap noise level (rad, m)
+    # The same grid without the prior: knots in the 33-row dropout gap see no samples.
+    with pytest.raises(ValueError, match="see no samples"):
+        fitting.fit(t, poses, "so3xr3", order=5, dt=0.0125)

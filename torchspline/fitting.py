@@ -16,8 +16,12 @@ r = ``smoothness_order``, over the whole valid range):
 
 The grid: t0 = the first sample time (unless given), and the fewest whole segments of ``dt``
 that cover the last sample. Knots whose basis functions see no sample are held only by the
-smoothness prior: without one they are undetermined and R^d raises (use ``smoothness`` > 0 or a
-larger dt).
+smoothness prior: without one they are undetermined and :func:`fit` raises (use ``smoothness`` > 0
+or a larger dt). Knots that see only a few samples near the ends of their support are determined
+but poorly: their derivatives follow the samples' noise. For derivatives of measured poses, a small
+prior helps much: on 5 s of BROAD motion capture (fine dt = 25 ms, k = 5) the angular velocity of
+the fit differs from the independent gyroscope by 1.0 rad/s RMS without a prior and by 0.053 rad/s
+with ``smoothness=1e-7`` (tests/test_fitting.py).
 
 :func:`suggest_dt` proposes a spacing, from the samples' spectrum or by held-out error of trial
 fits (see there for the trade-off).
@@ -120,12 +124,28 @@ def fit(times: Tensor, values: Tensor, kind: str, order: int = 4, dt: float = 0.
     if w.shape != times.shape or not bool((w >= 0).all()) or not bool(torch.isfinite(w).all()):
         raise ValueError(f"weights must be finite, ≥ 0 and of shape {tuple(times.shape)}")
     dt, t0, num_knots = _grid(times, order, dt, t0)
+    if smoothness == 0:
+        _check_support(times, w, order, dt, t0, num_knots)
     if kind == "rd":
         spline = _fit_rd(times, values, w, order, dt, t0, num_knots, smoothness, smoothness_order)
         err = (spline.evaluate(times, 0).value - values).norm(dim=-1)
         return FitResult(spline, _rms(err, w), seconds=_time.perf_counter() - started)
     return _fit_lie(times, values, w, kind, order, dt, t0, num_knots, smoothness, smoothness_order,
                     max_iterations, started)
+
+
+def _check_support(times: Tensor, w: Tensor, order: int, dt: float, t0: float, num_knots: int) -> None:
+    """Without a prior, every knot needs a (weighted) sample under its basis function."""
+    start = ((times.detach().double().cpu() - t0) / dt).floor().clamp(0, num_knots - order).long()
+    seen = torch.zeros(num_knots, dtype=torch.float64)
+    for j in range(order):
+        seen.index_add_(0, start + j, w.detach().double().cpu())
+    empty = (seen == 0).nonzero().flatten().tolist()
+    if empty:
+        raise ValueError(
+            f"the fit is under-determined: knots {empty[:5]}{' …' if len(empty) > 5 else ''} of {num_knots} "
+            f"(dt = {dt:g} s) see no samples (a gap in the data?); use smoothness > 0 or a larger dt"
+        )
 
 
 def _rms(errors: Tensor, w: Tensor) -> float:
