@@ -262,5 +262,5 @@ def test_rd_quadratic_integral_gradcheck():
     spline = rd_spline(4, num_knots=7, trainable=True)
     for r in (0, 1, 3):
         assert torch.autograd.gradcheck(
-            lambda d: _with_delta(spline, d, lambda: priors.quadratic_integral(spline, r, W2, -0.6, 1.9)),
+            lambda d: _with_delta(spline, d, lambda: priors.quadratic_integral(spline, r, W2, -0.6, 1.3)),
             (torch.randn_like(spline.delta).requires_grad_(),))
