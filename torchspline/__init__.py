@@ -12,6 +12,7 @@ from .lie import se3, so3
 from .splines import RdSpline, SE3Spline, SO3Spline, SO3xR3Spline, SplineEvaluation, SplineJacobians, UniformSpline
 from ._validation import manifold_tolerance
 from .layers import SplineLayer
+from .times import seconds_since
 from .splines._compiled import compile_kernels, kernels_compiled
 
 __version__ = "0.1.0"
@@ -40,6 +41,7 @@ __all__ = [
     "SplineJacobians",
     "UniformSpline",
     "SplineLayer",
+    "seconds_since",
     "kinematics",
     "manifold_tolerance",
     "compile_kernels",
