@@ -69,6 +69,18 @@ def tangent_difference(kind, a, b):
     return torch.cat((b[..., :3, 3] - a[..., :3, 3], rot), dim=-1)
 
 
+def autograd_nodes(root):
+    """Every autograd node reachable from ``root`` (a grad_fn), for checks on the graph's shape."""
+    seen, stack = set(), [root]
+    while stack:
+        node = stack.pop()
+        if node is None or node in seen:
+            continue
+        seen.add(node)
+        stack.extend(next_fn for next_fn, _ in node.next_functions)
+    return seen
+
+
 def interior_times(spline, count, generator, margin=0.05):
     """Times strictly inside segments (u in [margin, 1 - margin]), as float64 Python-side values."""
     segments = spline.num_knots - spline.order + 1

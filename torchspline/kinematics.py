@@ -173,11 +173,17 @@ def _check_joints(chain: pk.SerialChain, q: Tensor, name: str) -> None:
     if q.ndim < 1 or q.shape[-1] != chain.n_joints:
         raise ValueError(f"{name} must have shape (..., {chain.n_joints}) for a chain with {chain.n_joints} joints, "
                          f"got {tuple(q.shape)}")
-    if q.dtype != chain.dtype:
-        raise ValueError(f"{name} is {q.dtype} but the chain is {chain.dtype}: convert the chain with "
-                         f"chain.to(dtype={q.dtype}) (pytorch-kinematics builds chains in float32)")
-    if not _same_device(q.device, chain.device):
-        raise ValueError(f"{name} is on {q.device} but the chain is on {chain.device}")
+    _check_placement(chain, q.dtype, q.device, name)
+
+
+def _check_placement(chain: pk.SerialChain, dtype: torch.dtype, device: torch.device, name: str) -> None:
+    """The chain must have the dtype and device of the tensors it is applied to."""
+    if dtype != chain.dtype:
+        raise ValueError(f"{name} is {dtype} but the chain is {chain.dtype}: convert the chain with "
+                         f"chain.to(dtype={dtype}) or build it with load_serial_chain(..., dtype=...) "
+                         "(pytorch-kinematics builds chains in float32)")
+    if not _same_device(device, chain.device):
+        raise ValueError(f"{name} is on {device} but the chain is on {chain.device}")
 
 
 def _same_device(a: torch.device | str, b: torch.device | str) -> bool:
@@ -268,11 +274,7 @@ class JointSpaceTrajectory(nn.Module):
         if spline.tangent_dim != chain.n_joints:
             raise ValueError(f"the spline has d = {spline.tangent_dim} but the chain has {chain.n_joints} joints "
                              f"({', '.join(chain.get_joint_parameter_names())})")
-        if spline.dtype != chain.dtype:
-            raise ValueError(f"the spline is {spline.dtype} but the chain is {chain.dtype}: convert the chain with "
-                             f"chain.to(dtype={spline.dtype}) or build it with load_serial_chain(..., dtype=...)")
-        if not _same_device(spline.device, chain.device):
-            raise ValueError(f"the spline is on {spline.device} but the chain is on {chain.device}")
+        _check_placement(chain, spline.dtype, spline.device, "the spline")
         self.chain = chain
         self.spline = spline
         low, high = chain.get_joint_limits()

@@ -15,7 +15,6 @@ network.
 
 from __future__ import annotations
 
-import torch
 from torch import Tensor, nn
 
 from . import _validation as V

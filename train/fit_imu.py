@@ -31,6 +31,7 @@ import torchspline as ts
 import torchspline.estimation as est
 
 from .broad import Trial, initial_knots, load_trial
+from .cli import pyplot, save_figure
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1] / "data" / "broad" / "broad_10_slow_translation_A_30s.csv"
 PARAMETERS = ("gyro_bias", "accel_bias", "gravity", "time_offset")
@@ -217,10 +218,7 @@ def compare(initial: est.Problem, analytic: est.SolverResult, analytic_seconds: 
 
 
 def plot(problem: est.Problem, trial: Trial, result: est.SolverResult, out: Path, comparison: dict | None = None) -> list[str]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     spline, params = problem.spline, problem.parameters
     t = trial.time
@@ -260,7 +258,7 @@ def plot(problem: est.Problem, trial: Trial, result: est.SolverResult, out: Path
         ax.plot(dense_rel, spline_rv[:, i].numpy(), lw=1, label=f"log(R)_{c}")
     ax.set_xlabel("t − t₀ [s]"), ax.set_ylabel("rad"), ax.legend(), ax.set_title("orientation (rotation vector)")
     fig.tight_layout()
-    files.append(_save(fig, out / "trajectory.png"))
+    files.append(save_figure(fig, out / "trajectory.png"))
 
     for name, unit in (("gyroscope", "rad/s"), ("accelerometer", "m/s²")):
         times, measured, predicted = imu[name]
@@ -278,7 +276,7 @@ def plot(problem: est.Problem, trial: Trial, result: est.SolverResult, out: Path
         axes[0, 1].set_title("2 s zoom")
         axes[-1, 0].set_xlabel("t − t₀ [s]"), axes[-1, 1].set_xlabel("t − t₀ [s]")
         fig.tight_layout()
-        files.append(_save(fig, out / f"{name}.png"))
+        files.append(save_figure(fig, out / f"{name}.png"))
 
     fig, axes = plt.subplots(1, 4, figsize=(15, 3.6))
     units = {"gyroscope": "rad/s", "accelerometer": "m/s²", "orientation": "rad", "position": "m"}
@@ -288,7 +286,7 @@ def plot(problem: est.Problem, trial: Trial, result: est.SolverResult, out: Path
             ax.hist(r[:, i].numpy(), bins=80, histtype="step", label=c)
         ax.set_title(f"{name} residual"), ax.set_xlabel(units[name]), ax.legend(fontsize=8)
     fig.tight_layout()
-    files.append(_save(fig, out / "residual_histograms.png"))
+    files.append(save_figure(fig, out / "residual_histograms.png"))
 
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.semilogy([0] + [it.iteration for it in result.iterations], [result.initial_cost] + [it.cost for it in result.iterations], "o-", label="LM (analytic)")
@@ -301,16 +299,8 @@ def plot(problem: est.Problem, trial: Trial, result: est.SolverResult, out: Path
         ax2.legend(loc="upper right")
     ax.legend(loc="center right")
     fig.tight_layout()
-    files.append(_save(fig, out / "convergence.png"))
+    files.append(save_figure(fig, out / "convergence.png"))
     return files
-
-
-def _save(fig, path: Path) -> str:
-    fig.savefig(path, dpi=110)
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
-    return str(path)
 
 
 def parse_args(argv=None):

@@ -323,7 +323,7 @@ def _train(args: argparse.Namespace, ranks: Ranks) -> dict:
               f"parameters; {ranks.world_size} process(es); no-motion baseline loss {baseline:.3f}")
     progress = _progress(total_steps, step, ranks.main and not args.quiet)
     local_share = slice(ranks.rank, None, ranks.world_size)
-    done = args.max_steps is not None and step >= args.max_steps
+
     def stopped() -> bool:
         return step >= total_steps or (args.max_steps is not None and step >= args.max_steps)
 

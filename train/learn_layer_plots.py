@@ -8,21 +8,13 @@ import torch
 
 import torchspline as ts
 
+from .cli import pyplot, save_figure
 from .imu_windows import MotionWindows
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def loss_curves(history: dict, baseline: float, path: Path) -> None:
     """Training loss per step (and per-epoch mean) and validation loss per epoch, log scale."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
     steps = range(1, len(history["step_loss"]) + 1)
     ax.plot(steps, history["step_loss"], color="C0", alpha=0.3, lw=0.8, label="training (per step)")
@@ -38,8 +30,7 @@ def loss_curves(history: dict, baseline: float, path: Path) -> None:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 @torch.no_grad()
@@ -47,7 +38,7 @@ def prediction(module, group: str, windows: MotionWindows, normalizer, path: Pat
     """The predicted continuous motion of one validation window against its ground-truth samples."""
     from .learn_layer import predicted_motion
 
-    plt = _pyplot()
+    plt = pyplot()
     window = windows.subset(slice(index, index + 1))
     t_max = module.layer.t_max
     dense = torch.linspace(0.0, t_max, 300, dtype=window.times.dtype, device=window.times.device).unsqueeze(0)
@@ -71,5 +62,4 @@ def prediction(module, group: str, windows: MotionWindows, normalizer, path: Pat
     axes.flat[0].legend(fontsize=7, ncol=3)
     fig.suptitle(f"validation window {index}: spline from the network (lines) vs ground truth (dots)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)

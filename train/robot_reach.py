@@ -51,6 +51,8 @@ import torch
 import torchspline as ts
 from torchspline import kinematics
 
+from .cli import DefaultsHelpFormatter, pyplot, save_figure
+
 # A comfortable home pose: shoulder tilted forward, elbow bent, tool pointing roughly down.
 HOME = (0.0, 0.3, 1.5, 1.2, 0.0, 0.0)
 # Target configurations: a random walk from home, steps of up to TARGET_STEP per joint, kept within
@@ -226,10 +228,7 @@ def optimize(problem: ReachProblem, args) -> list[dict[str, float]]:
 
 
 def plot(problem: ReachProblem, log: list[dict], out: Path) -> list[str]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     tr = problem.trajectory
     with torch.no_grad():
@@ -280,7 +279,7 @@ def plot(problem: ReachProblem, log: list[dict], out: Path) -> list[str]:
         ax.axvline(tt, color="0.4", ls=":", lw=0.8)
     ax.set_xlabel("t [s]"), ax.set_ylabel("m/s"), ax.set_title("end-effector speed")
     fig.tight_layout()
-    files = [_save(fig, out / "robot_reach.png")]
+    files = [save_figure(fig, out / "robot_reach.png", dpi=100)]
 
     fig, ax = plt.subplots(figsize=(8, 4.5))
     steps = range(1, len(log) + 1)
@@ -299,29 +298,12 @@ def plot(problem: ReachProblem, log: list[dict], out: Path) -> list[str]:
     ax.set_xlabel("Adam step / L-BFGS iteration"), ax.set_ylabel("loss term"), ax.set_title("convergence")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    files.append(_save(fig, out / "convergence.png"))
+    files.append(save_figure(fig, out / "convergence.png", dpi=100))
     return files
 
 
-def _save(fig, path: Path) -> str:
-    import matplotlib.pyplot as plt
-
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return str(path)
-
-
-class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Shows defaults, except None (resolved per --quick, as the help text says) and flags."""
-
-    def _get_help_string(self, action):
-        if action.default is None or action.default is False:
-            return action.help
-        return super()._get_help_string(action)
-
-
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=_HelpFormatter)
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=DefaultsHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("out/robot_reach"), help="output folder for summary.json and plots")
     p.add_argument("--quick", action="store_true", help="3 targets and fewer steps (seconds; for tests)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random target configurations")

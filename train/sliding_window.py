@@ -62,6 +62,8 @@ from torch import Tensor
 import torchspline as ts
 import torchspline.estimation as est
 
+from .cli import DefaultsHelpFormatter, pyplot, save_figure
+
 F64 = torch.float64
 GRAVITY = (0.0, 0.0, 9.81)  # world "up", as est.AccelerometerResidual expects
 # Ground truth: per axis amplitude, angular frequency (rad/s) and phase of φ(t) and p(t).
@@ -272,10 +274,7 @@ def _progress(total: int, enabled: bool):
 
 
 def plot(logs: list[UpdateLog], args, path: Path) -> str:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     t = [log.time for log in logs]
     fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
@@ -301,23 +300,12 @@ def plot(logs: list[UpdateLog], args, path: Path) -> str:
     fig.suptitle(f"sliding window {args.window:g} s, update every {args.update:g} s, k = {args.order}, "
                  f"knots every {args.knot_dt:g} s, ≤ {args.iterations} LM iterations")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return str(path)
+    return save_figure(fig, path)
 
 
 # ---- command line -----------------------------------------------------------------------------
-class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Shows defaults, except None (resolved per --quick, as the help text says) and flags."""
-
-    def _get_help_string(self, action):
-        if action.default is None or action.default is False:
-            return action.help
-        return super()._get_help_string(action)
-
-
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=_HelpFormatter)
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=DefaultsHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("out/sliding_window"), help="output folder for summary.json and the plot")
     p.add_argument("--quick", action="store_true", help="4 s of data (a few seconds; for tests)")
     p.add_argument("--duration", type=float, default=None, help="seconds of data (default: 20, quick 4)")

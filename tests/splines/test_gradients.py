@@ -7,7 +7,7 @@ from torch.autograd import gradcheck, gradgradcheck
 
 import torchspline as ts
 
-from ..conftest import KINDS, SPLINE_CLASSES, random_walk_knots
+from ..conftest import KINDS, SPLINE_CLASSES, autograd_nodes, random_walk_knots
 from .gradient_helpers import TANGENT, knot_configuration, perturbed_knots, spline_from, tangent_cotangent
 
 F64 = torch.float64
@@ -155,17 +155,6 @@ def test_knot_gradient_is_tangential(kind):
         assert (raw_autograd[0] - raw[0]).abs().max() > 1e-3
 
 
-def _graph_nodes(root):
-    seen, stack = set(), [root]
-    while stack:
-        node = stack.pop()
-        if node is None or node in seen:
-            continue
-        seen.add(node)
-        stack.extend(next_fn for next_fn, _ in node.next_functions)
-    return seen
-
-
 @pytest.mark.parametrize("kind", KINDS)
 def test_graph_is_one_function_node(kind):
     """With leaf knots and times, the graph of every output is SplineEvaluate + AccumulateGrad nodes."""
@@ -173,13 +162,13 @@ def test_graph_is_one_function_node(kind):
     spline = SPLINE_CLASSES[kind](*knots, order=4, dt=0.5, trainable=False)
     t = torch.linspace(0.0, spline.t_max, 13, dtype=F64, requires_grad=True)
     out = spline.evaluate(t, 3)
-    nodes = _graph_nodes(out.value.grad_fn)
+    nodes = autograd_nodes(out.value.grad_fn)
     names = sorted(type(n).__name__ for n in nodes)
     assert names == ["AccumulateGrad"] * (len(knots) + 1) + ["SplineEvaluateBackward"], names
     assert out.velocity.grad_fn is out.value.grad_fn and out.jerk.grad_fn is out.value.grad_fn
     # the autograd baseline records every op of the recursion instead
     reference = spline.evaluate(t, 3, backward="autograd")
-    assert len(_graph_nodes(reference.value.grad_fn) | _graph_nodes(reference.acceleration.grad_fn)) > 20
+    assert len(autograd_nodes(reference.value.grad_fn) | autograd_nodes(reference.acceleration.grad_fn)) > 20
 
 
 def test_trainable_spline_graph_has_the_function_on_the_path():

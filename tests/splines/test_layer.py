@@ -10,7 +10,7 @@ from torch import nn
 
 import torchspline as ts
 
-from tests.conftest import KINDS, tangent_difference
+from tests.conftest import KINDS, autograd_nodes, tangent_difference
 
 DIMS = {"rd": 2, "so3": 3, "se3": 6, "so3xr3": 6}
 
@@ -26,14 +26,7 @@ def query_times(layer, m=11, seed=0):
 
 def graph_node_names(tensor):
     """Names of every autograd node reachable from tensor.grad_fn."""
-    seen, stack = set(), [tensor.grad_fn]
-    while stack:
-        node = stack.pop()
-        if node is None or node in seen:
-            continue
-        seen.add(node)
-        stack.extend(n for n, _ in node.next_functions)
-    return {type(n).__name__ for n in seen}
+    return {type(n).__name__ for n in autograd_nodes(tensor.grad_fn)}
 
 
 @pytest.mark.parametrize("kind", KINDS)
