@@ -348,6 +348,9 @@ def _take(table: Tensor, index: Tensor) -> Tensor:
     torch.gather with an expanded index: ~5× faster on CPU than index_select along the last dim.
     """
     batch = table.shape[1:-1] if index.ndim == 1 else torch.broadcast_shapes(table.shape[1:-1], index.shape[:-1])
+    extra = len(batch) - (table.ndim - 2)
+    if extra > 0:  # times with more batch dims than the knots: align the table's batch on the right
+        table = table.reshape(table.shape[0], *((1,) * extra), *table.shape[1:])
     shape = (table.shape[0], *batch, index.shape[-1])
     return torch.gather(table.expand(*shape[:-1], table.shape[-1]), -1, index.expand(shape))
 

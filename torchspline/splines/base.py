@@ -99,12 +99,13 @@ def scatter_windows(values: Tensor, start: Tensor, length: int, feature_dims: in
     width = values.shape[-1 - feature_dims]
     batch = values.shape[: values.ndim - 2 - feature_dims]
     features = values.shape[values.ndim - feature_dims:]
-    flat = values.reshape(*batch, -1, *features)  # (*B', M·width, *F)
+    count = values.shape[-2 - feature_dims] * width  # explicit: -1 cannot be inferred for an empty batch
+    flat = values.reshape(*batch, count, *features)  # (*B', M·width, *F)
     out = torch.zeros(*batch, length, *features, dtype=values.dtype, device=values.device)
     index = window_index(start, width)
     if start.ndim == 1:
         return out.index_add(len(batch), index.reshape(-1), flat)
-    index = index.expand(*batch, *index.shape[-2:]).reshape(*batch, -1)
+    index = index.expand(*batch, *index.shape[-2:]).reshape(*batch, count)
     index = index.view(*index.shape, *([1] * feature_dims)).expand(flat.shape)
     return out.scatter_add(len(batch), index, flat)
 
@@ -425,6 +426,11 @@ class UniformSpline(nn.Module):
         # The caches would miss on the new tensors anyway; fresh ones release the old tensors.
         self._knots_cache = VersionedCache()
 
+    def __getstate__(self) -> dict:
+        # pickle / deepcopy / torch.save: the derived per-knot caches are rebuilt on first use,
+        # not stored (they would double the size of a saved module).
+        return {k: VersionedCache() if isinstance(v, VersionedCache) else v for k, v in self.__dict__.items()}
+
     # ---- properties -----------------------------------------------------------------------
     @property
     def order(self) -> int:
@@ -521,7 +527,10 @@ class UniformSpline(nn.Module):
         The clamp only absorbs rounding at t0 and t_max: callers validate the range first
         (:meth:`_as_times`).
         """
-        return ((t - self.t0) / self.dt - start).clamp(0.0, 1.0)
+        raw = (t - self.t0) / self.dt - start
+        # Clamp the value but keep du/dt = 1/dt: a plain clamp would zero the time gradient of the
+        # autograd and product-rule paths at t_max (where rounding can put raw a hair above 1).
+        return raw + (raw.detach().clamp(0.0, 1.0) - raw.detach())
 
     def locate(self, t: Tensor) -> tuple[Tensor, Tensor]:
         """Segment indices and normalized times of query times t.

@@ -1,0 +1,1 @@
+"""Property-based tests (hypothesis) over every spline kind, order, batch shape and dtype."""
