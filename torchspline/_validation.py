@@ -13,6 +13,9 @@ from torch import Tensor
 SUPPORTED_DTYPES = (torch.float32, torch.float64)
 
 
+DT_RANGE = (1e-30, 1e30)  # s
+
+
 def manifold_tolerance(dtype: torch.dtype) -> float:
     """Max |RᵀR - I| (and |bottom row - [0,0,0,1]|) accepted for a knot: 1e-6 in float64, 1e-4 in float32.
 
@@ -64,6 +67,8 @@ def check_time_parameters(dt: object, t0: object) -> tuple[float, float]:
     dt, t0 = _as_real(dt, "dt"), _as_real(t0, "t0")
     if dt <= 0:
         raise ValueError(f"dt must be > 0, got {dt}")
+    if not DT_RANGE[0] <= dt <= DT_RANGE[1]:  # derivatives divide by dt³, which must stay a normal double
+        raise ValueError(f"dt must lie in [{DT_RANGE[0]:g}, {DT_RANGE[1]:g}] s, got {dt:g}")
     return dt, t0
 
 
@@ -72,6 +77,7 @@ def check_tensor(x: object, name: str) -> Tensor:
         raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
     if x.dtype not in SUPPORTED_DTYPES:
         raise TypeError(f"{name} must be float32 or float64, got {x.dtype}")
+    reject_meta(x, name)  # no data: the value checks (finite, on the manifold, times) cannot run
     return x
 
 
@@ -128,3 +134,78 @@ def broadcast_batch(batch: tuple[int, ...], other: tuple[int, ...], what: str) -
         return tuple(torch.broadcast_shapes(batch, other))
     except RuntimeError:
         raise ValueError(f"batch shapes do not broadcast: knots {batch} vs {what} {other}") from None
+
+
+def _trailing_text(trailing: tuple[int, ...]) -> str:
+    return "(..., " + ", ".join(map(str, trailing)) + ")"
+
+
+def check_lie_tensor(x: object, name: str, trailing: tuple[int, ...]) -> Tensor:
+    """x must be a float32/float64 tensor of shape (..., *trailing). Reads no tensor data (no host
+    sync), so it is free under torch.compile / functorch; raises TypeError or ValueError."""
+    if not isinstance(x, Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor of shape {_trailing_text(trailing)}, got {type(x).__name__}")
+    if x.dtype not in SUPPORTED_DTYPES:
+        raise TypeError(f"{name} must be float32 or float64, got {x.dtype}")
+    n = len(trailing)
+    if x.ndim < n or tuple(x.shape[x.ndim - n:]) != trailing:
+        raise ValueError(f"{name} must have shape {_trailing_text(trailing)}, got {tuple(x.shape)}")
+    return x
+
+
+def check_lie_pair(a: object, a_name: str, a_trailing: tuple[int, ...],
+                   b: object, b_name: str, b_trailing: tuple[int, ...]) -> tuple[int, ...]:
+    """Both arguments checked by :func:`check_lie_tensor`, with the same dtype and device and
+    broadcastable batch shapes; returns the broadcast batch shape. Reads no tensor data."""
+    check_lie_tensor(a, a_name, a_trailing)
+    check_lie_tensor(b, b_name, b_trailing)
+    if a.dtype != b.dtype:
+        raise TypeError(f"{a_name} ({a.dtype}) and {b_name} ({b.dtype}) must have the same dtype")
+    if a.device != b.device:
+        raise ValueError(f"{a_name} (on {a.device}) and {b_name} (on {b.device}) must be on the same device")
+    a_batch = tuple(a.shape[: a.ndim - len(a_trailing)])
+    b_batch = tuple(b.shape[: b.ndim - len(b_trailing)])
+    if a_batch == b_batch:
+        return a_batch
+    # Broadcast by hand: torch.broadcast_shapes costs tens of microseconds per call.
+    n = max(len(a_batch), len(b_batch))
+    a_full = (1,) * (n - len(a_batch)) + a_batch
+    b_full = (1,) * (n - len(b_batch)) + b_batch
+    out = []
+    for x, y in zip(a_full, b_full):
+        if x != y and x != 1 and y != 1:
+            raise ValueError(
+                f"batch shapes do not broadcast: {a_name} {tuple(a.shape)} vs {b_name} {tuple(b.shape)}"
+            )
+        out.append(y if x == 1 else x)
+    return tuple(out)
+
+
+# ---- helpers for priors, fitting and estimation (appended) -------------------------------------------
+def reject_meta(x: object, name: str) -> None:
+    """Raise a ValueError if x is a tensor on the meta device (no data: value checks cannot run)."""
+    if isinstance(x, Tensor) and x.device.type == "meta":
+        raise ValueError(f"{name} is on the meta device; torchspline needs tensors with data (cpu, cuda, …)")
+
+
+def check_positive_real(value: object, name: str, *, allow_zero: bool = False) -> float:
+    """A finite real number > 0 (≥ 0 with ``allow_zero``), or a one-element tensor, as a float;
+    bools are rejected."""
+    reject_meta(value, name)
+    value = _as_real(value, name)
+    if value < 0 or (value == 0 and not allow_zero):
+        raise ValueError(f"{name} must be {'≥' if allow_zero else '>'} 0, got {value}")
+    return value
+
+
+def check_int(value: object, name: str, low: int | None = None) -> int:
+    """An integer (numpy integers accepted, bools rejected), optionally ≥ low, as a Python int."""
+    try:
+        n = operator.index(value) if not isinstance(value, bool) else None
+    except TypeError:
+        n = None
+    if n is None:
+        raise TypeError(f"{name} must be an integer, got {value!r}")
+    if low is not None and n < low:
+        raise ValueError(f"{name} must be an integer ≥ {low}, got {n}")
+    return n

@@ -15,6 +15,7 @@ cached per (k, kind, derivative order, dtype, device).
 from __future__ import annotations
 
 import functools
+import operator
 from fractions import Fraction
 from math import comb, factorial
 
@@ -24,12 +25,33 @@ from torch import Tensor
 from ._validation import check_order
 
 
-@functools.lru_cache(maxsize=None)
+def _check_derivative(derivative: object) -> int:
+    """The derivative order r as a Python int (numpy integers accepted); bools, floats and r < 0 are rejected."""
+    if isinstance(derivative, bool):
+        raise TypeError(f"derivative must be an integer >= 0, got the bool {derivative!r}")
+    try:
+        r = operator.index(derivative)
+    except TypeError:
+        raise TypeError(f"derivative must be an integer >= 0, got {type(derivative).__name__} {derivative!r}") from None
+    if r < 0:
+        raise ValueError(f"derivative must be an integer >= 0, got {r}")
+    return r
+
+
+def _check_cumulative(cumulative: object) -> bool:
+    if not isinstance(cumulative, bool):
+        raise TypeError(f"cumulative must be a bool, got {type(cumulative).__name__} {cumulative!r}")
+    return cumulative
+
+
 def blending_fractions(order: int, cumulative: bool = False, derivative: int = 0) -> tuple[tuple[Fraction, ...], ...]:
     """Exact entries of M^(k) D^r (or M̃^(k) D^r) as nested tuples of Fractions, indexed [row j][power n]."""
-    order = check_order(order)
-    if derivative < 0:
-        raise ValueError(f"derivative order must be >= 0, got {derivative}")
+    # Validated before the cache: lru_cache would otherwise map 4.0 (== 4) or True (== 1) to cached entries.
+    return _blending_fractions(check_order(order), _check_cumulative(cumulative), _check_derivative(derivative))
+
+
+@functools.lru_cache(maxsize=None)
+def _blending_fractions(order: int, cumulative: bool, derivative: int) -> tuple[tuple[Fraction, ...], ...]:
     k = order
     m = [
         [
@@ -49,7 +71,7 @@ def blending_fractions(order: int, cumulative: bool = False, derivative: int = 0
 
 @functools.lru_cache(maxsize=None)
 def _coefficient_stack(order: int, cumulative: bool, max_derivative: int, dtype: torch.dtype, device: torch.device) -> Tensor:
-    rows = [blending_fractions(order, cumulative, r) for r in range(max_derivative + 1)]
+    rows = [_blending_fractions(order, cumulative, r) for r in range(max_derivative + 1)]
     values = [[[float(x) for x in row] for row in matrix] for matrix in rows]
     return torch.tensor(values, dtype=dtype, device=device)  # (R+1, k, k)
 
@@ -68,8 +90,25 @@ def blending_matrix(
     dtype: torch.dtype = torch.float64,
     device: torch.device | str | None = None,
 ) -> Tensor:
-    """M^(k) D^r (or the cumulative M̃^(k) D^r) as a (k, k) tensor; cached, do not modify in place."""
-    device = torch.device(device) if device is not None else torch.device("cpu")
+    """M^(k) D^r (or the cumulative M̃^(k) D^r) as a (k, k) tensor; cached, do not modify in place.
+
+    ``order`` (k ≥ 2) and ``derivative`` (r ≥ 0) must be integers (not bools or floats), ``dtype``
+    a floating-point torch.dtype (the entries are fractions), ``device`` a torch.device or string.
+    """
+    order = check_order(order)
+    derivative = _check_derivative(derivative)
+    cumulative = _check_cumulative(cumulative)
+    if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
+        raise TypeError(f"dtype must be a floating-point torch.dtype (the entries are fractions), got {dtype!r}")
+    if device is None:
+        device = torch.device("cpu")
+    elif isinstance(device, str):
+        try:
+            device = torch.device(device)
+        except RuntimeError as error:
+            raise ValueError(f"device: invalid device string {device!r} ({error})") from None
+    elif not isinstance(device, torch.device):
+        raise TypeError(f"device must be a torch.device, a string or None, got {type(device).__name__} {device!r}")
     return _coefficient_stack(order, cumulative, derivative, dtype, device)[derivative]
 
 

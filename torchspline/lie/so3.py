@@ -18,6 +18,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from .. import _validation as _V
 from . import _series
 
 
@@ -38,7 +39,11 @@ def cross(a: Tensor, b: Tensor, dim: int = -1) -> Tensor:
 
 def hat(phi: Tensor) -> Tensor:
     """φ^: (..., 3) -> (..., 3, 3) skew-symmetric matrix with φ^ a = φ × a."""
-    check_trailing(phi, (3,), "so3.hat input")
+    _V.check_lie_tensor(phi, "so3.hat input", (3,))
+    return _hat(phi)
+
+
+def _hat(phi: Tensor) -> Tensor:
     x, y, z = phi.unbind(-1)
     zero = torch.zeros_like(x)
     return torch.stack((zero, -z, y, z, zero, -x, -y, x, zero), dim=-1).unflatten(-1, (3, 3))
@@ -46,6 +51,11 @@ def hat(phi: Tensor) -> Tensor:
 
 def vee(W: Tensor) -> Tensor:
     """W^∨: (..., 3, 3) -> (..., 3), the inverse of :func:`hat` (reads the lower off-diagonal entries)."""
+    _V.check_lie_tensor(W, "so3.vee input", (3, 3))
+    return _vee(W)
+
+
+def _vee(W: Tensor) -> Tensor:
     return torch.stack((W[..., 2, 1], W[..., 0, 2], W[..., 1, 0]), dim=-1)
 
 
@@ -71,7 +81,11 @@ def _compose(a: Tensor, b: Tensor, phi: Tensor, theta2: Tensor) -> Tensor:
 
 def exp(phi: Tensor) -> Tensor:
     """Exp(φ): (..., 3) -> (..., 3, 3), Rodrigues' formula."""
-    check_trailing(phi, (3,), "so3.exp input")
+    _V.check_lie_tensor(phi, "so3.exp input", (3,))
+    return _exp(phi)
+
+
+def _exp(phi: Tensor) -> Tensor:
     theta2 = (phi * phi).sum(-1)
     return _compose(_series.sinc(theta2), _series.one_minus_cos(theta2), phi, theta2)
 
@@ -85,12 +99,21 @@ def log(R: Tensor) -> Tensor:
     ``so3_log_map`` failure, pytorch3d#188/#262). At exactly θ = π the sign of φ is that of the
     extracted quaternion's vector part: Log is discontinuous there and both signs are correct.
     """
-    check_trailing(R, (3, 3), "so3.log input")
-    return log_from_quaternion(to_quaternion(R))
+    _V.check_lie_tensor(R, "so3.log input", (3, 3))
+    return _log(R)
+
+
+def _log(R: Tensor) -> Tensor:
+    return _log_from_quaternion(_to_quaternion(R))
 
 
 def log_from_quaternion(q: Tensor) -> Tensor:
     """Log of the rotation of a unit quaternion (..., 4) (w, x, y, z) -> (..., 3), θ in [0, π]."""
+    _V.check_lie_tensor(q, "so3.log_from_quaternion input", (4,))
+    return _log_from_quaternion(q)
+
+
+def _log_from_quaternion(q: Tensor) -> Tensor:
     w = q[..., 0]
     v = q[..., 1:]
     # q and -q are the same rotation; w ≥ 0 selects θ = 2 atan2(|v|, w) ∈ [0, π].
@@ -111,37 +134,52 @@ def log_from_quaternion(q: Tensor) -> Tensor:
 
 def inverse(R: Tensor) -> Tensor:
     """R⁻¹ = Rᵀ: (..., 3, 3) -> (..., 3, 3)."""
+    _V.check_lie_tensor(R, "so3.inverse input", (3, 3))
     return R.transpose(-1, -2)
 
 
 def adjoint(R: Tensor) -> Tensor:
     """Adj_R = R: (..., 3, 3) -> (..., 3, 3), so that R Exp(v) = Exp(R v) R."""
+    _V.check_lie_tensor(R, "so3.adjoint input", (3, 3))
     return R.clone()
 
 
 def inverse_adjoint_apply(R: Tensor, v: Tensor) -> Tensor:
     """Adj_{R⁻¹} v = Rᵀ v: (..., 3, 3), (..., 3) -> (..., 3)."""
+    _V.check_lie_pair(R, "so3.inverse_adjoint_apply R", (3, 3), v, "so3.inverse_adjoint_apply v", (3,))
     return (R.transpose(-1, -2) @ v.unsqueeze(-1)).squeeze(-1)
 
 
 def bracket(a: Tensor, b: Tensor) -> Tensor:
     """Lie bracket [a^, b^]^∨ = a × b: (..., 3), (..., 3) -> (..., 3) (paper 000 eq. 7)."""
+    _V.check_lie_pair(a, "so3.bracket a", (3,), b, "so3.bracket b", (3,))
     return cross(a, b, dim=-1)
 
 
 def left_jacobian(phi: Tensor) -> Tensor:
     """J_l(φ): (..., 3) -> (..., 3, 3); Exp(φ + δ) ≈ Exp(J_l(φ) δ) Exp(φ)."""
+    _V.check_lie_tensor(phi, "so3.left_jacobian input", (3,))
+    return _left_jacobian(phi)
+
+
+def _left_jacobian(phi: Tensor) -> Tensor:
     theta2 = (phi * phi).sum(-1)
     return _compose(_series.one_minus_cos(theta2), _series.theta_minus_sin(theta2), phi, theta2)
 
 
 def right_jacobian(phi: Tensor) -> Tensor:
     """J_r(φ) = J_l(-φ): (..., 3) -> (..., 3, 3); Exp(φ + δ) ≈ Exp(φ) Exp(J_r(φ) δ) (paper 000 eq. 10)."""
-    return left_jacobian(-phi)
+    _V.check_lie_tensor(phi, "so3.right_jacobian input", (3,))
+    return _left_jacobian(-phi)
 
 
 def left_jacobian_inv(phi: Tensor) -> Tensor:
     """J_l⁻¹(φ): (..., 3) -> (..., 3, 3); regular for θ < 2π, including θ = π."""
+    _V.check_lie_tensor(phi, "so3.left_jacobian_inv input", (3,))
+    return _left_jacobian_inv(phi)
+
+
+def _left_jacobian_inv(phi: Tensor) -> Tensor:
     theta2 = (phi * phi).sum(-1)
     half = torch.full_like(theta2, -0.5)
     return _compose(half, _series.jr_inv_coefficient(theta2), phi, theta2)
@@ -149,13 +187,18 @@ def left_jacobian_inv(phi: Tensor) -> Tensor:
 
 def right_jacobian_inv(phi: Tensor) -> Tensor:
     """J_r⁻¹(φ) = J_l⁻¹(-φ): (..., 3) -> (..., 3, 3); Log(Exp(φ) Exp(δ)) ≈ φ + J_r⁻¹(φ) δ (eq. 9)."""
-    return left_jacobian_inv(-phi)
+    _V.check_lie_tensor(phi, "so3.right_jacobian_inv input", (3,))
+    return _left_jacobian_inv(-phi)
 
 
 def from_quaternion(q: Tensor) -> Tensor:
     """Rotation matrix of a quaternion (..., 4) (w, x, y, z) -> (..., 3, 3); q is normalized first
     (so it must be nonzero)."""
-    check_trailing(q, (4,), "so3.from_quaternion input")
+    _V.check_lie_tensor(q, "so3.from_quaternion input", (4,))
+    return _from_quaternion(q)
+
+
+def _from_quaternion(q: Tensor) -> Tensor:
     q = q / torch.linalg.vector_norm(q, dim=-1, keepdim=True)
     w, x, y, z = q.unbind(-1)
     xx, yy, zz = x * x, y * y, z * z
@@ -177,7 +220,11 @@ def to_quaternion(R: Tensor) -> Tensor:
     well conditioned). The unused candidates see the safe argument 1 and stay finite, so their
     first and second derivatives are exactly zero rather than NaN.
     """
-    check_trailing(R, (3, 3), "so3.to_quaternion input")
+    _V.check_lie_tensor(R, "so3.to_quaternion input", (3, 3))
+    return _to_quaternion(R)
+
+
+def _to_quaternion(R: Tensor) -> Tensor:
     r00, r11, r22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
     r01, r02, r10 = R[..., 0, 1], R[..., 0, 2], R[..., 1, 0]
     r12, r20, r21 = R[..., 1, 2], R[..., 2, 0], R[..., 2, 1]
@@ -210,12 +257,18 @@ def to_quaternion(R: Tensor) -> Tensor:
 
 
 def project(M: Tensor) -> Tensor:
-    """Nearest rotation (Frobenius) to each (..., 3, 3) matrix, via SVD; use it to clean noisy data."""
-    U, _, Vh = torch.linalg.svd(M)
+    """Nearest rotation (Frobenius) to each (..., 3, 3) matrix, via SVD; use it to clean noisy data.
+
+    A matrix with a NaN/Inf entry gives an all-NaN result (the other matrices are unaffected)."""
+    _V.check_lie_tensor(M, "so3.project input", (3, 3))
+    # LAPACK refuses non-finite input for the whole batch: decompose I in their place (no host sync).
+    finite = torch.isfinite(M).flatten(-2).all(-1)[..., None, None]
+    eye = torch.eye(3, dtype=M.dtype, device=M.device)
+    U, _, Vh = torch.linalg.svd(torch.where(finite, M, eye))
     det = torch.linalg.det(U @ Vh)
     ones = torch.ones_like(det)
     S = torch.diag_embed(torch.stack((ones, ones, det), dim=-1))
-    return U @ S @ Vh
+    return torch.where(finite, U @ S @ Vh, torch.full_like(eye, float("nan")))
 
 
 # ---- operations for analytic backward passes (left-perturbation convention) -----------------
@@ -223,11 +276,13 @@ def project(M: Tensor) -> Tensor:
 
 def inverse_adjoint_transpose_apply(R: Tensor, g: Tensor) -> Tensor:
     """Adj_{R⁻¹}ᵀ g = R g: (..., 3, 3), (..., 3) -> (..., 3) (pulls a cotangent back through Adj_{R⁻¹})."""
+    _V.check_lie_pair(R, "so3.inverse_adjoint_transpose_apply R", (3, 3), g, "so3.inverse_adjoint_transpose_apply g", (3,))
     return (R @ g.unsqueeze(-1)).squeeze(-1)
 
 
 def ad_transpose_apply(v: Tensor, g: Tensor) -> Tensor:
     """ad_vᵀ g = (v^)ᵀ g = g × v: (..., 3), (..., 3) -> (..., 3)."""
+    _V.check_lie_pair(v, "so3.ad_transpose_apply v", (3,), g, "so3.ad_transpose_apply g", (3,))
     return cross(g, v, dim=-1)
 
 
@@ -239,12 +294,23 @@ def _compose_apply(a: Tensor, b: Tensor, phi: Tensor, y: Tensor) -> Tensor:
 
 def right_jacobian_transpose_apply(phi: Tensor, y: Tensor) -> Tensor:
     """J_r(φ)ᵀ y = J_l(φ) y: (..., 3), (..., 3) -> (..., 3)."""
+    _V.check_lie_pair(phi, "so3.right_jacobian_transpose_apply phi", (3,), y, "so3.right_jacobian_transpose_apply y", (3,))
+    return _right_jacobian_transpose_apply(phi, y)
+
+
+def _right_jacobian_transpose_apply(phi: Tensor, y: Tensor) -> Tensor:
     theta2 = (phi * phi).sum(-1)
     return _compose_apply(_series.one_minus_cos(theta2), _series.theta_minus_sin(theta2), phi, y)
 
 
 def right_jacobian_inv_transpose_apply(phi: Tensor, y: Tensor) -> Tensor:
     """J_r⁻¹(φ)ᵀ y = J_l⁻¹(φ) y: (..., 3), (..., 3) -> (..., 3)."""
+    _V.check_lie_pair(phi, "so3.right_jacobian_inv_transpose_apply phi", (3,), y,
+                      "so3.right_jacobian_inv_transpose_apply y", (3,))
+    return _right_jacobian_inv_transpose_apply(phi, y)
+
+
+def _right_jacobian_inv_transpose_apply(phi: Tensor, y: Tensor) -> Tensor:
     theta2 = (phi * phi).sum(-1)
     return _compose_apply(torch.full_like(theta2, -0.5), _series.jr_inv_coefficient(theta2), phi, y)
 
@@ -254,14 +320,16 @@ def right_tangent_gradient(R: Tensor, G: Tensor) -> Tensor:
 
     g_a = <G, R ê_a> = <RᵀG, ê_a>, i.e. g = (M - Mᵀ)^∨ with M = RᵀG.
     """
+    _V.check_lie_pair(R, "so3.right_tangent_gradient R", (3, 3), G, "so3.right_tangent_gradient G", (3, 3))
     M = R.transpose(-1, -2) @ G
-    return vee(M - M.transpose(-1, -2))
+    return _vee(M - M.transpose(-1, -2))
 
 
 def left_tangent_gradient(R: Tensor, G: Tensor) -> Tensor:
     """Cotangent g (..., 3) of a left perturbation Exp(δ) R: g = (M - Mᵀ)^∨ with M = G Rᵀ."""
+    _V.check_lie_pair(R, "so3.left_tangent_gradient R", (3, 3), G, "so3.left_tangent_gradient G", (3, 3))
     M = G @ R.transpose(-1, -2)
-    return vee(M - M.transpose(-1, -2))
+    return _vee(M - M.transpose(-1, -2))
 
 
 def tangential_matrix_gradient(R: Tensor, g: Tensor) -> Tensor:
@@ -270,7 +338,8 @@ def tangential_matrix_gradient(R: Tensor, g: Tensor) -> Tensor:
     It is the unique G in the tangent space at R with <G, ê_a R> = g_a, so chaining it through any
     on-manifold parameterization of R (e.g. R = Exp(δ) R̄) gives the exact gradient.
     """
-    return 0.5 * hat(g) @ R
+    _V.check_lie_pair(R, "so3.tangential_matrix_gradient R", (3, 3), g, "so3.tangential_matrix_gradient g", (3,))
+    return 0.5 * _hat(g) @ R
 
 
 def normalize(R: Tensor) -> Tensor:
@@ -279,4 +348,9 @@ def normalize(R: Tensor) -> Tensor:
     Exact to rounding for inputs that are rotations up to rounding drift (e.g. after many
     compositions); use :func:`project` for matrices that are far from SO(3).
     """
-    return from_quaternion(to_quaternion(R))
+    _V.check_lie_tensor(R, "so3.normalize input", (3, 3))
+    return _normalize(R)
+
+
+def _normalize(R: Tensor) -> Tensor:
+    return _from_quaternion(_to_quaternion(R))
