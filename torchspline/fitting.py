@@ -77,6 +77,8 @@ def _check_samples(times, values, kind: str) -> tuple[Tensor, Tensor]:
         raise ValueError(f"{kind} values must have shape (M, {trailing[0]}, {trailing[1]}), got {tuple(values.shape)}")
     if values.shape[0] != times.shape[0]:
         raise ValueError(f"{times.shape[0]} times but {values.shape[0]} values")
+    if times.shape[0] == 0:
+        raise ValueError("no samples: times and values have M = 0 rows (a fit needs M ≥ 1)")
     V.check_placement(values, "values", times.dtype, times.device, "times")
     V.check_finite(times, "times")
     V.check_finite(values, "values")
@@ -87,14 +89,31 @@ def _check_samples(times, values, kind: str) -> tuple[Tensor, Tensor]:
     return times, values
 
 
+MAX_KNOTS_PER_SAMPLE = 10
+"""fit refuses grids with more than 10 knots per sample (+ k): almost all would be set by the prior alone."""
+
+MAX_KNOTS = 10_000_000
+"""An absolute cap on the knots of one fit (a grid that large is a wrong dt, not a fit)."""
+
+
 def _grid(times: Tensor, order: int, dt: float, t0: float | None) -> tuple[float, float, int]:
     """(dt, t0, N): the fewest whole segments from t0 that cover every sample time."""
+    V.reject_meta(dt, "dt")
+    V.reject_meta(t0, "t0")
     dt, _ = V.check_time_parameters(dt, 0.0)
     first, last = float(times.min()), float(times.max())
-    t0 = first if t0 is None else float(t0)
+    t0 = first if t0 is None else V.check_real(t0, "t0")
     if t0 > first:
         raise ValueError(f"t0 = {t0} is after the first sample time {first}")
-    segments = max(1, math.ceil((last - t0) / dt - 1e-9))
+    # Count in floating point first: (last − t0) / dt may be astronomically large (or inf).
+    segments_f = (last - t0) / dt - 1e-9
+    limit = min(MAX_KNOTS_PER_SAMPLE * len(times) + order, MAX_KNOTS)
+    if not math.isfinite(segments_f) or segments_f + order - 1 > limit:
+        raise ValueError(
+            f"dt = {dt:g} s over the {last - t0:g} s of samples needs ~{segments_f + order - 1:.3g} knots, more than "
+            f"{limit} (at most {MAX_KNOTS_PER_SAMPLE} per sample + k, and {MAX_KNOTS:.0e} in all); use a larger dt"
+        )
+    segments = max(1, math.ceil(segments_f))
     return dt, t0, segments + order - 1
 
 
@@ -123,6 +142,8 @@ def fit(times: Tensor, values: Tensor, kind: str, order: int = 4, dt: float = 0.
     w = torch.ones_like(times) if weights is None else V.check_tensor(weights, "weights")
     if w.shape != times.shape or not bool((w >= 0).all()) or not bool(torch.isfinite(w).all()):
         raise ValueError(f"weights must be finite, ≥ 0 and of shape {tuple(times.shape)}")
+    if not bool((w > 0).any()):
+        raise ValueError("weights are all zero: no sample constrains the fit")
     dt, t0, num_knots = _grid(times, order, dt, t0)
     if smoothness == 0:
         _check_support(times, w, order, dt, t0, num_knots)
@@ -284,6 +305,8 @@ def suggest_dt(times: Tensor, values: Tensor, kind: str, order: int = 4, *, meth
         h = mid.diff()
         if float(h.std() / h.mean()) > 0.1:
             raise ValueError("the spectrum method needs near-uniform sampling (spacing varies > 10%); use method='validation'")
+        if isinstance(energy, bool) or not isinstance(energy, (int, float)):
+            raise TypeError(f"energy must be a number in (0, 1), got {energy!r}")
         if not 0 < energy < 1:
             raise ValueError(f"energy must be in (0, 1), got {energy}")
         power = np.abs(np.fft.rfft((v - v.mean(0)).numpy(), axis=0)) ** 2  # (F, D)
@@ -297,13 +320,26 @@ def suggest_dt(times: Tensor, values: Tensor, kind: str, order: int = 4, *, meth
         return DtSuggestion(max(1.0 / (4.0 * cutoff), 2 * float(h.mean())), method, cutoff_hz=cutoff)
     if method != "validation":
         raise ValueError(f"method must be 'spectrum' or 'validation', got {method!r}")
+    # Validate up front: the loop below reads a ValueError from fit as "under-determined at this dt".
+    tolerance = V.check_positive_real(tolerance, "tolerance", allow_zero=True)
+    V.check_order(order)
+    if isinstance(smoothness, bool) or not (isinstance(smoothness, (int, float)) and math.isfinite(smoothness) and smoothness >= 0):
+        raise ValueError(f"smoothness must be a finite number ≥ 0, got {smoothness!r}")
     order_idx = torch.argsort(times)
     times, values = times[order_idx], values[order_idx]
     span = float(times[-1] - times[0])
+    if not span > 0:
+        raise ValueError("the sample times span zero seconds (all equal): no dt to choose")
     if candidates is None:
         spacing = float(times.diff().median())
         candidates = np.geomspace(2 * spacing, span / 10, 12).tolist()
-    candidates = sorted(float(c) for c in candidates)
+    if isinstance(candidates, Tensor):
+        V.reject_meta(candidates, "candidates")
+        candidates = candidates.detach().cpu().reshape(-1).tolist()
+    try:
+        candidates = sorted(V.check_positive_real(c, "every candidate dt") for c in candidates)
+    except TypeError:
+        raise TypeError(f"candidates must be an iterable of positive numbers, got {candidates!r}") from None
     held_out = torch.zeros(len(times), dtype=torch.bool)
     held_out[1:-1:4] = True  # the ends stay in the fit so every candidate covers the held-out times
     errors = []

@@ -153,7 +153,16 @@ def load_serial_chain(urdf: str | Path | bytes, end_link_name: str, root_link_na
     """
     if isinstance(urdf, Path) or (isinstance(urdf, str) and not urdf.lstrip().startswith("<")):
         urdf = Path(urdf).read_bytes()
-    chain = pk.build_serial_chain_from_urdf(urdf, end_link_name, root_link_name)
+    try:
+        chain = pk.build_serial_chain_from_urdf(urdf, end_link_name, root_link_name)
+    except KeyError as e:  # pytorch-kinematics looks links up in a dict
+        raise ValueError(f"the URDF has no link named {e.args[0]!r} (end_link_name = {end_link_name!r}, "
+                         f"root_link_name = {root_link_name!r})") from None
+    except SyntaxError as e:  # includes lxml's XMLSyntaxError
+        raise ValueError(f"the URDF is not well-formed XML: {e}") from None
+    except (UnboundLocalError, IndexError, AttributeError) as e:  # e.g. a <robot> without links or joints
+        raise ValueError(f"could not build a serial chain from the URDF (no links or joints?): "
+                         f"{type(e).__name__}: {e}") from None
     return chain.to(dtype=dtype, device=device)
 
 

@@ -33,6 +33,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from . import _validation as V
 from . import basis
 from .splines import RdSpline, UniformSpline
 
@@ -53,9 +54,30 @@ segment).
 """
 
 
+def _check_spline(spline, what: str) -> UniformSpline:
+    if not isinstance(spline, UniformSpline):
+        raise TypeError(f"{what} needs a torchspline spline, got {type(spline).__name__}")
+    if spline.device.type == "meta":
+        raise ValueError(f"{what}: the spline is on the meta device; it needs knots with data")
+    return spline
+
+
+def _interval_end(t, default: float, name: str) -> float:
+    """An interval end as a float: None (the default), a number or a one-element tensor."""
+    if t is None:
+        return default
+    V.reject_meta(t, name)
+    if isinstance(t, Tensor) and t.numel() != 1:
+        raise ValueError(f"{name} must be a scalar, got a tensor of shape {tuple(t.shape)}")
+    try:
+        return float(t)
+    except (TypeError, ValueError) as e:
+        raise type(e)(f"{name} must be a real number, got {t!r}") from None
+
+
 def _check_interval(spline: UniformSpline, t_start, t_end) -> tuple[float, float]:
-    a = spline.t0 if t_start is None else float(t_start)
-    b = spline.t_max if t_end is None else float(t_end)
+    a = _interval_end(t_start, spline.t0, "t_start")
+    b = _interval_end(t_end, spline.t_max, "t_end")
     slack = spline.time_slack(spline.dtype)
     if not (np.isfinite(a) and np.isfinite(b)):
         raise ValueError(f"the interval [{a}, {b}] must be finite")
@@ -71,7 +93,11 @@ def _check_weight(weight, dim: int, dtype: torch.dtype, device: torch.device) ->
     """W as a (dim, dim) symmetric matrix: None (identity), a float, (dim,) diagonal or (dim, dim)."""
     if weight is None:
         return torch.eye(dim, dtype=dtype, device=device)
-    W = torch.as_tensor(weight, dtype=dtype, device=device)
+    V.reject_meta(weight, "weight")
+    try:
+        W = torch.as_tensor(weight, dtype=dtype, device=device)
+    except (TypeError, ValueError, RuntimeError) as e:
+        raise TypeError(f"weight must be None, a float, ({dim},) or ({dim}, {dim}), got {type(weight).__name__}: {e}") from None
     if W.ndim == 0:
         W = W * torch.eye(dim, dtype=dtype, device=device)
     elif W.shape == (dim,):
@@ -90,7 +116,7 @@ def _check_order(order: int, spline: UniformSpline) -> int:
     # Lie splines have piecewise-constant velocity), so r stops at k − 1 (and at the jerk).
     highest = spline.order - 1 if isinstance(spline, RdSpline) else min(3, spline.order - 1)
     lowest = 0 if isinstance(spline, RdSpline) else 1
-    if not isinstance(order, int) or not lowest <= order <= highest:
+    if isinstance(order, bool) or not isinstance(order, int) or not lowest <= order <= highest:
         kind = "an R^d spline of order k needs 0 ≤ r ≤ k − 1" if lowest == 0 else \
             "a Lie-group spline needs 1 ≤ r ≤ min(3, k − 1) (velocity, acceleration, jerk)"
         raise ValueError(f"derivative order r = {order!r} out of range: {kind} (k = {spline.order})")
@@ -121,14 +147,24 @@ def integral(spline: RdSpline, t_start=None, t_end=None) -> Tensor:
         (d/dt_end = p(t_end)).
     """
     spline = _rd_spline(spline, "integral")
+    _check_spline(spline, "integral")
     ends = []
-    for t, default in ((t_start, spline.t0), (t_end, spline.t_max)):
-        t = torch.as_tensor(default if t is None else t, dtype=spline.dtype, device=spline.device)
+    for t, default, name in ((t_start, spline.t0, "t_start"), (t_end, spline.t_max, "t_end")):
+        V.reject_meta(t, name)
+        if isinstance(t, (str, bytes, complex)):
+            raise TypeError(f"{name} must be None, a real number or a tensor, got {type(t).__name__} {t!r}")
+        try:
+            t = torch.as_tensor(default if t is None else t, dtype=spline.dtype, device=spline.device)
+        except (TypeError, ValueError, RuntimeError) as e:
+            raise TypeError(f"{name} must be None, a real number or a tensor: {e}") from None
         if t.ndim > 1:
             raise ValueError(f"interval ends must be scalars or (M,) tensors, got shape {tuple(t.shape)}")
         ends.append(t)
     scalar = ends[0].ndim == 0 and ends[1].ndim == 0
-    a, b = torch.broadcast_tensors(*(e.reshape(-1) for e in ends))
+    try:
+        a, b = torch.broadcast_tensors(*(e.reshape(-1) for e in ends))
+    except RuntimeError:
+        raise ValueError(f"t_start {tuple(ends[0].shape)} and t_end {tuple(ends[1].shape)} do not broadcast") from None
     value = _antiderivative(spline, b) - _antiderivative(spline, a)
     return value[..., 0, :] if scalar else value
 
@@ -220,6 +256,7 @@ def quadratic_integral(spline: UniformSpline, order: int = 1, weight=None, t_sta
     Returns:
         (*B,), differentiable w.r.t. the knots.
     """
+    _check_spline(spline, "quadratic_integral")
     order = _check_order(order, spline)
     a, b = _check_interval(spline, t_start, t_end)
     if isinstance(spline, RdSpline):
@@ -238,7 +275,7 @@ def quadratic_integral(spline: UniformSpline, order: int = 1, weight=None, t_sta
 
 def _lie_nodes(spline: UniformSpline, order: int, nodes: int | None) -> int:
     n = max(spline.order - order, 1) + DEFAULT_LIE_NODES if nodes is None else nodes
-    if not isinstance(n, int) or n < 1:
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"nodes must be a positive int, got {nodes!r}")
     return n
 
@@ -252,6 +289,7 @@ def quadratic_integral_matrix(spline: RdSpline, order: int = 1, weight=None, t_s
     ``quadratic_integral(spline, …) == Q.value(spline.knots)``; ``Q.dense()`` is (N·d, N·d).
     """
     spline = _rd_spline(spline, "quadratic_integral_matrix")
+    _check_spline(spline, "quadratic_integral_matrix")
     order = _check_order(order, spline)
     a, b = _check_interval(spline, t_start, t_end)
     W = _check_weight(weight, spline.tangent_dim, spline.dtype, spline.device)
@@ -289,7 +327,8 @@ def motion_prior(spline: UniformSpline, order: int = 2, weight=None, t_start=Non
     """
     from .estimation import residuals as R
 
-    if not isinstance(order, int) or order not in (0, 1, 2) or (order == 0 and not isinstance(spline, RdSpline)):
+    _check_spline(spline, "motion_prior")
+    if isinstance(order, bool) or not isinstance(order, int) or order not in (0, 1, 2) or (order == 0 and not isinstance(spline, RdSpline)):
         raise ValueError(f"motion_prior supports r = 1, 2 (and r = 0 on R^d), got {order!r}")
     a, b = _check_interval(spline, t_start, t_end)
     n = max(spline.order - order, 1) if isinstance(spline, RdSpline) and nodes is None else _lie_nodes(spline, order, nodes)

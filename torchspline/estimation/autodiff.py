@@ -17,7 +17,7 @@ import torch
 from torch import Tensor
 
 from ..splines import SO3xR3Spline, SplineEvaluation, UniformSpline
-from .residuals import Linearization, Residual, spline_kind
+from .residuals import Linearization, Residual
 
 
 def retracted_knots(spline: UniformSpline, delta: Tensor) -> tuple[Tensor, ...]:
@@ -32,8 +32,7 @@ def retracted_knots(spline: UniformSpline, delta: Tensor) -> tuple[Tensor, ...]:
 
 def linearize(residual: Residual, spline: UniformSpline, params: dict[str, Tensor], method: str = "recursive") -> Linearization:
     """Residuals and Jacobian blocks of one residual block by ``torch.func.jacfwd`` (see the module docstring)."""
-    kind = spline_kind(spline)
-    residual._check_kind(kind)
+    kind = residual.check(spline, params)
     k, D, N = spline.order, spline.tangent_dim, spline.num_knots
     names = residual.parameter_names()
     with torch.no_grad():

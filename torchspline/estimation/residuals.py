@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from .. import _validation as V
 from ..lie import se3, so3
 from ..splines import RdSpline, SE3Spline, SO3Spline, SO3xR3Spline, SplineEvaluation, UniformSpline
 from .robust import RobustLoss, TrivialLoss
@@ -98,6 +99,30 @@ def _left(A: Tensor, J: Tensor) -> Tensor:
     return A.unsqueeze(-3) @ J
 
 
+def _as_float_tensor(x, name: str, other=None) -> Tensor:
+    """x as a tensor; non-tensors (lists, floats) become float64, or ``other``'s dtype when that is a
+    float32/float64 tensor (never torch's float32 default)."""
+    if x is None:
+        raise TypeError(f"{name} must be a tensor, got None")
+    if isinstance(x, Tensor):
+        return x
+    dtype = other.dtype if isinstance(other, Tensor) and other.dtype in V.SUPPORTED_DTYPES else torch.float64
+    device = other.device if isinstance(other, Tensor) and other.device.type != "meta" else None
+    try:
+        return torch.as_tensor(x, dtype=dtype, device=device)
+    except (TypeError, ValueError, RuntimeError) as e:
+        raise TypeError(f"{name} must be a tensor or a nested list of numbers, got {type(x).__name__}: {e}") from None
+
+
+def _check_data_tensor(x: Tensor, name: str) -> None:
+    """x must be float32/float64 and not on the meta device."""
+    V.reject_meta(x, name)
+    if not x.is_floating_point():
+        raise TypeError(f"{name} must be a floating-point tensor, got {x.dtype}")
+    if x.dtype not in V.SUPPORTED_DTYPES:
+        raise TypeError(f"{name} must be float32 or float64, got {x.dtype}")
+
+
 @dataclass
 class Linearization:
     """One residual block at the current estimate.
@@ -138,10 +163,12 @@ class Residual:
         self, times: Tensor, measured: Tensor, *, information=None, loss: RobustLoss | None = None,
         time_offset: str | None = None, name: str | None = None,
     ) -> None:
-        times = torch.as_tensor(times)
-        measured = torch.as_tensor(measured)
-        if not times.is_floating_point() or not measured.is_floating_point():
-            raise TypeError("times and measurements must be floating-point tensors")
+        times = _as_float_tensor(times, "times", measured)
+        measured = _as_float_tensor(measured, "measured", times)
+        _check_data_tensor(times, "times")
+        _check_data_tensor(measured, "measured")
+        if times.device != measured.device:
+            raise ValueError(f"times (on {times.device}) and measured (on {measured.device}) must be on the same device")
         if times.ndim != 1:
             raise ValueError(f"times must have shape (M,), got {tuple(times.shape)}")
         measured = self._standardize(measured)
@@ -185,16 +212,60 @@ class Residual:
         """Names of the extra parameters this residual uses (biases, gravity, time offset)."""
         return [self.time_offset] if self.time_offset else []
 
+    def parameter_shapes(self) -> dict[str, tuple[int, ...]]:
+        """The shape each named parameter must have: (1,) for the time offset τ, (3,) biases/gravity."""
+        return {self.time_offset: (1,)} if self.time_offset else {}
+
+    def _check_spline(self, spline: UniformSpline, kind: str) -> None:
+        """Per-type checks of the measurements against the spline (e.g. its dimension)."""
+
+    def check(self, spline: UniformSpline, params: dict[str, Tensor]) -> str:
+        """Check the spline (kind, device) and the parameters this residual uses (present, tensors of
+        the declared shape, finite, on the spline's device); returns the spline kind.
+
+        Raises TypeError / ValueError, and KeyError for a name missing from ``params``.
+        """
+        kind = spline_kind(spline)
+        self._check_kind(kind)
+        if spline.device.type == "meta":
+            raise ValueError(f"{self.name}: the spline is on the meta device")
+        if self.times.device != spline.device:
+            raise ValueError(f"{self.name}: the measurements (on {self.times.device}) must be on the spline's device ({spline.device})")
+        self._check_spline(spline, kind)
+        if not isinstance(params, dict):
+            raise TypeError(f"params must be a dict name → tensor, got {type(params).__name__}")
+        for name, shape in self.parameter_shapes().items():
+            if name not in params:
+                raise KeyError(f"{self.name} uses parameter {name!r}, which is not in params (names: {sorted(map(str, params))})")
+            value = params[name]
+            what = f"{self.name}: parameter {name!r}"
+            if not isinstance(value, Tensor):
+                raise TypeError(f"{what} must be a tensor of shape {shape}, got {type(value).__name__}")
+            _check_data_tensor(value, what)
+            if value.device != spline.device:
+                raise ValueError(f"{what} (on {value.device}) must be on the spline's device ({spline.device})")
+            if tuple(value.shape) != shape:
+                raise ValueError(f"{what} must have shape {shape}, got {tuple(value.shape)}")
+            if not bool(torch.isfinite(value.detach()).all()):
+                raise ValueError(f"{what} contains non-finite values")
+        return kind
+
     # ---- shared ---------------------------------------------------------------------------------
     def _information(self, information, keep: Tensor) -> Tensor:
         m = self.dim
-        dtype = self.measured.dtype
+        dtype, device = self.measured.dtype, self.measured.device
         if information is None:
-            W = torch.eye(m, dtype=dtype)
+            W = torch.eye(m, dtype=dtype, device=device)
         elif isinstance(information, (int, float)):
-            W = float(information) * torch.eye(m, dtype=dtype)
+            W = float(information) * torch.eye(m, dtype=dtype, device=device)
         else:
-            W = torch.as_tensor(information, dtype=dtype)
+            V.reject_meta(information, "information")
+            if isinstance(information, Tensor) and information.device != device:
+                raise ValueError(f"information (on {information.device}) must be on the measurements' device ({device})")
+            try:
+                W = torch.as_tensor(information, dtype=dtype, device=device)
+            except (TypeError, ValueError, RuntimeError) as e:
+                raise TypeError(f"information must be a float or a tensor, got {type(information).__name__}: {e}") from None
             if W.shape == (m,):
                 W = torch.diag(W)
             elif W.ndim == 3 and W.shape[1:] == (m, m) and W.shape[0] == keep.shape[0]:
@@ -205,7 +276,7 @@ class Residual:
             raise ValueError("information contains non-finite values")
         if not torch.allclose(W, W.transpose(-1, -2)):
             raise ValueError("information matrices must be symmetric")
-        if bool((torch.linalg.eigvalsh(W) < -1e-12 * W.abs().amax().clamp_min(1)).any()):
+        if W.numel() and bool((torch.linalg.eigvalsh(W) < -1e-12 * W.abs().amax().clamp_min(1)).any()):
             raise ValueError("information matrices must be positive semi-definite")
         return W if W.ndim == 3 else W.unsqueeze(0)
 
@@ -233,8 +304,7 @@ class Residual:
 
     def residuals(self, spline: UniformSpline, params: dict[str, Tensor], method: str = "recursive") -> Tensor:
         """r (M, m) at the current estimate; differentiable w.r.t. the knots and parameters."""
-        kind = spline_kind(spline)
-        self._check_kind(kind)
+        kind = self.check(spline, params)
         out = spline.evaluate(self.spline_times(spline, params), derivatives=self.derivatives, method=method)
         return self.predict(out, kind, params)
 
@@ -249,8 +319,7 @@ class Residual:
     @torch.no_grad()
     def linearize(self, spline: UniformSpline, params: dict[str, Tensor]) -> Linearization:
         """Residuals and analytic Jacobians at the current estimate (see :class:`Linearization`)."""
-        kind = spline_kind(spline)
-        self._check_kind(kind)
+        kind = self.check(spline, params)
         t = self.spline_times(spline, params)
         extra = 1 if self.time_offset else 0
         out = spline.evaluate(t, derivatives=self.derivatives + extra)
@@ -306,9 +375,14 @@ class PositionResidual(Residual):
     derivatives, kinds = 0, ("rd", "se3", "so3xr3")
 
     def __init__(self, times, measured, **kwargs) -> None:
-        measured = torch.as_tensor(measured)
+        measured = _as_float_tensor(measured, "measured", times)
         self.dim = measured.shape[-1] if measured.ndim == 2 else 3
         super().__init__(times, measured, **kwargs)
+
+    def _check_spline(self, spline, kind):
+        expected = spline.tangent_dim if kind == "rd" else 3
+        if self.dim != expected:
+            raise ValueError(f"{self.name}: a {kind} spline has {expected}-D positions, got measurements (M, {self.dim})")
 
     def predict(self, out, kind, params):
         p = _position(out.value, kind)
@@ -337,8 +411,11 @@ class PoseResidual(Residual):
     derivatives, kinds = 0, ("rd", "so3", "se3", "so3xr3")
 
     def __init__(self, times, measured, **kwargs) -> None:
-        measured = torch.as_tensor(measured)
-        self.dim = {(4, 4): 6, (3, 3): 3}.get(tuple(measured.shape[1:]), measured.shape[-1])
+        measured = _as_float_tensor(measured, "measured", times)
+        if measured.ndim < 2:
+            self.dim = 0  # rejected by _standardize
+        else:
+            self.dim = {(4, 4): 6, (3, 3): 3}.get(tuple(measured.shape[1:]), measured.shape[-1])
         super().__init__(times, measured, **kwargs)
 
     def _standardize(self, measured: Tensor) -> Tensor:
@@ -394,7 +471,7 @@ class _DerivativeResidual(Residual):
     _next_field: str
 
     def __init__(self, times, measured, **kwargs) -> None:
-        measured = torch.as_tensor(measured)
+        measured = _as_float_tensor(measured, "measured", times)
         self.dim = measured.shape[-1] if measured.ndim == 2 else 0  # 0: rejected by _standardize
         super().__init__(times, measured, **kwargs)
 
@@ -402,6 +479,10 @@ class _DerivativeResidual(Residual):
         super()._check_kind(kind)
         if kind in ("se3", "so3xr3") and self.dim != 6 or kind == "so3" and self.dim != 3:
             raise ValueError(f"{self.name}: a {kind} spline's derivatives have {6 if kind != 'so3' else 3} components, got {self.dim}")
+
+    def _check_spline(self, spline, kind):
+        if kind == "rd" and self.dim != spline.tangent_dim:
+            raise ValueError(f"{self.name}: an R^{spline.tangent_dim} spline's derivatives have {spline.tangent_dim} components, got {self.dim}")
 
     def predict(self, out, kind, params):
         x = getattr(out, self._field)
@@ -443,6 +524,9 @@ class GyroscopeResidual(Residual):
     def parameter_names(self):
         return super().parameter_names() + ([self.bias] if self.bias else [])
 
+    def parameter_shapes(self):
+        return {**super().parameter_shapes(), **({self.bias: (3,)} if self.bias else {})}
+
     def predict(self, out, kind, params):
         w = _angular(out.velocity, kind)
         r = w - self.measured.to(w.dtype)
@@ -478,14 +562,32 @@ class AccelerometerResidual(Residual):
     def __init__(self, times, measured, *, bias: str | None = None, gravity: str | Tensor = "gravity", **kwargs) -> None:
         super().__init__(times, measured, **kwargs)
         if not isinstance(gravity, str):
-            gravity = torch.as_tensor(gravity, dtype=self.measured.dtype)
+            if gravity is None or isinstance(gravity, bool):
+                raise TypeError(f"gravity must be a parameter name or a (3,) tensor, got {gravity!r}")
+            V.reject_meta(gravity, "gravity")
+            if isinstance(gravity, Tensor) and gravity.device != self.measured.device:
+                raise ValueError(f"gravity (on {gravity.device}) must be on the measurements' device ({self.measured.device})")
+            try:
+                gravity = torch.as_tensor(gravity, dtype=self.measured.dtype, device=self.measured.device)
+            except (TypeError, ValueError, RuntimeError) as e:
+                raise TypeError(f"gravity must be a parameter name or a (3,) tensor: {e}") from None
             if gravity.shape != (3,):
                 raise ValueError(f"gravity must be a parameter name or a (3,) tensor, got shape {tuple(gravity.shape)}")
+            if not bool(torch.isfinite(gravity).all()):
+                raise ValueError(f"gravity contains non-finite values: {gravity.tolist()}")
         self.bias, self.gravity = bias, gravity
 
     def parameter_names(self):
         names = super().parameter_names() + ([self.bias] if self.bias else [])
         return names + ([self.gravity] if isinstance(self.gravity, str) else [])
+
+    def parameter_shapes(self):
+        shapes = {**super().parameter_shapes(), **({self.bias: (3,)} if self.bias else {})}
+        return {**shapes, **({self.gravity: (3,)} if isinstance(self.gravity, str) else {})}
+
+    def _check_spline(self, spline, kind):
+        if not isinstance(self.gravity, str) and self.gravity.device != spline.device:
+            raise ValueError(f"{self.name}: the fixed gravity (on {self.gravity.device}) must be on the spline's device ({spline.device})")
 
     def _g(self, params, like: Tensor) -> Tensor:
         g = params[self.gravity] if isinstance(self.gravity, str) else self.gravity

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from torch import Tensor
 
+from .. import _validation as V
+
 
 class RobustLoss:
     """Base class: ``rho(s)`` and ``weight(s)`` = ρ'(s) for s ≥ 0, elementwise."""
@@ -38,13 +40,11 @@ class HuberLoss(RobustLoss):
     """ρ(s) = s for s ≤ δ², 2δ√s − δ² beyond: quadratic inside, linear in ‖r‖ outside.
 
     Args:
-        delta: δ > 0, the whitened residual norm where the loss turns linear.
+        delta: δ > 0 (finite), the whitened residual norm where the loss turns linear.
     """
 
     def __init__(self, delta: float = 1.0) -> None:
-        if not delta > 0:
-            raise ValueError(f"HuberLoss delta must be > 0, got {delta!r}")
-        self.delta = float(delta)
+        self.delta = V.check_positive_real(delta, "HuberLoss delta")
 
     def rho(self, s: Tensor) -> Tensor:
         d = self.delta
@@ -62,13 +62,11 @@ class CauchyLoss(RobustLoss):
     """ρ(s) = c² log(1 + s / c²): redescending influence, for gross outliers.
 
     Args:
-        scale: c > 0, the whitened residual norm where the loss starts to flatten.
+        scale: c > 0 (finite), the whitened residual norm where the loss starts to flatten.
     """
 
     def __init__(self, scale: float = 1.0) -> None:
-        if not scale > 0:
-            raise ValueError(f"CauchyLoss scale must be > 0, got {scale!r}")
-        self.scale = float(scale)
+        self.scale = V.check_positive_real(scale, "CauchyLoss scale")
 
     def rho(self, s: Tensor) -> Tensor:
         c2 = self.scale**2

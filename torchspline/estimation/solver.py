@@ -26,6 +26,7 @@ from typing import Callable, Iterable
 import torch
 from torch import Tensor
 
+from .. import _validation as V
 from ..splines import SO3xR3Spline, UniformSpline
 from . import autodiff
 from .normal_equations import BandedNormalEquations, NotPositiveDefinite
@@ -51,23 +52,53 @@ class Problem:
         self, spline: UniformSpline, residuals: Iterable[Residual], parameters: dict[str, Tensor] | None = None,
         fixed: Iterable[str] = (),
     ) -> None:
+        if not isinstance(spline, UniformSpline):
+            raise TypeError(f"spline must be a torchspline spline, got {type(spline).__name__}")
         if spline.batch_shape != ():
             raise ValueError(f"the solver fits one trajectory: the spline's batch shape must be (), got {spline.batch_shape}")
+        if spline.device.type == "meta":
+            raise ValueError("the spline is on the meta device; the solver needs knots with data")
         self.spline = spline
         self.kind = spline_kind(spline)
-        self.residuals = list(residuals)
+        if residuals is None or isinstance(residuals, (str, bytes, Residual)):
+            raise TypeError(f"residuals must be an iterable of Residual blocks, got {type(residuals).__name__}")
+        try:
+            self.residuals = list(residuals)
+        except TypeError:
+            raise TypeError(f"residuals must be an iterable of Residual blocks, got {type(residuals).__name__}") from None
         if not self.residuals:
             raise ValueError("a problem needs at least one residual block")
-        self.parameters = {
-            name: torch.as_tensor(value, dtype=spline.dtype).detach().clone().reshape(-1)
-            for name, value in (parameters or {}).items()
-        }
+        for i, res in enumerate(self.residuals):
+            if not isinstance(res, Residual):
+                raise TypeError(f"residuals[{i}] must be a Residual block, got {type(res).__name__}")
+        if parameters is None:
+            parameters = {}
+        if not isinstance(parameters, dict):
+            raise TypeError(f"parameters must be a dict name → initial value, got {type(parameters).__name__}")
+        self.parameters = {}
+        for name, value in parameters.items():
+            V.reject_meta(value, f"parameter {name!r}")
+            if isinstance(value, Tensor) and value.device != spline.device:
+                raise ValueError(f"parameter {name!r} (on {value.device}) must be on the spline's device ({spline.device})")
+            try:
+                value = torch.as_tensor(value, dtype=spline.dtype, device=spline.device)
+            except (TypeError, ValueError, RuntimeError) as e:
+                raise TypeError(f"parameter {name!r} must be a tensor of real numbers: {e}") from None
+            self.parameters[name] = value.detach().clone().reshape(-1)
         for name, value in self.parameters.items():
             if not bool(torch.isfinite(value).all()):
                 raise ValueError(f"parameter {name!r} has non-finite values")
         missing = {n for r in self.residuals for n in r.parameter_names()} - set(self.parameters)
         if missing:
             raise ValueError(f"residuals use parameters that were not given: {sorted(missing)}")
+        for res in self.residuals:
+            res._check_kind(self.kind)
+            for name, shape in res.parameter_shapes().items():
+                if tuple(self.parameters[name].shape) != shape:
+                    raise ValueError(f"{res.name} needs parameter {name!r} of shape {shape}, "
+                                     f"got {tuple(parameters[name].shape) if isinstance(parameters[name], Tensor) else tuple(self.parameters[name].shape)}")
+        if fixed is None or not isinstance(fixed, Iterable):
+            raise TypeError(f"fixed must be an iterable of parameter names, got {type(fixed).__name__}")
         self.fixed = set(fixed)
         unknown = self.fixed - set(self.parameters)
         if unknown:
@@ -238,10 +269,17 @@ def solve(
     Stops on the first criterion met, or after ``max_iterations`` (``converged`` is then False).
     Raises :class:`~.normal_equations.NotPositiveDefinite` if Gauss–Newton meets a singular system.
     """
-    if method not in METHODS:
+    if not isinstance(problem, Problem):
+        raise TypeError(f"solve needs a Problem, got {type(problem).__name__}")
+    if not isinstance(method, str) or method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    if max_iterations < 0:
-        raise ValueError(f"max_iterations must be >= 0, got {max_iterations}")
+    max_iterations = V.check_int(max_iterations, "max_iterations", low=0)
+    initial_damping = V.check_positive_real(initial_damping, "initial_damping", allow_zero=True)
+    function_tolerance = V.check_positive_real(function_tolerance, "function_tolerance", allow_zero=True)
+    gradient_tolerance = V.check_positive_real(gradient_tolerance, "gradient_tolerance", allow_zero=True)
+    step_tolerance = V.check_positive_real(step_tolerance, "step_tolerance", allow_zero=True)
+    if callback is not None and not callable(callback):
+        raise TypeError(f"callback must be callable or None, got {type(callback).__name__}")
     lm = method == "levenberg-marquardt"
     started = time.perf_counter()
     cost, normal = problem.linearize(jacobians, derivatives)
