@@ -1,0 +1,1 @@
+"""Reliability tests: malformed-input fuzzing, serialization round trips, determinism."""
