@@ -11,7 +11,7 @@ import torch
 
 import torchspline as ts
 
-from tests.conftest import KINDS, LIE_KINDS, make_spline, random_spline, random_walk_knots, single_threaded, tangent_difference
+from tests.conftest import KINDS, LIE_KINDS, make_spline, random_spline, random_walk_knots, single_threaded
 
 
 @pytest.fixture(autouse=True, scope="module")
