@@ -15,27 +15,18 @@ cached per (k, kind, derivative order, dtype, device).
 from __future__ import annotations
 
 import functools
-import operator
 from fractions import Fraction
 from math import comb, factorial
 
 import torch
 from torch import Tensor
 
-from ._validation import check_order
+from ._validation import check_int, check_order
 
 
 def _check_derivative(derivative: object) -> int:
     """The derivative order r as a Python int (numpy integers accepted); bools, floats and r < 0 are rejected."""
-    if isinstance(derivative, bool):
-        raise TypeError(f"derivative must be an integer >= 0, got the bool {derivative!r}")
-    try:
-        r = operator.index(derivative)
-    except TypeError:
-        raise TypeError(f"derivative must be an integer >= 0, got {type(derivative).__name__} {derivative!r}") from None
-    if r < 0:
-        raise ValueError(f"derivative must be an integer >= 0, got {r}")
-    return r
+    return check_int(derivative, "derivative", low=0)
 
 
 def _check_cumulative(cumulative: object) -> bool:
