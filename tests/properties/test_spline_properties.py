@@ -69,14 +69,18 @@ def trailing(kind, name):
     return value_trailing(kind) if name == "value" else 1
 
 
-def compare(case, a, b, tol, label, names=NAMES):
-    errors = {}
-    for name in names:
-        x, y = getattr(a, name), getattr(b, name)
-        errors[name] = relative_error(x, y, trailing(case.kind, name), derivative_scale(case, name))
-        target(errors[name], label=f"{label} {name}")
+def assert_within(errors, tol, label):
+    """Report each error to hypothesis (``target``) and fail on any above its tolerance."""
+    for name, error in errors.items():
+        target(error, label=f"{label} {name}")
     bad = {n: e for n, e in errors.items() if not e <= tol[n]}
     assert not bad, f"{label}: errors {errors} exceed {tol}"
+
+
+def compare(case, a, b, tol, label, names=NAMES):
+    errors = {name: relative_error(getattr(a, name), getattr(b, name), trailing(case.kind, name),
+                                   derivative_scale(case, name)) for name in names}
+    assert_within(errors, tol, label)
 
 
 @over_the_grid
@@ -210,11 +214,7 @@ def _batch_vs_alone(case, t, out):
 
 def _check_batch(case, t, tol, label):
     out = case.spline().evaluate(t, 3)
-    errors = _batch_vs_alone(case, t, out)
-    for name in NAMES:
-        target(errors[name], label=f"{label} {name}")
-    bad = {n: e for n, e in errors.items() if not e <= tol[n]}
-    assert not bad, f"{label}: errors {errors} exceed {tol}"
+    assert_within(_batch_vs_alone(case, t, out), tol, label)
 
 
 @over_the_grid

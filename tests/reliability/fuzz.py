@@ -166,12 +166,23 @@ def build_case(entry: str, label: str, fn: Callable, slots: dict[str, Mut], *, c
                 all(m.finite for m in slots.values()), rtol)
 
 
-def single_slot_cases(entry, fn, base: dict[str, Any], mutations: dict[str, Iterable[Mut]], **kw) -> list[Case]:
-    """One case per mutation of each slot (the other slots at their base values)."""
+def single_slot_cases(entry, fn, base: dict[str, Any], mutations: dict[str, Iterable[Mut]], *, check=None,
+                      rtol_for=None, **kw) -> list[Case]:
+    """One case per mutation of each slot (the other slots at their base values).
+
+    ``check(slot, mutation)`` gives each case its result check (or None); ``rtol_for(slot)`` its
+    reference tolerance (or None for the default).
+    """
     cases = []
     for slot, muts in mutations.items():
         for m in muts:
-            cases.append(build_case(entry, f"{slot}={m.label}", fn, {slot: m}, base=base, **kw))
+            extra = dict(kw)
+            if rtol_for is not None:
+                extra["rtol"] = rtol_for(slot)
+            case = build_case(entry, f"{slot}={m.label}", fn, {slot: m}, base=base, **extra)
+            if check is not None:
+                case.check = check(slot, m)
+            cases.append(case)
     return cases
 
 

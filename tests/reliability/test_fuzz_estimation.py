@@ -84,12 +84,7 @@ def _integral_cases():
                    F.work("batch (0,)", _spline("rd", (0,))), F.work("batch (2, 3)", _spline("rd", (2, 3))),
                    F.work("float32", ts.RdSpline(spline.knots.float(), order=4, dt=0.5))],
     }
-    cases = []
-    for slot, ms in muts.items():
-        for m in ms:
-            c = F.build_case(entry, f"{slot}={m.label}", fn, {slot: m}, base=base)
-            c.check = check_for({**base, slot: m.value})
-            cases.append(c)
+    cases = F.single_slot_cases(entry, fn, base, muts, check=lambda slot, m: check_for({**base, slot: m.value}))
     cases.append(F.Case(entry, "t_start (2,) against t_end (3,)", lambda: fn(spline, vec[:2], end_vec), F.RAISE))
     # t_end = (3,) with t_start = (M,) tensors
     cases.append(F.Case(entry, "both (M,) tensors", lambda: fn(spline, vec, end_vec), F.WORK,
@@ -138,11 +133,7 @@ def _quadratic_cases(kind):
     F.override(muts["order"], numpy_int64=F.EITHER)
     cases = [F.Case(entry, "t_start > t_end", lambda: fn(spline, 2, None, 2.0, 1.0, None), F.RAISE),
              F.Case(entry, "t_start = t_end (empty interval)", lambda: fn(spline, 2, None, 1.0, 1.0, None), F.WORK, check=check)]
-    for slot, ms in muts.items():
-        for m in ms:
-            c = F.build_case(entry, f"{slot}={m.label}", fn, {slot: m}, base=base)
-            c.check = check if slot != "spline" else None
-            cases.append(c)
+    cases += F.single_slot_cases(entry, fn, base, muts, check=lambda slot, m: check if slot != "spline" else None)
     cases += F.combination_cases(entry, fn, base, {"order": muts["order"], "weight": muts["weight"]}, count=6, seed=6)
     return cases
 
@@ -169,13 +160,7 @@ def _matrix_cases():
         "t_start": _interval_mutations(spline, 0.4),
         "spline": [F.bad("SO3Spline", _spline("so3")), F.bad("None", None)],
     }
-    cases = []
-    for slot, ms in muts.items():
-        for m in ms:
-            c = F.build_case(entry, f"{slot}={m.label}", fn, {slot: m}, base=base)
-            c.check = check if slot != "spline" else None
-            cases.append(c)
-    return cases
+    return F.single_slot_cases(entry, fn, base, muts, check=lambda slot, m: check if slot != "spline" else None)
 
 
 def _motion_prior_cases(kind):
@@ -206,13 +191,8 @@ def _motion_prior_cases(kind):
         "spline": [F.bad("None", None), F.either("batched spline (2,)", _spline(kind, (2,)))],
     }
     F.override(muts["weight"], zero=F.WORK)
-    cases = []
-    for slot, ms in muts.items():
-        for m in ms:
-            c = F.build_case(entry, f"{slot}={m.label}", fn, {slot: m}, base=base, accept=RESIDUAL_ACCEPT)
-            c.check = check if slot not in ("spline",) else None
-            cases.append(c)
-    return cases
+    return F.single_slot_cases(entry, fn, base, muts, accept=RESIDUAL_ACCEPT,
+                               check=lambda slot, m: check if slot != "spline" else None)
 
 
 def test_integral_inputs():
@@ -293,10 +273,7 @@ def _fit_cases(kind):
     }
     if kind == "rd":  # a constant sample sequence is fine; values (M, 0) have d = 0
         muts["values"].append(F.either("d = 0", values[:, :0]))
-    cases = []
-    for slot, ms in muts.items():
-        for m in ms:
-            cases.append(F.build_case(entry, f"{slot}={m.label}", fn, {slot: m}, base=base, rtol=1e-7))
+    cases = F.single_slot_cases(entry, fn, base, muts, rtol=1e-7)
     cases.append(F.Case(entry, "M = 0 (no samples)", lambda: fn(**{**base, "times": t[:0], "values": values[:0]}), F.RAISE))
     cases.append(F.Case(entry, "M = 1", lambda: fn(**{**base, "times": t[:1], "values": values[:1]}), F.EITHER))
     cases.append(F.Case(entry, "all times equal", lambda: fn(**{**base, "times": torch.zeros_like(t)}), F.EITHER))
@@ -330,10 +307,7 @@ def _suggest_cases(kind):
         "candidates": [F.work("one", [0.5]), F.work("tensor", torch.tensor([0.5, 1.0])), F.work("tuple", (0.5, 1.0)), F.either("empty", [])],
         "order": [F.work("5", 5), F.either("1", 1), F.either("None", None)],
     }
-    cases = []
-    for slot, ms in muts.items():
-        for m in ms:
-            cases.append(F.build_case(entry, f"{slot}={m.label}", fn, {slot: m}, base=base))
+    cases = F.single_slot_cases(entry, fn, base, muts)
     validation = {**base, "method": "validation"}
     vmuts = {
         "candidates": [F.bad("empty", []), F.bad("negative", [-1.0, 0.5]), F.bad("NaN", [math.nan]), F.bad("str", "a"),
@@ -343,9 +317,7 @@ def _suggest_cases(kind):
         "order": [F.bad("1", 1), F.bad("0", 0), F.bad("2.5", 2.5)],
         "times": [F.bad("duplicate times", torch.zeros_like(t))],
     }
-    for slot, ms in vmuts.items():
-        for m in ms:
-            cases.append(F.build_case(entry + "[validation]", f"{slot}={m.label}", fn, {slot: m}, base=validation))
+    cases += F.single_slot_cases(entry + "[validation]", fn, validation, vmuts)
     cases.append(F.Case(entry, "samples that do not move (spectrum)",
                         lambda: fn(**{**base, "values": values[:1].expand_as(values)}), F.RAISE))
     return cases
@@ -461,12 +433,7 @@ def _residual_cases(name):
                            F.bad("NaN tensor", torch.full((3,), math.nan, dtype=F64)), F.bad("Inf tensor", torch.tensor([0.0, 0.0, math.inf], dtype=F64)),
                            F.bad("(4,)", torch.zeros(4, dtype=F64)), F.bad("meta", PARAMS["gravity"].to("meta")), F.bad("None", None), F.bad("int", 5),
                            F.bad("'missing'", "missing")]
-    cases = []
-    for slot, ms in muts.items():
-        for mm in ms:
-            c = F.build_case(entry, f"{slot}={mm.label}", fn, {slot: mm}, base=base, accept=RESIDUAL_ACCEPT)
-            c.check = check
-            cases.append(c)
+    cases = F.single_slot_cases(entry, fn, base, muts, accept=RESIDUAL_ACCEPT, check=lambda slot, m: check)
     cases.append(F.Case(entry, "time offset tau of shape (2,)", lambda: fn(**{**base, "time_offset": "tau",
                                                                               "params": {**PARAMS, "tau": torch.zeros(2, dtype=F64)}}), F.RAISE,
                         accept=RESIDUAL_ACCEPT))
@@ -562,10 +529,7 @@ def _problem_cases():
         "function_tolerance": [F.work("0", 0.0), F.either("NaN", math.nan), F.either("-1", -1.0), F.bad("str", "x")],
         "callback": [F.work("a function", lambda log: None), F.bad("int", 5), F.bad("str", "print")],
     }
-    cases = []
-    for slot, ms in muts.items():
-        for m in ms:
-            cases.append(F.build_case(entry, f"{slot}={m.label}", fn, {slot: m}, base=base, accept=SOLVE_ACCEPT, rtol=1e-9))
+    cases = F.single_slot_cases(entry, fn, base, muts, accept=SOLVE_ACCEPT, rtol=1e-9)
     cases.append(F.Case(entry, "Gauss-Newton on an unobservable problem (no measurements)", lambda: fn(**{
         **base, "residuals": [est.GyroscopeResidual(TIMES[:0], torch.zeros(0, 3, dtype=F64))], "parameters": {}, "method": "gauss-newton"}),
         F.EITHER, accept=SOLVE_ACCEPT))

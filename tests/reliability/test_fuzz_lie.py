@@ -141,12 +141,9 @@ def _cases(module_name: str, name: str):
                     "a NaN/Inf in row 0 changed the other rows"
         return _check
 
-    cases = []
-    for slot, muts in mutations.items():
-        for m in muts:
-            case = F.build_case(entry, f"{slot}={m.label}", fn, {slot: m}, base=base)
-            case.check = make_check({**base, slot: m.value}, getattr(m, "check_rows", False))
-            cases.append(case)
+    cases = F.single_slot_cases(
+        entry, fn, base, mutations,
+        check=lambda slot, m: make_check({**base, slot: m.value}, getattr(m, "check_rows", False)))
     for case in F.combination_cases(entry, fn, base, mutations, count=8, seed=1):
         cases.append(case)  # checks: finiteness and reference only (shapes follow from the reference)
     return cases
@@ -185,13 +182,9 @@ def _basis_cases():
                   F.bad("'float64' (a str)", "float64"), F.either("None", None)],
         "device": [F.work("'cpu'", "cpu"), F.either("'meta'", "meta"), F.bad("'nodevice'", "nodevice"), F.bad("5.5", 5.5)],
     }
-    cases = []
-    for slot, ms in muts.items():
-        for m in ms:
-            c = F.build_case(entry, f"{slot}={m.label}", fn, {slot: m}, base=base)
-            c.check = check_for({**base, slot: m.value}) if slot != "order" or isinstance(m.value, int) else None
-            cases.append(c)
-    return cases
+    return F.single_slot_cases(
+        entry, fn, base, muts,
+        check=lambda slot, m: check_for({**base, slot: m.value}) if slot != "order" or isinstance(m.value, int) else None)
 
 
 def test_basis_inputs():

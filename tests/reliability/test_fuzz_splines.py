@@ -167,12 +167,7 @@ def _constructor_cases(kind, trainable):
     mutations["t0"] = F.scalar_mutations(T0) + [F.work("t0 = -1e6", -1e6), F.either("t0 = 1e300", 1e300)]
     mutations["trainable"] = [F.work(repr(v), v) for v in (None, False, True)] + [F.either("'yes'", "yes"), F.either("1", 1)]
 
-    cases = []
-    for slot, muts in mutations.items():
-        for m in muts:
-            case = F.build_case(entry, f"{slot}={m.label}", fn, {slot: m}, base=base)
-            case.check = check_for({**base, slot: m.value})
-            cases.append(case)
+    cases = F.single_slot_cases(entry, fn, base, mutations, check=lambda slot, m: check_for({**base, slot: m.value}))
     cases += F.combination_cases(entry, fn, base, mutations, count=16, seed=2)
     return cases
 
@@ -278,13 +273,8 @@ def _evaluate_cases(kind, batch, trainable, jacobians=False):
     if not jacobians:
         mutations["method"] = [F.Mut("'product'", "product", F.SAME, "recursive", True)] + F.choice_mutations("recursive")
         mutations["backward"] = [F.Mut("'autograd'", "autograd", F.SAME, "analytic", True)] + F.choice_mutations("analytic")
-    cases = []
-    for slot, muts in mutations.items():
-        for m in muts:
-            case = F.build_case(entry, f"{slot}={m.label}", fn, {slot: m}, base=base,
-                                rtol=1e-9 if slot in ("method", "backward") else None)
-            case.check = check_for({**base, slot: m.value})
-            cases.append(case)
+    cases = F.single_slot_cases(entry, fn, base, mutations, check=lambda slot, m: check_for({**base, slot: m.value}),
+                                rtol_for=lambda slot: 1e-9 if slot in ("method", "backward") else None)
     cases += F.combination_cases(entry, fn, base, {"t": mutations["t"], "derivatives": mutations["derivatives"]},
                                  count=12, seed=3)
     return cases
@@ -510,12 +500,9 @@ def _layer_cases(group):
                tiny=F.RAISE, huge=F.RAISE)  # dt changes t_max: the base times fall outside (or cannot be resolved)
     if group == "rd":
         mutations["dim"] = [F.bad("None", None), F.bad("0", 0), F.bad("2.0", 2.0), F.bad("3 (tangents have 2)", 3), F.bad("'2'", "2")]
-    cases = []
-    for slot, muts in mutations.items():
-        for m in muts:
-            case = F.build_case(entry, f"{slot}={m.label}", fn, {slot: m}, base=base)
-            case.check = check_for({**base, slot: m.value}) if slot in ("tangents", "t", "derivatives") else None
-            cases.append(case)
+    cases = F.single_slot_cases(
+        entry, fn, base, mutations,
+        check=lambda slot, m: check_for({**base, slot: m.value}) if slot in ("tangents", "t", "derivatives") else None)
     cases += F.combination_cases(entry, fn, base, {"tangents": tan, "t": mutations["t"]}, count=12, seed=5)
 
     def backward(batch):

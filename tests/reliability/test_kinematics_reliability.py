@@ -99,11 +99,8 @@ def _transform_cases():
                                    empty_batch=F.RAISE) + [F.bad("zero quaternion", torch.zeros_like(quat)),
                                                            F.same("-q (same rotation)", -quat, quat), F.work("unnormalized 3q", 3 * quat)],
     }
-    for slot, ms in muts.items():
-        for m in ms:
-            c = F.build_case("kinematics.from_pos_quat", f"{slot}={m.label}", from_pq, {slot: m}, base=base)
-            c.check = lambda out: F.expect_shape(out, (5, 4, 4))
-            cases.append(c)
+    cases += F.single_slot_cases("kinematics.from_pos_quat", from_pq, base, muts,
+                                 check=lambda slot, m: lambda out: F.expect_shape(out, (5, 4, 4)))
     cases += F.combination_cases("kinematics.from_pos_quat", from_pq, base, muts, count=8, seed=9)
     return cases
 
@@ -212,11 +209,7 @@ def _trajectory_cases():
         muts = {"t": t_muts, "derivatives": [F.work("0", 0), F.work("1", 1), F.bad("3", 3), F.bad("-1", -1), F.bad("None", None),
                                              F.bad("1.0", 1.0)]}
         base = {"t": t, "derivatives": 2}
-        for slot, ms in muts.items():
-            for m in ms:
-                c = F.build_case(entry, f"{slot}={m.label}", fn, {slot: m}, base=base)
-                c.check = check_for({**base, slot: m.value})
-                cases.append(c)
+        cases += F.single_slot_cases(entry, fn, base, muts, check=lambda slot, m: check_for({**base, slot: m.value}))
     spline = _trajectory().spline
     for label, call in [
         ("chain=None", lambda: K.JointSpaceTrajectory(None, spline)),
