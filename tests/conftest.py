@@ -41,6 +41,13 @@ def random_walk_knots(kind, num_knots, batch=(), dtype=torch.float64, generator=
     return (R.to(dtype), p.to(dtype))
 
 
+def as_knots(parts):
+    """The argument of ``append_knots`` from constructor-style knot tensors: the tensor itself, or
+    the (rotations, positions) pair of SO3xR3."""
+    parts = tuple(parts)
+    return parts[0] if len(parts) == 1 else parts
+
+
 SPLINE_CLASSES = {"rd": ts.RdSpline, "so3": ts.SO3Spline, "se3": ts.SE3Spline, "so3xr3": ts.SO3xR3Spline}
 
 

@@ -4,13 +4,16 @@
     spline = ts.SO3Spline(knots, order=4, dt=0.1)      # knots (*B, N, 3, 3)
     out = spline.evaluate(t, derivatives=2)            # value, velocity, acceleration
 
-Conventions (time, frames, tangent order, left perturbations) are documented in README.md.
+Conventions (time, frames, tangent order, left perturbations) are documented in docs/conventions.md.
 """
 
 from . import basis, estimation, fitting, priors
 from .lie import se3, so3
-from .splines import RdSpline, SE3Spline, SO3Spline, SO3xR3Spline, SplineEvaluation, SplineJacobians, UniformSpline
-from ._validation import manifold_tolerance
+from .splines import (
+    RdSpline, SE3Spline, SO3Spline, SO3xR3Spline, SplineEvaluation, SplineJacobians, SplineKind, TimeGrid,
+    UniformSpline, get_kernels, kind_by_name, set_kernels,
+)
+from ._validation import checks_enabled, manifold_tolerance, set_checks, unchecked
 from .layers import SplineLayer
 from .times import seconds_since
 from .splines._compiled import compile_kernels, kernels_compiled
@@ -44,6 +47,14 @@ __all__ = [
     "seconds_since",
     "kinematics",
     "manifold_tolerance",
+    "checks_enabled",
+    "set_checks",
+    "unchecked",
+    "SplineKind",
+    "TimeGrid",
+    "kind_by_name",
+    "set_kernels",
+    "get_kernels",
     "compile_kernels",
     "kernels_compiled",
 ]

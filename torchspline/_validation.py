@@ -3,9 +3,12 @@ that names the offending argument, its shape or value — never a silent clamp o
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import math
 import numbers
 import operator
+from collections.abc import Iterator
 
 import torch
 from torch import Tensor
@@ -14,6 +17,39 @@ SUPPORTED_DTYPES = (torch.float32, torch.float64)
 
 
 DT_RANGE = (1e-30, 1e30)  # s
+
+# Value checks (finite values, knots on the manifold, query times in range) read the data and so
+# cost a host synchronization each; shape, dtype and device checks are free and always run.
+_VALUE_CHECKS = contextvars.ContextVar("torchspline_value_checks", default=True)
+
+
+def checks_enabled() -> bool:
+    """Whether the value checks (finite, on the manifold, times in range) run; see :func:`unchecked`."""
+    return _VALUE_CHECKS.get()
+
+
+def set_checks(enabled: bool) -> None:
+    """Turn the value checks on (the default) or off for the current thread / context."""
+    _VALUE_CHECKS.set(bool(enabled))
+
+
+@contextlib.contextmanager
+def unchecked() -> Iterator[None]:
+    """Skip the value checks inside the block, for hot loops whose inputs are known to be valid.
+
+    Shape, dtype and device checks still run. What is skipped: non-finite values in knots, times
+    and tangents, knots off the manifold, and query times outside [t0, t_max] (those are clamped to
+    the nearest segment instead of raising, so a wrong time gives a wrong value, not an error).
+
+        with ts.unchecked():
+            for step in range(10_000):
+                out = spline.evaluate(t)
+    """
+    token = _VALUE_CHECKS.set(False)
+    try:
+        yield
+    finally:
+        _VALUE_CHECKS.reset(token)
 
 
 def manifold_tolerance(dtype: torch.dtype) -> float:
@@ -82,6 +118,8 @@ def check_tensor(x: object, name: str) -> Tensor:
 
 
 def check_finite(x: Tensor, name: str) -> None:
+    if not _VALUE_CHECKS.get():
+        return
     if not bool(torch.isfinite(x).all()):
         bad = (~torch.isfinite(x)).nonzero()[0].tolist()
         raise ValueError(f"{name} contains non-finite values (first at index {bad})")
@@ -98,9 +136,11 @@ def check_knot_shape(knots: Tensor, name: str, trailing: tuple[int, ...], order:
 
 
 def check_rotations(R: Tensor, name: str) -> None:
-    """R (..., 3, 3) must be orthonormal with det +1 within :func:`manifold_tolerance`."""
+    """R (..., n, n) must be orthonormal with det +1 within :func:`manifold_tolerance`."""
+    if not _VALUE_CHECKS.get():
+        return
     tol = manifold_tolerance(R.dtype)
-    eye = torch.eye(3, dtype=R.dtype, device=R.device)
+    eye = torch.eye(R.shape[-1], dtype=R.dtype, device=R.device)
     ortho = (R.transpose(-1, -2) @ R - eye).abs().amax() if R.numel() else torch.tensor(0.0)
     if float(ortho) > tol:
         raise ValueError(
@@ -112,13 +152,19 @@ def check_rotations(R: Tensor, name: str) -> None:
 
 
 def check_transforms(T: Tensor, name: str) -> None:
-    """T (..., 4, 4) must be [[R, p], [0, 0, 0, 1]] with R a rotation."""
+    """T (..., n+1, n+1) must be [[R, p], [0, 1]] with R a rotation (SE(3): n = 3, SE(2): n = 2)."""
+    if not _VALUE_CHECKS.get():
+        return
     tol = manifold_tolerance(T.dtype)
-    bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=T.dtype, device=T.device)
-    err = (T[..., 3, :] - bottom).abs().amax() if T.numel() else torch.tensor(0.0)
+    n = T.shape[-1] - 1
+    bottom = torch.zeros(n + 1, dtype=T.dtype, device=T.device)
+    bottom[n] = 1.0
+    err = (T[..., n, :] - bottom).abs().amax() if T.numel() else torch.tensor(0.0)
     if float(err) > tol:
-        raise ValueError(f"{name} are not SE(3) matrices: last row differs from [0, 0, 0, 1] by {float(err):.3g}")
-    check_rotations(T[..., :3, :3], f"{name} rotation blocks")
+        row = "[" + ", ".join(["0"] * n + ["1"]) + "]"
+        group = f"SE({n})"
+        raise ValueError(f"{name} are not {group} matrices: last row differs from {row} by {float(err):.3g}")
+    check_rotations(T[..., :n, :n], f"{name} rotation blocks")
 
 
 def check_placement(x: Tensor, name: str, dtype: torch.dtype, device: torch.device, other: str) -> None:

@@ -10,7 +10,7 @@ r = ``smoothness_order``, over the whole valid range):
 
 - R^d: linear least squares. The normal equations (AᵀWA + λQ) C = AᵀW Y are banded (bandwidth
   k − 1, one system shared by the d coordinates) and solved by ``scipy.linalg.solveh_banded``.
-- SO(3), SE(3), SO(3)×R³: Levenberg–Marquardt (:func:`torchspline.estimation.solve`) from knots set
+- the Lie-group kinds (SO(3), SE(3), SO(3)×R³, SE(2), SO(2)): Levenberg–Marquardt (:func:`torchspline.estimation.solve`) from knots set
   to the samples nearest their basis functions' centres, with the prior as a residual block
   (:func:`torchspline.priors.motion_prior`).
 
@@ -40,10 +40,7 @@ from torch import Tensor
 
 from . import _validation as V
 from . import basis, priors
-from .lie import se3, so3
-from .splines import RdSpline, SE3Spline, SO3Spline, SO3xR3Spline, UniformSpline
-
-KINDS = ("rd", "so3", "se3", "so3xr3")
+from .splines import RdSpline, SplineKind, UniformSpline, kind_by_name, kind_names
 
 
 @dataclass
@@ -63,18 +60,17 @@ class FitResult:
     seconds: float = 0.0
 
 
-def _check_samples(times, values, kind: str) -> tuple[Tensor, Tensor]:
-    if kind not in KINDS:
-        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+def _check_samples(times, values, kind: str | SplineKind) -> tuple[Tensor, Tensor, SplineKind]:
+    if not isinstance(kind, (str, SplineKind)) or isinstance(kind, str) and kind not in kind_names():
+        raise ValueError(f"kind must be one of {kind_names()} (or a SplineKind), got {kind!r}")
     times, values = V.check_tensor(times, "times"), V.check_tensor(values, "values")
     if times.ndim != 1:
         raise ValueError(f"times must have shape (M,), got {tuple(times.shape)}")
-    trailing = {"so3": (3, 3), "se3": (4, 4), "so3xr3": (4, 4)}.get(kind)
-    if kind == "rd":
-        if values.ndim != 2:
-            raise ValueError(f"R^d values must have shape (M, d), got {tuple(values.shape)}")
-    elif values.ndim != 3 or tuple(values.shape[1:]) != trailing:
-        raise ValueError(f"{kind} values must have shape (M, {trailing[0]}, {trailing[1]}), got {tuple(values.shape)}")
+    if values.ndim < 2:
+        raise ValueError(f"values must have shape (M, *value shape), got {tuple(values.shape)}")
+    kind = kind_by_name(kind, values.shape[-1] if values.ndim == 2 else None)
+    if tuple(values.shape[1:]) != kind.value_shape:
+        raise ValueError(f"{kind.name} values must have shape {kind.describe_value()}, got {tuple(values.shape)}")
     if values.shape[0] != times.shape[0]:
         raise ValueError(f"{times.shape[0]} times but {values.shape[0]} values")
     if times.shape[0] == 0:
@@ -82,11 +78,8 @@ def _check_samples(times, values, kind: str) -> tuple[Tensor, Tensor]:
     V.check_placement(values, "values", times.dtype, times.device, "times")
     V.check_finite(times, "times")
     V.check_finite(values, "values")
-    if kind == "so3":
-        V.check_rotations(values, "values")
-    elif kind != "rd":
-        V.check_transforms(values, "values")
-    return times, values
+    kind.check_values(values, "values")
+    return times, values, kind
 
 
 MAX_KNOTS_PER_SAMPLE = 10
@@ -123,9 +116,10 @@ def fit(times: Tensor, values: Tensor, kind: str, order: int = 4, dt: float = 0.
     """Least-squares spline through samples (see the module docstring for the cost).
 
     Args:
-        times: (M,) sample times (any order). values: R^d (M, d); SO(3) (M, 3, 3); SE(3) and
-            SO(3)×R³ (M, 4, 4).
-        kind: ``"rd"``, ``"so3"``, ``"se3"`` or ``"so3xr3"``. order: k. dt: knot spacing (s).
+        times: (M,) sample times (any order). values: (M, *value shape) of the kind: R^d (M, d);
+            SO(3) (M, 3, 3); SE(3) and SO(3)×R³ (M, 4, 4); SE(2) (M, 3, 3); SO(2) (M, 2, 2).
+        kind: a registered kind name (``"rd"``, ``"so3"``, ``"se3"``, ``"so3xr3"``, ``"se2"``,
+            ``"so2"``) or a :class:`~torchspline.splines.SplineKind`. order: k. dt: knot spacing (s).
         t0: time of knot 0 (default: the first sample time; must not be later).
         smoothness: λ ≥ 0, the weight of ∫ x⁽ʳ⁾ᵀ x⁽ʳ⁾ dt. smoothness_order: r (R^d: 0 … k − 1;
             Lie groups: 1 or 2).
@@ -135,7 +129,7 @@ def fit(times: Tensor, values: Tensor, kind: str, order: int = 4, dt: float = 0.
         :class:`FitResult` with a non-trainable spline of the samples' dtype.
     """
     started = _time.perf_counter()
-    times, values = _check_samples(times, values, kind)
+    times, values, kind = _check_samples(times, values, kind)
     order = V.check_order(order)
     if not (isinstance(smoothness, (int, float)) and math.isfinite(smoothness) and smoothness >= 0):
         raise ValueError(f"smoothness must be a finite number ≥ 0, got {smoothness!r}")
@@ -147,7 +141,7 @@ def fit(times: Tensor, values: Tensor, kind: str, order: int = 4, dt: float = 0.
     dt, t0, num_knots = _grid(times, order, dt, t0)
     if smoothness == 0:
         _check_support(times, w, order, dt, t0, num_knots)
-    if kind == "rd":
+    if kind.euclidean:
         spline = _fit_rd(times, values, w, order, dt, t0, num_knots, smoothness, smoothness_order)
         err = (spline.evaluate(times, 0).value - values).norm(dim=-1)
         return FitResult(spline, _rms(err, w), seconds=_time.perf_counter() - started)
@@ -213,7 +207,7 @@ def _fit_lie(times, values, w, kind, order, dt, t0, num_knots, smoothness, smoot
     from . import estimation as est
 
     if smoothness > 0 and smoothness_order not in (1, 2):
-        raise ValueError(f"smoothness_order must be 1 or 2 for {kind} splines, got {smoothness_order!r}")
+        raise ValueError(f"smoothness_order must be 1 or 2 for {kind.name} splines, got {smoothness_order!r}")
     # Initial knots: the sample nearest each knot's basis-function centre.
     order_idx = torch.argsort(times)
     t_sorted = times[order_idx].detach().double().cpu()
@@ -221,14 +215,7 @@ def _fit_lie(times, values, w, kind, order, dt, t0, num_knots, smoothness, smoot
     right = torch.searchsorted(t_sorted, centres).clamp(1, len(t_sorted) - 1)
     left_closer = (centres - t_sorted[right - 1]) <= (t_sorted[right] - centres)
     nearest = order_idx[torch.where(left_closer, right - 1, right)].to(values.device)
-    initial = values[nearest]
-    if kind == "so3":
-        spline = SO3Spline(so3.project(initial), order=order, dt=dt, t0=t0, trainable=False)
-    elif kind == "se3":
-        spline = SE3Spline(initial, order=order, dt=dt, t0=t0, trainable=False)
-    else:
-        spline = SO3xR3Spline(so3.project(initial[:, :3, :3]), initial[:, :3, 3], order=order, dt=dt, t0=t0,
-                              trainable=False)
+    spline = kind.make_spline(kind.project(values[nearest]), order=order, dt=dt, t0=t0, trainable=False)
     m = spline.tangent_dim
     information = w[:, None, None] * torch.eye(m, dtype=values.dtype, device=values.device)
     blocks = [est.PoseResidual(times, values, information=information, name="samples")]
@@ -237,8 +224,9 @@ def _fit_lie(times, values, w, kind, order, dt, t0, num_knots, smoothness, smoot
     result = est.solve(est.Problem(spline, blocks), max_iterations=max_iterations)
     with torch.no_grad():
         e = blocks[0].residuals(spline, {})
-    rot, pos = (e, None) if kind == "so3" else (e[:, 3:], e[:, :3])
-    return FitResult(spline, _rms(e.norm(dim=-1), w), _rms(rot.norm(dim=-1), w),
+    rot = e[:, kind.rotation_slice] if kind.rotation_slice is not None else None
+    pos = e[:, kind.position_slice] if kind.position_slice is not None else None
+    return FitResult(spline, _rms(e.norm(dim=-1), w), None if rot is None else _rms(rot.norm(dim=-1), w),
                      None if pos is None else _rms(pos.norm(dim=-1), w), result.num_iterations, result.converged,
                      _time.perf_counter() - started)
 
@@ -260,20 +248,14 @@ class DtSuggestion:
     errors: list[float] = field(default_factory=list)
 
 
-def _velocity_signal(times: Tensor, values: Tensor, kind: str) -> tuple[Tensor, Tensor]:
+def _velocity_signal(times: Tensor, values: Tensor, kind: SplineKind) -> tuple[Tensor, Tensor]:
     """Finite-difference velocities between consecutive samples (M−1, D) and their mid times."""
     order_idx = torch.argsort(times)
     t, x = times[order_idx].double(), values[order_idx].double()
     h = t.diff()
     if bool((h <= 0).any()):
         raise ValueError("sample times must be distinct")
-    if kind == "rd":
-        v = x.diff(dim=0) / h[:, None]
-    else:
-        R = x[..., :3, :3]
-        omega = so3.log(R[:-1].transpose(-1, -2) @ R[1:]) / h[:, None]
-        v = omega if kind == "so3" else torch.cat([(x[1:, :3, 3] - x[:-1, :3, 3]) / h[:, None], omega], -1)
-    return v, (t[1:] + t[:-1]) / 2
+    return kind.finite_velocity(x[:-1], x[1:], h), (t[1:] + t[:-1]) / 2
 
 
 def suggest_dt(times: Tensor, values: Tensor, kind: str, order: int = 4, *, method: str = "validation",
@@ -297,7 +279,7 @@ def suggest_dt(times: Tensor, values: Tensor, kind: str, order: int = 4, *, meth
       ``tolerance`` (5%) of the best (plus 10⁻⁶ of the worst, so that exact fits at rounding level
       count as equal). Slower (one fit per candidate), robust to noise.
     """
-    times, values = _check_samples(times, values, kind)
+    times, values, kind = _check_samples(times, values, kind)
     if len(times) < 8:
         raise ValueError(f"suggest_dt needs at least 8 samples, got {len(times)}")
     if method == "spectrum":
@@ -360,16 +342,8 @@ def suggest_dt(times: Tensor, values: Tensor, kind: str, order: int = 4, *, meth
     return DtSuggestion(chosen, method, candidates=candidates, errors=errors)
 
 
-def _sample_rms(spline: UniformSpline, times: Tensor, values: Tensor, kind: str) -> float:
+def _sample_rms(spline: UniformSpline, times: Tensor, values: Tensor, kind: SplineKind) -> float:
     """RMS of ‖e_m‖ for samples (the error of :func:`fit`'s cost)."""
     with torch.no_grad():
-        x = spline.evaluate(times, 0).value
-    if kind == "rd":
-        e = x - values
-    elif kind == "so3":
-        e = so3.log(x @ values.transpose(-1, -2))
-    elif kind == "se3":
-        e = se3.log(x @ se3.inverse(values))
-    else:
-        e = torch.cat([x[:, :3, 3] - values[:, :3, 3], so3.log(x[:, :3, :3] @ values[:, :3, :3].transpose(-1, -2))], -1)
+        e = kind.error(spline.evaluate(times, 0).value, values)
     return float(e.norm(dim=-1).square().mean().sqrt())

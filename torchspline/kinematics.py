@@ -47,7 +47,7 @@ from torch import Tensor, nn
 
 from . import _validation as V
 from .lie import se3, so3
-from .splines import RdSpline, SplineEvaluation
+from .splines import RdSpline, SplineEvaluation, UniformSpline
 
 ARM6_URDF = Path(__file__).resolve().parent / "robots" / "arm6.urdf"
 """The shipped 6-DOF revolute arm (UR-like: base yaw, shoulder, elbow, three wrist joints)."""
@@ -278,7 +278,7 @@ class JointSpaceTrajectory(nn.Module):
         super().__init__()
         if not isinstance(chain, pk.SerialChain):
             raise TypeError(f"chain must be a pytorch_kinematics.SerialChain, got {type(chain).__name__}")
-        if not isinstance(spline, RdSpline):
+        if not isinstance(spline, UniformSpline) or not spline.kind.euclidean:
             raise TypeError(f"spline must be a torchspline.RdSpline of joint angles, got {type(spline).__name__}")
         if spline.tangent_dim != chain.n_joints:
             raise ValueError(f"the spline has d = {spline.tangent_dim} but the chain has {chain.n_joints} joints "

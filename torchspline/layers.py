@@ -18,19 +18,17 @@ from __future__ import annotations
 from torch import Tensor, nn
 
 from . import _validation as V
-from .lie import se3, so3
-from .splines import RdSpline, SE3Spline, SO3Spline, SO3xR3Spline, SplineEvaluation, UniformSpline
-
-GROUPS = ("rd", "so3", "se3", "so3xr3")
+from .splines import SplineEvaluation, SplineKind, TimeGrid, UniformSpline, kind_by_name, kind_names
 
 
 class SplineLayer(nn.Module):
     """Knot tangents (*B, N, D) → a uniform B-spline of order k evaluated at query times.
 
-    Tangent layout per group (D):
+    Tangent layout per group (D), from the kind's ``from_tangents``:
 
-    - ``"so3"`` (3): φ_n, knot R_n = Exp(φ_n).
-    - ``"se3"`` (6): ξ_n = [v, ω], knot T_n = Exp(ξ_n) (coupled SE(3) spline).
+    - ``"so3"`` (3): φ_n, knot R_n = Exp(φ_n); ``"so2"`` (1): θ_n, knot Exp(θ_n).
+    - ``"se3"`` (6): ξ_n = [v, ω], knot T_n = Exp(ξ_n) (coupled SE(3) spline); ``"se2"`` (3):
+      [v_x, v_y, ω], knot Exp(ξ_n).
     - ``"so3xr3"`` (6): [p_n, φ_n], knots R_n = Exp(φ_n), positions p_n (translation first, the
       tangent order of :class:`~torchspline.SO3xR3Spline`).
     - ``"rd"`` (d, given by ``dim``): the knots themselves.
@@ -39,7 +37,8 @@ class SplineLayer(nn.Module):
     reference frame (e.g. the pose at the start of a window), where knots stay well inside that.
 
     Args:
-        group: one of ``"rd"``, ``"so3"``, ``"se3"``, ``"so3xr3"``.
+        group: a registered kind name (``"rd"``, ``"so3"``, ``"se3"``, ``"so3xr3"``, ``"se2"``,
+            ``"so2"``) or a :class:`~torchspline.splines.SplineKind`.
         num_knots: N ≥ order, the number of knots the network predicts.
         order: k ≥ 2. dt: knot spacing (s). t0: time of knot 0 (s).
         dim: d for ``"rd"`` (ignored otherwise).
@@ -50,22 +49,39 @@ class SplineLayer(nn.Module):
     def __init__(self, group: str, num_knots: int, order: int = 4, dt: float = 1.0, t0: float = 0.0,
                  dim: int | None = None) -> None:
         super().__init__()
-        if group not in GROUPS:
-            raise ValueError(f"group must be one of {GROUPS}, got {group!r}")
-        if group == "rd" and (not isinstance(dim, int) or dim < 1):
-            raise ValueError(f"group 'rd' needs dim = d ≥ 1, got {dim!r}")
-        self.group = group
-        self.order = V.check_order(order)
-        self.dt, self.t0 = V.check_time_parameters(dt, t0)
-        if not isinstance(num_knots, int) or num_knots < self.order:
-            raise ValueError(f"num_knots must be an int ≥ order = {self.order}, got {num_knots!r}")
-        self.num_knots = num_knots
-        self.tangent_dim = {"so3": 3, "se3": 6, "so3xr3": 6}.get(group, dim)
+        if not isinstance(group, SplineKind) and (not isinstance(group, str) or group not in kind_names()):
+            raise ValueError(f"group must be one of {kind_names()} (or a SplineKind), got {group!r}")
+        try:
+            self.kind: SplineKind = kind_by_name(group, dim)
+        except ValueError as error:  # R^d without a valid d
+            raise ValueError(f"group {group!r} needs dim = d ≥ 1: {error}") from None
+        self.group = self.kind.name
+        order = V.check_order(order)
+        if isinstance(num_knots, bool) or not isinstance(num_knots, int) or num_knots < order:
+            raise ValueError(f"num_knots must be an int ≥ order = {order}, got {num_knots!r}")
+        self.grid = TimeGrid(order, dt, t0, num_knots)
+        self.tangent_dim = self.kind.tangent_dim
+
+    @property
+    def order(self) -> int:
+        return self.grid.order
+
+    @property
+    def dt(self) -> float:
+        return self.grid.dt
+
+    @property
+    def t0(self) -> float:
+        return self.grid.t0
+
+    @property
+    def num_knots(self) -> int:
+        return self.grid.num_knots
 
     @property
     def t_max(self) -> float:
         """The end of the valid time range (s)."""
-        return self.t0 + (self.num_knots - self.order + 1) * self.dt
+        return self.grid.t_max
 
     def extra_repr(self) -> str:
         return (f"group={self.group!r}, num_knots={self.num_knots}, order={self.order}, dt={self.dt}, "
@@ -81,14 +97,8 @@ class SplineLayer(nn.Module):
                 f"with num_knots={self.num_knots}, got {tuple(tangents.shape)}"
             )
         V.check_finite(tangents.detach(), "tangents")
-        args = dict(order=self.order, dt=self.dt, t0=self.t0, trainable=False)
-        if self.group == "rd":
-            return RdSpline(tangents, **args)
-        if self.group == "so3":
-            return SO3Spline(so3.exp(tangents), **args)
-        if self.group == "se3":
-            return SE3Spline(se3.exp(tangents), **args)
-        return SO3xR3Spline(so3.exp(tangents[..., 3:]), tangents[..., :3], **args)
+        return self.kind.make_spline(self.kind.from_tangents(tangents), order=self.order, dt=self.dt, t0=self.t0,
+                                     trainable=False)
 
     def forward(self, tangents: Tensor, t: Tensor, derivatives: int = 1) -> SplineEvaluation:
         """Evaluate at times t: (M,) shared, or (*B, M) per trajectory; see ``UniformSpline.evaluate``."""

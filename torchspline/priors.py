@@ -35,7 +35,7 @@ from torch import Tensor
 
 from . import _validation as V
 from . import basis
-from .splines import RdSpline, UniformSpline
+from .splines import RdSpline, UniformSpline, check_spline
 
 DEFAULT_LIE_NODES = 4
 """Extra Gauss–Legendre nodes per segment beyond k − r for Lie groups (default n = k − r + 4).
@@ -55,8 +55,7 @@ segment).
 
 
 def _check_spline(spline, what: str) -> UniformSpline:
-    if not isinstance(spline, UniformSpline):
-        raise TypeError(f"{what} needs a torchspline spline, got {type(spline).__name__}")
+    check_spline(spline, f"{what}: the spline")
     if spline.device.type == "meta":
         raise ValueError(f"{what}: the spline is on the meta device; it needs knots with data")
     return spline
@@ -114,8 +113,8 @@ def _check_weight(weight, dim: int, dtype: torch.dtype, device: torch.device) ->
 def _check_order(order: int, spline: UniformSpline) -> int:
     # Derivatives of order ≥ k are zero (R^d) or not continuous inside a segment's closure (k = 2
     # Lie splines have piecewise-constant velocity), so r stops at k − 1 (and at the jerk).
-    highest = spline.order - 1 if isinstance(spline, RdSpline) else min(3, spline.order - 1)
-    lowest = 0 if isinstance(spline, RdSpline) else 1
+    highest = spline.order - 1 if spline.kind.euclidean else min(3, spline.order - 1)
+    lowest = 0 if spline.kind.euclidean else 1
     if isinstance(order, bool) or not isinstance(order, int) or not lowest <= order <= highest:
         kind = "an R^d spline of order k needs 0 ≤ r ≤ k − 1" if lowest == 0 else \
             "a Lie-group spline needs 1 ≤ r ≤ min(3, k − 1) (velocity, acceleration, jerk)"
@@ -123,9 +122,9 @@ def _check_order(order: int, spline: UniformSpline) -> int:
     return order
 
 
-def _rd_spline(spline: UniformSpline, what: str) -> RdSpline:
-    if not isinstance(spline, RdSpline):
-        raise TypeError(f"{what} is defined for RdSpline (closed form), got {type(spline).__name__}")
+def _rd_spline(spline: UniformSpline, what: str) -> UniformSpline:
+    if not spline.kind.euclidean:
+        raise TypeError(f"{what} is defined for R^d splines (closed form), got {type(spline).__name__}")
     return spline
 
 
@@ -259,7 +258,7 @@ def quadratic_integral(spline: UniformSpline, order: int = 1, weight=None, t_sta
     _check_spline(spline, "quadratic_integral")
     order = _check_order(order, spline)
     a, b = _check_interval(spline, t_start, t_end)
-    if isinstance(spline, RdSpline):
+    if spline.kind.euclidean:
         if nodes is not None:
             raise ValueError("nodes applies to Lie-group splines only; the R^d integral is exact")
         W = _check_weight(weight, spline.tangent_dim, spline.dtype, spline.device)
@@ -328,10 +327,10 @@ def motion_prior(spline: UniformSpline, order: int = 2, weight=None, t_start=Non
     from .estimation import residuals as R
 
     _check_spline(spline, "motion_prior")
-    if isinstance(order, bool) or not isinstance(order, int) or order not in (0, 1, 2) or (order == 0 and not isinstance(spline, RdSpline)):
+    if isinstance(order, bool) or not isinstance(order, int) or order not in (0, 1, 2) or (order == 0 and not spline.kind.euclidean):
         raise ValueError(f"motion_prior supports r = 1, 2 (and r = 0 on R^d), got {order!r}")
     a, b = _check_interval(spline, t_start, t_end)
-    n = max(spline.order - order, 1) if isinstance(spline, RdSpline) and nodes is None else _lie_nodes(spline, order, nodes)
+    n = max(spline.order - order, 1) if spline.kind.euclidean and nodes is None else _lie_nodes(spline, order, nodes)
     times, w = quadrature_nodes(spline, a, b, n)
     D = spline.tangent_dim  # the size of the spline's derivative outputs (and of R^d values)
     W = _check_weight(weight, D, spline.dtype, spline.device)

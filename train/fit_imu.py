@@ -38,9 +38,9 @@ PARAMETERS = ("gyro_bias", "accel_bias", "gravity", "time_offset")
 
 
 def make_spline(group: str, rotations, positions, order: int, dt: float, t0: float, trainable: bool = False):
-    if group == "so3xr3":
-        return ts.SO3xR3Spline(rotations, positions, order=order, dt=dt, t0=t0, trainable=trainable)
-    return ts.SE3Spline(ts.se3.from_rotation_translation(rotations, positions), order=order, dt=dt, t0=t0, trainable=trainable)
+    """A spline of kind ``group`` ("so3xr3" or "se3") through the poses [[R, p], [0, 1]]."""
+    poses = ts.se3.from_rotation_translation(rotations, positions)
+    return ts.kind_by_name(group).make_spline(poses, order=order, dt=dt, t0=t0, trainable=trainable)
 
 
 def initial_parameters(dtype=torch.float64) -> dict[str, torch.Tensor]:
@@ -163,12 +163,8 @@ def adam_fit(initial: est.Problem, args, progress: bool = False) -> dict:
     The learning rates are per group (knot tangents and biases ``--adam-lr``, gravity 10×, time
     offset 0.1×), since Adam's steps are about lr in every coordinate whatever its scale."""
     s0 = initial.spline
-    if isinstance(s0, ts.SO3xR3Spline):
-        spline = ts.SO3xR3Spline(s0.rotations, s0.positions, order=s0.order, dt=s0.dt, t0=s0.t0, trainable=True)
-        knot_params = [spline.rotation.delta, spline.position.delta]
-    else:
-        spline = ts.SE3Spline(s0.knots, order=s0.order, dt=s0.dt, t0=s0.t0, trainable=True)
-        knot_params = [spline.delta]
+    spline = s0.kind.make_spline(s0.knots, order=s0.order, dt=s0.dt, t0=s0.t0, trainable=True)
+    knot_params = list(spline.parameters())
     params = {n: v.clone().requires_grad_(True) for n, v in initial.parameters.items()}
     optimizer = torch.optim.Adam(
         [{"params": knot_params, "lr": args.adam_lr},

@@ -185,15 +185,14 @@ class SplineFromIMU(nn.Module):
 
 
 def predicted_motion(group: str, out: ts.SplineEvaluation) -> dict[str, Tensor]:
-    """Rotation, angular velocity (body) and, for se3/so3xr3, position and velocity (window frame)."""
-    if group == "so3":
-        return {"rotation": out.value, "angular_velocity": out.velocity}
-    R, p = out.value[..., :3, :3], out.value[..., :3, 3]
-    if group == "se3":  # body twist [v, ω]: ṗ = R v
-        pdot = (R @ out.velocity[..., :3].unsqueeze(-1)).squeeze(-1)
-    else:  # so3xr3: [ṗ (world), ω (body)]
-        pdot = out.velocity[..., :3]
-    return {"rotation": R, "angular_velocity": out.velocity[..., 3:], "position": p, "velocity": pdot}
+    """Rotation, angular velocity (body) and, for kinds with a position, position and velocity
+    (window frame; the world velocity ṗ, whatever the kind's velocity convention)."""
+    kind = ts.kind_by_name(group)
+    motion = {"rotation": kind.rotation(out.value), "angular_velocity": kind.angular(out.velocity)}
+    if kind.position_dim is not None:
+        motion["position"] = kind.position(out.value)
+        motion["velocity"] = kind.position_rate(out.value, out.velocity)
+    return motion
 
 
 def motion_errors(predicted: dict[str, Tensor], target: MotionWindows) -> dict[str, Tensor]:
@@ -213,8 +212,8 @@ def window_loss(errors: dict[str, Tensor]) -> Tensor:
 
 
 def predicted_motion_terms(group: str) -> tuple[str, ...]:
-    """The loss terms of a group: orientation only for so3."""
-    return ("rotation", "angular_velocity") if group == "so3" else tuple(SCALES)
+    """The loss terms of a group: orientation only for kinds without a position (so3)."""
+    return tuple(SCALES) if ts.kind_by_name(group).position_dim is not None else ("rotation", "angular_velocity")
 
 
 def evaluate(model: nn.Module, group: str, windows: MotionWindows, normalizer: Normalizer, ranks: Ranks,

@@ -15,7 +15,8 @@ from .helpers import (
 
 def test_supported_kinds_are_what_the_classes_declare():
     for name, cls in RESIDUAL_CLASSES.items():
-        assert set(cls.kinds) == set(SUPPORTED[name]), name
+        declared = {kind for kind in ts.splines.kind_names() if cls.supports(ts.kind_by_name(kind, 3))}
+        assert declared == set(SUPPORTED[name]), name
 
 
 def _setup(name, kind, order, seed, time_offset=None, tau=0.0):

@@ -1,7 +1,8 @@
 """The component-major group operations (``torchspline.lie.component_major``) against the
-component-last functions and matrix definitions of ``torchspline.so3`` / ``se3``.
+component-last functions and matrix definitions of ``torchspline.so3`` / ``se3`` / ``so2`` / ``se2``.
 
-Layout: vectors (D, *b), SO(3) elements (3, 3, *b), SE(3) elements their top rows (3, 4, *b). The
+Layout: vectors (D, *b), SO(3) elements (3, 3, *b), SE(3) elements their top rows (3, 4, *b), SO(2)
+elements (2, 2, *b), SE(2) elements their top rows (2, 3, *b). The
 references are written in the standard layout (..., D), (..., n, n) from matrix definitions
 (X @ Y, Adj_{X⁻¹} v, J_r(φ)ᵀ y, ad_ξᵀ g, torch.linalg.matrix_exp of ξ^) and converted with plain
 movedim, so from_matrices / to_matrices are tested separately instead of being trusted. Float32
@@ -16,13 +17,17 @@ from torch.autograd import gradcheck, gradgradcheck
 
 import torchspline as ts
 from torchspline.lie import component_major as cm
+from torchspline.lie import se2, so2
 
 F32, F64 = torch.float32, torch.float64
 BATCH = (4, 5)  # *b: two batch dims
 REGIMES = ("generic", "small", "zero", "near_pi", "pi", "mixed")
-GROUPS = ("so3", "se3")
-MODULES = {"so3": (cm.so3, ts.so3), "se3": (cm.se3, ts.se3)}
-DIM = {"so3": 3, "se3": 6}
+GROUPS = ("so3", "se3", "so2", "se2")
+MODULES = {"so3": (cm.so3, ts.so3), "se3": (cm.se3, ts.se3), "so2": (cm.so2, so2), "se2": (cm.se2, se2)}
+DIM = {"so3": 3, "se3": 6, "so2": 1, "se2": 3}
+ROTATION_DIM = {"so3": 3, "se3": 3, "so2": 1, "se2": 1}  # the rotation part: the last entries of a tangent
+MATRIX_SIZE = {"so3": 3, "se3": 4, "so2": 2, "se2": 3}  # n of the standard (..., n, n) elements
+ELEMENT = {"so3": (3, 3), "se3": (3, 4), "so2": (2, 2), "se2": (2, 3)}  # component-major elements (top rows)
 
 
 # ---- layout conversions (deliberately not the module's from_matrices / to_matrices) -----------------
@@ -39,8 +44,8 @@ def vec_cl(x):
 
 
 def elem_cm(group, X):
-    """(..., n, n) -> (3, 3, ...) for SO(3), top rows (3, 4, ...) for SE(3)."""
-    top = X if group == "so3" else X[..., :3, :]
+    """(..., n, n) -> (3, 3, ...) for SO(3), top rows (3, 4, ...) for SE(3); (2, 2, ...) / (2, 3, ...) in the plane."""
+    top = X[..., : ELEMENT[group][0], :]
     return top.movedim((-2, -1), (0, 1)).contiguous()
 
 
@@ -56,11 +61,11 @@ def matvec(M, v):
 # ---- test data ------------------------------------------------------------------------------------
 
 
-def rotation_vectors(regime, batch, generator):
-    """(*batch, 3) float64 rotation vectors with angles from ``regime``."""
-    axis = torch.nn.functional.normalize(torch.randn(*batch, 3, generator=generator, dtype=F64), dim=-1)
+def rotation_vectors(regime, batch, generator, dim=3):
+    """(*batch, dim) float64 rotation vectors with angles from ``regime`` (dim = 1: signed planar angles)."""
+    axis = torch.nn.functional.normalize(torch.randn(*batch, dim, generator=generator, dtype=F64), dim=-1)
     if regime == "generic":
-        return torch.randn(*batch, 3, generator=generator, dtype=F64)
+        return torch.randn(*batch, dim, generator=generator, dtype=F64)
     if regime == "mixed":  # every regime side by side in one batch (per-element branch selection)
         angles = torch.tensor([0.0, 1e-7, 1e-4, 0.3, 0.6, 1.3, math.pi - 1e-6, math.pi, 2.9, 1e-2], dtype=F64)
         theta = angles[torch.arange(math.prod(batch)) % len(angles)].view(*batch, 1)
@@ -70,11 +75,12 @@ def rotation_vectors(regime, batch, generator):
 
 
 def tangents(group, regime, batch, generator):
-    """(*batch, D) tangent vectors; SE(3) gets a random translation part [v, ω]."""
-    w = rotation_vectors(regime, batch, generator)
-    if group == "so3":
+    """(*batch, D) tangent vectors; SE(3) and SE(2) get a random translation part [v, ω]."""
+    w = rotation_vectors(regime, batch, generator, ROTATION_DIM[group])
+    translation_dim = DIM[group] - ROTATION_DIM[group]
+    if translation_dim == 0:
         return w
-    return torch.cat((torch.randn(*batch, 3, generator=generator, dtype=F64), w), dim=-1)
+    return torch.cat((torch.randn(*batch, translation_dim, generator=generator, dtype=F64), w), dim=-1)
 
 
 def elements(group, regime, batch, generator):
@@ -83,15 +89,18 @@ def elements(group, regime, batch, generator):
 
 
 def hat(group, x):
-    return ts.so3.hat(x) if group == "so3" else ts.se3.hat(x)
+    return MODULES[group][1].hat(x)
 
 
 def vee(group, X):
-    return ts.so3.vee(X) if group == "so3" else ts.se3.vee(X)
+    return MODULES[group][1].vee(X)
 
 
 def ad_matrix(group, x):
-    return ts.so3.hat(x) if group == "so3" else ts.se3.ad(x)
+    """ad_x as a matrix: x^ on SO(3), ad on SE(3) / SE(2), the 1×1 zero on SO(2) (abelian)."""
+    if group == "so2":
+        return torch.zeros(*x.shape, 1, dtype=x.dtype)
+    return ts.so3.hat(x) if group == "so3" else MODULES[group][1].ad(x)
 
 
 def tol(dtype, scale=1.0):
@@ -122,7 +131,7 @@ def test_unary_and_binary_ops_match_component_last(group, regime, dtype):
     v = torch.randn(*BATCH, D, generator=g, dtype=F64).to(dtype).to(F64)
     y = torch.randn(*BATCH, D, generator=g, dtype=F64).to(dtype).to(F64)
     Xc, Yc, xc, vc, yc = (t.to(dtype) for t in (elem_cm(group, X), elem_cm(group, Y), vec_cm(x), vec_cm(v), vec_cm(y)))
-    top = slice(0, 3)
+    top = slice(0, ELEMENT[group][0])
 
     check(K.dot(xc, vc), (x * v).sum(-1), dtype, scale=10)
     # exp: the closed form of the component-last module and the matrix exponential of ξ^.
@@ -141,20 +150,33 @@ def test_unary_and_binary_ops_match_component_last(group, regime, dtype):
     check(vec_cl(K.right_jacobian_transpose_apply(xc, yc)), L.right_jacobian_transpose_apply(x, y), dtype, scale=10)
 
 
+# The rotation groups' vector helpers, and the rigid-motion group that reuses them.
+VECTOR_OPS = {"so3": "se3", "so2": "se2"}
+
+
 @pytest.mark.parametrize("dtype", [F64, F32])
 @pytest.mark.parametrize("regime", ["generic", "small", "zero", "near_pi"])
-def test_so3_vector_ops(regime, dtype):
+@pytest.mark.parametrize("group", sorted(VECTOR_OPS))
+def test_rotation_vector_ops(group, regime, dtype):
+    """cross / matvec / matvec_transpose / dot of the rotation groups (3D cross product on SO(3),
+    the planar scalar a × b = a_x b_y - a_y b_x on SO(2))."""
+    K, L = MODULES[group]
+    n = MATRIX_SIZE[group]
     g = torch.Generator().manual_seed(7)
-    a = rotation_vectors(regime, BATCH, g).to(dtype).to(F64)
-    b = torch.randn(*BATCH, 3, generator=g, dtype=F64).to(dtype).to(F64)
-    R = ts.so3.exp(rotation_vectors(regime, BATCH, g)).to(dtype).to(F64)
-    ac, bc, Rc = vec_cm(a).to(dtype), vec_cm(b).to(dtype), elem_cm("so3", R).to(dtype)
-    check(vec_cl(cm.so3.cross(ac, bc)), torch.linalg.cross(a, b, dim=-1), dtype, scale=10)
-    check(vec_cl(cm.so3.matvec(Rc, bc)), matvec(R, b), dtype, scale=10)
-    check(vec_cl(cm.so3.matvec_transpose(Rc, bc)), matvec(R.mT, b), dtype, scale=10)
-    # se3 reuses these (no cross / matvec of its own); dot works for any D.
-    assert cm.se3.cross is cm.so3.cross and cm.se3.matvec is cm.so3.matvec
-    check(cm.so3.dot(ac, bc), (a * b).sum(-1), dtype, scale=10)
+    a = rotation_vectors(regime, BATCH, g, n).to(dtype).to(F64)
+    b = torch.randn(*BATCH, n, generator=g, dtype=F64).to(dtype).to(F64)
+    R = L.exp(rotation_vectors(regime, BATCH, g, ROTATION_DIM[group])).to(dtype).to(F64)
+    ac, bc, Rc = vec_cm(a).to(dtype), vec_cm(b).to(dtype), elem_cm(group, R).to(dtype)
+    if group == "so3":
+        check(vec_cl(K.cross(ac, bc)), torch.linalg.cross(a, b, dim=-1), dtype, scale=10)
+    else:
+        check(K.cross(ac, bc), a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0], dtype, scale=10)
+    check(vec_cl(K.matvec(Rc, bc)), matvec(R, b), dtype, scale=10)
+    check(vec_cl(K.matvec_transpose(Rc, bc)), matvec(R.mT, b), dtype, scale=10)
+    # se3 / se2 reuse these (no cross / matvec of their own); dot works for any D.
+    rigid = getattr(cm, VECTOR_OPS[group])
+    assert rigid.cross is K.cross and rigid.matvec is K.matvec and rigid.dot is cm.so3.dot
+    check(K.dot(ac, bc), (a * b).sum(-1), dtype, scale=10)
 
 
 @pytest.mark.parametrize("dtype", [F64, F32])
@@ -163,14 +185,14 @@ def test_so3_vector_ops(regime, dtype):
 def test_right_tangent_gradient(group, regime, dtype):
     """Against the component-last function and against d/dε <G, X Exp(ε)> by central differences.
 
-    SE(3): the component-major function sees only the top rows of G (the bottom row of X is
+    SE(3), SE(2): the component-major function sees only the top rows of G (the bottom row of X is
     constant), so a random bottom row in the standard G must not matter."""
     K, L = MODULES[group]
-    D, n = DIM[group], 3 if group == "so3" else 4
+    D, n = DIM[group], MATRIX_SIZE[group]
     g = torch.Generator().manual_seed(11)
     X = elements(group, regime, BATCH, g).to(dtype).to(F64)
     G = torch.randn(*BATCH, n, n, generator=g, dtype=F64).to(dtype).to(F64)
-    Gc = elem_cm(group, G).to(dtype)  # top rows only for SE(3)
+    Gc = elem_cm(group, G).to(dtype)  # top rows only for SE(3), SE(2)
     out = vec_cl(K.right_tangent_gradient(elem_cm(group, X).to(dtype), Gc))
     check(out, L.right_tangent_gradient(X, G), dtype, scale=10)
     h, eye = 1e-6, torch.eye(D, dtype=F64)
@@ -190,13 +212,13 @@ def test_from_to_matrices(group, dtype):
     K, L = MODULES[group]
     X = elements(group, "generic", BATCH, torch.Generator().manual_seed(3)).to(dtype)
     Xc = K.from_matrices(X)
-    assert Xc.shape == (3, 3 if group == "so3" else 4, *BATCH) and Xc.is_contiguous() and Xc.dtype == dtype
+    assert Xc.shape == (*ELEMENT[group], *BATCH) and Xc.is_contiguous() and Xc.dtype == dtype
     for i in range(Xc.shape[0]):
         for j in range(Xc.shape[1]):
             assert torch.equal(Xc[i, j], X[..., i, j])
     back = K.to_matrices(Xc)
     assert back.shape == X.shape and back.dtype == dtype
-    assert torch.equal(back, X)  # SE(3): the bottom row [0, 0, 0, 1] is rebuilt exactly
+    assert torch.equal(back, X)  # SE(3) / SE(2): the bottom row [0, …, 0, 1] is rebuilt exactly
     # Non-contiguous input (a transposed batch) converts the same way.
     Xt = X.transpose(0, 1)
     assert torch.equal(K.from_matrices(Xt), Xc.transpose(2, 3))
@@ -240,7 +262,7 @@ def test_binary_ops_broadcast_batch_dims(group, name, shapes):
         if kind == "e":
             return elements(group, "mixed", batch, g)
         if kind == "m":
-            return torch.randn(*batch, *((3, 3) if group == "so3" else (4, 4)), generator=g, dtype=F64)
+            return torch.randn(*batch, MATRIX_SIZE[group], MATRIX_SIZE[group], generator=g, dtype=F64)
         return tangents(group, "mixed", batch, g)
 
     k1, k2 = BINARY[name]
@@ -256,7 +278,7 @@ def test_binary_ops_broadcast_batch_dims(group, name, shapes):
     torch.testing.assert_close(out, expanded, rtol=1e-14, atol=1e-14)
     # And the standard-layout reference.
     if name == "compose":
-        ref = (ae @ be)[..., :3, :]
+        ref = (ae @ be)[..., : ELEMENT[group][0], :]
         torch.testing.assert_close(elem_cl_top(out), ref, rtol=1e-12, atol=1e-12)
         return
     if name == "dot":
@@ -297,12 +319,21 @@ def test_broadcast_probe_layout(group):
 
 
 def _small_tangents(group, requires_grad=True):
-    """(D, 4) component-major tangents: angles 0, 1e-4, 1e-7 and 0.5 (translations random for SE(3))."""
+    """(D, 4) component-major tangents: angles 0, 1e-4, 1e-7 and 0.5 (translations random for SE(3), SE(2))."""
     g = torch.Generator().manual_seed(9)
-    axis = torch.nn.functional.normalize(torch.randn(4, 3, generator=g, dtype=F64), dim=-1)
+    axis = torch.nn.functional.normalize(torch.randn(4, ROTATION_DIM[group], generator=g, dtype=F64), dim=-1)
     w = axis * torch.tensor([0.0, 1e-4, 1e-7, 0.5], dtype=F64)[:, None]
-    x = w if group == "so3" else torch.cat((torch.randn(4, 3, generator=g, dtype=F64), w), dim=-1)
+    translation_dim = DIM[group] - ROTATION_DIM[group]
+    x = w if translation_dim == 0 else torch.cat((torch.randn(4, translation_dim, generator=g, dtype=F64), w), dim=-1)
     return vec_cm(x).requires_grad_(requires_grad)
+
+
+def grad_or_zero(output, x):
+    """d output / dx, zero where output does not depend on x (SO(2): J_r(x)ᵀ y = y for every x)."""
+    if not output.requires_grad:
+        return torch.zeros_like(x)
+    (grad,) = torch.autograd.grad(output, x, allow_unused=True, materialize_grads=True)
+    return grad
 
 
 @pytest.mark.parametrize("group", GROUPS)
@@ -323,17 +354,18 @@ def test_gradients_at_exactly_zero(group):
     D = DIM[group]
     gen = torch.Generator().manual_seed(2)
     x = torch.zeros(D, 3, dtype=F64, requires_grad=True)
-    Gtop = torch.randn(3, K.ELEMENT_SHAPE[1], 3, generator=gen, dtype=F64)
+    rows, cols = K.ELEMENT_SHAPE
+    Gtop = torch.randn(rows, cols, 3, generator=gen, dtype=F64)
     (grad,) = torch.autograd.grad((K.exp(x) * Gtop).sum(), x)
     assert torch.isfinite(grad).all()
-    basis = hat(group, torch.eye(D, dtype=F64))[:, :3, :]  # ê_a, top rows: (D, 3, c)
+    basis = hat(group, torch.eye(D, dtype=F64))[:, :rows, :]  # ê_a, top rows: (D, rows, cols)
     expected = torch.einsum("aij,ijb->ab", basis, Gtop)
     torch.testing.assert_close(grad, expected, rtol=1e-12, atol=1e-12)
 
     y = torch.randn(D, 3, generator=gen, dtype=F64)
     cot = torch.randn(D, 3, generator=gen, dtype=F64)
     x = torch.zeros(D, 3, dtype=F64, requires_grad=True)
-    (grad,) = torch.autograd.grad((K.right_jacobian_transpose_apply(x, y) * cot).sum(), x)
+    grad = grad_or_zero((K.right_jacobian_transpose_apply(x, y) * cot).sum(), x)
     assert torch.isfinite(grad).all()
     expected = 0.5 * matvec(ad_matrix(group, vec_cl(cot)).mT, vec_cl(y))
     torch.testing.assert_close(vec_cl(grad), expected, rtol=1e-12, atol=1e-12)
@@ -349,14 +381,14 @@ def test_gradients_match_component_last_autograd(group, dtype):
     g = torch.Generator().manual_seed(31)
     x = tangents(group, "mixed", (10,), g).to(dtype)
     y = torch.randn(10, D, generator=g, dtype=F64).to(dtype)
-    G = torch.randn(10, 3, K.ELEMENT_SHAPE[1], generator=g, dtype=F64).to(dtype)
+    G = torch.randn(10, *K.ELEMENT_SHAPE, generator=g, dtype=F64).to(dtype)
     c = torch.randn(10, D, generator=g, dtype=F64).to(dtype)
 
     def loss_cm(x, y):
         return (elem_cl_top(K.exp(vec_cm(x))) * G).sum() + (vec_cl(K.right_jacobian_transpose_apply(vec_cm(x), vec_cm(y))) * c).sum()
 
     def loss_cl(x, y):
-        return (L.exp(x)[..., :3, :] * G).sum() + (L.right_jacobian_transpose_apply(x, y) * c).sum()
+        return (L.exp(x)[..., : K.ELEMENT_SHAPE[0], :] * G).sum() + (L.right_jacobian_transpose_apply(x, y) * c).sum()
 
     grads = []
     for fn in (loss_cm, loss_cl):

@@ -25,7 +25,7 @@ import torch
 
 import torchspline as ts
 
-from ..conftest import random_walk_knots
+from ..conftest import as_knots, random_walk_knots
 from . import fuzz as F
 
 F64 = torch.float64
@@ -394,7 +394,7 @@ def _online_cases(kind):
 
     def append(**kn):
         spline = _fresh(kind)
-        count = spline.append_knots(*(kn[n] for n in names))
+        count = spline.append_knots(as_knots([kn[n] for n in names]))
         assert count == spline.num_knots - N, f"append_knots returned {count} for {spline.num_knots - N} new knots"
         return _after(spline)
 

@@ -96,11 +96,26 @@ def test_failed_compilation_falls_back_to_eager(compiled, monkeypatch):
 
 
 def test_compiled_kernels_are_off_by_default_and_skip_recorded_evaluations(compiled):
+    spline, _, _ = _spline_and_times()
     ts.compile_kernels(False)
+    assert ts.get_kernels() == "torch" and not spline.kernel.compiled
     with torch.no_grad():
-        assert not ts.kernels_compiled() and not _compiled.active()
+        assert not ts.kernels_compiled() and not _compiled.active(spline.kernel.compiled)
     ts.compile_kernels(True)
+    assert ts.get_kernels() == "compiled" and spline.kernel.compiled  # the spline follows the backend
     with torch.no_grad():  # evaluate under no_grad, and inside the analytic Function
-        assert _compiled.active()
+        assert _compiled.active(spline.kernel.compiled)
     with torch.enable_grad():  # backward="autograd" / create_graph=True record the eager ops
-        assert not _compiled.active()
+        assert not _compiled.active(spline.kernel.compiled)
+
+
+def test_set_kernels_selects_the_backend_and_rejects_unknown_names():
+    assert ts.get_kernels() == "torch"
+    with pytest.raises(ValueError, match="kernels must be one of"):
+        ts.set_kernels("fortran")
+    ts.set_kernels("compiled")
+    try:
+        assert ts.kernels_compiled()
+    finally:
+        ts.set_kernels("torch")
+    assert not ts.kernels_compiled()

@@ -197,7 +197,7 @@ def test_float32_accuracy_bounds(kind, steps, order):
     errors = [0.0, 0.0, 0.0]
     for seed in range(3):
         s64 = random_spline(kind, order=order, num_knots=12, step=step, seed=seed, dt=0.1, t0=0.0)
-        s32 = make_spline(kind, *(k.float() for k in s64._knot_tensors()), order=order, dt=0.1)
+        s32 = make_spline(kind, *(k.float() for k in s64.knot_tensors()), order=order, dt=0.1)
         t = torch.linspace(s64.t0, s64.t_max, 301, dtype=torch.float64)
         a, b = s32.evaluate(t.float(), 2), s64.evaluate(t, 2)
         for r, (x32, x64) in enumerate(zip((a.value, a.velocity, a.acceleration), (b.value, b.velocity, b.acceleration))):

@@ -292,7 +292,7 @@ def test_reference_layout_backward(kind, order, per_trajectory):
     K = spline.group.kernel
     start = spline.segment_start(t)
     u = spline.normalized_time(t, start)
-    _, st = spline._chunk_forward(spline._knot_tables(spline.knots), start, u, 3, True)
+    _, st = spline.kernel.chunk_forward(spline.knot_tables(), start, u, 3, True)
     assert_all_close([K.to_matrices(st["value"])], [outs[0]], rtol=1e-12, atol=1e-12)
     g_value_cm = K.right_tangent_gradient(st["value"], K.from_matrices(cots[0]))
     cm_d, cm_eta, cm_lam = recursive_backward(

@@ -56,11 +56,12 @@ def test_continuous_across_knot_boundaries(kind, k):
     segments = spline.num_knots - k + 1
     i = torch.arange(segments - 1)
     R = min(3, k - 1)
-    knots = spline._knot_tensors()
-    left = spline._evaluate_segments(knots, i, torch.ones(segments - 1, dtype=torch.float64), R, "recursive")
-    right = spline._evaluate_segments(knots, i + 1, torch.zeros(segments - 1, dtype=torch.float64), R, "recursive")
+    knots = spline.knot_tensors()
+    fields = ("value", "velocity", "acceleration", "jerk")
+    left = spline.evaluate_segments(knots, i, torch.ones(segments - 1, dtype=torch.float64), R, "recursive")
+    right = spline.evaluate_segments(knots, i + 1, torch.zeros(segments - 1, dtype=torch.float64), R, "recursive")
     for r in range(R + 1):
-        gap = (left[r] - right[r]).abs().max()
+        gap = (getattr(left, fields[r]) - getattr(right, fields[r])).abs().max()
         if r <= k - 2:
             assert gap < 1e-11, (r, float(gap))
         else:
@@ -171,8 +172,10 @@ def test_so3xr3_parts_are_the_so3_and_rd_splines(generator):
     spline = random_spline("so3xr3", order=5, seed=60)
     t = interior_times(spline, 10, generator)
     out = spline.evaluate(t, derivatives=3)
-    rot = ts.SO3Spline(spline.rotations, order=5, dt=spline.dt, t0=spline.t0).evaluate(t, derivatives=3)
-    pos = ts.RdSpline(spline.positions, order=5, dt=spline.dt, t0=spline.t0).evaluate(t, derivatives=3)
+    # Non-trainable like the split spline, so both take the same (no-graph) kernel path: the
+    # analytic Function computes the basis weights with one more row, which rounds differently.
+    rot = ts.SO3Spline(spline.rotations, order=5, dt=spline.dt, t0=spline.t0, trainable=False).evaluate(t, derivatives=3)
+    pos = ts.RdSpline(spline.positions, order=5, dt=spline.dt, t0=spline.t0, trainable=False).evaluate(t, derivatives=3)
     assert torch.equal(out.value[..., :3, :3], rot.value) and torch.equal(out.value[..., :3, 3], pos.value)
     assert torch.equal(out.value[..., 3, :], torch.tensor([0, 0, 0, 1.0], dtype=torch.float64).expand(10, 4))
     for name in DERIVS:

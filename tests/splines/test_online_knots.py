@@ -14,7 +14,7 @@ import pytest
 import torch
 
 import torchspline as ts
-from tests.conftest import KINDS, LIE_KINDS, make_spline, random_spline, random_walk_knots, single_threaded
+from tests.conftest import KINDS, LIE_KINDS, as_knots, make_spline, random_spline, random_walk_knots, single_threaded
 
 F64 = torch.float64
 FIELDS = ("value", "velocity", "acceleration", "jerk")
@@ -129,7 +129,7 @@ def test_extend_append_pop_leave_the_overlap_unchanged(kind, order, batch):
         compare(kind, ref, evaluate_all(s, t_old), exact=(kind == "rd" and not trainable))
 
         extra = knot_slice(kind, random_walk_knots(kind, 2, batch, F64, torch.Generator().manual_seed(7)), 0, 2)
-        assert s.append_knots(*extra) == 2
+        assert s.append_knots(as_knots(extra)) == 2
         compare(kind, ref, evaluate_all(s, t_old), exact=(kind == "rd" and not trainable))
         t_new = overlap_times(s, s.t0, s.t_max, seed=order + 1)
         compare(kind, evaluate_all(fresh_copy(kind, s), t_new), evaluate_all(s, t_new), exact=True)
@@ -156,7 +156,7 @@ def test_window_matches_one_long_spline(kind):
     window = make_spline(kind, *knot_slice(kind, knots, 0, order + 1), order=order, dt=dt, t0=t0, trainable=True)
     end, dropped = order + 1, 0
     for pops in (1, 2, 3, 1, 2, 3, 2):
-        window.append_knots(*knot_slice(kind, knots, end, end + 4))
+        window.append_knots(as_knots(knot_slice(kind, knots, end, end + 4)))
         end += 4
         window.pop_front(pops)
         dropped += pops
@@ -316,23 +316,44 @@ def test_cached_knots_and_tables_follow_the_new_storage(kind):
         s.knots, s.evaluate(torch.linspace(s.t0, s.t_max, 5, dtype=F64), 1)  # fill the caches
         s.extend_to(s.t_max + 0.5, fill="extrapolate")
         s.pop_front(1)
-        assert s.knots.shape[-1 - s.knot_trailing_ndim] == s.num_knots == 6
+        assert s.knots.shape[-1 - len(s.kind.value_shape)] == s.num_knots == 6
         t = torch.linspace(s.t0, s.t_max, 20, dtype=F64)
         assert torch.equal(s.evaluate(t, 2).acceleration, fresh_copy(kind, s).evaluate(t, 2).acceleration)
 
 
-@pytest.mark.parametrize("kind", ("se3", "so3xr3"))
-def test_state_dict_loads_into_a_spline_of_the_new_size_only(kind):
-    s = with_pending_step(random_spline(kind, order=4, num_knots=8, trainable=True, seed=5), seed=6)
-    s.extend_to(s.t_max + 0.7, fill="extrapolate")
-    s.pop_front(2)
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("trainable", (False, True))
+def test_state_dict_round_trips_the_time_grid_after_pop_and_extend(kind, trainable):
+    """The grid (t0, N) is saved with the knots: loading after pop_front/extend_to gives the same
+    trajectory, also into a spline built with another number of knots and another t0."""
+    s = random_spline(kind, order=4, num_knots=8, trainable=trainable, seed=5, dt=0.1, t0=0.0)
+    if trainable:
+        s = with_pending_step(s, seed=6)
+    s.extend_to(s.t_max + 0.07, fill="extrapolate")
+    s.pop_front(3)
     state = s.state_dict()
-    fresh = random_spline(kind, order=4, num_knots=s.num_knots, t0=s.t0, trainable=True, seed=9)
-    fresh.load_state_dict(state)
+    for num_knots, t0 in ((s.num_knots, s.t0), (8, 0.0), (11, -4.0)):  # same size; the original; other
+        fresh = random_spline(kind, order=4, num_knots=num_knots, t0=t0, dt=0.1, trainable=trainable, seed=9)
+        fresh.load_state_dict(state)
+        assert (fresh.t0, fresh.t_max, fresh.num_knots) == (s.t0, s.t_max, s.num_knots)
+        t = overlap_times(s, s.t0, s.t_max)
+        compare(kind, evaluate_all(s, t), evaluate_all(fresh, t), exact=True)
+        if trainable:  # the optimizer sees the saved step, in a parameter of the saved size
+            for p, q in zip(s.parameters(), fresh.parameters()):
+                assert torch.equal(p, q)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_state_dict_without_a_time_grid_still_loads(kind):
+    """Checkpoints saved before the grid was part of the state keep the receiving spline's grid."""
+    s = random_spline(kind, order=4, num_knots=8, trainable=True, seed=5)
+    old = {k: v for k, v in s.state_dict().items() if not k.endswith("_extra_state")}
+    fresh = random_spline(kind, order=4, num_knots=8, trainable=True, seed=9)
+    fresh.load_state_dict(old)  # strict: no missing-key error for the grid
     t = overlap_times(s, s.t0, s.t_max)
     compare(kind, evaluate_all(s, t), evaluate_all(fresh, t), exact=True)
-    with pytest.raises(RuntimeError, match="size mismatch for .*base_knots"):
-        random_spline(kind, order=4, num_knots=8, trainable=True).load_state_dict(state)
+    with pytest.raises(ValueError, match="not a saved time grid"):
+        fresh.load_state_dict({**s.state_dict(), "_extra_state": {"grid": {"dt": 0.1}}})
 
 
 @pytest.mark.parametrize("kind", ("se3", "so3xr3", "rd"))
@@ -402,14 +423,21 @@ def test_so3xr3_append_validates_both_parts_before_changing_either():
     s = random_spline("so3xr3", order=4, num_knots=6)
     R, p = random_walk_knots("so3xr3", 3, (), F64)
     with pytest.raises(ValueError, match="same number of knots"):
-        s.append_knots(R, p[:2])
+        s.append_knots((R, p[:2]))
     with pytest.raises(ValueError, match="positions contains non-finite"):
-        s.append_knots(R, torch.full_like(p, float("nan")))
+        s.append_knots((R, torch.full_like(p, float("nan"))))
     with pytest.raises(ValueError, match="rotations are not rotation matrices"):
-        s.append_knots(2 * R, p)
+        s.append_knots((2 * R, p))
+    with pytest.raises(ValueError, match="a sequence of 3"):
+        s.append_knots((R, p, p))
     assert s.rotation.num_knots == s.position.num_knots == 6
-    assert s.append_knots(R, p) == 3
+    assert s.append_knots((R, p)) == 3
     assert s.rotation.num_knots == s.position.num_knots == s.num_knots == 9
+    # The same knots as 4×4 matrices [[R, p], [0, 1]] (the layout of s.knots) append alike.
+    T = ts.se3.from_rotation_translation(R, p)
+    assert s.append_knots(T) == 3
+    torch.testing.assert_close(s.knots[-3:], T, rtol=0, atol=0)
+    assert s.grid.num_knots == 12 and s.rotation.grid is s.grid is s.position.grid
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -428,6 +456,6 @@ def test_knots_with_a_graph_are_refused(kind):
         knots = (ts.so3.exp(leaf) @ knots[0], knots[1] + leaf)
     s = make_spline(kind, *knots, order=4, trainable=None)
     for call in (lambda: s.extend_to(s.t_max), lambda: s.extend_to(s.t_max + 1), lambda: s.pop_front(1),
-                 lambda: s.append_knots(*(x.detach() for x in knot_slice(kind, knots, 0, 1)))):
+                 lambda: s.append_knots(as_knots([x.detach() for x in knot_slice(kind, knots, 0, 1)]))):
         with pytest.raises(ValueError, match="require grad.*cannot be resized in place"):
             call()

@@ -456,8 +456,9 @@ def test_state_dict_round_trip_is_bit_exact(kind, tmp_path):
     trained = _train_a_few_steps(_trainable(kind, seed=8), seed=9)
     t = interior_times(trained, 25, torch.Generator().manual_seed(10))
     state = trained.state_dict()
-    expected_keys = {"base_knots", "delta"} if kind != "so3xr3" else {
-        "rotation.base_knots", "rotation.delta", "position.base_knots", "position.delta"}
+    expected_keys = {"base_knots", "delta", "_extra_state"} if kind != "so3xr3" else {
+        "rotation.base_knots", "rotation.delta", "position.base_knots", "position.delta",
+        "_extra_state", "rotation._extra_state", "position._extra_state"}  # the time grid, with each module
     assert set(state) == expected_keys
     path = tmp_path / f"{kind}.pt"
     torch.save(state, path)
@@ -469,6 +470,9 @@ def test_state_dict_round_trip_is_bit_exact(kind, tmp_path):
         loaded = fresh.state_dict()
         assert set(loaded) == set(state)
         for name, tensor in state.items():
+            if name.endswith("_extra_state"):
+                assert loaded[name] == tensor, name
+                continue
             assert loaded[name].dtype == tensor.dtype and torch.equal(loaded[name], tensor), name
         with torch.no_grad():
             _assert_evaluations_equal(fresh, trained, t)

@@ -20,7 +20,6 @@ from .residuals import (
     Residual,
     TimeOutOfRange,
     VelocityResidual,
-    spline_kind,
 )
 from .robust import CauchyLoss, HuberLoss, RobustLoss, TrivialLoss
 from .solver import IterationLog, Problem, SolverResult, solve
@@ -29,5 +28,5 @@ __all__ = [
     "AccelerationResidual", "AccelerometerResidual", "BandedNormalEquations", "CauchyLoss", "GyroscopeResidual",
     "HuberLoss", "IterationLog", "Linearization", "NotPositiveDefinite", "OrientationResidual", "PoseResidual",
     "PositionResidual", "Problem", "Residual", "RobustLoss", "SolverResult", "TimeOutOfRange", "TrivialLoss",
-    "VelocityResidual", "solve", "spline_kind",
+    "VelocityResidual", "solve",
 ]

@@ -7,8 +7,9 @@ knot of colour c by the same tangent c-th input gives, for each residual, the co
 knot of that colour. ``jacfwd`` over the k·D colour inputs plus the E extra parameters therefore
 yields all Jacobian blocks at once (Curtis–Powell–Reid compression).
 
-The spline is evaluated through plain torch ops (``_evaluate_segments``), so both derivative
-formulations can be differentiated: the recursive one and the product rule (``method``).
+The spline is evaluated through plain torch ops (:meth:`~torchspline.UniformSpline.evaluate_segments`
+on :meth:`~torchspline.UniformSpline.stepped_knot_tensors`), so both derivative formulations can be
+differentiated: the recursive one and the product rule (``method``).
 """
 
 from __future__ import annotations
@@ -16,18 +17,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from ..splines import SO3xR3Spline, SplineEvaluation, UniformSpline
+from ..splines import UniformSpline
 from .residuals import Linearization, Residual
-
-
-def retracted_knots(spline: UniformSpline, delta: Tensor) -> tuple[Tensor, ...]:
-    """The spline's knot tensors after the left step δ (N, D), as the kernels take them: Exp(δ)·X
-    (SO3xR3: rotations Exp(δ_R)·R, positions p + δ_p; Rd: p + δ), through each kind's ``_retract``."""
-    if isinstance(spline, SO3xR3Spline):
-        R, p = (k.detach() for k in spline._knot_tensors())  # constants: only δ is differentiated
-        return (spline.rotation._retract(R, delta[..., 3:]), spline.position._retract(p, delta[..., :3]))
-    (X,) = (k.detach() for k in spline._knot_tensors())
-    return (spline._retract(X, delta),)
 
 
 def linearize(residual: Residual, spline: UniformSpline, params: dict[str, Tensor], method: str = "recursive") -> Linearization:
@@ -41,14 +32,13 @@ def linearize(residual: Residual, spline: UniformSpline, params: dict[str, Tenso
     derivatives = residual.derivatives
 
     def predict(c: Tensor, *extras: Tensor) -> Tensor:
-        knots = retracted_knots(spline, c[colour])
+        knots = spline.stepped_knot_tensors(c[colour])
         p = {**params, **dict(zip(names, extras))}
         t = residual.times.to(spline.dtype)
         if residual.time_offset:
             t = t + p[residual.time_offset]
-        u = spline.normalized_time(t, start)
-        outputs = spline._per_second(spline._evaluate_segments(knots, start, u, derivatives, method))
-        return residual.predict(SplineEvaluation(*outputs), kind, p)
+        out = spline.evaluate_segments(knots, start, spline.normalized_time(t, start), derivatives, method)
+        return residual.predict(out, kind, p)
 
     c0 = torch.zeros(k, D, dtype=spline.dtype, device=spline.device)
     extras0 = tuple(params[n] for n in names)

@@ -7,7 +7,7 @@ Jacobian blocks (:meth:`~torchspline.UniformSpline.jacobians`) w.r.t. the k knot
 measurement, so a residual never touches more than k consecutive knots: the normal equations stay
 block-banded (see :mod:`.normal_equations`).
 
-Conventions (DESIGN.md): knots are perturbed on the left, X ← Exp(δ) X; the knot tangent is D = 3
+Conventions: knots are perturbed on the left, X ← Exp(δ) X; the knot tangent is D = 3
 (SO3), 6 [v, ω] (SE3), 6 [translation, rotation] (SO3xR3), d (Rd). For the spline value the
 Jacobian blocks J0 are those of the left error ε = Log(X' X⁻¹), so for an orientation or pose
 residual r = Log(X(t) X̃⁻¹):
@@ -17,14 +17,16 @@ residual r = Log(X(t) X̃⁻¹):
 The J_l⁻¹(r) factor matters away from r = 0: the reference C++ code (basalt) uses J_l(r) there,
 which is only right to first order in r (tests check both at residuals of 0.3–2 rad).
 
-IMU residuals (paper 000 eq. 69–70; Geneva eq. 24–27), with R(t) body → world:
+IMU residuals (Sommer et al., CVPR 2020, eq. 69–70; Geneva's notes eq. 24–27), with R(t) body → world:
 
     gyroscope      r_ω = ω(t) − ω̃ + b_g                       ω: body angular velocity
     accelerometer  r_a = R(t)ᵀ (p̈(t) + g) − ã + b_a            g: gravity "up" (≈ +9.81 e_z in ENU)
 
-For SO(3)×R³ p̈ is the second derivative of the position spline. For the coupled SE(3) spline it
-is the translational part of T̈ (paper eq. 40): with the body twist ξ = [v, ω], ṗ = R v and
-p̈ = R (ω × v + v̇), so R(t)ᵀ p̈ = ω × v + v̇.
+Each residual asks the spline's kind (:class:`~torchspline.splines.SplineKind`) for what depends on
+it: the rotation and position of a value, the value error and its Jacobian, the world velocity of
+the position, and Rᵀ p̈ with its Jacobian (for SO(3)×R³ from the position spline; for the coupled
+SE(3) spline ω × v + v̇, Sommer et al. eq. 40). A residual declares which kinds it supports through
+:meth:`Residual.supports`.
 
 Time offsets: a residual may name a scalar parameter τ (shape (1,)); a measurement stamped t is
 then compared with the trajectory at t + τ, and ∂r/∂τ = dr/dt uses one more time derivative of the
@@ -39,49 +41,13 @@ import torch
 from torch import Tensor
 
 from .. import _validation as V
-from ..lie import se3, so3
-from ..splines import RdSpline, SE3Spline, SO3Spline, SO3xR3Spline, SplineEvaluation, UniformSpline
+from ..lie import so3
+from ..splines import SplineEvaluation, SplineKind, UniformSpline, check_spline
 from .robust import RobustLoss, TrivialLoss
-
-KINDS = {RdSpline: "rd", SO3Spline: "so3", SE3Spline: "se3", SO3xR3Spline: "so3xr3"}
 
 
 class TimeOutOfRange(ValueError):
     """A measurement time (shifted by its time offset) fell outside the spline's valid range."""
-
-
-def spline_kind(spline: UniformSpline) -> str:
-    """'rd', 'so3', 'se3' or 'so3xr3'."""
-    for cls, name in KINDS.items():
-        if isinstance(spline, cls):
-            return name
-    raise TypeError(f"unsupported spline type {type(spline).__name__}")
-
-
-# ---- reading the parts of spline outputs, per kind ---------------------------------------------
-def _rotation(value: Tensor, kind: str) -> Tensor:
-    return value if kind == "so3" else value[..., :3, :3]
-
-
-def _position(value: Tensor, kind: str) -> Tensor:
-    return value if kind == "rd" else value[..., :3, 3]
-
-
-def _angular(x: Tensor, kind: str) -> Tensor:
-    """ω-part of a velocity-like vector (M, D) or rows of a Jacobian block (M, k, D, ·)."""
-    return x if kind == "so3" else x[..., 3:6]
-
-
-def _linear(x: Tensor, kind: str) -> Tensor:
-    return x if kind == "rd" else x[..., :3]
-
-
-def _angular_rows(J: Tensor, kind: str) -> Tensor:
-    return J if kind == "so3" else J[..., 3:6, :]
-
-
-def _linear_rows(J: Tensor, kind: str) -> Tensor:
-    return J if kind == "rd" else J[..., :3, :]
 
 
 def _apply(A: Tensor, x: Tensor) -> Tensor:
@@ -157,7 +123,6 @@ class Residual:
 
     dim: int  # m
     derivatives: int  # the highest spline time derivative the prediction uses
-    kinds: tuple[str, ...]  # the spline kinds this residual is defined for
 
     def __init__(
         self, times: Tensor, measured: Tensor, *, information=None, loss: RobustLoss | None = None,
@@ -192,7 +157,7 @@ class Residual:
             raise ValueError(f"{type(self).__name__} measurements must have shape {expected}, got {tuple(measured.shape)}")
         return measured
 
-    def predict(self, out: SplineEvaluation, kind: str, params: dict[str, Tensor]) -> Tensor:
+    def predict(self, out: SplineEvaluation, kind: SplineKind, params: dict[str, Tensor]) -> Tensor:
         """The residuals (M, m) from the spline outputs at the (shifted) measurement times."""
         raise NotImplementedError
 
@@ -216,7 +181,17 @@ class Residual:
         """The shape each named parameter must have: (1,) for the time offset τ, (3,) biases/gravity."""
         return {self.time_offset: (1,)} if self.time_offset else {}
 
-    def _check_spline(self, spline: UniformSpline, kind: str) -> None:
+    @classmethod
+    def supports(cls, kind: SplineKind) -> bool:
+        """Whether this residual type is defined for splines of ``kind``."""
+        return True
+
+    def check_kind(self, kind: SplineKind) -> None:
+        """TypeError unless :meth:`supports` ``kind``; ValueError if the measurements do not fit it."""
+        if not self.supports(kind):
+            raise TypeError(f"{self.name} is not defined for {kind.name} splines")
+
+    def _check_spline(self, spline: UniformSpline, kind: SplineKind) -> None:
         """Per-type checks of the measurements against the spline (e.g. its dimension)."""
 
     def check(self, spline: UniformSpline, params: dict[str, Tensor]) -> str:
@@ -225,8 +200,9 @@ class Residual:
 
         Raises TypeError / ValueError, and KeyError for a name missing from ``params``.
         """
-        kind = spline_kind(spline)
-        self._check_kind(kind)
+        check_spline(spline)
+        kind = spline.kind
+        self.check_kind(kind)
         if spline.device.type == "meta":
             raise ValueError(f"{self.name}: the spline is on the meta device")
         if self.times.device != spline.device:
@@ -283,10 +259,6 @@ class Residual:
     def __len__(self) -> int:
         return self.times.shape[0]
 
-    def _check_kind(self, kind: str) -> None:
-        if kind not in self.kinds:
-            raise TypeError(f"{self.name} is defined for splines of kind {self.kinds}, not {kind!r}")
-
     def spline_times(self, spline: UniformSpline, params: dict[str, Tensor]) -> Tensor:
         """Measurement times on the spline's clock (t + τ), checked against its valid range."""
         t = self.times.to(spline.dtype)
@@ -334,139 +306,139 @@ class Residual:
 
 # ---- pose, orientation, position ---------------------------------------------------------------
 def _as_rotations(measured: Tensor, what: str) -> Tensor:
-    """(M, 3, 3) rotations, or (M, 4) quaternions (w, x, y, z) converted."""
+    """(M, n, n) rotations, or (M, 4) quaternions (w, x, y, z) converted to (M, 3, 3)."""
     if measured.ndim == 2 and measured.shape[1] == 4:
         return so3.from_quaternion(measured / measured.norm(dim=-1, keepdim=True))
-    if measured.ndim != 3 or measured.shape[1:] != (3, 3):
-        raise ValueError(f"{what} measurements must be (M, 3, 3) rotations or (M, 4) quaternions, got {tuple(measured.shape)}")
+    if measured.ndim != 3 or measured.shape[1:] not in ((3, 3), (2, 2)):
+        raise ValueError(f"{what} measurements must be (M, 3, 3) or (M, 2, 2) rotations or (M, 4) quaternions, "
+                         f"got {tuple(measured.shape)}")
     return measured
 
 
 class OrientationResidual(Residual):
-    """r = Log(R(t) R̃ᵀ) (3): the left orientation error; ∂r/∂δ = J_l⁻¹(r) J0 (rotation rows).
+    """r = Log(R(t) R̃ᵀ): the left orientation error (3; planar kinds 1); ∂r/∂δ = J_l⁻¹(r) J0
+    (rotation rows).
 
-    measured: (M, 3, 3) rotations or (M, 4) quaternions (w, x, y, z), body → world.
+    measured: (M, 3, 3) rotations or (M, 4) quaternions (w, x, y, z), body → world; (M, 2, 2) for
+    the planar kinds.
     """
 
-    dim, derivatives, kinds = 3, 0, ("so3", "se3", "so3xr3")
+    derivatives = 0
+
+    def __init__(self, times, measured, **kwargs) -> None:
+        measured = _as_float_tensor(measured, "measured", times)
+        self.dim = 1 if measured.ndim == 3 and tuple(measured.shape[1:]) == (2, 2) else 3
+        super().__init__(times, measured, **kwargs)
 
     def _standardize(self, measured: Tensor) -> Tensor:
         return _as_rotations(measured, "orientation")
 
+    @classmethod
+    def supports(cls, kind):
+        return kind.rotation_group is not None
+
+    def check_kind(self, kind):
+        super().check_kind(kind)
+        n = kind.rotation_matrix_size
+        if tuple(self.measured.shape[1:]) != (n, n):
+            raise ValueError(f"{self.name}: orientations for a {kind.name} spline must be (M, {n}, {n}), "
+                             f"got {tuple(self.measured.shape)}")
+
     def predict(self, out, kind, params):
-        R = _rotation(out.value, kind)
-        return so3.log(R @ self.measured.to(R.dtype).transpose(-1, -2))
+        R = kind.rotation(out.value)
+        return kind.rotation_group.log(R @ self.measured.to(R.dtype).transpose(-1, -2))
 
     def _knot_jacobian(self, out, blocks, kind, params, r):
-        return _left(so3.left_jacobian_inv(r), _angular_rows(blocks.value, kind))
+        return _left(kind.rotation_group.left_jacobian_inv(r), kind.angular_rows(blocks.value))
 
     def _time_derivative(self, out, kind, params, r):
-        # The left error rate of R(t) is R ω (Ṙ Rᵀ = (R ω)^).
-        R = _rotation(out.value, kind)
-        return _apply(so3.left_jacobian_inv(r), _apply(R, _angular(out.velocity, kind)))
+        # The left error rate of R(t) is Adj_R ω (Ṙ Rᵀ = (Adj_R ω)^; SO(3): R ω, SO(2): ω).
+        rot = kind.rotation_group
+        R = kind.rotation(out.value)
+        return _apply(rot.left_jacobian_inv(r), _apply(rot.adjoint(R), kind.angular(out.velocity)))
 
 
 class PositionResidual(Residual):
-    """r = p(t) − p̃ (3; Rd: d), world frame.
+    """r = p(t) − p̃ (the kind's position size: 3, 2 or d), world frame.
 
-    For SE(3), a left perturbation Exp(ε) T moves p by ε_v + ε_ω × p, so ∂r/∂δ = [I, −p^] J0.
+    The knot Jacobian comes from the kind (e.g. for SE(3) a left step Exp(ε) T moves p by
+    ε_v + ε_ω × p, so ∂r/∂δ = [I, −p^] J0).
     """
 
-    derivatives, kinds = 0, ("rd", "se3", "so3xr3")
+    derivatives = 0
 
     def __init__(self, times, measured, **kwargs) -> None:
         measured = _as_float_tensor(measured, "measured", times)
         self.dim = measured.shape[-1] if measured.ndim == 2 else 3
         super().__init__(times, measured, **kwargs)
 
+    @classmethod
+    def supports(cls, kind):
+        return kind.position_dim is not None
+
     def _check_spline(self, spline, kind):
-        expected = spline.tangent_dim if kind == "rd" else 3
-        if self.dim != expected:
-            raise ValueError(f"{self.name}: a {kind} spline has {expected}-D positions, got measurements (M, {self.dim})")
+        if self.dim != kind.position_dim:
+            raise ValueError(f"{self.name}: a {kind.name} spline has {kind.position_dim}-D positions, "
+                             f"got measurements (M, {self.dim})")
 
     def predict(self, out, kind, params):
-        p = _position(out.value, kind)
+        p = kind.position(out.value)
         return p - self.measured.to(p.dtype)
 
     def _knot_jacobian(self, out, blocks, kind, params, r):
-        if kind == "se3":
-            p = _position(out.value, kind)
-            eye = torch.eye(3, dtype=p.dtype, device=p.device).expand(*p.shape[:-1], 3, 3)
-            return _left(torch.cat((eye, -so3.hat(p)), dim=-1), blocks.value)
-        return _linear_rows(blocks.value, kind)
+        return kind.position_jacobian(out.value, blocks.value)
 
     def _time_derivative(self, out, kind, params, r):
-        if kind == "se3":  # ṗ = R v
-            return _apply(_rotation(out.value, kind), _linear(out.velocity, kind))
-        return _linear(out.velocity, kind)
+        return kind.position_rate(out.value, out.velocity)
 
 
 class PoseResidual(Residual):
-    """The value error: SE3 r = Log(T(t) T̃⁻¹) (6, [v, ω]); SO3xR3 r = [p − p̃, Log(R R̃ᵀ)] (6);
-    SO3 the orientation error (3); Rd the position error (d).
+    """The value error of the spline's kind: SE(3) r = Log(T(t) T̃⁻¹) (6, [v, ω]); SO(3)×R³
+    r = [p − p̃, Log(R R̃ᵀ)] (6); SO(3) the orientation error (3); R^d the position error (d);
+    SE(2) and SO(2) like SE(3) and SO(3).
 
-    measured: SE3/SO3xR3 (M, 4, 4), SO3 (M, 3, 3), Rd (M, d).
+    measured: (M, *value_shape) of the kind: SE3/SO3xR3 (M, 4, 4), SO3 and SE2 (M, 3, 3), SO2
+    (M, 2, 2), Rd (M, d). ∂r/∂δ = J_l⁻¹(r) J0 (block-wise for SO(3)×R³).
     """
 
-    derivatives, kinds = 0, ("rd", "so3", "se3", "so3xr3")
+    derivatives = 0
 
     def __init__(self, times, measured, **kwargs) -> None:
         measured = _as_float_tensor(measured, "measured", times)
         if measured.ndim < 2:
             self.dim = 0  # rejected by _standardize
         else:
-            self.dim = {(4, 4): 6, (3, 3): 3}.get(tuple(measured.shape[1:]), measured.shape[-1])
+            # The error size of a matrix value (n, n): n(n−1)/2 rotational + (n−1) translational for
+            # the rigid-motion kinds; fixed against the spline's kind in check_kind.
+            self.dim = {(4, 4): 6, (3, 3): 3, (2, 2): 1}.get(tuple(measured.shape[1:]), measured.shape[-1])
         super().__init__(times, measured, **kwargs)
 
     def _standardize(self, measured: Tensor) -> Tensor:
         if measured.ndim not in (2, 3):
-            raise ValueError(f"pose measurements must be (M, 4, 4), (M, 3, 3) or (M, d), got {tuple(measured.shape)}")
+            raise ValueError(f"pose measurements must be (M, n, n) matrices or (M, d) vectors, got {tuple(measured.shape)}")
         return measured
 
-    def _check_kind(self, kind):
-        super()._check_kind(kind)
-        expected = {"se3": (4, 4), "so3xr3": (4, 4), "so3": (3, 3)}.get(kind, (self.dim,))
-        if tuple(self.measured.shape[1:]) != expected:
-            raise ValueError(f"pose measurements for a {kind} spline must be (M, {', '.join(map(str, expected))})")
+    def check_kind(self, kind):
+        super().check_kind(kind)
+        if tuple(self.measured.shape[1:]) != kind.value_shape:
+            raise ValueError(f"pose measurements for a {kind.name} spline must be {kind.describe_value()}, "
+                             f"got {tuple(self.measured.shape)}")
+        self.dim = kind.tangent_dim  # SE(2) and SO(3) values are both 3×3: the kind decides
 
     def predict(self, out, kind, params):
-        X, Xm = out.value, self.measured.to(out.value.dtype)
-        if kind == "se3":
-            return se3.log(X @ se3.inverse(Xm))
-        if kind == "so3":
-            return so3.log(X @ Xm.transpose(-1, -2))
-        if kind == "rd":
-            return X - Xm
-        r_p = X[..., :3, 3] - Xm[..., :3, 3]
-        return torch.cat((r_p, so3.log(X[..., :3, :3] @ Xm[..., :3, :3].transpose(-1, -2))), dim=-1)
+        return kind.error(out.value, self.measured.to(out.value.dtype))
 
     def _knot_jacobian(self, out, blocks, kind, params, r):
-        J0 = blocks.value
-        if kind == "se3":
-            return _left(se3.left_jacobian_inv(r), J0)
-        if kind == "so3":
-            return _left(so3.left_jacobian_inv(r), J0)
-        if kind == "rd":
-            return J0
-        return torch.cat((J0[..., :3, :], _left(so3.left_jacobian_inv(r[..., 3:]), J0[..., 3:, :])), dim=-2)
+        return _left(kind.error_jacobian(r), blocks.value)
 
     def _time_derivative(self, out, kind, params, r):
-        X, xi = out.value, out.velocity
-        if kind == "se3":  # left error rate of T(t): Adj_T ξ
-            return _apply(se3.left_jacobian_inv(r), _apply(se3.adjoint(X), xi))
-        if kind == "so3":
-            return _apply(so3.left_jacobian_inv(r), _apply(X, xi))
-        if kind == "rd":
-            return xi
-        rot = _apply(so3.left_jacobian_inv(r[..., 3:]), _apply(X[..., :3, :3], xi[..., 3:]))
-        return torch.cat((xi[..., :3], rot), dim=-1)
+        return _apply(kind.error_jacobian(r), kind.left_velocity(out.value, out.velocity))
 
 
 # ---- derivatives -------------------------------------------------------------------------------
 class _DerivativeResidual(Residual):
     """r = (r-th time derivative of the spline) − measured, in the spline's own output convention."""
 
-    kinds = ("rd", "so3", "se3", "so3xr3")
     _field: str
     _next_field: str
 
@@ -475,14 +447,11 @@ class _DerivativeResidual(Residual):
         self.dim = measured.shape[-1] if measured.ndim == 2 else 0  # 0: rejected by _standardize
         super().__init__(times, measured, **kwargs)
 
-    def _check_kind(self, kind):
-        super()._check_kind(kind)
-        if kind in ("se3", "so3xr3") and self.dim != 6 or kind == "so3" and self.dim != 3:
-            raise ValueError(f"{self.name}: a {kind} spline's derivatives have {6 if kind != 'so3' else 3} components, got {self.dim}")
-
-    def _check_spline(self, spline, kind):
-        if kind == "rd" and self.dim != spline.tangent_dim:
-            raise ValueError(f"{self.name}: an R^{spline.tangent_dim} spline's derivatives have {spline.tangent_dim} components, got {self.dim}")
+    def check_kind(self, kind):
+        super().check_kind(kind)
+        if self.dim != kind.tangent_dim:
+            raise ValueError(f"{self.name}: a {kind.name} spline's derivatives have {kind.tangent_dim} components, "
+                             f"got {self.dim}")
 
     def predict(self, out, kind, params):
         x = getattr(out, self._field)
@@ -509,15 +478,18 @@ class AccelerationResidual(_DerivativeResidual):
 
 # ---- IMU ---------------------------------------------------------------------------------------
 class GyroscopeResidual(Residual):
-    """r_ω = ω(t) − ω̃ + b_g (paper 000 eq. 69), body frame.
+    """r_ω = ω(t) − ω̃ + b_g (Sommer et al. eq. 69), body frame; (M, 3), or (M, 1) yaw rates for
+    the planar kinds.
 
     Args:
-        bias: name of a (3,) parameter b_g, or None for no bias.
+        bias: name of a parameter b_g of the measurements' size, or None for no bias.
     """
 
-    dim, derivatives, kinds = 3, 1, ("so3", "se3", "so3xr3")
+    derivatives = 1
 
     def __init__(self, times, measured, *, bias: str | None = None, **kwargs) -> None:
+        measured = _as_float_tensor(measured, "measured", times)
+        self.dim = 1 if measured.ndim == 2 and measured.shape[1] == 1 else 3
         super().__init__(times, measured, **kwargs)
         self.bias = bias
 
@@ -525,15 +497,25 @@ class GyroscopeResidual(Residual):
         return super().parameter_names() + ([self.bias] if self.bias else [])
 
     def parameter_shapes(self):
-        return {**super().parameter_shapes(), **({self.bias: (3,)} if self.bias else {})}
+        return {**super().parameter_shapes(), **({self.bias: (self.dim,)} if self.bias else {})}
+
+    @classmethod
+    def supports(cls, kind):
+        return kind.rotation_group is not None
+
+    def check_kind(self, kind):
+        super().check_kind(kind)
+        size = kind.rotation_tangent_dim
+        if self.dim != size:
+            raise ValueError(f"{self.name}: a {kind.name} spline's angular velocity has {size} components, got {self.dim}")
 
     def predict(self, out, kind, params):
-        w = _angular(out.velocity, kind)
+        w = kind.angular(out.velocity)
         r = w - self.measured.to(w.dtype)
         return r + params[self.bias] if self.bias else r
 
     def _knot_jacobian(self, out, blocks, kind, params, r):
-        return _angular_rows(blocks.velocity, kind)
+        return kind.angular_rows(blocks.velocity)
 
     def _parameter_jacobians(self, out, kind, params, r):
         if not self.bias:
@@ -541,23 +523,24 @@ class GyroscopeResidual(Residual):
         return {self.bias: _identity(r)}
 
     def _time_derivative(self, out, kind, params, r):
-        return _angular(out.acceleration, kind)
+        return kind.angular(out.acceleration)
 
 
 class AccelerometerResidual(Residual):
-    """r_a = R(t)ᵀ (p̈(t) + g) − ã + b_a (paper 000 eq. 70), body frame (specific force).
+    """r_a = R(t)ᵀ (p̈(t) + g) − ã + b_a (Sommer et al. eq. 70), body frame (specific force).
 
     Args:
         bias: name of a (3,) parameter b_a, or None.
         gravity: name of a (3,) parameter g (world frame, pointing up: ≈ [0, 0, 9.81] in ENU), or a
             fixed (3,) tensor.
 
-    Knot Jacobians (y = p̈ + g, a_b = Rᵀ y; a left rotation step ε gives Rᵀ ← Rᵀ Exp(−ε)):
-    SO3xR3  ∂r/∂δ = Rᵀ J2_p + Rᵀ y^ J0_R;
-    SE3     a_b = ω × v + v̇ + Rᵀ g, ∂r/∂δ = ω^ J1_v − v^ J1_ω + J2_v + Rᵀ g^ J0_ω.
+    With a_lin = Rᵀ p̈ from the kind (:meth:`~torchspline.splines.SplineKind.body_acceleration`),
+    r = a_lin + Rᵀ g − ã + b_a, ∂r/∂δ = ∂a_lin/∂δ + Rᵀ g^ J0_R (a left rotation step ε gives
+    Rᵀ ← Rᵀ Exp(−ε)) and dr/dt = d a_lin/dt − ω × (Rᵀ g). Defined for the kinds of 3-D rigid motion
+    (SE(3), SO(3)×R³).
     """
 
-    dim, derivatives, kinds = 3, 2, ("se3", "so3xr3")
+    dim, derivatives = 3, 2
 
     def __init__(self, times, measured, *, bias: str | None = None, gravity: str | Tensor = "gravity", **kwargs) -> None:
         super().__init__(times, measured, **kwargs)
@@ -585,6 +568,10 @@ class AccelerometerResidual(Residual):
         shapes = {**super().parameter_shapes(), **({self.bias: (3,)} if self.bias else {})}
         return {**shapes, **({self.gravity: (3,)} if isinstance(self.gravity, str) else {})}
 
+    @classmethod
+    def supports(cls, kind):
+        return kind.supports_accelerometer
+
     def _check_spline(self, spline, kind):
         if not isinstance(self.gravity, str) and self.gravity.device != spline.device:
             raise ValueError(f"{self.name}: the fixed gravity (on {self.gravity.device}) must be on the spline's device ({spline.device})")
@@ -593,48 +580,28 @@ class AccelerometerResidual(Residual):
         g = params[self.gravity] if isinstance(self.gravity, str) else self.gravity
         return g.to(like.dtype)
 
-    def _specific_force(self, out, kind, params) -> Tensor:
-        R = _rotation(out.value, kind)
-        g = self._g(params, R)
-        if kind == "so3xr3":
-            return _apply(R.transpose(-1, -2), out.acceleration[..., :3] + g)
-        v, w = out.velocity[..., :3], out.velocity[..., 3:]
-        return so3.cross(w, v) + out.acceleration[..., :3] + _apply(R.transpose(-1, -2), g)
+    def _body_gravity(self, out, kind, params) -> Tensor:
+        R = kind.rotation(out.value)
+        return _apply(R.transpose(-1, -2), self._g(params, R))
 
     def predict(self, out, kind, params):
-        a = self._specific_force(out, kind, params)
+        a = kind.body_acceleration(out) + self._body_gravity(out, kind, params)
         r = a - self.measured.to(a.dtype)
         return r + params[self.bias] if self.bias else r
 
     def _knot_jacobian(self, out, blocks, kind, params, r):
-        R = _rotation(out.value, kind)
-        Rt = R.transpose(-1, -2)
-        g = self._g(params, R)
-        if kind == "so3xr3":
-            y = out.acceleration[..., :3] + g
-            return _left(Rt, blocks.acceleration[..., :3, :]) + _left(Rt @ so3.hat(y), blocks.value[..., 3:, :])
-        v, w = out.velocity[..., :3], out.velocity[..., 3:]
-        J1, J2, J0 = blocks.velocity, blocks.acceleration, blocks.value
-        return (
-            _left(so3.hat(w), J1[..., :3, :]) - _left(so3.hat(v), J1[..., 3:, :]) + J2[..., :3, :]
-            + _left(Rt @ so3.hat(g).expand_as(Rt), J0[..., 3:, :])
-        )
+        Rt = kind.rotation(out.value).transpose(-1, -2)
+        g = self._g(params, Rt)
+        return kind.body_acceleration_jacobian(out, blocks) + _left(Rt @ so3.hat(g).expand_as(Rt), kind.angular_rows(blocks.value))
 
     def _parameter_jacobians(self, out, kind, params, r):
         jac = {}
         if self.bias:
             jac[self.bias] = _identity(r)
         if isinstance(self.gravity, str):
-            jac[self.gravity] = _rotation(out.value, kind).transpose(-1, -2)
+            jac[self.gravity] = kind.rotation(out.value).transpose(-1, -2)
         return jac
 
     def _time_derivative(self, out, kind, params, r):
-        R = _rotation(out.value, kind)
-        w = _angular(out.velocity, kind)
-        if kind == "so3xr3":  # d/dt Rᵀ y = −ω × (Rᵀ y) + Rᵀ p⃛
-            a = self._specific_force(out, kind, params)
-            return -so3.cross(w, a) + _apply(R.transpose(-1, -2), out.jerk[..., :3])
-        v, w_dot = out.velocity[..., :3], out.acceleration[..., 3:]
-        v_dot, v_ddot = out.acceleration[..., :3], out.jerk[..., :3]
-        g_body = _apply(R.transpose(-1, -2), self._g(params, R))
-        return so3.cross(w_dot, v) + so3.cross(w, v_dot) + v_ddot - so3.cross(w, g_body)
+        w = kind.angular(out.velocity)
+        return kind.body_acceleration_rate(out) - so3.cross(w, self._body_gravity(out, kind, params))

@@ -27,10 +27,10 @@ import torch
 from torch import Tensor
 
 from .. import _validation as V
-from ..splines import SO3xR3Spline, UniformSpline
+from ..splines import UniformSpline, check_spline
 from . import autodiff
 from .normal_equations import BandedNormalEquations, NotPositiveDefinite
-from .residuals import Residual, TimeOutOfRange, spline_kind
+from .residuals import Residual, TimeOutOfRange
 
 JACOBIANS = ("analytic", "autograd")
 METHODS = ("levenberg-marquardt", "gauss-newton")
@@ -52,14 +52,13 @@ class Problem:
         self, spline: UniformSpline, residuals: Iterable[Residual], parameters: dict[str, Tensor] | None = None,
         fixed: Iterable[str] = (),
     ) -> None:
-        if not isinstance(spline, UniformSpline):
-            raise TypeError(f"spline must be a torchspline spline, got {type(spline).__name__}")
+        check_spline(spline)
         if spline.batch_shape != ():
             raise ValueError(f"the solver fits one trajectory: the spline's batch shape must be (), got {spline.batch_shape}")
         if spline.device.type == "meta":
             raise ValueError("the spline is on the meta device; the solver needs knots with data")
         self.spline = spline
-        self.kind = spline_kind(spline)
+        self.kind = spline.kind
         if residuals is None or isinstance(residuals, (str, bytes, Residual)):
             raise TypeError(f"residuals must be an iterable of Residual blocks, got {type(residuals).__name__}")
         try:
@@ -92,7 +91,7 @@ class Problem:
         if missing:
             raise ValueError(f"residuals use parameters that were not given: {sorted(missing)}")
         for res in self.residuals:
-            res._check_kind(self.kind)
+            res.check_kind(self.kind)
             for name, shape in res.parameter_shapes().items():
                 if tuple(self.parameters[name].shape) != shape:
                     raise ValueError(f"{res.name} needs parameter {name!r} of shape {shape}, "
@@ -121,8 +120,7 @@ class Problem:
         return self.spline.num_knots * self.knot_dim + self.num_extra
 
     def _knot_buffers(self) -> list[Tensor]:
-        s = self.spline
-        return [s.rotation.base_knots, s.position.base_knots] if isinstance(s, SO3xR3Spline) else [s.base_knots]
+        return list(self.spline.buffers())  # the stored knots (the pending step is folded in at construction)
 
     def state(self) -> list[Tensor]:
         """A copy of every variable (to restore a rejected step)."""
@@ -141,10 +139,7 @@ class Problem:
         """Knots X ← Exp(δ) X (re-orthonormalized), free parameters θ ← θ + Δ."""
         s, N, D = self.spline, self.spline.num_knots, self.knot_dim
         h = h.to(s.dtype)
-        knots = autodiff.retracted_knots(s, h[: N * D].view(N, D))
-        parts = [s.rotation, s.position] if isinstance(s, SO3xR3Spline) else [s]
-        for part, buffer, new in zip(parts, self._knot_buffers(), knots):
-            buffer.copy_(part._project(new))
+        s.apply_knot_step_(h[: N * D].view(N, D))
         for name, offset in self.offsets.items():
             p = self.parameters[name]
             p.add_(h[N * D + offset : N * D + offset + p.numel()])

@@ -1,9 +1,18 @@
-"""Spline modules, one per kind; :class:`base.UniformSpline` holds the shared time handling."""
+"""Spline modules: the shared time grid (:mod:`.grid`), kinds (:mod:`.kind`), the kernel interface
+(:mod:`.kernels`), the base class (:mod:`.base`) and one module per kind."""
 
-from .base import SplineEvaluation, SplineJacobians, UniformSpline
-from .rd import RdSpline
-from .se3 import SE3Spline
-from .so3 import SO3Spline
-from .so3xr3 import SO3xR3Spline
+from .base import KnotTensorSpline, SplineEvaluation, SplineJacobians, UniformSpline, check_spline
+from .grid import TimeGrid
+from .kernels import SplineKernel, get_kernels, set_kernels
+from .kind import SplineKind, kind_by_name, kind_names
+from .rd import RdKind, RdSpline
+from .se3 import SE3, SE3Kind, SE3Spline
+from .so3 import SO3, SO3Kind, SO3Spline
+from .so3xr3 import SO3XR3, SO3xR3Kind, SO3xR3Spline
 
-__all__ = ["SplineEvaluation", "SplineJacobians", "UniformSpline", "RdSpline", "SO3Spline", "SE3Spline", "SO3xR3Spline"]
+__all__ = [
+    "SplineEvaluation", "SplineJacobians", "UniformSpline", "KnotTensorSpline", "check_spline", "TimeGrid",
+    "SplineKernel", "get_kernels", "set_kernels", "SplineKind", "kind_by_name", "kind_names",
+    "RdKind", "RdSpline", "SO3Kind", "SO3", "SO3Spline", "SE3Kind", "SE3", "SE3Spline",
+    "SO3xR3Kind", "SO3XR3", "SO3xR3Spline",
+]

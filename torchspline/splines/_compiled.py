@@ -1,13 +1,18 @@
-"""Opt-in torch.compile of the per-query kernels.
+"""The ``"compiled"`` kernel backend: the eager chunk functions through ``torch.compile``.
 
-The eager component-major kernels are the default and the reference; :func:`compile_kernels`
-routes the same functions through ``torch.compile`` (inductor), which fuses each chunk's few
-hundred elementwise ops into a handful of loops without temporaries. It is opt-in because the
-first call for each new kernel signature (group, order, derivative count, which cotangents, chunk
-shape) compiles first — measured in benchmarks/RESULTS.md, tens of seconds on 2 cores; inductor
-caches the generated code on disk, so later processes start faster. On CPU it needs a C++
-compiler; if compilation fails the eager kernels are used (with a warning), which compute the
-same values.
+The eager component-major kernels are the default and the reference; the compiled backend
+(``ts.set_kernels("compiled")``, or the older switch :func:`compile_kernels`) routes the same
+functions through ``torch.compile`` (inductor), which fuses each chunk's few hundred elementwise ops
+into a handful of loops without temporaries. It is opt-in because the first call for each new kernel
+signature (group, order, derivative count, which cotangents, chunk shape) compiles first — tens of
+seconds on 2 cores (benchmarks/speed.py measures it); inductor caches the generated code on disk, so
+later processes start faster. On CPU it needs a C++ compiler; if compilation fails the eager kernels
+are used from then on (with a warning), which compute the same values.
+
+It applies to evaluations that autograd does not record: ``evaluate`` under ``torch.no_grad``, and
+the forward and analytic backward of the default ``backward="analytic"`` path (so training loops
+benefit too). ``backward="autograd"``, ``create_graph=True`` and ``method="product"`` always run
+eagerly.
 """
 
 from __future__ import annotations
@@ -17,31 +22,31 @@ import warnings
 
 import torch
 
-_settings = {"enabled": False}
+from . import kernels
+
+_failed = {"value": False}
 
 
 def compile_kernels(enabled: bool = True) -> None:
-    """Run the per-query SO(3)/SE(3) spline kernels through ``torch.compile`` (process-wide).
+    """Switch between the ``"compiled"`` and the ``"torch"`` kernel backend (process-wide).
 
-    Applies to evaluations that autograd does not record: ``evaluate`` under ``torch.no_grad``,
-    and the forward and analytic backward of the default ``backward="analytic"`` path (so
-    training loops benefit too). ``backward="autograd"``, ``create_graph=True`` and
-    ``method="product"`` always run eagerly. Raises the dynamo recompile limit to 64, since each
-    (group, order, derivative count) is its own graph.
+    The same as ``ts.set_kernels("compiled" if enabled else "torch")``. Raises the dynamo recompile
+    limit to 64, since each (group, order, derivative count) is its own graph.
     """
-    _settings["enabled"] = bool(enabled)
+    kernels.set_kernels("compiled" if enabled else "torch")
     if enabled:
+        _failed["value"] = False
         torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit, 64)
 
 
 def kernels_compiled() -> bool:
-    """Whether :func:`compile_kernels` is on."""
-    return _settings["enabled"]
+    """Whether the ``"compiled"`` backend is active."""
+    return kernels.get_kernels() == "compiled"
 
 
-def active() -> bool:
-    """Whether the next kernel call goes through torch.compile."""
-    return _settings["enabled"] and not torch.is_grad_enabled()
+def active(compiled: bool) -> bool:
+    """Whether a kernel of the compiled backend compiles its next call (not under autograd recording)."""
+    return compiled and not _failed["value"] and not torch.is_grad_enabled()
 
 
 @functools.lru_cache(maxsize=None)
@@ -49,9 +54,9 @@ def _compiled(fn):
     return torch.compile(fn)
 
 
-def run(fn, *args):
+def run(fn, compiled: bool, *args):
     """fn(*args), through torch.compile when :func:`active`, else eagerly."""
-    if not active():
+    if not active(compiled):
         return fn(*args)
     try:
         return _compiled(fn)(*args)
@@ -62,5 +67,6 @@ def run(fn, *args):
             RuntimeWarning,
             stacklevel=2,
         )
-        _settings["enabled"] = False
+        _failed["value"] = True
+        kernels.set_kernels("torch")
         return fn(*args)

@@ -87,7 +87,8 @@ from torch import Tensor
 from .. import _validation as V
 from .. import basis
 from . import _compiled
-from .base import UniformSpline, VersionedCache, gather_windows, sum_to_batch
+from .base import KnotTensorSpline, gather_windows, sum_to_batch
+from .kind import SplineKind, apply
 
 Op = Callable[..., Tensor]
 
@@ -145,6 +146,7 @@ class MatrixLieGroup:
     adjoint: Op  # X -> Adj_X (D, D)
     inverse_adjoint_transpose_apply: Op  # (X, g) -> Adj_{X⁻¹}ᵀ g
     right_jacobian_inv_transpose_apply: Op  # (φ, y) -> J_r⁻¹(φ)ᵀ y
+    left_jacobian_inv: Op  # φ -> J_l⁻¹(φ) (D, D)
     tangential_matrix_gradient: Op  # (X, g) -> tangential G with left cotangent g
     project: Op  # nearest group element (removes rounding drift)
     check: Callable[[Tensor, str], None]  # raises if not on the manifold
@@ -413,108 +415,64 @@ def chunk_backward(K: KernelOps, k: int, D: int, table: Tensor, start: Tensor, u
     return window_backward(K, k, D, window, lam, R, G_value, g_vel, g_acc, g_jerk, need_u)
 
 
-class LieGroupSpline(UniformSpline):
-    """Cumulative B-spline of order k on a matrix Lie group; subclasses fix ``group``.
+class LieGroupKernel:
+    """The per-query kernel of a cumulative spline on a matrix Lie group at one order
+    (see the module docstring for the recursions and their reverse).
 
-    Knots: (*B, N, n, n). Derivatives are body-frame: velocity ω with Ẋ = X ω^ (per second),
-    acceleration dω/dt, jerk d²ω/dt². Trainable parameters: ``delta`` (*B, N, D), knots =
-    Exp(δ)·base_knots (see :class:`UniformSpline`).
+    Args:
+        group: the :class:`MatrixLieGroup`. order: k. compiled: run each chunk through
+            ``torch.compile`` when autograd is not recording (the ``"compiled"`` backend).
     """
 
-    group: MatrixLieGroup
-    knot_trailing_ndim = 2
-
-    def __init__(
-        self, knots: Tensor, order: int = 4, dt: float = 1.0, t0: float = 0.0, trainable: bool | None = None
-    ) -> None:
-        super().__init__(order, dt, t0)
-        n = self.group.matrix_size
-        knots = V.check_tensor(knots, "knots")
-        V.check_knot_shape(knots, "knots", (n, n), self.order)
-        V.check_finite(knots.detach(), "knots")
-        self.group.check(knots.detach(), "knots")
-        self._init_knot_storage(knots, trainable)
-        self._tables_cache = VersionedCache()
-
-    @property
-    def tangent_dim(self) -> int:
-        return self.group.tangent_dim
-
-    def _retract(self, base: Tensor, delta: Tensor) -> Tensor:
-        return self.group.exp(delta) @ base
-
-    def _project(self, knots: Tensor) -> Tensor:
-        return self.group.project(knots)
-
-    def _check_on_manifold(self, knots: Tensor, name: str) -> None:
-        self.group.check(knots, name)
-
-    def _extrapolate(self, previous: Tensor, last: Tensor, steps: Tensor) -> Tensor:
-        # X_{N-1+j} = X_{N-1} Exp(j d), d = Log(X_{N-2}⁻¹ X_{N-1}): the last relative motion repeated
-        # (right-multiplied, as the spline composes its d_j), Exp(j d) rather than a j-fold product so
-        # rounding does not compound; projected like every stored knot.
-        G = self.group
-        d = G.log(G.inverse(previous) @ last)  # (*B, 1, D)
-        return G.project(last @ G.exp(steps[:, None] * d))
-
-    def _reset_caches(self) -> None:
-        super()._reset_caches()
-        self._tables_cache = VersionedCache()
-
-    def knot_differences(self, knots: Tensor | None = None) -> Tensor:
-        """d = Log(X_{n-1}⁻¹ X_n) for n = 1 … N-1: (*B, N-1, D). Depends on the knots only."""
-        G = self.group
-        X = self.knots if knots is None else knots
-        return G.log(G.inverse(X[..., :-1, :, :]) @ X[..., 1:, :, :])
+    def __init__(self, group: MatrixLieGroup, order: int, compiled: bool = False) -> None:
+        self.group, self.order, self.compiled = group, order, compiled
 
     # ---- per-knot tables -----------------------------------------------------------------------
-    def _knot_tables(self, X: Tensor) -> dict:
-        """What the kernels need from the knots, once per call (reused while X is unchanged).
+    def prepare(self, knots):
+        """What the kernel needs from the knots X (*B, N, n, n), once per call.
 
-        ``d_all`` (*B, N-1, D): the differences (standard layout, for the O(N) pullback);
-        ``segments`` (C + D(k-1), *B, N-k+1): per segment i, the component-major X_i (C entries)
-        followed by d_i … d_{i+k-2}, so one gather per chunk fetches a query's whole window.
+        ``X``: the knots; ``d_all`` (*B, N-1, D): the differences (standard layout, for the O(N)
+        pullback); ``segments`` (C + D(k-1), *B, N-k+1): per segment i, the component-major X_i
+        (C entries) followed by d_i … d_{i+k-2}, so one gather per chunk fetches a query's window.
         """
-        if X.requires_grad:  # a graph to differentiate through (or a new X every step): no reuse
-            return self._compute_knot_tables(X)
-        return self._tables_cache.get((X,), lambda: self._compute_knot_tables(X))
-
-    def _compute_knot_tables(self, X: Tensor) -> dict:
+        (X,) = knots
         k, K = self.order, self.group.kernel
-        d_all = self.knot_differences(X)
+        d_all = knot_differences(self.group, X)
         d = d_all.movedim(-1, 0)  # (D, *B, N-1)
-        count = self.num_knots - k + 1
+        count = X.shape[-3] - k + 1
         X_first = K.from_matrices(X[..., :count, :, :]).flatten(0, K.component_dims - 1)
         segments = torch.cat([X_first] + [d[..., j:j + count] for j in range(k - 1)], dim=0)
-        return {"d_all": d_all, "segments": segments}
+        return {"X": X, "d_all": d_all, "segments": segments}
 
-    # ---- kernels -----------------------------------------------------------------------------
-    def _query_batch(self, start: Tensor) -> tuple[int, ...]:
+    # ---- chunking ------------------------------------------------------------------------------
+    @staticmethod
+    def _query_batch(X: Tensor, start: Tensor) -> tuple[int, ...]:
         """*B', the batch shape of the outputs for segment indices ``start``."""
+        batch = tuple(X.shape[:-3])
         if start.ndim == 1:  # shared times (torch.broadcast_shapes costs ~10 µs a call)
-            return self.batch_shape
-        return torch.broadcast_shapes(self.batch_shape, start.shape[:-1])
+            return batch
+        return torch.broadcast_shapes(batch, start.shape[:-1])
 
-    def _chunks(self, start: Tensor) -> list[slice]:
+    def _chunks(self, X: Tensor, start: Tensor) -> list[slice]:
         """Slices of the query dimension with at most ~CHUNK_ELEMENTS queries × trajectories each."""
         M = start.shape[-1]
         # At least MIN_CHUNK_QUERIES per chunk: with 10⁴ trajectories a cache-sized chunk would hold
         # 3 queries, and the per-chunk overhead (Python, dispatch, compiled-graph guards) dominates.
-        size = max(MIN_CHUNK_QUERIES, CHUNK_ELEMENTS // max(1, prod(self._query_batch(start))))
+        size = max(MIN_CHUNK_QUERIES, CHUNK_ELEMENTS // max(1, prod(self._query_batch(X, start))))
         return [slice(i, min(i + size, M)) for i in range(0, M, size)] or [slice(0, 0)]
-
-    def _chunk_forward(self, tables: dict, start: Tensor, u: Tensor, R: int, keep: bool):
-        """:func:`window_forward` for one chunk of queries (eager)."""
-        window, lam = window_inputs(tables["segments"], start, u, self._coefficients(R + keep, u))
-        return window_forward(self.group.kernel, self.order, self.tangent_dim, window, lam, R, keep)
 
     def _coefficients(self, R: int, u: Tensor) -> Tensor:
         return basis.coefficient_stack(self.order, R, cumulative=True, dtype=u.dtype, device=u.device)
 
+    def chunk_forward(self, tables: dict, start: Tensor, u: Tensor, R: int, keep: bool):
+        """:func:`window_forward` for one chunk of queries (eager)."""
+        window, lam = window_inputs(tables["segments"], start, u, self._coefficients(R + keep, u))
+        return window_forward(self.group.kernel, self.order, self.group.tangent_dim, window, lam, R, keep)
+
     def _chunk_inputs(self, s: slice, size: int, *tensors: Tensor | None) -> list[Tensor | None]:
         """tensors[..., s] along the last (query) dim; for compiled kernels the ragged last chunk
         is zero-padded to the chunk size, so that every chunk has the shape of the first graph."""
-        pad = size - (s.stop - s.start) if _compiled.active() else 0
+        pad = size - (s.stop - s.start) if _compiled.active(self.compiled) else 0
         out = []
         for x in tensors:
             if x is not None:
@@ -529,30 +487,20 @@ class LieGroupSpline(UniformSpline):
         K = self.group.kernel
         return [K.to_matrices(x) if r == 0 else x.movedim(0, -1) for r, x in enumerate(chunk_outputs)]
 
-    def _evaluate_segments(self, knots, start, u, derivatives, method):
-        if method == "recursive":  # the same kernel, recorded by autograd when grad mode is on
-            return self._kernel_forward(knots, start, u, derivatives, False)[0]
-        (X,) = knots
-        G, k = self.group, self.order
-        d = gather_windows(self.knot_differences(X), start, k - 1, 1)  # (*B, M, k-1, D)
-        X0 = gather_windows(X, start, 1, 2).squeeze(-3)  # (*B, M, n, n)
-        lam = basis.weights(u, k, derivatives, cumulative=True)[..., 1:]  # (..., M, R+1, k-1)
-        A = G.exp(lam[..., 0, :, None] * d)  # (*B, M, k-1, n, n)
-        return self._product(X0, A, d, lam, derivatives)
-
-    def _kernel_forward(self, knots, start, u, derivatives, keep_state):
-        (X,) = knots
-        K, k, D = self.group.kernel, self.order, self.tangent_dim
-        tables = self._knot_tables(X)
+    # ---- the kernel interface ------------------------------------------------------------------
+    def forward(self, tables, start, u, derivatives, keep_state):
+        X = tables["X"]
+        K, k, D = self.group.kernel, self.order, self.group.tangent_dim
         coefficients = self._coefficients(derivatives, u)
-        chunks = self._chunks(start)
+        chunks = self._chunks(X, start)
         size = chunks[0].stop - chunks[0].start
-        # The backward recomputes each chunk's intermediates from these tables (see the module docstring).
-        state = {"tables": tables} if keep_state else None
+        # The backward recomputes each chunk's intermediates from the tables (see the module docstring).
+        state = {} if keep_state else None
         pieces, outputs = [], None
         for s in chunks:
             start_c, u_c = self._chunk_inputs(s, size, start, u)
-            chunk = _compiled.run(chunk_forward, K, k, D, tables["segments"], start_c, u_c, coefficients, derivatives)
+            chunk = _compiled.run(chunk_forward, self.compiled, K, k, D, tables["segments"], start_c, u_c,
+                                  coefficients, derivatives)
             chunk = [x[..., : s.stop - s.start] for x in chunk]  # drop the padding, if any
             chunk = self._standard_outputs(chunk)
             if len(chunks) == 1:
@@ -568,9 +516,9 @@ class LieGroupSpline(UniformSpline):
             outputs = [torch.cat(parts, dim=_query_dim(r)) for r, parts in enumerate(zip(*pieces))]
         return outputs, state
 
-    def _kernel_backward(self, knots, start, u, state, grads, need_u, need_knots):
-        (X,) = knots
-        G, K, k, D = self.group, self.group.kernel, self.order, self.tangent_dim
+    def backward(self, tables, start, u, state, grads, need_u, need_knots):
+        X = tables["X"]
+        G, K, k, D = self.group, self.group.kernel, self.order, self.group.tangent_dim
         top = _highest_present(grads)
         if top < 0:
             return [None], None
@@ -578,19 +526,20 @@ class LieGroupSpline(UniformSpline):
         # Component-major cotangents: (C, *B', M) for the value, (D, *B', M) for the derivatives.
         G_value = None if grads[0] is None else K.from_matrices(grads[0])
         cot = [None if g is None else g.movedim(-1, 0) for g in grads[1:]]
-        tables, N = state["tables"], self.num_knots
-        batch = self._query_batch(start)
+        N = X.shape[-3]
+        batch = self._query_batch(X, start)
         g_diff = X.new_zeros(D, *batch, N - 1) if need_knots[0] else None
         g_first = X.new_zeros(D, *batch, N) if need_knots[0] and grads[0] is not None else None
         grad_u = []
         coefficients = self._coefficients(top + 1, u)
-        chunks = self._chunks(start)
+        chunks = self._chunks(X, start)
         size = chunks[0].stop - chunks[0].start
         for s in chunks:
             start_c, u_c, G_c, *cot_c = self._chunk_inputs(s, size, start, u, G_value, *cot)
             cot_c = [None if g is None else g.contiguous() for g in cot_c]
             g_d, g_X0, g_u = _compiled.run(
-                chunk_backward, K, k, D, tables["segments"], start_c, u_c, coefficients, top, G_c, *cot_c, need_u
+                chunk_backward, self.compiled, K, k, D, tables["segments"], start_c, u_c, coefficients, top, G_c,
+                *cot_c, need_u
             )
             if need_u:
                 grad_u.append(g_u[..., : s.stop - s.start])
@@ -603,9 +552,10 @@ class LieGroupSpline(UniformSpline):
         if g_diff is None:  # e.g. only a time offset is being estimated: skip the O(N) pullback
             return [None], grad_u
         # Summed over queries first: the pullback through d_m is linear (O(N), standard layout).
-        g_diff = sum_to_batch(g_diff.movedim(0, -1), self.batch_shape, 2)  # (*B, N-1, D)
+        knot_batch = tuple(X.shape[:-3])
+        g_diff = sum_to_batch(g_diff.movedim(0, -1), knot_batch, 2)  # (*B, N-1, D)
         if g_first is not None:
-            g_first = sum_to_batch(g_first.movedim(0, -1), self.batch_shape, 2)
+            g_first = sum_to_batch(g_first.movedim(0, -1), knot_batch, 2)
         g_left = self._difference_cotangents_to_knots(X[..., 1:, :, :], tables["d_all"], g_diff, g_first)
         return [G.tangential_matrix_gradient(X, g_left)], grad_u
 
@@ -614,8 +564,8 @@ class LieGroupSpline(UniformSpline):
 
         X_next, d, g_d: (…, L-1, ·) — the second knot of each difference, the difference, and its
         cotangent; g_first: extra cotangent (…, D) or (…, L, D) on the knots or None. Knot j gets
-        +K_{j-1}ᵀ ḡ_{d_{j-1}} - K_jᵀ ḡ_{d_j} (paper eq. 47–49), for the whole knot sequence (the
-        backward, L = N) or for a query's window of k knots (Jacobian blocks, L = k).
+        +K_{j-1}ᵀ ḡ_{d_{j-1}} - K_jᵀ ḡ_{d_j} (Sommer et al. eq. 47–49), for the whole knot sequence
+        (the backward, L = N) or for a query's window of k knots (Jacobian blocks, L = k).
         """
         z = self._difference_pullback(X_next, d, g_d)
         pad = torch.zeros_like(z[..., :1, :])
@@ -623,14 +573,14 @@ class LieGroupSpline(UniformSpline):
         return g_knot if g_first is None else g_knot + g_first
 
     def _difference_pullback(self, X_next: Tensor, d: Tensor, g: Tensor) -> Tensor:
-        """K_mᵀ g = Adj_{X_{m+1}⁻¹}ᵀ J_r⁻¹(d_m)ᵀ g (paper eq. 47 for any group)."""
+        """K_mᵀ g = Adj_{X_{m+1}⁻¹}ᵀ J_r⁻¹(d_m)ᵀ g (Sommer et al. eq. 47, for any group)."""
         G = self.group
         return G.inverse_adjoint_transpose_apply(X_next, G.right_jacobian_inv_transpose_apply(d, g))
 
-    def _kernel_jacobians(self, knots, start, u, derivatives):
-        (X,) = knots
-        G, K, D, k = self.group, self.group.kernel, self.tangent_dim, self.order
-        _, st = self._chunk_forward(self._knot_tables(X), start, u, derivatives, True)
+    def jacobians(self, tables, start, u, derivatives):
+        X = tables["X"]
+        G, K, D, k = self.group, self.group.kernel, self.group.tangent_dim, self.order
+        _, st = self.chunk_forward(tables, start, u, derivatives, True)
         # A probe dimension P = D right after the components: vectors (D, P, *B', M).
         probe = {
             "A": [a.unsqueeze(K.component_dims) for a in st["A"]],
@@ -661,7 +611,20 @@ class LieGroupSpline(UniformSpline):
             blocks.append(J.movedim(0, -2))  # (P, *B', M, k, D) -> (*B', M, k, D_out, D)
         return blocks
 
+    def differentiable(self, knots, start, u, derivatives, method):
+        if method == "recursive":  # the same kernel, recorded by autograd when grad mode is on
+            eager = self if not self.compiled else LieGroupKernel(self.group, self.order)
+            return eager.forward(eager.prepare(knots), start, u, derivatives, False)[0]
+        (X,) = knots
+        G, k = self.group, self.order
+        d = gather_windows(knot_differences(G, X), start, k - 1, 1)  # (*B, M, k-1, D)
+        X0 = gather_windows(X, start, 1, 2).squeeze(-3)  # (*B, M, n, n)
+        lam = basis.weights(u, k, derivatives, cumulative=True)[..., 1:]  # (..., M, R+1, k-1)
+        A = G.exp(lam[..., 0, :, None] * d)  # (*B, M, k-1, n, n)
+        return self._product(X0, A, d, lam, derivatives)
+
     def _product(self, X0: Tensor, A: Tensor, d: Tensor, lam: Tensor, R: int) -> list[Tensor]:
+        """The product rule (see the module docstring): O(k^{r+1}) matrix products."""
         G = self.group
         parts = self.order - 1
         D = G.hat(d)  # (*B, M, k-1, n, n)
@@ -699,3 +662,121 @@ class LieGroupSpline(UniformSpline):
         if R >= 3:
             out.append(G.vee(X_inv @ X_derivs[3] - W @ W @ W - 2 * W @ Wd - Wd @ W))
         return out
+
+
+def knot_differences(group: MatrixLieGroup, X: Tensor) -> Tensor:
+    """d = Log(X_{n-1}⁻¹ X_n) for n = 1 … N-1: (*B, N-1, D). Depends on the knots only."""
+    return group.log(group.inverse(X[..., :-1, :, :]) @ X[..., 1:, :, :])
+
+
+class LieGroupKind(SplineKind):
+    """A kind whose knots are elements of a matrix Lie group (SO(3), SE(3), SE(2), SO(2)).
+
+    The group operations come from its :class:`MatrixLieGroup`; subclasses say where rotation and
+    position sit (and, for 3-D rigid motion, the IMU kinematics).
+    """
+
+    group: MatrixLieGroup
+
+    def __init__(self) -> None:
+        n = self.group.matrix_size
+        self.tangent_dim = self.group.tangent_dim
+        self.value_shape = (n, n)
+
+    def make_kernel(self, order, backend):
+        return LieGroupKernel(self.group, order, compiled=backend == "compiled")
+
+    def from_tangents(self, tangents):
+        return self.group.exp(tangents)
+
+    def check_values(self, values, name):
+        self.group.check(values, name)
+
+    def project(self, values):
+        return self.group.project(values)
+
+    def retract(self, knots: Tensor, delta: Tensor) -> Tensor:
+        return self.group.exp(delta) @ knots
+
+    def extrapolate(self, previous: Tensor, last: Tensor, steps: Tensor) -> Tensor:
+        # X_{N-1+j} = X_{N-1} Exp(j d), d = Log(X_{N-2}⁻¹ X_{N-1}): the last relative motion repeated
+        # (right-multiplied, as the spline composes its d_j), Exp(j d) rather than a j-fold product so
+        # rounding does not compound; projected like every stored knot.
+        G = self.group
+        d = G.log(G.inverse(previous) @ last)  # (*B, 1, D)
+        return G.project(last @ G.exp(steps[:, None] * d))
+
+    def error(self, value, reference):
+        return self.group.log(value @ self.group.inverse(reference))
+
+    def error_jacobian(self, error):
+        return self.group.left_jacobian_inv(error)
+
+    def left_velocity(self, value, velocity):
+        return apply(self.group.adjoint(value), velocity)  # Ẋ X⁻¹ = (Adj_X ξ)^
+
+    def finite_velocity(self, first, second, h):
+        return self.group.log(self.group.inverse(first) @ second) / h[..., None]
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}()"
+
+
+class RigidMotionKind(LieGroupKind):
+    """SE(n): [[R, p], [0, 1]] with the body twist [v, ω] as velocity (ṗ = R v)."""
+
+    def __init__(self, rotation_group) -> None:
+        super().__init__()
+        n = self.group.matrix_size - 1
+        self.rotation_group = rotation_group
+        self.position_dim = n
+        self.position_slice = slice(0, n)
+        self.rotation_slice = slice(n, self.tangent_dim)
+
+    def rotation(self, value):
+        n = self.position_dim
+        return value[..., :n, :n]
+
+    def position(self, value):
+        n = self.position_dim
+        return value[..., :n, n]
+
+    def position_rate(self, value, velocity):
+        return apply(self.rotation(value), velocity[..., self.position_slice])
+
+    def position_jacobian(self, value, value_blocks):
+        # A left step Exp(ε) moves p by ε_v + ε_ω^ p: ∂p/∂ε = [I, ∂(ω^ p)/∂ω].
+        p = self.position(value)
+        n = self.position_dim
+        rot = self.rotation_group
+        k = self.tangent_dim - n
+        basis_w = torch.eye(k, dtype=p.dtype, device=p.device)  # ω^ p is linear in ω: one column per e_i
+        columns = torch.stack([apply(rot.hat(basis_w[i]).expand(*p.shape[:-1], n, n), p) for i in range(k)], dim=-1)
+        dp = torch.cat((torch.eye(n, dtype=p.dtype, device=p.device).expand(*p.shape[:-1], n, n), columns), dim=-1)
+        return dp.unsqueeze(-3) @ value_blocks
+
+
+class LieGroupSpline(KnotTensorSpline):
+    """Cumulative B-spline of order k on a matrix Lie group; subclasses fix ``kind``.
+
+    Knots: (*B, N, n, n). Derivatives are body-frame: velocity ω with Ẋ = X ω^ (per second),
+    acceleration dω/dt, jerk d²ω/dt². Trainable parameters: ``delta`` (*B, N, D), knots =
+    Exp(δ)·base_knots (see :class:`~.base.KnotTensorSpline`).
+    """
+
+    kind: LieGroupKind
+
+    def __init__(
+        self, knots: Tensor, order: int = 4, dt: float = 1.0, t0: float = 0.0, trainable: bool | None = None,
+        grid=None,
+    ) -> None:
+        super().__init__(type(self).kind, knots, order, dt, t0, trainable, grid)
+
+    @property
+    def group(self) -> MatrixLieGroup:
+        """The matrix Lie group of the knots."""
+        return self.kind.group
+
+    def knot_differences(self, knots: Tensor | None = None) -> Tensor:
+        """d = Log(X_{n-1}⁻¹ X_n) for n = 1 … N-1: (*B, N-1, D). Depends on the knots only."""
+        return knot_differences(self.group, self.knots if knots is None else knots)

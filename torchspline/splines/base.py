@@ -1,33 +1,33 @@
-"""Shared machinery of all uniform splines: the time grid, query location, knot storage with
-tangent-space parameters, and the evaluation entry points.
+"""What every uniform spline shares: the time grid, evaluation through its kind's kernel, saved
+state, and growing and shrinking in time; :class:`KnotTensorSpline` adds the storage of one knot
+tensor with a tangent-space parameter.
 
-Time convention (DESIGN.md): knots X_0 … X_{N-1} at spacing dt from t0. A query t has
-s = (t - t0)/dt, segment i = floor(s) and u = s - i ∈ [0, 1); knots X_i … X_{i+k-1} contribute.
-Valid times are [t0, t_max] with t_max = t0 + (N - k + 1)·dt, and t_max itself is evaluated in the
-last segment with u = 1.
+A spline is an ``nn.Module`` built from three parts that the rest of the library can see:
 
-Each spline kind implements a small functional "kernel" on explicit knot tensors:
+- ``spline.grid`` — the :class:`~.grid.TimeGrid` (order k, dt, t0, N; locating query times);
+- ``spline.kind`` — the :class:`~.kind.SplineKind` (layouts, errors, kinematics);
+- ``spline.kernel`` — the :class:`~.kernels.SplineKernel` of the active backend for that kind and
+  order (the per-query work).
 
-- ``_kernel_forward(knots, start, u, R, keep_state)`` → ([value, d/du, …, d^R/du^R], state);
-- ``_kernel_backward(knots, start, u, state, grads, need_u, need_knots)`` → (knot gradients,
-  gradient w.r.t. u), skipping what is not needed,
-  the analytic vector–Jacobian product used by :class:`._function.SplineEvaluate`;
-- ``_kernel_jacobians(knots, start, u, R)`` → Jacobian blocks w.r.t. the k active knots;
-- ``_evaluate_segments(knots, start, u, R, method)`` → the outputs from plain torch ops (autograd
-  records them), for ``method="product"`` and ``backward="autograd"``.
+Time convention: knots X_0 … X_{N-1} at spacing dt from t0. A query t has s = (t - t0)/dt, segment
+i = floor(s) and u = s - i ∈ [0, 1); knots X_i … X_{i+k-1} contribute. Valid times are [t0, t_max]
+with t_max = t0 + (N - k + 1)·dt, and t_max itself is evaluated in the last segment with u = 1.
 """
 
 from __future__ import annotations
 
-import math
 import operator
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import Tensor, nn
 
 from .. import _validation as V
 from ._function import SplineEvaluate
+from .grid import TimeGrid
+from .kernels import SplineKernel, kernel_for, torch_kernel
+from .kind import SplineKind
 
 METHODS = ("recursive", "product")
 FILLS = ("last", "extrapolate")
@@ -156,319 +156,84 @@ def resolve_trainable(trainable: bool | None, knots_require_grad: bool) -> bool:
     return bool(trainable)
 
 
-class UniformSpline(nn.Module):
-    """Base class: a batch of uniform B-splines of order k sharing dt and t0.
 
-    Knot storage (for single-tensor kinds): ``base_knots`` (a buffer holding a copy of the given
-    knots) and, when ``trainable``, a tangent-space parameter ``delta`` (*B, N, D) initialised to
-    zero, with
-    ``knots = retract(base_knots, delta)`` (Exp(δ)·X̄ on Lie groups, X̄ + δ on R^d). Stock torch
-    optimizers update ``delta``; the knots stay on the manifold by construction, and
-    :meth:`retract_` folds the step into ``base_knots`` (X̄ ← Exp(δ)X̄, δ ← 0). ``trainable=None``
-    (default) means trainable unless the given knots require grad (a network's output), in which
-    case gradients flow to them instead.
+
+class UniformSpline(nn.Module):
+    """Base class: a batch of uniform B-splines of order k sharing one time grid.
+
+    Subclasses store the knots (:class:`KnotTensorSpline` for one tensor; ``SO3xR3Spline`` as two
+    parts over this spline's grid) and implement the knot-storage methods at the end of this class.
 
     Online use (sliding windows): :meth:`append_knots`, :meth:`extend_to` and :meth:`pop_front` grow
     the spline at the end and drop knots at the front, keeping every remaining knot's time.
+
+    Saved state: ``state_dict`` holds the knot buffers, the tangent parameters and the time grid
+    (as extra state), so a spline saved after :meth:`pop_front` or :meth:`extend_to` loads back
+    exactly, also into a module constructed with another number of knots or another t0 (its
+    storage is resized). Checkpoints saved without the grid keep the receiving module's grid.
     """
 
-    tangent_dim: int  # D, set per kind
-    knot_trailing_ndim: int  # 1 for R^d (d), 2 for matrix groups (n, n)
+    kind: SplineKind
 
-    def __init__(self, order: int, dt: float, t0: float) -> None:
+    def __init__(self, kind: SplineKind, grid: TimeGrid) -> None:
         super().__init__()
-        self._order = V.check_order(order)
-        self._knots_cache = VersionedCache()
-        self._dt, self._t0 = V.check_time_parameters(dt, t0)
-        # t0 = t0 at construction + (knots dropped by pop_front)·dt, recomputed from these two rather
-        # than accumulated, so any sequence of pops totalling c knots gives the same t0 (one rounding).
-        self._t0_at_construction = self._t0
-        self._knots_dropped = 0
+        self.kind = kind
+        self.grid = grid
+        self._tables_cache = VersionedCache()
 
-    # ---- knot storage -----------------------------------------------------------------------
-    def _init_knot_storage(self, knots: Tensor, trainable: bool | None) -> None:
-        trainable = resolve_trainable(trainable, knots.requires_grad)
-        # A private contiguous copy: retract_() and load_state_dict write into it, which must never
-        # reach the caller's tensor (or fail on an expanded one). Knots that carry an autograd graph
-        # are kept as given, so that the graph of an output stays the Function and its inputs.
-        if not knots.requires_grad:
-            knots = knots.clone(memory_format=torch.contiguous_format)
-        self.register_buffer("base_knots", knots)
-        if trainable:
-            shape = knots.shape[: knots.ndim - self.knot_trailing_ndim] + (self.tangent_dim,)
-            self.delta = nn.Parameter(torch.zeros(shape, dtype=knots.dtype, device=knots.device))
-        else:
-            self.register_parameter("delta", None)
-
-    def _retract(self, base: Tensor, delta: Tensor) -> Tensor:
-        """knots from base knots and a tangent step (per kind)."""
-        raise NotImplementedError
-
-    def _project(self, knots: Tensor) -> Tensor:
-        """Remove rounding drift from knots (per kind; identity on R^d)."""
-        return knots
-
-    @property
-    def knots(self) -> Tensor:
-        """The current knots, on the manifold: base_knots with the pending tangent step applied.
-
-        Without autograd recording, the same (cached) tensor is returned while base_knots and
-        delta are unchanged: treat it as read-only (change the knots through base_knots/delta).
-        """
-        if self.delta is None:
-            return self.base_knots
-        if torch.is_grad_enabled() and self.delta.requires_grad:  # recorded for autograd: always fresh
-            return self._retract(self.base_knots, self.delta)
-        # Evaluation without grad: the same tensor while nothing changed, so that per-knot tables
-        # computed from it are reused too.
-        return self._knots_cache.get((self.base_knots, self.delta), lambda: self._retract(self.base_knots, self.delta))
-
-    def _knot_tensors(self) -> tuple[Tensor, ...]:
-        """The knot tensors the kernels take (one tensor, or (rotations, positions) for SO3xR3)."""
-        return (self.knots,)
-
-    @torch.no_grad()
-    def retract_(self) -> "UniformSpline":
-        """Fold the pending tangent step into the knots: X̄ ← Exp(δ)·X̄ (re-orthonormalized), δ ← 0.
-
-        The knots (and so every evaluation) are unchanged up to rounding; call it after optimizer
-        steps to keep δ small. A no-op for non-trainable splines.
-        """
-        if self.delta is None:  # also the case for knots that carry a graph (see resolve_trainable)
-            return self
-        if not bool(torch.isfinite(self.delta).all()):
-            raise ValueError("delta contains non-finite values (the optimizer diverged); the knots were not changed")
-        self.base_knots.copy_(self._project(self._retract(self.base_knots, self.delta)))
-        self.delta.zero_()
-        return self
-
-    # ---- online knot management ---------------------------------------------------------------
-    # Growing at the end (basalt knots_push_back, kontiki ExtendTo) and dropping at the front (basalt
-    # knots_pop_front) for sliding-window estimation. Each first folds a pending tangent step into the
-    # knots (δ = 0), then replaces ``base_knots`` and ``delta`` by new tensors of the new size; knots
-    # that stay keep their values and their times, so the curve on the overlapping time range is
-    # unchanged up to rounding (~1e-16 relative). Exactly so for R^d after appending with δ = 0; the
-    # Lie groups recompute their per-knot tables on tensors of a new size, whose vectorized kernels
-    # may round the tail elements differently; a pop changes t0 and so (t - t0)/dt by rounding; and
-    # at the old t_max the derivatives of order ≥ k - 1 jump (it is now a knot time, evaluated in the
-    # next segment).
-
-    @torch.no_grad()
-    def append_knots(self, knots: Tensor) -> int:
-        """Append knots at the end (after X_{N-1}); t0 is unchanged and t_max grows by n·dt.
-
-        Args:
-            knots: (*B, n, …) with the knots' trailing shape (Rd (d,), SO3 (3, 3), SE3 (4, 4)), the
-                spline's batch shape, dtype and device; finite and on the manifold (as for the
-                constructor); not requiring grad. They are copied.
-        Returns:
-            n, the number of knots added. For n > 0 the pending step is folded in first
-            (:meth:`retract_`) and ``base_knots`` and ``delta`` become new tensors (see
-            :meth:`pop_front` on optimizers); n = 0 leaves the spline untouched.
-        Raises:
-            ValueError / TypeError for bad knots, and ValueError for a spline whose knots carry an
-            autograd graph (extend the network's output and build a new spline instead).
-        """
-        self._check_resizable()
-        return self._append(self._checked_new_knots(knots, "knots"))
-
-    @torch.no_grad()
-    def extend_to(self, t: float, fill: str = "last") -> int:
-        """Append as few knots as needed for t ≤ t_max (kontiki's ExtendTo); a no-op if t ≤ t_max.
-
-        Args:
-            t: the time that must become valid (seconds; a float or a one-element tensor). The
-                rounding that :meth:`evaluate` absorbs at t_max counts as inside.
-            fill: the new knots' values, an initial guess for a solver —
-                ``"last"``: copies of the last knot X_{N-1} (the curve slows down towards it);
-                ``"extrapolate"``: the last relative motion continued, X_{N-1+j} = X_{N-1} Exp(j d)
-                with d = Log(X_{N-2}⁻¹ X_{N-1}) (so X_N = X_{N-1} X_{N-2}⁻¹ X_{N-1}); R^d:
-                p_{N-1+j} = p_{N-1} + j (p_{N-1} − p_{N-2}). A spline at constant velocity (a straight
-                line, a constant-rate rotation or screw motion) stays at it.
-        Returns:
-            The number of knots added, ceil((t − t_max)/dt) (0: the spline is untouched). When
-            knots are added the pending step is folded in first and ``base_knots`` and ``delta``
-            become new tensors: re-create optimizers (see :meth:`pop_front`).
-        """
-        self._check_resizable()
-        if fill not in FILLS:
-            raise ValueError(f"fill must be one of {FILLS}, got {fill!r}")
-        count = self._knots_needed(t)
-        if count:
-            self._extend(count, fill)
-        return count
-
-    @torch.no_grad()
-    def pop_front(self, count: int = 1) -> int:
-        """Drop the first ``count`` knots (basalt's knots_pop_front); t0 advances by count·dt.
-
-        Every remaining knot keeps its time, so the curve on [t0 + count·dt, t_max] is unchanged
-        (up to the rounding of the new t0); times before the new t0 are no longer valid.
-
-        Args:
-            count: the number of knots to drop (an int ≥ 0); at least ``order`` knots must remain.
-        Returns:
-            ``count``. For count > 0 the pending step is folded in first (:meth:`retract_`) and
-            ``base_knots`` and ``delta`` are replaced by new tensors of the new size (as
-            :meth:`append_knots` and :meth:`extend_to` do whenever they add knots). An optimizer
-            built before still holds the old ``delta``, which no longer belongs to the spline:
-            build a new one from ``spline.parameters()`` (its per-element state, e.g. Adam moments,
-            would belong to shifted knots anyway). Likewise a ``state_dict`` saved afterwards loads
-            only into a spline constructed with the new number of knots (another size raises torch's
-            "size mismatch" RuntimeError), and t0 is not part of it: construct with ``t0=spline.t0``.
-        """
-        self._check_resizable()
-        if isinstance(count, bool):
-            raise ValueError(f"count must be an integer >= 0, got {count!r}")
-        try:
-            count = operator.index(count)
-        except TypeError:
-            raise ValueError(f"count must be an integer >= 0, got {count!r}") from None
-        if count < 0:
-            raise ValueError(f"count must be an integer >= 0, got {count}")
-        if self.num_knots - count < self.order:
-            raise ValueError(
-                f"pop_front({count}) would leave {self.num_knots - count} knots, but a spline of order "
-                f"{self.order} needs at least {self.order} (it has {self.num_knots}); extend it first"
-            )
-        if count:
-            self._pop(count)
-            self._knots_dropped += count
-            self._t0 = self._t0_at_construction + self._knots_dropped * self._dt
-        return count
-
-    def _check_resizable(self) -> None:
-        if self.base_knots.requires_grad:
-            raise ValueError(
-                f"the knots of this {type(self).__name__} require grad (e.g. a network's output, used as "
-                "given): they cannot be resized in place; extend or slice the source tensor and build a "
-                "new spline from it"
-            )
-
-    def _checked_new_knots(self, knots: object, name: str) -> Tensor:
-        """knots to append, validated like the constructor's and against this spline's storage."""
-        knots = V.check_tensor(knots, name)
-        trailing = tuple(self.base_knots.shape[self.base_knots.ndim - self.knot_trailing_ndim:])
-        V.check_knot_shape(knots, name, trailing, 0)
-        batch = tuple(knots.shape[: knots.ndim - 1 - self.knot_trailing_ndim])
-        if batch != self.batch_shape:
-            raise ValueError(
-                f"{name} {tuple(knots.shape)} must have the spline's batch shape {self.batch_shape}: "
-                f"(*B, n, {', '.join(map(str, trailing))}) with *B = {self.batch_shape}"
-            )
-        V.check_placement(knots, name, self.dtype, self.device, "the spline's knots")
-        if knots.requires_grad:
-            raise ValueError(f"{name} to append must not require grad (the spline stores a copy); pass {name}.detach()")
-        V.check_finite(knots, name)
-        self._check_on_manifold(knots, name)
-        return knots
-
-    def _check_on_manifold(self, knots: Tensor, name: str) -> None:
-        """Raise unless knots lie on the manifold within ``manifold_tolerance`` (per kind; R^d: always)."""
-
-    def _knots_needed(self, t: object) -> int:
-        """The fewest knots to append for t ≤ t_max, up to the rounding :meth:`evaluate` absorbs."""
-        t = V.check_real(t, "t")
-        excess = t - self.t_max - 8 * torch.finfo(self.dtype).eps * max(abs(self.t0), abs(t), self.dt)
-        return max(0, math.ceil(excess / self.dt))
-
-    def _fold_step(self) -> None:
-        """retract_() unless δ is already 0 (so knots that are kept stay bit-identical)."""
-        if self.delta is not None and bool(self.delta.detach().any()):
-            self.retract_()
-
-    def _extend(self, count: int, fill: str) -> None:
-        self._fold_step()
-        self._append(self._fill_knots(count, fill))
-
-    def _fill_knots(self, count: int, fill: str) -> Tensor:
-        """(*B, count, …) knots continuing the spline (see :meth:`extend_to`); needs δ = 0."""
-        dim = self.base_knots.ndim - 1 - self.knot_trailing_ndim  # the knot index dimension
-        last = self.base_knots.narrow(dim, self.num_knots - 1, 1)
-        if fill == "last":
-            return last.expand(*last.shape[:dim], count, *last.shape[dim + 1:])
-        previous = self.base_knots.narrow(dim, self.num_knots - 2, 1)
-        steps = torch.arange(1, count + 1, dtype=self.dtype, device=self.device)
-        return self._extrapolate(previous, last, steps)
-
-    def _extrapolate(self, previous: Tensor, last: Tensor, steps: Tensor) -> Tensor:
-        """Knots X_{N-1+j} for j in ``steps`` (count,) from X_{N-2}, X_{N-1} (*B, 1, …): (*B, count, …)."""
-        raise NotImplementedError
-
-    def _append(self, knots: Tensor) -> int:
-        """Append validated knots (*B, n, …); returns n."""
-        dim = knots.ndim - 1 - self.knot_trailing_ndim
-        n = knots.shape[dim]
-        if n:
-            self._fold_step()
-            self._replace_knots(torch.cat((self.base_knots, knots), dim=dim))
-        return n
-
-    def _pop(self, count: int) -> None:
-        """Drop the first ``count`` knots (t0 is advanced by :meth:`pop_front`)."""
-        self._fold_step()
-        dim = self.base_knots.ndim - 1 - self.knot_trailing_ndim
-        # A copy, not a view: the old storage is released and later in-place writes (retract_,
-        # solver steps, load_state_dict) cannot reach it.
-        kept = self.base_knots.narrow(dim, count, self.num_knots - count)
-        self._replace_knots(kept.clone(memory_format=torch.contiguous_format))
-
-    def _replace_knots(self, base: Tensor) -> None:
-        """New knot storage of a new size: the buffer, a zero δ of matching shape, fresh caches."""
-        self.base_knots = base  # stays the registered buffer (nn.Module.__setattr__)
-        if self.delta is not None:
-            shape = base.shape[: base.ndim - self.knot_trailing_ndim] + (self.tangent_dim,)
-            frozen = not self.delta.requires_grad  # keep a parameter the user froze frozen
-            self.delta = nn.Parameter(base.new_zeros(shape), requires_grad=not frozen)
-        self._reset_caches()
-
-    def _reset_caches(self) -> None:
-        # The caches would miss on the new tensors anyway; fresh ones release the old tensors.
-        self._knots_cache = VersionedCache()
-
-    def __getstate__(self) -> dict:
-        # pickle / deepcopy / torch.save: the derived per-knot caches are rebuilt on first use,
-        # not stored (they would double the size of a saved module).
-        return {k: VersionedCache() if isinstance(v, VersionedCache) else v for k, v in self.__dict__.items()}
-
-    # ---- properties -----------------------------------------------------------------------
+    # ---- time grid --------------------------------------------------------------------------
     @property
     def order(self) -> int:
         """k: the number of knots that contribute at any time (degree k - 1)."""
-        return self._order
+        return self.grid.order
 
     @property
     def dt(self) -> float:
         """Knot spacing in seconds."""
-        return self._dt
+        return self.grid.dt
 
     @property
     def t0(self) -> float:
         """Time of knot 0 (the start of the valid range)."""
-        return self._t0
-
-    @property
-    def num_knots(self) -> int:
-        """N, the number of knots per trajectory."""
-        return self.base_knots.shape[-1 - self.knot_trailing_ndim]
-
-    @property
-    def batch_shape(self) -> tuple[int, ...]:
-        """*B, the leading batch shape of the knots."""
-        return tuple(self.base_knots.shape[: self.base_knots.ndim - 1 - self.knot_trailing_ndim])
-
-    @property
-    def dtype(self) -> torch.dtype:
-        return self.base_knots.dtype
-
-    @property
-    def device(self) -> torch.device:
-        return self.base_knots.device
+        return self.grid.t0
 
     @property
     def t_max(self) -> float:
         """End of the valid range, t0 + (N - k + 1)·dt."""
-        return self._t0 + (self.num_knots - self._order + 1) * self._dt
+        return self.grid.t_max
+
+    @property
+    def num_knots(self) -> int:
+        """N, the number of knots per trajectory."""
+        return self.grid.num_knots
+
+    @property
+    def tangent_dim(self) -> int:
+        """D, the size of a knot tangent and of the derivative vectors."""
+        return self.kind.tangent_dim
+
+    @property
+    def kernel(self) -> SplineKernel:
+        """The active backend's kernel for this kind and order (see :mod:`torchspline.splines.kernels`)."""
+        return kernel_for(self.kind, self.grid.order)
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        """*B, the leading batch shape of the knots."""
+        first = self.knot_tensors()[0]
+        return tuple(first.shape[: first.ndim - 1 - self._first_trailing_ndim()])
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.knot_tensors()[0].dtype
+
+    @property
+    def device(self) -> torch.device:
+        return self.knot_tensors()[0].device
+
+    def time_slack(self, dtype: torch.dtype) -> float:
+        """How far (s) beyond [t0, t_max] a query may fall as rounding: 8 ulps of the largest |t|."""
+        return self.grid.time_slack(dtype)
 
     def extra_repr(self) -> str:
         return (
@@ -477,60 +242,18 @@ class UniformSpline(nn.Module):
         )
 
     # ---- query location ---------------------------------------------------------------------
-    def _as_times(self, t: object) -> Tensor:
-        """Validated query-time tensor (M,) or (*Bt, M) with the knots' dtype and device."""
-        if not isinstance(t, Tensor):
-            t = torch.as_tensor(t, dtype=self.dtype, device=self.device)
-        if not t.is_floating_point():
-            raise TypeError(f"query times t must be a floating-point tensor, got {t.dtype}")
-        V.check_placement(t, "query times t", self.dtype, self.device, "the knots")
-        if t.ndim == 0:
-            raise ValueError("query times t must have shape (M,) or (*B, M), got a 0-d tensor; use t.reshape(1)")
-        if t.ndim > 1:
-            V.broadcast_batch(self.batch_shape, tuple(t.shape[:-1]), "query times")
-        if t.numel():
-            # One host sync: NaN propagates through min/max, so finite extremes mean finite times.
-            t_min, t_max = torch.stack(torch.aminmax(t.detach())).tolist()
-            if not (math.isfinite(t_min) and math.isfinite(t_max)):
-                V.check_finite(t.detach(), "query times t")
-            slack = self.time_slack(t.dtype)
-            if slack > 0.1 * self.dt:  # 8 ulps of |t| exceed a tenth of a segment: u is meaningless
-                raise ValueError(
-                    f"{t.dtype} times cannot resolve the segment position: |t| up to "
-                    f"{max(abs(self.t0), abs(self.t_max)):g} s with dt = {self.dt:g} s; use float64 "
-                    "or times relative to a nearby t0"
-                )
-            if t_min < self.t0 - slack or t_max > self.t_max + slack:
-                raise ValueError(
-                    f"query times must lie in [t0, t_max] = [{self.t0!r}, {self.t_max!r}], "
-                    f"got values in [{t_min!r}, {t_max!r}]"
-                )
-        return t
-
-    def time_slack(self, dtype: torch.dtype) -> float:
-        """How far (s) beyond [t0, t_max] a query may fall as rounding: 8 ulps of the largest |t|."""
-        return 8 * torch.finfo(dtype).eps * max(abs(self.t0), abs(self.t_max), self.dt)
-
     def _query(self, t: object) -> tuple[Tensor, Tensor]:
         """Validated times and their segment indices."""
-        t = self._as_times(t)
-        return t, self.segment_start(t)
+        t = self.grid.check_times(t, self.dtype, self.device, self.batch_shape)
+        return t, self.grid.segment_start(t)
 
     def segment_start(self, t: Tensor) -> Tensor:
         """Index of the first active knot (long, same shape as t) for validated times t."""
-        s = (t.detach() - self.t0) / self.dt
-        return torch.floor(s).clamp(0, self.num_knots - self.order).long()
+        return self.grid.segment_start(t)
 
     def normalized_time(self, t: Tensor, start: Tensor) -> Tensor:
-        """u = (t - t0)/dt - start ∈ [0, 1] (differentiable in t).
-
-        The clamp only absorbs rounding at t0 and t_max: callers validate the range first
-        (:meth:`_as_times`).
-        """
-        raw = (t - self.t0) / self.dt - start
-        # Clamp the value but keep du/dt = 1/dt: a plain clamp would zero the time gradient of the
-        # autograd and product-rule paths at t_max (where rounding can put raw a hair above 1).
-        return raw + (raw.detach().clamp(0.0, 1.0) - raw.detach())
+        """u = (t - t0)/dt - start ∈ [0, 1] (differentiable in t); see :meth:`TimeGrid.normalized_time`."""
+        return self.grid.normalized_time(t, start)
 
     def locate(self, t: Tensor) -> tuple[Tensor, Tensor]:
         """Segment indices and normalized times of query times t.
@@ -541,9 +264,22 @@ class UniformSpline(nn.Module):
         rounding), and for a dtype or device that differs from the knots'.
         """
         t, start = self._query(t)
-        return start, self.normalized_time(t, start)
+        return start, self.grid.normalized_time(t, start)
 
     # ---- evaluation -------------------------------------------------------------------------
+    def knot_tables(self) -> Any:
+        """The kernel's per-knot tables of the current knots (reused while the knots are unchanged)."""
+        knots = self.knot_tensors()
+        kernel = self.kernel
+        if any(k.requires_grad for k in knots):  # a new graph every call: no reuse
+            with torch.no_grad():
+                return kernel.prepare(tuple(k.detach() for k in knots))
+        used, tables = self._tables_cache.get(knots, lambda: (kernel, kernel.prepare(knots)))
+        if used is not kernel:  # the backend changed: another kernel's tables may differ
+            self._tables_cache = VersionedCache()
+            used, tables = self._tables_cache.get(knots, lambda: (kernel, kernel.prepare(knots)))
+        return tables
+
     def evaluate(
         self, t: Tensor, derivatives: int = 2, method: str = "recursive", backward: str = "analytic"
     ) -> SplineEvaluation:
@@ -567,17 +303,29 @@ class UniformSpline(nn.Module):
         if backward not in BACKWARDS:
             raise ValueError(f"backward must be one of {BACKWARDS}, got {backward!r}")
         t, start = self._query(t)
-        knots = self._knot_tensors()
-        needs_grad = torch.is_grad_enabled() and (t.requires_grad or any(k.requires_grad for k in knots))
-        if method == "recursive" and backward == "analytic" and needs_grad:
-            outputs = list(SplineEvaluate.apply(self, derivatives, start, t, *knots))
-        else:
-            u = self.normalized_time(t, start)
-            if method == "recursive" and backward == "analytic":
-                raw, _ = self._kernel_forward(knots, start, u, derivatives, False)
+        knots = self.knot_tensors()
+        if method == "recursive" and backward == "analytic":
+            tables = self.knot_tables()
+            needs_grad = torch.is_grad_enabled() and (t.requires_grad or any(k.requires_grad for k in knots))
+            if needs_grad:
+                outputs = list(SplineEvaluate.apply(self.kernel, self.grid, tables, derivatives, start, t, *knots))
             else:
-                raw = self._evaluate_segments(knots, start, u, derivatives, method)
-            outputs = self._per_second(raw)
+                raw, _ = self.kernel.forward(tables, start, self.grid.normalized_time(t, start), derivatives, False)
+                outputs = self.grid.per_second(raw)
+            return SplineEvaluation(*(outputs + [None] * (4 - len(outputs))))
+        return self.evaluate_segments(knots, start, self.grid.normalized_time(t, start), derivatives, method)
+
+    def evaluate_segments(self, knots: tuple[Tensor, ...], start: Tensor, u: Tensor, derivatives: int,
+                          method: str = "recursive") -> SplineEvaluation:
+        """The outputs (per second) for given knot tensors, segment indices and u, from plain
+        differentiable torch ops: autograd and forward-mode AD (``torch.func``) can differentiate
+        them w.r.t. the knots and u. For solvers' reference Jacobians and tests.
+
+        knots: as :meth:`knot_tensors` returns them (e.g. from :meth:`stepped_knot_tensors`);
+        start, u: from :meth:`locate` (u may depend differentiably on a time offset).
+        """
+        raw = torch_kernel(self.kind, self.order).differentiable(knots, start, u, derivatives, method)
+        outputs = self.grid.per_second(raw)
         return SplineEvaluation(*(outputs + [None] * (4 - len(outputs))))
 
     def forward(
@@ -597,26 +345,363 @@ class UniformSpline(nn.Module):
         V.check_derivatives(derivatives, 2)
         t, start = self._query(t)
         with torch.no_grad():
-            knots = tuple(k.detach() for k in self._knot_tensors())
-            blocks = self._kernel_jacobians(knots, start, self.normalized_time(t.detach(), start), derivatives)
+            tables = self.knot_tables()
+            u = self.grid.normalized_time(t.detach(), start)
+            blocks = self.kernel.jacobians(tables, start, u, derivatives)
         blocks = [b / self.dt**r for r, b in enumerate(blocks)]
         batch = blocks[0].shape[:-4]
         start_index = start.expand(*batch, start.shape[-1])
         return SplineJacobians(start_index, *(blocks + [None] * (3 - len(blocks))))
 
-    def _per_second(self, outputs: list[Tensor]) -> list[Tensor]:
-        """Chain rule through u = (t - t0)/dt: the r-th u-derivative divided by dt^r."""
-        return [outputs[0]] + [x / self.dt**r for r, x in enumerate(outputs[1:], start=1)]
+    # ---- saved state ----------------------------------------------------------------------------
+    def get_extra_state(self) -> dict:
+        return {"grid": self.grid.state()}
 
-    # ---- kernels (per kind) -------------------------------------------------------------------
-    def _kernel_forward(self, knots, start, u, derivatives, keep_state):
+    def set_extra_state(self, state: dict) -> None:
+        if not isinstance(state, dict) or "grid" not in state:
+            raise ValueError(f"{type(self).__name__}: not a saved spline state: {state!r}")
+        self.grid.load_state(state["grid"])
+        self._tables_cache = VersionedCache()
+
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                              error_msgs) -> None:
+        extra = prefix + "_extra_state"
+        if extra not in state_dict:  # saved before the grid was part of the state: keep this grid
+            state_dict = {**state_dict, extra: self.get_extra_state()}
+        self._resize_for_state(state_dict, prefix)
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                                      error_msgs)
+
+    def _resize_for_state(self, state_dict: dict, prefix: str) -> None:
+        """Give the storage the saved number of knots, so that loading copies into the right shapes."""
+
+    def __getstate__(self) -> dict:
+        # pickle / deepcopy / torch.save: the derived per-knot caches are rebuilt on first use,
+        # not stored (they would double the size of a saved module).
+        return {k: VersionedCache() if isinstance(v, VersionedCache) else v for k, v in self.__dict__.items()}
+
+    # ---- online knot management ---------------------------------------------------------------
+    # Growing at the end (basalt knots_push_back, kontiki ExtendTo) and dropping at the front (basalt
+    # knots_pop_front) for sliding-window estimation. Each first folds a pending tangent step into the
+    # knots (δ = 0), then replaces the stored knots and tangent parameters by new tensors of the new
+    # size; knots that stay keep their values and their times, so the curve on the overlapping time
+    # range is unchanged up to rounding (~1e-16 relative). Exactly so for R^d after appending with
+    # δ = 0; the Lie groups recompute their per-knot tables on tensors of a new size, whose vectorized
+    # kernels may round the tail elements differently; a pop changes t0 and so (t - t0)/dt by
+    # rounding; and at the old t_max the derivatives of order ≥ k - 1 jump (it is now a knot time,
+    # evaluated in the next segment).
+
+    @torch.no_grad()
+    def append_knots(self, knots: Any) -> int:
+        """Append knots at the end (after X_{N-1}); t0 is unchanged and t_max grows by n·dt.
+
+        Args:
+            knots: (*B, n, …) in the kind's knot layout (Rd (d,), SO3 (3, 3), SE3 (4, 4), SE2 (3, 3),
+                SO2 (2, 2); SO3xR3: (4, 4) matrices [[R, p], [0, 1]] or a (rotations, positions)
+                pair), with the spline's batch shape, dtype and device; finite and on the manifold
+                (as for the constructor); not requiring grad. They are copied.
+        Returns:
+            n, the number of knots added. For n > 0 the pending step is folded in first
+            (:meth:`retract_`) and the stored knots and ``delta`` become new tensors (see
+            :meth:`pop_front` on optimizers); n = 0 leaves the spline untouched.
+        Raises:
+            ValueError / TypeError for bad knots, and ValueError for a spline whose knots carry an
+            autograd graph (extend the network's output and build a new spline instead).
+        """
+        self._check_resizable()
+        new = self._checked_new_knots(knots)
+        return self._append_storage(new)
+
+    @torch.no_grad()
+    def extend_to(self, t: float, fill: str = "last") -> int:
+        """Append as few knots as needed for t ≤ t_max (kontiki's ExtendTo); a no-op if t ≤ t_max.
+
+        Args:
+            t: the time that must become valid (seconds; a float or a one-element tensor). The
+                rounding that :meth:`evaluate` absorbs at t_max counts as inside.
+            fill: the new knots' values, an initial guess for a solver —
+                ``"last"``: copies of the last knot X_{N-1} (the curve slows down towards it);
+                ``"extrapolate"``: the last relative motion continued, X_{N-1+j} = X_{N-1} Exp(j d)
+                with d = Log(X_{N-2}⁻¹ X_{N-1}) (so X_N = X_{N-1} X_{N-2}⁻¹ X_{N-1}); R^d:
+                p_{N-1+j} = p_{N-1} + j (p_{N-1} − p_{N-2}). A spline at constant velocity (a straight
+                line, a constant-rate rotation or screw motion) stays at it.
+        Returns:
+            The number of knots added, ceil((t − t_max)/dt) (0: the spline is untouched). When
+            knots are added the pending step is folded in first and the stored knots and ``delta``
+            become new tensors: re-create optimizers (see :meth:`pop_front`).
+        """
+        self._check_resizable()
+        if fill not in FILLS:
+            raise ValueError(f"fill must be one of {FILLS}, got {fill!r}")
+        count = self.grid.knots_needed(V.check_real(t, "t"), self.dtype)
+        if count:
+            self._extend_storage(count, fill)
+        return count
+
+    @torch.no_grad()
+    def pop_front(self, count: int = 1) -> int:
+        """Drop the first ``count`` knots (basalt's knots_pop_front); t0 advances by count·dt.
+
+        Every remaining knot keeps its time, so the curve on [t0 + count·dt, t_max] is unchanged
+        (up to the rounding of the new t0); times before the new t0 are no longer valid.
+
+        Args:
+            count: the number of knots to drop (an int ≥ 0); at least ``order`` knots must remain.
+        Returns:
+            ``count``. For count > 0 the pending step is folded in first (:meth:`retract_`) and
+            the stored knots and ``delta`` are replaced by new tensors of the new size (as
+            :meth:`append_knots` and :meth:`extend_to` do whenever they add knots). An optimizer
+            built before still holds the old ``delta``, which no longer belongs to the spline:
+            build a new one from ``spline.parameters()`` (its per-element state, e.g. Adam moments,
+            would belong to shifted knots anyway). The new t0 and number of knots are part of
+            ``state_dict``.
+        """
+        self._check_resizable()
+        if isinstance(count, bool):
+            raise ValueError(f"count must be an integer >= 0, got {count!r}")
+        try:
+            count = operator.index(count)
+        except TypeError:
+            raise ValueError(f"count must be an integer >= 0, got {count!r}") from None
+        if count < 0:
+            raise ValueError(f"count must be an integer >= 0, got {count}")
+        if self.num_knots - count < self.order:
+            raise ValueError(
+                f"pop_front({count}) would leave {self.num_knots - count} knots, but a spline of order "
+                f"{self.order} needs at least {self.order} (it has {self.num_knots}); extend it first"
+            )
+        if count:
+            self._drop_front_storage(count)
+            self.grid.shift_start(count)
+        return count
+
+    # ---- knot storage (per storage layout) ------------------------------------------------------
+    def knot_tensors(self) -> tuple[Tensor, ...]:
+        """The knot tensors the kernel takes (one tensor, or (rotations, positions) for SO3xR3)."""
         raise NotImplementedError
 
-    def _kernel_backward(self, knots, start, u, state, grads, need_u, need_knots):
+    @property
+    def knots(self) -> Tensor:
+        """The current knots (*B, N, *value_shape), on the manifold."""
         raise NotImplementedError
 
-    def _kernel_jacobians(self, knots, start, u, derivatives):
+    def retract_(self) -> "UniformSpline":
+        """Fold the pending tangent step into the knots (X̄ ← Exp(δ)·X̄, δ ← 0)."""
         raise NotImplementedError
 
-    def _evaluate_segments(self, knots, start, u, derivatives, method):
+    def apply_knot_step_(self, delta: Tensor) -> None:
+        """The solver's update, in place: every knot X_n ← Exp(δ_n)·X_n (R^d: p_n + δ_n), projected
+        back onto the manifold. delta: (*B, N, D) in the kind's tangent order."""
         raise NotImplementedError
+
+    def stepped_knot_tensors(self, delta: Tensor) -> tuple[Tensor, ...]:
+        """The knot tensors after the left step δ (*B, N, D), differentiable in δ (the stored knots
+        are constants): what :meth:`evaluate_segments` takes, for autodiff Jacobians."""
+        raise NotImplementedError
+
+    def _first_trailing_ndim(self) -> int:
+        """The number of trailing (per-knot) dims of the first knot tensor."""
+        raise NotImplementedError
+
+    def _check_resizable(self) -> None:
+        raise NotImplementedError
+
+    def _checked_new_knots(self, knots: Any) -> Any:
+        raise NotImplementedError
+
+    def _append_storage(self, knots: Any) -> int:
+        raise NotImplementedError
+
+    def _extend_storage(self, count: int, fill: str) -> None:
+        raise NotImplementedError
+
+    def _drop_front_storage(self, count: int) -> None:
+        raise NotImplementedError
+
+
+def check_spline(spline: object, what: str = "spline") -> "UniformSpline":
+    """spline if it is a torchspline spline, else TypeError."""
+    if not isinstance(spline, UniformSpline):
+        raise TypeError(f"{what} must be a torchspline spline, got {type(spline).__name__}")
+    return spline
+
+
+class KnotTensorSpline(UniformSpline):
+    """A spline whose knots are one tensor (*B, N, *value_shape), with a tangent-space parameter.
+
+    Storage: ``base_knots`` (a buffer holding a copy of the given knots) and, when ``trainable``, a
+    tangent-space parameter ``delta`` (*B, N, D) initialised to zero, with
+    ``knots = kind.retract(base_knots, delta)`` (Exp(δ)·X̄ on Lie groups, X̄ + δ on R^d). Stock torch
+    optimizers update ``delta``; the knots stay on the manifold by construction, and
+    :meth:`retract_` folds the step into ``base_knots`` (X̄ ← Exp(δ)X̄, δ ← 0). ``trainable=None``
+    (default) means trainable unless the given knots require grad (a network's output), in which
+    case gradients flow to them instead.
+    """
+
+    def __init__(self, kind: SplineKind, knots: object, order: int, dt: float, t0: float,
+                 trainable: bool | None, grid: TimeGrid | None = None) -> None:
+        order = V.check_order(order)
+        knots = V.check_tensor(knots, "knots")
+        trailing = kind.value_shape
+        V.check_knot_shape(knots, "knots", trailing, order)
+        V.check_finite(knots.detach(), "knots")
+        kind.check_values(knots.detach(), "knots")
+        n = knots.shape[knots.ndim - 1 - len(trailing)]
+        if grid is None:
+            grid = TimeGrid(order, dt, t0, n)
+        super().__init__(kind, grid)
+        self._knots_cache = VersionedCache()
+        trainable = resolve_trainable(trainable, knots.requires_grad)
+        # A private contiguous copy: retract_() and load_state_dict write into it, which must never
+        # reach the caller's tensor (or fail on an expanded one). Knots that carry an autograd graph
+        # are kept as given, so that the graph of an output stays the Function and its inputs.
+        if not knots.requires_grad:
+            knots = knots.clone(memory_format=torch.contiguous_format)
+        self.register_buffer("base_knots", knots)
+        if trainable:
+            self.delta = nn.Parameter(torch.zeros(self._tangent_shape(knots), dtype=knots.dtype, device=knots.device))
+        else:
+            self.register_parameter("delta", None)
+
+    def _tangent_shape(self, knots: Tensor) -> tuple[int, ...]:
+        return tuple(knots.shape[: knots.ndim - len(self.kind.value_shape)]) + (self.kind.tangent_dim,)
+
+    def _first_trailing_ndim(self) -> int:
+        return len(self.kind.value_shape)
+
+    def _knot_dim(self) -> int:
+        """The dimension of the knot index in ``base_knots``."""
+        return self.base_knots.ndim - 1 - len(self.kind.value_shape)
+
+    def _stored_count(self) -> int:
+        """The number of stored knots (equal to ``grid.num_knots`` except while a spline that shares
+        its grid with other parts is being resized part by part)."""
+        return self.base_knots.shape[self._knot_dim()]
+
+    @property
+    def knots(self) -> Tensor:
+        """The current knots, on the manifold: base_knots with the pending tangent step applied.
+
+        Without autograd recording, the same (cached) tensor is returned while base_knots and
+        delta are unchanged: treat it as read-only (change the knots through base_knots/delta).
+        """
+        if self.delta is None:
+            return self.base_knots
+        retract = self.kind.retract
+        if torch.is_grad_enabled() and self.delta.requires_grad:  # recorded for autograd: always fresh
+            return retract(self.base_knots, self.delta)
+        # Evaluation without grad: the same tensor while nothing changed, so that per-knot tables
+        # computed from it are reused too.
+        return self._knots_cache.get((self.base_knots, self.delta), lambda: retract(self.base_knots, self.delta))
+
+    def knot_tensors(self) -> tuple[Tensor, ...]:
+        return (self.knots,)
+
+    @torch.no_grad()
+    def retract_(self) -> "KnotTensorSpline":
+        """Fold the pending tangent step into the knots: X̄ ← Exp(δ)·X̄ (re-orthonormalized), δ ← 0.
+
+        The knots (and so every evaluation) are unchanged up to rounding; call it after optimizer
+        steps to keep δ small. A no-op for non-trainable splines.
+        """
+        if self.delta is None:  # also the case for knots that carry a graph (see resolve_trainable)
+            return self
+        if not bool(torch.isfinite(self.delta).all()):
+            raise ValueError("delta contains non-finite values (the optimizer diverged); the knots were not changed")
+        self.base_knots.copy_(self.kind.project(self.kind.retract(self.base_knots, self.delta)))
+        self.delta.zero_()
+        return self
+
+    @torch.no_grad()
+    def apply_knot_step_(self, delta: Tensor) -> None:
+        self._fold_step()
+        step = delta.to(self.dtype).reshape(self._tangent_shape(self.base_knots))  # (*B, N, D)
+        self.base_knots.copy_(self.kind.project(self.kind.retract(self.base_knots, step)))
+
+    def stepped_knot_tensors(self, delta: Tensor) -> tuple[Tensor, ...]:
+        return (self.kind.retract(self.knots.detach(), delta),)
+
+    # ---- resizing ---------------------------------------------------------------------------
+    def _check_resizable(self) -> None:
+        if self.base_knots.requires_grad:
+            raise ValueError(
+                f"the knots of this {type(self).__name__} require grad (e.g. a network's output, used as "
+                "given): they cannot be resized in place; extend or slice the source tensor and build a "
+                "new spline from it"
+            )
+
+    def _checked_new_knots(self, knots: object, name: str = "knots") -> Tensor:
+        """knots to append, validated like the constructor's and against this spline's storage."""
+        knots = V.check_tensor(knots, name)
+        trailing = self.kind.value_shape
+        V.check_knot_shape(knots, name, trailing, 0)
+        batch = tuple(knots.shape[: knots.ndim - 1 - len(trailing)])
+        if batch != self.batch_shape:
+            raise ValueError(
+                f"{name} {tuple(knots.shape)} must have the spline's batch shape {self.batch_shape}: "
+                f"(*B, n, {', '.join(map(str, trailing))}) with *B = {self.batch_shape}"
+            )
+        V.check_placement(knots, name, self.dtype, self.device, "the spline's knots")
+        if knots.requires_grad:
+            raise ValueError(f"{name} to append must not require grad (the spline stores a copy); pass {name}.detach()")
+        V.check_finite(knots, name)
+        self.kind.check_values(knots, name)
+        return knots
+
+    def _fold_step(self) -> None:
+        """retract_() unless δ is already 0 (so knots that are kept stay bit-identical)."""
+        if self.delta is not None and bool(self.delta.detach().any()):
+            self.retract_()
+
+    def _extend_storage(self, count: int, fill: str) -> None:
+        self._fold_step()
+        self._append_storage(self._fill_knots(count, fill))
+
+    def _fill_knots(self, count: int, fill: str) -> Tensor:
+        """(*B, count, …) knots continuing the spline (see :meth:`extend_to`); needs δ = 0."""
+        dim = self._knot_dim()
+        last = self.base_knots.narrow(dim, self._stored_count() - 1, 1)
+        if fill == "last":
+            return last.expand(*last.shape[:dim], count, *last.shape[dim + 1:])
+        previous = self.base_knots.narrow(dim, self._stored_count() - 2, 1)
+        steps = torch.arange(1, count + 1, dtype=self.dtype, device=self.device)
+        return self.kind.extrapolate(previous, last, steps)
+
+    def _append_storage(self, knots: Tensor) -> int:
+        """Append validated knots (*B, n, …); returns n."""
+        dim = self._knot_dim()
+        n = knots.shape[dim]
+        if n:
+            self._fold_step()
+            self._replace_knots(torch.cat((self.base_knots, knots), dim=dim))
+        return n
+
+    def _drop_front_storage(self, count: int) -> None:
+        """Drop the first ``count`` knots (the grid is advanced by :meth:`pop_front`)."""
+        self._fold_step()
+        dim = self._knot_dim()
+        # A copy, not a view: the old storage is released and later in-place writes (retract_,
+        # solver steps, load_state_dict) cannot reach it.
+        kept = self.base_knots.narrow(dim, count, self._stored_count() - count)
+        self._replace_knots(kept.clone(memory_format=torch.contiguous_format))
+
+    def _replace_knots(self, base: Tensor) -> None:
+        """New knot storage of a new size: the buffer, a zero δ of matching shape, fresh caches."""
+        self.base_knots = base  # stays the registered buffer (nn.Module.__setattr__)
+        if self.delta is not None:
+            frozen = not self.delta.requires_grad  # keep a parameter the user froze frozen
+            self.delta = nn.Parameter(base.new_zeros(self._tangent_shape(base)), requires_grad=not frozen)
+        self.grid.num_knots = base.shape[self._knot_dim()]
+        self._knots_cache = VersionedCache()
+        self._tables_cache = VersionedCache()
+
+    def _resize_for_state(self, state_dict: dict, prefix: str) -> None:
+        saved = state_dict.get(prefix + "base_knots")
+        if not isinstance(saved, Tensor) or saved.shape == self.base_knots.shape or self.base_knots.requires_grad:
+            return
+        dim = self._knot_dim()
+        same_layout = saved.ndim == self.base_knots.ndim and all(
+            a == b for i, (a, b) in enumerate(zip(saved.shape, self.base_knots.shape)) if i != dim
+        )
+        if same_layout and saved.shape[dim] >= self.order:  # another number of knots: resize, then copy
+            self._replace_knots(self.base_knots.new_zeros(saved.shape))

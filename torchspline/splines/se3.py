@@ -1,14 +1,53 @@
-"""Cumulative B-splines on SE(3), coupled rotation and translation (paper 000 §5, eq. 34 and 41)."""
+"""Cumulative B-splines on SE(3), coupled rotation and translation (Sommer et al., CVPR 2020, §5,
+eq. 34 and 41): the kind and the spline."""
 
 from __future__ import annotations
 
 from .. import _validation as V
-from ..lie import component_major, se3
-from ._lie_group import LieGroupSpline, MatrixLieGroup
+from ..lie import component_major, se3, so3
+from ._lie_group import MatrixLieGroup, RigidMotionKind, LieGroupSpline
+from .kind import register_kind
 
 SE3_GROUP = MatrixLieGroup.from_modules(
     se3, component_major.se3, "SE3", matrix_size=4, tangent_dim=6, check=V.check_transforms
 )
+
+
+class SE3Kind(RigidMotionKind):
+    """SE(3): [[R, p], [0, 1]], velocity the body twist [v, ω] (ṗ = R v).
+
+    IMU kinematics: with ṗ = R v, p̈ = R (ω × v + v̇), so Rᵀ p̈ = ω × v + v̇ (Sommer et al. eq. 40);
+    its knot Jacobian is ω^ J1_v − v^ J1_ω + J2_v and its rate ω̇ × v + ω × v̇ + v̈.
+    """
+
+    name = "se3"
+    group = SE3_GROUP
+    supports_accelerometer = True
+
+    def __init__(self) -> None:
+        super().__init__(so3)
+
+    def make_spline(self, knots, order=4, dt=1.0, t0=0.0, trainable=None):
+        return SE3Spline(knots, order, dt, t0, trainable)
+
+    def body_acceleration(self, out):
+        v, w = out.velocity[..., :3], out.velocity[..., 3:]
+        return so3.cross(w, v) + out.acceleration[..., :3]
+
+    def body_acceleration_jacobian(self, out, blocks):
+        v, w = out.velocity[..., :3], out.velocity[..., 3:]
+        J1 = blocks.velocity
+        return (so3.hat(w).unsqueeze(-3) @ J1[..., :3, :] - so3.hat(v).unsqueeze(-3) @ J1[..., 3:, :]
+                + blocks.acceleration[..., :3, :])
+
+    def body_acceleration_rate(self, out):
+        v, w = out.velocity[..., :3], out.velocity[..., 3:]
+        v_dot, w_dot = out.acceleration[..., :3], out.acceleration[..., 3:]
+        return so3.cross(w_dot, v) + so3.cross(w, v_dot) + out.jerk[..., :3]
+
+
+SE3 = SE3Kind()
+register_kind("se3", lambda dim=None: SE3)
 
 
 class SE3Spline(LieGroupSpline):
@@ -21,7 +60,8 @@ class SE3Spline(LieGroupSpline):
         knots: (*B, N, 4, 4) homogeneous transforms [[R, p], [0, 1]], N ≥ order. May carry an
             autograd graph; gradients reach it as tangential matrices.
         order: k ≥ 2. dt: knot spacing (> 0, seconds). t0: time of knot 0.
-        trainable: (default: unless the knots require grad) add the tangent-space parameter ``delta`` (*B, N, 6) [v, ω], knots = Exp(δ)·T̄.
+        trainable: (default: unless the knots require grad) add the tangent-space parameter
+            ``delta`` (*B, N, 6) [v, ω], knots = Exp(δ)·T̄.
     """
 
-    group = SE3_GROUP
+    kind = SE3

@@ -1,14 +1,35 @@
-"""Cumulative B-splines on SO(3) (paper 000 §5, SO(3) forms eq. 38 and 46; Jacobians eq. 47–61)."""
+"""Cumulative B-splines on SO(3) (Sommer et al., CVPR 2020, §5: SO(3) forms eq. 38 and 46;
+Jacobians eq. 47–61): the kind and the spline."""
 
 from __future__ import annotations
 
 from .. import _validation as V
 from ..lie import component_major, so3
-from ._lie_group import LieGroupSpline, MatrixLieGroup
+from ._lie_group import LieGroupKind, LieGroupSpline, MatrixLieGroup
+from .kind import register_kind
 
 SO3_GROUP = MatrixLieGroup.from_modules(
     so3, component_major.so3, "SO3", matrix_size=3, tangent_dim=3, check=V.check_rotations
 )
+
+
+class SO3Kind(LieGroupKind):
+    """SO(3): rotation matrices (body → world), velocity the body angular velocity ω."""
+
+    name = "so3"
+    group = SO3_GROUP
+    rotation_group = so3
+    rotation_slice = slice(0, 3)
+
+    def make_spline(self, knots, order=4, dt=1.0, t0=0.0, trainable=None):
+        return SO3Spline(knots, order, dt, t0, trainable)
+
+    def rotation(self, value):
+        return value
+
+
+SO3 = SO3Kind()
+register_kind("so3", lambda dim=None: SO3)
 
 
 class SO3Spline(LieGroupSpline):
@@ -23,7 +44,8 @@ class SO3Spline(LieGroupSpline):
             graph (e.g. ``so3.exp`` of a network's output); gradients reach it as tangential
             matrices ½ g^ R.
         order: k ≥ 2. dt: knot spacing (> 0, seconds). t0: time of knot 0.
-        trainable: (default: unless the knots require grad) add the tangent-space parameter ``delta`` (*B, N, 3), knots = Exp(δ)·R̄.
+        trainable: (default: unless the knots require grad) add the tangent-space parameter
+            ``delta`` (*B, N, 3), knots = Exp(δ)·R̄.
     """
 
-    group = SO3_GROUP
+    kind = SO3

@@ -1,21 +1,163 @@
-"""The split representation SO(3) × R³: a rotation spline and an independent position spline
-sharing one time grid (Furgale's notes §3, paper 000 §6.2)."""
+"""The split representation SO(3) × R³: a rotation spline and an independent position spline over
+one shared time grid (Furgale's notes §3; Sommer et al., CVPR 2020, §6.2): the kind, its kernel (the
+two parts' kernels side by side) and the spline."""
 
 from __future__ import annotations
+
+from typing import Any
 
 import torch
 from torch import Tensor
 
 from .. import _validation as V
-from ..lie import se3
+from ..lie import se3, so3
 from ._lie_group import _add
 from .base import UniformSpline
-from .rd import RdSpline
-from .so3 import SO3Spline
+from .grid import TimeGrid
+from .kernels import SplineKernel
+from .kind import SplineKind, apply, eye_like, register_kind
+from .rd import RdKernel, RdSpline, rd_kind
+from .so3 import SO3, SO3Spline
+
+
+class SO3xR3Kind(SplineKind):
+    """SO(3) × R³: values [[R, p], [0, 1]]; tangent and derivatives [translation (world),
+    rotation (body)], e.g. velocity [ṗ, ω]; the value error is [p − p̃, Log(R R̃ᵀ)].
+
+    IMU kinematics: Rᵀ p̈ directly; its knot Jacobian Rᵀ J2_p + Rᵀ p̈^ J0_R (a left rotation step ε
+    turns Rᵀ into Rᵀ Exp(−ε)) and its rate −ω × (Rᵀ p̈) + Rᵀ p⃛.
+    """
+
+    name = "so3xr3"
+    tangent_dim = 6
+    value_shape = (4, 4)
+    rotation_group = so3
+    rotation_slice = slice(3, 6)
+    position_slice = slice(0, 3)
+    position_dim = 3
+    supports_accelerometer = True
+
+    def make_spline(self, knots, order=4, dt=1.0, t0=0.0, trainable=None):
+        knots = V.check_tensor(knots, "knots")
+        V.check_knot_shape(knots, "knots", (4, 4), 0)
+        return SO3xR3Spline(knots[..., :3, :3], knots[..., :3, 3], order, dt, t0, trainable)
+
+    def from_tangents(self, tangents):
+        return se3.from_rotation_translation(so3.exp(tangents[..., 3:]), tangents[..., :3])
+
+    def make_kernel(self, order, backend):
+        return SplitKernel(SO3.make_kernel(order, backend), RdKernel(order, 3))
+
+    def check_values(self, values, name):
+        V.check_transforms(values, name)
+
+    def project(self, values):
+        return se3.from_rotation_translation(so3.project(values[..., :3, :3]), values[..., :3, 3])
+
+    def retract(self, knots, delta):
+        return se3.from_rotation_translation(so3.exp(delta[..., 3:]) @ knots[..., :3, :3], knots[..., :3, 3] + delta[..., :3])
+
+    def rotation(self, value):
+        return value[..., :3, :3]
+
+    def position(self, value):
+        return value[..., :3, 3]
+
+    def error(self, value, reference):
+        r_p = value[..., :3, 3] - reference[..., :3, 3]
+        return torch.cat((r_p, so3.log(value[..., :3, :3] @ reference[..., :3, :3].transpose(-1, -2))), dim=-1)
+
+    def error_jacobian(self, error):
+        J = torch.zeros(*error.shape, 6, dtype=error.dtype, device=error.device)
+        J[..., :3, :3] = eye_like(error[..., :3], 3)
+        J[..., 3:, 3:] = so3.left_jacobian_inv(error[..., 3:])
+        return J
+
+    def left_velocity(self, value, velocity):
+        return torch.cat((velocity[..., :3], apply(value[..., :3, :3], velocity[..., 3:])), dim=-1)
+
+    def position_rate(self, value, velocity):
+        return velocity[..., :3]
+
+    def position_jacobian(self, value, value_blocks):
+        return value_blocks[..., :3, :]
+
+    def body_acceleration(self, out):
+        return apply(out.value[..., :3, :3].transpose(-1, -2), out.acceleration[..., :3])
+
+    def body_acceleration_jacobian(self, out, blocks):
+        Rt = out.value[..., :3, :3].transpose(-1, -2)
+        return (Rt.unsqueeze(-3) @ blocks.acceleration[..., :3, :]
+                + (Rt @ so3.hat(out.acceleration[..., :3])).unsqueeze(-3) @ blocks.value[..., 3:, :])
+
+    def body_acceleration_rate(self, out):
+        w = out.velocity[..., 3:]
+        Rt = out.value[..., :3, :3].transpose(-1, -2)
+        return -so3.cross(w, apply(Rt, out.acceleration[..., :3])) + apply(Rt, out.jerk[..., :3])
+
+    def finite_velocity(self, first, second, h):
+        dp = (second[..., :3, 3] - first[..., :3, 3]) / h[..., None]
+        w = so3.log(first[..., :3, :3].transpose(-1, -2) @ second[..., :3, :3]) / h[..., None]
+        return torch.cat((dp, w), dim=-1)
+
+
+SO3XR3 = SO3xR3Kind()
+register_kind("so3xr3", lambda dim=None: SO3XR3)
+
+
+class SplitKernel:
+    """The rotation and position kernels side by side; outputs [[R, p], [0, 1]] and [p^(r), ω^(r)]."""
+
+    def __init__(self, rotation: SplineKernel, position: SplineKernel) -> None:
+        self.rotation, self.position = rotation, position
+        self.order = rotation.order
+
+    @staticmethod
+    def _combine(rot: list[Tensor], pos: list[Tensor]) -> list[Tensor]:
+        # Per-trajectory times may broadcast one of the parts to a larger batch than the other.
+        value = se3.from_rotation_translation(rot[0], pos[0])
+        return [value] + [torch.cat(torch.broadcast_tensors(p, w), dim=-1) for p, w in zip(pos[1:], rot[1:])]
+
+    def prepare(self, knots):
+        R, p = knots
+        return self.rotation.prepare((R,)), self.position.prepare((p,))
+
+    def forward(self, tables, start, u, derivatives, keep_state):
+        rot, rot_state = self.rotation.forward(tables[0], start, u, derivatives, keep_state)
+        pos, pos_state = self.position.forward(tables[1], start, u, derivatives, keep_state)
+        return self._combine(rot, pos), ((rot_state, pos_state) if keep_state else None)
+
+    def backward(self, tables, start, u, state, grads, need_u, need_knots):
+        rot_state, pos_state = state
+        g_value = grads[0]
+        rot_grads = [None if g_value is None else g_value[..., :3, :3]] + [None if g is None else g[..., 3:] for g in grads[1:]]
+        pos_grads = [None if g_value is None else g_value[..., :3, 3]] + [None if g is None else g[..., :3] for g in grads[1:]]
+        (g_R,), u_rot = self.rotation.backward(tables[0], start, u, rot_state, rot_grads, need_u, need_knots[:1])
+        (g_p,), u_pos = self.position.backward(tables[1], start, u, pos_state, pos_grads, need_u, need_knots[1:])
+        grad_u = _add(u_rot, u_pos) if u_pos is not None else u_rot
+        return [g_R, g_p], grad_u
+
+    def jacobians(self, tables, start, u, derivatives):
+        rot = self.rotation.jacobians(tables[0], start, u, derivatives)
+        pos = self.position.jacobians(tables[1], start, u, derivatives)
+        blocks = []
+        for jr, jp in zip(rot, pos):
+            jr, jp = torch.broadcast_tensors(jr, jp)  # both (*B, M, k, 3, 3)
+            zero = torch.zeros_like(jr)
+            top = torch.cat((jp, zero), dim=-1)  # rows: translation
+            bottom = torch.cat((zero, jr), dim=-1)  # rows: rotation
+            blocks.append(torch.cat((top, bottom), dim=-2))
+        return blocks
+
+    def differentiable(self, knots, start, u, derivatives, method):
+        R, p = knots
+        rot = self.rotation.differentiable((R,), start, u, derivatives, method)
+        pos = self.position.differentiable((p,), start, u, derivatives, method)
+        return self._combine(rot, pos)
 
 
 class SO3xR3Spline(UniformSpline):
-    """A batch of split splines: rotation R(t) on SO(3) and position p(t) in R³.
+    """A batch of split splines: rotation R(t) on SO(3) and position p(t) in R³ over one time grid.
 
     The value is assembled as the homogeneous matrix [[R, p], [0, 1]] (*B, M, 4, 4). Derivatives
     are 6-vectors [translational (world frame), rotational (body frame)]: velocity [ṗ, ω],
@@ -24,25 +166,29 @@ class SO3xR3Spline(UniformSpline):
     tangent [translation, rotation] (D = 6) and are block diagonal; the value block is that of the
     error [p' - p, Log(R' Rᵀ)].
 
+    The parts ``rotation`` (an :class:`~torchspline.SO3Spline`) and ``position`` (an
+    :class:`~torchspline.RdSpline`) share this spline's ``grid`` object, so growing, shrinking or
+    loading the spline moves both. Knots to append are (*B, n, 4, 4) matrices or a
+    (rotations, positions) pair.
+
     Args:
         rotations: (*B, N, 3, 3) rotation knots (body → world).
         positions: (*B, N, 3) position knots (world frame), same *B and N.
         order: k ≥ 2. dt: knot spacing (> 0, seconds). t0: time of knot 0.
-        trainable: the parts ``rotation`` (an :class:`SO3Spline`) and ``position`` (an
-            :class:`RdSpline`) each get their tangent parameter ``delta``.
+        trainable: the parts each get their tangent parameter ``delta``.
     """
 
-    tangent_dim = 6
+    kind = SO3XR3
 
     def __init__(
         self, rotations: Tensor, positions: Tensor, order: int = 4, dt: float = 1.0, t0: float = 0.0,
         trainable: bool | None = None,
     ) -> None:
-        super().__init__(order, dt, t0)
+        order = V.check_order(order)
         rotations = V.check_tensor(rotations, "rotations")
         positions = V.check_tensor(positions, "positions")
-        V.check_knot_shape(positions, "positions", (3,), self.order)
-        V.check_knot_shape(rotations, "rotations", (3, 3), self.order)
+        V.check_knot_shape(positions, "positions", (3,), order)
+        V.check_knot_shape(rotations, "rotations", (3, 3), order)
         if positions.shape[:-1] != rotations.shape[:-2]:
             raise ValueError(
                 f"rotations {tuple(rotations.shape)} and positions {tuple(positions.shape)} must have "
@@ -53,8 +199,9 @@ class SO3xR3Spline(UniformSpline):
         V.check_finite(rotations.detach(), "rotations")
         V.check_finite(positions.detach(), "positions")
         V.check_rotations(rotations.detach(), "rotations")
-        self.rotation = SO3Spline(rotations, order, dt, t0, trainable)
-        self.position = RdSpline(positions, order, dt, t0, trainable)
+        super().__init__(SO3XR3, TimeGrid(order, dt, t0, rotations.shape[-3]))
+        self.rotation = SO3Spline(rotations, order, dt, t0, trainable, grid=self.grid)
+        self.position = RdSpline(positions, order, dt, t0, trainable, grid=self.grid)
 
     @property
     def rotations(self) -> Tensor:
@@ -71,101 +218,69 @@ class SO3xR3Spline(UniformSpline):
         """(*B, N, 4, 4) knots assembled as homogeneous matrices [[R_n, p_n], [0, 1]]."""
         return se3.from_rotation_translation(self.rotations, self.positions)
 
-    def _knot_tensors(self) -> tuple[Tensor, Tensor]:
+    def knot_tensors(self) -> tuple[Tensor, Tensor]:
         return (self.rotations, self.positions)
+
+    def _first_trailing_ndim(self) -> int:
+        return 2
+
+    def _parts(self) -> tuple[SO3Spline, RdSpline]:
+        return self.rotation, self.position
 
     @torch.no_grad()
     def retract_(self) -> "SO3xR3Spline":
-        """Fold the pending steps of both parts into their knots (see :meth:`UniformSpline.retract_`)."""
+        """Fold the pending steps of both parts into their knots (see :meth:`KnotTensorSpline.retract_`)."""
         self.rotation.retract_()
         self.position.retract_()
         return self
 
-    # ---- online knot management: both parts alike (see UniformSpline.append_knots) -------------
+    def _split_step(self, delta: Tensor) -> tuple[Tensor, Tensor]:
+        """[δ_p, δ_R] (*B, N, 6) → (δ_R, δ_p)."""
+        return delta[..., 3:], delta[..., :3]
+
     @torch.no_grad()
-    def append_knots(self, rotations: Tensor, positions: Tensor) -> int:
-        """Append knots at the end of both parts; returns n (see :meth:`UniformSpline.append_knots`).
+    def apply_knot_step_(self, delta: Tensor) -> None:
+        d_R, d_p = self._split_step(delta.reshape(*self.batch_shape, self.num_knots, 6))
+        self.rotation.apply_knot_step_(d_R)
+        self.position.apply_knot_step_(d_p)
 
-        Args:
-            rotations: (*B, n, 3, 3) rotation knots; positions: (*B, n, 3) position knots, with the
-                spline's batch shape, dtype and device.
-        """
-        self._check_resizable()
-        R = self.rotation._checked_new_knots(rotations, "rotations")
-        p = self.position._checked_new_knots(positions, "positions")
-        if R.shape[-3] != p.shape[-2]:
-            raise ValueError(f"rotations {tuple(R.shape)} and positions {tuple(p.shape)} must append the same number of knots")
-        # Both are validated before either part changes, so a bad argument leaves the spline as it was.
-        self.rotation._append(R)
-        return self.position._append(p)
+    def stepped_knot_tensors(self, delta: Tensor) -> tuple[Tensor, Tensor]:
+        d_R, d_p = self._split_step(delta)
+        return self.rotation.stepped_knot_tensors(d_R) + self.position.stepped_knot_tensors(d_p)
 
+    # ---- growing and shrinking: both parts alike ------------------------------------------------
     def _check_resizable(self) -> None:
         self.rotation._check_resizable()
         self.position._check_resizable()
 
-    def _extend(self, count: int, fill: str) -> None:
-        self.rotation._extend(count, fill)
-        self.position._extend(count, fill)
+    def _checked_new_knots(self, knots: Any) -> tuple[Tensor, Tensor]:
+        if isinstance(knots, (tuple, list)):
+            if len(knots) != 2:
+                raise ValueError(f"SO3xR3 knots to append are (*B, n, 4, 4) matrices or a (rotations, positions) pair, "
+                                 f"got a sequence of {len(knots)}")
+            rotations, positions = knots
+        else:
+            knots = V.check_tensor(knots, "knots")
+            V.check_knot_shape(knots, "knots", (4, 4), 0)
+            V.check_finite(knots, "knots")
+            V.check_transforms(knots, "knots")
+            rotations, positions = knots[..., :3, :3], knots[..., :3, 3]
+        R = self.rotation._checked_new_knots(rotations, "rotations")
+        p = self.position._checked_new_knots(positions, "positions")
+        if R.shape[-3] != p.shape[-2]:
+            raise ValueError(f"rotations {tuple(R.shape)} and positions {tuple(p.shape)} must append the same number of knots")
+        return R, p
 
-    def _pop(self, count: int) -> None:
-        self.rotation.pop_front(count)  # each part advances its own t0 like this spline's
-        self.position.pop_front(count)
-
-    @property
-    def num_knots(self) -> int:
-        return self.rotation.num_knots
-
-    @property
-    def batch_shape(self) -> tuple[int, ...]:
-        return self.rotation.batch_shape
-
-    @property
-    def dtype(self) -> torch.dtype:
-        return self.rotation.dtype
-
-    @property
-    def device(self) -> torch.device:
-        return self.rotation.device
-
-    # ---- kernels: the two parts side by side --------------------------------------------------
-    @staticmethod
-    def _combine(rot: list[Tensor], pos: list[Tensor]) -> list[Tensor]:
-        # Per-trajectory times may broadcast one of the parts to a larger batch than the other.
-        value = se3.from_rotation_translation(rot[0], pos[0])
-        return [value] + [torch.cat(torch.broadcast_tensors(p, w), dim=-1) for p, w in zip(pos[1:], rot[1:])]
-
-    def _evaluate_segments(self, knots, start, u, derivatives, method):
+    def _append_storage(self, knots: tuple[Tensor, Tensor]) -> int:
+        # Both are validated before either part changes, so a bad argument leaves the spline as it was.
         R, p = knots
-        rot = self.rotation._evaluate_segments((R,), start, u, derivatives, method)
-        pos = self.position._evaluate_segments((p,), start, u, derivatives, method)
-        return self._combine(rot, pos)
+        self.rotation._append_storage(R)
+        return self.position._append_storage(p)
 
-    def _kernel_forward(self, knots, start, u, derivatives, keep_state):
-        R, p = knots
-        rot, rot_state = self.rotation._kernel_forward((R,), start, u, derivatives, keep_state)
-        pos, pos_state = self.position._kernel_forward((p,), start, u, derivatives, keep_state)
-        return self._combine(rot, pos), ((rot_state, pos_state) if keep_state else None)
+    def _extend_storage(self, count: int, fill: str) -> None:
+        self.rotation._extend_storage(count, fill)
+        self.position._extend_storage(count, fill)
 
-    def _kernel_backward(self, knots, start, u, state, grads, need_u, need_knots):
-        R, p = knots
-        rot_state, pos_state = state
-        g_value = grads[0]
-        rot_grads = [None if g_value is None else g_value[..., :3, :3]] + [None if g is None else g[..., 3:] for g in grads[1:]]
-        pos_grads = [None if g_value is None else g_value[..., :3, 3]] + [None if g is None else g[..., :3] for g in grads[1:]]
-        (g_R,), u_rot = self.rotation._kernel_backward((R,), start, u, rot_state, rot_grads, need_u, need_knots[:1])
-        (g_p,), u_pos = self.position._kernel_backward((p,), start, u, pos_state, pos_grads, need_u, need_knots[1:])
-        grad_u = _add(u_rot, u_pos) if u_pos is not None else u_rot
-        return [g_R, g_p], grad_u
-
-    def _kernel_jacobians(self, knots, start, u, derivatives):
-        R, p = knots
-        rot = self.rotation._kernel_jacobians((R,), start, u, derivatives)
-        pos = self.position._kernel_jacobians((p,), start, u, derivatives)
-        blocks = []
-        for jr, jp in zip(rot, pos):
-            jr, jp = torch.broadcast_tensors(jr, jp)  # both (*B, M, k, 3, 3)
-            zero = torch.zeros_like(jr)
-            top = torch.cat((jp, zero), dim=-1)  # rows: translation
-            bottom = torch.cat((zero, jr), dim=-1)  # rows: rotation
-            blocks.append(torch.cat((top, bottom), dim=-2))
-        return blocks
+    def _drop_front_storage(self, count: int) -> None:
+        self.rotation._drop_front_storage(count)
+        self.position._drop_front_storage(count)

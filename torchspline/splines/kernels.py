@@ -1,0 +1,102 @@
+"""The kernel interface: the per-query work of a spline kind at one order, and its backends.
+
+A spline evaluation has two parts. Per knot, once per call (and reused while the knots are
+unchanged): :meth:`SplineKernel.prepare` turns the knot tensors into whatever tables the kernel
+wants (for Lie groups the differences d_n = Log(X_{n-1}⁻¹ X_n) and each segment's window). Per
+query: :meth:`~SplineKernel.forward` (value and u-derivatives), :meth:`~SplineKernel.backward`
+(the analytic vector–Jacobian product w.r.t. the knot tensors and u) and
+:meth:`~SplineKernel.jacobians` (the blocks w.r.t. the k active knots). Kernels work in the unit
+time u of a segment; the spline applies the chain rule through u = (t − t0)/dt.
+
+The autograd Function (:mod:`._function`) and the spline's ``jacobians`` call only this interface.
+Which implementation runs is the process-wide *backend*:
+
+- ``"torch"`` (default): eager torch ops, chunked so intermediates stay in cache;
+- ``"compiled"``: the same functions through ``torch.compile`` (tens of seconds of compilation per
+  new signature; see :mod:`._compiled`).
+
+The environment variable ``TORCHSPLINE_KERNELS`` sets the backend at import.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from typing import TYPE_CHECKING, Any, Protocol, Sequence
+
+from torch import Tensor
+
+if TYPE_CHECKING:
+    from .kind import SplineKind
+
+BACKENDS = ("torch", "compiled")
+_active = {"name": "torch"}
+
+
+class SplineKernel(Protocol):
+    """Per-query evaluation, analytic backward and Jacobian blocks of one kind at one order.
+
+    Shapes: knot tensors as the spline stores them (e.g. (*B, N, 3, 3)); ``start`` (M,) or (*Bt, M)
+    long segment indices; ``u`` of the same shape as start, in [0, 1]; outputs in the standard layout
+    (value (*B', M, *value_shape), derivatives (*B', M, D)) with *B' the broadcast batch shape.
+    """
+
+    order: int
+
+    def prepare(self, knots: Sequence[Tensor]) -> Any:
+        """Per-knot tables for the calls below; depends on the knots only (never on the times)."""
+        ...
+
+    def forward(self, tables: Any, start: Tensor, u: Tensor, derivatives: int,
+                keep_state: bool) -> tuple[list[Tensor], Any]:
+        """[value, d/du, …, d^R/du^R] (R = derivatives) and, if ``keep_state``, what backward needs."""
+        ...
+
+    def backward(self, tables: Any, start: Tensor, u: Tensor, state: Any, grads: Sequence[Tensor | None],
+                 need_u: bool, need_knots: Sequence[bool]) -> tuple[list[Tensor | None], Tensor | None]:
+        """Cotangents of the knot tensors and of u from cotangents of the u-derivative outputs
+        (None for outputs without one); skips what ``need_u`` / ``need_knots`` do not ask for."""
+        ...
+
+    def jacobians(self, tables: Any, start: Tensor, u: Tensor, derivatives: int) -> list[Tensor]:
+        """Blocks (*B', M, k, D, D) of value (left error), d/du, …, d^R/du^R w.r.t. the left
+        perturbations of the k active knots."""
+        ...
+
+    def differentiable(self, knots: Sequence[Tensor], start: Tensor, u: Tensor, derivatives: int,
+                       method: str) -> list[Tensor]:
+        """The u-derivative outputs from plain differentiable torch ops (autograd and forward-mode AD
+        record them): ``method="recursive"`` or the classic ``"product"`` rule."""
+        ...
+
+
+def set_kernels(name: str) -> None:
+    """Choose the kernel backend for the whole process: ``"torch"`` (default) or ``"compiled"``."""
+    if name not in BACKENDS:
+        raise ValueError(f"kernels must be one of {BACKENDS}, got {name!r}")
+    _active["name"] = name
+
+
+def get_kernels() -> str:
+    """The active kernel backend's name."""
+    return _active["name"]
+
+
+def kernel_for(kind: SplineKind, order: int) -> SplineKernel:
+    """The active backend's kernel for ``kind`` at ``order`` (built once, then cached)."""
+    return _cached_kernel(kind, order, _active["name"])
+
+
+def torch_kernel(kind: SplineKind, order: int) -> SplineKernel:
+    """The eager torch kernel (the reference the other backends are tested against)."""
+    return _cached_kernel(kind, order, "torch")
+
+
+@functools.lru_cache(maxsize=None)
+def _cached_kernel(kind: SplineKind, order: int, backend: str) -> SplineKernel:
+    return kind.make_kernel(order, backend)
+
+
+_env = os.environ.get("TORCHSPLINE_KERNELS")
+if _env:
+    set_kernels(_env)
