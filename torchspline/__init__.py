@@ -8,9 +8,9 @@ Conventions (time, frames, tangent order, left perturbations) are documented in 
 """
 
 from . import basis, estimation, fitting, priors
-from .lie import se3, so3
+from .lie import se2, se3, so2, so3
 from .splines import (
-    RdSpline, SE3Spline, SO3Spline, SO3xR3Spline, SplineEvaluation, SplineJacobians, SplineKind, TimeGrid,
+    RdSpline, SE2Spline, SE3Spline, SO2Spline, SO3Spline, SO3xR3Spline, SplineEvaluation, SplineJacobians, SplineKind, TimeGrid,
     UniformSpline, get_kernels, kind_by_name, set_kernels,
 )
 from ._validation import checks_enabled, manifold_tolerance, set_checks, unchecked
@@ -32,6 +32,8 @@ def __getattr__(name: str):
 __all__ = [
     "so3",
     "se3",
+    "so2",
+    "se2",
     "basis",
     "estimation",
     "priors",
@@ -40,6 +42,8 @@ __all__ = [
     "SO3Spline",
     "SE3Spline",
     "SO3xR3Spline",
+    "SE2Spline",
+    "SO2Spline",
     "SplineEvaluation",
     "SplineJacobians",
     "UniformSpline",

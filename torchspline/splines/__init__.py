@@ -6,7 +6,9 @@ from .grid import TimeGrid
 from .kernels import SplineKernel, get_kernels, set_kernels
 from .kind import SplineKind, kind_by_name, kind_names
 from .rd import RdKind, RdSpline
+from .se2 import SE2, SE2Kind, SE2Spline
 from .se3 import SE3, SE3Kind, SE3Spline
+from .so2 import SO2, SO2Kind, SO2Spline
 from .so3 import SO3, SO3Kind, SO3Spline
 from .so3xr3 import SO3XR3, SO3xR3Kind, SO3xR3Spline
 
@@ -14,5 +16,5 @@ __all__ = [
     "SplineEvaluation", "SplineJacobians", "UniformSpline", "KnotTensorSpline", "check_spline", "TimeGrid",
     "SplineKernel", "get_kernels", "set_kernels", "SplineKind", "kind_by_name", "kind_names",
     "RdKind", "RdSpline", "SO3Kind", "SO3", "SO3Spline", "SE3Kind", "SE3", "SE3Spline",
-    "SO3xR3Kind", "SO3XR3", "SO3xR3Spline",
+    "SO3xR3Kind", "SO3XR3", "SO3xR3Spline", "SE2Kind", "SE2", "SE2Spline", "SO2Kind", "SO2", "SO2Spline",
 ]
