@@ -27,7 +27,7 @@ Two passes, in this order:
    M repeat the step in an inner loop so that one sample lasts at least ``--min-sample-s``.
 
 The report gives medians per query, the same-run ratios autograd / analytic (fwd+bwd time, peak
-memory) and analytic bwd / fwd, next to the targets of the issue at M = 10⁵ (≥ 3× faster, ≥ 3× less
+memory) and analytic bwd / fwd, next to the project's targets at M = 10⁵ (≥ 3× faster, ≥ 3× less
 memory, backward ≤ 2× forward). Output: ``table.md``, ``results.json`` (raw samples) and
 ``backward.png`` in ``--out``.
 """
@@ -73,17 +73,16 @@ def _make_case(group: str, order: int, dtype_name: str, M: int, seed: int = 0) -
     """Spline (trainable=False) on a leaf knots tensor requiring grad, M random times, loss weights."""
     dtype = DTYPES[dtype_name]
     g = torch.Generator().manual_seed(seed)
-    lie = ts.so3 if group == "SO3" else ts.se3
-    tangent = torch.randn(NUM_KNOTS, 3 if group == "SO3" else 6, generator=g, dtype=torch.float64)
-    knots = lie.exp(tangent).to(dtype).requires_grad_()
-    cls = ts.SO3Spline if group == "SO3" else ts.SE3Spline
-    spline = cls(knots, order=order, dt=1.0, trainable=False)
+    kind = ts.kind_by_name(group.lower())
+    tangent = torch.randn(NUM_KNOTS, kind.tangent_dim, generator=g, dtype=torch.float64)
+    knots = kind.from_tangents(tangent).to(dtype).requires_grad_()
+    spline = kind.make_spline(knots, order=order, dt=1.0, trainable=False)
     t = (torch.rand(M, generator=g, dtype=torch.float64) * spline.t_max).to(dtype)
-    n, D = (3, 3) if group == "SO3" else (4, 6)
+    D = kind.tangent_dim
     weights = tuple(torch.randn(shape, generator=g, dtype=torch.float64).to(dtype)
-                    for shape in ((M, n, n), (M, D), (M, D)))
+                    for shape in ((M, *kind.value_shape), (M, D), (M, D)))
     return {"group": group, "order": order, "dtype": dtype_name, "M": M, "knots": knots, "spline": spline,
-            "t": t, "weights": weights, "lie": lie}
+            "t": t, "weights": weights, "lie": getattr(ts, group.lower())}  # ts.so3 / ts.se3
 
 
 def _loss(case: dict, method: str) -> torch.Tensor:
@@ -349,7 +348,7 @@ def _summarize(row: dict) -> dict:
 
 
 def evaluate_targets(rows: list[dict], M: int = TARGET_M) -> list[dict]:
-    """PASS/MISS of the issue's targets for every row at M (speedup ≥ 3, memory ≥ 3, bwd/fwd ≤ 2)."""
+    """PASS/MISS of the project's targets for every row at M (speedup ≥ 3, memory ≥ 3, bwd/fwd ≤ 2)."""
     out = []
     for r in rows:
         if r["M"] != M:

@@ -20,10 +20,9 @@ import torchspline as ts
 
 def _spline(group: str, order: int, num_knots: int, dtype: torch.dtype) -> ts.splines.UniformSpline:
     g = torch.Generator().manual_seed(0)
-    tangent = torch.randn(num_knots, 3 if group == "SO3" else 6, generator=g, dtype=torch.float64)
-    knots = ts.so3.exp(tangent) if group == "SO3" else ts.se3.exp(tangent)
-    cls = ts.SO3Spline if group == "SO3" else ts.SE3Spline
-    return cls(knots.to(dtype), order=order, dt=1.0, trainable=False)
+    kind = ts.kind_by_name(group.lower())
+    knots = kind.from_tangents(torch.randn(num_knots, kind.tangent_dim, generator=g, dtype=torch.float64))
+    return kind.make_spline(knots.to(dtype), order=order, dt=1.0, trainable=False)
 
 
 def run(queries: int, repeats: int, orders: list[int], dtype: torch.dtype) -> list[dict]:

@@ -1,4 +1,4 @@
-"""Speed of the spline kernels against the goals of issue 4, measured round-robin in one process.
+"""Speed of the spline kernels against the project's speed goals, measured round-robin in one process.
 
     python -m benchmarks.speed --quick     # < 1 min on 2 cores: 10⁵ queries, eager kernels only
     python -m benchmarks.speed             # full (~15 min): 10⁶ queries, eager and compiled kernels
@@ -40,7 +40,7 @@ from benchmarks.machine import hwm_reset_works, machine_info, proc_status_bytes,
 NUM_KNOTS = 100
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
 GOAL_CASES = (("SO3", 4), ("SO3", 6), ("SE3", 4))
-GOALS_NS = {"fwd": 250.0, "fwd+bwd": 600.0}  # SO(3) k = 4 float64 (issue 4, goal 1)
+GOALS_NS = {"fwd": 250.0, "fwd+bwd": 600.0}  # SO(3) k = 4 float64 (the project's goal)
 BASALT_NS = {("SO3", 4): {"fwd": 894.0, "fwd+bwd": 1664.0}, ("SO3", 6): {"fwd": 1486.0, "fwd+bwd": 2817.0}}
 SMALL_CALL_GOAL_US = 100.0
 # Paper Table 1 (speedup of the recursion over the product rule, optimization time), k = 4, 5, 6.
@@ -57,9 +57,9 @@ def _log(msg: str) -> None:
 def make_spline(group: str, order: int, dtype: torch.dtype, batch: tuple[int, ...] = (), seed: int = 0):
     """A trainable spline on random knots (relative rotations ~1 rad), 100 knots per trajectory."""
     g = torch.Generator().manual_seed(seed)
-    lie, cls, D = (ts.so3, ts.SO3Spline, 3) if group == "SO3" else (ts.se3, ts.SE3Spline, 6)
-    knots = lie.exp(torch.randn(*batch, NUM_KNOTS, D, generator=g, dtype=torch.float64)).to(dtype)
-    return cls(knots, order=order, dt=1.0)
+    kind = ts.kind_by_name(group.lower())
+    knots = kind.from_tangents(torch.randn(*batch, NUM_KNOTS, kind.tangent_dim, generator=g, dtype=torch.float64))
+    return kind.make_spline(knots.to(dtype), order=order, dt=1.0)
 
 
 def random_times(spline, M: int, batch: tuple[int, ...] = (), seed: int = 1) -> torch.Tensor:
@@ -107,9 +107,9 @@ def goals(M: int, rounds: int, backends: list[str], dtypes: list[str], log=_log)
             spline = make_spline(group, order, DTYPES[dtype_name])
             t = random_times(spline, M)
             g = torch.Generator().manual_seed(2)
-            n, D = (3, 3) if group == "SO3" else (4, 6)
+            shape, D = spline.kind.value_shape, spline.kind.tangent_dim
             weights = [torch.randn(shape, generator=g, dtype=torch.float64).to(spline.dtype)
-                       for shape in ((M, n, n), (M, D), (M, D))]
+                       for shape in ((M, *shape), (M, D), (M, D))]
             for backend in backends:
                 compiled = backend == "compiled"
                 for what, fn in (("fwd", lambda s=spline, t=t: _forward(s, t)),
@@ -238,7 +238,7 @@ def markdown(result: dict) -> str:
     basalt = [f"{g} k={k} {w}: {BASALT_NS[(g, k)][w] / by_key[(g, k, 'float64', 'eager', w)]['ns_per_query']:.2f}×"
               for (g, k) in BASALT_NS for w in GOALS_NS if (g, k, "float64", "eager", w) in by_key]
     if basalt:
-        lines.append("\nbasalt-headers (C++, 1 thread; issue anchors: API value+vel+acc, and with knot Jacobians) "
+        lines.append("\nbasalt-headers (C++, 1 thread; reference figures: value+vel+acc, and with knot Jacobians) "
                      "/ our eager float64 time: " + ", ".join(basalt))
 
     lines += ["", "### 2. Table 1: product rule / recursion (evaluation time, float64, same run)", "",

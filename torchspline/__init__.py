@@ -7,7 +7,7 @@
 Conventions (time, frames, tangent order, left perturbations) are documented in docs/conventions.md.
 """
 
-from . import basis, estimation, fitting, priors
+from . import basis, estimation, fitting, priors, splines
 from .lie import se2, se3, so2, so3
 from .splines import (
     RdSpline, SE2Spline, SE3Spline, SO2Spline, SO3Spline, SO3xR3Spline, SplineEvaluation, SplineJacobians, SplineKind, TimeGrid,
@@ -19,6 +19,16 @@ from .times import seconds_since
 from .splines._compiled import compile_kernels, kernels_compiled
 
 __version__ = "0.1.0"
+
+
+def safe_globals() -> list:
+    """What ``torch.load(..., weights_only=True)`` must allow to load whole torchspline modules
+    (saved with ``torch.save(module)``): use ``with torch.serialization.safe_globals(ts.safe_globals()):``.
+    A ``state_dict`` needs nothing (its grid is plain numbers)."""
+    from .splines import base, kind
+
+    classes = [getattr(splines, name) for name in splines.__all__ if name.endswith("Spline")]
+    return [*classes, SplineLayer, TimeGrid, base.VersionedCache, kind._restore_kind]
 
 
 def __getattr__(name: str):
@@ -60,5 +70,6 @@ __all__ = [
     "set_kernels",
     "get_kernels",
     "compile_kernels",
+    "safe_globals",
     "kernels_compiled",
 ]

@@ -142,10 +142,10 @@ def check_rotations(R: Tensor, name: str) -> None:
     tol = manifold_tolerance(R.dtype)
     eye = torch.eye(R.shape[-1], dtype=R.dtype, device=R.device)
     ortho = (R.transpose(-1, -2) @ R - eye).abs().amax() if R.numel() else torch.tensor(0.0)
-    if float(ortho) > tol:
+    if not float(ortho) <= tol:  # also catches NaN
         raise ValueError(
             f"{name} are not rotation matrices: max |RᵀR - I| = {float(ortho):.3g} > {tol:g} "
-            "(use torchspline.so3.project to clean noisy rotations)"
+            f"(use torchspline.so{R.shape[-1]}.project to clean noisy rotations)"
         )
     if R.numel() and bool((torch.linalg.det(R) < 0).any()):
         raise ValueError(f"{name} contain reflections (det = -1), not rotations")
@@ -160,7 +160,7 @@ def check_transforms(T: Tensor, name: str) -> None:
     bottom = torch.zeros(n + 1, dtype=T.dtype, device=T.device)
     bottom[n] = 1.0
     err = (T[..., n, :] - bottom).abs().amax() if T.numel() else torch.tensor(0.0)
-    if float(err) > tol:
+    if not float(err) <= tol:  # also catches NaN
         row = "[" + ", ".join(["0"] * n + ["1"]) + "]"
         group = f"SE({n})"
         raise ValueError(f"{name} are not {group} matrices: last row differs from {row} by {float(err):.3g}")

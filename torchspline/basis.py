@@ -1,4 +1,4 @@
-"""Uniform B-spline blending matrices of any order k ≥ 2 (paper 000 eq. 17–21, after Qin 2000).
+"""Uniform B-spline blending matrices of any order k ≥ 2 (Sommer et al., CVPR 2020, eq. 17–21, after Qin 2000).
 
 For a segment with normalized time u ∈ [0, 1] and monomials 𝐮 = [1, u, …, u^{k-1}]ᵀ:
 
@@ -36,7 +36,7 @@ def _check_cumulative(cumulative: object) -> bool:
 
 
 def blending_fractions(order: int, cumulative: bool = False, derivative: int = 0) -> tuple[tuple[Fraction, ...], ...]:
-    """Exact entries of M^(k) D^r (or M̃^(k) D^r) as nested tuples of Fractions, indexed [row j][power n]."""
+    """Exact entries of M^(k) D^r (or M̃^(k) D^r) as nested tuples of Fractions, indexed ``[row j][power n]``."""
     # Validated before the cache: lru_cache would otherwise map 4.0 (== 4) or True (== 1) to cached entries.
     return _blending_fractions(check_order(order), _check_cumulative(cumulative), _check_derivative(derivative))
 

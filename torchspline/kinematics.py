@@ -14,7 +14,7 @@
     out.pose                                                          # (*B, M, 4, 4) end effector
     out.twist                                                         # (*B, M, 6) body twist [v, ω]
 
-Conventions are torchspline's (README "Conventions"): poses are 4×4 [[R, p], [0, 1]] (link →
+Conventions are torchspline's (docs/conventions.md): poses are 4×4 [[R, p], [0, 1]] (link →
 base), quaternions Hamilton (w, x, y, z) — also pytorch-kinematics' order —, and the end-effector
 velocity is the SE(3) body twist ξ = [v, ω] with Ṫ = T ξ^, i.e. v = Rᵀ ṗ and ω = Rᵀ ω_base.
 
@@ -278,7 +278,7 @@ class JointSpaceTrajectory(nn.Module):
         super().__init__()
         if not isinstance(chain, pk.SerialChain):
             raise TypeError(f"chain must be a pytorch_kinematics.SerialChain, got {type(chain).__name__}")
-        if not isinstance(spline, UniformSpline) or not spline.kind.euclidean:
+        if not isinstance(spline, UniformSpline) or not spline.kind.euclidean:  # a type check: any R^d spline
             raise TypeError(f"spline must be a torchspline.RdSpline of joint angles, got {type(spline).__name__}")
         if spline.tangent_dim != chain.n_joints:
             raise ValueError(f"the spline has d = {spline.tangent_dim} but the chain has {chain.n_joints} joints "

@@ -123,7 +123,7 @@ def _check_order(order: int, spline: UniformSpline) -> int:
 
 
 def _rd_spline(spline: UniformSpline, what: str) -> UniformSpline:
-    if not spline.kind.euclidean:
+    if not isinstance(spline, UniformSpline) or not spline.kind.euclidean:
         raise TypeError(f"{what} is defined for R^d splines (RdSpline, closed form), got {type(spline).__name__}")
     return spline
 

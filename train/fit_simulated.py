@@ -5,7 +5,7 @@
     python -m train.fit_simulated --quick              # k = 4 only, small problems, 1 repeat (seconds)
     python -m train.fit_simulated --groups SO3 --orders 4 6 --configs acc --repeats 5
 
-The experiment (paper 000 §6.1): a ground-truth spline of KNOTS + k knots 2 s apart (knots: a random
+The experiment (Sommer et al. (CVPR 2020) §6.1): a ground-truth spline of KNOTS + k knots 2 s apart (knots: a random
 walk of tangent steps), 25 value measurements and 2020 velocity ("vel") or acceleration ("acc")
 measurements evenly spread over the valid time range, generated from the ground truth plus Gaussian
 noise (``--noise``, default 1e-3, so that the minimum cost is positive and comparable between the
@@ -90,25 +90,22 @@ COST_ATOL = 1e-12
 KNOT_TOL = 1e-6  # max |Log(X_a X_b⁻¹)| over the knots (rad, m)
 
 
-def _lie(group: str):
-    return (ts.so3, ts.SO3Spline, 3) if group == "SO3" else (ts.se3, ts.SE3Spline, 6)
-
-
-def _inverse(group: str, X: torch.Tensor) -> torch.Tensor:
-    return X.transpose(-1, -2) if group == "SO3" else ts.se3.inverse(X)
+def _kind(group: str) -> ts.SplineKind:
+    """The spline kind of a group label ("SO3", "SE3")."""
+    return ts.kind_by_name(group.lower())
 
 
 def knot_distance(group: str, A: torch.Tensor, B: torch.Tensor) -> float:
     """max over knots of |Log(A_n B_n⁻¹)| (the left error between two knot sets)."""
-    lie, _, _ = _lie(group)
-    return float(lie.log(A @ _inverse(group, B)).norm(dim=-1).max())
+    return float(_kind(group).error(A, B).norm(dim=-1).max())
 
 
 def make_case(group: str, order: int, config: str, *, knots: int, value_measurements: int,
               derivative_measurements: int, sigma: float, noise: float, seed: int) -> dict:
     """Ground truth, measurements (as residual blocks) and the perturbed initial spline of one case."""
     g = torch.Generator().manual_seed(seed)
-    lie, cls, D = _lie(group)
+    kind = _kind(group)
+    lie, D = kind.group, kind.tangent_dim
     N = knots + order
     f64 = torch.float64
     steps = lie.exp(STEP * torch.randn(N, D, generator=g, dtype=f64))  # random walk of tangents
@@ -116,7 +113,7 @@ def make_case(group: str, order: int, config: str, *, knots: int, value_measurem
     for n in range(1, N):
         X.append(X[-1] @ steps[n])
     X = torch.stack(X)
-    truth = cls(X, order=order, dt=DT, trainable=False)
+    truth = kind.make_spline(X, order=order, dt=DT, trainable=False)
     t_value = torch.linspace(truth.t0, truth.t_max, value_measurements, dtype=f64)
     t_deriv = torch.linspace(truth.t0, truth.t_max, derivative_measurements, dtype=f64)
     with torch.no_grad():
@@ -128,7 +125,7 @@ def make_case(group: str, order: int, config: str, *, knots: int, value_measurem
         derivs = derivs + noise * torch.randn(derivs.shape, generator=g, dtype=f64)
     derivative_residual = est.VelocityResidual if config == "vel" else est.AccelerationResidual
     residuals = [est.PoseResidual(t_value, values), derivative_residual(t_deriv, derivs)]
-    initial = cls(lie.exp(sigma * torch.randn(N, D, generator=g, dtype=f64)) @ X, order=order, dt=DT,
+    initial = kind.make_spline(lie.exp(sigma * torch.randn(N, D, generator=g, dtype=f64)) @ X, order=order, dt=DT,
                   trainable=False)
     return {"truth": X, "initial": initial, "residuals": residuals, "num_knots": N}
 
@@ -335,7 +332,7 @@ def _run(args: argparse.Namespace) -> dict:
     load = (f", load average {env['loadavg_start'][0]:.2f} → {env['loadavg_end'][0]:.2f} (1 min)"
             if env["loadavg_start"] else "")
     header = (
-        f"Simulated fit (paper 000 §6.1): {args.knots}+k knots, dt = {DT:g} s, {args.value_measurements} value + "
+        f"Simulated fit (Sommer et al. (CVPR 2020) §6.1): {args.knots}+k knots, dt = {DT:g} s, {args.value_measurements} value + "
         f"{args.derivative_measurements} derivative measurements, noise σ = {args.noise:g}, init perturbation σ = "
         f"{args.sigma:g}, float64, Levenberg–Marquardt.\n"
         f"Seconds per solve: median of {args.repeats} round-robin repeat(s) after {args.warmup} warm-up; "

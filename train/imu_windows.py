@@ -175,3 +175,13 @@ def broad_windows(
     times = time[chosen] - time[first].unsqueeze(-1)
     return MotionWindows(imu, state, times, rotation, position, omega[chosen], velocity, time[first], span * period)
 
+
+def predicted_motion(group: str, out: ts.SplineEvaluation) -> dict[str, Tensor]:
+    """Rotation, angular velocity (body) and, for kinds with a position, position and velocity
+    (window frame; the world velocity ṗ, whatever the kind's velocity convention)."""
+    kind = ts.kind_by_name(group)
+    motion = {"rotation": kind.rotation(out.value), "angular_velocity": kind.angular(out.velocity)}
+    if kind.position_dim is not None:
+        motion["position"] = kind.position(out.value)
+        motion["velocity"] = kind.position_rate(out.value, out.velocity)
+    return motion

@@ -39,12 +39,13 @@ from torch.nn.parallel import DistributedDataParallel
 import torchspline as ts
 
 from .broad import load_trial
-from .imu_windows import MotionWindows, broad_windows, simulated_windows
+from .imu_windows import MotionWindows, broad_windows, predicted_motion, simulated_windows
 from .networks import ARCHITECTURES, KnotPredictor
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_DATA = REPO / "data" / "broad" / "broad_10_slow_translation_A_30s.csv"
-GROUPS = ("so3", "se3", "so3xr3")
+# The kinds of 3-D motion an IMU window can teach (the planar kinds have no 3-D rotation).
+GROUPS = tuple(name for name in ts.splines.kind_names() if ts.kind_by_name(name, 3).rotation_matrix_size == 3)
 # Error scales that make the loss terms dimensionless: an error of this size costs 1.
 SCALES = {"rotation": 0.02, "angular_velocity": 0.1, "position": 0.02, "velocity": 0.1}  # rad, rad/s, m, m/s
 
@@ -182,17 +183,6 @@ class SplineFromIMU(nn.Module):
     def forward(self, imu: Tensor, state: Tensor, times: Tensor) -> ts.SplineEvaluation:
         # Rounding may put the last query a hair past t_max = W; clamping keeps it in range.
         return self.layer(self.net(imu, state), times.clamp(0.0, self.layer.t_max), derivatives=1)
-
-
-def predicted_motion(group: str, out: ts.SplineEvaluation) -> dict[str, Tensor]:
-    """Rotation, angular velocity (body) and, for kinds with a position, position and velocity
-    (window frame; the world velocity ṗ, whatever the kind's velocity convention)."""
-    kind = ts.kind_by_name(group)
-    motion = {"rotation": kind.rotation(out.value), "angular_velocity": kind.angular(out.velocity)}
-    if kind.position_dim is not None:
-        motion["position"] = kind.position(out.value)
-        motion["velocity"] = kind.position_rate(out.value, out.velocity)
-    return motion
 
 
 def motion_errors(predicted: dict[str, Tensor], target: MotionWindows) -> dict[str, Tensor]:

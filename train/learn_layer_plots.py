@@ -9,7 +9,7 @@ import torch
 import torchspline as ts
 
 from .cli import pyplot, save_figure
-from .imu_windows import MotionWindows
+from .imu_windows import MotionWindows, predicted_motion
 
 
 def loss_curves(history: dict, baseline: float, path: Path) -> None:
@@ -36,8 +36,6 @@ def loss_curves(history: dict, baseline: float, path: Path) -> None:
 @torch.no_grad()
 def prediction(module, group: str, windows: MotionWindows, normalizer, path: Path, index: int = 0) -> None:
     """The predicted continuous motion of one validation window against its ground-truth samples."""
-    from .learn_layer import predicted_motion
-
     plt = pyplot()
     window = windows.subset(slice(index, index + 1))
     t_max = module.layer.t_max
@@ -45,7 +43,7 @@ def prediction(module, group: str, windows: MotionWindows, normalizer, path: Pat
     imu, state = normalizer(window)
     predicted = predicted_motion(group, module(imu, state, dense))
     panels = [("rotation", "relative rotation Log(R₀ᵀR) (rad)"), ("angular_velocity", "angular velocity ω (rad/s)")]
-    if group != "so3":
+    if "position" in predicted:  # kinds with a position
         panels += [("position", "relative position (m)"), ("velocity", "velocity in the first frame (m/s)")]
     fig, axes = plt.subplots(len(panels) // 2, 2, figsize=(11, 3.2 * len(panels) // 2), squeeze=False)
     t_true = window.times[0].cpu()

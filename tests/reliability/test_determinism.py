@@ -23,11 +23,9 @@ import torch
 import torchspline as ts
 import torchspline.estimation as est
 
-from ..conftest import random_walk_knots
+from ..conftest import KINDS, SPLINE_CLASSES as CLASSES, random_walk_knots
 
 F64 = torch.float64
-KINDS = ("rd", "so3", "se3", "so3xr3")
-CLASSES = {"rd": ts.RdSpline, "so3": ts.SO3Spline, "se3": ts.SE3Spline, "so3xr3": ts.SO3xR3Spline}
 THREADS_RTOL = 1e-12
 
 
@@ -108,8 +106,10 @@ def test_evaluate_backward_jacobians(kind, graph_knots):
 
 
 def test_evaluate_is_bit_identical_across_chunk_boundaries():
-    """The same query evaluated alone, in a small batch and inside a multi-chunk batch gives the
-    same bits (chunking and padding must not change the arithmetic)."""
+    """The same query evaluated in a small batch and inside a multi-chunk batch gives the same bits
+    (chunking and padding must not change the arithmetic). Evaluated alone it agrees to a few ulps:
+    torch's elementwise kernels run a lone element through their scalar path, whose sin/cos may
+    round differently from the vectorized one (seen: 9e-17 in the value, 2e-13 of |jerk| ~ 1e3)."""
     spline, t, _ = _spline_and_queries("so3")
     with torch.no_grad():
         full = spline.evaluate(t, 3)
@@ -118,7 +118,8 @@ def test_evaluate_is_bit_identical_across_chunk_boundaries():
     for name in ("value", "velocity", "acceleration", "jerk"):
         x = getattr(full, name)[:, :, 5590:5600]
         assert torch.equal(x, getattr(part, name)), f"{name}: chunked vs small batch"
-        assert torch.equal(x[:, :, -1:], getattr(single, name)), f"{name}: chunked vs single query"
+        torch.testing.assert_close(x[:, :, -1:], getattr(single, name), rtol=4 * 2.0**-52, atol=4 * 2.0**-52,
+                                   msg=f"{name}: chunked vs single query")
 
 
 # ---- solver and fitting --------------------------------------------------------------------------

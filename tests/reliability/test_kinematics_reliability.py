@@ -235,7 +235,7 @@ def test_joint_space_trajectory_inputs():
 
 
 # ---- serialization (part 4) -----------------------------------------------------------------------------
-SAFE_GLOBALS = [ts.RdSpline, VersionedCache, K.JointSpaceTrajectory, pk.chain.SerialChain, pk.frame.Frame, pk.frame.Link,
+SAFE_GLOBALS = [*ts.safe_globals(), K.JointSpaceTrajectory, pk.chain.SerialChain, pk.frame.Frame, pk.frame.Link,
                 pk.frame.Visual, pk.frame.Joint, pk.transforms.transform3d.Transform3d]
 
 

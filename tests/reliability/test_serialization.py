@@ -1,6 +1,6 @@
 """Serialization round trips of every module (part 4 of the Reliability issue).
 
-Modules: the four spline kinds, trainable and not, batch shapes () and (2, 3), in the states
+Modules: the six spline kinds, trainable and not, batch shapes () and (2, 3), in the states
 "fresh" (δ = 0 or not trainable), "pending" (a nonzero tangent step δ, not folded in), "retracted"
 (after ``retract_()``) and "popped" (after ``extend_to`` + ``pop_front``: new size, t0 advanced);
 and ``ts.SplineLayer``. (``kinematics.JointSpaceTrajectory`` is covered in
@@ -35,12 +35,10 @@ import torch
 import torchspline as ts
 from torchspline.splines.base import VersionedCache
 
-from ..conftest import random_walk_knots
+from ..conftest import KINDS, SPLINE_CLASSES as CLASSES, random_walk_knots
 
 F64 = torch.float64
-KINDS = ("rd", "so3", "se3", "so3xr3")
-CLASSES = {"rd": ts.RdSpline, "so3": ts.SO3Spline, "se3": ts.SE3Spline, "so3xr3": ts.SO3xR3Spline}
-SAFE_GLOBALS = [ts.RdSpline, ts.SO3Spline, ts.SE3Spline, ts.SO3xR3Spline, ts.SplineLayer, VersionedCache]
+SAFE_GLOBALS = ts.safe_globals()
 ORDER, DT, T0 = 4, 0.4, -0.3
 
 
@@ -182,7 +180,8 @@ def test_float32_round_trip(kind):
 def test_weights_only_load_of_a_whole_module_needs_the_allowlist(kind):
     """torch ≥ 2.6 refuses unknown classes with weights_only=True (the default of torch.load):
     a whole spline module loads only inside ``torch.serialization.safe_globals`` listing the spline
-    classes and ``torchspline.splines.base.VersionedCache``; a state_dict needs nothing."""
+    classes and the helpers listed by ``ts.safe_globals()``; a state_dict needs nothing (its time
+    grid is a dict of plain numbers)."""
     spline = _make(kind, True, (), "pending")
     buf = io.BytesIO()
     torch.save(spline, buf)
@@ -193,7 +192,8 @@ def test_weights_only_load_of_a_whole_module_needs_the_allowlist(kind):
     torch.save(spline.state_dict(), buf)
     buf.seek(0)
     state = torch.load(buf, weights_only=True)
-    assert all(isinstance(v, torch.Tensor) for v in state.values())
+    assert all(isinstance(v, torch.Tensor) or k.endswith("_extra_state") and isinstance(v["grid"]["dt"], float)
+               for k, v in state.items())
 
 
 def test_checkpoint_file_on_disk(tmp_path):
@@ -223,7 +223,7 @@ def test_checkpoint_file_on_disk(tmp_path):
     _assert_identical(spline, resumed, "checkpoint, after one more Adam step on both")
 
 
-@pytest.mark.parametrize("group", ["rd", "so3", "se3", "so3xr3"])
+@pytest.mark.parametrize("group", KINDS)
 def test_spline_layer_round_trips(group):
     layer = ts.SplineLayer(group, num_knots=7, order=4, dt=0.3, t0=0.1, dim=2 if group == "rd" else None)
     g = torch.Generator().manual_seed(0)

@@ -243,13 +243,9 @@ def normalize(T: Tensor) -> Tensor:
 
 def check_transforms(T: Tensor, name: str) -> None:
     """T (..., 3, 3) must be [[R, p], [0, 0, 1]] with R a rotation, within
-    :func:`~torchspline._validation.manifold_tolerance`. Reads the data; raises ValueError naming ``name``."""
-    tol = _V.manifold_tolerance(T.dtype)
-    bottom = torch.tensor([0.0, 0.0, 1.0], dtype=T.dtype, device=T.device)
-    err = float((T[..., 2, :] - bottom).abs().amax()) if T.numel() else 0.0
-    if not err <= tol:  # also catches NaN
-        raise ValueError(f"{name} are not SE(2) matrices: last row differs from [0, 0, 1] by {err:.3g}")
-    so2.check_rotations(T[..., :2, :2], f"{name} rotation blocks")
+    :func:`~torchspline.manifold_tolerance`. Reads the data (skipped inside ``ts.unchecked()``);
+    raises ValueError naming ``name``."""
+    _V.check_transforms(T, name)
 
 
 # ---- operations for analytic backward passes (left-perturbation convention) -----------------

@@ -164,20 +164,11 @@ def _project(M: Tensor) -> Tensor:
 
 
 def check_rotations(R: Tensor, name: str) -> None:
-    """R (..., 2, 2) must be orthonormal with det +1 within :func:`~torchspline._validation.manifold_tolerance`.
+    """R (..., 2, 2) must be orthonormal with det +1 within :func:`~torchspline.manifold_tolerance`.
 
-    Reads the data (one host sync); raises ValueError naming ``name``. NaN entries are rejected too.
+    Reads the data (one host sync; skipped inside ``ts.unchecked()``); raises ValueError naming ``name``.
     """
-    tol = _V.manifold_tolerance(R.dtype)
-    eye = torch.eye(2, dtype=R.dtype, device=R.device)
-    ortho = float((R.transpose(-1, -2) @ R - eye).abs().amax()) if R.numel() else 0.0
-    if not ortho <= tol:  # also catches NaN
-        raise ValueError(
-            f"{name} are not rotation matrices: max |RᵀR - I| = {ortho:.3g} > {tol:g} "
-            "(use torchspline.so2.project to clean noisy rotations)"
-        )
-    if R.numel() and bool((R[..., 0, 0] * R[..., 1, 1] - R[..., 0, 1] * R[..., 1, 0] < 0).any()):
-        raise ValueError(f"{name} contain reflections (det = -1), not rotations")
+    _V.check_rotations(R, name)
 
 
 # ---- operations for analytic backward passes (left-perturbation convention) -----------------

@@ -151,7 +151,7 @@ def inverse_adjoint_apply(R: Tensor, v: Tensor) -> Tensor:
 
 
 def bracket(a: Tensor, b: Tensor) -> Tensor:
-    """Lie bracket [a^, b^]^∨ = a × b: (..., 3), (..., 3) -> (..., 3) (paper 000 eq. 7)."""
+    """Lie bracket [a^, b^]^∨ = a × b: (..., 3), (..., 3) -> (..., 3) (Sommer et al., CVPR 2020, eq. 7)."""
     _V.check_lie_pair(a, "so3.bracket a", (3,), b, "so3.bracket b", (3,))
     return cross(a, b, dim=-1)
 
@@ -168,7 +168,7 @@ def _left_jacobian(phi: Tensor) -> Tensor:
 
 
 def right_jacobian(phi: Tensor) -> Tensor:
-    """J_r(φ) = J_l(-φ): (..., 3) -> (..., 3, 3); Exp(φ + δ) ≈ Exp(φ) Exp(J_r(φ) δ) (paper 000 eq. 10)."""
+    """J_r(φ) = J_l(-φ): (..., 3) -> (..., 3, 3); Exp(φ + δ) ≈ Exp(φ) Exp(J_r(φ) δ) (Sommer et al., CVPR 2020, eq. 10)."""
     _V.check_lie_tensor(phi, "so3.right_jacobian input", (3,))
     return _left_jacobian(-phi)
 

@@ -1,4 +1,4 @@
-r"""Cumulative B-splines on matrix Lie groups (SO(3), SE(3)): value and time derivatives.
+r"""Cumulative B-splines on matrix Lie groups (SO(3), SE(3), SE(2), SO(2)): value and time derivatives.
 
     X(u) = X_i · Π_{j=1}^{k-1} A_j(u),  A_j = Exp(λ_j(u) d_j),  d_j = Log(X_{i+j-1}⁻¹ X_{i+j})  (eq. 23–26)
 
@@ -37,14 +37,14 @@ and the body derivatives are read off X⁻¹X^(r) with Ω = ω^, Ω̇ = ω̇^:
 It costs O(k^{r+1}) matrix products and serves as an independent oracle and benchmark baseline.
 
 Analytic backward (reverse mode through the recursion; generalizes Theorems 5.4–5.6 from SO(3) to
-any matrix group, here SO(3) and SE(3)). Perturbations of the output value are taken on the right,
+any matrix group, here SO(3), SE(3), SE(2) and SO(2)). Perturbations of the output value are taken on the right,
 X ← X Exp(ε), which the recursion propagates naturally; knots are perturbed on the left,
 X_n ← Exp(δ_n) X_n. Three identities carry everything (A = Exp(λ d), v̄ = Adj_{A⁻¹} v):
 
     ∂(Adj_{A⁻¹} v)/∂d = λ ad_{v̄} J_r(λ d),    ∂(Adj_{A⁻¹} v)/∂λ = [v̄, d],    ∂[a, d]/∂a = -ad_d,
 
 the first from Exp(λ(d + ε)) = A Exp(λ J_r(λd) ε) and Adj_{Exp(η)} v ≈ v + [η, v] (for SO(3) it
-is paper eq. 51 with J_l(λd) = A J_r(λd)); and for the value,
+is Sommer et al. eq. 51 with J_l(λd) = A J_r(λd)); and for the value,
 X(d_j + ε) = X Exp(Adj_{P_j} λ_j J_r(λ_j d_j) ε) with P_j = (A_{j+1} ⋯ A_{k-1})⁻¹ (eq. 62–64).
 Walking j = k-1 … 1 with running cotangents ḡ_X (value, right tangent), ḡ_ω, ḡ_ω̇, ḡ_ω̈, each step
 pulls the cotangents back through Adj_{A_j⁻¹}ᵀ (which also turns ḡ_X into Adj_{P_{j-1}}ᵀ ḡ_X) and
@@ -55,12 +55,12 @@ collects, with y_j = ḡ_X + ad_{ω̄_j}ᵀ ḡ_ω + ad_{ā_j}ᵀ ḡ_ā + ad_{b
 
 with a single J_r application per step, so value, velocity, acceleration and jerk together cost
 O(k) per query. ∂L/∂u = Σ_j Σ_r ∂L/∂λ_j^(r) · λ_j^(r+1). The knot X_i enters explicitly with
-∂L/∂δ_i = Adj_{X_i⁻¹}ᵀ (Adj_{P_0}ᵀ ḡ_X), and the differences through (paper eq. 47, any group)
+∂L/∂δ_i = Adj_{X_i⁻¹}ᵀ (Adj_{P_0}ᵀ ḡ_X), and the differences through (Sommer et al. eq. 47, any group)
 
     ∂d_m/∂δ_{m+1} = J_r⁻¹(d_m) Adj_{X_{m+1}⁻¹} =: K_m,    ∂d_m/∂δ_m = -K_m,
 
 applied once per knot difference after the per-query cotangents are summed (O(N)). The matrix
-gradient returned for a knot is the tangential one with that left cotangent (DESIGN.md).
+gradient returned for a knot is the tangential one with that left cotangent.
 
 Storage: the per-query work (the recursions above and their reverse) runs in the component-major
 layout of :mod:`torchspline.lie.component_major` — tangent vectors (D, *b), group elements

@@ -39,8 +39,9 @@ class SplineEvaluation:
     """Result of :meth:`UniformSpline.evaluate`; all derivatives are per second.
 
     Shapes, with *B the (broadcast) batch shape and M the number of query times:
-    value — Rd (*B, M, d), SO3 (*B, M, 3, 3), SE3/SO3xR3 (*B, M, 4, 4);
-    velocity, acceleration, jerk — Rd (*B, M, d), SO3 (*B, M, 3), SE3/SO3xR3 (*B, M, 6).
+    value — (*B, M, *kind.value_shape): Rd (*B, M, d), SO3 (*B, M, 3, 3), SE3/SO3xR3 (*B, M, 4, 4),
+    SE2 (*B, M, 3, 3), SO2 (*B, M, 2, 2);
+    velocity, acceleration, jerk — (*B, M, D): Rd d, SO3 3, SE3/SO3xR3 6, SE2 3, SO2 1.
     A derivative that was not requested is None.
     """
 
@@ -56,8 +57,8 @@ class SplineJacobians:
 
     start_index: (*B, M) long, the index of the first active knot; block j belongs to knot
     start_index + j. value, velocity, acceleration: (*B, M, k, D_out, D) with D the knot tangent
-    size (Rd d, SO3 3, SE3 6, SO3xR3 6 as [translation, rotation]). For Lie groups the value block is
-    d Log(X'(t) X(t)⁻¹) / dδ for the left perturbation X_n ← Exp(δ) X_n; velocity and acceleration
+    size (Rd d, SO3 3, SE3 6, SO3xR3 6 as [translation, rotation], SE2 3, SO2 1). For Lie groups the
+    value block is d Log(X'(t) X(t)⁻¹) / dδ for the left perturbation X_n ← Exp(δ) X_n; velocity and acceleration
     blocks are derivatives of the vectors themselves (per second). velocity / acceleration are None
     when derivatives < 1 / < 2.
     """

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import functools
 import os
-from typing import TYPE_CHECKING, Any, Protocol, Sequence
+from typing import TYPE_CHECKING, Any, Protocol, Sequence, runtime_checkable
 
 from torch import Tensor
 
@@ -33,6 +33,7 @@ BACKENDS = ("torch", "compiled")
 _active = {"name": "torch"}
 
 
+@runtime_checkable
 class SplineKernel(Protocol):
     """Per-query evaluation, analytic backward and Jacobian blocks of one kind at one order.
 
