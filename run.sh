@@ -9,6 +9,8 @@
 #   bash run.sh learn-ddp [args] — the same under torchrun, 2 processes, DDP on gloo
 #   bash run.sh robot [args]  — joint-space trajectory optimization through end-effector targets (train.robot_reach)
 #   bash run.sh sliding [args] — sliding-window estimation with extend_to / pop_front (train.sliding_window)
+#   bash run.sh docs [args]   — the documentation site: mkdocs build --strict into out/docs/site (mkdocs.yml, docs/)
+#   bash run.sh lint          — ruff (lint + format check), mypy, and the import-cycle check (scripts/check_imports.py)
 set -euo pipefail
 cd "$(dirname "$0")"
 bash scripts/setup_env.sh
@@ -25,5 +27,9 @@ case "$cmd" in
     learn-ddp) exec "$(dirname "$PY")/torchrun" --nproc_per_node=2 -m train.learn_layer "$@" ;;
     robot) exec "$PY" -m train.robot_reach "$@" ;;
     sliding) exec "$PY" -m train.sliding_window "$@" ;;
-    *) echo "usage: bash run.sh {fit|test|demo|simulated|bench|learn|learn-ddp|robot|sliding} [args...]" >&2; exit 2 ;;
+    docs) exec "$PY" -m mkdocs build --strict "$@" ;;
+    lint)
+        BIN="$(dirname "$PY")"
+        "$BIN/ruff" check . && "$BIN/ruff" format --check . && "$BIN/mypy" && "$PY" scripts/check_imports.py ;;
+    *) echo "usage: bash run.sh {fit|test|demo|simulated|bench|learn|learn-ddp|robot|sliding|docs|lint} [args...]" >&2; exit 2 ;;
 esac

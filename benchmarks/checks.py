@@ -15,11 +15,11 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 
 import torch
 
 import torchspline as ts
+from benchmarks.speed import _timed as _time_per_call
 
 KINDS = ts.splines.kind_names()
 
@@ -27,17 +27,6 @@ KINDS = ts.splines.kind_names()
 def _knots(kind: ts.SplineKind, num_knots: int, generator: torch.Generator) -> torch.Tensor:
     tangents = 0.3 * torch.randn(num_knots, kind.tangent_dim, generator=generator, dtype=torch.float64)
     return kind.from_tangents(tangents.cumsum(0))
-
-
-def _time_per_call(fn, min_seconds: float) -> float:
-    """Seconds per call of fn, from enough repetitions to fill ``min_seconds``."""
-    count, start = 0, time.perf_counter()
-    while True:
-        fn()
-        count += 1
-        elapsed = time.perf_counter() - start
-        if elapsed >= min_seconds:
-            return elapsed / count
 
 
 def measure(kind_name: str, rounds: int, min_seconds: float, queries: int = 100) -> dict:

@@ -19,8 +19,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def module_name(path: Path) -> str:
-    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+def module_name(path: Path, root: Path = ROOT) -> str:
+    parts = list(path.relative_to(root).with_suffix("").parts)
     if parts[-1] == "__init__":
         parts.pop()
     return ".".join(parts)
@@ -45,8 +45,8 @@ def _imports(tree: ast.AST):
         stack.extend(ast.iter_child_nodes(node))
 
 
-def edges(path: Path, modules: set[str]) -> set[str]:
-    name = module_name(path)
+def edges(path: Path, modules: set[str], root: Path = ROOT) -> set[str]:
+    name = module_name(path, root)
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     out = set()
     for node in _imports(ast.parse(path.read_text(), str(path))):
@@ -109,11 +109,11 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return found
 
 
-def main(argv: list[str]) -> int:
+def main(argv: list[str], root: Path = ROOT) -> int:
     packages = argv or ["torchspline", "train", "benchmarks"]
-    paths = [p for pkg in packages for p in sorted((ROOT / pkg).rglob("*.py"))]
-    modules = {module_name(p) for p in paths}
-    graph = {module_name(p): edges(p, modules) for p in paths}
+    paths = [p for pkg in packages for p in sorted((root / pkg).rglob("*.py"))]
+    modules = {module_name(p, root) for p in paths}
+    graph = {module_name(p, root): edges(p, modules, root) for p in paths}
     bad = cycles(graph)
     for component in bad:
         print("import cycle: " + " ↔ ".join(component))

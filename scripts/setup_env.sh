@@ -16,6 +16,6 @@ stamp="$VENV/.torchspline-installed"
 want="$(cat pyproject.toml scripts/setup_env.sh | sha256sum | cut -d' ' -f1) $TORCH_SPEC"
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
     "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check "$TORCH_SPEC"
-    "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -e ".[test,plot,docs]"
+    "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -e ".[test,plot,docs,lint]"
     echo "$want" > "$stamp"
 fi

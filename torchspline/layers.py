@@ -19,9 +19,10 @@ from torch import Tensor, nn
 
 from . import _validation as V
 from .splines import SplineEvaluation, SplineKind, TimeGrid, UniformSpline, kind_by_name, kind_names
+from .splines.grid import OnTimeGrid
 
 
-class SplineLayer(nn.Module):
+class SplineLayer(OnTimeGrid, nn.Module):
     """Knot tangents (*B, N, D) → a uniform B-spline of order k evaluated at query times.
 
     Tangent layout per group (D), from the kind's ``from_tangents``:
@@ -62,26 +63,6 @@ class SplineLayer(nn.Module):
         self.grid = TimeGrid(order, dt, t0, num_knots)
         self.tangent_dim = self.kind.tangent_dim
 
-    @property
-    def order(self) -> int:
-        return self.grid.order
-
-    @property
-    def dt(self) -> float:
-        return self.grid.dt
-
-    @property
-    def t0(self) -> float:
-        return self.grid.t0
-
-    @property
-    def num_knots(self) -> int:
-        return self.grid.num_knots
-
-    @property
-    def t_max(self) -> float:
-        """The end of the valid time range (s)."""
-        return self.grid.t_max
 
     def extra_repr(self) -> str:
         return (f"group={self.group!r}, num_knots={self.num_knots}, order={self.order}, dt={self.dt}, "

@@ -25,7 +25,7 @@ from torch import Tensor, nn
 
 from .. import _validation as V
 from ._function import SplineEvaluate
-from .grid import TimeGrid
+from .grid import OnTimeGrid, TimeGrid
 from .kernels import SplineKernel, kernel_for, torch_kernel
 from .kind import SplineKind
 
@@ -159,7 +159,7 @@ def resolve_trainable(trainable: bool | None, knots_require_grad: bool) -> bool:
 
 
 
-class UniformSpline(nn.Module):
+class UniformSpline(OnTimeGrid, nn.Module):
     """Base class: a batch of uniform B-splines of order k sharing one time grid.
 
     Subclasses store the knots (:class:`KnotTensorSpline` for one tensor; ``SO3xR3Spline`` as two
@@ -182,32 +182,7 @@ class UniformSpline(nn.Module):
         self.grid = grid
         self._tables_cache = VersionedCache()
 
-    # ---- time grid --------------------------------------------------------------------------
-    @property
-    def order(self) -> int:
-        """k: the number of knots that contribute at any time (degree k - 1)."""
-        return self.grid.order
-
-    @property
-    def dt(self) -> float:
-        """Knot spacing in seconds."""
-        return self.grid.dt
-
-    @property
-    def t0(self) -> float:
-        """Time of knot 0 (the start of the valid range)."""
-        return self.grid.t0
-
-    @property
-    def t_max(self) -> float:
-        """End of the valid range, t0 + (N - k + 1)·dt."""
-        return self.grid.t_max
-
-    @property
-    def num_knots(self) -> int:
-        """N, the number of knots per trajectory."""
-        return self.grid.num_knots
-
+    # ---- time grid (order, dt, t0, t_max, num_knots from OnTimeGrid) ----------------------------
     @property
     def tangent_dim(self) -> int:
         """D, the size of a knot tangent and of the derivative vectors."""

@@ -161,3 +161,34 @@ class TimeGrid:
 
     def __repr__(self) -> str:
         return f"TimeGrid(order={self._order}, dt={self._dt:g}, t0={self.t0:g}, num_knots={self._num_knots})"
+
+
+class OnTimeGrid:
+    """The time-grid properties of an object with a ``grid`` attribute (splines, the spline layer)."""
+
+    grid: TimeGrid
+
+    @property
+    def order(self) -> int:
+        """k: the number of knots that contribute at any time (degree k - 1)."""
+        return self.grid.order
+
+    @property
+    def dt(self) -> float:
+        """Knot spacing in seconds."""
+        return self.grid.dt
+
+    @property
+    def t0(self) -> float:
+        """Time of knot 0 (the start of the valid range)."""
+        return self.grid.t0
+
+    @property
+    def t_max(self) -> float:
+        """End of the valid range, t0 + (N - k + 1)·dt."""
+        return self.grid.t_max
+
+    @property
+    def num_knots(self) -> int:
+        """N, the number of knots per trajectory."""
+        return self.grid.num_knots
