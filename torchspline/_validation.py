@@ -9,6 +9,7 @@ import math
 import numbers
 import operator
 from collections.abc import Iterator
+from typing import SupportsIndex, cast
 
 import torch
 from torch import Tensor
@@ -65,7 +66,7 @@ def manifold_tolerance(dtype: torch.dtype) -> float:
 def check_order(order: object) -> int:
     """k as a Python int (numpy integers accepted); bools, floats and k < 2 are rejected."""
     try:
-        k = operator.index(order) if not isinstance(order, bool) else None
+        k = operator.index(cast(SupportsIndex, order)) if not isinstance(order, bool) else None  # TypeError if not
     except TypeError:
         k = None
     if k is None or k < 2:
@@ -203,8 +204,8 @@ def check_lie_pair(a: object, a_name: str, a_trailing: tuple[int, ...],
                    b: object, b_name: str, b_trailing: tuple[int, ...]) -> tuple[int, ...]:
     """Both arguments checked by :func:`check_lie_tensor`, with the same dtype and device and
     broadcastable batch shapes; returns the broadcast batch shape. Reads no tensor data."""
-    check_lie_tensor(a, a_name, a_trailing)
-    check_lie_tensor(b, b_name, b_trailing)
+    a = check_lie_tensor(a, a_name, a_trailing)
+    b = check_lie_tensor(b, b_name, b_trailing)
     if a.dtype != b.dtype:
         raise TypeError(f"{a_name} ({a.dtype}) and {b_name} ({b.dtype}) must have the same dtype")
     if a.device != b.device:
@@ -247,7 +248,7 @@ def check_positive_real(value: object, name: str, *, allow_zero: bool = False) -
 def check_int(value: object, name: str, low: int | None = None) -> int:
     """An integer (numpy integers accepted, bools rejected), optionally ≥ low, as a Python int."""
     try:
-        n = operator.index(value) if not isinstance(value, bool) else None
+        n = operator.index(cast(SupportsIndex, value)) if not isinstance(value, bool) else None  # TypeError if not
     except TypeError:
         n = None
     if n is None:

@@ -41,6 +41,7 @@ def run(queries: int = 100_000, order: int = 4, num_knots: int = 60, dt: float =
     start = time.perf_counter()
     result = spline.evaluate(t, derivatives=2)
     seconds = time.perf_counter() - start
+    assert result.velocity is not None and result.acceleration is not None  # derivatives=2
 
     sample = t[:: max(1, queries // 2000)]
     recursive, product = spline.evaluate(sample, 2), spline.evaluate(sample, 2, method="product")
@@ -81,6 +82,7 @@ def _plot(t: torch.Tensor, result: ts.SplineEvaluation, path: Path) -> Path:
     step = max(1, t.numel() // 5000)  # plotting 10⁵ points adds nothing visible
     tt = t[::step].numpy()
     p = result.value[::step, :3, 3].numpy()
+    assert result.velocity is not None  # run() evaluates with derivatives=2
     speed = result.velocity[::step, :3].norm(dim=-1).numpy()
     omega = result.velocity[::step, 3:].numpy()
 

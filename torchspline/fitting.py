@@ -110,7 +110,7 @@ def _grid(times: Tensor, order: int, dt: float, t0: float | None) -> tuple[float
     return dt, t0, segments + order - 1
 
 
-def fit(times: Tensor, values: Tensor, kind: str, order: int = 4, dt: float = 0.1, *, t0: float | None = None,
+def fit(times: Tensor, values: Tensor, kind: str | SplineKind, order: int = 4, dt: float = 0.1, *, t0: float | None = None,
         smoothness: float = 0.0, smoothness_order: int = 2, weights: Tensor | None = None,
         max_iterations: int = 30) -> FitResult:
     """Least-squares spline through samples (see the module docstring for the cost).
@@ -258,7 +258,7 @@ def _velocity_signal(times: Tensor, values: Tensor, kind: SplineKind) -> tuple[T
     return kind.finite_velocity(x[:-1], x[1:], h), (t[1:] + t[:-1]) / 2
 
 
-def suggest_dt(times: Tensor, values: Tensor, kind: str, order: int = 4, *, method: str = "validation",
+def suggest_dt(times: Tensor, values: Tensor, kind: str | SplineKind, order: int = 4, *, method: str = "validation",
                energy: float = 0.99, candidates=None, tolerance: float = 0.05,
                smoothness: float = 0.0) -> DtSuggestion:
     """Suggest a knot spacing for :func:`fit`.

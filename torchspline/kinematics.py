@@ -323,6 +323,7 @@ class JointSpaceTrajectory(nn.Module):
         joints = self.spline.evaluate(t, derivatives=derivatives)
         if derivatives == 0:
             return JointTrajectoryEvaluation(joints, forward_kinematics(self.chain, joints.value))
+        assert joints.velocity is not None  # evaluated with derivatives >= 1
         pose, twist, base_velocity = end_effector_twist(self.chain, joints.value, joints.velocity)
         return JointTrajectoryEvaluation(joints, pose, twist, base_velocity)
 

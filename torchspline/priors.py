@@ -28,6 +28,7 @@ its cost is ½ ∫ xᵀ W x dt and its Gauss–Newton matrix is, on R^d, exactly
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 import torch
@@ -36,6 +37,8 @@ from torch import Tensor
 from . import _validation as V
 from . import basis
 from .splines import RdSpline, UniformSpline, check_spline
+
+_S = TypeVar("_S", bound=UniformSpline)
 
 DEFAULT_LIE_NODES = 4
 """Extra Gauss–Legendre nodes per segment beyond k − r for Lie groups (default n = k − r + 4).
@@ -122,7 +125,7 @@ def _check_order(order: int, spline: UniformSpline) -> int:
     return order
 
 
-def _rd_spline(spline: UniformSpline, what: str) -> UniformSpline:
+def _rd_spline(spline: _S, what: str) -> _S:
     if not isinstance(spline, UniformSpline) or not spline.kind.euclidean:
         raise TypeError(f"{what} is defined for R^d splines (RdSpline, closed form), got {type(spline).__name__}")
     return spline
@@ -226,7 +229,7 @@ def _segment_overlaps(spline: UniformSpline, a: float, b: float) -> tuple[Tensor
     return v1.to(spline.dtype).to(spline.device), v2.to(spline.dtype).to(spline.device)
 
 
-def _segment_gram(spline: RdSpline, order: int, a: float, b: float) -> Tensor:
+def _segment_gram(spline: UniformSpline, order: int, a: float, b: float) -> Tensor:
     """G_s = dt^{1−2r} A V_s Aᵀ (S, k, k), A = M D^r, V_s the moment matrix of segment s's part."""
     k = spline.order
     A = basis.blending_matrix(k, derivative=order, dtype=spline.dtype, device=spline.device)
@@ -268,6 +271,7 @@ def quadratic_integral(spline: UniformSpline, order: int = 1, weight=None, t_sta
     times, w = quadrature_nodes(spline, a, b, _lie_nodes(spline, order, nodes))
     out = spline.evaluate(times, derivatives=order)
     x = (out.velocity, out.acceleration, out.jerk)[order - 1]  # (*B, M, D)
+    assert x is not None  # evaluated with derivatives=order
     W = _check_weight(weight, x.shape[-1], spline.dtype, spline.device)
     return torch.einsum("...ma,ab,...mb,m->...", x, W, x, w)
 

@@ -194,7 +194,7 @@ class Residual:
     def _check_spline(self, spline: UniformSpline, kind: SplineKind) -> None:
         """Per-type checks of the measurements against the spline (e.g. its dimension)."""
 
-    def check(self, spline: UniformSpline, params: dict[str, Tensor]) -> str:
+    def check(self, spline: UniformSpline, params: dict[str, Tensor]) -> SplineKind:
         """Check the spline (kind, device) and the parameters this residual uses (present, tensors of
         the declared shape, finite, on the spline's device); returns the spline kind.
 

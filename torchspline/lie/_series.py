@@ -100,7 +100,8 @@ def rotation_coefficients(theta2: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         sin = 2.0 * s * c
         return sin / t, 2.0 * s * s / t2, (t - sin) / (t2 * t)
 
-    return guarded(theta2, (SINC, ONE_MINUS_COS, THETA_MINUS_SIN), closed)
+    a, b, c = guarded(theta2, (SINC, ONE_MINUS_COS, THETA_MINUS_SIN), closed)
+    return a, b, c
 
 
 def sinc(theta2: Tensor) -> Tensor:

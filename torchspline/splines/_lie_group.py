@@ -77,9 +77,10 @@ from __future__ import annotations
 
 import functools
 import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from math import factorial, prod
-from typing import Callable
+from typing import Any, Callable
 
 import torch
 from torch import Tensor
@@ -196,7 +197,8 @@ def _highest_present(values) -> int:
     return top
 
 
-def recursive_forward(ops: KernelOps, X0, A: list, d: list, lam: list, R: int, keep: bool):
+def recursive_forward(ops: KernelOps, X0, A: Sequence[Tensor], d: Sequence[Tensor], lam: Sequence[Sequence[Tensor]],
+                      R: int, keep: bool):
     """Theorems 5.2/5.3 and the jerk recursion, in the layout of ``ops``.
 
     X0: the first knot of each query's window; A[j], d[j] (j < k-1): the factors A_j and the
@@ -207,7 +209,7 @@ def recursive_forward(ops: KernelOps, X0, A: list, d: list, lam: list, R: int, k
     value = X0
     for Aj in A:
         value = ops.compose(value, Aj)
-    state = {"value": value, "omega": [], "omega_dot": [], "abar": [], "bbar": []} if keep else None
+    state: Any = {"value": value, "omega": [], "omega_dot": [], "abar": [], "bbar": []} if keep else None
     if R == 0:
         return [value], state
     omega = omega_dot = omega_ddot = None
@@ -223,6 +225,7 @@ def recursive_forward(ops: KernelOps, X0, A: list, d: list, lam: list, R: int, k
                 l3 = lam[3][j]
                 bbar = ops.inverse_adjoint_apply(Aj, omega_ddot) if j else None
                 if j:
+                    assert abar is not None  # computed above for every j > 0
                     jerk = _fma(_fma(bbar, l2, ops.bracket(omega, dj)), l1, ops.bracket(new_omega_dot + abar, dj))
                     omega_ddot = _fma(jerk, l3, dj)
                 else:
@@ -239,7 +242,8 @@ def recursive_forward(ops: KernelOps, X0, A: list, d: list, lam: list, R: int, k
 
 
 def recursive_backward(
-    ops: KernelOps, A: list, d: list, lam: list, state: dict, g_value, g_vel, g_acc, g_jerk,
+    ops: KernelOps, A: Sequence[Tensor], d: Sequence[Tensor], lam: Sequence[Sequence[Tensor]], state: dict,
+    g_value, g_vel, g_acc, g_jerk,
     need_weights: bool = True,
 ):
     """Vector–Jacobian product of :func:`recursive_forward` (see the module docstring).
@@ -253,13 +257,13 @@ def recursive_backward(
     steps = len(A)
     top = _highest_present((g_value, g_vel, g_acc, g_jerk))
     gV, gw, gwd, gwdd = g_value, g_vel, g_acc, g_jerk
-    g_d = [None] * steps
-    g_lam = [[None] * steps for _ in range(top + 1)]
+    g_d: list[Tensor | None] = [None] * steps
+    g_lam: list[list[Tensor | None]] = [[None] * steps for _ in range(top + 1)]
     for j in reversed(range(steps)):
         Aj, dj = A[j], d[j]
         lj = [lam[r][j] for r in range(top + 1)]
         gd = y = None
-        glam = [None] * (top + 1)
+        glam: list[Tensor | None] = [None] * (top + 1)
         if top >= 1:
             w1 = state["omega"][j]  # ω^(j+1)
         g_abar = None
@@ -339,9 +343,9 @@ def _query_dim(r: int) -> int:
 
 
 def _with_size(shape: torch.Size, dim: int, size: int) -> list[int]:
-    shape = list(shape)
-    shape[dim] = size
-    return shape
+    out = list(shape)
+    out[dim] = size
+    return out
 
 
 def _take(table: Tensor, index: Tensor) -> Tensor:
@@ -377,10 +381,10 @@ def window_forward(K: KernelOps, k: int, D: int, window: Tensor, lam: Tensor, R:
     d_steps = window[C:].unflatten(0, (k - 1, D)).movedim(1, 0)  # (D, k-1, *B', m)
     A = K.exp(lam[0] * d_steps).unbind(K.component_dims)
     d = d_steps.unbind(1)
-    lam = [row.unbind(0) for row in lam.unbind(0)]
-    outputs, state = recursive_forward(K, X0, A, d, lam, R, keep)
+    lam_rows = [row.unbind(0) for row in lam.unbind(0)]
+    outputs, state = recursive_forward(K, X0, A, d, lam_rows, R, keep)
     if keep:
-        state.update(X0=X0, A=A, d=d, d_steps=d_steps, lam=lam)
+        state.update(X0=X0, A=A, d=d, d_steps=d_steps, lam=lam_rows)
     return outputs, state
 
 
@@ -632,11 +636,14 @@ class LieGroupKernel:
         # A_j^(r) for r = 0..R, each (*B, M, k-1, n, n).
         dA = [A]
         if R >= 1:
+            assert l1 is not None  # l_r is None only for r > R
             dA.append(l1 * D @ A)
         if R >= 2:
+            assert l1 is not None and l2 is not None
             D2 = D @ D
             dA.append((l2 * D + l1 * l1 * D2) @ A)
         if R >= 3:
+            assert l1 is not None and l2 is not None and l3 is not None
             dA.append((l3 * D + 3 * l1 * l2 * D2 + l1**3 * (D2 @ D)) @ A)
         X_derivs = []
         for r in range(R + 1):
@@ -647,6 +654,7 @@ class LieGroupKernel:
                     term = term @ dA[a][..., j, :, :]
                 term = term * coeff if coeff != 1 else term
                 total = term if total is None else total + term
+            assert total is not None  # _compositions(r, parts) is never empty
             X_derivs.append(total)
         value = X_derivs[0]
         out = [value]

@@ -302,7 +302,7 @@ class UniformSpline(OnTimeGrid, nn.Module):
         """
         raw = torch_kernel(self.kind, self.order).differentiable(knots, start, u, derivatives, method)
         outputs = self.grid.per_second(raw)
-        return SplineEvaluation(*(outputs + [None] * (4 - len(outputs))))
+        return SplineEvaluation(*outputs)  # the derivatives not computed default to None
 
     def forward(
         self, t: Tensor, derivatives: int = 2, method: str = "recursive", backward: str = "analytic"
@@ -327,7 +327,7 @@ class UniformSpline(OnTimeGrid, nn.Module):
         blocks = [b / self.dt**r for r, b in enumerate(blocks)]
         batch = blocks[0].shape[:-4]
         start_index = start.expand(*batch, start.shape[-1])
-        return SplineJacobians(start_index, *(blocks + [None] * (3 - len(blocks))))
+        return SplineJacobians(start_index, *blocks)  # the blocks not computed default to None
 
     # ---- saved state ----------------------------------------------------------------------------
     def get_extra_state(self) -> dict:

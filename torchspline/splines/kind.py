@@ -108,6 +108,14 @@ class SplineKind:
         """Knots (*B, N, *value_shape) from tangent vectors (*B, N, D) (Exp; R^d: the vectors)."""
         raise NotImplementedError
 
+    def retract(self, knots: Tensor, delta: Tensor) -> Tensor:
+        """The knots after the left step Exp(δ)·X for tangent steps δ (*B, N, D) (R^d: X + δ)."""
+        raise NotImplementedError
+
+    def extrapolate(self, previous: Tensor, last: Tensor, steps: Tensor) -> Tensor:
+        """Knots X_{N-1+j} for j in ``steps``, continuing the last relative motion from X_{N-2} to X_{N-1}."""
+        raise NotImplementedError
+
     def make_kernel(self, order: int, backend: str) -> SplineKernel:
         """The per-query kernel of this kind at ``order`` for a kernel backend (see :mod:`.kernels`)."""
         raise NotImplementedError

@@ -29,7 +29,14 @@ class SE2Kind(RigidMotionKind):
 
 
 SE2 = SE2Kind()
-register_kind("se2", lambda dim=None: SE2)
+
+
+def _se2_kind(dim: int | None = None) -> SE2Kind:
+    """The registry's factory: one shared SE2 (``dim`` is ignored)."""
+    return SE2
+
+
+register_kind("se2", _se2_kind)
 
 
 class SE2Spline(LieGroupSpline):

@@ -47,7 +47,14 @@ class SE3Kind(RigidMotionKind):
 
 
 SE3 = SE3Kind()
-register_kind("se3", lambda dim=None: SE3)
+
+
+def _se3_kind(dim: int | None = None) -> SE3Kind:
+    """The registry's factory: one shared SE3 (``dim`` is ignored)."""
+    return SE3
+
+
+register_kind("se3", _se3_kind)
 
 
 class SE3Spline(LieGroupSpline):

@@ -34,7 +34,14 @@ class SO2Kind(LieGroupKind):
 
 
 SO2 = SO2Kind()
-register_kind("so2", lambda dim=None: SO2)
+
+
+def _so2_kind(dim: int | None = None) -> SO2Kind:
+    """The registry's factory: one shared SO2 (``dim`` is ignored)."""
+    return SO2
+
+
+register_kind("so2", _so2_kind)
 
 
 class SO2Spline(LieGroupSpline):

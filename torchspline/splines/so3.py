@@ -29,7 +29,14 @@ class SO3Kind(LieGroupKind):
 
 
 SO3 = SO3Kind()
-register_kind("so3", lambda dim=None: SO3)
+
+
+def _so3_kind(dim: int | None = None) -> SO3Kind:
+    """The registry's factory: one shared SO3 (``dim`` is ignored)."""
+    return SO3
+
+
+register_kind("so3", _so3_kind)
 
 
 class SO3Spline(LieGroupSpline):

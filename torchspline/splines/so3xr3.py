@@ -102,7 +102,14 @@ class SO3xR3Kind(SplineKind):
 
 
 SO3XR3 = SO3xR3Kind()
-register_kind("so3xr3", lambda dim=None: SO3XR3)
+
+
+def _so3xr3_kind(dim: int | None = None) -> SO3xR3Kind:
+    """The registry's factory: one shared SO3XR3 (``dim`` is ignored)."""
+    return SO3XR3
+
+
+register_kind("so3xr3", _so3xr3_kind)
 
 
 class SplitKernel:
@@ -244,7 +251,7 @@ class SO3xR3Spline(UniformSpline):
         self.rotation.apply_knot_step_(d_R)
         self.position.apply_knot_step_(d_p)
 
-    def stepped_knot_tensors(self, delta: Tensor) -> tuple[Tensor, Tensor]:
+    def stepped_knot_tensors(self, delta: Tensor) -> tuple[Tensor, ...]:
         d_R, d_p = self._split_step(delta)
         return self.rotation.stepped_knot_tensors(d_R) + self.position.stepped_knot_tensors(d_p)
 
