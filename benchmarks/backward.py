@@ -47,6 +47,15 @@ from pathlib import Path
 import torch
 
 import torchspline as ts
+from benchmarks.machine import (  # machine and memory probes, shared with benchmarks/speed.py
+    git_state,
+    hwm_reset_works,
+    machine_info,
+)
+from benchmarks.machine import mem_available_bytes as _mem_available_bytes
+from benchmarks.machine import proc_status_bytes as _proc_status_bytes
+from benchmarks.machine import release_memory as _release_memory
+from benchmarks.machine import reset_hwm as _reset_hwm
 
 METHODS = ("analytic", "autograd")
 GROUPS = ("SO3", "SE3")
@@ -54,18 +63,6 @@ DTYPES = {"float32": torch.float32, "float64": torch.float64}
 TARGET_M = 100_000
 TARGETS = {"speedup": 3.0, "memory_ratio": 3.0, "bwd_over_fwd": 2.0}  # ≥, ≥, ≤
 NUM_KNOTS = 100
-
-
-# Machine and memory probes are shared with benchmarks/speed.py.
-from benchmarks.machine import (  # noqa: E402
-    git_state,
-    hwm_reset_works,
-    machine_info,
-    mem_available_bytes as _mem_available_bytes,
-    proc_status_bytes as _proc_status_bytes,
-    release_memory as _release_memory,
-    reset_hwm as _reset_hwm,
-)
 
 
 # ---- cases ----------------------------------------------------------------------------------------
@@ -399,7 +396,7 @@ def markdown(result: dict) -> str:
     for r in result["rows"]:
         fwd, fb, peak = r["fwd_per_query_s"], r["fwdbwd_per_query_s"], r["peak_bytes"]
 
-        def cell(d, method, spec, scale):
+        def cell(d, method, spec, scale, r=r):
             if method in r["skipped"]:
                 return "skipped"
             return _fmt(d.get(method), spec, scale)

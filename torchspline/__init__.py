@@ -8,15 +8,27 @@ Conventions (time, frames, tangent order, left perturbations) are documented in 
 """
 
 from . import basis, estimation, fitting, priors, splines
-from .lie import se2, se3, so2, so3
-from .splines import (
-    RdSpline, SE2Spline, SE3Spline, SO2Spline, SO3Spline, SO3xR3Spline, SplineEvaluation, SplineJacobians, SplineKind, TimeGrid,
-    UniformSpline, get_kernels, kind_by_name, set_kernels,
-)
 from ._validation import checks_enabled, manifold_tolerance, set_checks, unchecked
 from .layers import SplineLayer
-from .times import seconds_since
+from .lie import se2, se3, so2, so3
+from .splines import (
+    RdSpline,
+    SE2Spline,
+    SE3Spline,
+    SO2Spline,
+    SO3Spline,
+    SO3xR3Spline,
+    SplineEvaluation,
+    SplineJacobians,
+    SplineKind,
+    TimeGrid,
+    UniformSpline,
+    get_kernels,
+    kind_by_name,
+    set_kernels,
+)
 from .splines._compiled import compile_kernels, kernels_compiled
+from .times import seconds_since
 
 __version__ = "0.1.0"
 

@@ -41,7 +41,7 @@ def blending_fractions(order: int, cumulative: bool = False, derivative: int = 0
     return _blending_fractions(check_order(order), _check_cumulative(cumulative), _check_derivative(derivative))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _blending_fractions(order: int, cumulative: bool, derivative: int) -> tuple[tuple[Fraction, ...], ...]:
     k = order
     m = [
@@ -60,7 +60,7 @@ def _blending_fractions(order: int, cumulative: bool, derivative: int) -> tuple[
     return tuple(tuple(row) for row in m)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _coefficient_stack(order: int, cumulative: bool, max_derivative: int, dtype: torch.dtype, device: torch.device) -> Tensor:
     rows = [_blending_fractions(order, cumulative, r) for r in range(max_derivative + 1)]
     values = [[[float(x) for x in row] for row in matrix] for matrix in rows]

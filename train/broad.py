@@ -51,7 +51,7 @@ class Trial:
     def imu_valid(self) -> Tensor:
         return torch.isfinite(self.gyro).all(-1) & torch.isfinite(self.accel).all(-1)
 
-    def window(self, start: float | None = None, duration: float | None = None) -> "Trial":
+    def window(self, start: float | None = None, duration: float | None = None) -> Trial:
         """Rows with start ≤ time < start + duration (None: from the first row / to the end)."""
         t = self.time
         keep = torch.ones_like(t, dtype=torch.bool)

@@ -56,11 +56,11 @@ class MotionWindows:
     def tensors(self) -> dict[str, Tensor]:
         return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "duration"}
 
-    def subset(self, index: Tensor | slice) -> "MotionWindows":
+    def subset(self, index: Tensor | slice) -> MotionWindows:
         """The windows at ``index`` (a long tensor or a slice)."""
         return MotionWindows(**{k: v[index] for k, v in self.tensors.items()}, duration=self.duration)
 
-    def to(self, dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> "MotionWindows":
+    def to(self, dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> MotionWindows:
         """A copy with floating tensors cast to ``dtype`` and everything moved to ``device``."""
         return MotionWindows(**{k: v.to(device=device, dtype=dtype) for k, v in self.tensors.items()},
                              duration=self.duration)

@@ -151,14 +151,14 @@ class Normalizer:
     state_std: Tensor
 
     @classmethod
-    def fit(cls, windows: MotionWindows) -> "Normalizer":
+    def fit(cls, windows: MotionWindows) -> Normalizer:
         imu = windows.imu.flatten(0, 1)
         return cls(imu.mean(0), imu.std(0).clamp_min(1e-6), windows.state.mean(0), windows.state.std(0).clamp_min(1e-6))
 
     def __call__(self, windows: MotionWindows) -> tuple[Tensor, Tensor]:
         return (windows.imu - self.imu_mean) / self.imu_std, (windows.state - self.state_mean) / self.state_std
 
-    def to(self, dtype: torch.dtype, device: torch.device | str) -> "Normalizer":
+    def to(self, dtype: torch.dtype, device: torch.device | str) -> Normalizer:
         return Normalizer(*(x.to(device=device, dtype=dtype) for x in vars(self).values()))
 
 

@@ -22,7 +22,7 @@ or all-small batches; elsewhere (GPU, torch.compile) both branches are evaluated
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 from torch import Tensor

@@ -49,7 +49,7 @@ def active(compiled: bool) -> bool:
     return compiled and not _failed["value"] and not torch.is_grad_enabled()
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _compiled(fn):
     return torch.compile(fn)
 

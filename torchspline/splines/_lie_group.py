@@ -77,15 +77,14 @@ from __future__ import annotations
 
 import functools
 import itertools
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from math import factorial, prod
-from typing import Any, Callable
+from typing import Any
 
 import torch
 from torch import Tensor
 
-from .. import _validation as V
 from .. import basis
 from . import _compiled
 from .base import KnotTensorSpline, gather_windows, sum_to_batch
@@ -122,7 +121,7 @@ class KernelOps:
     to_matrices: Op  # element -> standard (*b, n, n)
 
     @classmethod
-    def from_module(cls, module) -> "KernelOps":
+    def from_module(cls, module) -> KernelOps:
         ops = {f.name: getattr(module, f.name) for f in fields(cls) if f.name != "element_shape"}
         return cls(element_shape=module.ELEMENT_SHAPE, **ops)
 
@@ -154,7 +153,7 @@ class MatrixLieGroup:
     kernel: KernelOps
 
     @classmethod
-    def from_modules(cls, module, kernel_module, name: str, matrix_size: int, tangent_dim: int, check) -> "MatrixLieGroup":
+    def from_modules(cls, module, kernel_module, name: str, matrix_size: int, tangent_dim: int, check) -> MatrixLieGroup:
         """The group whose operations are the same-named functions of a functional module
         (``torchspline.lie.so3`` or ``se3``; ``project`` is its ``normalize``) and whose kernel
         is ``kernel_module`` (``torchspline.lie.component_major.so3`` or ``se3``)."""
@@ -164,7 +163,7 @@ class MatrixLieGroup:
                    check=check, kernel=KernelOps.from_module(kernel_module), **ops)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _compositions(total: int, parts: int) -> tuple[tuple[tuple[int, ...], int], ...]:
     """All (α, multinomial coefficient) with α ∈ ℕ^parts and Σα = total."""
     out = []

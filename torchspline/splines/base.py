@@ -461,7 +461,7 @@ class UniformSpline(OnTimeGrid, nn.Module):
         """The current knots (*B, N, *value_shape), on the manifold."""
         raise NotImplementedError
 
-    def retract_(self) -> "UniformSpline":
+    def retract_(self) -> UniformSpline:
         """Fold the pending tangent step into the knots (X̄ ← Exp(δ)·X̄, δ ← 0)."""
         raise NotImplementedError
 
@@ -495,7 +495,7 @@ class UniformSpline(OnTimeGrid, nn.Module):
         raise NotImplementedError
 
 
-def check_spline(spline: object, what: str = "spline") -> "UniformSpline":
+def check_spline(spline: object, what: str = "spline") -> UniformSpline:
     """spline if it is a torchspline spline, else TypeError."""
     if not isinstance(spline, UniformSpline):
         raise TypeError(f"{what} must be a torchspline spline, got {type(spline).__name__}")
@@ -574,7 +574,7 @@ class KnotTensorSpline(UniformSpline):
         return (self.knots,)
 
     @torch.no_grad()
-    def retract_(self) -> "KnotTensorSpline":
+    def retract_(self) -> KnotTensorSpline:
         """Fold the pending tangent step into the knots: X̄ ← Exp(δ)·X̄ (re-orthonormalized), δ ← 0.
 
         The knots (and so every evaluation) are unchanged up to rounding; call it after optimizer

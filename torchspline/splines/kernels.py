@@ -22,7 +22,8 @@ from __future__ import annotations
 
 import functools
 import os
-from typing import TYPE_CHECKING, Any, Protocol, Sequence, runtime_checkable
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 from torch import Tensor
 
@@ -93,7 +94,7 @@ def torch_kernel(kind: SplineKind, order: int) -> SplineKernel:
     return _cached_kernel(kind, order, "torch")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _cached_kernel(kind: SplineKind, order: int, backend: str) -> SplineKernel:
     return kind.make_kernel(order, backend)
 

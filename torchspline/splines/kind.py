@@ -17,8 +17,9 @@ SO(3)×R³: [p − p̃, Log(R R̃ᵀ)]).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from types import ModuleType
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor

@@ -32,7 +32,7 @@ class RdKind(SplineKind):
     def from_tangents(self, tangents: Tensor) -> Tensor:
         return tangents
 
-    def make_kernel(self, order: int, backend: str) -> "RdKernel":
+    def make_kernel(self, order: int, backend: str) -> RdKernel:
         return RdKernel(order, self.tangent_dim)  # one torch kernel for every backend: a small blend
 
     def retract(self, knots: Tensor, delta: Tensor) -> Tensor:
@@ -73,7 +73,7 @@ class RdKind(SplineKind):
         return f"RdKind(dim={self.tangent_dim})"
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _rd_kind(dim: int) -> RdKind:
     return RdKind(dim)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from .. import _validation as V
 from ..lie import component_major, se3, so3
-from ._lie_group import MatrixLieGroup, RigidMotionKind, LieGroupSpline
+from ._lie_group import LieGroupSpline, MatrixLieGroup, RigidMotionKind
 from .kind import register_kind
 
 SE3_GROUP = MatrixLieGroup.from_modules(

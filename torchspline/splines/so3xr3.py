@@ -16,7 +16,7 @@ from .base import UniformSpline
 from .grid import TimeGrid
 from .kernels import SplineKernel
 from .kind import SplineKind, apply, eye_like, register_kind
-from .rd import RdKernel, RdSpline, rd_kind
+from .rd import RdKernel, RdSpline
 from .so3 import SO3, SO3Spline
 
 
@@ -235,7 +235,7 @@ class SO3xR3Spline(UniformSpline):
         return self.rotation, self.position
 
     @torch.no_grad()
-    def retract_(self) -> "SO3xR3Spline":
+    def retract_(self) -> SO3xR3Spline:
         """Fold the pending steps of both parts into their knots (see :meth:`KnotTensorSpline.retract_`)."""
         self.rotation.retract_()
         self.position.retract_()
