@@ -10,8 +10,9 @@ import torch
 
 import torchspline as ts
 
-KINDS = ("rd", "so3", "se3", "so3xr3")
-LIE_KINDS = ("so3", "se3", "so3xr3")
+KINDS = ("rd", "so3", "se3", "so3xr3", "se2", "so2")
+LIE_KINDS = ("so3", "se3", "so3xr3", "se2", "so2")
+PLANAR_KINDS = ("se2", "so2")  # the kinds of planar motion (2×2 rotations, 1 rotational component)
 ORDERS = tuple(range(2, 8))
 
 
@@ -27,6 +28,17 @@ def random_walk_knots(kind, num_knots, batch=(), dtype=torch.float64, generator=
 
     if kind == "rd":
         return (randn(num_knots, dim).cumsum(-2).to(dtype),)
+    if kind in PLANAR_KINDS:  # planar: angle steps ~ step, positions (SE2) a 2-D random walk
+        start = ts.so2.exp(randn(1) * 2.0)
+        steps = ts.so2.exp(randn(num_knots - 1, 1) * step)
+        rotations = [start]
+        for n in range(num_knots - 1):
+            rotations.append(rotations[-1] @ steps[..., n, :, :])
+        R = torch.stack(rotations, dim=-3)
+        if kind == "so2":
+            return (R.to(dtype),)
+        p = randn(num_knots, 2).cumsum(-2)
+        return (ts.se2.from_rotation_translation(R, p).to(dtype),)
     start = ts.so3.exp(randn(3) * 2.0)
     steps = ts.so3.exp(randn(num_knots - 1, 3) * step / 3**0.5)
     rotations = [start]
@@ -48,7 +60,8 @@ def as_knots(parts):
     return parts[0] if len(parts) == 1 else parts
 
 
-SPLINE_CLASSES = {"rd": ts.RdSpline, "so3": ts.SO3Spline, "se3": ts.SE3Spline, "so3xr3": ts.SO3xR3Spline}
+SPLINE_CLASSES = {"rd": ts.RdSpline, "so3": ts.SO3Spline, "se3": ts.SE3Spline, "so3xr3": ts.SO3xR3Spline,
+                  "se2": ts.SE2Spline, "so2": ts.SO2Spline}
 
 
 def make_spline(kind, *knots, order=4, dt=1.0, t0=0.0, trainable=False):
@@ -65,13 +78,18 @@ def random_spline(kind, order=4, num_knots=9, batch=(), dtype=torch.float64, see
 
 def tangent_difference(kind, a, b):
     """The tangent from value a to value b (per unit), the oracle for finite differences:
-    Rd: b - a; SO3: Log(aᵀb); SE3: Log(a⁻¹b); SO3xR3: [p_b - p_a, Log(R_aᵀR_b)]."""
+    Rd: b - a; SO3: Log(aᵀb); SE3: Log(a⁻¹b); SO3xR3: [p_b - p_a, Log(R_aᵀR_b)]; SE2: Log(a⁻¹b);
+    SO2: Log(aᵀb) (the functional Lie modules, not the library's kind objects)."""
     if kind == "rd":
         return b - a
     if kind == "so3":
         return ts.so3.log(a.transpose(-1, -2) @ b)
     if kind == "se3":
         return ts.se3.log(ts.se3.inverse(a) @ b)
+    if kind == "se2":
+        return ts.se2.log(ts.se2.inverse(a) @ b)
+    if kind == "so2":
+        return ts.so2.log(a.transpose(-1, -2) @ b)
     rot = ts.so3.log(a[..., :3, :3].transpose(-1, -2) @ b[..., :3, :3])
     return torch.cat((b[..., :3, 3] - a[..., :3, 3], rot), dim=-1)
 

@@ -84,10 +84,8 @@ def test_lie_fit_of_noisy_samples_with_smoothness(kind):
     t, values = samples_of(truth, count=400, seed=3)
     g = torch.Generator().manual_seed(4)
     noise = 0.01 * torch.randn(len(t), truth.tangent_dim, generator=g, dtype=torch.float64)
-    if kind == "so3":
-        noisy = ts.so3.exp(noise) @ values
-    elif kind == "se3":
-        noisy = ts.se3.exp(noise) @ values
+    if kind in ("so3", "se3", "se2", "so2"):
+        noisy = getattr(ts, kind).exp(noise) @ values
     else:
         noisy = ts.se3.from_rotation_translation(ts.so3.exp(noise[:, 3:]) @ values[:, :3, :3], values[:, :3, 3] + noise[:, :3])
     result = fitting.fit(t, noisy, kind, order=4, dt=0.25)
@@ -98,14 +96,18 @@ def test_lie_fit_of_noisy_samples_with_smoothness(kind):
     probe = torch.linspace(truth.t0, truth.t_max, 200, dtype=torch.float64)
     for fit in (result, smoothed):
         true, fitted = truth.evaluate(probe, 0).value, fit.spline.evaluate(probe, 0).value
-        # SE(3): the left (world-frame) error that the noise and the fit's cost use.
-        error = ts.se3.log(fitted @ ts.se3.inverse(true)) if kind == "se3" else tangent_difference(kind, true, fitted)
+        # SE(3), SE(2): the left (world-frame) error that the noise and the fit's cost use.
+        if kind in ("se3", "se2"):
+            error = getattr(ts, kind).log(fitted @ getattr(ts, kind).inverse(true))
+        else:
+            error = tangent_difference(kind, true, fitted)
         # Averaging 400 samples over 12 knots: the curve's error is well below the samples' noise.
         assert float(error.norm(dim=-1).square().mean().sqrt()) < 0.35 * 0.01 * dim**0.5
     assert (float(priors.quadratic_integral(smoothed.spline, 2))
             < float(priors.quadratic_integral(result.spline, 2)))
-    if kind != "so3":
-        assert result.rms_rotation is not None and result.rms_position is not None
+    assert result.rms_rotation is not None
+    if kind not in ("so3", "so2"):  # the kinds with a position
+        assert result.rms_position is not None
 
 
 def test_fit_grid_and_errors():

@@ -14,8 +14,10 @@ import torchspline as ts
 import torchspline.estimation as est
 
 F64 = torch.float64
-TANGENT = {"rd": 3, "so3": 3, "se3": 6, "so3xr3": 6}
-SPLINE_CLASSES = {"rd": ts.RdSpline, "so3": ts.SO3Spline, "se3": ts.SE3Spline, "so3xr3": ts.SO3xR3Spline}
+TANGENT = {"rd": 3, "so3": 3, "se3": 6, "so3xr3": 6, "se2": 3, "so2": 1}
+SPLINE_CLASSES = {"rd": ts.RdSpline, "so3": ts.SO3Spline, "se3": ts.SE3Spline, "so3xr3": ts.SO3xR3Spline,
+                  "se2": ts.SE2Spline, "so2": ts.SO2Spline}
+PLANAR = ("se2", "so2")
 
 # Every residual class and the spline kinds it supports (checked against `cls.kinds` in the tests).
 RESIDUAL_CLASSES = {
@@ -28,13 +30,13 @@ RESIDUAL_CLASSES = {
     "accelerometer": est.AccelerometerResidual,
 }
 SUPPORTED = {
-    "orientation": ("so3", "se3", "so3xr3"),
-    "position": ("rd", "se3", "so3xr3"),
-    "pose": ("rd", "so3", "se3", "so3xr3"),
-    "velocity": ("rd", "so3", "se3", "so3xr3"),
-    "acceleration": ("rd", "so3", "se3", "so3xr3"),
-    "gyroscope": ("so3", "se3", "so3xr3"),
-    "accelerometer": ("se3", "so3xr3"),
+    "orientation": ("so3", "se3", "so3xr3", "se2", "so2"),
+    "position": ("rd", "se3", "so3xr3", "se2"),
+    "pose": ("rd", "so3", "se3", "so3xr3", "se2", "so2"),
+    "velocity": ("rd", "so3", "se3", "so3xr3", "se2", "so2"),
+    "acceleration": ("rd", "so3", "se3", "so3xr3", "se2", "so2"),
+    "gyroscope": ("so3", "se3", "so3xr3", "se2", "so2"),
+    "accelerometer": ("se3", "so3xr3"),  # the specific force of 3-D rigid motion
 }
 CASES = [(name, kind) for name, kinds in SUPPORTED.items() for kind in kinds]
 GRAVITY = torch.tensor([0.2, -0.1, 9.8], dtype=F64)
@@ -51,11 +53,28 @@ def random_rotation_walk(num_knots, generator, step=0.4):
     return torch.stack(R)
 
 
+def random_planar_walk(num_knots, generator, step=0.4):
+    """Planar rotations whose consecutive relative angles are ±``step`` · [0.75, 1.25] (random signs)."""
+    start = torch.randn(1, 1, generator=generator, dtype=F64) * 2.0
+    sign = torch.where(torch.rand(num_knots - 1, 1, generator=generator, dtype=F64) < 0.5, -1.0, 1.0).to(F64)
+    angle = sign * step * (0.75 + 0.5 * torch.rand(num_knots - 1, 1, generator=generator, dtype=F64))
+    R = [ts.so2.exp(start[0])]
+    for n in range(num_knots - 1):
+        R.append(R[-1] @ ts.so2.exp(angle[n]))
+    return torch.stack(R)
+
+
 def random_knots(kind, num_knots, seed=0, rot_step=0.4, pos_step=0.5, dim=3):
     """Knot tensors (the spline constructor's positional arguments) of a random walk."""
     g = torch.Generator().manual_seed(seed)
     if kind == "rd":
         return ((torch.randn(num_knots, dim, generator=g, dtype=F64) * pos_step).cumsum(0),)
+    if kind in PLANAR:
+        R = random_planar_walk(num_knots, g, rot_step)
+        if kind == "so2":
+            return (R,)
+        p = (torch.randn(num_knots, 2, generator=g, dtype=F64) * pos_step).cumsum(0)
+        return (ts.se2.from_rotation_translation(R, p),)
     R = random_rotation_walk(num_knots, g, rot_step)
     if kind == "so3":
         return (R,)
@@ -78,14 +97,12 @@ def spline_knots(spline, kind):
 
 def perturb_knot(kind, knots, n, delta):
     """Knots with knot n moved on the LEFT by the tangent delta (D,):
-    so3 Exp(δ) R_n; se3 Exp(δ) T_n; so3xr3 [p_n + δ[:3], Exp(δ[3:]) R_n]; rd p_n + δ."""
+    so3 / se3 / se2 / so2 Exp(δ) X_n; so3xr3 [p_n + δ[:3], Exp(δ[3:]) R_n]; rd p_n + δ."""
     out = [k.clone() for k in knots]
     if kind == "rd":
         out[0][n] = out[0][n] + delta
-    elif kind == "so3":
-        out[0][n] = ts.so3.exp(delta) @ out[0][n]
-    elif kind == "se3":
-        out[0][n] = ts.se3.exp(delta) @ out[0][n]
+    elif kind in ("so3", "se3", "se2", "so2"):
+        out[0][n] = getattr(ts, kind).exp(delta) @ out[0][n]
     else:
         out[0][n] = ts.so3.exp(delta[3:]) @ out[0][n]
         out[1][n] = out[1][n] + delta[:3]
@@ -96,10 +113,8 @@ def perturb_all(kind, knots, delta):
     """Every knot moved on the left by its row of delta (N, D)."""
     if kind == "rd":
         return (knots[0] + delta,)
-    if kind == "so3":
-        return (ts.so3.exp(delta) @ knots[0],)
-    if kind == "se3":
-        return (ts.se3.exp(delta) @ knots[0],)
+    if kind in ("so3", "se3", "se2", "so2"):
+        return (getattr(ts, kind).exp(delta) @ knots[0],)
     return (ts.so3.exp(delta[:, 3:]) @ knots[0], knots[1] + delta[:, :3])
 
 
@@ -114,11 +129,27 @@ def interior_times(spline, count, generator, margin=0.1):
 
 # ---- oracles for spline-derived quantities -------------------------------------------------------
 def rotation_of(kind, value):
-    return value if kind == "so3" else value[..., :3, :3]
+    if kind in ("so3", "so2"):
+        return value
+    return value[..., :2, :2] if kind == "se2" else value[..., :3, :3]
 
 
 def angular_velocity(kind, out):
-    return out.velocity if kind == "so3" else out.velocity[..., 3:]
+    if kind in ("so3", "so2"):
+        return out.velocity
+    return out.velocity[..., 2:] if kind == "se2" else out.velocity[..., 3:]
+
+
+def position_of(kind, value):
+    if kind == "rd":
+        return value
+    return value[..., :2, 2] if kind == "se2" else value[..., :3, 3]
+
+
+def random_angles(count, generator, low=0.3, high=2.0):
+    """Planar rotation angles (count, 1) with |θ| uniform in [low, high] rad, random signs."""
+    sign = torch.where(torch.rand(count, 1, generator=generator, dtype=F64) < 0.5, -1.0, 1.0).to(F64)
+    return sign * (low + (high - low) * torch.rand(count, 1, generator=generator, dtype=F64))
 
 
 def world_acceleration(kind, out):
@@ -157,13 +188,19 @@ def offset_measurement(name, kind, spline, t, generator):
 
     if name == "orientation":
         # Log(R R̃ᵀ) = r  ⇔  R̃ = Exp(−r) R.
+        if kind in PLANAR:
+            return ts.so2.exp(-random_angles(M, generator)) @ rotation_of(kind, out.value)
         return ts.so3.exp(-random_rotvecs(M, generator)) @ rotation_of(kind, out.value)
     if name == "position":
-        p = out.value if kind == "rd" else out.value[..., :3, 3]
+        p = position_of(kind, out.value)
         return p + noise(*p.shape)
     if name == "pose":
         if kind == "rd":
             return out.value + noise(*out.value.shape)
+        if kind == "so2":
+            return ts.so2.exp(-random_angles(M, generator)) @ out.value
+        if kind == "se2":
+            return ts.se2.exp(-torch.cat((noise(M, 2), random_angles(M, generator)), dim=-1)) @ out.value
         if kind == "so3":
             return ts.so3.exp(-random_rotvecs(M, generator)) @ out.value
         xi = torch.cat((noise(M, 3), random_rotvecs(M, generator)), dim=-1)
@@ -176,7 +213,8 @@ def offset_measurement(name, kind, spline, t, generator):
     if name == "acceleration":
         return out.acceleration + noise(*out.acceleration.shape)
     if name == "gyroscope":
-        return angular_velocity(kind, out) + noise(M, 3)
+        w = angular_velocity(kind, out)
+        return w + noise(*w.shape)
     if name == "accelerometer":
         return specific_force(kind, out, GRAVITY) + noise(M, 3)
     raise KeyError(name)
@@ -194,7 +232,7 @@ def make_residual(name, kind, spline, generator, count=12, time_offset=None, tau
         params[time_offset] = torch.tensor([tau], dtype=F64)
     if name == "gyroscope":
         kwargs["bias"] = "b_g"
-        params["b_g"] = torch.tensor([0.03, -0.02, 0.05], dtype=F64)
+        params["b_g"] = torch.tensor([0.03] if kind in PLANAR else [0.03, -0.02, 0.05], dtype=F64)
     if name == "accelerometer":
         kwargs["bias"], kwargs["gravity"] = "b_a", "gravity"
         params["b_a"] = torch.tensor([0.3, -0.2, 0.1], dtype=F64)
@@ -222,7 +260,8 @@ def fd_knot_jacobian(residual, kind, knots, spline_kwargs, params, h=1e-6):
     r = residual.residuals(make_spline(kind, stacked, **spline_kwargs), params)  # (2ND, M, m)
     assert r.shape[0] == 2 * N * D
     # Cross-check the stacking on two columns, rebuilt the slow way (one knot moved, unbatched spline).
-    for probe, n, i, sign in ((N * D + 1, 0, 1, -1.0), (N * D - 1, N - 1, D - 1, 1.0)):
+    i0 = min(1, D - 1)  # SO2: D = 1
+    for probe, n, i, sign in ((N * D + i0, 0, i0, -1.0), (N * D - 1, N - 1, D - 1, 1.0)):
         e = torch.zeros(D, dtype=F64)
         e[i] = sign * h
         single = residual.residuals(make_spline(kind, perturb_knot(kind, knots, n, e), **spline_kwargs), params)

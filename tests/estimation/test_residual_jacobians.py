@@ -8,7 +8,7 @@ import torchspline as ts
 import torchspline.estimation as est
 
 from .helpers import (
-    CASES, F64, RESIDUAL_CLASSES, SUPPORTED, dense_knot_jacobian, fd_knot_jacobian, fd_parameter_jacobian,
+    CASES, F64, RESIDUAL_CLASSES, SUPPORTED, TANGENT, dense_knot_jacobian, fd_knot_jacobian, fd_parameter_jacobian,
     interior_times, make_residual, make_spline, random_knots,
 )
 
@@ -37,7 +37,7 @@ def test_knot_jacobian_matches_finite_differences(name, kind, order):
     assert r.abs().max() > 0.3  # measurements are far from the truth
     lin = residual.linearize(spline, params)
     M, m = r.shape
-    D = knots[0].shape[-1] if kind == "rd" else {"so3": 3, "se3": 6, "so3xr3": 6}[kind]
+    D = knots[0].shape[-1] if kind == "rd" else TANGENT[kind]
     assert lin.knot_jacobian.shape == (M, order, m, D)
     assert torch.equal(lin.start_index, spline.segment_start(residual.times))
     assert torch.allclose(lin.residual, r, atol=1e-12, rtol=0)
@@ -78,7 +78,7 @@ def test_parameter_jacobians_match_finite_differences(name, kind, order):
         assert torch.allclose(J, fd, atol=1e-7 * scale, rtol=1e-6), (pname, float((J - fd).abs().max()))
 
 
-@pytest.mark.parametrize("kind", ["se3", "so3xr3"])
+@pytest.mark.parametrize("kind", ["se3", "so3xr3"])  # the accelerometer kinds (3-D rigid motion)
 def test_accelerometer_with_fixed_gravity_tensor(kind):
     """gravity given as a fixed (3,) tensor: no gravity parameter, same residual and knot Jacobian."""
     _, _, spline, named, params = _setup("accelerometer", kind, 4, seed=3)
@@ -100,7 +100,11 @@ def _large_residual_case(kind, seed):
     value = spline.evaluate(t, derivatives=0).value
     axis = torch.nn.functional.normalize(torch.randn(10, 3, generator=g, dtype=F64), dim=-1)
     angle = torch.linspace(0.3, 2.0, 10, dtype=F64)[:, None]  # residual angles 0.3 … 2 rad
-    if kind == "so3":
+    if kind == "se2":  # the planar rotation axis is ±z
+        r_true = torch.cat((torch.randn(10, 2, generator=g, dtype=F64), axis[:, 2:].sign() * angle), dim=-1)
+        measured = ts.se2.exp(-r_true) @ value  # Log(T T̃⁻¹) = r_true
+        residual = est.PoseResidual(t, measured)
+    elif kind == "so3":
         r_true = axis * angle
         measured = ts.so3.exp(-r_true) @ value  # Log(R R̃ᵀ) = r_true
         residual = est.OrientationResidual(t, measured)
@@ -111,7 +115,8 @@ def _large_residual_case(kind, seed):
     return knots, spline_kwargs, spline, residual, r_true
 
 
-@pytest.mark.parametrize("kind", ["so3", "se3"])
+# SO(2) is abelian (J_l = J_l⁻¹ = 1): there is nothing to tell apart.
+@pytest.mark.parametrize("kind", ["so3", "se3", "se2"])
 def test_inverse_left_jacobian_is_needed_at_large_residuals(kind):
     """∂r/∂δ = J_l⁻¹(r) J0 matches FD to ~1e-7 at |r_ω| ∈ [0.3, 2] rad; the J_l(r) J0 of basalt's
     C++ code is off by O(|r|) there (it is only right to first order in r)."""
@@ -122,7 +127,7 @@ def test_inverse_left_jacobian_is_needed_at_large_residuals(kind):
     analytic = dense_knot_jacobian(lin, spline.num_knots)
     assert float((analytic - fd).abs().max()) < 1e-6
     # The value blocks J0: undo the analytic J_l⁻¹(r), apply J_l(r) instead (what basalt does).
-    group = ts.so3 if kind == "so3" else ts.se3
+    group = getattr(ts, kind)
     J0 = torch.linalg.solve(group.left_jacobian_inv(r_true).unsqueeze(1), lin.knot_jacobian)
     J0_direct = spline.jacobians(residual.times, derivatives=0).value
     assert torch.allclose(J0, J0_direct, atol=1e-10, rtol=0)
@@ -134,7 +139,7 @@ def test_inverse_left_jacobian_is_needed_at_large_residuals(kind):
         fd_norm = float(fd[row].norm())
         basalt_error = float((basalt[row] - fd[row]).norm()) / fd_norm
         analytic_error = float((analytic[row] - fd[row]).norm()) / fd_norm
-        angle = float(r_true[row, -3:].norm())
+        angle = float(r_true[row, -1:].norm() if kind == "se2" else r_true[row, -3:].norm())
         assert analytic_error < 1e-7, (row, analytic_error)
         # Relative error of J_l instead of J_l⁻¹ grows ~ linearly with the angle: > 0.2·|r| here.
         assert basalt_error > 0.2 * angle, (row, angle, basalt_error)

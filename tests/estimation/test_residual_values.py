@@ -7,29 +7,42 @@ import torch
 import torchspline as ts
 import torchspline.estimation as est
 
-from .helpers import F64, GRAVITY, interior_times, make_residual, make_spline, random_knots, world_acceleration
+from .helpers import (
+    F64,
+    GRAVITY,
+    PLANAR,
+    interior_times,
+    make_residual,
+    make_spline,
+    random_knots,
+    rotation_of,
+    world_acceleration,
+)
 
 
 def _spline(kind, seed=1):
     return make_spline(kind, random_knots(kind, 9, seed=seed, rot_step=0.45, pos_step=0.6), order=4, dt=0.5, t0=0.2)
 
 
-@pytest.mark.parametrize("kind", ["so3", "se3", "so3xr3"])
+@pytest.mark.parametrize("kind", ["so3", "se3", "so3xr3", "se2", "so2"])
 def test_gyroscope_residual_is_body_rate_minus_reading_plus_bias(kind):
-    """ω from central differences of the rotation, Log(R(t−h)ᵀ R(t+h)) / 2h: r = ω − ω̃ + b_g."""
+    """ω from central differences of the rotation, Log(R(t−h)ᵀ R(t+h)) / 2h: r = ω − ω̃ + b_g
+    (planar kinds: the yaw rate, (M, 1), and a (1,) bias)."""
     spline = _spline(kind)
     g = torch.Generator().manual_seed(0)
     t = interior_times(spline, 15, g)
-    measured = torch.randn(15, 3, generator=g, dtype=F64)
-    b = torch.tensor([0.1, -0.2, 0.3], dtype=F64)
+    m = 1 if kind in PLANAR else 3
+    measured = torch.randn(15, m, generator=g, dtype=F64)
+    b = torch.tensor([0.1, -0.2, 0.3][:m], dtype=F64)
     res = est.GyroscopeResidual(t, measured, bias="b")
     h = 1e-5
-    R = lambda tt: spline.evaluate(tt, derivatives=0).value[..., :3, :3]  # noqa: E731
-    omega = ts.so3.log(R(t - h).transpose(-1, -2) @ R(t + h)) / (2 * h)
+    R = lambda tt: rotation_of(kind, spline.evaluate(tt, derivatives=0).value)  # noqa: E731
+    log = ts.so2.log if kind in PLANAR else ts.so3.log
+    omega = log(R(t - h).transpose(-1, -2) @ R(t + h)) / (2 * h)
     assert torch.allclose(res.residuals(spline, {"b": b}), omega - measured + b, atol=1e-7, rtol=0)
 
 
-@pytest.mark.parametrize("kind", ["se3", "so3xr3"])
+@pytest.mark.parametrize("kind", ["se3", "so3xr3"])  # the accelerometer kinds (3-D rigid motion)
 def test_accelerometer_residual_is_specific_force_minus_reading_plus_bias(kind):
     """p̈ from second differences of the spline's position p(t): r = R(t)ᵀ (p̈ + g) − ã + b_a, with
     g pointing up (a resting IMU reads +g in the body frame)."""
@@ -62,7 +75,8 @@ def test_accelerometer_at_rest_reads_gravity_up():
 
 @pytest.mark.parametrize("name,kind", [("gyroscope", "so3"), ("accelerometer", "se3"), ("pose", "se3"),
                                        ("orientation", "so3xr3"), ("velocity", "rd"), ("acceleration", "so3xr3"),
-                                       ("position", "se3")])
+                                       ("position", "se3"), ("gyroscope", "se2"), ("pose", "so2"),
+                                       ("orientation", "se2"), ("position", "se2"), ("acceleration", "so2")])
 def test_time_offset_compares_stamp_t_with_spline_at_t_plus_tau(name, kind):
     """A residual stamped t with offset τ equals the same residual without offset stamped t + τ."""
     spline = _spline(kind)
@@ -76,7 +90,7 @@ def test_time_offset_compares_stamp_t_with_spline_at_t_plus_tau(name, kind):
     assert not torch.allclose(res_tau.residuals(spline, params), res_tau.residuals(spline, moved), atol=1e-4)
 
 
-def test_orientation_residual_accepts_quaternions():
+def test_orientation_residual_accepts_quaternions():  # quaternions: 3-D rotations only
     spline = _spline("so3")
     g = torch.Generator().manual_seed(2)
     t = interior_times(spline, 8, g)
@@ -88,9 +102,9 @@ def test_orientation_residual_accepts_quaternions():
     assert torch.allclose(a, ts.so3.log(spline.evaluate(t, 0).value @ R.transpose(-1, -2)), atol=1e-12, rtol=0)
 
 
-@pytest.mark.parametrize("kind", ["so3", "se3", "so3xr3", "rd"])
+@pytest.mark.parametrize("kind", ["so3", "se3", "so3xr3", "rd", "se2", "so2"])
 def test_pose_residual_definition(kind):
-    """SE3 Log(T T̃⁻¹); SO3xR3 [p − p̃, Log(R R̃ᵀ)]; SO3 Log(R R̃ᵀ); Rd p − p̃."""
+    """SE3 (SE2) Log(T T̃⁻¹); SO3xR3 [p − p̃, Log(R R̃ᵀ)]; SO3 (SO2) Log(R R̃ᵀ); Rd p − p̃."""
     spline = _spline(kind)
     g = torch.Generator().manual_seed(3)
     t = interior_times(spline, 8, g)
@@ -103,6 +117,10 @@ def test_pose_residual_definition(kind):
         expected = xi
     elif kind == "so3":
         measured, expected = ts.so3.exp(-xi[:, 3:]) @ X, xi[:, 3:]
+    elif kind == "se2":
+        measured, expected = ts.se2.exp(-xi[:, 3:]) @ X, xi[:, 3:]
+    elif kind == "so2":
+        measured, expected = ts.so2.exp(-xi[:, 5:]) @ X, xi[:, 5:]
     else:
         measured, expected = X - xi[:, :3], xi[:, :3]
     assert torch.allclose(est.PoseResidual(t, measured).residuals(spline, {}), expected, atol=1e-12, rtol=0)

@@ -14,6 +14,8 @@ from .helpers import (
 )
 
 SIGMA = {"gyro": 0.01, "accel": 0.05, "pos": 0.01, "rot": 0.005}
+# The problems here fuse gyroscope, accelerometer and pose residuals: only the kinds of 3-D rigid
+# motion (SO3xR3, SE3) have an accelerometer model, so the planar kinds are not in these lists.
 
 
 def initial_parameters():

@@ -142,11 +142,30 @@ def test_measurements_that_do_not_fit_the_spline_kind():
         est.VelocityResidual(t, torch.zeros(4, 3, dtype=F64)).residuals(se3, {})
     with pytest.raises(ValueError, match="components"):
         est.AccelerationResidual(t, torch.zeros(4, 6, dtype=F64)).linearize(so3, {})
+    # The planar kinds: SE(2) and SO(3) values are both 3×3, the spline's kind decides.
+    se2, so2 = _spline("se2"), _spline("so2")
+    with pytest.raises(ValueError, match="pose measurements"):
+        est.PoseResidual(t, torch.eye(3, dtype=F64).expand(4, 3, 3)).residuals(so2, {})
+    with pytest.raises(ValueError, match="pose measurements"):
+        est.PoseResidual(t, torch.eye(2, dtype=F64).expand(4, 2, 2)).linearize(so3, {})
+    with pytest.raises(ValueError, match=r"\(M, 2, 2\)"):
+        est.OrientationResidual(t, torch.eye(3, dtype=F64).expand(4, 3, 3)).residuals(se2, {})
+    with pytest.raises(ValueError, match=r"\(M, 3, 3\)"):
+        est.OrientationResidual(t, torch.eye(2, dtype=F64).expand(4, 2, 2)).residuals(so3, {})
+    with pytest.raises(ValueError, match="angular velocity has 1 components"):
+        est.GyroscopeResidual(t, torch.zeros(4, 3, dtype=F64)).residuals(so2, {})
+    with pytest.raises(ValueError, match="angular velocity has 3 components"):
+        est.GyroscopeResidual(t, torch.zeros(4, 1, dtype=F64)).linearize(se3, {})
+    with pytest.raises(ValueError, match="2-D positions"):
+        est.PositionResidual(t, torch.zeros(4, 3, dtype=F64)).residuals(se2, {})
+    with pytest.raises(ValueError, match="components"):
+        est.VelocityResidual(t, torch.zeros(4, 6, dtype=F64)).residuals(se2, {})
 
 
 @pytest.mark.parametrize("cls,kind", [
     (est.GyroscopeResidual, "rd"), (est.AccelerometerResidual, "so3"), (est.AccelerometerResidual, "rd"),
     (est.OrientationResidual, "rd"), (est.PositionResidual, "so3"),
+    (est.AccelerometerResidual, "se2"), (est.AccelerometerResidual, "so2"), (est.PositionResidual, "so2"),
 ])
 def test_unsupported_spline_kind_raises_type_error(cls, kind):
     t = torch.linspace(0.3, 2.0, 4, dtype=F64)

@@ -3,7 +3,10 @@
 Profiles (pick with ``TORCHSPLINE_HYPOTHESIS_PROFILE=<name>``; default ``ci``):
 
 - ``ci``: deterministic (``derandomize=True``, no example database), no deadline, no shrinking,
-  the per-test-item example counts given in the test modules (~3400 examples in all). The whole
+  the per-test-item example counts given in the test modules (~3400 examples in all). The spline
+  tests draw 2 examples per item of the full grid (216 items: 6 kinds × 6 orders × 3 batches × 2
+  dtypes) and 1 per (kind, batch, dtype) item: 2304 spline cases, as many as 3 and 2 per item gave
+  over the 4 kinds before SE2 and SO2 were added. The whole
   directory runs in ~60 s on one thread of a loaded 2-core machine (budget: 90 s).
 - ``thorough``: 10x the examples, random seeds (``--hypothesis-seed=N`` reproduces a run),
   shrinking, for hunting bugs by hand.

@@ -8,9 +8,11 @@ Knots: every consecutive relative motion X_nᵀ X_{n+1} is one of
 - ``identity``: exactly the identity (repeated knots),
 - ``near_pi``: Exp((π − 1e-6) · axis) (the half-turn branch of Log and J_r⁻¹),
 
-with translations (SE3, SO3xR3, Rd) of matching size (Gaussian, 1e-7 · Gaussian or zero). The knots
-are composed in float64, re-projected onto SO(3) with ``ts.so3.project`` and only then cast to the
-tested dtype (so they are on the manifold within ``ts.manifold_tolerance``).
+with translations (SE3, SO3xR3, SE2, Rd) of matching size (Gaussian, 1e-7 · Gaussian or zero). The
+planar kinds (SE2, SO2) draw the same five step types in SO(2): a uniform angle in [-π, π), Exp of a
+Gaussian angle, ±1e-7, 0 and ±(π − 1e-6). The knots are composed in float64, re-projected onto SO(3)
+(SO(2)) with ``ts.so3.project`` (``ts.so2.project``) and only then cast to the tested dtype (so they
+are on the manifold within ``ts.manifold_tolerance``).
 
 Kind, order, batch shape and dtype are pytest parameters (:func:`over_the_grid`); hypothesis draws
 the rest of the structure (number of knots, the step type of every step of every trajectory, the
@@ -31,7 +33,7 @@ from hypothesis import strategies as st
 
 import torchspline as ts
 
-from ..conftest import KINDS, ORDERS, SPLINE_CLASSES
+from ..conftest import KINDS, ORDERS, PLANAR_KINDS, SPLINE_CLASSES
 
 F64 = torch.float64
 DTYPES = (torch.float64, torch.float32)
@@ -51,7 +53,7 @@ def batch_id(batch):
 
 def over_the_grid(test):
     """Parametrize ``kind``, ``order``, ``batch`` and ``dtype`` over every spline kind × order
-    2..7 × batch shape (), (1,), (3, 1, 2) × float64/float32 (144 items); hypothesis draws the rest."""
+    2..7 × batch shape (), (1,), (3, 1, 2) × float64/float32 (216 items); hypothesis draws the rest."""
     return _parametrize(test, kind=KINDS, order=ORDERS, batch=BATCHES, dtype=DTYPES)
 
 
@@ -104,6 +106,29 @@ def step_translations(g, codes, scale, dim=3):
     return size[..., None] * gauss
 
 
+def uniform_planar_rotations(g, shape):
+    """Haar-uniform planar rotations (*shape, 2, 2): angles uniform in [-π, π)."""
+    return ts.so2.exp(math.pi * (2 * torch.rand(*shape, 1, generator=g, dtype=F64) - 1))
+
+
+def planar_step_rotations(g, codes, scale):
+    """:func:`step_rotations` in SO(2): uniform, Exp(scale · Gaussian), ±1e-7, identity, ±(π − 1e-6)
+    (random signs), all candidates drawn for every entry."""
+    shape = tuple(codes.shape)
+    sign = torch.where(torch.rand(*shape, 1, generator=g, dtype=F64) < 0.5, -1.0, 1.0).to(F64)
+    candidates = torch.stack(
+        (
+            uniform_planar_rotations(g, shape),
+            ts.so2.exp(scale * torch.randn(*shape, 1, generator=g, dtype=F64)),
+            ts.so2.exp(NEAR_IDENTITY * sign),
+            torch.eye(2, dtype=F64).expand(*shape, 2, 2),
+            ts.so2.exp(NEAR_PI * sign),
+        ),
+        dim=-3,
+    )  # (*shape, 5, 2, 2)
+    return torch.take_along_dim(candidates, codes[..., None, None, None], dim=-3).squeeze(-3)
+
+
 def compose_walk(start, steps):
     """X_0 = start (*B, n, n), X_{j+1} = X_j · steps[..., j, :, :] (float64)."""
     walk = [start]
@@ -113,9 +138,11 @@ def compose_walk(start, steps):
 
 
 def relative_angles(R):
-    """Angles of X_nᵀ X_{n+1} (*B, N-1), evaluated in float64 on the (possibly float32) knots."""
+    """Angles of X_nᵀ X_{n+1} (*B, N-1), evaluated in float64 on the (possibly float32) knots
+    (3×3 rotations, or 2×2 planar ones)."""
     R = R.double()
-    return ts.so3.log(R[..., :-1, :, :].transpose(-1, -2) @ R[..., 1:, :, :]).norm(dim=-1)
+    log = ts.so2.log if R.shape[-1] == 2 else ts.so3.log
+    return log(R[..., :-1, :, :].transpose(-1, -2) @ R[..., 1:, :, :]).norm(dim=-1)
 
 
 # ---- spline cases --------------------------------------------------------------------------------
@@ -154,14 +181,14 @@ class SplineCase:
 
     def rate(self):
         """max |d_j| / dt over all trajectories: the largest relative motion per second (float64;
-        SE3 |Log(T_nᵀ T_{n+1})|, SO3xR3 max(|p_{n+1} - p_n|, angle), Rd |p_{n+1} - p_n|)."""
+        SE3 (SE2) |Log(T_n⁻¹ T_{n+1})|, SO3xR3 max(|p_{n+1} - p_n|, angle), Rd |p_{n+1} - p_n|)."""
         if self._rate is None:
             knots = [k.double() for k in self.knots]
             if self.kind == "rd":
                 step = knots[0].diff(dim=-2).norm(dim=-1)
-            elif self.kind == "se3":
-                T = knots[0]
-                step = ts.se3.log(ts.se3.inverse(T[..., :-1, :, :]) @ T[..., 1:, :, :]).norm(dim=-1)
+            elif self.kind in ("se3", "se2"):
+                T, G = knots[0], getattr(ts, self.kind)
+                step = G.log(G.inverse(T[..., :-1, :, :]) @ T[..., 1:, :, :]).norm(dim=-1)
             else:
                 step = relative_angles(knots[0])
                 if self.kind == "so3xr3":
@@ -172,7 +199,8 @@ class SplineCase:
     def max_step_angle(self):
         if self.kind == "rd":
             return 0.0
-        R = self.knots[0][..., :3, :3]
+        n = 2 if self.kind in PLANAR_KINDS else 3
+        R = self.knots[0][..., :n, :n]
         return float(relative_angles(R).max())
 
 
@@ -184,6 +212,16 @@ def build_knots(case):
         start = torch.randn(*B, 1, case.dim, generator=g, dtype=F64)
         steps = step_translations(g, codes, case.scale * 3, case.dim)
         return (torch.cat((start, start + steps.cumsum(-2)), dim=-2).to(case.dtype),)
+    if case.kind in PLANAR_KINDS:
+        R = ts.so2.project(compose_walk(uniform_planar_rotations(g, B), planar_step_rotations(g, codes, case.scale)))
+        if case.kind == "so2":
+            return (R.to(case.dtype),)
+        S = ts.se2.from_rotation_translation(planar_step_rotations(g, codes, case.scale),
+                                             step_translations(g, codes, case.scale, 2))
+        start = ts.se2.from_rotation_translation(uniform_planar_rotations(g, B), torch.randn(*B, 2, generator=g, dtype=F64))
+        T = compose_walk(start, S)
+        T = ts.se2.from_rotation_translation(ts.so2.project(T[..., :2, :2]), T[..., :2, 2])
+        return (T.to(case.dtype),)
     R = compose_walk(uniform_rotations(g, B), step_rotations(g, codes, case.scale))
     R = ts.so3.project(R)  # remove the drift of N-1 float64 products
     if case.kind == "so3":
@@ -311,10 +349,15 @@ def derivative_scale(case, name, knot_sets=None):
 
 
 def translation_size(kind, knots):
-    """max |translation| of knots (SE3 column, SO3xR3 positions, Rd coordinates; 0 for SO3)."""
-    if kind == "so3":
+    """max |translation| of knots (SE3 / SE2 column, SO3xR3 positions, Rd coordinates; 0 for SO3, SO2)."""
+    if kind in ("so3", "so2"):
         return 0.0
-    x = knots[0][..., :3, 3] if kind == "se3" else knots[-1]
+    if kind == "se3":
+        x = knots[0][..., :3, 3]
+    elif kind == "se2":
+        x = knots[0][..., :2, 2]
+    else:
+        x = knots[-1]
     return float(x.double().abs().max())
 
 

@@ -68,7 +68,7 @@ def gradients(spline, t, derivatives, seed, **evaluate_kwargs):
 
 
 @over_the_grid
-@property_settings(3)
+@property_settings(2)
 @given(data=st.data())
 def test_outputs_and_gradients_are_finite(kind, order, batch, dtype, data):
     """value .. jerk are finite for both methods, and the analytic backward of value .. jerk gives
@@ -108,7 +108,7 @@ def gradient_error(case, name, a, b, t):
 
 
 @over_the_grid
-@property_settings(3)
+@property_settings(2)
 @given(data=st.data())
 def test_analytic_backward_equals_autograd_through_the_product_rule(kind, order, batch, dtype, data):
     """Gradients of a random linear functional of (value, velocity, acceleration) w.r.t. delta and
@@ -132,7 +132,7 @@ def _check_analytic_against_product(case, spline, t, seed, dtype):
 
 
 @over(kind=KINDS, batch=BATCHES, dtype=DTYPES)
-@property_settings(2)
+@property_settings(1)
 @given(data=st.data())
 def test_analytic_backward_with_times_that_broadcast_against_the_knots(kind, batch, dtype, data):
     """As above for times (2, *B, M) with more batch dimensions than the knots (README, Usage: *B'
@@ -143,13 +143,12 @@ def test_analytic_backward_with_times_that_broadcast_against_the_knots(kind, bat
 
 
 def _value_time_derivative(kind, out):
-    """d value/dt from the value and velocity outputs: Rd ṗ; SO3 R ω^; SE3 T ξ^; SO3xR3 [[R ω^, ṗ], [0, 0]]."""
+    """d value/dt from the value and velocity outputs: Rd ṗ; SO3 (SO2) R ω^; SE3 (SE2) T ξ^;
+    SO3xR3 [[R ω^, ṗ], [0, 0]]."""
     if kind == "rd":
         return out.velocity
-    if kind == "so3":
-        return out.value @ ts.so3.hat(out.velocity)
-    if kind == "se3":
-        return out.value @ ts.se3.hat(out.velocity)
+    if kind in ("so3", "se3", "se2", "so2"):
+        return out.value @ getattr(ts, kind).hat(out.velocity)
     d = torch.zeros_like(out.value)
     d[..., :3, :3] = out.value[..., :3, :3] @ ts.so3.hat(out.velocity[..., 3:])
     d[..., :3, 3] = out.velocity[..., :3]

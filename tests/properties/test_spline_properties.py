@@ -4,7 +4,8 @@ identity and near-π (π - 1e-6) relative motions (see strategies.py):
 
 - the recursion (Sommer et al. Thm 5.2/5.3 + jerk) equals the product rule (eq. 30/32);
 - invariance: left-multiplying the knots by a fixed A moves the curve to A·X(t) with the same body
-  derivatives (SO3, SE3); right-multiplying by B gives X(t)·B with body derivatives Ad_{B⁻¹}(·);
+  derivatives (SO3, SE3, SE2, SO2); right-multiplying by B gives X(t)·B with body derivatives
+  Ad_{B⁻¹}(·) (SO2: unchanged, Ad = 1);
   for SO3xR3 the affine map (R, p) → (R_A R, R_A p + t_A), i.e. left-multiplication by the SE(3)
   element A = [[R_A, t_A], [0, 1]], gives A·X(t) with translational (world) derivatives R_A·(·) and
   unchanged rotational (body) ones, since the position spline is affine-invariant (its basis is a
@@ -28,7 +29,7 @@ from hypothesis import strategies as st
 
 import torchspline as ts
 
-from ..conftest import KINDS, ORDERS
+from ..conftest import KINDS, ORDERS, PLANAR_KINDS
 from .conftest import property_settings
 from .strategies import (
     BATCHES,
@@ -40,6 +41,7 @@ from .strategies import (
     relative_error,
     spline_cases,
     times_for,
+    uniform_planar_rotations,
     uniform_rotations,
     value_trailing,
 )
@@ -84,7 +86,7 @@ def compare(case, a, b, tol, label, names=NAMES):
 
 
 @over_the_grid
-@property_settings(3)
+@property_settings(2)
 @given(data=st.data())
 def test_recursive_equals_product(kind, order, batch, dtype, data):
     """value, velocity, acceleration and jerk of method="recursive" and method="product" agree at the
@@ -142,7 +144,8 @@ def _expected(kind, out, A, side):
             result[name] = torch.cat((x[..., :3], x[..., 3:] @ RB), dim=-1)  # R_Bᵀ ω as a row vector
         return result
     result["value"] = out.value @ A
-    inverse_adjoint = ts.so3.adjoint(A.T) if kind == "so3" else ts.se3.adjoint(ts.se3.inverse(A))
+    G = getattr(ts, kind)  # the group of a single-group kind: so3, se3, se2, so2
+    inverse_adjoint = G.adjoint(G.inverse(A))
     for name in NAMES[1:]:
         result[name] = getattr(out, name) @ inverse_adjoint.T
     return result
@@ -150,12 +153,20 @@ def _expected(kind, out, A, side):
 
 @st.composite
 def group_actions(draw, case):
-    """A fixed transform: a uniform or near-π rotation (with a Gaussian translation for SE3 and
+    """A fixed transform: a uniform or near-π rotation (with a Gaussian translation for SE3, SE2 and
     SO3xR3), or for Rd a random linear map (std 1) and offset (std 3)."""
     g = torch.Generator().manual_seed(draw(st.integers(0, 2**31 - 1)))
     if case.kind == "rd":
         d = case.dim
         return (torch.randn(d, d, generator=g, dtype=F64).to(case.dtype), (3 * torch.randn(d, generator=g, dtype=F64)).to(case.dtype))
+    if case.kind in PLANAR_KINDS:
+        if draw(st.booleans()):
+            R = uniform_planar_rotations(g, ())
+        else:
+            R = ts.so2.exp(torch.tensor([(torch.pi - 1e-6) * (1 if draw(st.booleans()) else -1)], dtype=F64))
+        if case.kind == "so2":
+            return R.to(case.dtype)
+        return ts.se2.from_rotation_translation(R, 3 * torch.randn(2, generator=g, dtype=F64)).to(case.dtype)
     if draw(st.booleans()):
         R = uniform_rotations(g, ())
     else:
@@ -167,7 +178,7 @@ def group_actions(draw, case):
 
 
 @over_the_grid
-@property_settings(3)
+@property_settings(2)
 @given(data=st.data())
 def test_invariance_under_the_group_action(kind, order, batch, dtype, data):
     """Left (and, for the Lie kinds, right) multiplication of the knots by a fixed element moves the
@@ -218,7 +229,7 @@ def _check_batch(case, t, tol, label):
 
 
 @over_the_grid
-@property_settings(3)
+@property_settings(2)
 @given(data=st.data())
 def test_batch_equals_each_trajectory_alone(kind, order, batch, dtype, data):
     """A batched spline at shared (M,) times and at per-trajectory (*B, M) times equals each
@@ -231,7 +242,7 @@ def test_batch_equals_each_trajectory_alone(kind, order, batch, dtype, data):
 
 
 @over(kind=KINDS, batch=BATCHES, dtype=DTYPES)
-@property_settings(2)
+@property_settings(1)
 @given(data=st.data())
 def test_time_batch_broadcasts_against_the_knot_batch(kind, batch, dtype, data):
     """Times (*Bt, M) whose batch shape has more dimensions than the knots' (here (2, *B, M) and,

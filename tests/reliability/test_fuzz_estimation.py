@@ -26,7 +26,7 @@ import torch
 import torchspline as ts
 import torchspline.estimation as est
 
-from ..conftest import random_walk_knots
+from ..conftest import KINDS, SPLINE_CLASSES, random_walk_knots
 from . import fuzz as F
 
 F64 = torch.float64
@@ -36,7 +36,7 @@ SOLVE_ACCEPT = (ValueError, TypeError, est.NotPositiveDefinite)
 
 def _spline(kind, batch=(), n=8, seed=0, dt=0.5, t0=0.0):
     g = torch.Generator().manual_seed(seed)
-    cls = {"rd": ts.RdSpline, "so3": ts.SO3Spline, "se3": ts.SE3Spline, "so3xr3": ts.SO3xR3Spline}[kind]
+    cls = SPLINE_CLASSES[kind]
     return cls(*random_walk_knots(kind, n, batch, F64, g, step=0.5), order=4, dt=dt, t0=t0, trainable=False)
 
 
@@ -95,12 +95,13 @@ def _integral_cases():
 def _weight_mutations(D):
     eye = torch.eye(D, dtype=F64)
     nonsym = eye.clone()
-    nonsym[0, 1] = 0.5
+    if D > 1:  # (SO2: D = 1, every 1×1 weight is symmetric)
+        nonsym[0, 1] = 0.5
     return [
         F.work("None", None), F.work("float 2.0", 2.0), F.work("int 2", 2), F.work(f"({D},) diagonal", torch.arange(1.0, D + 1, dtype=F64)),
         F.same(f"({D}, {D}) identity", eye, None), F.same("python list diagonal", [1.0] * D, None), F.either("negative -1.0", -1.0),
-        F.bad("NaN", math.nan), F.bad("Inf", math.inf), F.bad("not symmetric", nonsym), F.bad(f"({D + 1},)", torch.ones(D + 1, dtype=F64)),
-        F.bad("(2, D, D)", eye.expand(2, D, D)), F.bad("str", "identity"), F.bad("meta", eye.to("meta")),
+        F.bad("NaN", math.nan), F.bad("Inf", math.inf)] + ([F.bad("not symmetric", nonsym)] if D > 1 else []) + [
+        F.bad(f"({D + 1},)", torch.ones(D + 1, dtype=F64)), F.bad("(2, D, D)", eye.expand(2, D, D)), F.bad("str", "identity"), F.bad("meta", eye.to("meta")),
         F.either("complex", eye.to(torch.complex64)), F.either("int64 diagonal", torch.ones(D, dtype=torch.long)),
         F.either("float32", eye.float(), None, True), F.either("bool", True), F.work("zero", 0.0),
     ]
@@ -199,7 +200,7 @@ def test_integral_inputs():
     F.assert_clean(F.run_cases(_integral_cases()), "ts.priors.integral")
 
 
-@pytest.mark.parametrize("kind", ["rd", "so3", "se3", "so3xr3"])
+@pytest.mark.parametrize("kind", KINDS)
 def test_quadratic_integral_inputs(kind):
     F.assert_clean(F.run_cases(_quadratic_cases(kind)), f"ts.priors.quadratic_integral({kind})")
 
@@ -208,7 +209,7 @@ def test_quadratic_integral_matrix_inputs():
     F.assert_clean(F.run_cases(_matrix_cases()), "ts.priors.quadratic_integral_matrix")
 
 
-@pytest.mark.parametrize("kind", ["rd", "so3xr3"])
+@pytest.mark.parametrize("kind", ["rd", "so3xr3", "se2"])
 def test_motion_prior_inputs(kind):
     F.assert_clean(F.run_cases(_motion_prior_cases(kind)), f"ts.priors.motion_prior({kind})")
 
@@ -244,7 +245,8 @@ def _fit_cases(kind):
         F.override(values_m, last_dim_dropped=F.RAISE)
     if lie:
         scaled = values.clone()
-        scaled[..., :3, :3] *= 2
+        n = 2 if kind == "se2" else 3  # the rotation block
+        scaled[..., :n, :n] *= 2
         values_m.append(F.bad("not rotations (2R)", scaled))
     muts = {
         "times": times_m + [F.work("unsorted", t.flip(0)), F.bad("one time more", torch.cat((t, t[-1:] + 0.1)))],
@@ -323,7 +325,7 @@ def _suggest_cases(kind):
     return cases
 
 
-@pytest.mark.parametrize("kind", ["rd", "so3xr3", "so3"])
+@pytest.mark.parametrize("kind", ["rd", "so3xr3", "so3", "se2"])
 def test_fit_inputs(kind):
     F.assert_clean(F.run_cases(_fit_cases(kind)), f"ts.fitting.fit({kind})")
 

@@ -1,10 +1,10 @@
-"""Malformed inputs to the spline modules: the four constructors, ``evaluate``, ``jacobians``, the
+"""Malformed inputs to the spline modules: the six constructors, ``evaluate``, ``jacobians``, the
 analytic backward, ``retract_``, ``append_knots``, ``extend_to``, ``pop_front`` and
 ``ts.SplineLayer`` (part 3 of the Reliability issue; harness in ``fuzz.py``).
 
 Contract (README "Numerics and errors"): bad input raises ``ValueError`` or ``TypeError`` — wrong
 knot shapes, N < k, order < 2, dt ≤ 0 or non-finite, non-finite knots or times, times outside
-[t0, t_max], knots off the manifold, reflections, a wrong SE(3) last row, knots and times with
+[t0, t_max], knots off the manifold, reflections, a wrong SE(3) / SE(2) last row, knots and times with
 different dtypes or devices, batch shapes that do not broadcast. Knots and times are float32 or
 float64 tensors (times may also be Python sequences / numpy arrays, converted to the knots' dtype).
 Valid-but-unusual inputs must work and give the same result as their contiguous equivalent:
@@ -25,16 +25,16 @@ import torch
 
 import torchspline as ts
 
-from ..conftest import as_knots, random_walk_knots
+from ..conftest import KINDS, as_knots, random_walk_knots
+from ..conftest import SPLINE_CLASSES as CLASSES
 from . import fuzz as F
 
 F64 = torch.float64
-KINDS = ("rd", "so3", "se3", "so3xr3")
-CLASSES = {"rd": ts.RdSpline, "so3": ts.SO3Spline, "se3": ts.SE3Spline, "so3xr3": ts.SO3xR3Spline}
-VALUE_SHAPE = {"rd": (3,), "so3": (3, 3), "se3": (4, 4), "so3xr3": (4, 4)}
-TANGENT = {"rd": 3, "so3": 3, "se3": 6, "so3xr3": 6}
-SLOTS = {"rd": ("knots",), "so3": ("knots",), "se3": ("knots",), "so3xr3": ("rotations", "positions")}
-CORE = {"rd": 2, "so3": 3, "se3": 3, "rotations": 3, "positions": 2}  # (N, …) trailing dims per slot
+VALUE_SHAPE = {"rd": (3,), "so3": (3, 3), "se3": (4, 4), "so3xr3": (4, 4), "se2": (3, 3), "so2": (2, 2)}
+TANGENT = {"rd": 3, "so3": 3, "se3": 6, "so3xr3": 6, "se2": 3, "so2": 1}
+SLOTS = {"rd": ("knots",), "so3": ("knots",), "se3": ("knots",), "so3xr3": ("rotations", "positions"),
+         "se2": ("knots",), "so2": ("knots",)}
+CORE = {"rd": 2, "so3": 3, "se3": 3, "rotations": 3, "positions": 2, "se2": 3, "so2": 3}  # (N, …) trailing dims per slot
 N, K, DT, T0 = 7, 4, 0.5, 0.1
 FRACTIONS = (0.0, 0.13, 0.5, 0.77, 1.0)
 
@@ -112,11 +112,36 @@ def _value_mutations(kind, slot, x):
         else:
             flip[..., 1, :, :] = flip[..., 0, :, :] @ half
         muts.append(F.work("relative rotation exactly pi", flip))
+    if slot in ("so2", "se2"):
+        def rot(y):  # the rotation block, a view
+            return y if slot == "so2" else y[..., :2, :2]
+
+        scaled = x.clone()
+        rot(scaled).mul_(1.001)
+        muts.append(F.bad("off SO(2) by 2e-3", scaled))
+        reflected = x.clone()
+        rot(reflected)[..., 0, :].mul_(-1.0)  # -R is a half turn in the plane (det +1): flip one row
+        muts.append(F.bad("reflection (det -1)", reflected))
+        noisy = x.clone()
+        rot(noisy).add_(1e-9)
+        muts.append(F.work("noise 1e-9 (within tolerance)", noisy))
+        eye = torch.eye(x.shape[-1], dtype=F64).expand_as(x)
+        muts.append(F.same("identity knots (expanded)", eye, eye.contiguous()))
+        flip = x.clone()  # consecutive knots related by exactly a half turn
+        rot(flip)[..., 1, :, :] = rot(flip)[..., 0, :, :] @ torch.diag(torch.tensor([-1.0, -1.0], dtype=F64))
+        muts.append(F.work("relative rotation exactly pi", flip))
+        if slot == "so2":
+            muts.append(F.work("-R (every knot turned by pi, det +1)", -x))
     if slot == "se3":
         last_row = x.clone()
         last_row[..., 3, 0] = 0.1
         muts.append(F.bad("SE(3) last row [0.1, 0, 0, 1]", last_row))
         muts.append(F.work("translations 1e6", torch.cat((torch.cat((x[..., :3, :3], x[..., :3, 3:] * 1e6), -1), x[..., 3:, :]), -2)))
+    if slot == "se2":
+        last_row = x.clone()
+        last_row[..., 2, 0] = 0.1
+        muts.append(F.bad("SE(2) last row [0.1, 0, 1]", last_row))
+        muts.append(F.work("translations 1e6", torch.cat((torch.cat((x[..., :2, :2], x[..., :2, 2:] * 1e6), -1), x[..., 2:, :]), -2)))
     if slot in ("rd", "positions"):
         muts.append(F.work("positions 1e6", x * 1e6))
         muts.append(F.work("repeated knots", x[..., :1, :].expand_as(x).contiguous()))
@@ -280,7 +305,15 @@ def _evaluate_cases(kind, batch, trainable, jacobians=False):
     return cases
 
 
-EVAL_PARAMS = [(k, b, tr) for k in KINDS for b in BATCHES for tr in (False, True)]
+def _alternating(flag_values=(False, True)):
+    """(kind, batch, flag) for every kind and batch shape: both flag values for the batch (), one for
+    the others, alternating over kinds and batches (each kind sees both values, each (batch, value)
+    pair half of the kinds)."""
+    return [(k, b, f) for i, k in enumerate(KINDS) for j, b in enumerate(BATCHES)
+            for f in (flag_values if b == () else (flag_values[(i + j) % 2],))]
+
+
+EVAL_PARAMS = _alternating()
 
 
 @pytest.mark.parametrize("kind, batch, trainable", EVAL_PARAMS, ids=[f"{k}-{b}-{'tr' if t else 'fixed'}" for k, b, t in EVAL_PARAMS])
@@ -335,8 +368,11 @@ def _backward_cases(kind, batch, graph_knots):
     return F.single_slot_cases(entry, fn, base, mutations)
 
 
-@pytest.mark.parametrize("graph_knots", [False, True], ids=["delta", "graph-knots"])
-@pytest.mark.parametrize("kind, batch", [(k, b) for k in KINDS for b in BATCHES])
+BACKWARD_PARAMS = _alternating()
+
+
+@pytest.mark.parametrize("kind, batch, graph_knots", BACKWARD_PARAMS,
+                         ids=[f"{k}-{b}-{'graph-knots' if g else 'delta'}" for k, b, g in BACKWARD_PARAMS])
 def test_backward_inputs(kind, batch, graph_knots):
     F.assert_clean(F.run_cases(_backward_cases(kind, batch, graph_knots)), f"{kind}{batch} backward")
 
@@ -460,7 +496,7 @@ LAYER_N = 6
 
 def _layer_cases(group):
     dim = 2 if group == "rd" else None
-    D = {"so3": 3, "se3": 6, "so3xr3": 6, "rd": 2}[group]
+    D = {"so3": 3, "se3": 6, "so3xr3": 6, "rd": 2, "se2": 3, "so2": 1}[group]
     g = torch.Generator().manual_seed(5)
     tangents = 0.3 * torch.randn(5, LAYER_N, D, generator=g, dtype=F64)
     t_max = T0 + (LAYER_N - K + 1) * DT
@@ -489,7 +525,7 @@ def _layer_cases(group):
         "tangents": tan,
         "t": _time_mutations(ts.SplineLayer(group, LAYER_N, K, DT, T0, dim=dim).spline(tangents), t, (5,)),
         "derivatives": F.override(F.int_mutations(2, low=0, high=3), numpy_int64=F.EITHER) + [F.work("0", 0), F.work("3", 3)],
-        "group": F.choice_mutations(group) + [F.bad("a group with another tangent size", "se3" if group in ("so3", "rd") else "so3")],
+        "group": F.choice_mutations(group) + [F.bad("a group with another tangent size", "se3" if group in ("so3", "rd", "se2", "so2") else "so3")],
         "num_knots": F.override(F.int_mutations(LAYER_N, low=K), numpy_int64=F.EITHER),
         "order": F.int_mutations(K, low=2, high=LAYER_N),
         "dt": F.scalar_mutations(DT, positive=True),
@@ -520,6 +556,6 @@ def _layer_cases(group):
     return cases
 
 
-@pytest.mark.parametrize("group", ["rd", "so3", "se3", "so3xr3"])
+@pytest.mark.parametrize("group", KINDS)
 def test_spline_layer_inputs(group):
     F.assert_clean(F.run_cases(_layer_cases(group)), f"SplineLayer({group!r})")

@@ -143,8 +143,13 @@ ROUND_TRIPS = {
     "copy.deepcopy": lambda s, *a: copy.deepcopy(s),
 }
 STATES = ("fresh", "pending", "retracted", "popped")
-PARAMS = [(k, tr, b, st) for k in KINDS for tr in (False, True) for b in ((), (2, 3)) for st in STATES
-          if tr or st in ("fresh", "popped")]
+BATCHES = ((), (2, 3))
+# Every kind in every state (trainable: all four; fixed: fresh and popped), each in one batch shape,
+# alternating so that every kind sees both shapes and every (trainable, state, shape) occurs for
+# half of the kinds; "pending" (a step not folded in) in both shapes for every kind.
+PARAMS = [(k, tr, b, st) for i, k in enumerate(KINDS) for tr in (False, True) for j, st in enumerate(STATES)
+          if tr or st in ("fresh", "popped")
+          for b in (BATCHES if tr and st == "pending" else (BATCHES[(i + j + tr) % 2],))]
 
 
 @pytest.mark.parametrize("path", list(ROUND_TRIPS))

@@ -28,11 +28,15 @@ def identity_knots(kind, n, dtype=torch.float64):
         return (eye3,)
     if kind == "se3":
         return (torch.eye(4, dtype=dtype).expand(n, 4, 4),)
+    if kind == "se2":
+        return (eye3,)
+    if kind == "so2":
+        return (torch.eye(2, dtype=dtype).expand(n, 2, 2),)
     return (eye3, torch.zeros(n, 3, dtype=dtype))
 
 
 def identity_value(kind, m, dtype=torch.float64):
-    size = {"rd": None, "so3": 3}.get(kind, 4)
+    size = {"rd": None, "so3": 3, "se2": 3, "so2": 2}.get(kind, 4)
     return torch.zeros(m, 3, dtype=dtype) if size is None else torch.eye(size, dtype=dtype).expand(m, size, size)
 
 
@@ -117,6 +121,37 @@ def test_relative_rotation_of_exactly_pi(axis):
     assert turns[0] * turns[1] < 0
 
 
+@pytest.mark.parametrize("kind", ["so2", "se2"])
+def test_planar_relative_rotation_of_exactly_pi(kind):
+    """The planar half turn: so2.log returns +π for it (never -π), so the spline turns counter-clockwise
+    through it (ω ≥ 0 and d = +π), agrees with the product rule, has finite gradients, and a knot
+    perturbed by ±1e-9 rad around the half turn flips the direction of travel."""
+    def knots_at(angle):
+        R = ts.so2.exp(torch.tensor([[0.0], [0.0], [angle], [angle], [angle]], dtype=torch.float64))
+        if kind == "so2":
+            return R
+        p = torch.tensor([[0.0, 0.0], [0.5, 0.0], [1.0, 1.0], [1.5, 1.0], [2.0, 1.0]], dtype=torch.float64)
+        return ts.se2.from_rotation_translation(R, p)
+
+    knots = knots_at(math.pi)
+    rotations = knots[..., :2, :2]
+    d = ts.so2.log(rotations[1].T @ rotations[2])
+    assert float(d) == pytest.approx(math.pi, abs=1e-12)
+    spline = make_spline(kind, knots, order=4, dt=1.0, trainable=True)
+    t = torch.linspace(spline.t0, spline.t_max, 31, dtype=torch.float64)
+    out = check_finite_gradients(spline, t)
+    with torch.no_grad():
+        product = spline.evaluate(t, 2, method="product")
+    torch.testing.assert_close(out.velocity, product.velocity, atol=1e-12, rtol=0)
+    omega = out.velocity.detach()[..., -1]
+    assert bool((omega >= -1e-12).all()) and float(omega.max()) > 1.0
+    turns = []
+    for eps in (-1e-9, 1e-9):
+        mid = make_spline(kind, knots_at(math.pi + eps), order=4, dt=1.0).evaluate(torch.tensor([1.5], dtype=torch.float64), 1)
+        turns.append(float(mid.velocity[0, -1]))
+    assert turns[0] * turns[1] < 0
+
+
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("dt", [1e-6, 1e6])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
@@ -185,7 +220,8 @@ def test_float32_epoch_times_are_refused():
 
 # float32 against float64 (relative to 1 + max|x|) for knot steps of 0.6 rad ("moderate") and 3.0 rad
 # ("near_pi"), worst over the cases below, stated in the README with a factor ~2 margin.
-# Measured (k = 4, 6; 3 seeds; dt = 0.1 s): value 5.7e-7, velocity 9.5e-7, acceleration 1.5e-6.
+# Measured (k = 4, 6; 3 seeds; dt = 0.1 s): value 5.7e-7 (planar kinds: 7.9e-7, SO2 near π), velocity
+# 9.6e-7, acceleration 1.5e-6.
 FLOAT32_BOUNDS = {"moderate": (1.2e-6, 2e-6, 3e-6), "near_pi": (1.2e-6, 2e-6, 3e-6)}
 
 

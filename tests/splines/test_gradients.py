@@ -7,7 +7,7 @@ from torch.autograd import gradcheck, gradgradcheck
 
 import torchspline as ts
 
-from ..conftest import KINDS, SPLINE_CLASSES, autograd_nodes, random_walk_knots
+from ..conftest import KINDS, LIE_KINDS, SPLINE_CLASSES, autograd_nodes, random_walk_knots
 from .gradient_helpers import TANGENT, knot_configuration, perturbed_knots, spline_from, tangent_cotangent
 
 F64 = torch.float64
@@ -27,14 +27,19 @@ def _times(spline, where):
     return spline.t0 + (i + u) * spline.dt
 
 
+CONFIGS = ("random", "identity", "near_pi")
+
+
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("k", [2, 3, 4, 5, 6])
-@pytest.mark.parametrize("config", ["random", "identity", "near_pi"])
+@pytest.mark.parametrize("config", CONFIGS)
 def test_gradcheck_wrt_knots(kind, k, config):
     """value, velocity, acceleration w.r.t. knots parameterized as Exp(δ) X̄, at u = 0 and u → 1.
 
-    Full Jacobian comparison for k = 4; fast mode (a random projection vᵀJu, which any wrong
-    gradient fails with probability 1) for the other orders to keep the suite quick."""
+    Full Jacobian comparison for k = 4 in one configuration per kind (cycling through the three over
+    the kinds, so each configuration gets full comparisons); fast mode (a random projection vᵀJu,
+    which any wrong gradient fails with probability 1) for the rest to keep the suite quick."""
+    full = k == 4 and config == CONFIGS[KINDS.index(kind) % len(CONFIGS)]
     base = knot_configuration(kind, k + 1, config, seed=k)
     spline = spline_from(kind, base, k)
     t = torch.cat((_times(spline, "u0"), _times(spline, "u1")))
@@ -43,7 +48,7 @@ def test_gradcheck_wrt_knots(kind, k, config):
     def f(delta):
         return _outputs(spline_from(kind, perturbed_knots(kind, base, delta), k).evaluate(t, 2), 2)
 
-    assert gradcheck(f, (delta,), atol=1e-6, fast_mode=k != 4)
+    assert gradcheck(f, (delta,), atol=1e-6, fast_mode=not full)
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -84,7 +89,7 @@ def test_gradgradcheck(kind, k):
     assert gradgradcheck(f, (delta, t), atol=1e-6, fast_mode=(kind, k) != ("so3", 4))
 
 
-@pytest.mark.parametrize("kind", ["so3", "se3"])
+@pytest.mark.parametrize("kind", ["so3", "se3", "se2", "so2"])
 def test_gradcheck_through_a_network(kind):
     """A small MLP maps a feature vector to knot tangents, Exp maps them onto the group, and the
     spline turns them into poses; gradients w.r.t. the network weights are exact."""
@@ -93,7 +98,7 @@ def test_gradcheck_through_a_network(kind):
     z = torch.randn(3, dtype=F64, generator=g)
     W1 = (0.5 * torch.randn(3, 4, dtype=F64, generator=g)).requires_grad_(True)
     W2 = (0.5 * torch.randn(4, N * D, dtype=F64, generator=g)).requires_grad_(True)
-    exp = ts.so3.exp if kind == "so3" else ts.se3.exp
+    exp = {"so3": ts.so3.exp, "se3": ts.se3.exp, "se2": ts.se2.exp, "so2": ts.so2.exp}[kind]
     t = torch.tensor([0.31, 1.05, 1.63], dtype=F64)
 
     def f(W1, W2):
@@ -134,15 +139,18 @@ def test_analytic_backward_equals_autograd(kind, k, dtype):
         assert (a - b).abs().max() <= tol * scale, (float((a - b).abs().max()), float(scale))
 
 
-@pytest.mark.parametrize("kind", ["so3", "se3", "so3xr3"])
+@pytest.mark.parametrize("kind", LIE_KINDS)
 def test_knot_gradient_is_tangential(kind):
-    """The matrix gradient is the tangential one: G = ½ g^ R (SO3), [[½(g_ω - p×g_v)^ R, g_v], [0, 0]] (SE3)."""
+    """The matrix gradient is the tangential one: G = ½ g^ R (SO3), [[½(g_ω - p×g_v)^ R, g_v], [0, 0]] (SE3),
+    and the planar analogues of ts.se2 / ts.so2."""
     knots = random_walk_knots(kind, 7, (), step=1.0)
     t = torch.linspace(0.3, 0.3 + 4 * 0.7, 9, dtype=F64)
     cot, raw, leaves = _grads(kind, knots, t, 2, "analytic", 4)
     for X, G, g in zip(leaves, raw, cot[1:]):
         X = X.detach()
-        if X.shape[-1] == 3 and X.shape[-2] == 3:
+        if kind in ("se2", "so2"):
+            expected = getattr(ts, kind).tangential_matrix_gradient(X, g)
+        elif X.shape[-1] == 3 and X.shape[-2] == 3:
             expected = ts.so3.tangential_matrix_gradient(X, g)
         elif X.shape[-1] == 4:
             expected = ts.se3.tangential_matrix_gradient(X, g)

@@ -26,25 +26,22 @@ def test_blocks_match_finite_differences(kind, k):
     assert J.value.shape == (5, k, D, D) and J.acceleration.shape == (5, k, D, D)
     ref = spline.evaluate(t, 2)
     h = 1e-6
+    queries = torch.arange(5)
+    # Every query m gets its own knot set with knot start_m + j moved by ±h e_b: the 2 × 5 sets are
+    # one batched spline (batch (2, 5), sign × query) evaluated at per-trajectory times t_m.
+    t_each = t.view(1, 5, 1).expand(2, 5, 1)
     for j in range(k):
         for b in range(D):
-            outs = []
-            for sign in (1.0, -1.0):
-                delta = torch.zeros(5, N, D, dtype=F64)
-                delta[torch.arange(5), J.start_index + j, b] = sign * h  # one knot per query
-                # evaluate each query with its own perturbed knot set
-                vals = []
-                for m in range(5):
-                    sp = spline_from(kind, perturbed_knots(kind, base, delta[m]), k)
-                    vals.append(sp.evaluate(t[m : m + 1], 2))
-                outs.append(vals)
-            for m in range(5):
-                plus, minus = outs[0][m], outs[1][m]
-                fd_value = (left_error(kind, plus.value, ref.value[m : m + 1]) - left_error(kind, minus.value, ref.value[m : m + 1])) / (2 * h)
-                fd_vel = (plus.velocity - minus.velocity) / (2 * h)
-                fd_acc = (plus.acceleration - minus.acceleration) / (2 * h)
-                for fd, block in ((fd_value, J.value), (fd_vel, J.velocity), (fd_acc, J.acceleration)):
-                    assert torch.allclose(block[m, j, :, b], fd[0], atol=2e-6, rtol=1e-6), (m, j, b)
+            delta = torch.zeros(2, 5, N, D, dtype=F64)
+            delta[0, queries, J.start_index + j, b] = h
+            delta[1, queries, J.start_index + j, b] = -h
+            out = spline_from(kind, perturbed_knots(kind, base, delta), k).evaluate(t_each, 2)
+            value, vel, acc = (x[:, :, 0] for x in (out.value, out.velocity, out.acceleration))  # (2, 5, ·)
+            fd_value = (left_error(kind, value[0], ref.value) - left_error(kind, value[1], ref.value)) / (2 * h)
+            fd_vel = (vel[0] - vel[1]) / (2 * h)
+            fd_acc = (acc[0] - acc[1]) / (2 * h)
+            for fd, block in ((fd_value, J.value), (fd_vel, J.velocity), (fd_acc, J.acceleration)):
+                assert torch.allclose(block[:, j, :, b], fd, atol=2e-6, rtol=1e-6), (j, b)
 
 
 @pytest.mark.parametrize("kind", KINDS)

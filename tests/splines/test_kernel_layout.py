@@ -6,7 +6,7 @@ a. Chunking: ``CHUNK_ELEMENTS`` (and ``MIN_CHUNK_QUERIES``) are patched down so 
    (ragged last chunk; one query per chunk when the value is below the batch size); outputs,
    gradients w.r.t. ``delta`` and t, and Jacobian blocks must equal the unchunked run.
 b. Reference layout: :func:`recursive_forward` / :func:`recursive_backward` are layout-agnostic, so
-   they run here on :class:`KernelOps` made of ``torchspline.so3`` / ``se3`` (vectors (..., D),
+   they run here on :class:`KernelOps` made of ``torchspline.so3`` / ``se3`` / ``se2`` / ``so2`` (vectors (..., D),
    elements (..., n, n)) on inputs prepared independently from the knots (knot_differences,
    gather_windows, basis.weights). The reference path is itself checked against autograd, and the
    spline's fast path (component-major, analytic backward) against it.
@@ -25,12 +25,15 @@ from torchspline.splines import _lie_group
 from torchspline.splines._lie_group import KernelOps, recursive_backward, recursive_forward, weights_gradient_to_u
 from torchspline.splines.base import gather_windows
 
-from ..conftest import SPLINE_CLASSES, random_walk_knots
+from ..conftest import LIE_KINDS, SPLINE_CLASSES, random_walk_knots
 
 F32, F64 = torch.float32, torch.float64
 NAMES = ("value", "velocity", "acceleration", "jerk")
-KINDS = ("so3", "se3", "so3xr3")
+KINDS = LIE_KINDS  # the Lie-group kernels (R^d has none)
 EXACT = dict(rtol=1e-12, atol=1e-12)
+# The functional module of each single-group kind, its matrix size and tangent size (the reference
+# layout below is built from these, not from the library's kind objects).
+GROUPS = {"so3": (ts.so3, 3, 3), "se3": (ts.se3, 4, 6), "se2": (ts.se2, 3, 3), "so2": (ts.so2, 2, 1)}
 
 
 def make(kind, batch=(), num_knots=8, order=4, seed=0, dt=0.8, t0=-0.4, trainable=False, dtype=F64, step=0.8):
@@ -113,12 +116,14 @@ LAYOUTS = {
 
 # CHUNK_ELEMENTS = 7: chunks of 7 queries (single), 3 (batch of 2), 1 (query batch (2, 3), below
 # the batch size); = 1 with a batch of 2: one query per chunk. M = 19 leaves a ragged last chunk.
-CHUNK_CASES = [(order, layout, 7) for order in (2, 4) for layout in sorted(LAYOUTS)] + [(4, "shared", 1)]
+# Every kind runs every layout, at order 2 or 4 alternately (so each kind sees both orders and each
+# (layout, order) pair occurs for half of the kinds), and the one-query-per-chunk case.
+CHUNK_CASES = [(kind, (2, 4)[(i + j) % 2], layout, 7) for i, kind in enumerate(KINDS) for j, layout in enumerate(sorted(LAYOUTS))]
+CHUNK_CASES += [(kind, 4, "shared", 1) for kind in KINDS]
 M = 19
 
 
-@pytest.mark.parametrize("order, layout, chunk", CHUNK_CASES)
-@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("kind, order, layout, chunk", CHUNK_CASES)
 def test_chunked_equals_unchunked(kind, order, layout, chunk, monkeypatch):
     batch, t_batch = LAYOUTS[layout]
     spline = make(kind, batch, order=order, seed=order, trainable=True)
@@ -160,12 +165,12 @@ def test_chunked_equals_unchunked(kind, order, layout, chunk, monkeypatch):
                      [jac.value, jac.velocity, jac.acceleration])
 
 
-@pytest.mark.parametrize("kind", ["so3", "se3"])
+@pytest.mark.parametrize("kind", list(GROUPS))
 def test_chunked_gradient_for_knots_with_a_graph(kind, monkeypatch):
     """Knots that require grad (a network's output): the tangential knot gradient is chunk-independent."""
     base = random_walk_knots(kind, 7, (2,), F64, torch.Generator().manual_seed(5))[0]
-    group = ts.so3 if kind == "so3" else ts.se3
-    phi = (0.1 * torch.randn(2, 7, 3 if kind == "so3" else 6, generator=torch.Generator().manual_seed(6), dtype=F64))
+    group, _, D = GROUPS[kind]
+    phi = (0.1 * torch.randn(2, 7, D, generator=torch.Generator().manual_seed(6), dtype=F64))
     t = query_times(make(kind, (2,), num_knots=7), (2,), 17, seed=7)
 
     def grads():
@@ -188,8 +193,7 @@ def reference_ops(kind):
     """KernelOps from the public component-last functions: vectors (..., D), elements (..., n, n).
 
     dot keeps its (size-1) component dim so that ∂L/∂λ (..., 1) broadcasts like the weights λ (..., 1)."""
-    L = ts.so3 if kind == "so3" else ts.se3
-    n = 3 if kind == "so3" else 4
+    L, n, _ = GROUPS[kind]
     return KernelOps(
         element_shape=(n, n),
         exp=L.exp,
@@ -206,12 +210,12 @@ def reference_ops(kind):
     )
 
 
-def reference_inputs(spline, knots, t, R):
+def reference_inputs(kind, spline, knots, t, R):
     """X0, A_j, d_j, λ^(r)_j in the standard layout, from the knots and the times only.
 
     λ^(r)_j = d^r λ_{j+1}/du^r as (..., M, 1); up to R derivatives."""
     k = spline.order
-    L = ts.so3 if isinstance(spline, ts.SO3Spline) else ts.se3
+    L = GROUPS[kind][0]
     start = spline.segment_start(t)
     u = spline.normalized_time(t, start)
     d_all = spline.knot_differences(knots)  # (*B, N-1, D)
@@ -224,7 +228,8 @@ def reference_inputs(spline, knots, t, R):
     return X0, A, d, lam
 
 
-REF_CASES = [("so3", 2), ("so3", 4), ("so3", 5), ("se3", 2), ("se3", 4), ("se3", 5)]
+REF_CASES = [("so3", 2), ("so3", 4), ("so3", 5), ("se3", 2), ("se3", 4), ("se3", 5), ("se2", 2), ("se2", 4), ("se2", 5),
+             ("so2", 2), ("so2", 4), ("so2", 5)]
 
 
 @pytest.mark.parametrize("per_trajectory", [False, True])
@@ -232,7 +237,7 @@ REF_CASES = [("so3", 2), ("so3", 4), ("so3", 5), ("se3", 2), ("se3", 4), ("se3",
 def test_reference_layout_forward_matches_evaluate(kind, order, per_trajectory):
     spline = make(kind, (2,), order=order, seed=20 + order, dt=0.8)
     t = query_times(spline, (2,) if per_trajectory else (), 13, seed=21)
-    X0, A, d, lam = reference_inputs(spline, spline.knots, t, 3)
+    X0, A, d, lam = reference_inputs(kind, spline, spline.knots, t, 3)
     ref, _ = recursive_forward(reference_ops(kind), X0, A, d, lam, 3, keep=False)
     out = outputs(spline.evaluate(t, 3))
     assert_all_close(out, [x / spline.dt**r for r, x in enumerate(ref)], rtol=1e-11, atol=1e-11)
@@ -244,11 +249,11 @@ def test_reference_layout_forward_matches_evaluate(kind, order, per_trajectory):
 def _reference_vjp_by_autograd(kind, spline, t, cots):
     """∂L/∂d_j, ∂L/∂η (X_i Exp(η)), ∂L/∂λ^(r)_j by autograd through the reference forward, with
     L = <G, value> + Σ_r <g_r, r-th u-derivative>."""
-    L = ts.so3 if kind == "so3" else ts.se3
-    X0, A, d, lam = reference_inputs(spline, spline.knots, t, 3)
+    L, _, D = GROUPS[kind]
+    X0, A, d, lam = reference_inputs(kind, spline, spline.knots, t, 3)
     d = [x.detach().clone().requires_grad_(True) for x in d]
     lam = [[x.detach().clone().requires_grad_(True) for x in row] for row in lam]
-    eta = torch.zeros(*X0.shape[:-2], 3 if kind == "so3" else 6, dtype=F64, requires_grad=True)
+    eta = torch.zeros(*X0.shape[:-2], D, dtype=F64, requires_grad=True)
     A = [L.exp(lam[0][j] * d[j]) for j in range(len(d))]
     outs, _ = recursive_forward(reference_ops(kind), X0 @ L.exp(eta), A, d, lam, 3, keep=False)
     loss = sum((o * c).sum() for o, c in zip(outs, cots))
@@ -264,11 +269,11 @@ def _reference_vjp_by_autograd(kind, spline, t, cots):
 def test_reference_layout_backward(kind, order, per_trajectory):
     """recursive_backward in the reference layout equals autograd through the reference forward, and
     the component-major kernel's recursive_backward equals it step by step (g_d, g_η, g_λ)."""
-    L = ts.so3 if kind == "so3" else ts.se3
+    L = GROUPS[kind][0]
     spline = make(kind, (2,), order=order, seed=30 + order, dt=0.8)
     t = query_times(spline, (2,) if per_trajectory else (), 11, seed=31)
     ops = reference_ops(kind)
-    X0, A, d, lam = reference_inputs(spline, spline.knots, t, 4)  # λ up to λ⁗ for ∂/∂u
+    X0, A, d, lam = reference_inputs(kind, spline, spline.knots, t, 4)  # λ up to λ⁗ for ∂/∂u
     outs, state = recursive_forward(ops, X0, A, d, lam, 3, keep=True)
     cots = cotangents(outs, 32)  # G (value, a matrix), then cotangents of ω, ω̇, ω̈
     g_value = L.right_tangent_gradient(outs[0], cots[0])
@@ -320,7 +325,7 @@ def test_spline_gradients_match_reference_layout_autograd(kind, order, per_traje
 
     spline.delta.grad = None
     t_ref = t.detach().clone().requires_grad_(True)
-    X0, A, d, lam = reference_inputs(spline, spline.knots, t_ref, 3)  # spline.knots records Exp(δ)·X̄
+    X0, A, d, lam = reference_inputs(kind, spline, spline.knots, t_ref, 3)  # spline.knots records Exp(δ)·X̄
     ref, _ = recursive_forward(reference_ops(kind), X0, A, d, lam, 3, keep=False)
     ref = [x / spline.dt**r for r, x in enumerate(ref)]
     assert_all_close(outs, [x.detach() for x in ref], rtol=1e-11, atol=1e-11)
@@ -344,7 +349,7 @@ def manual_knots(kind, spline):
     if kind == "so3xr3":
         R = ts.so3.exp(spline.rotation.delta.detach()) @ spline.rotation.base_knots
         return (R, spline.position.base_knots + spline.position.delta.detach())
-    L = ts.so3 if kind == "so3" else ts.se3
+    L = GROUPS[kind][0]
     return (L.exp(spline.delta.detach()) @ spline.base_knots,)
 
 
@@ -387,7 +392,11 @@ def test_non_trainable_cache_sees_in_place_copy(kind):
     with torch.no_grad():
         if kind == "se3":
             buffer[1, 3] = ts.se3.exp(torch.tensor([0.3, -0.2, 0.1, 0.4, 0.2, -0.3], dtype=F64)) @ buffer[1, 3]
-        else:
+        elif kind == "se2":
+            buffer[1, 3] = ts.se2.exp(torch.tensor([0.3, -0.2, 0.4], dtype=F64)) @ buffer[1, 3]
+        elif kind == "so2":
+            buffer[1, 3] = ts.so2.exp(torch.tensor([0.4], dtype=F64)) @ buffer[1, 3]
+        else:  # SO3, and the rotations of SO3xR3
             buffer[1, 3] = ts.so3.exp(torch.tensor([0.4, 0.2, -0.3], dtype=F64)) @ buffer[1, 3]
     edited = evaluate_no_grad(spline, t)
     assert_differs(edited, after)
@@ -491,7 +500,7 @@ def test_to_float32_after_float64_evaluation(kind, trainable):
     assert_all_close(out64, expected64, rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.parametrize("kind", ["so3", "se3"])
+@pytest.mark.parametrize("kind", list(GROUPS))
 def test_inference_mode(kind):
     """torch.inference_mode() works like no_grad: for a trainable spline (whose retracted knots are
     inference tensors) and for a spline built inside inference mode."""

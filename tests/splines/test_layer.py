@@ -12,7 +12,7 @@ import torchspline as ts
 
 from tests.conftest import KINDS, autograd_nodes, tangent_difference
 
-DIMS = {"rd": 2, "so3": 3, "se3": 6, "so3xr3": 6}
+DIMS = {"rd": 2, "so3": 3, "se3": 6, "so3xr3": 6, "se2": 3, "so2": 1}
 
 
 def make_layer(kind, num_knots=7, order=4):
@@ -39,6 +39,8 @@ def test_knots_are_the_mapped_tangents(kind):
         "so3": lambda: ts.so3.exp(x),
         "se3": lambda: ts.se3.exp(x),
         "so3xr3": lambda: ts.se3.from_rotation_translation(ts.so3.exp(x[..., 3:]), x[..., :3]),
+        "se2": lambda: ts.se2.exp(x),
+        "so2": lambda: ts.so2.exp(x),
     }[kind]()
     torch.testing.assert_close(spline.knots, expected, rtol=0, atol=1e-14)
     assert (spline.order, spline.dt, spline.t0, spline.t_max) == (layer.order, layer.dt, layer.t0, layer.t_max)

@@ -1,4 +1,4 @@
-"""SO3Spline, SE3Spline and SO3xR3Spline: recursive vs product rule, finite differences, continuity,
+"""SO3Spline, SE3Spline, SO3xR3Spline, SE2Spline and SO2Spline: recursive vs product rule, finite differences, continuity,
 identity knots, left invariance and batch semantics, for orders 2..7.
 
 The max |recursive - product| per kind and order is printed with ``pytest -s -k recursive_equals``.
@@ -85,12 +85,17 @@ def test_identity_knots(kind, k, method):
         assert torch.count_nonzero(getattr(out, name)) == 0
 
 
-@pytest.mark.parametrize("kind", ["so3", "se3"])
+@pytest.mark.parametrize("kind", ["so3", "se3", "se2", "so2"])
 @pytest.mark.parametrize("k", [2, 4, 6])
 def test_left_invariance(kind, k, generator):
     """The spline of (A·X_n) is A·(spline of X_n), with the same body velocity, acceleration, jerk."""
     spline = random_spline(kind, order=k, seed=30 + k)
-    A = ts.so3.exp(torch.tensor([0.3, -1.2, 2.0], dtype=torch.float64))
+    if kind in ("se2", "so2"):
+        A = ts.so2.exp(torch.tensor([2.4], dtype=torch.float64))
+        if kind == "se2":
+            A = ts.se2.from_rotation_translation(A, torch.tensor([1.0, -2.0], dtype=torch.float64))
+    else:
+        A = ts.so3.exp(torch.tensor([0.3, -1.2, 2.0], dtype=torch.float64))
     if kind == "se3":
         A = ts.se3.from_rotation_translation(A, torch.tensor([1.0, -2.0, 0.5], dtype=torch.float64))
     moved = type(spline)(A @ spline.knots, order=k, dt=spline.dt, t0=spline.t0)
@@ -137,9 +142,9 @@ def _knot_tensors(spline):
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_float32_agrees_with_float64(kind, generator):
-    """float32 agreement relative to 1 + |x| (dt = 0.7, knot steps ~0.6 rad). Measured over the four
-    kinds: value ≤ 4.6e-7, velocity ≤ 9.6e-7, acceleration ≤ 2.7e-6, jerk ≤ 6.0e-6; asserted with
-    ~3-5x margin."""
+    """float32 agreement relative to 1 + |x| (dt = 0.7, knot steps ~0.6 rad). Measured over the six
+    kinds: value ≤ 6.2e-7, velocity ≤ 9.6e-7, acceleration ≤ 2.7e-6, jerk ≤ 7.9e-6 (value and jerk:
+    SE2); asserted with ~2.5-5x margin."""
     spline64 = random_spline(kind, order=5, batch=(2,), seed=50)
     spline32 = type(spline64)(*(k.float() for k in _knot_tensors(spline64)), order=5, dt=spline64.dt, t0=spline64.t0)
     t = torch.linspace(spline64.t0, spline64.t_max, 200, dtype=torch.float64)
@@ -160,8 +165,8 @@ def test_output_shapes_and_missing_derivatives(kind):
     assert out.velocity is None and out.acceleration is None and out.jerk is None
     out = spline.evaluate(t, derivatives=2)
     assert out.jerk is None
-    value_shape = {"rd": (3,), "so3": (3, 3), "se3": (4, 4), "so3xr3": (4, 4)}[kind]
-    tangent = {"rd": 3, "so3": 3, "se3": 6, "so3xr3": 6}[kind]
+    value_shape = {"rd": (3,), "so3": (3, 3), "se3": (4, 4), "so3xr3": (4, 4), "se2": (3, 3), "so2": (2, 2)}[kind]
+    tangent = {"rd": 3, "so3": 3, "se3": 6, "so3xr3": 6, "se2": 3, "so2": 1}[kind]
     assert out.value.shape == (2, 5, *value_shape)
     assert out.velocity.shape == out.acceleration.shape == (2, 5, tangent)
     empty = spline.evaluate(t[:0], derivatives=3)

@@ -2,10 +2,10 @@
 
 The central property: the curve on the time range that the spline covers before and after the
 change is unchanged — value, velocity, acceleration, jerk and the Jacobian blocks — for all kinds ×
-orders 2..6 × batch shapes, with and without a pending tangent step. Then the bookkeeping (t0 after
-many pops and extends against one long spline of all the knots), the fill rules (a constant-velocity
-motion is continued exactly), the errors, optimizers after the parameter is replaced, serialization
-and float32.
+orders 2..6 × batch shapes (two per order), with and without a pending tangent step. Then the
+bookkeeping (t0 after many pops and extends against one long spline of all the knots), the fill
+rules (a constant-velocity motion is continued exactly), the errors, optimizers after the parameter
+is replaced, serialization and float32.
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ def knot_tensors(spline) -> tuple[torch.Tensor, ...]:
 
 def trailing(kind: str) -> tuple[int, ...]:
     """Trailing dims per knot tensor of a kind, for slicing along the knot dimension."""
-    return {"rd": (1,), "so3": (2,), "se3": (2,), "so3xr3": (2, 1)}[kind]
+    return {"rd": (1,), "so3": (2,), "se3": (2,), "so3xr3": (2, 1), "se2": (2,), "so2": (2,)}[kind]
 
 
 def knot_slice(kind, knots, start, stop):
@@ -109,8 +109,12 @@ def with_pending_step(spline, seed):
 
 
 # ---- 1. the overlap is unchanged -------------------------------------------------------------------
-@pytest.mark.parametrize("batch", BATCHES, ids=str)
-@pytest.mark.parametrize("order", range(2, 7))
+# Orders 2..6 × two of the three batch shapes each (a different one left out per order): every kind
+# sees every order and every batch shape, in 10 items per kind.
+ORDER_BATCHES = [(order, batch) for order in range(2, 7) for i, batch in enumerate(BATCHES) if i != order % 3]
+
+
+@pytest.mark.parametrize("order, batch", ORDER_BATCHES, ids=[f"{o}-{b}" for o, b in ORDER_BATCHES])
 @pytest.mark.parametrize("kind", KINDS)
 def test_extend_append_pop_leave_the_overlap_unchanged(kind, order, batch):
     """extend_to (extrapolate) → append_knots → pop_front(2), each compared with the spline before it
@@ -211,7 +215,14 @@ def test_extrapolate_continues_a_constant_velocity_motion_exactly(kind):
     dt, N = 0.2, 6
     n = torch.arange(N + 4, dtype=F64)
     step = torch.tensor([0.1, -0.3, 0.2], dtype=F64)  # SO3xR3: the position knots' step
-    if kind == "se3":
+    if kind == "se2":
+        xi = torch.tensor([0.3, -0.2, 0.4], dtype=F64)
+        X0 = ts.se2.exp(torch.tensor([1.0, 2.0, -2.0], dtype=F64))
+        truth = [X0 @ ts.se2.exp(n[:, None] * xi)]
+    elif kind == "so2":
+        xi, X0 = torch.tensor([0.4], dtype=F64), ts.so2.exp(torch.tensor([-2.0], dtype=F64))
+        truth = [X0 @ ts.so2.exp(n[:, None] * xi)]
+    elif kind == "se3":
         xi = torch.tensor([0.3, -0.2, 0.1, 0.4, -0.5, 0.2], dtype=F64)
         X0 = ts.se3.exp(torch.tensor([1.0, 2.0, 3.0, 0.5, 0.4, -2.0], dtype=F64))
         truth = [X0 @ ts.se3.exp(n[:, None] * xi)]
@@ -394,7 +405,7 @@ def test_extend_to_errors(kind):
     assert s.num_knots == 6
 
 
-@pytest.mark.parametrize("kind", ("rd", "so3", "se3"))
+@pytest.mark.parametrize("kind", ("rd", "so3", "se3", "se2", "so2"))  # SO3xR3: the test after this one
 def test_append_knots_validates_like_the_constructor(kind):
     s = random_spline(kind, order=4, num_knots=6, batch=(2,))
     (good,) = knot_slice(kind, random_walk_knots(kind, 2, (2,), F64), 0, 2)
@@ -410,8 +421,8 @@ def test_append_knots_validates_like_the_constructor(kind):
     if kind == "rd":
         cases.append((good[..., :2], ValueError, "shape"))
     else:
-        cases.append((2.0 * good, ValueError, "not rotation matrices|not SE\\(3\\)"))
-        cases.append((good[..., :3, :3] if kind == "se3" else good[..., :2, :], ValueError, "shape"))
+        cases.append((2.0 * good, ValueError, "not rotation matrices|not SE\\([23]\\)"))
+        cases.append((good[..., :-1, :-1] if kind in ("se3", "se2") else good[..., :-1, :], ValueError, "shape"))
     for bad, error, message in cases:
         with pytest.raises(error, match=message):
             s.append_knots(bad)
@@ -452,6 +463,10 @@ def test_knots_with_a_graph_are_refused(kind):
         knots = (ts.so3.exp(leaf) @ knots[0],)
     elif kind == "se3":
         knots = (ts.se3.exp(torch.cat((leaf, leaf))) @ knots[0],)
+    elif kind == "se2":
+        knots = (ts.se2.exp(leaf) @ knots[0],)
+    elif kind == "so2":
+        knots = (ts.so2.exp(leaf[:1]) @ knots[0],)
     else:
         knots = (ts.so3.exp(leaf) @ knots[0], knots[1] + leaf)
     s = make_spline(kind, *knots, order=4, trainable=None)

@@ -21,20 +21,26 @@ from ..conftest import KINDS, LIE_KINDS, SPLINE_CLASSES, interior_times, make_sp
 F64 = torch.float64
 NAMES = ("value", "velocity", "acceleration", "jerk")
 NOISE = 0.01  # rad (and m): RMS size of the measurement noise
-NOISE_FLOOR = {"so3": NOISE**2, "se3": 2 * NOISE**2, "so3xr3": 2 * NOISE**2}  # E|residual|² at the truth
+# E|residual|² at the truth: NOISE² per rotation block and per translation block
+NOISE_FLOOR = {"so3": NOISE**2, "se3": 2 * NOISE**2, "so3xr3": 2 * NOISE**2, "se2": 2 * NOISE**2, "so2": NOISE**2}
 
 
 # ---- helpers ------------------------------------------------------------------------------------
 
 
-def _unit_tangents(g, n, size):
-    e = torch.randn(n, 3, generator=g, dtype=F64)
+def _unit_tangents(g, n, size, dim=3):
+    e = torch.randn(n, dim, generator=g, dtype=F64)
     return size * e / e.norm(dim=-1, keepdim=True)
 
 
 def _perturbed(kind, knots, g, size):
     """Every knot moved by exactly ``size`` (rad for the rotation, m for the translation) on the left."""
     n = knots[0].shape[-3]
+    if kind == "so2":
+        return (ts.so2.exp(_unit_tangents(g, n, size, 1)) @ knots[0],)
+    if kind == "se2":
+        xi = torch.cat((_unit_tangents(g, n, size, 2), _unit_tangents(g, n, size, 1)), dim=-1)
+        return (ts.se2.exp(xi) @ knots[0],)
     if kind == "so3":
         return (ts.so3.exp(_unit_tangents(g, n, size)) @ knots[0],)
     if kind == "se3":
@@ -46,12 +52,16 @@ def _perturbed(kind, knots, g, size):
 
 def _noisy(kind, value, g):
     """Measurements: the true value times Exp(noise) (SO3xR3: rotation times Exp, position plus noise),
-    each 3-block of the noise with RMS norm NOISE."""
+    each rotation and translation block of the noise (3-D, or planar 1-D and 2-D) with RMS norm NOISE."""
     m = value.shape[-3]
 
-    def noise():
-        return torch.randn(m, 3, generator=g, dtype=F64) * (NOISE / 3**0.5)
+    def noise(dim=3):
+        return torch.randn(m, dim, generator=g, dtype=F64) * (NOISE / dim**0.5)
 
+    if kind == "so2":
+        return value @ ts.so2.exp(noise(1))
+    if kind == "se2":
+        return value @ ts.se2.exp(torch.cat((noise(2), noise(1)), dim=-1))
     if kind == "so3":
         return value @ ts.so3.exp(noise())
     if kind == "se3":
@@ -175,14 +185,16 @@ def test_adam_fit_recovers_so3_trajectory(retract):
 
 @pytest.mark.parametrize("kind", LIE_KINDS)
 def test_lbfgs_fit_converges(kind):
-    """torch.optim.LBFGS with strong-Wolfe line search on the same problem (SO3Spline, SE3Spline and
-    SO3xR3Spline; SE(3)/SO3xR3 with 0.01 noise and a 0.3 perturbation in both rotation and
-    translation): one .step() call, max_iter 100, and a second .step() after retract_().
+    """torch.optim.LBFGS with strong-Wolfe line search on the same problem (SO3Spline, SE3Spline,
+    SO3xR3Spline, SE2Spline and SO2Spline; SE(3)/SO3xR3/SE(2) with 0.01 noise and a 0.3 perturbation
+    in both rotation and translation): one .step() call, max_iter 100, and a second .step() after
+    retract_().
 
-    The loss falls from 0.049 (SO3) / 0.66 (SE3) / 0.071 (SO3xR3) to the noise floor (measured 1.06e-4,
-    1.82e-4, 1.80e-4; E|noise|² = 1e-4 / 2e-4 / 2e-4) in ≈250 evaluations: asserted < 1.3 × floor.
-    The held-out max |tangent_difference(fit, truth)| (SO3 in rad; SE3, SO3xR3 the 6-vector) is
-    0.0045 / 0.0090 / 0.0096: asserted < 0.02."""
+    The loss falls from 0.049 (SO3) / 0.66 (SE3) / 0.071 (SO3xR3) / 0.20 (SE2) / 0.035 (SO2) to the
+    noise floor (measured 1.06e-4, 1.82e-4, 1.80e-4, 2.2e-4, 9.4e-5; E|noise|² = 1e-4 / 2e-4 / 2e-4 /
+    2e-4 / 1e-4) in ≈250 evaluations (SO2, whose spline is linear in the knot angles: 33): asserted
+    < 1.3 × floor. The held-out max |tangent_difference(fit, truth)| (SO3, SO2 in rad; SE3, SO3xR3
+    the 6-vector, SE2 the 3-vector) is 0.0045 / 0.0090 / 0.0096 / 0.0049 / 0.0036: asserted < 0.02."""
     t, measured, t_held, true_held, start = _fitting_problem(kind)
     spline = make_spline(kind, *start, order=4, dt=1.0, t0=0.0, trainable=True)
     floor = NOISE_FLOOR[kind]
@@ -423,6 +435,10 @@ def _graph_knots(kind, seed, phi=None):
         return (ts.so3.exp(phi) @ knots[0],)
     if kind == "se3":
         return (ts.se3.exp(torch.cat((phi, phi), dim=-1)) @ knots[0],)
+    if kind == "se2":
+        return (ts.se2.exp(phi) @ knots[0],)
+    if kind == "so2":
+        return (ts.so2.exp(phi[..., :1]) @ knots[0],)
     return (ts.so3.exp(phi) @ knots[0], knots[1] + phi)
 
 

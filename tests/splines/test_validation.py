@@ -7,7 +7,7 @@ import torch
 
 import torchspline as ts
 
-from ..conftest import KINDS, random_spline, random_walk_knots
+from ..conftest import KINDS, SPLINE_CLASSES, random_spline, random_walk_knots
 
 F64 = torch.float64
 
@@ -30,6 +30,10 @@ def transforms(n=6):
         (lambda: ts.SO3xR3Spline(rotations(), torch.zeros(6, 2, dtype=F64)), r"positions must have shape"),
         (lambda: ts.SO3xR3Spline(rotations(), torch.zeros(5, 3, dtype=F64)), r"same batch shape and number"),
         (lambda: ts.SO3xR3Spline(rotations(batch=(2,)), torch.zeros(3, 6, 3, dtype=F64)), r"same batch shape"),
+        (lambda: ts.SE2Spline(torch.zeros(6, 2, 2, dtype=F64)), r"\(\*B, N, 3, 3\), got \(6, 2, 2\)"),
+        (lambda: ts.SE2Spline(transforms()), r"\(\*B, N, 3, 3\), got \(6, 4, 4\)"),
+        (lambda: ts.SO2Spline(rotations()), r"\(\*B, N, 2, 2\), got \(6, 3, 3\)"),
+        (lambda: ts.SO2Spline(torch.zeros(6, 2, dtype=F64)), r"\(\*B, N, 2, 2\), got \(6, 2\)"),
     ],
 )
 def test_wrong_knot_shapes(build, match):
@@ -41,7 +45,7 @@ def test_wrong_knot_shapes(build, match):
 @pytest.mark.parametrize("k", [2, 4, 7])
 def test_too_few_knots(kind, k):
     knots = random_walk_knots(kind, k - 1)
-    cls = {"rd": ts.RdSpline, "so3": ts.SO3Spline, "se3": ts.SE3Spline, "so3xr3": ts.SO3xR3Spline}[kind]
+    cls = SPLINE_CLASSES[kind]
     with pytest.raises(ValueError, match=f"order {k} needs at least {k} knots, got N = {k - 1}"):
         cls(*knots, order=k)
     cls(*random_walk_knots(kind, k), order=k)  # exactly k knots is fine: one segment
@@ -77,7 +81,7 @@ def test_bad_t0():
 def test_non_finite_knots(kind, bad):
     knots = [k.clone() for k in random_walk_knots(kind, 6)]
     knots[-1][2, 0, ...] = bad
-    cls = {"rd": ts.RdSpline, "so3": ts.SO3Spline, "se3": ts.SE3Spline, "so3xr3": ts.SO3xR3Spline}[kind]
+    cls = SPLINE_CLASSES[kind]
     with pytest.raises(ValueError, match="non-finite"):
         cls(*knots)
 
@@ -100,6 +104,28 @@ def test_reflection():
         ts.SO3Spline(R)
     with pytest.raises(ValueError, match="reflections"):
         ts.SO3xR3Spline(R, torch.zeros(6, 3, dtype=F64))
+
+
+def test_planar_reflection_last_row_and_rotation_block():
+    """SO(2): a reflection is diag(1, -1)·R (-R is the half turn, a rotation); SE(2): the last row
+    [0, 0, 1] and the rotation block."""
+    R = random_walk_knots("so2", 6)[0].clone()
+    R[2] = torch.diag(torch.tensor([1.0, -1.0], dtype=F64)) @ R[2]
+    with pytest.raises(ValueError, match="reflections"):
+        ts.SO2Spline(R)
+    ts.SO2Spline(-random_walk_knots("so2", 6)[0])  # -R: every knot turned by π, still rotations
+    R = random_walk_knots("so2", 6)[0].clone()
+    R[3] = R[3] * 1.001
+    with pytest.raises(ValueError, match=r"not rotation matrices: max \|RᵀR - I\| = 0.002"):
+        ts.SO2Spline(R)
+    T = random_walk_knots("se2", 6)[0].clone()
+    T[4, 2, 0] = 0.1
+    with pytest.raises(ValueError, match=r"last row differs from \[0, 0, 1\]"):
+        ts.SE2Spline(T)
+    T = random_walk_knots("se2", 6)[0].clone()
+    T[1, :2, :2] *= 1.01
+    with pytest.raises(ValueError, match="rotation blocks are not rotation matrices"):
+        ts.SE2Spline(T)
 
 
 def test_se3_last_row_and_rotation_block():

@@ -196,16 +196,16 @@ class UniformSpline(OnTimeGrid, nn.Module):
     @property
     def batch_shape(self) -> tuple[int, ...]:
         """*B, the leading batch shape of the knots."""
-        first = self.knot_tensors()[0]
+        first = self._stored_knots()
         return tuple(first.shape[: first.ndim - 1 - self._first_trailing_ndim()])
 
     @property
     def dtype(self) -> torch.dtype:
-        return self.knot_tensors()[0].dtype
+        return self._stored_knots().dtype
 
     @property
     def device(self) -> torch.device:
-        return self.knot_tensors()[0].device
+        return self._stored_knots().device
 
     def time_slack(self, dtype: torch.dtype) -> float:
         """How far (s) beyond [t0, t_max] a query may fall as rounding: 8 ulps of the largest |t|."""
@@ -243,9 +243,10 @@ class UniformSpline(OnTimeGrid, nn.Module):
         return start, self.grid.normalized_time(t, start)
 
     # ---- evaluation -------------------------------------------------------------------------
-    def knot_tables(self) -> Any:
-        """The kernel's per-knot tables of the current knots (reused while the knots are unchanged)."""
-        knots = self.knot_tensors()
+    def knot_tables(self, knots: tuple[Tensor, ...] | None = None) -> Any:
+        """The kernel's per-knot tables of the current knots, or of ``knots`` as :meth:`knot_tensors`
+        returned them (reused while the knots are unchanged)."""
+        knots = self.knot_tensors() if knots is None else knots
         kernel = self.kernel
         if any(k.requires_grad for k in knots):  # a new graph every call: no reuse
             with torch.no_grad():
@@ -281,7 +282,7 @@ class UniformSpline(OnTimeGrid, nn.Module):
         t, start = self._query(t)
         knots = self.knot_tensors()
         if method == "recursive" and backward == "analytic":
-            tables = self.knot_tables()
+            tables = self.knot_tables(knots)
             needs_grad = torch.is_grad_enabled() and (t.requires_grad or any(k.requires_grad for k in knots))
             if needs_grad:
                 outputs = list(SplineEvaluate.apply(self.kernel, self.grid, tables, derivatives, start, t, *knots))
@@ -479,6 +480,10 @@ class UniformSpline(OnTimeGrid, nn.Module):
         """The number of trailing (per-knot) dims of the first knot tensor."""
         raise NotImplementedError
 
+    def _stored_knots(self) -> Tensor:
+        """The first stored knot tensor (its shape, dtype and device, without applying a pending step)."""
+        raise NotImplementedError
+
     def _check_resizable(self) -> None:
         raise NotImplementedError
 
@@ -544,6 +549,9 @@ class KnotTensorSpline(UniformSpline):
 
     def _first_trailing_ndim(self) -> int:
         return len(self.kind.value_shape)
+
+    def _stored_knots(self) -> Tensor:
+        return self.base_knots
 
     def _knot_dim(self) -> int:
         """The dimension of the knot index in ``base_knots``."""

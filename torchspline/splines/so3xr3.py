@@ -231,6 +231,9 @@ class SO3xR3Spline(UniformSpline):
     def _first_trailing_ndim(self) -> int:
         return 2
 
+    def _stored_knots(self) -> Tensor:
+        return self.rotation.base_knots
+
     def _parts(self) -> tuple[SO3Spline, RdSpline]:
         return self.rotation, self.position
 
