@@ -76,10 +76,20 @@ def _make_case(group: str, order: int, dtype_name: str, M: int, seed: int = 0) -
     spline = kind.make_spline(knots, order=order, dt=1.0, trainable=False)
     t = (torch.rand(M, generator=g, dtype=torch.float64) * spline.t_max).to(dtype)
     D = kind.tangent_dim
-    weights = tuple(torch.randn(shape, generator=g, dtype=torch.float64).to(dtype)
-                    for shape in ((M, *kind.value_shape), (M, D), (M, D)))
-    return {"group": group, "order": order, "dtype": dtype_name, "M": M, "knots": knots, "spline": spline,
-            "t": t, "weights": weights, "lie": getattr(ts, group.lower())}  # ts.so3 / ts.se3
+    weights = tuple(
+        torch.randn(shape, generator=g, dtype=torch.float64).to(dtype) for shape in ((M, *kind.value_shape), (M, D), (M, D))
+    )
+    return {
+        "group": group,
+        "order": order,
+        "dtype": dtype_name,
+        "M": M,
+        "knots": knots,
+        "spline": spline,
+        "t": t,
+        "weights": weights,
+        "lie": getattr(ts, group.lower()),
+    }  # ts.so3 / ts.se3
 
 
 def _loss(case: dict, method: str) -> torch.Tensor:
@@ -141,8 +151,13 @@ def _memory_child(spec: dict) -> None:
 
 def _measure_peak_subprocess(case: dict, method: str, threads: int) -> tuple[int, float, torch.Tensor]:
     spec = {k: case[k] for k in ("group", "order", "dtype", "M")} | {"method": method, "threads": threads}
-    out = subprocess.run([sys.executable, "-m", "benchmarks.backward", "--_memory-child", json.dumps(spec)],
-                         capture_output=True, text=True, check=True, cwd=Path(__file__).resolve().parents[1])
+    out = subprocess.run(
+        [sys.executable, "-m", "benchmarks.backward", "--_memory-child", json.dumps(spec)],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=Path(__file__).resolve().parents[1],
+    )
     result = json.loads(out.stdout.strip().splitlines()[-1])
     return result["peak"], result["total"], torch.tensor(result["cotangent"], dtype=torch.float64)
 
@@ -158,10 +173,22 @@ def _participates(round_index: int, rounds: int, repeats: int) -> bool:
     return round_index in chosen
 
 
-def run(groups=GROUPS, orders=(4, 6), dtypes=("float32", "float64"), sizes=(1_000, 10_000, 100_000),
-        repeats: int = 5, large_repeats: int | None = None, large_from: int = 1_000_000, warmup: int = 1,
-        min_sample_s: float = 0.05, threads: int | None = 2, memory_mode: str = "auto",
-        mem_fraction: float = 0.75, max_step_s: float = 600.0, log=None) -> dict:
+def run(
+    groups=GROUPS,
+    orders=(4, 6),
+    dtypes=("float32", "float64"),
+    sizes=(1_000, 10_000, 100_000),
+    repeats: int = 5,
+    large_repeats: int | None = None,
+    large_from: int = 1_000_000,
+    warmup: int = 1,
+    min_sample_s: float = 0.05,
+    threads: int | None = 2,
+    memory_mode: str = "auto",
+    mem_fraction: float = 0.75,
+    max_step_s: float = 600.0,
+    log=None,
+) -> dict:
     """Run both passes; returns {"machine", "config", "rows", "targets"} (see module docstring).
 
     Each row is one (group, dtype, order, M) with per-method medians (seconds per query) of forward,
@@ -180,14 +207,41 @@ def run(groups=GROUPS, orders=(4, 6), dtypes=("float32", "float64"), sizes=(1_00
         memory_mode = "hwm" if hwm_reset_works() else "subprocess"
     large_repeats = repeats if large_repeats is None else large_repeats
     info = machine_info(threads)
-    config = {"groups": list(groups), "orders": list(orders), "dtypes": list(dtypes), "sizes": sorted(sizes),
-              "num_knots": NUM_KNOTS, "derivatives": 2, "repeats": repeats, "large_repeats": large_repeats,
-              "large_from": large_from, "warmup": warmup, "min_sample_s": min_sample_s,
-              "memory_mode": memory_mode, "mem_fraction": mem_fraction, "max_step_s": max_step_s}
+    config = {
+        "groups": list(groups),
+        "orders": list(orders),
+        "dtypes": list(dtypes),
+        "sizes": sorted(sizes),
+        "num_knots": NUM_KNOTS,
+        "derivatives": 2,
+        "repeats": repeats,
+        "large_repeats": large_repeats,
+        "large_from": large_from,
+        "warmup": warmup,
+        "min_sample_s": min_sample_s,
+        "memory_mode": memory_mode,
+        "mem_fraction": mem_fraction,
+        "max_step_s": max_step_s,
+    }
     started = time.perf_counter()
     try:
-        rows = _run(groups, orders, dtypes, sorted(sizes), repeats, large_repeats, large_from, warmup,
-                    min_sample_s, threads, memory_mode, mem_fraction, max_step_s, log, started)
+        rows = _run(
+            groups,
+            orders,
+            dtypes,
+            sorted(sizes),
+            repeats,
+            large_repeats,
+            large_from,
+            warmup,
+            min_sample_s,
+            threads,
+            memory_mode,
+            mem_fraction,
+            max_step_s,
+            log,
+            started,
+        )
     finally:
         torch.set_num_threads(previous_threads)
     info["loadavg_end"] = os.getloadavg()
@@ -196,17 +250,41 @@ def run(groups=GROUPS, orders=(4, 6), dtypes=("float32", "float64"), sizes=(1_00
     return {"machine": info, "config": config, "rows": rows, "targets": evaluate_targets(rows)}
 
 
-def _run(groups, orders, dtypes, sizes, repeats, large_repeats, large_from, warmup, min_sample_s, threads,
-         memory_mode, mem_fraction, max_step_s, log, started):
+def _run(
+    groups,
+    orders,
+    dtypes,
+    sizes,
+    repeats,
+    large_repeats,
+    large_from,
+    warmup,
+    min_sample_s,
+    threads,
+    memory_mode,
+    mem_fraction,
+    max_step_s,
+    log,
+    started,
+):
     combos = [(g, d, k) for g in groups for d in dtypes for k in orders]
     rows: dict[tuple, dict] = {}
     cases: dict[tuple, dict] = {}
     for M in sizes:
         for group, dtype, order in combos:
             key = (group, dtype, order, M)
-            rows[key] = {"group": group, "dtype": dtype, "order": order, "M": M, "skipped": {},
-                         "peak_bytes": {}, "memory_breakdown": {}, "memory_step_s": {}, "number": {},
-                         **{f"{what}_s": {m: [] for m in METHODS} for what in ("fwd", "fwdbwd", "bwd")}}
+            rows[key] = {
+                "group": group,
+                "dtype": dtype,
+                "order": order,
+                "M": M,
+                "skipped": {},
+                "peak_bytes": {},
+                "memory_breakdown": {},
+                "memory_step_s": {},
+                "number": {},
+                **{f"{what}_s": {m: [] for m in METHODS} for what in ("fwd", "fwdbwd", "bwd")},
+            }
 
     def elapsed():
         return f"[{time.perf_counter() - started:6.1f}s]"
@@ -249,8 +327,10 @@ def _run(groups, orders, dtypes, sizes, repeats, large_repeats, large_from, warm
                     continue
                 row["peak_bytes"][method] = peak
                 row["memory_step_s"][method] = total
-                log(f"{elapsed()} mem {group} {dtype} k={order} M={M:>8} {method:8s} "
-                    f"peak {peak / 2**20:9.1f} MiB ({peak / M:7.0f} B/query), step {total:.3f} s")
+                log(
+                    f"{elapsed()} mem {group} {dtype} k={order} M={M:>8} {method:8s} "
+                    f"peak {peak / 2**20:9.1f} MiB ({peak / M:7.0f} B/query), step {total:.3f} s"
+                )
                 _release_memory()
             if len(cotangents) == 2:
                 a, b = cotangents["analytic"], cotangents["autograd"]
@@ -267,9 +347,10 @@ def _run(groups, orders, dtypes, sizes, repeats, large_repeats, large_from, warm
         return large_repeats if M >= large_from else repeats
 
     todo = [(key, m) for key in cases for m in METHODS if m not in rows[key]["skipped"]]
-    log(f"{elapsed()} timing pass: {len(todo)} case×method, warm-up {warmup}, "
-        f"{repeats} rounds" + (f" ({large_repeats} for M ≥ {large_from})" if any(
-            k[3] >= large_from for k, _ in todo) else ""))
+    log(
+        f"{elapsed()} timing pass: {len(todo)} case×method, warm-up {warmup}, "
+        f"{repeats} rounds" + (f" ({large_repeats} for M ≥ {large_from})" if any(k[3] >= large_from for k, _ in todo) else "")
+    )
     for key, method in todo:
         case = cases[key]
         best = rows[key]["memory_step_s"].get(method, float("inf"))
@@ -299,8 +380,10 @@ def _run(groups, orders, dtypes, sizes, repeats, large_repeats, large_from, warm
         log(f"{elapsed()} round {r + 1}/{rounds} done")
     cases.clear()
     _release_memory()
-    return [_summarize(rows[key]) for key in sorted(rows, key=lambda k: (GROUPS.index(k[0]) if k[0] in GROUPS
-                                                                        else 9, k[1], k[2], k[3]))]
+    return [
+        _summarize(rows[key])
+        for key in sorted(rows, key=lambda k: (GROUPS.index(k[0]) if k[0] in GROUPS else 9, k[1], k[2], k[3]))
+    ]
 
 
 def _predict_skip(rows, key, method, sizes, mem_fraction, max_step_s) -> str | None:
@@ -315,8 +398,7 @@ def _predict_skip(rows, key, method, sizes, mem_fraction, max_step_s) -> str | N
     need = 1.15 * prev["peak_bytes"][method] * scale
     avail = _mem_available_bytes()
     if avail is not None and need > mem_fraction * avail:
-        return (f"predicted peak {need / 2**30:.1f} GiB > {mem_fraction:.0%} of available "
-                f"{avail / 2**30:.1f} GiB")
+        return f"predicted peak {need / 2**30:.1f} GiB > {mem_fraction:.0%} of available {avail / 2**30:.1f} GiB"
     seconds = prev["memory_step_s"][method] * scale
     if seconds > max_step_s:
         return f"predicted step {seconds:.0f} s > --max-step-s {max_step_s:.0f} s"
@@ -350,8 +432,7 @@ def evaluate_targets(rows: list[dict], M: int = TARGET_M) -> list[dict]:
     for r in rows:
         if r["M"] != M:
             continue
-        values = {"speedup": r["speedup"], "memory_ratio": r["memory_ratio"],
-                  "bwd_over_fwd": r["bwd_over_fwd"]["analytic"]}
+        values = {"speedup": r["speedup"], "memory_ratio": r["memory_ratio"], "bwd_over_fwd": r["bwd_over_fwd"]["analytic"]}
         verdict = {}
         for name, v in values.items():
             if v is None:
@@ -360,8 +441,7 @@ def evaluate_targets(rows: list[dict], M: int = TARGET_M) -> list[dict]:
                 verdict[name] = "PASS" if v <= TARGETS[name] else "MISS"
             else:
                 verdict[name] = "PASS" if v >= TARGETS[name] else "MISS"
-        out.append({"group": r["group"], "dtype": r["dtype"], "order": r["order"], "M": M,
-                    "values": values, "verdict": verdict})
+        out.append({"group": r["group"], "dtype": r["dtype"], "order": r["order"], "M": M, "values": values, "verdict": verdict})
     return out
 
 
@@ -383,8 +463,7 @@ def markdown(result: dict) -> str:
         f"{m.get('loadavg_end', (float('nan'),))[0]:.2f} at end; {m.get('duration_s', 0):.0f} s in all.",
         f"{c['num_knots']} knots, derivatives=2, loss Σ w·(value, velocity, acceleration), grad w.r.t. the knots "
         f"tensor. Medians of {c['repeats']} round-robin rounds"
-        + (f" ({c['large_repeats']} for M ≥ {_fmt_m(c['large_from'])})" if any(
-            s >= c["large_from"] for s in c["sizes"]) else "")
+        + (f" ({c['large_repeats']} for M ≥ {_fmt_m(c['large_from'])})" if any(s >= c["large_from"] for s in c["sizes"]) else "")
         + f" after {c['warmup']} warm-up step; times in ns/query; peak memory of one fwd+bwd step above "
         f"the RSS before it ({c['memory_mode']}).",
         "",
@@ -407,35 +486,47 @@ def markdown(result: dict) -> str:
             f"| {cell(fb, 'analytic', '.0f', 1e9)} | {cell(fb, 'autograd', '.0f', 1e9)} "
             f"| {_fmt(r['speedup'], '.2f')} | {_fmt(r['bwd_over_fwd']['analytic'], '.2f')} "
             f"| {cell(peak, 'analytic', '.1f', 2**-20)} | {cell(peak, 'autograd', '.1f', 2**-20)} "
-            f"| {_fmt(r['memory_ratio'], '.2f')} | {_fmt(r['grad_rel_diff'], '.1e')} |")
+            f"| {_fmt(r['memory_ratio'], '.2f')} | {_fmt(r['grad_rel_diff'], '.1e')} |"
+        )
     skipped = [(r, m, why) for r in result["rows"] for m, why in r["skipped"].items()]
     if skipped:
-        lines += ["", "Skipped:"] + [f"- {r['group']} {r['dtype']} k={r['order']} M={_fmt_m(r['M'])} {m}: {why}"
-                                     for r, m, why in skipped]
+        lines += ["", "Skipped:"] + [
+            f"- {r['group']} {r['dtype']} k={r['order']} M={_fmt_m(r['M'])} {m}: {why}" for r, m, why in skipped
+        ]
     with_breakdown = [r for r in result["rows"] if r["memory_breakdown"]]
     if with_breakdown:
         sizes = sorted({r["M"] for r in with_breakdown})
         M_b = TARGET_M if TARGET_M in sizes else sizes[-1]
-        lines += ["", f"Memory breakdown at M = {_fmt_m(M_b)} (MiB above the pre-step RSS: peak during the "
-                  "forward / still held after it / peak during the backward):", "",
-                  "| group | dtype | k | analytic fwd peak / held / bwd peak | autograd fwd peak / held / bwd peak |",
-                  "|---|---|---|---|---|"]
+        lines += [
+            "",
+            f"Memory breakdown at M = {_fmt_m(M_b)} (MiB above the pre-step RSS: peak during the "
+            "forward / still held after it / peak during the backward):",
+            "",
+            "| group | dtype | k | analytic fwd peak / held / bwd peak | autograd fwd peak / held / bwd peak |",
+            "|---|---|---|---|---|",
+        ]
         for r in with_breakdown:
             if r["M"] != M_b:
                 continue
             cells = []
             for method in METHODS:
                 b = r["memory_breakdown"].get(method)
-                cells.append("–" if b is None else " / ".join(
-                    f"{b[n] / 2**20:.1f}" for n in ("forward_peak", "retained_after_forward", "backward_peak")))
+                cells.append(
+                    "–"
+                    if b is None
+                    else " / ".join(f"{b[n] / 2**20:.1f}" for n in ("forward_peak", "retained_after_forward", "backward_peak"))
+                )
             lines.append(f"| {r['group']} | {r['dtype']} | {r['order']} | {cells[0]} | {cells[1]} |")
     targets = result["targets"]
     lines += ["", f"Targets at M = {_fmt_m(TARGET_M)} (same-run ratios):", ""]
     if not targets:
         lines.append(f"(M = {_fmt_m(TARGET_M)} was not measured in this run)")
     else:
-        lines += ["| group | dtype | k | fwd+bwd autograd / analytic ≥ 3 | peak memory autograd / analytic ≥ 3 "
-                  "| analytic bwd / fwd ≤ 2 |", "|---|---|---|---|---|---|"]
+        lines += [
+            "| group | dtype | k | fwd+bwd autograd / analytic ≥ 3 | peak memory autograd / analytic ≥ 3 "
+            "| analytic bwd / fwd ≤ 2 |",
+            "|---|---|---|---|---|---|",
+        ]
         for t in targets:
             v, s = t["values"], t["verdict"]
             cells = " ".join(f"| {_fmt(v[n], '.2f')} {s[n]}" for n in ("speedup", "memory_ratio", "bwd_over_fwd"))
@@ -463,8 +554,7 @@ def plot(result: dict, path: Path) -> bool:
     for col, (group, dtype) in enumerate(panels):
         ax_t, ax_m = axes[0, col], axes[1, col]
         for i, k in enumerate(orders):
-            sel = sorted((r for r in rows if (r["group"], r["dtype"], r["order"]) == (group, dtype, k)),
-                         key=lambda r: r["M"])
+            sel = sorted((r for r in rows if (r["group"], r["dtype"], r["order"]) == (group, dtype, k)), key=lambda r: r["M"])
             for method in METHODS:
                 pts = [(r["M"], r["fwdbwd_per_query_s"][method]) for r in sel if r["fwdbwd_per_query_s"][method]]
                 fw = [(r["M"], r["fwd_per_query_s"][method]) for r in sel if r["fwd_per_query_s"][method]]
@@ -476,16 +566,23 @@ def plot(result: dict, path: Path) -> bool:
                     ax_t.plot(*zip(*[(M, 1e9 * s) for M, s in fw]), ":", alpha=0.6, **style)
                 if mem:
                     ax_m.plot(*zip(*mem), "-", label=f"{method} k={k}", **style)
-        ax_t.set(xscale="log", yscale="log", title=f"{group} {dtype}: time", xlabel="M queries",
-                 ylabel="ns / query (solid fwd+bwd, dotted fwd)")
-        ax_m.set(xscale="log", yscale="log", title=f"{group} {dtype}: peak memory", xlabel="M queries",
-                 ylabel="bytes / query")
+        ax_t.set(
+            xscale="log",
+            yscale="log",
+            title=f"{group} {dtype}: time",
+            xlabel="M queries",
+            ylabel="ns / query (solid fwd+bwd, dotted fwd)",
+        )
+        ax_m.set(xscale="log", yscale="log", title=f"{group} {dtype}: peak memory", xlabel="M queries", ylabel="bytes / query")
         for ax in (ax_t, ax_m):
             ax.grid(True, which="both", alpha=0.3)
             ax.legend(fontsize=7)
     m = result["machine"]
-    fig.suptitle(f"analytic vs autograd backward, derivatives=2 — {m['nproc']}× {m['cpu_model']}, "
-                 f"torch {m['torch']}, {m['threads']} threads", fontsize=10)
+    fig.suptitle(
+        f"analytic vs autograd backward, derivatives=2 — {m['nproc']}× {m['cpu_model']}, "
+        f"torch {m['torch']}, {m['threads']} threads",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -505,9 +602,11 @@ def write_outputs(result: dict, out: Path, text: str) -> list[Path]:
 
 def main(argv: list[str] | None = None) -> dict | None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true",
-                        help="M = 10³, 10⁴, 10⁵, k = 4, 5 rounds (full: 7), shorter samples "
-                             "(< 1 min on 2 idle cores)")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="M = 10³, 10⁴, 10⁵, k = 4, 5 rounds (full: 7), shorter samples (< 1 min on 2 idle cores)",
+    )
     parser.add_argument("--sizes", type=int, nargs="+", help="numbers of query times M (default full: 10³…10⁶)")
     parser.add_argument("--orders", type=int, nargs="+", help="spline orders (default full: 4 6)")
     parser.add_argument("--groups", nargs="+", choices=GROUPS, default=list(GROUPS))
@@ -518,10 +617,15 @@ def main(argv: list[str] | None = None) -> dict | None:
     parser.add_argument("--min-sample-s", type=float, help="inner-loop small M to this (default 0.05, quick 0.02)")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--memory-mode", choices=("auto", "hwm", "subprocess"), default="auto")
-    parser.add_argument("--mem-fraction", type=float, default=0.75,
-                        help="skip a case whose extrapolated peak exceeds this fraction of MemAvailable")
-    parser.add_argument("--max-step-s", type=float, default=600.0,
-                        help="skip a case whose extrapolated single step exceeds this many seconds")
+    parser.add_argument(
+        "--mem-fraction",
+        type=float,
+        default=0.75,
+        help="skip a case whose extrapolated peak exceeds this fraction of MemAvailable",
+    )
+    parser.add_argument(
+        "--max-step-s", type=float, default=600.0, help="skip a case whose extrapolated single step exceeds this many seconds"
+    )
     parser.add_argument("--out", type=Path, default=Path("out/benchmarks/backward"))
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     parser.add_argument("--_memory-child", dest="memory_child", help=argparse.SUPPRESS)
@@ -537,11 +641,26 @@ def main(argv: list[str] | None = None) -> dict | None:
     log = None if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
     torch.set_num_threads(args.threads)
     m = machine_info(args.threads)
-    print(f"machine: nproc {m['nproc']} (os.cpu_count {m['cpu_count']}), CPU {m['cpu_model']}, "
-          f"torch {m['torch']}, threads {args.threads}, load average {m['loadavg_start'][0]:.2f}", flush=True)
-    result = run(args.groups, orders, args.dtypes, sizes, repeats, large_repeats, warmup=args.warmup,
-                 min_sample_s=min_sample_s, threads=args.threads, memory_mode=args.memory_mode,
-                 mem_fraction=args.mem_fraction, max_step_s=args.max_step_s, log=log)
+    print(
+        f"machine: nproc {m['nproc']} (os.cpu_count {m['cpu_count']}), CPU {m['cpu_model']}, "
+        f"torch {m['torch']}, threads {args.threads}, load average {m['loadavg_start'][0]:.2f}",
+        flush=True,
+    )
+    result = run(
+        args.groups,
+        orders,
+        args.dtypes,
+        sizes,
+        repeats,
+        large_repeats,
+        warmup=args.warmup,
+        min_sample_s=min_sample_s,
+        threads=args.threads,
+        memory_mode=args.memory_mode,
+        mem_fraction=args.mem_fraction,
+        max_step_s=args.max_step_s,
+        log=log,
+    )
     result["config"]["mode"] = "quick" if args.quick else "full"
     text = markdown(result)
     print()

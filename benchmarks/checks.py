@@ -44,7 +44,9 @@ def measure(kind_name: str, rounds: int, min_seconds: float, queries: int = 100)
         with torch.no_grad():
             kind.make_spline(knots, order=4, dt=0.1, trainable=False).evaluate(t, 2)
 
-    samples: dict[str, list[float]] = {name: [] for name in ("eval_checked", "eval_unchecked", "build_checked", "build_unchecked")}
+    samples: dict[str, list[float]] = {
+        name: [] for name in ("eval_checked", "eval_unchecked", "build_checked", "build_unchecked")
+    }
     for fn in (evaluate, build_and_evaluate):  # warm-up (allocator, per-knot tables)
         fn()
     for _ in range(rounds):
@@ -80,14 +82,15 @@ def table(rows: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="fewer, shorter rounds (~3 s)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1: a small call)")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
-    print(f"Input-check overhead, 1 trajectory × 100 queries, order 4, float64, {args.threads} thread(s), "
-          "median of round-robin rounds:\n")
+    print(
+        f"Input-check overhead, 1 trajectory × 100 queries, order 4, float64, {args.threads} thread(s), "
+        "median of round-robin rounds:\n"
+    )
     print(table(run(args.quick)))
 
 

@@ -32,8 +32,16 @@ def run(queries: int, repeats: int, orders: list[int], dtype: torch.dtype) -> li
             spline = _spline(group, order, 100, dtype)
             t = torch.rand(queries, generator=torch.Generator().manual_seed(1), dtype=dtype) * spline.t_max
             for derivatives in (1, 2):
-                cases.append({"group": group, "order": order, "derivatives": derivatives, "spline": spline,
-                              "t": t, "times": {"recursive": [], "product": []}})
+                cases.append(
+                    {
+                        "group": group,
+                        "order": order,
+                        "derivatives": derivatives,
+                        "spline": spline,
+                        "t": t,
+                        "times": {"recursive": [], "product": []},
+                    }
+                )
     for _ in range(repeats):  # round-robin: every case once per round
         for case in cases:
             for method in ("recursive", "product"):
@@ -44,8 +52,16 @@ def run(queries: int, repeats: int, orders: list[int], dtype: torch.dtype) -> li
     for case in cases:
         rec = statistics.median(case["times"]["recursive"]) / queries * 1e9
         prod = statistics.median(case["times"]["product"]) / queries * 1e9
-        rows.append({"group": case["group"], "order": case["order"], "derivatives": case["derivatives"],
-                     "recursive_ns": rec, "product_ns": prod, "speedup": prod / rec})
+        rows.append(
+            {
+                "group": case["group"],
+                "order": case["order"],
+                "derivatives": case["derivatives"],
+                "recursive_ns": rec,
+                "product_ns": prod,
+                "speedup": prod / rec,
+            }
+        )
     return rows
 
 
@@ -58,8 +74,10 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     dtype = torch.float32 if args.float32 else torch.float64
     rows = run(args.queries, args.repeats, args.orders, dtype)
-    print(f"{args.queries} random queries on 100 knots, {dtype}, {torch.get_num_threads()} threads, "
-          f"median of {args.repeats} round-robin rounds\n")
+    print(
+        f"{args.queries} random queries on 100 knots, {dtype}, {torch.get_num_threads()} threads, "
+        f"median of {args.repeats} round-robin rounds\n"
+    )
     print("| group | k | derivatives | recursive ns/query | product ns/query | product / recursive |")
     print("|---|---|---|---|---|---|")
     for r in rows:

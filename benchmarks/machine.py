@@ -84,19 +84,35 @@ def machine_info(threads: int) -> dict:
             mem = int(f.readline().split()[1]) * 1024
     except (OSError, ValueError, IndexError):
         pass
-    return {"nproc": usable, "cpu_count": os.cpu_count(), "cpu_model": model, "torch": torch.__version__,
-            "torchspline": ts.__version__, "python": platform.python_version(), "threads": threads,
-            "mem_total_bytes": mem, "loadavg_start": os.getloadavg(), "git": git_state()}
+    return {
+        "nproc": usable,
+        "cpu_count": os.cpu_count(),
+        "cpu_model": model,
+        "torch": torch.__version__,
+        "torchspline": ts.__version__,
+        "python": platform.python_version(),
+        "threads": threads,
+        "mem_total_bytes": mem,
+        "loadavg_start": os.getloadavg(),
+        "git": git_state(),
+    }
 
 
 def git_state() -> str | None:
     """HEAD commit of the checkout, with "+dirty" if tracked library files differ from it."""
     root = Path(__file__).resolve().parents[1]
     try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
-                              timeout=5, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "torchspline"],
-                               cwd=root, capture_output=True, text=True, timeout=5, check=True).stdout.strip()
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", "torchspline"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return None
     return head + ("+dirty" if dirty else "")

@@ -45,8 +45,10 @@ BASALT_NS = {("SO3", 4): {"fwd": 894.0, "fwd+bwd": 1664.0}, ("SO3", 6): {"fwd": 
 SMALL_CALL_GOAL_US = 100.0
 # Paper Table 1 (speedup of the recursion over the product rule, optimization time), k = 4, 5, 6.
 PAPER_TABLE1 = {
-    ("SO3", 1): (1.52, 1.73, 1.95), ("SO3", 2): (2.57, 3.45, 4.43),
-    ("SE3", 1): (1.32, 1.43, 1.59), ("SE3", 2): (2.12, 2.69, 3.62),
+    ("SO3", 1): (1.52, 1.73, 1.95),
+    ("SO3", 2): (2.57, 3.45, 4.43),
+    ("SE3", 1): (1.32, 1.43, 1.59),
+    ("SE3", 2): (2.12, 2.69, 3.62),
 }
 
 
@@ -96,6 +98,7 @@ def _with_backend(compiled: bool, fn):
             fn()
         finally:
             ts.compile_kernels(False)
+
     return run
 
 
@@ -108,20 +111,34 @@ def goals(M: int, rounds: int, backends: list[str], dtypes: list[str], log=_log)
             t = random_times(spline, M)
             g = torch.Generator().manual_seed(2)
             shape, D = spline.kind.value_shape, spline.kind.tangent_dim
-            weights = [torch.randn(shape, generator=g, dtype=torch.float64).to(spline.dtype)
-                       for shape in ((M, *shape), (M, D), (M, D))]
+            weights = [
+                torch.randn(shape, generator=g, dtype=torch.float64).to(spline.dtype) for shape in ((M, *shape), (M, D), (M, D))
+            ]
             for backend in backends:
                 compiled = backend == "compiled"
-                for what, fn in (("fwd", lambda s=spline, t=t: _forward(s, t)),
-                                 ("fwd+bwd", lambda s=spline, t=t, w=weights: _forward_backward(s, t, w))):
-                    cases.append({"group": group, "order": order, "dtype": dtype_name, "backend": backend,
-                                  "what": what, "run": _with_backend(compiled, fn), "samples": []})
+                for what, fn in (
+                    ("fwd", lambda s=spline, t=t: _forward(s, t)),
+                    ("fwd+bwd", lambda s=spline, t=t, w=weights: _forward_backward(s, t, w)),
+                ):
+                    cases.append(
+                        {
+                            "group": group,
+                            "order": order,
+                            "dtype": dtype_name,
+                            "backend": backend,
+                            "what": what,
+                            "run": _with_backend(compiled, fn),
+                            "samples": [],
+                        }
+                    )
     for case in cases:  # first calls: compiles the compiled kernels (reported), warms up the rest
         start = time.perf_counter()
         case["run"]()
         case["first_s"] = time.perf_counter() - start
-        log(f"  first call {case['group']} k={case['order']} {case['dtype']} {case['backend']} {case['what']}: "
-            f"{case['first_s']:.1f} s")
+        log(
+            f"  first call {case['group']} k={case['order']} {case['dtype']} {case['backend']} {case['what']}: "
+            f"{case['first_s']:.1f} s"
+        )
     for r in range(rounds):
         for case in cases if r % 2 == 0 else reversed(cases):
             case["samples"].append(_timed(case["run"]))
@@ -129,8 +146,10 @@ def goals(M: int, rounds: int, backends: list[str], dtypes: list[str], log=_log)
     rows = []
     for case in cases:
         median = statistics.median(case["samples"])
-        rows.append({k: case[k] for k in ("group", "order", "dtype", "backend", "what", "first_s")}
-                    | {"ns_per_query": median / M * 1e9, "samples_s": case["samples"], "M": M})
+        rows.append(
+            {k: case[k] for k in ("group", "order", "dtype", "backend", "what", "first_s")}
+            | {"ns_per_query": median / M * 1e9, "samples_s": case["samples"], "M": M}
+        )
     return rows
 
 
@@ -143,20 +162,33 @@ def table1(queries: int, rounds: int) -> list[dict]:
 
 
 # ---- 3. scaling ----------------------------------------------------------------------------------
-def scaling(query_sizes: list[int], batch_sizes: list[int], rounds: int, min_sample_s: float,
-            backends: list[str]) -> dict:
+def scaling(query_sizes: list[int], batch_sizes: list[int], rounds: int, min_sample_s: float, backends: list[str]) -> dict:
     cases = []
     for backend in backends:
         for M in query_sizes:
             spline = make_spline("SO3", 4, torch.float64)
             t = random_times(spline, M)
-            cases.append({"sweep": "queries", "backend": backend, "B": 1, "M": M,
-                          "run": _with_backend(backend == "compiled", lambda s=spline, t=t: _forward(s, t))})
+            cases.append(
+                {
+                    "sweep": "queries",
+                    "backend": backend,
+                    "B": 1,
+                    "M": M,
+                    "run": _with_backend(backend == "compiled", lambda s=spline, t=t: _forward(s, t)),
+                }
+            )
         for B in batch_sizes:
             spline = make_spline("SO3", 4, torch.float64, batch=(B,))
             t = random_times(spline, 100, batch=(B,))
-            cases.append({"sweep": "trajectories", "backend": backend, "B": B, "M": 100,
-                          "run": _with_backend(backend == "compiled", lambda s=spline, t=t: _forward(s, t))})
+            cases.append(
+                {
+                    "sweep": "trajectories",
+                    "backend": backend,
+                    "B": B,
+                    "M": 100,
+                    "run": _with_backend(backend == "compiled", lambda s=spline, t=t: _forward(s, t)),
+                }
+            )
     for case in cases:
         case["run"]()
         case["samples"] = []
@@ -167,9 +199,10 @@ def scaling(query_sizes: list[int], batch_sizes: list[int], rounds: int, min_sam
     for case in cases:
         call_s = statistics.median(case["samples"])
         queries = case["B"] * case["M"]
-        rows.append({k: case[k] for k in ("sweep", "backend", "B", "M")}
-                    | {"call_us": call_s * 1e6, "ns_per_query": call_s / queries * 1e9,
-                       "queries_per_s": queries / call_s})
+        rows.append(
+            {k: case[k] for k in ("sweep", "backend", "B", "M")}
+            | {"call_us": call_s * 1e6, "ns_per_query": call_s / queries * 1e9, "queries_per_s": queries / call_s}
+        )
     return {"rows": rows}
 
 
@@ -192,8 +225,7 @@ def memory(M: int) -> list[dict]:
         reset_hwm()
         fn()
         peak = proc_status_bytes("VmHWM") - before
-        rows.append({"what": what, "M": M, "peak_bytes_per_query": peak / M,
-                     "output_bytes_per_query": output_bytes / M})
+        rows.append({"what": what, "M": M, "peak_bytes_per_query": peak / M, "output_bytes_per_query": output_bytes / M})
     return rows
 
 
@@ -204,22 +236,33 @@ def _verdict(value: float, goal: float) -> str:
 
 def markdown(result: dict) -> str:
     m = result["machine"]
-    lines = [f"Machine: {m['cpu_model']}, nproc {m['nproc']}, torch {m['torch']}, {m['threads']} threads, "
-             f"git {m['git']}, {result['date']}, mode {result['mode']}.", ""]
+    lines = [
+        f"Machine: {m['cpu_model']}, nproc {m['nproc']}, torch {m['torch']}, {m['threads']} threads, "
+        f"git {m['git']}, {result['date']}, mode {result['mode']}.",
+        "",
+    ]
     goal_rows = result["goals"]
     M = goal_rows[0]["M"] if goal_rows else 0
-    lines += [f"### 1. Per-query time, {M:,} random queries on 100 knots (value + velocity + acceleration)", "",
-              "| group | k | dtype | kernels | fwd ns/query | fwd+bwd ns/query | first call s (fwd / fwd+bwd) |",
-              "|---|---|---|---|---|---|---|"]
+    lines += [
+        f"### 1. Per-query time, {M:,} random queries on 100 knots (value + velocity + acceleration)",
+        "",
+        "| group | k | dtype | kernels | fwd ns/query | fwd+bwd ns/query | first call s (fwd / fwd+bwd) |",
+        "|---|---|---|---|---|---|---|",
+    ]
     by_key = {(r["group"], r["order"], r["dtype"], r["backend"], r["what"]): r for r in goal_rows}
     for (group, order, dtype, backend, what), r in by_key.items():
         if what != "fwd":
             continue
         fb = by_key[(group, order, dtype, backend, "fwd+bwd")]
-        lines.append(f"| {group} | {order} | {dtype} | {backend} | {r['ns_per_query']:.0f} | {fb['ns_per_query']:.0f} | "
-                     f"{r['first_s']:.1f} / {fb['first_s']:.1f} |")
-    lines += ["", "| goal (SO3 k=4 float64) | target | " + " | ".join(sorted({r['backend'] for r in goal_rows})) + " |",
-              "|---|---|" + "---|" * len({r['backend'] for r in goal_rows})]
+        lines.append(
+            f"| {group} | {order} | {dtype} | {backend} | {r['ns_per_query']:.0f} | {fb['ns_per_query']:.0f} | "
+            f"{r['first_s']:.1f} / {fb['first_s']:.1f} |"
+        )
+    lines += [
+        "",
+        "| goal (SO3 k=4 float64) | target | " + " | ".join(sorted({r["backend"] for r in goal_rows})) + " |",
+        "|---|---|" + "---|" * len({r["backend"] for r in goal_rows}),
+    ]
     for what, target in GOALS_NS.items():
         cells = []
         for backend in sorted({r["backend"] for r in goal_rows}):
@@ -230,40 +273,68 @@ def markdown(result: dict) -> str:
         ratios = []
         for group, order in GOAL_CASES:
             for what in GOALS_NS:
-                r64, r32 = by_key.get((group, order, "float64", backend, what)), by_key.get((group, order, "float32", backend, what))
+                r64, r32 = (
+                    by_key.get((group, order, "float64", backend, what)),
+                    by_key.get((group, order, "float32", backend, what)),
+                )
                 if r64 and r32:
                     ratios.append(f"{group} k={order} {what} {r32['ns_per_query'] / r64['ns_per_query']:.2f}")
         if ratios:
             lines.append(f"\nfloat32 / float64 time ({backend}): " + ", ".join(ratios))
-    basalt = [f"{g} k={k} {w}: {BASALT_NS[(g, k)][w] / by_key[(g, k, 'float64', 'eager', w)]['ns_per_query']:.2f}×"
-              for (g, k) in BASALT_NS for w in GOALS_NS if (g, k, "float64", "eager", w) in by_key]
+    basalt = [
+        f"{g} k={k} {w}: {BASALT_NS[(g, k)][w] / by_key[(g, k, 'float64', 'eager', w)]['ns_per_query']:.2f}×"
+        for (g, k) in BASALT_NS
+        for w in GOALS_NS
+        if (g, k, "float64", "eager", w) in by_key
+    ]
     if basalt:
-        lines.append("\nbasalt-headers (C++, 1 thread; reference figures: value+vel+acc, and with knot Jacobians) "
-                     "/ our eager float64 time: " + ", ".join(basalt))
+        lines.append(
+            "\nbasalt-headers (C++, 1 thread; reference figures: value+vel+acc, and with knot Jacobians) "
+            "/ our eager float64 time: " + ", ".join(basalt)
+        )
 
-    lines += ["", "### 2. Table 1: product rule / recursion (evaluation time, float64, same run)", "",
-              "| group | k | derivatives | recursive ns/query | product ns/query | ours | paper | |",
-              "|---|---|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "### 2. Table 1: product rule / recursion (evaluation time, float64, same run)",
+        "",
+        "| group | k | derivatives | recursive ns/query | product ns/query | ours | paper | |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for r in result["table1"]:
         what = "vel." if r["derivatives"] == 1 else "vel. + acc."
         ok = "≥ paper" if r["speedup"] >= r["paper"] else "below paper"
-        lines.append(f"| {r['group']} | {r['order']} | {what} | {r['recursive_ns']:.0f} | {r['product_ns']:.0f} | "
-                     f"{r['speedup']:.2f} | {r['paper']:.2f} | {ok} |")
+        lines.append(
+            f"| {r['group']} | {r['order']} | {what} | {r['recursive_ns']:.0f} | {r['product_ns']:.0f} | "
+            f"{r['speedup']:.2f} | {r['paper']:.2f} | {ok} |"
+        )
 
-    lines += ["", "### 3. Scaling (SO3 k=4 float64, value + velocity + acceleration, no autograd)", "",
-              "| sweep | kernels | trajectories B | queries each M | µs per call | ns/query | queries/s |",
-              "|---|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "### 3. Scaling (SO3 k=4 float64, value + velocity + acceleration, no autograd)",
+        "",
+        "| sweep | kernels | trajectories B | queries each M | µs per call | ns/query | queries/s |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for r in result["scaling"]["rows"]:
-        lines.append(f"| {r['sweep']} | {r['backend']} | {r['B']} | {r['M']} | {r['call_us']:.1f} | "
-                     f"{r['ns_per_query']:.0f} | {r['queries_per_s']:.3g} |")
+        lines.append(
+            f"| {r['sweep']} | {r['backend']} | {r['B']} | {r['M']} | {r['call_us']:.1f} | "
+            f"{r['ns_per_query']:.0f} | {r['queries_per_s']:.3g} |"
+        )
     for r in result["scaling"]["rows"]:
         if r["sweep"] == "queries" and r["M"] == 100:
-            lines.append(f"\nsmall call (1 trajectory, 100 queries), {r['backend']}: {r['call_us']:.0f} µs "
-                         f"(goal ≤ {SMALL_CALL_GOAL_US:.0f} µs: {_verdict(r['call_us'], SMALL_CALL_GOAL_US)})")
+            lines.append(
+                f"\nsmall call (1 trajectory, 100 queries), {r['backend']}: {r['call_us']:.0f} µs "
+                f"(goal ≤ {SMALL_CALL_GOAL_US:.0f} µs: {_verdict(r['call_us'], SMALL_CALL_GOAL_US)})"
+            )
 
     if result["memory"]:
-        lines += ["", "### 4. Peak memory per query (SO3 k=4 float64, eager, peak RSS above the RSS before the call)", "",
-                  "| call | M | peak bytes/query | of which outputs (value+vel+acc) |", "|---|---|---|---|"]
+        lines += [
+            "",
+            "### 4. Peak memory per query (SO3 k=4 float64, eager, peak RSS above the RSS before the call)",
+            "",
+            "| call | M | peak bytes/query | of which outputs (value+vel+acc) |",
+            "|---|---|---|---|",
+        ]
         for r in result["memory"]:
             lines.append(f"| {r['what']} | {r['M']:,} | {r['peak_bytes_per_query']:.0f} | {r['output_bytes_per_query']:.0f} |")
     return "\n".join(lines) + "\n"
@@ -279,8 +350,10 @@ def plot(result: dict, out: Path) -> list[Path]:
         return []
     written = []
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for ax, sweep, xkey, xlabel in ((axes[0], "queries", "M", "queries per call (1 trajectory)"),
-                                     (axes[1], "trajectories", "B", "trajectories per call (100 queries each)")):
+    for ax, sweep, xkey, xlabel in (
+        (axes[0], "queries", "M", "queries per call (1 trajectory)"),
+        (axes[1], "trajectories", "B", "trajectories per call (100 queries each)"),
+    ):
         for backend in sorted({r["backend"] for r in result["scaling"]["rows"]}):
             rows = [r for r in result["scaling"]["rows"] if r["sweep"] == sweep and r["backend"] == backend]
             ax.loglog([r[xkey] for r in rows], [r["queries_per_s"] for r in rows], "o-", label=backend)
@@ -334,8 +407,13 @@ def run(quick: bool, compile_kernels: bool | None, threads: int, log=_log) -> di
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="10⁵ queries, 3 rounds, eager only (< 1 min)")
-    parser.add_argument("--compile", dest="compile_kernels", action=argparse.BooleanOptionalAction, default=None,
-                        help="also measure ts.compile_kernels() (default: in full mode)")
+    parser.add_argument(
+        "--compile",
+        dest="compile_kernels",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="also measure ts.compile_kernels() (default: in full mode)",
+    )
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("out/benchmarks/speed"))
     args = parser.parse_args(argv)

@@ -60,16 +60,21 @@ def as_knots(parts):
     return parts[0] if len(parts) == 1 else parts
 
 
-SPLINE_CLASSES = {"rd": ts.RdSpline, "so3": ts.SO3Spline, "se3": ts.SE3Spline, "so3xr3": ts.SO3xR3Spline,
-                  "se2": ts.SE2Spline, "so2": ts.SO2Spline}
+SPLINE_CLASSES = {
+    "rd": ts.RdSpline,
+    "so3": ts.SO3Spline,
+    "se3": ts.SE3Spline,
+    "so3xr3": ts.SO3xR3Spline,
+    "se2": ts.SE2Spline,
+    "so2": ts.SO2Spline,
+}
 
 
 def make_spline(kind, *knots, order=4, dt=1.0, t0=0.0, trainable=False):
     return SPLINE_CLASSES[kind](*knots, order=order, dt=dt, t0=t0, trainable=trainable)
 
 
-def random_spline(kind, order=4, num_knots=9, batch=(), dtype=torch.float64, seed=0, dt=0.7, t0=-1.3, step=0.6,
-                  trainable=False):
+def random_spline(kind, order=4, num_knots=9, batch=(), dtype=torch.float64, seed=0, dt=0.7, t0=-1.3, step=0.6, trainable=False):
     """A spline of random-walk knots; not trainable by default (the value tests need no graph)."""
     g = torch.Generator().manual_seed(seed)
     knots = random_walk_knots(kind, num_knots, batch, dtype, g, step)

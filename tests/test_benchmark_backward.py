@@ -7,8 +7,9 @@ from benchmarks import backward
 
 
 def test_backward_benchmark_smoke(tmp_path):
-    result = backward.run(groups=["SO3"], orders=[4], dtypes=["float64"], sizes=[64], repeats=1, warmup=1,
-                          min_sample_s=0.0, threads=None)
+    result = backward.run(
+        groups=["SO3"], orders=[4], dtypes=["float64"], sizes=[64], repeats=1, warmup=1, min_sample_s=0.0, threads=None
+    )
     (row,) = result["rows"]
     assert (row["group"], row["dtype"], row["order"], row["M"]) == ("SO3", "float64", 4, 64)
     assert row["skipped"] == {}
@@ -32,7 +33,14 @@ def test_backward_benchmark_smoke(tmp_path):
 
 
 def test_targets_verdicts():
-    row = {"group": "SE3", "dtype": "float32", "order": 4, "M": backward.TARGET_M, "speedup": 3.5,
-           "memory_ratio": 1.5, "bwd_over_fwd": {"analytic": None, "autograd": 2.0}}
+    row = {
+        "group": "SE3",
+        "dtype": "float32",
+        "order": 4,
+        "M": backward.TARGET_M,
+        "speedup": 3.5,
+        "memory_ratio": 1.5,
+        "bwd_over_fwd": {"analytic": None, "autograd": 2.0},
+    }
     (t,) = backward.evaluate_targets([row, dict(row, M=10)])
     assert t["verdict"] == {"speedup": "PASS", "memory_ratio": "MISS", "bwd_over_fwd": "n/a"}

@@ -8,7 +8,9 @@ from benchmarks.machine import machine_info
 
 def test_speed_benchmark_sections_and_report(tmp_path):
     result = {
-        "mode": "test", "date": time.strftime("%Y-%m-%d"), "machine": machine_info(1),
+        "mode": "test",
+        "date": time.strftime("%Y-%m-%d"),
+        "machine": machine_info(1),
         "goals": speed.goals(64, 1, ["eager"], ["float64", "float32"], log=lambda msg: None),
         "table1": speed.table1(32, 1),
         "scaling": speed.scaling([10, 100], [1, 2], 1, 0.0, ["eager"]),
@@ -17,10 +19,15 @@ def test_speed_benchmark_sections_and_report(tmp_path):
     cases = {(r["group"], r["order"], r["dtype"], r["what"]) for r in result["goals"]}
     assert len(cases) == len(speed.GOAL_CASES) * 2 * 2 and all(r["ns_per_query"] > 0 for r in result["goals"])
     assert {(r["group"], r["order"], r["derivatives"]) for r in result["table1"]} == {
-        (g, k, d) for g in ("SO3", "SE3") for k in (4, 5, 6) for d in (1, 2)}
+        (g, k, d) for g in ("SO3", "SE3") for k in (4, 5, 6) for d in (1, 2)
+    }
     assert all(r["paper"] == speed.PAPER_TABLE1[(r["group"], r["derivatives"])][r["order"] - 4] for r in result["table1"])
     assert [(r["sweep"], r["B"], r["M"]) for r in result["scaling"]["rows"]] == [
-        ("queries", 1, 10), ("queries", 1, 100), ("trajectories", 1, 100), ("trajectories", 2, 100)]
+        ("queries", 1, 10),
+        ("queries", 1, 100),
+        ("trajectories", 1, 100),
+        ("trajectories", 2, 100),
+    ]
     text = speed.markdown(result)
     assert "| fwd | ≤ 250 ns |" in text and "| SE3 | 6 | vel. + acc. |" in text
     assert "small call (1 trajectory, 100 queries), eager:" in text

@@ -66,7 +66,7 @@ def examples(page: Path) -> list[Example]:
         while before >= 0 and not lines[before].strip():
             before -= 1
         marker = SKIP.match(lines[before].strip()) if before >= 0 else None
-        found.append(Example(page, i + 2, "\n".join(lines[i + 1:j]) + "\n", marker["reason"] if marker else None))
+        found.append(Example(page, i + 2, "\n".join(lines[i + 1 : j]) + "\n", marker["reason"] if marker else None))
         i = j + 1
     return found
 
@@ -99,7 +99,7 @@ def expected_output(example: Example) -> list[tuple[int, str]]:
 def matches(printed: str, comment: str) -> bool:
     if comment == printed:
         return True
-    return bool(printed) and comment.startswith(printed) and comment[len(printed):].startswith(CONTINUATIONS)
+    return bool(printed) and comment.startswith(printed) and comment[len(printed) :].startswith(CONTINUATIONS)
 
 
 @contextlib.contextmanager

@@ -9,9 +9,8 @@ import scipy.interpolate
 import torch
 
 import torchspline as ts
-from torchspline import fitting, priors
-
 from tests.conftest import KINDS, LIE_KINDS, random_spline, single_threaded, tangent_difference
+from torchspline import fitting, priors
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -103,8 +102,7 @@ def test_lie_fit_of_noisy_samples_with_smoothness(kind):
             error = tangent_difference(kind, true, fitted)
         # Averaging 400 samples over 12 knots: the curve's error is well below the samples' noise.
         assert float(error.norm(dim=-1).square().mean().sqrt()) < 0.35 * 0.01 * dim**0.5
-    assert (float(priors.quadratic_integral(smoothed.spline, 2))
-            < float(priors.quadratic_integral(result.spline, 2)))
+    assert float(priors.quadratic_integral(smoothed.spline, 2)) < float(priors.quadratic_integral(result.spline, 2))
     assert result.rms_rotation is not None
     if kind not in ("so3", "so2"):  # the kinds with a position
         assert result.rms_position is not None
@@ -162,7 +160,7 @@ def test_suggest_dt_by_spectrum_follows_the_bandwidth():
     assert fitting.suggest_dt(t, noisy, "rd", method="spectrum").dt == pytest.approx(0.02)  # the 2-spacing floor
     assert fitting.suggest_dt(t, noisy, "rd", candidates=[0.02, 0.05, 0.1, 0.2]).dt >= 0.05
     with pytest.raises(ValueError, match="near-uniform"):
-        fitting.suggest_dt(t ** 1.5, y, "rd", method="spectrum")
+        fitting.suggest_dt(t**1.5, y, "rd", method="spectrum")
     with pytest.raises(ValueError, match="method must be"):
         fitting.suggest_dt(t, y, "rd", method="magic")
 
@@ -177,8 +175,7 @@ def test_resampled_motion_capture_matches_the_gyroscope():
     trial = load_trial(Path(__file__).resolve().parents[1] / "data" / "broad" / "broad_10_slow_translation_A_30s.csv")
     trial = trial.window(40.0, 5.0)
     ok = trial.mocap_valid
-    poses = ts.se3.from_rotation_translation(ts.so3.project(ts.so3.from_quaternion(trial.quaternion[ok])),
-                                             trial.position[ok])
+    poses = ts.se3.from_rotation_translation(ts.so3.project(ts.so3.from_quaternion(trial.quaternion[ok])), trial.position[ok])
     t = trial.time[ok]
     fit = fitting.fit(t, poses, "so3xr3", order=5, dt=0.025, smoothness=1e-7)
     inside = (trial.time > t[0] + 0.05) & (trial.time < t[-1] - 0.05)

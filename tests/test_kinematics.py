@@ -10,8 +10,8 @@ import pytorch_kinematics as pk
 import torch
 
 import torchspline as ts
-from torchspline import kinematics
 from tests.conftest import single_threaded
+from torchspline import kinematics
 
 BATCHES = [(), (5,), (2, 3)]
 
@@ -161,13 +161,20 @@ def test_arm6_limits_and_loading(arm):
     assert arm.get_joint_velocity_limits()[1] == [1.5, 1.5, 2.0, 3.0, 3.0, 3.0]
     trajectory = random_trajectory(arm)
     assert trajectory.position_upper.tolist() == high and trajectory.velocity_limit.tolist() == [1.5, 1.5, 2.0, 3.0, 3.0, 3.0]
-    assert trajectory.joint_names == ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint",
-                                      "wrist_1_joint", "wrist_2_joint", "wrist_3_joint"]
+    assert trajectory.joint_names == [
+        "shoulder_pan_joint",
+        "shoulder_lift_joint",
+        "elbow_joint",
+        "wrist_1_joint",
+        "wrist_2_joint",
+        "wrist_3_joint",
+    ]
     # From URDF text instead of a path; float32 by request.
     chain32 = kinematics.load_serial_chain(kinematics.ARM6_URDF.read_text(), "tool0", dtype=torch.float32)
     q = torch.full((6,), 0.3)
-    torch.testing.assert_close(kinematics.forward_kinematics(chain32, q),
-                               kinematics.forward_kinematics(arm, q.double()).float(), atol=1e-6, rtol=0)
+    torch.testing.assert_close(
+        kinematics.forward_kinematics(chain32, q), kinematics.forward_kinematics(arm, q.double()).float(), atol=1e-6, rtol=0
+    )
 
 
 # ---- joint-space trajectories ------------------------------------------------------------------
@@ -205,8 +212,10 @@ def test_body_twist_matches_se3_finite_differences(arm):
     error = (out.twist - fd).norm(dim=-1)
     speed = out.twist.norm(dim=-1)
     max_abs, max_rel = float((out.twist - fd).abs().max()), float((error / speed).max())
-    print(f"\nFK body twist vs SE(3) central differences (h={h:g}, {t.numel() * 2} queries): "
-          f"max |error| {max_abs:.3g}, max relative {max_rel:.3g}, max |ξ| {float(speed.max()):.3g}")
+    print(
+        f"\nFK body twist vs SE(3) central differences (h={h:g}, {t.numel() * 2} queries): "
+        f"max |error| {max_abs:.3g}, max relative {max_rel:.3g}, max |ξ| {float(speed.max()):.3g}"
+    )
     assert float(speed.min()) > 0.05  # the check is not vacuous: the arm moves at every query
     assert max_rel < 1e-6
     # Base-frame velocity [ṗ, ω_base]: ṗ by central differences of positions, ω_base = R ω_body.

@@ -12,9 +12,8 @@ import torch
 
 import torchspline as ts
 import torchspline.estimation as est
-from torchspline import priors
-
 from tests.conftest import LIE_KINDS, random_spline, single_threaded
+from torchspline import priors
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -72,8 +71,10 @@ def test_integral_gradients():
     with torch.no_grad():  # d/dt_end ∫ p = p(t_end)
         p = spline.evaluate(t_end.detach().reshape(1), 0).value[0]
     assert float(grad_t) == pytest.approx(float(p.sum()), abs=1e-12)
-    assert torch.autograd.gradcheck(lambda d: _with_delta(spline, d, lambda: priors.integral(spline, -0.5, 1.1)),
-                                    (torch.zeros_like(spline.delta, requires_grad=True),))
+    assert torch.autograd.gradcheck(
+        lambda d: _with_delta(spline, d, lambda: priors.integral(spline, -0.5, 1.1)),
+        (torch.zeros_like(spline.delta, requires_grad=True),),
+    )
 
 
 def _with_delta(spline, delta, f):
@@ -91,8 +92,9 @@ def _with_delta(spline, delta, f):
 def _quad(fn, a, b, breaks):
     """∫_a^b fn by adaptive quadrature between the knot breaks (piecewise smooth integrand)."""
     points = [a] + [x for x in breaks if a < x < b] + [b]
-    return sum(scipy.integrate.quad(fn, lo, hi, epsabs=1e-13, epsrel=1e-13, limit=200)[0]
-               for lo, hi in zip(points[:-1], points[1:]))
+    return sum(
+        scipy.integrate.quad(fn, lo, hi, epsabs=1e-13, epsrel=1e-13, limit=200)[0] for lo, hi in zip(points[:-1], points[1:])
+    )
 
 
 @pytest.mark.parametrize("order", range(2, 8))
@@ -119,10 +121,13 @@ def test_quadratic_form_is_block_banded_and_matches_autograd_hessian():
         band = (torch.arange(N)[:, None] - torch.arange(N)[None, :]).abs().repeat_interleave(d, 0).repeat_interleave(d, 1)
         assert float(dense[band >= k].abs().max()) == 0  # knots ≥ k apart never share a segment
         knots = spline.knots.detach()
-        assert float(Q.value(knots)) == pytest.approx(float(priors.quadratic_integral(spline, r, W2, -0.4, 3.3).detach()), rel=1e-13)
+        assert float(Q.value(knots)) == pytest.approx(
+            float(priors.quadratic_integral(spline, r, W2, -0.4, 3.3).detach()), rel=1e-13
+        )
         hessian = torch.autograd.functional.hessian(
             lambda c: _with_delta(spline, c.view(N, d), lambda: priors.quadratic_integral(spline, r, W2, -0.4, 3.3)),
-            torch.zeros(N * d, dtype=torch.float64))
+            torch.zeros(N * d, dtype=torch.float64),
+        )
         torch.testing.assert_close(hessian, 2 * dense, atol=1e-10, rtol=1e-10)
         assert float(dense.abs().max()) > 0
 
@@ -145,8 +150,7 @@ def _dense_simpson(spline, r, W, a, b, per_segment=400):
 
 
 # The accuracy stated in priors.DEFAULT_LIE_NODES (measured worst cases, relative), per (r, k).
-LIE_TOLERANCE = {(1, 3): 3e-7, (1, 4): 3e-8, (1, 5): 1e-9, (2, 3): 1e-4, (2, 4): 1e-5, (2, 5): 4e-7,
-                 (3, 4): 1e-3, (3, 5): 5e-5}
+LIE_TOLERANCE = {(1, 3): 3e-7, (1, 4): 3e-8, (1, 5): 1e-9, (2, 3): 1e-4, (2, 4): 1e-5, (2, 5): 4e-7, (3, 4): 1e-3, (3, 5): 5e-5}
 
 
 @pytest.mark.parametrize("kind", LIE_KINDS)
@@ -203,7 +207,9 @@ def test_smoothing_fit_with_the_prior_is_the_linear_least_squares_solution():
     g = torch.Generator().manual_seed(5)
     spline = rd_spline(4, num_knots=14, dim=2, seed=1)
     t = torch.linspace(spline.t0, spline.t_max, 60, dtype=torch.float64)
-    y = torch.sin(3 * t)[:, None] * torch.tensor([1.0, -0.5], dtype=torch.float64) + 0.05 * torch.randn(60, 2, generator=g, dtype=torch.float64)
+    y = torch.sin(3 * t)[:, None] * torch.tensor([1.0, -0.5], dtype=torch.float64) + 0.05 * torch.randn(
+        60, 2, generator=g, dtype=torch.float64
+    )
     lam = 0.01
     est.solve(est.Problem(spline, [est.PositionResidual(t, y), priors.motion_prior(spline, 2, lam)]))
     _, vector = scipy_spline(spline)
@@ -263,4 +269,5 @@ def test_rd_quadratic_integral_gradcheck():
     for r in (0, 1, 3):
         assert torch.autograd.gradcheck(
             lambda d: _with_delta(spline, d, lambda: priors.quadratic_integral(spline, r, W2, -0.6, 1.3)),
-            (torch.randn_like(spline.delta).requires_grad_(),))
+            (torch.randn_like(spline.delta).requires_grad_(),),
+        )

@@ -51,6 +51,7 @@ def __getattr__(name: str):
         return importlib.import_module(".kinematics", __name__)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
+
 __all__ = [
     "so3",
     "se3",

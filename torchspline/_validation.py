@@ -129,7 +129,7 @@ def check_finite(x: Tensor, name: str) -> None:
 def check_knot_shape(knots: Tensor, name: str, trailing: tuple[int, ...], order: int) -> None:
     """knots must be (*B, N, *trailing) with N >= order."""
     expected = "(*B, N, " + ", ".join(map(str, trailing)) + ")"
-    if knots.ndim < 1 + len(trailing) or tuple(knots.shape[knots.ndim - len(trailing):]) != trailing:
+    if knots.ndim < 1 + len(trailing) or tuple(knots.shape[knots.ndim - len(trailing) :]) != trailing:
         raise ValueError(f"{name} must have shape {expected}, got {tuple(knots.shape)}")
     n = knots.shape[-1 - len(trailing)]
     if n < order:
@@ -195,13 +195,14 @@ def check_lie_tensor(x: object, name: str, trailing: tuple[int, ...]) -> Tensor:
     if x.dtype not in SUPPORTED_DTYPES:
         raise TypeError(f"{name} must be float32 or float64, got {x.dtype}")
     n = len(trailing)
-    if x.ndim < n or tuple(x.shape[x.ndim - n:]) != trailing:
+    if x.ndim < n or tuple(x.shape[x.ndim - n :]) != trailing:
         raise ValueError(f"{name} must have shape {_trailing_text(trailing)}, got {tuple(x.shape)}")
     return x
 
 
-def check_lie_pair(a: object, a_name: str, a_trailing: tuple[int, ...],
-                   b: object, b_name: str, b_trailing: tuple[int, ...]) -> tuple[int, ...]:
+def check_lie_pair(
+    a: object, a_name: str, a_trailing: tuple[int, ...], b: object, b_name: str, b_trailing: tuple[int, ...]
+) -> tuple[int, ...]:
     """Both arguments checked by :func:`check_lie_tensor`, with the same dtype and device and
     broadcastable batch shapes; returns the broadcast batch shape. Reads no tensor data."""
     a = check_lie_tensor(a, a_name, a_trailing)
@@ -221,9 +222,7 @@ def check_lie_pair(a: object, a_name: str, a_trailing: tuple[int, ...],
     out = []
     for x, y in zip(a_full, b_full):
         if x != y and x != 1 and y != 1:
-            raise ValueError(
-                f"batch shapes do not broadcast: {a_name} {tuple(a.shape)} vs {b_name} {tuple(b.shape)}"
-            )
+            raise ValueError(f"batch shapes do not broadcast: {a_name} {tuple(a.shape)} vs {b_name} {tuple(b.shape)}")
         out.append(y if x == 1 else x)
     return tuple(out)
 

@@ -67,8 +67,7 @@ def _coefficient_stack(order: int, cumulative: bool, max_derivative: int, dtype:
     return torch.tensor(values, dtype=dtype, device=device)  # (R+1, k, k)
 
 
-def coefficient_stack(order: int, max_derivative: int, *, cumulative: bool, dtype: torch.dtype,
-                      device: torch.device) -> Tensor:
+def coefficient_stack(order: int, max_derivative: int, *, cumulative: bool, dtype: torch.dtype, device: torch.device) -> Tensor:
     """The (R+1, k, k) stack of blending matrices M D^r for r = 0..R (cached, do not modify)."""
     return _coefficient_stack(order, cumulative, max_derivative, dtype, torch.device(device))
 

@@ -32,8 +32,14 @@ def random_trajectory(num_knots: int, order: int, dt: float, seed: int) -> ts.SO
     return ts.SO3xR3Spline(torch.stack(rotations), positions, order=order, dt=dt, trainable=False)
 
 
-def run(queries: int = 100_000, order: int = 4, num_knots: int = 60, dt: float = 0.25, seed: int = 0,
-        out: Path | None = Path("out/demo")) -> dict:
+def run(
+    queries: int = 100_000,
+    order: int = 4,
+    num_knots: int = 60,
+    dt: float = 0.25,
+    seed: int = 0,
+    out: Path | None = Path("out/demo"),
+) -> dict:
     """Evaluate the demo trajectory; returns the summary (also written as summary.json beside the plot)."""
     spline = random_trajectory(num_knots, order, dt, seed)
     t = torch.linspace(spline.t0, spline.t_max, queries, dtype=torch.float64)
@@ -125,15 +131,17 @@ def main(argv: list[str] | None = None) -> None:
         parser.error("--queries must be at least 2")
     s = run(args.queries, args.order, args.knots, args.dt, args.seed, args.out)
     diffs = s["max_abs_recursive_minus_product"]
-    print(f"SO(3)×R³ spline: order {s['order']}, {s['num_knots']} knots, dt = {s['dt_s']} s, "
-          f"{s['duration_s']:.2f} s of motion")
-    print(f"evaluated value + velocity + acceleration at {s['queries']:,} times in {s['evaluate_seconds'] * 1e3:.1f} ms "
-          f"({s['ns_per_query']:.0f} ns/query, {s['threads']} threads)")
-    print(f"path length {s['path_length_m']:.2f} m, max speed {s['max_speed_m_s']:.2f} m/s, "
-          f"max angular speed {s['max_angular_speed_rad_s']:.2f} rad/s, "
-          f"max angular acceleration {s['max_angular_acceleration_rad_s2']:.2f} rad/s²")
-    print("recursive vs product rule, max abs difference: "
-          + ", ".join(f"{k} {v:.1e}" for k, v in diffs.items()))
+    print(f"SO(3)×R³ spline: order {s['order']}, {s['num_knots']} knots, dt = {s['dt_s']} s, {s['duration_s']:.2f} s of motion")
+    print(
+        f"evaluated value + velocity + acceleration at {s['queries']:,} times in {s['evaluate_seconds'] * 1e3:.1f} ms "
+        f"({s['ns_per_query']:.0f} ns/query, {s['threads']} threads)"
+    )
+    print(
+        f"path length {s['path_length_m']:.2f} m, max speed {s['max_speed_m_s']:.2f} m/s, "
+        f"max angular speed {s['max_angular_speed_rad_s']:.2f} rad/s, "
+        f"max angular acceleration {s['max_angular_acceleration_rad_s2']:.2f} rad/s²"
+    )
+    print("recursive vs product rule, max abs difference: " + ", ".join(f"{k} {v:.1e}" for k, v in diffs.items()))
     print(f"wrote {s['plot']} and {Path(s['plot']).with_name('summary.json')}")
 
 

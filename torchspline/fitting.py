@@ -110,9 +110,19 @@ def _grid(times: Tensor, order: int, dt: float, t0: float | None) -> tuple[float
     return dt, t0, segments + order - 1
 
 
-def fit(times: Tensor, values: Tensor, kind: str | SplineKind, order: int = 4, dt: float = 0.1, *, t0: float | None = None,
-        smoothness: float = 0.0, smoothness_order: int = 2, weights: Tensor | None = None,
-        max_iterations: int = 30) -> FitResult:
+def fit(
+    times: Tensor,
+    values: Tensor,
+    kind: str | SplineKind,
+    order: int = 4,
+    dt: float = 0.1,
+    *,
+    t0: float | None = None,
+    smoothness: float = 0.0,
+    smoothness_order: int = 2,
+    weights: Tensor | None = None,
+    max_iterations: int = 30,
+) -> FitResult:
     """Least-squares spline through samples (see the module docstring for the cost).
 
     Args:
@@ -145,8 +155,7 @@ def fit(times: Tensor, values: Tensor, kind: str | SplineKind, order: int = 4, d
         spline = _fit_rd(times, values, w, order, dt, t0, num_knots, smoothness, smoothness_order)
         err = (spline.evaluate(times, 0).value - values).norm(dim=-1)
         return FitResult(spline, _rms(err, w), seconds=_time.perf_counter() - started)
-    return _fit_lie(times, values, w, kind, order, dt, t0, num_knots, smoothness, smoothness_order,
-                    max_iterations, started)
+    return _fit_lie(times, values, w, kind, order, dt, t0, num_knots, smoothness, smoothness_order, max_iterations, started)
 
 
 def _check_support(times: Tensor, w: Tensor, order: int, dt: float, t0: float, num_knots: int) -> None:
@@ -226,9 +235,15 @@ def _fit_lie(times, values, w, kind, order, dt, t0, num_knots, smoothness, smoot
         e = blocks[0].residuals(spline, {})
     rot = e[:, kind.rotation_slice] if kind.rotation_slice is not None else None
     pos = e[:, kind.position_slice] if kind.position_slice is not None else None
-    return FitResult(spline, _rms(e.norm(dim=-1), w), None if rot is None else _rms(rot.norm(dim=-1), w),
-                     None if pos is None else _rms(pos.norm(dim=-1), w), result.num_iterations, result.converged,
-                     _time.perf_counter() - started)
+    return FitResult(
+        spline,
+        _rms(e.norm(dim=-1), w),
+        None if rot is None else _rms(rot.norm(dim=-1), w),
+        None if pos is None else _rms(pos.norm(dim=-1), w),
+        result.num_iterations,
+        result.converged,
+        _time.perf_counter() - started,
+    )
 
 
 # ---- choosing dt ------------------------------------------------------------------------------
@@ -258,9 +273,18 @@ def _velocity_signal(times: Tensor, values: Tensor, kind: SplineKind) -> tuple[T
     return kind.finite_velocity(x[:-1], x[1:], h), (t[1:] + t[:-1]) / 2
 
 
-def suggest_dt(times: Tensor, values: Tensor, kind: str | SplineKind, order: int = 4, *, method: str = "validation",
-               energy: float = 0.99, candidates=None, tolerance: float = 0.05,
-               smoothness: float = 0.0) -> DtSuggestion:
+def suggest_dt(
+    times: Tensor,
+    values: Tensor,
+    kind: str | SplineKind,
+    order: int = 4,
+    *,
+    method: str = "validation",
+    energy: float = 0.99,
+    candidates=None,
+    tolerance: float = 0.05,
+    smoothness: float = 0.0,
+) -> DtSuggestion:
     """Suggest a knot spacing for :func:`fit`.
 
     The trade-off: a smaller dt follows faster motion but has more unknowns (slower solves) and,
@@ -305,7 +329,9 @@ def suggest_dt(times: Tensor, values: Tensor, kind: str | SplineKind, order: int
     # Validate up front: the loop below reads a ValueError from fit as "under-determined at this dt".
     tolerance = V.check_positive_real(tolerance, "tolerance", allow_zero=True)
     V.check_order(order)
-    if isinstance(smoothness, bool) or not (isinstance(smoothness, (int, float)) and math.isfinite(smoothness) and smoothness >= 0):
+    if isinstance(smoothness, bool) or not (
+        isinstance(smoothness, (int, float)) and math.isfinite(smoothness) and smoothness >= 0
+    ):
         raise ValueError(f"smoothness must be a finite number ≥ 0, got {smoothness!r}")
     order_idx = torch.argsort(times)
     times, values = times[order_idx], values[order_idx]

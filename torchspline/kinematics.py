@@ -105,8 +105,9 @@ def from_transform3d(tf: pk.Transform3d, batch_shape: tuple[int, ...] | torch.Si
     if any(not isinstance(n, int) or n < 0 for n in batch_shape):
         raise ValueError(f"batch_shape must be a tuple of non-negative ints, got {batch_shape!r}")
     if torch.Size(batch_shape).numel() != M.shape[0]:
-        raise ValueError(f"batch_shape {batch_shape} holds {torch.Size(batch_shape).numel()} transforms, "
-                         f"the Transform3d has {M.shape[0]}")
+        raise ValueError(
+            f"batch_shape {batch_shape} holds {torch.Size(batch_shape).numel()} transforms, the Transform3d has {M.shape[0]}"
+        )
     return M.reshape(*batch_shape, 4, 4)
 
 
@@ -144,8 +145,13 @@ def from_pos_quat(pos: Tensor, quat: Tensor) -> Tensor:
 # ---- chains -------------------------------------------------------------------------------------
 
 
-def load_serial_chain(urdf: str | Path | bytes, end_link_name: str, root_link_name: str = "",
-                      dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu") -> pk.SerialChain:
+def load_serial_chain(
+    urdf: str | Path | bytes,
+    end_link_name: str,
+    root_link_name: str = "",
+    dtype: torch.dtype = torch.float64,
+    device: torch.device | str = "cpu",
+) -> pk.SerialChain:
     """A ``pytorch_kinematics.SerialChain`` from a URDF file path or URDF text, in ``dtype``.
 
     pytorch-kinematics always builds in float32 (and parses the URDF origins in float32); the chain
@@ -156,13 +162,13 @@ def load_serial_chain(urdf: str | Path | bytes, end_link_name: str, root_link_na
     try:
         chain = pk.build_serial_chain_from_urdf(urdf, end_link_name, root_link_name)
     except KeyError as e:  # pytorch-kinematics looks links up in a dict
-        raise ValueError(f"the URDF has no link named {e.args[0]!r} (end_link_name = {end_link_name!r}, "
-                         f"root_link_name = {root_link_name!r})") from None
+        raise ValueError(
+            f"the URDF has no link named {e.args[0]!r} (end_link_name = {end_link_name!r}, root_link_name = {root_link_name!r})"
+        ) from None
     except SyntaxError as e:  # includes lxml's XMLSyntaxError
         raise ValueError(f"the URDF is not well-formed XML: {e}") from None
     except (UnboundLocalError, IndexError, AttributeError) as e:  # e.g. a <robot> without links or joints
-        raise ValueError(f"could not build a serial chain from the URDF (no links or joints?): "
-                         f"{type(e).__name__}: {e}") from None
+        raise ValueError(f"could not build a serial chain from the URDF (no links or joints?): {type(e).__name__}: {e}") from None
     return chain.to(dtype=dtype, device=device)
 
 
@@ -180,17 +186,20 @@ def _check_joints(chain: pk.SerialChain, q: Tensor, name: str) -> None:
         raise TypeError(f"chain must be a pytorch_kinematics.SerialChain, got {type(chain).__name__}")
     V.check_tensor(q, name)
     if q.ndim < 1 or q.shape[-1] != chain.n_joints:
-        raise ValueError(f"{name} must have shape (..., {chain.n_joints}) for a chain with {chain.n_joints} joints, "
-                         f"got {tuple(q.shape)}")
+        raise ValueError(
+            f"{name} must have shape (..., {chain.n_joints}) for a chain with {chain.n_joints} joints, got {tuple(q.shape)}"
+        )
     _check_placement(chain, q.dtype, q.device, name)
 
 
 def _check_placement(chain: pk.SerialChain, dtype: torch.dtype, device: torch.device, name: str) -> None:
     """The chain must have the dtype and device of the tensors it is applied to."""
     if dtype != chain.dtype:
-        raise ValueError(f"{name} is {dtype} but the chain is {chain.dtype}: convert the chain with "
-                         f"chain.to(dtype={dtype}) or build it with load_serial_chain(..., dtype=...) "
-                         "(pytorch-kinematics builds chains in float32)")
+        raise ValueError(
+            f"{name} is {dtype} but the chain is {chain.dtype}: convert the chain with "
+            f"chain.to(dtype={dtype}) or build it with load_serial_chain(..., dtype=...) "
+            "(pytorch-kinematics builds chains in float32)"
+        )
     if not _same_device(device, chain.device):
         raise ValueError(f"{name} is on {device} but the chain is on {chain.device}")
 
@@ -281,8 +290,10 @@ class JointSpaceTrajectory(nn.Module):
         if not isinstance(spline, UniformSpline) or not spline.kind.euclidean:  # a type check: any R^d spline
             raise TypeError(f"spline must be a torchspline.RdSpline of joint angles, got {type(spline).__name__}")
         if spline.tangent_dim != chain.n_joints:
-            raise ValueError(f"the spline has d = {spline.tangent_dim} but the chain has {chain.n_joints} joints "
-                             f"({', '.join(chain.get_joint_parameter_names())})")
+            raise ValueError(
+                f"the spline has d = {spline.tangent_dim} but the chain has {chain.n_joints} joints "
+                f"({', '.join(chain.get_joint_parameter_names())})"
+            )
         _check_placement(chain, spline.dtype, spline.device, "the spline")
         self.chain = chain
         self.spline = spline

@@ -47,8 +47,9 @@ class SplineLayer(OnTimeGrid, nn.Module):
     The valid query times are [t0, t_max] with ``t_max = t0 + (N - k + 1)·dt``.
     """
 
-    def __init__(self, group: str, num_knots: int, order: int = 4, dt: float = 1.0, t0: float = 0.0,
-                 dim: int | None = None) -> None:
+    def __init__(
+        self, group: str, num_knots: int, order: int = 4, dt: float = 1.0, t0: float = 0.0, dim: int | None = None
+    ) -> None:
         super().__init__()
         if not isinstance(group, SplineKind) and (not isinstance(group, str) or group not in kind_names()):
             raise ValueError(f"group must be one of {kind_names()} (or a SplineKind), got {group!r}")
@@ -63,10 +64,11 @@ class SplineLayer(OnTimeGrid, nn.Module):
         self.grid = TimeGrid(order, dt, t0, num_knots)
         self.tangent_dim = self.kind.tangent_dim
 
-
     def extra_repr(self) -> str:
-        return (f"group={self.group!r}, num_knots={self.num_knots}, order={self.order}, dt={self.dt}, "
-                f"t0={self.t0}, tangent_dim={self.tangent_dim}")
+        return (
+            f"group={self.group!r}, num_knots={self.num_knots}, order={self.order}, dt={self.dt}, "
+            f"t0={self.t0}, tangent_dim={self.tangent_dim}"
+        )
 
     def spline(self, tangents: Tensor) -> UniformSpline:
         """The spline whose knots are the tangents (*B, N, D) mapped onto the manifold."""
@@ -78,8 +80,7 @@ class SplineLayer(OnTimeGrid, nn.Module):
                 f"with num_knots={self.num_knots}, got {tuple(tangents.shape)}"
             )
         V.check_finite(tangents.detach(), "tangents")
-        return self.kind.make_spline(self.kind.from_tangents(tangents), order=self.order, dt=self.dt, t0=self.t0,
-                                     trainable=False)
+        return self.kind.make_spline(self.kind.from_tangents(tangents), order=self.order, dt=self.dt, t0=self.t0, trainable=False)
 
     def forward(self, tangents: Tensor, t: Tensor, derivatives: int = 1) -> SplineEvaluation:
         """Evaluate at times t: (M,) shared, or (*B, M) per trajectory; see ``UniformSpline.evaluate``."""

@@ -86,8 +86,9 @@ def _check_interval(spline: UniformSpline, t_start, t_end) -> tuple[float, float
     if a > b:
         raise ValueError(f"t_start = {a} must not exceed t_end = {b}")
     if a < spline.t0 - slack or b > spline.t_max + slack:
-        raise ValueError(f"the interval [{a:.6g}, {b:.6g}] s must lie in the spline's valid range "
-                         f"[{spline.t0:.6g}, {spline.t_max:.6g}] s")
+        raise ValueError(
+            f"the interval [{a:.6g}, {b:.6g}] s must lie in the spline's valid range [{spline.t0:.6g}, {spline.t_max:.6g}] s"
+        )
     return max(a, spline.t0), min(b, spline.t_max)
 
 
@@ -119,8 +120,11 @@ def _check_order(order: int, spline: UniformSpline) -> int:
     highest = spline.order - 1 if spline.kind.euclidean else min(3, spline.order - 1)
     lowest = 0 if spline.kind.euclidean else 1
     if isinstance(order, bool) or not isinstance(order, int) or not lowest <= order <= highest:
-        kind = "an R^d spline of order k needs 0 ≤ r ≤ k − 1" if lowest == 0 else \
-            "a Lie-group spline needs 1 ≤ r ≤ min(3, k − 1) (velocity, acceleration, jerk)"
+        kind = (
+            "an R^d spline of order k needs 0 ≤ r ≤ k − 1"
+            if lowest == 0
+            else "a Lie-group spline needs 1 ≤ r ≤ min(3, k − 1) (velocity, acceleration, jerk)"
+        )
         raise ValueError(f"derivative order r = {order!r} out of range: {kind} (k = {spline.order})")
     return order
 
@@ -241,8 +245,9 @@ def _segment_gram(spline: UniformSpline, order: int, a: float, b: float) -> Tens
     return spline.dt ** (1 - 2 * order) * 0.5 * (G + G.transpose(-1, -2))  # symmetric up to rounding: make it exact
 
 
-def quadratic_integral(spline: UniformSpline, order: int = 1, weight=None, t_start=None, t_end=None,
-                       nodes: int | None = None) -> Tensor:
+def quadratic_integral(
+    spline: UniformSpline, order: int = 1, weight=None, t_start=None, t_end=None, nodes: int | None = None
+) -> Tensor:
     """∫_{t_start}^{t_end} x(t)ᵀ W x(t) dt for x the r-th time derivative, per trajectory (*B,).
 
     Args:
@@ -283,8 +288,7 @@ def _lie_nodes(spline: UniformSpline, order: int, nodes: int | None) -> int:
     return n
 
 
-def quadratic_integral_matrix(spline: RdSpline, order: int = 1, weight=None, t_start=None,
-                              t_end=None) -> QuadraticForm:
+def quadratic_integral_matrix(spline: RdSpline, order: int = 1, weight=None, t_start=None, t_end=None) -> QuadraticForm:
     """The quadratic integral of :func:`quadratic_integral` as a block-banded form in the knots.
 
     Depends on the time grid, r, W and the interval only (not on the knot values). Returns a
@@ -318,8 +322,15 @@ def quadrature_nodes(spline: UniformSpline, t_start: float, t_end: float, nodes:
     return times.to(spline.dtype).to(spline.device), weights.to(spline.dtype).to(spline.device)
 
 
-def motion_prior(spline: UniformSpline, order: int = 2, weight=None, t_start=None, t_end=None,
-                 nodes: int | None = None, name: str | None = None):
+def motion_prior(
+    spline: UniformSpline,
+    order: int = 2,
+    weight=None,
+    t_start=None,
+    t_end=None,
+    nodes: int | None = None,
+    name: str | None = None,
+):
     """A residual block with cost ½ ∫ x⁽ʳ⁾ᵀ W x⁽ʳ⁾ dt, for :class:`torchspline.estimation.Problem`.
 
     r = 1 (velocity) or 2 (acceleration) on any kind, also r = 0 (position) on R^d: residuals
@@ -331,7 +342,12 @@ def motion_prior(spline: UniformSpline, order: int = 2, weight=None, t_start=Non
     from .estimation import residuals as R
 
     _check_spline(spline, "motion_prior")
-    if isinstance(order, bool) or not isinstance(order, int) or order not in (0, 1, 2) or (order == 0 and not spline.kind.euclidean):
+    if (
+        isinstance(order, bool)
+        or not isinstance(order, int)
+        or order not in (0, 1, 2)
+        or (order == 0 and not spline.kind.euclidean)
+    ):
         raise ValueError(f"motion_prior supports r = 1, 2 (and r = 0 on R^d), got {order!r}")
     a, b = _check_interval(spline, t_start, t_end)
     n = max(spline.order - order, 1) if spline.kind.euclidean and nodes is None else _lie_nodes(spline, order, nodes)

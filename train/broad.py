@@ -60,7 +60,9 @@ class Trial:
         if duration is not None:
             keep &= t < (start if start is not None else float(t[0])) + duration
         if not bool(keep.any()):
-            raise ValueError(f"no rows in the window start={start}, duration={duration} (data spans {float(t[0]):.3f}–{float(t[-1]):.3f} s)")
+            raise ValueError(
+                f"no rows in the window start={start}, duration={duration} (data spans {float(t[0]):.3f}–{float(t[-1]):.3f} s)"
+            )
         return Trial(*(getattr(self, f)[keep] for f in ("time", "gyro", "accel", "quaternion", "position", "movement")))
 
 
@@ -82,8 +84,14 @@ def load_trial(path: str | Path, dtype: torch.dtype = torch.float64) -> Trial:
     if bool((time.diff() <= 0).any()):
         raise ValueError(f"{path}: times are not strictly increasing")
     movement = torch.as_tensor(np.nan_to_num(table["movement"]) > 0.5)
-    return Trial(time, column(COLUMNS["gyro"]), column(COLUMNS["accel"]), column(COLUMNS["quaternion"]),
-                 column(COLUMNS["position"]), movement)
+    return Trial(
+        time,
+        column(COLUMNS["gyro"]),
+        column(COLUMNS["accel"]),
+        column(COLUMNS["quaternion"]),
+        column(COLUMNS["position"]),
+        movement,
+    )
 
 
 def initial_knots(trial: Trial, knot_times: Tensor) -> tuple[Tensor, Tensor]:

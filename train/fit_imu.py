@@ -75,10 +75,25 @@ def build_problem(trial: Trial, args) -> est.Problem:
     residuals = [
         est.OrientationResidual(t, trial.quaternion, information=args.orientation_sigma**-2, name="orientation"),
         est.PositionResidual(t, trial.position, information=args.position_sigma**-2, name="position"),
-        est.GyroscopeResidual(t_imu, trial.gyro[imu], bias="gyro_bias", time_offset="time_offset",
-                              information=args.gyro_sigma**-2, loss=loss, name="gyroscope"),
-        est.AccelerometerResidual(t_imu, trial.accel[imu], bias="accel_bias", gravity="gravity", time_offset="time_offset",
-                                  information=args.accel_sigma**-2, loss=loss, name="accelerometer"),
+        est.GyroscopeResidual(
+            t_imu,
+            trial.gyro[imu],
+            bias="gyro_bias",
+            time_offset="time_offset",
+            information=args.gyro_sigma**-2,
+            loss=loss,
+            name="gyroscope",
+        ),
+        est.AccelerometerResidual(
+            t_imu,
+            trial.accel[imu],
+            bias="accel_bias",
+            gravity="gravity",
+            time_offset="time_offset",
+            information=args.accel_sigma**-2,
+            loss=loss,
+            name="accelerometer",
+        ),
     ]
     return est.Problem(spline, residuals, initial_parameters(trial.time.dtype), fixed=args.fix)
 
@@ -121,8 +136,12 @@ def summarize(problem: est.Problem, result: est.SolverResult, trial: Trial, args
         "termination": result.termination,
         "converged": result.converged,
         "cost_per_block": problem.residual_costs(),
-        "sigmas": {"orientation_rad": args.orientation_sigma, "position_m": args.position_sigma,
-                   "gyro_rad_s": args.gyro_sigma, "accel_m_s2": args.accel_sigma},
+        "sigmas": {
+            "orientation_rad": args.orientation_sigma,
+            "position_m": args.position_sigma,
+            "gyro_rad_s": args.gyro_sigma,
+            "accel_m_s2": args.accel_sigma,
+        },
         "robust_loss": args.robust,
         "log": [vars(it) for it in result.iterations],
     }
@@ -135,8 +154,10 @@ def progress_callback(total: int, enabled: bool, label: str = "analytic"):
     try:
         from tqdm import tqdm
     except ImportError:  # the progress bar is optional
+
         def show(log):
             print(f"  iteration {log.iteration}: cost {log.cost:.6g}, damping {log.damping:.2e}", file=sys.stderr)
+
         return show, lambda: None
     bar = tqdm(total=total, desc=f"Levenberg–Marquardt ({label})", unit="it", file=sys.stderr)
 
@@ -150,8 +171,13 @@ def progress_callback(total: int, enabled: bool, label: str = "analytic"):
 def fit(problem: est.Problem, args, jacobians: str = "analytic", progress: bool = True) -> tuple[est.SolverResult, float]:
     callback, close = progress_callback(args.max_iterations, progress, jacobians)
     tic = time.perf_counter()
-    result = est.solve(problem, jacobians=jacobians, max_iterations=args.max_iterations, callback=callback,
-                       function_tolerance=args.function_tolerance)
+    result = est.solve(
+        problem,
+        jacobians=jacobians,
+        max_iterations=args.max_iterations,
+        callback=callback,
+        function_tolerance=args.function_tolerance,
+    )
     seconds = time.perf_counter() - tic
     close()
     return result, seconds
@@ -167,10 +193,12 @@ def adam_fit(initial: est.Problem, args, progress: bool = False) -> dict:
     knot_params = list(spline.parameters())
     params = {n: v.clone().requires_grad_(True) for n, v in initial.parameters.items()}
     optimizer = torch.optim.Adam(
-        [{"params": knot_params, "lr": args.adam_lr},
-         {"params": [params["gyro_bias"], params["accel_bias"]], "lr": args.adam_lr},
-         {"params": [params["gravity"]], "lr": 10 * args.adam_lr},
-         {"params": [params["time_offset"]], "lr": 0.1 * args.adam_lr}]
+        [
+            {"params": knot_params, "lr": args.adam_lr},
+            {"params": [params["gyro_bias"], params["accel_bias"]], "lr": args.adam_lr},
+            {"params": [params["gravity"]], "lr": 10 * args.adam_lr},
+            {"params": [params["time_offset"]], "lr": 0.1 * args.adam_lr},
+        ]
     )
     steps = range(args.adam_steps)
     if progress:
@@ -196,8 +224,15 @@ def adam_fit(initial: est.Problem, args, progress: bool = False) -> dict:
     seconds = time.perf_counter() - tic
     with torch.no_grad():
         final = float(sum(res.cost(res.residuals(spline, params)) for res in initial.residuals))
-    return {"steps": len(costs), "seconds": seconds, "final_cost": final, "cost_curve": costs, "stopped_early": stopped,
-            "time_offset_s": float(params["time_offset"].detach()), "gyro_bias": params["gyro_bias"].detach().tolist()}
+    return {
+        "steps": len(costs),
+        "seconds": seconds,
+        "final_cost": final,
+        "cost_curve": costs,
+        "stopped_early": stopped,
+        "time_offset_s": float(params["time_offset"].detach()),
+        "gyro_bias": params["gyro_bias"].detach().tolist(),
+    }
 
 
 def compare(initial: est.Problem, analytic: est.SolverResult, analytic_seconds: float, args) -> dict:
@@ -207,8 +242,12 @@ def compare(initial: est.Problem, analytic: est.SolverResult, analytic_seconds: 
     adam = adam_fit(initial, args, progress=not args.quiet)
     return {
         "lm_analytic": {"seconds": analytic_seconds, "final_cost": analytic.cost, "iterations": analytic.num_iterations},
-        "lm_autograd": {"seconds": seconds, "final_cost": result.cost, "iterations": result.num_iterations,
-                        "time_offset_s": float(problem.parameters["time_offset"])},
+        "lm_autograd": {
+            "seconds": seconds,
+            "final_cost": result.cost,
+            "iterations": result.num_iterations,
+            "time_offset_s": float(problem.parameters["time_offset"]),
+        },
         "adam": adam,
     }
 
@@ -246,7 +285,9 @@ def plot(problem: est.Problem, trial: Trial, result: est.SolverResult, out: Path
         ax.plot(dense_rel, dense[:, i, 3].numpy(), lw=1, label=c)
     ax.set_xlabel("t − t₀ [s]"), ax.set_ylabel("m"), ax.legend(), ax.set_title("position: mocap (grey) vs spline")
     ax = fig.add_subplot(1, 3, 3)
-    mocap_rv = ts.so3.log(ts.so3.from_quaternion(trial.quaternion.nan_to_num(1.0) / trial.quaternion.nan_to_num(1.0).norm(dim=-1, keepdim=True)))
+    mocap_rv = ts.so3.log(
+        ts.so3.from_quaternion(trial.quaternion.nan_to_num(1.0) / trial.quaternion.nan_to_num(1.0).norm(dim=-1, keepdim=True))
+    )
     mocap_rv[~trial.mocap_valid] = float("nan")
     spline_rv = ts.so3.log(dense[:, :3, :3])
     for i, c in enumerate("xyz"):
@@ -285,7 +326,12 @@ def plot(problem: est.Problem, trial: Trial, result: est.SolverResult, out: Path
     files.append(save_figure(fig, out / "residual_histograms.png"))
 
     fig, ax = plt.subplots(figsize=(7, 4))
-    ax.semilogy([0] + [it.iteration for it in result.iterations], [result.initial_cost] + [it.cost for it in result.iterations], "o-", label="LM (analytic)")
+    ax.semilogy(
+        [0] + [it.iteration for it in result.iterations],
+        [result.initial_cost] + [it.cost for it in result.iterations],
+        "o-",
+        label="LM (analytic)",
+    )
     ax.set_xlabel("iteration"), ax.set_ylabel("cost ½Σρ(rᵀWr)"), ax.set_title("convergence")
     if comparison:
         curve = comparison["adam"]["cost_curve"]
@@ -308,8 +354,12 @@ def parse_args(argv=None):
     p.add_argument("--dt", type=float, default=0.025, help="knot spacing [s] (adjusted so whole segments span the data)")
     p.add_argument("--start", type=float, default=None, help="first sample time to use [s] (default: the first row)")
     p.add_argument("--duration", type=float, default=None, help="seconds of data to use (default: all)")
-    p.add_argument("--max-time-offset", type=float, default=0.01,
-                   help="the largest |τ| allowed [s]: IMU samples this close to either end are not used")
+    p.add_argument(
+        "--max-time-offset",
+        type=float,
+        default=0.01,
+        help="the largest |τ| allowed [s]: IMU samples this close to either end are not used",
+    )
     p.add_argument("--orientation-sigma", type=float, default=0.005, help="mocap orientation noise [rad]")
     p.add_argument("--position-sigma", type=float, default=0.001, help="mocap position noise [m]")
     p.add_argument("--gyro-sigma", type=float, default=0.02, help="gyroscope noise [rad/s]")
@@ -318,8 +368,14 @@ def parse_args(argv=None):
     p.add_argument("--robust-scale", type=float, default=3.0, help="whitened residual norm where the robust loss bends")
     p.add_argument("--max-iterations", type=int, default=30)
     p.add_argument("--function-tolerance", type=float, default=1e-7, help="stop when the cost changes by less than this fraction")
-    p.add_argument("--fix", nargs="*", default=[], choices=PARAMETERS, metavar="NAME",
-                   help=f"hold parameters at their initial values (zero biases and offset, g = [0, 0, 9.81]): any of {PARAMETERS}")
+    p.add_argument(
+        "--fix",
+        nargs="*",
+        default=[],
+        choices=PARAMETERS,
+        metavar="NAME",
+        help=f"hold parameters at their initial values (zero biases and offset, g = [0, 0, 9.81]): any of {PARAMETERS}",
+    )
     p.add_argument("--compare", action="store_true", help="also run LM with autograd Jacobians and Adam (slow)")
     p.add_argument("--adam-steps", type=int, default=1000)
     p.add_argument("--adam-lr", type=float, default=1e-3)
@@ -336,8 +392,10 @@ def main(argv=None) -> dict:
     trial = load_trial(args.data).window(args.start, args.duration)
     problem = build_problem(trial, args)
     initial = copy.deepcopy(problem) if args.compare else None
-    print(f"{len(trial)} rows ({int((~trial.mocap_valid).sum())} without mocap), {float(trial.time[-1] - trial.time[0]):.2f} s; "
-          f"{args.group} spline k={args.order}, dt={args.dt} s, {problem.spline.num_knots} knots, {problem.num_variables} variables")
+    print(
+        f"{len(trial)} rows ({int((~trial.mocap_valid).sum())} without mocap), {float(trial.time[-1] - trial.time[0]):.2f} s; "
+        f"{args.group} spline k={args.order}, dt={args.dt} s, {problem.spline.num_knots} knots, {problem.num_variables} variables"
+    )
     result, seconds = fit(problem, args, progress=not args.quiet)
     summary = summarize(problem, result, trial, args, seconds)
     if args.compare:
@@ -348,8 +406,19 @@ def main(argv=None) -> dict:
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(result.table())
     print(f"{result.termination} after {result.num_iterations} iterations, {seconds:.2f} s")
-    keys = ("gyro_rms", "accel_rms", "orientation_rms_rad", "position_rms_m", "time_offset_s", "gyro_bias",
-            "accel_bias", "gravity", "gravity_norm", "iterations", "seconds")
+    keys = (
+        "gyro_rms",
+        "accel_rms",
+        "orientation_rms_rad",
+        "position_rms_m",
+        "time_offset_s",
+        "gyro_bias",
+        "accel_bias",
+        "gravity",
+        "gravity_norm",
+        "iterations",
+        "seconds",
+    )
     for key in keys:
         value = summary[key]
         print(f"  {key:20s} {[round(v, 5) for v in value] if isinstance(value, list) else round(value, 6)}")

@@ -62,8 +62,7 @@ class MotionWindows:
 
     def to(self, dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> MotionWindows:
         """A copy with floating tensors cast to ``dtype`` and everything moved to ``device``."""
-        return MotionWindows(**{k: v.to(device=device, dtype=dtype) for k, v in self.tensors.items()},
-                             duration=self.duration)
+        return MotionWindows(**{k: v.to(device=device, dtype=dtype) for k, v in self.tensors.items()}, duration=self.duration)
 
 
 def _relative(R0: Tensor, p0: Tensor, R: Tensor, p: Tensor, pdot: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -76,9 +75,19 @@ def _relative(R0: Tensor, p0: Tensor, R: Tensor, p: Tensor, pdot: Tensor) -> tup
 
 
 def simulated_windows(
-    n: int, *, duration: float = 1.0, rate: float = 100.0, queries: int = 32, knot_spacing: float = 0.2,
-    rotation_step: float = 0.25, speed: float = 0.5, velocity_step: float = 0.1, gyro_noise: float = 0.005,
-    accel_noise: float = 0.05, seed: int = 0, dtype: torch.dtype = torch.float64,
+    n: int,
+    *,
+    duration: float = 1.0,
+    rate: float = 100.0,
+    queries: int = 32,
+    knot_spacing: float = 0.2,
+    rotation_step: float = 0.25,
+    speed: float = 0.5,
+    velocity_step: float = 0.1,
+    gyro_noise: float = 0.005,
+    accel_noise: float = 0.05,
+    seed: int = 0,
+    dtype: torch.dtype = torch.float64,
 ) -> MotionWindows:
     """n windows, each from its own random ground-truth SO(3)×R³ spline of order 4.
 
@@ -101,7 +110,8 @@ def simulated_windows(
         rotations.append(rotations[-1] @ steps[:, j])
     rotations = ts.so3.project(torch.stack(rotations, 1))
     velocities = speed * torch.randn(n, 1, 3, generator=g, dtype=dtype) + (
-        velocity_step * torch.randn(n, num_knots, 3, generator=g, dtype=dtype)).cumsum(1)
+        velocity_step * torch.randn(n, num_knots, 3, generator=g, dtype=dtype)
+    ).cumsum(1)
     positions = (velocities * knot_spacing).cumsum(1)
     truth = ts.SO3xR3Spline(rotations, positions, order=4, dt=knot_spacing, trainable=False)
 
@@ -120,13 +130,28 @@ def simulated_windows(
     at = truth.evaluate(times, derivatives=1)
     rotation, position, velocity = _relative(R0, p0, at.value[..., :3, :3], at.value[..., :3, 3], at.velocity[..., :3])
     state = torch.cat([(R0.transpose(-1, -2) @ v0.unsqueeze(-1)).squeeze(-1), R0[..., 2, :] * GRAVITY], -1)
-    return MotionWindows(torch.cat([gyro, accel], -1), state, times, rotation, position,
-                         at.velocity[..., 3:], velocity, torch.zeros(n, dtype=dtype), duration)
+    return MotionWindows(
+        torch.cat([gyro, accel], -1),
+        state,
+        times,
+        rotation,
+        position,
+        at.velocity[..., 3:],
+        velocity,
+        torch.zeros(n, dtype=dtype),
+        duration,
+    )
 
 
 def broad_windows(
-    trial: Trial, *, duration: float = 1.0, stride: float = 0.1, queries: int = 32, decimate: int = 3,
-    difference_rows: int = 5, seed: int = 0,
+    trial: Trial,
+    *,
+    duration: float = 1.0,
+    stride: float = 0.1,
+    queries: int = 32,
+    decimate: int = 3,
+    difference_rows: int = 5,
+    seed: int = 0,
 ) -> MotionWindows:
     """Windows of a BROAD trial (float64), starting every ``stride`` s.
 

@@ -51,10 +51,17 @@ SCALES = {"rotation": 0.02, "angular_velocity": 0.1, "position": 0.02, "velocity
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m train.learn_layer", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--dataset", choices=("simulated", "broad"), default="simulated",
-                   help="random ground-truth splines with simulated IMU, or windows of the BROAD trial")
+    p = argparse.ArgumentParser(
+        prog="python -m train.learn_layer",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument(
+        "--dataset",
+        choices=("simulated", "broad"),
+        default="simulated",
+        help="random ground-truth splines with simulated IMU, or windows of the BROAD trial",
+    )
     p.add_argument("--data", type=Path, default=DEFAULT_DATA, help="BROAD CSV for --dataset broad")
     p.add_argument("--model", choices=ARCHITECTURES, default="conv", help="the network over the IMU window")
     p.add_argument("--group", choices=GROUPS, default="so3xr3", help="the spline the network predicts")
@@ -74,8 +81,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--max-steps", type=int, default=None, help="stop after this many optimizer steps")
     p.add_argument("--out", type=Path, default=REPO / "out" / "learn_layer")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
-    p.add_argument("--save-replicas", action="store_true",
-                   help="each rank writes OUT/replica_rank<r>.pt (its parameters and step losses)")
+    p.add_argument(
+        "--save-replicas", action="store_true", help="each rank writes OUT/replica_rank<r>.pt (its parameters and step losses)"
+    )
     p.add_argument("--quick", action="store_true", help="a small run (< 1 min): 1024 windows, 6 epochs")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -165,7 +173,7 @@ class Normalizer:
 def global_batches(n: int, batch_size: int, epoch: int, seed: int) -> list[Tensor]:
     """The epoch's global batches: a permutation that depends only on (seed, epoch), incomplete batch dropped."""
     order = torch.randperm(n, generator=torch.Generator().manual_seed(seed * 100_003 + epoch))
-    return [order[i:i + batch_size] for i in range(0, n - batch_size + 1, batch_size)]
+    return [order[i : i + batch_size] for i in range(0, n - batch_size + 1, batch_size)]
 
 
 # ---- model and loss -------------------------------------------------------------------------
@@ -206,8 +214,9 @@ def predicted_motion_terms(group: str) -> tuple[str, ...]:
     return tuple(SCALES) if ts.kind_by_name(group).position_dim is not None else ("rotation", "angular_velocity")
 
 
-def evaluate(model: nn.Module, group: str, windows: MotionWindows, normalizer: Normalizer, ranks: Ranks,
-             batch_size: int = 256) -> dict[str, float]:
+def evaluate(
+    model: nn.Module, group: str, windows: MotionWindows, normalizer: Normalizer, ranks: Ranks, batch_size: int = 256
+) -> dict[str, float]:
     """Validation loss and RMS errors over all windows (each rank takes every world_size-th one)."""
     mine = windows.subset(torch.arange(ranks.rank, len(windows), ranks.world_size))
     totals = torch.zeros(6, dtype=torch.float64)  # loss sum, 4 squared-error sums, count
@@ -224,8 +233,12 @@ def evaluate(model: nn.Module, group: str, windows: MotionWindows, normalizer: N
     totals = ranks.sum(totals)
     n = float(totals[5])
     result = {"loss": float(totals[0]) / n}
-    units = {"rotation": ("rms_rotation_deg", 180 / math.pi), "angular_velocity": ("rms_angular_velocity_rad_s", 1.0),
-             "position": ("rms_position_mm", 1000.0), "velocity": ("rms_velocity_m_s", 1.0)}
+    units = {
+        "rotation": ("rms_rotation_deg", 180 / math.pi),
+        "angular_velocity": ("rms_angular_velocity_rad_s", 1.0),
+        "position": ("rms_position_mm", 1000.0),
+        "velocity": ("rms_velocity_m_s", 1.0),
+    }
     for j, name in enumerate(names, start=1):
         if name in predicted_motion_terms(group):
             key, scale = units[name]
@@ -237,11 +250,25 @@ def evaluate(model: nn.Module, group: str, windows: MotionWindows, normalizer: N
 CHECKED_ARGS = ("dataset", "model", "group", "knots", "order", "hidden", "batch_size", "seed", "dtype")
 
 
-def save_checkpoint(path: Path, module: nn.Module, optimizer, scheduler, step: int, history: dict,
-                    normalizer: Normalizer, args: argparse.Namespace) -> None:
-    state = {"model": module.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
-             "step": step, "history": history, "normalizer": vars(normalizer),
-             "args": {k: getattr(args, k) for k in CHECKED_ARGS}}
+def save_checkpoint(
+    path: Path,
+    module: nn.Module,
+    optimizer,
+    scheduler,
+    step: int,
+    history: dict,
+    normalizer: Normalizer,
+    args: argparse.Namespace,
+) -> None:
+    state = {
+        "model": module.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "scheduler": scheduler.state_dict(),
+        "step": step,
+        "history": history,
+        "normalizer": vars(normalizer),
+        "args": {k: getattr(args, k) for k in CHECKED_ARGS},
+    }
     tmp = path.with_suffix(".tmp")
     torch.save(state, tmp)
     tmp.replace(path)  # atomic: an interrupted save never leaves a truncated checkpoint
@@ -289,7 +316,9 @@ def _train(args: argparse.Namespace, ranks: Ranks) -> dict:
     if steps_per_epoch == 0:
         raise ValueError(f"{len(train_set)} training windows are fewer than one batch of {args.batch_size}")
     total_steps = steps_per_epoch * args.epochs
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: 0.5 * (1 + math.cos(math.pi * min(s, total_steps) / total_steps)))
+    scheduler = torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda s: 0.5 * (1 + math.cos(math.pi * min(s, total_steps) / total_steps))
+    )
     history = {"step_loss": [], "epoch": [], "train_loss": [], "val_loss": []}
     step = 0
     checkpoint = out / "checkpoint.pt"
@@ -306,10 +335,12 @@ def _train(args: argparse.Namespace, ranks: Ranks) -> dict:
     baseline_errors = evaluate(_NoMotion(module), args.group, val_set, normalizer, ranks)
     baseline = baseline_errors.pop("loss")
     if ranks.main and not args.quiet:
-        print(f"{args.dataset}: {len(train_set)} training / {len(val_set)} validation windows of "
-              f"{train_set.duration:.2f} s, {train_set.imu.shape[1]} IMU samples each; {args.model} → "
-              f"{args.knots} {args.group} knots (order {args.order}); {sum(p.numel() for p in module.parameters())} "
-              f"parameters; {ranks.world_size} process(es); no-motion baseline loss {baseline:.3f}")
+        print(
+            f"{args.dataset}: {len(train_set)} training / {len(val_set)} validation windows of "
+            f"{train_set.duration:.2f} s, {train_set.imu.shape[1]} IMU samples each; {args.model} → "
+            f"{args.knots} {args.group} knots (order {args.order}); {sum(p.numel() for p in module.parameters())} "
+            f"parameters; {ranks.world_size} process(es); no-motion baseline loss {baseline:.3f}"
+        )
     progress = _progress(total_steps, step, ranks.main and not args.quiet)
     local_share = slice(ranks.rank, None, ranks.world_size)
 
@@ -344,8 +375,10 @@ def _train(args: argparse.Namespace, ranks: Ranks) -> dict:
             history["train_loss"].append(sum(history["step_loss"][-steps_per_epoch:]) / steps_per_epoch)
             history["val_loss"].append(val["loss"])
             if ranks.main and not args.quiet:
-                progress.write(f"epoch {epoch + 1}/{args.epochs}: train {history['train_loss'][-1]:.4f}  "
-                               f"validation {val['loss']:.4f}  " + "  ".join(f"{k} {v:.4g}" for k, v in val.items() if k != "loss"))
+                progress.write(
+                    f"epoch {epoch + 1}/{args.epochs}: train {history['train_loss'][-1]:.4f}  "
+                    f"validation {val['loss']:.4f}  " + "  ".join(f"{k} {v:.4g}" for k, v in val.items() if k != "loss")
+                )
         if ranks.main:
             save_checkpoint(checkpoint, module, optimizer, scheduler, step, history, normalizer, args)
     progress.close()
@@ -353,27 +386,45 @@ def _train(args: argparse.Namespace, ranks: Ranks) -> dict:
     model.eval()
     final = evaluate(model, args.group, val_set, normalizer, ranks)
     if args.save_replicas:
-        torch.save({"params": {k: v.detach().cpu() for k, v in module.state_dict().items()},
-                    "step_loss": history["step_loss"]}, out / f"replica_rank{ranks.rank}.pt")
+        torch.save(
+            {"params": {k: v.detach().cpu() for k, v in module.state_dict().items()}, "step_loss": history["step_loss"]},
+            out / f"replica_rank{ranks.rank}.pt",
+        )
     summary = {
-        "dataset": args.dataset, "model": args.model, "group": args.group, "knots": args.knots, "order": args.order,
-        "world_size": ranks.world_size, "epochs_completed": step // steps_per_epoch, "steps": step, "batch_size": args.batch_size,
-        "train_windows": len(train_set), "val_windows": len(val_set),
+        "dataset": args.dataset,
+        "model": args.model,
+        "group": args.group,
+        "knots": args.knots,
+        "order": args.order,
+        "world_size": ranks.world_size,
+        "epochs_completed": step // steps_per_epoch,
+        "steps": step,
+        "batch_size": args.batch_size,
+        "train_windows": len(train_set),
+        "val_windows": len(val_set),
         "parameters": sum(p.numel() for p in module.parameters()),
-        "baseline_val_loss": baseline, "baseline_val_errors": baseline_errors, "final_train_loss": history["train_loss"][-1] if history["train_loss"] else None,
-        "final_val_loss": final["loss"], "val_errors": {k: v for k, v in final.items() if k != "loss"},
-        "seconds": time.perf_counter() - started, "history": history, "checkpoint": str(checkpoint),
+        "baseline_val_loss": baseline,
+        "baseline_val_errors": baseline_errors,
+        "final_train_loss": history["train_loss"][-1] if history["train_loss"] else None,
+        "final_val_loss": final["loss"],
+        "val_errors": {k: v for k, v in final.items() if k != "loss"},
+        "seconds": time.perf_counter() - started,
+        "history": history,
+        "checkpoint": str(checkpoint),
     }
     if ranks.main:
         if not args.no_plots:
             from . import learn_layer_plots
+
             learn_layer_plots.loss_curves(history, baseline, out / "loss_curves.png")
             learn_layer_plots.prediction(module, args.group, val_set, normalizer, out / "prediction.png")
         (out / "summary.json").write_text(json.dumps(summary, indent=2))
         if not args.quiet:
-            print(f"validation loss {final['loss']:.4f} (no-motion baseline {baseline:.4f}); "
-                  + ", ".join(f"{k} {v:.4g}" for k, v in summary["val_errors"].items())
-                  + f"; {summary['seconds']:.1f} s; outputs in {out}")
+            print(
+                f"validation loss {final['loss']:.4f} (no-motion baseline {baseline:.4f}); "
+                + ", ".join(f"{k} {v:.4g}" for k, v in summary["val_errors"].items())
+                + f"; {summary['seconds']:.1f} s; outputs in {out}"
+            )
         print(f"final_loss={final['loss']:.6g}")
     return summary
 

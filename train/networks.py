@@ -33,8 +33,9 @@ class MLPEncoder(nn.Module):
 
     def __init__(self, samples: int, channels: int, hidden: int) -> None:
         super().__init__()
-        self.net = nn.Sequential(nn.Flatten(), nn.Linear(samples * channels, hidden), nn.GELU(),
-                                 nn.Linear(hidden, hidden), nn.GELU())
+        self.net = nn.Sequential(
+            nn.Flatten(), nn.Linear(samples * channels, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU()
+        )
         self.features = hidden
 
     def forward(self, imu: Tensor) -> Tensor:
@@ -48,10 +49,14 @@ class ConvEncoder(nn.Module):
         super().__init__()
         width, cells = max(hidden // 4, 8), 8
         self.net = nn.Sequential(
-            nn.Conv1d(channels, width, 5, stride=2, padding=2), nn.GELU(),
-            nn.Conv1d(width, width, 5, stride=2, padding=2), nn.GELU(),
-            nn.Conv1d(width, width, 5, stride=2, padding=2), nn.GELU(),
-            nn.AdaptiveAvgPool1d(cells), nn.Flatten(),
+            nn.Conv1d(channels, width, 5, stride=2, padding=2),
+            nn.GELU(),
+            nn.Conv1d(width, width, 5, stride=2, padding=2),
+            nn.GELU(),
+            nn.Conv1d(width, width, 5, stride=2, padding=2),
+            nn.GELU(),
+            nn.AdaptiveAvgPool1d(cells),
+            nn.Flatten(),
         )
         self.features = cells * width
 
@@ -83,8 +88,9 @@ class KnotPredictor(nn.Module):
         num_knots, tangent_dim: N and D of the output. hidden: width of the hidden layers.
     """
 
-    def __init__(self, architecture: str, samples: int, channels: int, state_dim: int, num_knots: int,
-                 tangent_dim: int, hidden: int = 128) -> None:
+    def __init__(
+        self, architecture: str, samples: int, channels: int, state_dim: int, num_knots: int, tangent_dim: int, hidden: int = 128
+    ) -> None:
         super().__init__()
         if architecture not in ENCODERS:
             raise ValueError(f"architecture must be one of {ARCHITECTURES}, got {architecture!r}")

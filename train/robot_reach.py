@@ -95,8 +95,7 @@ class ReachProblem:
         dt = self.duration / segments
         num_knots = segments + k - 1
         if num_knots <= 2 * (k - 1):
-            raise ValueError(f"{num_knots} knots leave none free between the {k - 1} held at each end: "
-                             "use a smaller --knot-dt")
+            raise ValueError(f"{num_knots} knots leave none free between the {k - 1} held at each end: use a smaller --knot-dt")
         home = torch.tensor(HOME, dtype=dtype)
         spline = ts.RdSpline(home.expand(num_knots, 6), order=k, dt=dt, t0=0.0, trainable=True)
         self.trajectory = kinematics.JointSpaceTrajectory(chain, spline)
@@ -104,7 +103,7 @@ class ReachProblem:
         # so Adam (zero moments → zero step) and L-BFGS (zero direction components) never move them.
         free = torch.ones(num_knots, 1, dtype=dtype)
         free[: k - 1] = 0
-        free[num_knots - (k - 1):] = 0
+        free[num_knots - (k - 1) :] = 0
         spline.delta.register_hook(lambda g: g * free)
 
         g = torch.Generator().manual_seed(args.seed)
@@ -138,7 +137,8 @@ class ReachProblem:
         terms["velocity"] = a.limit_weight * integral(hinge(qd.abs() - tr.velocity_limit).square())
         terms["acceleration"] = a.limit_weight * integral(hinge(qdd.abs() - self.acc_limit).square())
         terms["position"] = a.limit_weight * integral(
-            hinge(q - tr.position_upper).square() + hinge(tr.position_lower - q).square())
+            hinge(q - tr.position_upper).square() + hinge(tr.position_lower - q).square()
+        )
         return terms
 
     @torch.no_grad()
@@ -158,8 +158,10 @@ class ReachProblem:
             "orientation_error_max_deg": float(torch.rad2deg(angle).max()),
             "max_velocity_violation": over(fine.velocity, tr.velocity_limit),
             "max_acceleration_violation": over(fine.acceleration, self.acc_limit),
-            "max_position_violation": max(float((fine.value - tr.position_upper).clamp(min=0).max()),
-                                          float((tr.position_lower - fine.value).clamp(min=0).max())),
+            "max_position_violation": max(
+                float((fine.value - tr.position_upper).clamp(min=0).max()),
+                float((tr.position_lower - fine.value).clamp(min=0).max()),
+            ),
             "max_velocity_ratio": float((fine.velocity.abs() / tr.velocity_limit).max()),
             "max_acceleration_ratio": float((fine.acceleration.abs() / self.acc_limit).max()),
         }
@@ -204,8 +206,7 @@ def optimize(problem: ReachProblem, args) -> list[dict[str, float]]:
     if args.lbfgs_steps > 0:
         # max_eval must be given: its default, max_iter·5/4 = 1, would leave the line search no
         # evaluations at all (it then returns step 0 and L-BFGS stalls).
-        lbfgs = torch.optim.LBFGS(params, lr=1.0, max_iter=1, max_eval=25, history_size=20,
-                                  line_search_fn="strong_wolfe")
+        lbfgs = torch.optim.LBFGS(params, lr=1.0, max_iter=1, max_eval=25, history_size=20, line_search_fn="strong_wolfe")
 
         def closure():
             lbfgs.zero_grad()
@@ -239,9 +240,11 @@ def plot(problem: ReachProblem, log: list[dict], out: Path) -> list[str]:
     target_t = problem.target_times.numpy()
     fig = plt.figure(figsize=(15, 9))
     grid = fig.add_gridspec(3, 2, width_ratios=(1.6, 1))
-    rows = (("position [rad]", ev.joints.value, (tr.position_lower, tr.position_upper)),
-            ("velocity [rad/s]", ev.joints.velocity, (-tr.velocity_limit, tr.velocity_limit)),
-            ("acceleration [rad/s²]", ev.joints.acceleration, (-problem.acc_limit, problem.acc_limit)))
+    rows = (
+        ("position [rad]", ev.joints.value, (tr.position_lower, tr.position_upper)),
+        ("velocity [rad/s]", ev.joints.velocity, (-tr.velocity_limit, tr.velocity_limit)),
+        ("acceleration [rad/s²]", ev.joints.acceleration, (-problem.acc_limit, problem.acc_limit)),
+    )
     for r, (label, values, (low, high)) in enumerate(rows):
         ax = fig.add_subplot(grid[r, 0])
         for i in range(6):
@@ -314,11 +317,14 @@ def parse_args(argv=None):
     p.add_argument("--lr", type=float, default=0.05, help="initial Adam learning rate [rad]")
     p.add_argument("--order", type=int, default=5, help="spline order k")
     p.add_argument("--knot-dt", type=float, default=0.25, help="knot spacing [s] (adjusted to whole segments)")
-    p.add_argument("--segment-time", type=float, default=0.8,
-                   help="seconds between targets (twice that from home to the first and from the last back)")
+    p.add_argument(
+        "--segment-time",
+        type=float,
+        default=0.8,
+        help="seconds between targets (twice that from home to the first and from the last back)",
+    )
     p.add_argument("--samples", type=int, default=None, help="dense samples for the integrals (default: 40 per s)")
-    p.add_argument("--smoothness", choices=("acceleration", "jerk"), default="acceleration",
-                   help="penalize ∫‖q̈‖² or ∫‖d³q/dt³‖²")
+    p.add_argument("--smoothness", choices=("acceleration", "jerk"), default="acceleration", help="penalize ∫‖q̈‖² or ∫‖d³q/dt³‖²")
     p.add_argument("--smooth-weight", type=float, default=1e-3, help="weight w_s of the smoothness integral")
     p.add_argument("--limit-weight", type=float, default=1e3, help="weight w_l of the limit penalties")
     p.add_argument("--acc-limit", type=float, default=4.0, help="joint acceleration limit [rad/s²], all joints")
@@ -347,9 +353,11 @@ def main(argv=None) -> dict:
     problem = ReachProblem(args, chain)
     s = problem.spline
     times = [round(t, 3) for t in problem.target_times.tolist()]
-    print(f"arm6: {args.targets} targets ({'pose' if args.orientations else 'position'}) at {times} s; joint spline "
-          f"k={s.order}, {s.num_knots} knots, dt={s.dt:.3g} s, duration {problem.duration:g} s; "
-          f"{args.steps} Adam steps + {args.lbfgs_steps} L-BFGS iterations")
+    print(
+        f"arm6: {args.targets} targets ({'pose' if args.orientations else 'position'}) at {times} s; joint spline "
+        f"k={s.order}, {s.num_knots} knots, dt={s.dt:.3g} s, duration {problem.duration:g} s; "
+        f"{args.steps} Adam steps + {args.lbfgs_steps} L-BFGS iterations"
+    )
     with torch.no_grad():
         initial_terms = {n: float(v) for n, v in problem.terms().items()}
     initial = problem.report()
@@ -391,13 +399,17 @@ def main(argv=None) -> dict:
 
     print(f"optimized in {seconds:.2f} s; loss {summary['initial_loss']:.6g} -> {summary['final_loss']:.6g}")
     print("  terms: " + ", ".join(f"{n} {v:.3g}" for n, v in final_terms.items()))
-    print(f"  target position error: max {final['target_error_max_mm']:.3f} mm, mean {final['target_error_mean_mm']:.3f} mm "
-          f"(initial max {initial['target_error_max_mm']:.1f} mm, mean {initial['target_error_mean_mm']:.1f} mm)")
+    print(
+        f"  target position error: max {final['target_error_max_mm']:.3f} mm, mean {final['target_error_mean_mm']:.3f} mm "
+        f"(initial max {initial['target_error_max_mm']:.1f} mm, mean {initial['target_error_mean_mm']:.1f} mm)"
+    )
     if args.orientations:
         print(f"  target orientation error: max {final['orientation_error_max_deg']:.3f} deg")
-    print(f"  max limit violation: velocity {final['max_velocity_violation']:.4f} rad/s, acceleration "
-          f"{final['max_acceleration_violation']:.4f} rad/s², position {final['max_position_violation']:.4f} rad "
-          f"(peak |q̇|/v_max {final['max_velocity_ratio']:.3f}, |q̈|/a_max {final['max_acceleration_ratio']:.3f})")
+    print(
+        f"  max limit violation: velocity {final['max_velocity_violation']:.4f} rad/s, acceleration "
+        f"{final['max_acceleration_violation']:.4f} rad/s², position {final['max_position_violation']:.4f} rad "
+        f"(peak |q̇|/v_max {final['max_velocity_ratio']:.3f}, |q̈|/a_max {final['max_acceleration_ratio']:.3f})"
+    )
     print(f"wrote {args.out / 'summary.json'}" + ("" if args.no_plots else " and plots"))
     print(f"final_loss={summary['final_loss']:.6g}")
     return summary

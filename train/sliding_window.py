@@ -183,8 +183,7 @@ class SlidingWindowEstimator:
         return [
             est.PoseResidual(t_pose, poses, information=info["pose"], name="pose"),
             est.GyroscopeResidual(t_gyro, gyro, information=info["gyroscope"], name="gyroscope"),
-            est.AccelerometerResidual(t_acc, acc, gravity=self.gravity, information=info["accelerometer"],
-                                      name="accelerometer"),
+            est.AccelerometerResidual(t_acc, acc, gravity=self.gravity, information=info["accelerometer"], name="accelerometer"),
         ]
 
     def update(self, t_now: float, batch: dict[str, tuple[Tensor, Tensor]]) -> tuple[est.SolverResult, dict]:
@@ -203,8 +202,7 @@ class SlidingWindowEstimator:
         residuals = self.residuals()
         problem = est.Problem(s, residuals)
         result = est.solve(problem, max_iterations=args.iterations, function_tolerance=args.function_tolerance)
-        info = {"t_newest": t_newest, "added": added, "dropped": dropped,
-                "measurements": sum(len(r) for r in residuals)}
+        info = {"t_newest": t_newest, "added": added, "dropped": dropped, "measurements": sum(len(r) for r in residuals)}
         return result, info
 
 
@@ -238,16 +236,29 @@ def run(args, progress: bool = True) -> list[UpdateLog]:
         t_win = torch.linspace(s.t0, info["t_newest"], max(2, round((info["t_newest"] - s.t0) * 100) + 1), dtype=F64)
         new_rot, new_pos = errors(s, t_new)
         win_rot, win_pos = errors(s, t_win)
-        logs.append(UpdateLog(
-            time=info["t_newest"], t0=s.t0, num_knots=s.num_knots, knots_added=info["added"],
-            knots_dropped=info["dropped"], measurements=info["measurements"], iterations=result.num_iterations,
-            converged=result.converged, cost=result.cost, update_seconds=seconds, solve_seconds=result.seconds,
-            newest_orientation_deg=float(new_rot[0]), newest_position_mm=float(new_pos[0]),
-            window_orientation_rms_deg=_rms(win_rot), window_position_rms_mm=_rms(win_pos),
-        ))
+        logs.append(
+            UpdateLog(
+                time=info["t_newest"],
+                t0=s.t0,
+                num_knots=s.num_knots,
+                knots_added=info["added"],
+                knots_dropped=info["dropped"],
+                measurements=info["measurements"],
+                iterations=result.num_iterations,
+                converged=result.converged,
+                cost=result.cost,
+                update_seconds=seconds,
+                solve_seconds=result.seconds,
+                newest_orientation_deg=float(new_rot[0]),
+                newest_position_mm=float(new_pos[0]),
+                window_orientation_rms_deg=_rms(win_rot),
+                window_position_rms_mm=_rms(win_pos),
+            )
+        )
         bar.update(1)
-        bar.set_postfix(t=f"{t_now:.2f}", knots=s.num_knots, pos_mm=f"{logs[-1].window_position_rms_mm:.2f}",
-                        ms=f"{1e3 * seconds:.0f}")
+        bar.set_postfix(
+            t=f"{t_now:.2f}", knots=s.num_knots, pos_mm=f"{logs[-1].window_position_rms_mm:.2f}", ms=f"{1e3 * seconds:.0f}"
+        )
     bar.close()
     return logs
 
@@ -291,14 +302,18 @@ def plot(logs: list[UpdateLog], args, path: Path) -> str:
         ax.legend(loc="upper right", fontsize=8)
         ax.grid(alpha=0.3)
     width = 0.8 * args.update
-    axes[2].bar(t, [1e3 * log.update_seconds for log in logs], width=width, color="tab:green", label="update (extend, pop, solve)")
+    axes[2].bar(
+        t, [1e3 * log.update_seconds for log in logs], width=width, color="tab:green", label="update (extend, pop, solve)"
+    )
     axes[2].bar(t, [1e3 * log.solve_seconds for log in logs], width=width * 0.5, color="tab:olive", label="solve")
     axes[2].set_ylabel("time per update [ms]")
     axes[2].set_xlabel("time of the newest measurement [s]")
     axes[2].legend(loc="upper right", fontsize=8)
     axes[2].grid(alpha=0.3)
-    fig.suptitle(f"sliding window {args.window:g} s, update every {args.update:g} s, k = {args.order}, "
-                 f"knots every {args.knot_dt:g} s, ≤ {args.iterations} LM iterations")
+    fig.suptitle(
+        f"sliding window {args.window:g} s, update every {args.update:g} s, k = {args.order}, "
+        f"knots every {args.knot_dt:g} s, ≤ {args.iterations} LM iterations"
+    )
     fig.tight_layout()
     return save_figure(fig, path)
 
@@ -312,8 +327,12 @@ def parse_args(argv=None):
     p.add_argument("--window", type=float, default=2.0, help="window length [s]")
     p.add_argument("--update", type=float, default=0.25, help="seconds of new data per update")
     p.add_argument("--iterations", type=int, default=5, help="the most Levenberg–Marquardt iterations per update")
-    p.add_argument("--function-tolerance", type=float, default=1e-6,
-                   help="stop an update's solve when a step lowers the cost by less than this fraction")
+    p.add_argument(
+        "--function-tolerance",
+        type=float,
+        default=1e-6,
+        help="stop an update's solve when a step lowers the cost by less than this fraction",
+    )
     p.add_argument("--order", type=int, default=4, help="spline order k")
     p.add_argument("--knot-dt", type=float, default=0.1, help="knot spacing [s]")
     p.add_argument("--pose-rate", type=float, default=20.0, help="pose measurements per second")
@@ -341,9 +360,11 @@ def parse_args(argv=None):
 def main(argv=None) -> dict:
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
-    print(f"sliding window: {args.duration:g} s of data (poses {args.pose_rate:g} Hz, IMU {args.imu_rate:g} Hz), "
-          f"window {args.window:g} s, update every {args.update:g} s, SO(3)×R³ spline k={args.order}, "
-          f"knots every {args.knot_dt:g} s, ≤ {args.iterations} LM iterations")
+    print(
+        f"sliding window: {args.duration:g} s of data (poses {args.pose_rate:g} Hz, IMU {args.imu_rate:g} Hz), "
+        f"window {args.window:g} s, update every {args.update:g} s, SO(3)×R³ spline k={args.order}, "
+        f"knots every {args.knot_dt:g} s, ≤ {args.iterations} LM iterations"
+    )
     tic = time.perf_counter()
     logs = run(args, progress=not args.quiet)
     seconds = time.perf_counter() - tic
@@ -357,8 +378,12 @@ def main(argv=None) -> dict:
         "knot_dt": args.knot_dt,
         "iterations_max": args.iterations,
         "rates": {"pose_hz": args.pose_rate, "imu_hz": args.imu_rate},
-        "sigmas": {"orientation_deg": args.orientation_sigma, "position_m": args.position_sigma,
-                   "gyro_rad_s": args.gyro_sigma, "accel_m_s2": args.accel_sigma},
+        "sigmas": {
+            "orientation_deg": args.orientation_sigma,
+            "position_m": args.position_sigma,
+            "gyro_rad_s": args.gyro_sigma,
+            "accel_m_s2": args.accel_sigma,
+        },
         "threads": args.threads,
         "num_updates": len(logs),
         "seconds": seconds,
@@ -383,15 +408,21 @@ def main(argv=None) -> dict:
         summary["plot"] = plot(logs, args, args.out / "sliding_window.png")
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
 
-    print(f"{len(logs)} updates in {seconds:.2f} s; per update median {summary['update_ms_median']:.1f} ms, "
-          f"max {summary['update_ms_max']:.1f} ms, {summary['iterations_mean']:.1f} LM iterations on average "
-          f"({100 * summary['converged_fraction']:.0f}% converged); last window: {last.num_knots} knots from "
-          f"t0 = {last.t0:.2f} s")
-    print(f"  newest pose error (RMS over updates): {summary['newest_orientation_rms_deg']:.3f} deg, "
-          f"{summary['newest_position_rms_mm']:.2f} mm (max {summary['newest_position_max_mm']:.2f} mm)")
-    print(f"  window RMS error, worst update: {summary['window_orientation_rms_deg_max']:.3f} deg, "
-          f"{summary['window_position_rms_mm_max']:.2f} mm; last window: {last.window_orientation_rms_deg:.3f} deg, "
-          f"{last.window_position_rms_mm:.2f} mm")
+    print(
+        f"{len(logs)} updates in {seconds:.2f} s; per update median {summary['update_ms_median']:.1f} ms, "
+        f"max {summary['update_ms_max']:.1f} ms, {summary['iterations_mean']:.1f} LM iterations on average "
+        f"({100 * summary['converged_fraction']:.0f}% converged); last window: {last.num_knots} knots from "
+        f"t0 = {last.t0:.2f} s"
+    )
+    print(
+        f"  newest pose error (RMS over updates): {summary['newest_orientation_rms_deg']:.3f} deg, "
+        f"{summary['newest_position_rms_mm']:.2f} mm (max {summary['newest_position_max_mm']:.2f} mm)"
+    )
+    print(
+        f"  window RMS error, worst update: {summary['window_orientation_rms_deg_max']:.3f} deg, "
+        f"{summary['window_position_rms_mm_max']:.2f} mm; last window: {last.window_orientation_rms_deg:.3f} deg, "
+        f"{last.window_position_rms_mm:.2f} mm"
+    )
     print(f"wrote {args.out / 'summary.json'}" + ("" if args.no_plots else " and sliding_window.png"))
     print(f"final_error={summary['final_error']:.6g}")
     return summary

@@ -15,8 +15,14 @@ import torchspline.estimation as est
 
 F64 = torch.float64
 TANGENT = {"rd": 3, "so3": 3, "se3": 6, "so3xr3": 6, "se2": 3, "so2": 1}
-SPLINE_CLASSES = {"rd": ts.RdSpline, "so3": ts.SO3Spline, "se3": ts.SE3Spline, "so3xr3": ts.SO3xR3Spline,
-                  "se2": ts.SE2Spline, "so2": ts.SO2Spline}
+SPLINE_CLASSES = {
+    "rd": ts.RdSpline,
+    "so3": ts.SO3Spline,
+    "se3": ts.SE3Spline,
+    "so3xr3": ts.SO3xR3Spline,
+    "se2": ts.SE2Spline,
+    "so2": ts.SO2Spline,
+}
 PLANAR = ("se2", "so2")
 
 # Every residual class and the spline kinds it supports (checked against `cls.kinds` in the tests).
@@ -335,8 +341,13 @@ def synthetic_data(truth, kind, *, imu_rate=200.0, pose_rate=20.0, margin=0.02, 
         accel = accel + sigma["accel"] * torch.randn(accel.shape, generator=g, dtype=F64)
         # Noise chosen so that the pose residual is exactly the Gaussian draw ξ = [n_p, n_r]:
         # SO3xR3 r = [p − p̃, Log(R R̃ᵀ)] with p̃ = p − n_p, R̃ = Exp(−n_r) R; SE3 r = Log(T T̃⁻¹), T̃ = Exp(−ξ) T.
-        xi = torch.cat((sigma["pos"] * torch.randn(len(pose_t), 3, generator=g, dtype=F64),
-                        sigma["rot"] * torch.randn(len(pose_t), 3, generator=g, dtype=F64)), dim=-1)
+        xi = torch.cat(
+            (
+                sigma["pos"] * torch.randn(len(pose_t), 3, generator=g, dtype=F64),
+                sigma["rot"] * torch.randn(len(pose_t), 3, generator=g, dtype=F64),
+            ),
+            dim=-1,
+        )
         if kind == "se3":
             pose = ts.se3.exp(-xi) @ pose
         else:
@@ -354,8 +365,9 @@ def imu_pose_residuals(data, kind, sigma=None, gyro_loss=None):
         pose_info = torch.tensor([1 / sigma["pos"] ** 2] * 3 + [1 / sigma["rot"] ** 2] * 3, dtype=F64)
     return [
         est.GyroscopeResidual(data["imu_t"], data["gyro"], bias="b_g", time_offset="tau", information=gyro_info, loss=gyro_loss),
-        est.AccelerometerResidual(data["imu_t"], data["accel"], bias="b_a", gravity="gravity", time_offset="tau",
-                                  information=accel_info),
+        est.AccelerometerResidual(
+            data["imu_t"], data["accel"], bias="b_a", gravity="gravity", time_offset="tau", information=accel_info
+        ),
         est.PoseResidual(data["pose_t"], data["pose"], information=pose_info),
     ]
 

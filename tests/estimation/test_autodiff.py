@@ -24,7 +24,8 @@ def test_autodiff_equals_analytic(name, kind, method):
     assert torch.allclose(auto.residual, analytic.residual, atol=1e-11, rtol=0)
     assert auto.knot_jacobian.shape == analytic.knot_jacobian.shape
     assert torch.allclose(auto.knot_jacobian, analytic.knot_jacobian, atol=1e-9, rtol=0), float(
-        (auto.knot_jacobian - analytic.knot_jacobian).abs().max())
+        (auto.knot_jacobian - analytic.knot_jacobian).abs().max()
+    )
     assert set(auto.parameter_jacobians) == set(analytic.parameter_jacobians) == set(residual.parameter_names())
     for pname, J in analytic.parameter_jacobians.items():
         assert auto.parameter_jacobians[pname].shape == J.shape, pname

@@ -143,6 +143,11 @@ def test_adding_an_empty_block_is_a_no_op(E):
     for M = 0 (RuntimeError: cannot reshape tensor of 0 elements into shape [0, -1])."""
     N, D, k, m = 6, 3, 4, 3
     normal = est.BandedNormalEquations(N, D, k, E)
-    normal.add(torch.zeros(0, dtype=torch.long), torch.zeros(0, k, m, D, dtype=F64), torch.zeros(0, m, dtype=F64),
-               torch.eye(m, dtype=F64)[None], torch.zeros(0, m, E, dtype=F64) if E else None)
+    normal.add(
+        torch.zeros(0, dtype=torch.long),
+        torch.zeros(0, k, m, D, dtype=F64),
+        torch.zeros(0, m, dtype=F64),
+        torch.eye(m, dtype=F64)[None],
+        torch.zeros(0, m, E, dtype=F64) if E else None,
+    )
     assert torch.count_nonzero(normal.dense()) == 0 and torch.count_nonzero(normal.gradient) == 0

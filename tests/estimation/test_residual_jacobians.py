@@ -8,8 +8,18 @@ import torchspline as ts
 import torchspline.estimation as est
 
 from .helpers import (
-    CASES, F64, RESIDUAL_CLASSES, SUPPORTED, TANGENT, dense_knot_jacobian, fd_knot_jacobian, fd_parameter_jacobian,
-    interior_times, make_residual, make_spline, random_knots,
+    CASES,
+    F64,
+    RESIDUAL_CLASSES,
+    SUPPORTED,
+    TANGENT,
+    dense_knot_jacobian,
+    fd_knot_jacobian,
+    fd_parameter_jacobian,
+    interior_times,
+    make_residual,
+    make_spline,
+    random_knots,
 )
 
 
@@ -67,8 +77,15 @@ def test_parameter_jacobians_match_finite_differences(name, kind, order):
     the accelerometer and the acceleration residual)."""
     _, _, spline, residual, params = _setup(name, kind, order, seed=20 + order, time_offset="tau", tau=0.003)
     lin = residual.linearize(spline, params)
-    expected = {"orientation": set(), "position": set(), "pose": set(), "velocity": set(), "acceleration": set(),
-                "gyroscope": {"b_g"}, "accelerometer": {"b_a", "gravity"}}[name] | {"tau"}
+    expected = {
+        "orientation": set(),
+        "position": set(),
+        "pose": set(),
+        "velocity": set(),
+        "acceleration": set(),
+        "gyroscope": {"b_g"},
+        "accelerometer": {"b_a", "gravity"},
+    }[name] | {"tau"}
     assert set(lin.parameter_jacobians) == expected == set(residual.parameter_names())
     M, m = lin.residual.shape
     for pname, J in lin.parameter_jacobians.items():

@@ -73,16 +73,32 @@ def test_accelerometer_at_rest_reads_gravity_up():
     assert torch.allclose(res.residuals(spline, {}), expected, atol=1e-12, rtol=0)
 
 
-@pytest.mark.parametrize("name,kind", [("gyroscope", "so3"), ("accelerometer", "se3"), ("pose", "se3"),
-                                       ("orientation", "so3xr3"), ("velocity", "rd"), ("acceleration", "so3xr3"),
-                                       ("position", "se3"), ("gyroscope", "se2"), ("pose", "so2"),
-                                       ("orientation", "se2"), ("position", "se2"), ("acceleration", "so2")])
+@pytest.mark.parametrize(
+    "name,kind",
+    [
+        ("gyroscope", "so3"),
+        ("accelerometer", "se3"),
+        ("pose", "se3"),
+        ("orientation", "so3xr3"),
+        ("velocity", "rd"),
+        ("acceleration", "so3xr3"),
+        ("position", "se3"),
+        ("gyroscope", "se2"),
+        ("pose", "so2"),
+        ("orientation", "se2"),
+        ("position", "se2"),
+        ("acceleration", "so2"),
+    ],
+)
 def test_time_offset_compares_stamp_t_with_spline_at_t_plus_tau(name, kind):
     """A residual stamped t with offset τ equals the same residual without offset stamped t + τ."""
     spline = _spline(kind)
     res_tau, params = make_residual(name, kind, spline, torch.Generator().manual_seed(4), time_offset="tau", tau=0.03)
-    shifted = type(res_tau)(res_tau.times + 0.03, res_tau.measured, **{
-        key: getattr(res_tau, key) for key in ("bias", "gravity") if hasattr(res_tau, key)})
+    shifted = type(res_tau)(
+        res_tau.times + 0.03,
+        res_tau.measured,
+        **{key: getattr(res_tau, key) for key in ("bias", "gravity") if hasattr(res_tau, key)},
+    )
     plain = {k: v for k, v in params.items() if k != "tau"}
     assert torch.allclose(res_tau.residuals(spline, params), shifted.residuals(spline, plain), atol=1e-12, rtol=0)
     # …and the offset is really used (the residuals change with τ).
@@ -135,9 +151,13 @@ def test_cost_and_information():
     A = torch.randn(6, 3, 3, generator=g, dtype=F64)
     W = A @ A.transpose(-1, -2) + torch.eye(3, dtype=F64)
     r = est.GyroscopeResidual(t, measured).residuals(spline, {})
-    for info, W_full in ((None, torch.eye(3, dtype=F64).expand(6, 3, 3)), (4.0, 4 * torch.eye(3, dtype=F64).expand(6, 3, 3)),
-                         (torch.tensor([1.0, 2.0, 3.0], dtype=F64), torch.diag(torch.tensor([1.0, 2.0, 3.0], dtype=F64)).expand(6, 3, 3)),
-                         (W[0], W[0].expand(6, 3, 3)), (W, W)):
+    for info, W_full in (
+        (None, torch.eye(3, dtype=F64).expand(6, 3, 3)),
+        (4.0, 4 * torch.eye(3, dtype=F64).expand(6, 3, 3)),
+        (torch.tensor([1.0, 2.0, 3.0], dtype=F64), torch.diag(torch.tensor([1.0, 2.0, 3.0], dtype=F64)).expand(6, 3, 3)),
+        (W[0], W[0].expand(6, 3, 3)),
+        (W, W),
+    ):
         res = est.GyroscopeResidual(t, measured, information=info)
         s = torch.einsum("mi,mij,mj->m", r, W_full, r)
         assert torch.allclose(res.squared_norms(r), s, atol=1e-12, rtol=0)
@@ -147,7 +167,9 @@ def test_cost_and_information():
 
 
 # ---- robust losses -------------------------------------------------------------------------------
-@pytest.mark.parametrize("loss", [est.TrivialLoss(), est.HuberLoss(0.7), est.HuberLoss(2.0), est.CauchyLoss(0.5), est.CauchyLoss(3.0)], ids=repr)
+@pytest.mark.parametrize(
+    "loss", [est.TrivialLoss(), est.HuberLoss(0.7), est.HuberLoss(2.0), est.CauchyLoss(0.5), est.CauchyLoss(3.0)], ids=repr
+)
 def test_robust_weight_is_the_derivative_of_rho(loss):
     s = torch.cat((torch.linspace(0.0, 20.0, 201, dtype=F64)[1:], torch.tensor([1e3, 1e6], dtype=F64)))
     s = s[(s - 0.49).abs() > 1e-3]  # Huber(0.7) kink at δ² = 0.49

@@ -10,7 +10,14 @@ import torch
 import torchspline.estimation as est
 
 from .helpers import (
-    F64, INITIAL, TRUTH, imu_pose_residuals, knot_errors, perturbed_copy, synthetic_data, truth_spline,
+    F64,
+    INITIAL,
+    TRUTH,
+    imu_pose_residuals,
+    knot_errors,
+    perturbed_copy,
+    synthetic_data,
+    truth_spline,
 )
 
 SIGMA = {"gyro": 0.01, "accel": 0.05, "pos": 0.01, "rot": 0.005}
@@ -265,7 +272,9 @@ def test_unobservable_parameter():
     """A parameter no residual uses: Gauss–Newton meets a singular system; Levenberg–Marquardt's
     clamped diagonal damping keeps it solvable and leaves the parameter where it was."""
     truth, _, problem = small_problem()
-    problem = est.Problem(problem.spline, problem.residuals, parameters={**initial_parameters(), "unused": torch.ones(2, dtype=F64)})
+    problem = est.Problem(
+        problem.spline, problem.residuals, parameters={**initial_parameters(), "unused": torch.ones(2, dtype=F64)}
+    )
     with pytest.raises(est.NotPositiveDefinite):
         est.solve(problem, "gauss-newton")
     result = est.solve(problem)
@@ -300,8 +309,7 @@ def test_rejected_steps_restore_the_state_and_raise_the_damping():
     spline = make_spline("so3", (ts.so3.exp(random_rotvecs(8, g, 2.0, 2.0)) @ truth.knots,), order=4, dt=0.5, t0=0.0)
     problem = est.Problem(spline, [est.OrientationResidual(t, truth.evaluate(t, 0).value)])
     seen = []
-    result = est.solve(problem, initial_damping=1e-9, max_iterations=100,
-                       callback=lambda it: seen.append((it, problem.cost())))
+    result = est.solve(problem, initial_damping=1e-9, max_iterations=100, callback=lambda it: seen.append((it, problem.cost())))
     assert result.converged, result.termination
     rejected = [i for i, (it, _) in enumerate(seen) if not it.accepted]
     assert rejected, "the test needs at least one rejected step"
@@ -318,9 +326,14 @@ def test_rejected_steps_restore_the_state_and_raise_the_damping():
 
 def test_residual_costs_by_name():
     _, _, problem = small_problem()
-    problem.residuals.append(est.PoseResidual(problem.residuals[2].times, problem.residuals[2].measured, name="GyroscopeResidual"))
+    problem.residuals.append(
+        est.PoseResidual(problem.residuals[2].times, problem.residuals[2].measured, name="GyroscopeResidual")
+    )
     costs = problem.residual_costs()
     assert set(costs) == {"GyroscopeResidual", "AccelerometerResidual", "PoseResidual"}
     assert sum(costs.values()) == pytest.approx(problem.cost(), rel=1e-12)
     assert costs["GyroscopeResidual"] == pytest.approx(
-        float(problem.residuals[0].cost(problem.residuals[0].residuals(problem.spline, problem.parameters))) + costs["PoseResidual"], rel=1e-12)
+        float(problem.residuals[0].cost(problem.residuals[0].residuals(problem.spline, problem.parameters)))
+        + costs["PoseResidual"],
+        rel=1e-12,
+    )

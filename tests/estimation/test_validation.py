@@ -9,8 +9,17 @@ import torchspline as ts
 import torchspline.estimation as est
 
 from .helpers import (
-    F64, INITIAL, TRUTH, imu_pose_residuals, interior_times, knot_errors, make_spline, perturbed_copy, random_knots,
-    synthetic_data, truth_spline,
+    F64,
+    INITIAL,
+    TRUTH,
+    imu_pose_residuals,
+    interior_times,
+    knot_errors,
+    make_spline,
+    perturbed_copy,
+    random_knots,
+    synthetic_data,
+    truth_spline,
 )
 
 
@@ -91,13 +100,17 @@ def test_solver_with_a_block_whose_rows_were_all_dropped():
     RuntimeError at normal_equations.py line 59 (``.reshape(M, -1)`` with M = 0)."""
     truth = truth_spline("so3xr3", num_knots=10)
     data = synthetic_data(truth, "so3xr3", imu_rate=100.0, pose_rate=10.0)
-    empty = est.GyroscopeResidual(torch.full((3,), math.nan, dtype=F64), torch.zeros(3, 3, dtype=F64), bias="b_g", name="dead gyro")
+    empty = est.GyroscopeResidual(
+        torch.full((3,), math.nan, dtype=F64), torch.zeros(3, 3, dtype=F64), bias="b_g", name="dead gyro"
+    )
     assert len(empty) == 0 and empty.num_dropped == 3
     params = {"b_g": torch.zeros(3, dtype=F64)}
     assert empty.residuals(truth, params).shape == (0, 3)
     assert empty.linearize(truth, params).knot_jacobian.shape == (0, 4, 3, 6)
     spline = perturbed_copy(truth, "so3xr3")
-    problem = est.Problem(spline, imu_pose_residuals(data, "so3xr3") + [empty], parameters={k: v.clone() for k, v in INITIAL.items()})
+    problem = est.Problem(
+        spline, imu_pose_residuals(data, "so3xr3") + [empty], parameters={k: v.clone() for k, v in INITIAL.items()}
+    )
     assert problem.residual_costs()["dead gyro"] == 0.0
     result = est.solve(problem)
     assert result.converged
@@ -162,11 +175,19 @@ def test_measurements_that_do_not_fit_the_spline_kind():
         est.VelocityResidual(t, torch.zeros(4, 6, dtype=F64)).residuals(se2, {})
 
 
-@pytest.mark.parametrize("cls,kind", [
-    (est.GyroscopeResidual, "rd"), (est.AccelerometerResidual, "so3"), (est.AccelerometerResidual, "rd"),
-    (est.OrientationResidual, "rd"), (est.PositionResidual, "so3"),
-    (est.AccelerometerResidual, "se2"), (est.AccelerometerResidual, "so2"), (est.PositionResidual, "so2"),
-])
+@pytest.mark.parametrize(
+    "cls,kind",
+    [
+        (est.GyroscopeResidual, "rd"),
+        (est.AccelerometerResidual, "so3"),
+        (est.AccelerometerResidual, "rd"),
+        (est.OrientationResidual, "rd"),
+        (est.PositionResidual, "so3"),
+        (est.AccelerometerResidual, "se2"),
+        (est.AccelerometerResidual, "so2"),
+        (est.PositionResidual, "so2"),
+    ],
+)
 def test_unsupported_spline_kind_raises_type_error(cls, kind):
     t = torch.linspace(0.3, 2.0, 4, dtype=F64)
     measured = torch.eye(3, dtype=F64).expand(4, 3, 3) if cls is est.OrientationResidual else torch.zeros(4, 3, dtype=F64)
@@ -266,9 +287,11 @@ def test_problem_copies_parameters_and_folds_a_pending_step():
     t = interior_times(spline, 30, torch.Generator().manual_seed(0))
     omega = spline.evaluate(t, 1).velocity.detach()
     b = torch.zeros(3, dtype=torch.float32)
-    problem = est.Problem(spline, [est.GyroscopeResidual(t, omega + 0.1, bias="b"),
-                                   est.OrientationResidual(t, spline.evaluate(t, 0).value.detach())],
-                          parameters={"b": b})
+    problem = est.Problem(
+        spline,
+        [est.GyroscopeResidual(t, omega + 0.1, bias="b"), est.OrientationResidual(t, spline.evaluate(t, 0).value.detach())],
+        parameters={"b": b},
+    )
     assert torch.count_nonzero(spline.delta) == 0
     assert torch.allclose(spline.knots, before, atol=1e-12)
     assert problem.parameters["b"].dtype == F64

@@ -196,10 +196,13 @@ def test_right_tangent_gradient(group, regime, dtype):
     out = vec_cl(K.right_tangent_gradient(elem_cm(group, X).to(dtype), Gc))
     check(out, L.right_tangent_gradient(X, G), dtype, scale=10)
     h, eye = 1e-6, torch.eye(D, dtype=F64)
-    fd = torch.stack([
-        ((G * (X @ L.exp(h * eye[a]))).sum((-1, -2)) - (G * (X @ L.exp(-h * eye[a]))).sum((-1, -2))) / (2 * h)
-        for a in range(D)
-    ], dim=-1)
+    fd = torch.stack(
+        [
+            ((G * (X @ L.exp(h * eye[a]))).sum((-1, -2)) - (G * (X @ L.exp(-h * eye[a]))).sum((-1, -2))) / (2 * h)
+            for a in range(D)
+        ],
+        dim=-1,
+    )
     torch.testing.assert_close(out.to(F64), fd, rtol=1e-5 if dtype == F32 else 1e-7, atol=1e-4 if dtype == F32 else 1e-7)
 
 
@@ -271,8 +274,8 @@ def test_binary_ops_broadcast_batch_dims(group, name, shapes):
     ac, bc = to_cm[k1](a), to_cm[k2](b)
     out = getattr(K, name)(ac, bc)
     # The same op on explicitly expanded (materialized) inputs.
-    ae = a.expand(*full, *a.shape[len(b1):]).contiguous()
-    be = b.expand(*full, *b.shape[len(b2):]).contiguous()
+    ae = a.expand(*full, *a.shape[len(b1) :]).contiguous()
+    be = b.expand(*full, *b.shape[len(b2) :]).contiguous()
     expanded = getattr(K, name)(to_cm[k1](ae), to_cm[k2](be))
     assert out.shape == expanded.shape
     torch.testing.assert_close(out, expanded, rtol=1e-14, atol=1e-14)
@@ -385,7 +388,9 @@ def test_gradients_match_component_last_autograd(group, dtype):
     c = torch.randn(10, D, generator=g, dtype=F64).to(dtype)
 
     def loss_cm(x, y):
-        return (elem_cl_top(K.exp(vec_cm(x))) * G).sum() + (vec_cl(K.right_jacobian_transpose_apply(vec_cm(x), vec_cm(y))) * c).sum()
+        return (elem_cl_top(K.exp(vec_cm(x))) * G).sum() + (
+            vec_cl(K.right_jacobian_transpose_apply(vec_cm(x), vec_cm(y))) * c
+        ).sum()
 
     def loss_cl(x, y):
         return (L.exp(x)[..., : K.ELEMENT_SHAPE[0], :] * G).sum() + (L.right_jacobian_transpose_apply(x, y) * c).sum()

@@ -286,7 +286,8 @@ def test_log_derivative_is_left_jacobian_inverse():
 def test_transpose_applications_match_the_matrices(scale):
     g = gen(24)
     x = scale * torch.randn(40, 3, generator=g, dtype=F64)
-    v, y = torch.randn(40, 3, generator=g, dtype=F64), torch.randn(40, 3, generator=g, dtype=F64)
+    torch.randn(40, 3, generator=g, dtype=F64)  # keeps the generator's stream (and so y) as it was
+    y = torch.randn(40, 3, generator=g, dtype=F64)
     X = se2.exp(x)
     adj_inv = se2.adjoint(se2.inverse(X))
     assert_close(se2.inverse_adjoint_transpose_apply(X, y), matvec(adj_inv.mT, y), atol=1e-13)
@@ -406,8 +407,7 @@ def test_gradcheck(angle):
     y = torch.randn(1, 3, generator=gen(35), dtype=F64, requires_grad=True)
     for f in (se2.exp, se2.left_jacobian, se2.right_jacobian, se2.left_jacobian_inv, se2.right_jacobian_inv):
         assert gradcheck(f, (xi,)), f.__name__
-    for f in (se2.right_jacobian_transpose_apply, se2.right_jacobian_inv_transpose_apply, se2.ad_transpose_apply,
-              se2.bracket):
+    for f in (se2.right_jacobian_transpose_apply, se2.right_jacobian_inv_transpose_apply, se2.ad_transpose_apply, se2.bracket):
         assert gradcheck(f, (xi, y)), f.__name__
     T_bar = se2.exp(twists([angle], n=1, seed=36))
     assert gradcheck(lambda d: se2.log(se2.exp(d) @ T_bar), (torch.zeros(1, 3, dtype=F64, requires_grad=True),))
@@ -435,8 +435,7 @@ def test_batch_shapes(shape):
     assert se2.ad(xi).shape == (*shape, 3, 3)
     for f in (se2.left_jacobian, se2.right_jacobian, se2.left_jacobian_inv, se2.right_jacobian_inv):
         assert f(xi).shape == (*shape, 3, 3), f.__name__
-    for f in (se2.bracket, se2.ad_transpose_apply, se2.right_jacobian_transpose_apply,
-              se2.right_jacobian_inv_transpose_apply):
+    for f in (se2.bracket, se2.ad_transpose_apply, se2.right_jacobian_transpose_apply, se2.right_jacobian_inv_transpose_apply):
         assert f(xi, b).shape == (*shape, 3), f.__name__
     assert se2.inverse_adjoint_apply(T, b).shape == (*shape, 3)
     assert se2.inverse_adjoint_transpose_apply(T, b).shape == (*shape, 3)
@@ -458,8 +457,7 @@ def test_pairs_broadcast():
     Te, xe, ye = T.expand(4, 5, 3, 3), x.expand(4, 5, 3), y.expand(4, 5, 3)
     for f in (se2.inverse_adjoint_apply, se2.inverse_adjoint_transpose_apply, se2.tangential_matrix_gradient):
         assert_close(f(T, y), f(Te, ye), atol=0)
-    for f in (se2.bracket, se2.ad_transpose_apply, se2.right_jacobian_transpose_apply,
-              se2.right_jacobian_inv_transpose_apply):
+    for f in (se2.bracket, se2.ad_transpose_apply, se2.right_jacobian_transpose_apply, se2.right_jacobian_inv_transpose_apply):
         assert_close(f(x, y), f(xe, ye), atol=0)
 
 
@@ -472,8 +470,11 @@ def test_float32_matches_float64():
         "log": (se2.log(T32), se2.log(T32.double()), 2e-6),
         "left_jacobian": (se2.left_jacobian(xi32), se2.left_jacobian(xi64), 2e-6),
         "left_jacobian_inv": (se2.left_jacobian_inv(xi32), se2.left_jacobian_inv(xi64), 2e-6),
-        "right_jacobian_transpose_apply": (se2.right_jacobian_transpose_apply(xi32, xi32),
-                                           se2.right_jacobian_transpose_apply(xi64, xi64), 4e-6),
+        "right_jacobian_transpose_apply": (
+            se2.right_jacobian_transpose_apply(xi32, xi32),
+            se2.right_jacobian_transpose_apply(xi64, xi64),
+            4e-6,
+        ),
     }
     for name, (a, b, tol) in checks.items():
         assert a.dtype == F32, name

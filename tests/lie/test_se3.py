@@ -289,9 +289,7 @@ def test_log_derivative_is_left_jacobian_inverse():
     ]  # fmt: skip
     for xi_bar in twists(angles, n_dirs=2, seed=34):
         T_bar = se3.exp(xi_bar)
-        J = torch.autograd.functional.jacobian(
-            lambda d: se3.log(se3.exp(d) @ T_bar), torch.zeros(6, dtype=F64)
-        )
+        J = torch.autograd.functional.jacobian(lambda d: se3.log(se3.exp(d) @ T_bar), torch.zeros(6, dtype=F64))
         assert_close(J, se3.left_jacobian_inv(se3.log(T_bar)), atol=8e-15)  # measured ≤ 2.6e-15
 
 

@@ -146,9 +146,7 @@ def test_weighted_absolute_error(name, dtype):
     theta, abs_err, _, _, _ = _errors(name, dtype)
     weighted = abs_err * theta ** POWER[name]
     worst = weighted.argmax()
-    assert weighted.max() <= ABS_WEIGHTED[dtype], (
-        f"{name}: {weighted.max():.3g} at θ={theta[worst]!r}"
-    )
+    assert weighted.max() <= ABS_WEIGHTED[dtype], f"{name}: {weighted.max():.3g} at θ={theta[worst]!r}"
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])

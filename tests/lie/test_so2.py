@@ -111,9 +111,7 @@ def test_log_vs_atan2_and_range(dtype):
     assert diff.max().item() <= tol
     assert ((out > -PI) & (out <= (PI if dtype == F64 else float(np.float32(PI))))).all()
     # The exact half-turn is +π, also when its sine entries are ±0.0 (atan2(-0.0, -2) = -π).
-    R = torch.tensor(
-        [[[-1.0, 0.0], [0.0, -1.0]], [[-1.0, 0.0], [-0.0, -1.0]], [[-1.0, -0.0], [0.0, -1.0]]], dtype=dtype
-    )
+    R = torch.tensor([[[-1.0, 0.0], [0.0, -1.0]], [[-1.0, 0.0], [-0.0, -1.0]], [[-1.0, -0.0], [0.0, -1.0]]], dtype=dtype)
     assert torch.equal(so2.log(R), torch.full((3, 1), PI, dtype=dtype))
     if dtype == F64:
         # Exp(±π) has sine entries ±1.2e-16, where atan2 rounds to ±π: both give +π (the
@@ -339,8 +337,7 @@ def test_batch_shapes(shape):
         assert f(t).shape == (*shape, 1, 1), f.__name__
     for f in (so2.inverse_adjoint_apply, so2.inverse_adjoint_transpose_apply, so2.tangential_matrix_gradient):
         assert f(R, y).shape == ((*shape, 2, 2) if f is so2.tangential_matrix_gradient else (*shape, 1)), f.__name__
-    for f in (so2.bracket, so2.ad_transpose_apply, so2.right_jacobian_transpose_apply,
-              so2.right_jacobian_inv_transpose_apply):
+    for f in (so2.bracket, so2.ad_transpose_apply, so2.right_jacobian_transpose_apply, so2.right_jacobian_inv_transpose_apply):
         assert f(t, y).shape == (*shape, 1), f.__name__
     assert so2.right_tangent_gradient(R, M).shape == (*shape, 1)
     assert so2.left_tangent_gradient(R, M).shape == (*shape, 1)

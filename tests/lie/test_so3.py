@@ -74,7 +74,16 @@ ROUNDTRIP_ANGLES = [
     PI - 1e-6,
     PI - 1e-9,
 ]
-EDGE_ANGLES = [0.0, 1e-7, LOG_SWITCH64 * (1 - 1e-6), LOG_SWITCH64 * (1 + 1e-6), THR64 * (1 - 1e-9), THR64 * (1 + 1e-9), PI - 1e-6, PI]
+EDGE_ANGLES = [
+    0.0,
+    1e-7,
+    LOG_SWITCH64 * (1 - 1e-6),
+    LOG_SWITCH64 * (1 + 1e-6),
+    THR64 * (1 - 1e-9),
+    THR64 * (1 + 1e-9),
+    PI - 1e-6,
+    PI,
+]
 JAC_ANGLES = [0.0, 1e-7, 1e-4, 0.05, THR64 * (1 - 1e-6), THR64 * (1 + 1e-6), 1.0, 3.0, PI - 1e-6, PI]
 # float32: the coefficients switch at θ = 0.6; float32 rounding of R (~6e-8) moves |v| ≈ 1e-3 by
 # ~1e-4 relative, so the quaternion-log switch is bracketed ±1% there. The float64 switches are
@@ -439,9 +448,7 @@ def test_log_derivative_is_left_jacobian_inverse():
     ]  # fmt: skip
     for phi_bar in angle_batch(angles, n_dirs=4, seed=45):
         R_bar = so3.exp(phi_bar)
-        J = torch.autograd.functional.jacobian(
-            lambda d: so3.log(so3.exp(d) @ R_bar), torch.zeros(3, dtype=F64)
-        )
+        J = torch.autograd.functional.jacobian(lambda d: so3.log(so3.exp(d) @ R_bar), torch.zeros(3, dtype=F64))
         assert_close(J, so3.left_jacobian_inv(so3.log(R_bar)), atol=2e-15)  # measured ≤ 5.6e-16
 
 
@@ -633,9 +640,11 @@ _C4 = torch.tensor([0.9, 0.3, -0.7, 1.1], dtype=F64)
 
 def _hessian_fd(f, h: float = 1e-5) -> torch.Tensor:
     """Central differences of the autograd gradient of f: R³ -> R at 0."""
+
     def grad(d):
         d = d.clone().requires_grad_(True)
         return torch.autograd.grad(f(d), d)[0]
+
     cols = []
     for k in range(3):
         e = torch.zeros(3, dtype=F64)

@@ -33,8 +33,11 @@ _COMMON = dict(
 # rebuilt from its printed fields), and shrinking each of dozens of parametrized items would take
 # minutes. thorough shrinks.
 settings.register_profile(
-    "ci", derandomize=True, database=None,
-    phases=[Phase.explicit, Phase.reuse, Phase.generate, Phase.target], **_COMMON,
+    "ci",
+    derandomize=True,
+    database=None,
+    phases=[Phase.explicit, Phase.reuse, Phase.generate, Phase.target],
+    **_COMMON,
 )
 settings.register_profile("thorough", derandomize=False, database=None, **_COMMON)
 _SCALE = {"ci": 1, "thorough": 10}

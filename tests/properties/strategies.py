@@ -216,8 +216,9 @@ def build_knots(case):
         R = ts.so2.project(compose_walk(uniform_planar_rotations(g, B), planar_step_rotations(g, codes, case.scale)))
         if case.kind == "so2":
             return (R.to(case.dtype),)
-        S = ts.se2.from_rotation_translation(planar_step_rotations(g, codes, case.scale),
-                                             step_translations(g, codes, case.scale, 2))
+        S = ts.se2.from_rotation_translation(
+            planar_step_rotations(g, codes, case.scale), step_translations(g, codes, case.scale, 2)
+        )
         start = ts.se2.from_rotation_translation(uniform_planar_rotations(g, B), torch.randn(*B, 2, generator=g, dtype=F64))
         T = compose_walk(start, S)
         T = ts.se2.from_rotation_translation(ts.so2.project(T[..., :2, :2]), T[..., :2, 2])

@@ -80,8 +80,10 @@ def assert_within(errors, tol, label):
 
 
 def compare(case, a, b, tol, label, names=NAMES):
-    errors = {name: relative_error(getattr(a, name), getattr(b, name), trailing(case.kind, name),
-                                   derivative_scale(case, name)) for name in names}
+    errors = {
+        name: relative_error(getattr(a, name), getattr(b, name), trailing(case.kind, name), derivative_scale(case, name))
+        for name in names
+    }
     assert_within(errors, tol, label)
 
 
@@ -158,7 +160,10 @@ def group_actions(draw, case):
     g = torch.Generator().manual_seed(draw(st.integers(0, 2**31 - 1)))
     if case.kind == "rd":
         d = case.dim
-        return (torch.randn(d, d, generator=g, dtype=F64).to(case.dtype), (3 * torch.randn(d, generator=g, dtype=F64)).to(case.dtype))
+        return (
+            torch.randn(d, d, generator=g, dtype=F64).to(case.dtype),
+            (3 * torch.randn(d, generator=g, dtype=F64)).to(case.dtype),
+        )
     if case.kind in PLANAR_KINDS:
         if draw(st.booleans()):
             R = uniform_planar_rotations(g, ())
@@ -212,13 +217,15 @@ def _batch_vs_alone(case, t, out):
     out_batch = torch.broadcast_shapes(spline_batch, t.shape[:-1])
     errors = dict.fromkeys(NAMES, 0.0)
     for idx in np.ndindex(*out_batch):
-        knot_idx = idx[len(out_batch) - len(spline_batch):] if spline_batch else ()
+        knot_idx = idx[len(out_batch) - len(spline_batch) :] if spline_batch else ()
         knot_idx = tuple(i if n > 1 else 0 for i, n in zip(knot_idx, spline_batch))
-        t_idx = idx[len(out_batch) - (t.ndim - 1):] if t.ndim > 1 else ()
+        t_idx = idx[len(out_batch) - (t.ndim - 1) :] if t.ndim > 1 else ()
         t_idx = tuple(i if n > 1 else 0 for i, n in zip(t_idx, t.shape[:-1]))
         alone = case.spline(knots=tuple(k[knot_idx] for k in case.knots)).evaluate(t[t_idx], 3)
         for name in NAMES:
-            error = relative_error(getattr(out, name)[idx], getattr(alone, name), trailing(case.kind, name), derivative_scale(case, name))
+            error = relative_error(
+                getattr(out, name)[idx], getattr(alone, name), trailing(case.kind, name), derivative_scale(case, name)
+            )
             errors[name] = max(errors[name], error)
     return errors
 

@@ -23,5 +23,6 @@ def pytest_terminal_summary(terminalreporter):
         cases = sum(c for c, _, _ in fuzz.TOTALS.values())
         failures = sum(f for _, f, _ in fuzz.TOTALS.values())
         notes = sum(n for _, _, n in fuzz.TOTALS.values())
-        terminalreporter.write_sep("-", f"malformed-input fuzzing: {cases} cases in {len(fuzz.TOTALS)} groups, "
-                                        f"{failures} failing cases, {notes} notes")
+        terminalreporter.write_sep(
+            "-", f"malformed-input fuzzing: {cases} cases in {len(fuzz.TOTALS)} groups, {failures} failing cases, {notes} notes"
+        )

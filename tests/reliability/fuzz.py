@@ -40,9 +40,10 @@ import random
 import signal
 import sys
 import traceback
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -131,7 +132,7 @@ class Report:
     notes: list[str] = field(default_factory=list)
     outcomes: dict[str, int] = field(default_factory=dict)
 
-    def merge(self, other: "Report") -> None:
+    def merge(self, other: Report) -> None:
         self.cases += other.cases
         self.failures += other.failures
         self.notes += other.notes
@@ -139,15 +140,26 @@ class Report:
             self.outcomes[k] = self.outcomes.get(k, 0) + v
 
     def summary(self, title: str) -> str:
-        lines = [f"{title}: {self.cases} cases, {len(self.failures)} failures, {len(self.notes)} notes; "
-                 f"outcomes {dict(sorted(self.outcomes.items()))}"]
+        lines = [
+            f"{title}: {self.cases} cases, {len(self.failures)} failures, {len(self.notes)} notes; "
+            f"outcomes {dict(sorted(self.outcomes.items()))}"
+        ]
         lines += ["  FAIL " + f for f in self.failures]
         lines += ["  note " + n for n in self.notes]
         return "\n".join(lines)
 
 
-def build_case(entry: str, label: str, fn: Callable, slots: dict[str, Mut], *, check=None, accept=ACCEPT,
-               rtol=None, base: dict[str, Any] | None = None) -> Case:
+def build_case(
+    entry: str,
+    label: str,
+    fn: Callable,
+    slots: dict[str, Mut],
+    *,
+    check=None,
+    accept=ACCEPT,
+    rtol=None,
+    base: dict[str, Any] | None = None,
+) -> Case:
     """A case calling ``fn(**args)`` where args are ``base`` with the mutated slots replaced.
 
     The expectation combines the slots' expectations: any RAISE → RAISE; else any EITHER → EITHER;
@@ -162,12 +174,12 @@ def build_case(entry: str, label: str, fn: Callable, slots: dict[str, Mut], *, c
     if expect in (SAME, EITHER) and all(m.expect == SAME or m.has_ref for m in slots.values()):
         ref_args = {**base, **{k: m.ref for k, m in slots.items()}}
         reference = lambda: fn(**ref_args)  # noqa: E731
-    return Case(entry, label, lambda: fn(**args), expect, check, reference, accept,
-                all(m.finite for m in slots.values()), rtol)
+    return Case(entry, label, lambda: fn(**args), expect, check, reference, accept, all(m.finite for m in slots.values()), rtol)
 
 
-def single_slot_cases(entry, fn, base: dict[str, Any], mutations: dict[str, Iterable[Mut]], *, check=None,
-                      rtol_for=None, **kw) -> list[Case]:
+def single_slot_cases(
+    entry, fn, base: dict[str, Any], mutations: dict[str, Iterable[Mut]], *, check=None, rtol_for=None, **kw
+) -> list[Case]:
     """One case per mutation of each slot (the other slots at their base values).
 
     ``check(slot, mutation)`` gives each case its result check (or None); ``rtol_for(slot)`` its
@@ -227,9 +239,20 @@ def with_value(x: torch.Tensor, value: float) -> torch.Tensor:
     return y
 
 
-def tensor_mutations(x: torch.Tensor, *, core: int, nan: str = RAISE, f32: str = WORK, meta: str = RAISE,
-                     other_dtypes: str = EITHER, free_last: bool = False, grad: str = SAME,
-                     lists: str = EITHER, zero_d: str = RAISE, empty_batch: str = WORK) -> list[Mut]:
+def tensor_mutations(
+    x: torch.Tensor,
+    *,
+    core: int,
+    nan: str = RAISE,
+    f32: str = WORK,
+    meta: str = RAISE,
+    other_dtypes: str = EITHER,
+    free_last: bool = False,
+    grad: str = SAME,
+    lists: str = EITHER,
+    zero_d: str = RAISE,
+    empty_batch: str = WORK,
+) -> list[Mut]:
     """Mutations of a floating tensor argument whose last ``core`` dimensions are its element shape
     (the leading ones are batch dimensions; ``x`` should have at least one, of size ≥ 2 and
     different from the element dimensions, so that dropping a dimension never gives a valid shape).
@@ -281,10 +304,15 @@ def scalar_mutations(valid: float, *, positive: bool = False, allow_tensor: bool
     muts = [
         same("numpy float64", np.float64(valid), valid),
         same("0-d tensor", torch.tensor(valid, dtype=torch.float64), valid),
-        bad("NaN", math.nan), bad("+Inf", math.inf), bad("-Inf", -math.inf),
-        bad("None", None), bad("str", "1.0"), bad("list", [valid]),
+        bad("NaN", math.nan),
+        bad("+Inf", math.inf),
+        bad("-Inf", -math.inf),
+        bad("None", None),
+        bad("str", "1.0"),
+        bad("list", [valid]),
         bad("2-element tensor", torch.tensor([valid, valid], dtype=torch.float64)),
-        either("bool", True), either("complex", complex(valid, 1.0)),
+        either("bool", True),
+        either("complex", complex(valid, 1.0)),
     ]
     if allow_tensor:
         muts.append(same("1-element tensor", torch.tensor([valid], dtype=torch.float64), valid))
@@ -307,10 +335,17 @@ def override(muts: list[Mut], **expects: str) -> list[Mut]:
 def int_mutations(valid: int, *, low: int, high: int | None = None) -> list[Mut]:
     """Mutations of an integer argument with valid range [low, high]."""
     muts = [
-        same("numpy int64", np.int64(valid), valid), either("0-d int tensor", torch.tensor(valid), torch.tensor(valid)),
-        bad("float", float(valid) + 0.5), either("integral float", float(valid)), either("bool", True),
-        bad("None", None), bad("str", str(valid)), bad("below range", low - 1), bad("negative", -5),
-        bad("NaN", math.nan), bad("list", [valid]),
+        same("numpy int64", np.int64(valid), valid),
+        either("0-d int tensor", torch.tensor(valid), torch.tensor(valid)),
+        bad("float", float(valid) + 0.5),
+        either("integral float", float(valid)),
+        either("bool", True),
+        bad("None", None),
+        bad("str", str(valid)),
+        bad("below range", low - 1),
+        bad("negative", -5),
+        bad("NaN", math.nan),
+        bad("list", [valid]),
     ]
     if high is not None:
         muts.append(bad("above range", high + 1))
@@ -320,8 +355,11 @@ def int_mutations(valid: int, *, low: int, high: int | None = None) -> list[Mut]
 def choice_mutations(valid: str, alternatives: Sequence[str] = ()) -> list[Mut]:
     """Mutations of a string-choice argument."""
     return [work(f"{a!r}", a) for a in alternatives] + [
-        bad("unknown", valid + "_x"), bad("upper case", valid.upper()) if valid.upper() != valid else bad("unknown2", "??"),
-        bad("None", None), bad("int", 1), bad("bytes", valid.encode()),
+        bad("unknown", valid + "_x"),
+        bad("upper case", valid.upper()) if valid.upper() != valid else bad("unknown2", "??"),
+        bad("None", None),
+        bad("int", 1),
+        bad("bytes", valid.encode()),
     ]
 
 
@@ -391,7 +429,9 @@ def compare(result, reference, rtol: float | None) -> tuple[str | None, bool]:
         if x.device.type == "meta":
             continue
         x, y = x.detach(), y.detach()
-        if torch.equal(x, y) or (x.is_floating_point() and torch.equal(x.isnan(), y.isnan()) and torch.equal(x.nan_to_num(), y.nan_to_num())):
+        if torch.equal(x, y) or (
+            x.is_floating_point() and torch.equal(x.isnan(), y.isnan()) and torch.equal(x.nan_to_num(), y.nan_to_num())
+        ):
             continue
         identical = False
         if not x.is_floating_point():
@@ -414,7 +454,7 @@ def run_case(case: Case, report: Report) -> None:
         report.outcomes["timeout"] = report.outcomes.get("timeout", 0) + 1
         report.failures.append(f"{where}: HANG — {error}")
         return
-    except BaseException as error:  # noqa: BLE001 — classifying every exception is the point
+    except BaseException as error:
         if isinstance(error, (KeyboardInterrupt, SystemExit)):
             raise
         name = type(error).__name__
@@ -422,8 +462,9 @@ def run_case(case: Case, report: Report) -> None:
         if not isinstance(error, case.accept):
             report.outcomes["wrong exception"] = report.outcomes.get("wrong exception", 0) + 1
             origin = traceback.extract_tb(error.__traceback__)[-1]
-            report.failures.append(f"{where}: expected {case.expect}, raised {message} "
-                                   f"(at {Path(origin.filename).name}:{origin.lineno})")
+            report.failures.append(
+                f"{where}: expected {case.expect}, raised {message} (at {Path(origin.filename).name}:{origin.lineno})"
+            )
             return
         if case.expect in (WORK, SAME):
             report.outcomes["raised on valid input"] = report.outcomes.get("raised on valid input", 0) + 1
@@ -451,7 +492,7 @@ def run_case(case: Case, report: Report) -> None:
         try:
             with warnings_ignored(), time_limit(CALL_TIMEOUT_S):
                 expected = case.reference()
-        except BaseException as error:  # noqa: BLE001
+        except BaseException as error:
             if isinstance(error, (KeyboardInterrupt, SystemExit)):
                 raise
             report.failures.append(f"{where}: the reference call raised {type(error).__name__}: {error}")

@@ -43,7 +43,7 @@ def _inductor_available() -> bool:
         return False
     try:
         import torch._inductor  # noqa: F401  (importable: inductor is usable)
-    except Exception:  # noqa: BLE001
+    except Exception:
         return False
     return True
 
@@ -66,14 +66,16 @@ def test_torch_compile_of_evaluate_matches_eager():
                 torch.testing.assert_close(got, spline.evaluate(t, 2).velocity, rtol=1e-12, atol=1e-12)
             with pytest.raises(ValueError, match=r"\[t0, t_max\]"):
                 compiled(t1 + 100.0)  # the range check is not compiled away
-        print(f"\ntorch.compile(evaluate): first call {seconds:.1f} s; max |compiled - eager| "
-              f"{float((first - spline.evaluate(t1, 2).velocity).abs().max()):.2g}")
+        print(
+            f"\ntorch.compile(evaluate): first call {seconds:.1f} s; max |compiled - eager| "
+            f"{float((first - spline.evaluate(t1, 2).velocity).abs().max()):.2g}"
+        )
     finally:
         torch._dynamo.reset()
 
 
 def test_torchscript_script_is_unsupported():
-    with pytest.raises(Exception) as info:  # noqa: PT011 — any compile-time error; asserting it fails loudly
+    with pytest.raises(Exception) as info:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             torch.jit.script(_spline())
@@ -91,10 +93,10 @@ def test_torchscript_trace_fails_or_is_exact():
         try:
             with torch.no_grad():
                 traced = torch.jit.trace(lambda x: spline.evaluate(x, 2).velocity, (t,))
-        except Exception as error:  # noqa: BLE001
+        except Exception as error:
             print(f"\ntorch.jit.trace(evaluate): {type(error).__name__}: {str(error).splitlines()[0][:200]}")
             return
         with torch.no_grad():
             assert torch.equal(traced(t_new), spline.evaluate(t_new, 2).velocity), "the trace mis-evaluates new times"
-            with pytest.raises(Exception):  # noqa: PT011
+            with pytest.raises(Exception):
                 traced(t + 100.0)

@@ -23,7 +23,8 @@ import torch
 import torchspline as ts
 import torchspline.estimation as est
 
-from ..conftest import KINDS, SPLINE_CLASSES as CLASSES, random_walk_knots
+from ..conftest import KINDS, random_walk_knots
+from ..conftest import SPLINE_CLASSES as CLASSES
 
 F64 = torch.float64
 THREADS_RTOL = 1e-12
@@ -101,8 +102,10 @@ def test_evaluate_backward_jacobians(kind, graph_knots):
         two = _evaluate_everything(kind, graph_knots)
     diffs = compare_runs(one, two, exact=False, what=f"{kind}, 1 vs 2 threads")
     worst = max(diffs.values())
-    print(f"\n{kind} ({'graph knots' if graph_knots else 'delta'}): 1 vs 2 threads "
-          f"{'bit-identical' if worst == 0 else f'max relative difference {worst:.3g}'} over {len(diffs)} outputs")
+    print(
+        f"\n{kind} ({'graph knots' if graph_knots else 'delta'}): 1 vs 2 threads "
+        f"{'bit-identical' if worst == 0 else f'max relative difference {worst:.3g}'} over {len(diffs)} outputs"
+    )
 
 
 def test_evaluate_is_bit_identical_across_chunk_boundaries():
@@ -118,8 +121,9 @@ def test_evaluate_is_bit_identical_across_chunk_boundaries():
     for name in ("value", "velocity", "acceleration", "jerk"):
         x = getattr(full, name)[:, :, 5590:5600]
         assert torch.equal(x, getattr(part, name)), f"{name}: chunked vs small batch"
-        torch.testing.assert_close(x[:, :, -1:], getattr(single, name), rtol=4 * 2.0**-52, atol=4 * 2.0**-52,
-                                   msg=f"{name}: chunked vs single query")
+        torch.testing.assert_close(
+            x[:, :, -1:], getattr(single, name), rtol=4 * 2.0**-52, atol=4 * 2.0**-52, msg=f"{name}: chunked vs single query"
+        )
 
 
 # ---- solver and fitting --------------------------------------------------------------------------
@@ -133,19 +137,35 @@ def _solve_once() -> dict[str, torch.Tensor]:
     with torch.no_grad():
         poses = truth.evaluate(t_pose, 0).value
         imu = truth.evaluate(t_imu - 0.004, 2)
-    gyro = imu.velocity[:, 3:] + torch.tensor([0.01, -0.02, 0.03], dtype=F64) + 1e-3 * torch.randn(1200, 3, generator=g, dtype=F64)
-    start = ts.SO3xR3Spline(ts.so3.exp(0.05 * torch.randn(30, 3, generator=g, dtype=F64)) @ R,
-                            p + 0.05 * torch.randn(30, 3, generator=g, dtype=F64), order=4, dt=0.1, trainable=False)
-    problem = est.Problem(start, [
-        est.PoseResidual(t_pose, poses, information=1e4),
-        est.GyroscopeResidual(t_imu, gyro, bias="b_g", time_offset="tau", information=1e2, loss=est.HuberLoss(3.0)),
-        ts.priors.motion_prior(start, order=2, weight=1e-6),
-    ], parameters={"b_g": torch.zeros(3), "tau": torch.zeros(1)})
+    gyro = (
+        imu.velocity[:, 3:] + torch.tensor([0.01, -0.02, 0.03], dtype=F64) + 1e-3 * torch.randn(1200, 3, generator=g, dtype=F64)
+    )
+    start = ts.SO3xR3Spline(
+        ts.so3.exp(0.05 * torch.randn(30, 3, generator=g, dtype=F64)) @ R,
+        p + 0.05 * torch.randn(30, 3, generator=g, dtype=F64),
+        order=4,
+        dt=0.1,
+        trainable=False,
+    )
+    problem = est.Problem(
+        start,
+        [
+            est.PoseResidual(t_pose, poses, information=1e4),
+            est.GyroscopeResidual(t_imu, gyro, bias="b_g", time_offset="tau", information=1e2, loss=est.HuberLoss(3.0)),
+            ts.priors.motion_prior(start, order=2, weight=1e-6),
+        ],
+        parameters={"b_g": torch.zeros(3), "tau": torch.zeros(1)},
+    )
     result = est.solve(problem, max_iterations=8)
-    return {"rotations": start.rotations, "positions": start.positions, "b_g": problem.parameters["b_g"],
-            "tau": problem.parameters["tau"], "cost": torch.tensor(result.cost, dtype=F64),
-            "iteration costs": torch.tensor([it.cost for it in result.iterations], dtype=F64),
-            "damping": torch.tensor([it.damping for it in result.iterations], dtype=F64)}
+    return {
+        "rotations": start.rotations,
+        "positions": start.positions,
+        "b_g": problem.parameters["b_g"],
+        "tau": problem.parameters["tau"],
+        "cost": torch.tensor(result.cost, dtype=F64),
+        "iteration costs": torch.tensor([it.cost for it in result.iterations], dtype=F64),
+        "damping": torch.tensor([it.damping for it in result.iterations], dtype=F64),
+    }
 
 
 def _fit_once(kind) -> dict[str, torch.Tensor]:

@@ -126,8 +126,14 @@ def _cases(module_name: str, name: str):
         core = 2 if slot in MATRIX_SLOTS else 1
         alone = len(slots) == 1
         # With two arguments, an empty batch (0,) against the other's (4,) does not broadcast.
-        muts = F.tensor_mutations(x, core=core, nan=F.WORK, meta=F.EITHER if alone else F.RAISE,
-                                  f32=F.WORK if alone else F.EITHER, empty_batch=F.WORK if alone else F.RAISE)
+        muts = F.tensor_mutations(
+            x,
+            core=core,
+            nan=F.WORK,
+            meta=F.EITHER if alone else F.RAISE,
+            f32=F.WORK if alone else F.EITHER,
+            empty_batch=F.WORK if alone else F.RAISE,
+        )
         for m in muts:
             if m.label.endswith("entry"):  # NaN/Inf: propagate, but only into the row that holds it
                 m.check_rows = True
@@ -137,13 +143,15 @@ def _cases(module_name: str, name: str):
         def _check(result):
             check(result, m_args)
             if rows_only:
-                assert isinstance(result, torch.Tensor) and torch.equal(result[1:], clean[1:]), \
+                assert isinstance(result, torch.Tensor) and torch.equal(result[1:], clean[1:]), (
                     "a NaN/Inf in row 0 changed the other rows"
+                )
+
         return _check
 
     cases = F.single_slot_cases(
-        entry, fn, base, mutations,
-        check=lambda slot, m: make_check({**base, slot: m.value}, getattr(m, "check_rows", False)))
+        entry, fn, base, mutations, check=lambda slot, m: make_check({**base, slot: m.value}, getattr(m, "check_rows", False))
+    )
     for case in F.combination_cases(entry, fn, base, mutations, count=8, seed=1):
         cases.append(case)  # checks: finiteness and reference only (shapes follow from the reference)
     return cases
@@ -170,21 +178,31 @@ def _basis_cases():
             k = int(args["order"])
             F.expect_shape(out, (k, k))
             assert out.is_floating_point(), f"dtype {out.dtype}: the fractional entries were truncated"
+
         return check
 
     base = {"order": 4, "cumulative": False, "derivative": 1, "dtype": F64, "device": None}
     muts = {
         "order": F.override(F.int_mutations(4, low=2), numpy_int64=F.EITHER) + [F.work("2", 2), F.work("9", 9)],
-        "derivative": F.override(F.int_mutations(1, low=0), numpy_int64=F.EITHER) + [F.work("0", 0), F.work("3", 3),
-                                                                                   F.either("k (all zero)", 4)],
+        "derivative": F.override(F.int_mutations(1, low=0), numpy_int64=F.EITHER)
+        + [F.work("0", 0), F.work("3", 3), F.either("k (all zero)", 4)],
         "cumulative": [F.work("True", True), F.either("1", 1), F.either("'yes'", "yes")],
-        "dtype": [F.work("float32", torch.float32), F.either("float16", torch.float16), F.either("int64 (entries truncated?)", torch.int64),
-                  F.bad("'float64' (a str)", "float64"), F.either("None", None)],
+        "dtype": [
+            F.work("float32", torch.float32),
+            F.either("float16", torch.float16),
+            F.either("int64 (entries truncated?)", torch.int64),
+            F.bad("'float64' (a str)", "float64"),
+            F.either("None", None),
+        ],
         "device": [F.work("'cpu'", "cpu"), F.either("'meta'", "meta"), F.bad("'nodevice'", "nodevice"), F.bad("5.5", 5.5)],
     }
     return F.single_slot_cases(
-        entry, fn, base, muts,
-        check=lambda slot, m: check_for({**base, slot: m.value}) if slot != "order" or isinstance(m.value, int) else None)
+        entry,
+        fn,
+        base,
+        muts,
+        check=lambda slot, m: check_for({**base, slot: m.value}) if slot != "order" or isinstance(m.value, int) else None,
+    )
 
 
 def test_basis_inputs():

@@ -32,8 +32,14 @@ from . import fuzz as F
 F64 = torch.float64
 VALUE_SHAPE = {"rd": (3,), "so3": (3, 3), "se3": (4, 4), "so3xr3": (4, 4), "se2": (3, 3), "so2": (2, 2)}
 TANGENT = {"rd": 3, "so3": 3, "se3": 6, "so3xr3": 6, "se2": 3, "so2": 1}
-SLOTS = {"rd": ("knots",), "so3": ("knots",), "se3": ("knots",), "so3xr3": ("rotations", "positions"),
-         "se2": ("knots",), "so2": ("knots",)}
+SLOTS = {
+    "rd": ("knots",),
+    "so3": ("knots",),
+    "se3": ("knots",),
+    "so3xr3": ("rotations", "positions"),
+    "se2": ("knots",),
+    "so2": ("knots",),
+}
 CORE = {"rd": 2, "so3": 3, "se3": 3, "rotations": 3, "positions": 2, "se2": 3, "so2": 3}  # (N, …) trailing dims per slot
 N, K, DT, T0 = 7, 4, 0.5, 0.1
 FRACTIONS = (0.0, 0.13, 0.5, 0.77, 1.0)
@@ -113,6 +119,7 @@ def _value_mutations(kind, slot, x):
             flip[..., 1, :, :] = flip[..., 0, :, :] @ half
         muts.append(F.work("relative rotation exactly pi", flip))
     if slot in ("so2", "se2"):
+
         def rot(y):  # the rotation block, a view
             return y if slot == "so2" else y[..., :2, :2]
 
@@ -136,12 +143,16 @@ def _value_mutations(kind, slot, x):
         last_row = x.clone()
         last_row[..., 3, 0] = 0.1
         muts.append(F.bad("SE(3) last row [0.1, 0, 0, 1]", last_row))
-        muts.append(F.work("translations 1e6", torch.cat((torch.cat((x[..., :3, :3], x[..., :3, 3:] * 1e6), -1), x[..., 3:, :]), -2)))
+        muts.append(
+            F.work("translations 1e6", torch.cat((torch.cat((x[..., :3, :3], x[..., :3, 3:] * 1e6), -1), x[..., 3:, :]), -2))
+        )
     if slot == "se2":
         last_row = x.clone()
         last_row[..., 2, 0] = 0.1
         muts.append(F.bad("SE(2) last row [0.1, 0, 1]", last_row))
-        muts.append(F.work("translations 1e6", torch.cat((torch.cat((x[..., :2, :2], x[..., :2, 2:] * 1e6), -1), x[..., 2:, :]), -2)))
+        muts.append(
+            F.work("translations 1e6", torch.cat((torch.cat((x[..., :2, :2], x[..., :2, 2:] * 1e6), -1), x[..., 2:, :]), -2))
+        )
     if slot in ("rd", "positions"):
         muts.append(F.work("positions 1e6", x * 1e6))
         muts.append(F.work("repeated knots", x[..., :1, :].expand_as(x).contiguous()))
@@ -173,6 +184,7 @@ def _constructor_cases(kind, trainable):
             order = args["order"] if isinstance(args["order"], int) else K
             check_evaluation(out, kind, batch, len(FRACTIONS), 3, dim)
             check_jacobians(J, kind, batch, len(FRACTIONS), 2, int(order), dim)
+
         return check
 
     alone = len(names) == 1
@@ -180,8 +192,15 @@ def _constructor_cases(kind, trainable):
     for name, x in zip(names, knots):
         core = CORE[kind if alone else name]
         muts = F.tensor_mutations(
-            x, core=core, nan=F.RAISE, f32=F.WORK if alone else F.RAISE, meta=F.EITHER if alone else F.RAISE,
-            other_dtypes=F.RAISE, free_last=kind == "rd", grad=F.RAISE if trainable else F.SAME, lists=F.RAISE,
+            x,
+            core=core,
+            nan=F.RAISE,
+            f32=F.WORK if alone else F.RAISE,
+            meta=F.EITHER if alone else F.RAISE,
+            other_dtypes=F.RAISE,
+            free_last=kind == "rd",
+            grad=F.RAISE if trainable else F.SAME,
+            lists=F.RAISE,
             empty_batch=F.WORK if alone else F.RAISE,
         )
         if kind == "rd":  # (5, 7, 3) → (5, 7): a valid (N = 5, d = 7) knot tensor
@@ -223,8 +242,9 @@ def broadcasts(a, b) -> bool:
 
 
 def _time_mutations(spline, t, batch):
-    muts = F.tensor_mutations(t, core=1, nan=F.RAISE, f32=F.RAISE, meta=F.RAISE, other_dtypes=F.RAISE,
-                              free_last=True, lists=F.SAME, empty_batch=None)
+    muts = F.tensor_mutations(
+        t, core=1, nan=F.RAISE, f32=F.RAISE, meta=F.RAISE, other_dtypes=F.RAISE, free_last=True, lists=F.SAME, empty_batch=None
+    )
     M = t.shape[-1]
     # (M,) → (M, 1): per-trajectory times for a query batch (M,): valid when it broadcasts with *B.
     F.override(muts, extra_trailing_dim=F.WORK if broadcasts(batch, (M,)) else F.RAISE)
@@ -238,7 +258,12 @@ def _time_mutations(spline, t, batch):
         F.work(f"query batch {(1, *batch, M)}", t.expand(1, *batch, M)),
         F.work("all at t0", torch.full_like(t, spline.t0)),
         F.work("all at t_max", torch.full_like(t, spline.t_max)),
-        F.work("t_max + 2 ulp", torch.full_like(t, spline.t_max).nextafter(torch.tensor(math.inf, dtype=F64)).nextafter(torch.tensor(math.inf, dtype=F64))),
+        F.work(
+            "t_max + 2 ulp",
+            torch.full_like(t, spline.t_max)
+            .nextafter(torch.tensor(math.inf, dtype=F64))
+            .nextafter(torch.tensor(math.inf, dtype=F64)),
+        ),
         F.bad("t_max + 1e-6", t + (spline.t_max + 1e-6 - float(t.max()))),
         F.bad("t0 - 1e-6", t - (float(t.min()) - spline.t0 + 1e-6)),
         F.bad("far outside (1e9)", t + 1e9),
@@ -271,23 +296,34 @@ def _evaluate_cases(kind, batch, trainable, jacobians=False):
     entry = f"{CLASSES[kind].__name__}{batch}{'(trainable)' if trainable else ''}.{'jacobians' if jacobians else 'evaluate'}"
 
     if jacobians:
+
         def fn(t, derivatives):
             return spline.jacobians(t, derivatives)
     else:
+
         def fn(t, derivatives, method, backward):
             return spline.evaluate(t, derivatives, method, backward)
 
-    base = {"t": t, "derivatives": highest} if jacobians else {"t": t, "derivatives": 3, "method": "recursive", "backward": "analytic"}
+    base = (
+        {"t": t, "derivatives": highest}
+        if jacobians
+        else {"t": t, "derivatives": 3, "method": "recursive", "backward": "analytic"}
+    )
 
     def check_for(args):
         def check(result):
-            d = args["derivatives"] if isinstance(args["derivatives"], int) and not isinstance(args["derivatives"], bool) else int(args["derivatives"])
+            d = (
+                args["derivatives"]
+                if isinstance(args["derivatives"], int) and not isinstance(args["derivatives"], bool)
+                else int(args["derivatives"])
+            )
             out_batch = _output_batch(batch, args["t"])
             M = F.shape_of(args["t"])[-1]
             if jacobians:
                 check_jacobians(result, kind, out_batch, M, d)
             else:
                 check_evaluation(result, kind, out_batch, M, d)
+
         return check
 
     mutations = {
@@ -298,10 +334,17 @@ def _evaluate_cases(kind, batch, trainable, jacobians=False):
     if not jacobians:
         mutations["method"] = [F.Mut("'product'", "product", F.SAME, "recursive", True)] + F.choice_mutations("recursive")
         mutations["backward"] = [F.Mut("'autograd'", "autograd", F.SAME, "analytic", True)] + F.choice_mutations("analytic")
-    cases = F.single_slot_cases(entry, fn, base, mutations, check=lambda slot, m: check_for({**base, slot: m.value}),
-                                rtol_for=lambda slot: 1e-9 if slot in ("method", "backward") else None)
-    cases += F.combination_cases(entry, fn, base, {"t": mutations["t"], "derivatives": mutations["derivatives"]},
-                                 count=12, seed=3)
+    cases = F.single_slot_cases(
+        entry,
+        fn,
+        base,
+        mutations,
+        check=lambda slot, m: check_for({**base, slot: m.value}),
+        rtol_for=lambda slot: 1e-9 if slot in ("method", "backward") else None,
+    )
+    cases += F.combination_cases(
+        entry, fn, base, {"t": mutations["t"], "derivatives": mutations["derivatives"]}, count=12, seed=3
+    )
     return cases
 
 
@@ -309,14 +352,20 @@ def _alternating(flag_values=(False, True)):
     """(kind, batch, flag) for every kind and batch shape: both flag values for the batch (), one for
     the others, alternating over kinds and batches (each kind sees both values, each (batch, value)
     pair half of the kinds)."""
-    return [(k, b, f) for i, k in enumerate(KINDS) for j, b in enumerate(BATCHES)
-            for f in (flag_values if b == () else (flag_values[(i + j) % 2],))]
+    return [
+        (k, b, f)
+        for i, k in enumerate(KINDS)
+        for j, b in enumerate(BATCHES)
+        for f in (flag_values if b == () else (flag_values[(i + j) % 2],))
+    ]
 
 
 EVAL_PARAMS = _alternating()
 
 
-@pytest.mark.parametrize("kind, batch, trainable", EVAL_PARAMS, ids=[f"{k}-{b}-{'tr' if t else 'fixed'}" for k, b, t in EVAL_PARAMS])
+@pytest.mark.parametrize(
+    "kind, batch, trainable", EVAL_PARAMS, ids=[f"{k}-{b}-{'tr' if t else 'fixed'}" for k, b, t in EVAL_PARAMS]
+)
 def test_evaluate_inputs(kind, batch, trainable):
     F.assert_clean(F.run_cases(_evaluate_cases(kind, batch, trainable)), f"{kind}{batch} evaluate")
 
@@ -343,7 +392,9 @@ def _backward_cases(kind, batch, graph_knots):
         params = leaves if graph_knots else list(spline.parameters())
         t = t.detach().clone().requires_grad_(True) if isinstance(t, torch.Tensor) else t
         out = spline.evaluate(t, derivatives)
-        loss = sum((x.sin() if x.numel() else x).sum() for x in (out.value, out.velocity, out.acceleration, out.jerk) if x is not None)
+        loss = sum(
+            (x.sin() if x.numel() else x).sum() for x in (out.value, out.velocity, out.acceleration, out.jerk) if x is not None
+        )
         inputs = params + ([t] if isinstance(t, torch.Tensor) else [])
         if not loss.requires_grad:  # M = 0 or an empty batch: nothing to differentiate, all gradients are zero
             return [torch.zeros_like(p) for p in inputs]
@@ -371,8 +422,9 @@ def _backward_cases(kind, batch, graph_knots):
 BACKWARD_PARAMS = _alternating()
 
 
-@pytest.mark.parametrize("kind, batch, graph_knots", BACKWARD_PARAMS,
-                         ids=[f"{k}-{b}-{'graph-knots' if g else 'delta'}" for k, b, g in BACKWARD_PARAMS])
+@pytest.mark.parametrize(
+    "kind, batch, graph_knots", BACKWARD_PARAMS, ids=[f"{k}-{b}-{'graph-knots' if g else 'delta'}" for k, b, g in BACKWARD_PARAMS]
+)
 def test_backward_inputs(kind, batch, graph_knots):
     F.assert_clean(F.run_cases(_backward_cases(kind, batch, graph_knots)), f"{kind}{batch} backward")
 
@@ -395,6 +447,7 @@ def _after(spline):
 def _online_cases(kind):
     cls = CLASSES[kind].__name__
     cases = []
+
     # retract_ with a pending step of various sizes / values.
     def retract(delta_scale, value=None):
         spline = _fresh(kind)
@@ -414,13 +467,17 @@ def _online_cases(kind):
             assert float((a - b).abs().max()) < 1e-9 * (1 + float(b.abs().max())), "retract_() changed the curve"
 
     for label, kw, expect in [
-        ("zero step", dict(delta_scale=0.0), F.WORK), ("small step", dict(delta_scale=1.0), F.WORK),
+        ("zero step", dict(delta_scale=0.0), F.WORK),
+        ("small step", dict(delta_scale=1.0), F.WORK),
         ("step 10x", dict(delta_scale=10.0), F.WORK),
         ("NaN in delta", dict(delta_scale=1.0, value=math.nan), F.RAISE),
         ("Inf in delta", dict(delta_scale=1.0, value=math.inf), F.RAISE),
     ]:
-        cases.append(F.Case(f"{cls}.retract_", label, lambda kw=kw: retract(**kw), expect,
-                            check=retract_check if expect == F.WORK else None))
+        cases.append(
+            F.Case(
+                f"{cls}.retract_", label, lambda kw=kw: retract(**kw), expect, check=retract_check if expect == F.WORK else None
+            )
+        )
     # A step of 1e3 rad on Lie groups: the knots move a lot; the result must still be finite and on the manifold.
     cases.append(F.Case(f"{cls}.retract_", "step 1e3 (x5e4)", lambda: retract(5e4), F.WORK))
 
@@ -439,20 +496,36 @@ def _online_cases(kind):
     mutations = {}
     for name, x in zip(names, new):
         core = CORE[kind if alone else name]
-        muts = F.tensor_mutations(x, core=core, nan=F.RAISE, f32=F.RAISE, meta=F.RAISE, other_dtypes=F.RAISE,
-                                  free_last=False, grad=F.RAISE, lists=F.RAISE, empty_batch=F.RAISE)
+        muts = F.tensor_mutations(
+            x,
+            core=core,
+            nan=F.RAISE,
+            f32=F.RAISE,
+            meta=F.RAISE,
+            other_dtypes=F.RAISE,
+            free_last=False,
+            grad=F.RAISE,
+            lists=F.RAISE,
+            empty_batch=F.RAISE,
+        )
         n_dim = x.ndim - core
-        muts.append(F.work("n = 0" if alone else "n = 0 (both)", x.narrow(n_dim, 0, 0)) if alone else
-                    F.bad("n = 0 for this part only", x.narrow(n_dim, 0, 0)))
+        muts.append(
+            F.work("n = 0" if alone else "n = 0 (both)", x.narrow(n_dim, 0, 0))
+            if alone
+            else F.bad("n = 0 for this part only", x.narrow(n_dim, 0, 0))
+        )
         muts.append(F.bad("batch (4,) instead of (5,)", x[:4]))
         if kind != "rd" and name != "positions":
-            muts += [m for m in _value_mutations(kind if alone else name, kind if alone else name, x)
-                     if m.expect == F.RAISE]
+            muts += [m for m in _value_mutations(kind if alone else name, kind if alone else name, x) if m.expect == F.RAISE]
         mutations[name] = muts
     cases += F.single_slot_cases(f"{cls}.append_knots", append, base, mutations)
     cases += F.combination_cases(f"{cls}.append_knots", append, base, mutations, count=8, seed=4)
     if not alone:  # n = 0 for both parts: a no-op
-        cases.append(F.Case(f"{cls}.append_knots", "n = 0 (both)", lambda: append(rotations=new[0][:, :0], positions=new[1][:, :0]), F.WORK))
+        cases.append(
+            F.Case(
+                f"{cls}.append_knots", "n = 0 (both)", lambda: append(rotations=new[0][:, :0], positions=new[1][:, :0]), F.WORK
+            )
+        )
 
     # extend_to(t, fill)
     t_max = _fresh(kind).t_max
@@ -464,9 +537,13 @@ def _online_cases(kind):
         return _after(spline)
 
     ext = {
-        "t": F.scalar_mutations(t_max + 0.7) + [
-            F.work("t <= t_max (no-op)", t_max - 0.3), F.work("t before t0", -100.0), F.work("t = t_max", t_max),
-            F.work("t = t_max + 1e-12", t_max + 1e-12), F.work("3 knots ahead", t_max + 2.5 * DT),
+        "t": F.scalar_mutations(t_max + 0.7)
+        + [
+            F.work("t <= t_max (no-op)", t_max - 0.3),
+            F.work("t before t0", -100.0),
+            F.work("t = t_max", t_max),
+            F.work("t = t_max + 1e-12", t_max + 1e-12),
+            F.work("3 knots ahead", t_max + 2.5 * DT),
             F.bad("1e300 (would need ~1e300 knots)", 1e300),
         ],
         "fill": F.choice_mutations("last", ["extrapolate"]),
@@ -502,8 +579,17 @@ def _layer_cases(group):
     t_max = T0 + (LAYER_N - K + 1) * DT
     t = torch.linspace(T0, t_max, 5, dtype=F64)
     entry = f"ts.SplineLayer({group!r})"
-    base = {"group": group, "num_knots": LAYER_N, "order": K, "dt": DT, "t0": T0, "dim": dim,
-            "tangents": tangents, "t": t, "derivatives": 2}
+    base = {
+        "group": group,
+        "num_knots": LAYER_N,
+        "order": K,
+        "dt": DT,
+        "t0": T0,
+        "dim": dim,
+        "tangents": tangents,
+        "t": t,
+        "derivatives": 2,
+    }
 
     def fn(group, num_knots, order, dt, t0, dim, tangents, t, derivatives):
         layer = ts.SplineLayer(group, num_knots, order, dt, t0, dim=dim)
@@ -514,35 +600,55 @@ def _layer_cases(group):
             kind = "rd" if group == "rd" else group
             batch = _output_batch(batch_of(args["tangents"], 2), args["t"])
             check_evaluation(out, kind, batch, F.shape_of(args["t"])[-1], args["derivatives"], dim=D)
+
         return check
 
-    tan = F.tensor_mutations(tangents, core=2, nan=F.RAISE, f32=F.RAISE, meta=F.RAISE, other_dtypes=F.RAISE,
-                             lists=F.RAISE)
-    tan += [F.work("large tangents (|phi| ~ 30)", tangents * 100), F.work("zero tangents", torch.zeros_like(tangents)),
-            F.bad(f"{LAYER_N - 1} knots", tangents[:, :-1]), F.bad("wrong D", torch.cat((tangents, tangents[..., :1]), -1))]
+    tan = F.tensor_mutations(tangents, core=2, nan=F.RAISE, f32=F.RAISE, meta=F.RAISE, other_dtypes=F.RAISE, lists=F.RAISE)
+    tan += [
+        F.work("large tangents (|phi| ~ 30)", tangents * 100),
+        F.work("zero tangents", torch.zeros_like(tangents)),
+        F.bad(f"{LAYER_N - 1} knots", tangents[:, :-1]),
+        F.bad("wrong D", torch.cat((tangents, tangents[..., :1]), -1)),
+    ]
     F.override(tan, last_dim__1=F.RAISE)
     mutations = {
         "tangents": tan,
         "t": _time_mutations(ts.SplineLayer(group, LAYER_N, K, DT, T0, dim=dim).spline(tangents), t, (5,)),
         "derivatives": F.override(F.int_mutations(2, low=0, high=3), numpy_int64=F.EITHER) + [F.work("0", 0), F.work("3", 3)],
-        "group": F.choice_mutations(group) + [F.bad("a group with another tangent size", "se3" if group in ("so3", "rd", "se2", "so2") else "so3")],
+        "group": F.choice_mutations(group)
+        + [F.bad("a group with another tangent size", "se3" if group in ("so3", "rd", "se2", "so2") else "so3")],
         "num_knots": F.override(F.int_mutations(LAYER_N, low=K), numpy_int64=F.EITHER),
         "order": F.int_mutations(K, low=2, high=LAYER_N),
         "dt": F.scalar_mutations(DT, positive=True),
         "t0": F.scalar_mutations(T0),
     }
     F.override(mutations["t0"], numpy_float64=F.EITHER, _0_d_tensor=F.EITHER, _1_element_tensor=F.EITHER)
-    F.override(mutations["dt"], numpy_float64=F.EITHER, _0_d_tensor=F.EITHER, _1_element_tensor=F.EITHER,
-               tiny=F.RAISE, huge=F.RAISE)  # dt changes t_max: the base times fall outside (or cannot be resolved)
+    F.override(
+        mutations["dt"], numpy_float64=F.EITHER, _0_d_tensor=F.EITHER, _1_element_tensor=F.EITHER, tiny=F.RAISE, huge=F.RAISE
+    )  # dt changes t_max: the base times fall outside (or cannot be resolved)
     if group == "rd":
-        mutations["dim"] = [F.bad("None", None), F.bad("0", 0), F.bad("2.0", 2.0), F.bad("3 (tangents have 2)", 3), F.bad("'2'", "2")]
+        mutations["dim"] = [
+            F.bad("None", None),
+            F.bad("0", 0),
+            F.bad("2.0", 2.0),
+            F.bad("3 (tangents have 2)", 3),
+            F.bad("'2'", "2"),
+        ]
     cases = F.single_slot_cases(
-        entry, fn, base, mutations,
-        check=lambda slot, m: check_for({**base, slot: m.value}) if slot in ("tangents", "t", "derivatives") else None)
+        entry,
+        fn,
+        base,
+        mutations,
+        check=lambda slot, m: check_for({**base, slot: m.value}) if slot in ("tangents", "t", "derivatives") else None,
+    )
     cases += F.combination_cases(entry, fn, base, {"tangents": tan, "t": mutations["t"]}, count=12, seed=5)
 
     def backward(batch):
-        x = tangents[: batch[0]].detach().clone().requires_grad_(True) if batch else tangents[0].detach().clone().requires_grad_(True)
+        x = (
+            tangents[: batch[0]].detach().clone().requires_grad_(True)
+            if batch
+            else tangents[0].detach().clone().requires_grad_(True)
+        )
         out = ts.SplineLayer(group, LAYER_N, K, DT, T0, dim=dim)(x, t, 2)
         loss = out.value.sum() + out.velocity.square().sum() + out.acceleration.sum()
         if not loss.requires_grad:

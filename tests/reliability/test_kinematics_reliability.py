@@ -24,7 +24,6 @@ import pytest
 import torch
 
 import torchspline as ts
-from torchspline.splines.base import VersionedCache
 
 from ..conftest import random_walk_knots
 from . import fuzz as F
@@ -49,6 +48,7 @@ def _transform_cases():
     def check_rt(args):
         def check(out):
             F.expect_shape(out, F.shape_of(args["T"])[:-2] + (4, 4))
+
         return check
 
     def pos_quat(T):
@@ -59,11 +59,16 @@ def _transform_cases():
             p, q = out
             F.expect_shape(p, F.shape_of(args["T"])[:-2] + (3,))
             F.expect_shape(q, F.shape_of(args["T"])[:-2] + (4,))
+
         return check
 
     for entry, fn, checker, extra in (
-        ("kinematics.to_transform3d/from_transform3d", round_trip, check_rt,
-         [F.work("rotations (5, 3, 3)", SE3[..., :3, :3]), F.bad("(5, 3, 4)", SE3[..., :3, :])]),
+        (
+            "kinematics.to_transform3d/from_transform3d",
+            round_trip,
+            check_rt,
+            [F.work("rotations (5, 3, 3)", SE3[..., :3, :3]), F.bad("(5, 3, 4)", SE3[..., :3, :])],
+        ),
         ("kinematics.to_pos_quat", pos_quat, check_pq, [F.bad("rotations (5, 3, 3)", SE3[..., :3, :3])]),
     ):
         muts = F.tensor_mutations(SE3, core=2, nan=F.RAISE, f32=F.WORK, meta=F.EITHER, other_dtypes=F.RAISE, lists=F.RAISE)
@@ -71,18 +76,34 @@ def _transform_cases():
         scaled[..., :3, :3] *= 1.01
         last = SE3.clone()
         last[..., 3, 0] = 0.5
-        muts += extra + [F.bad("rotation block off SO(3)", scaled), F.bad("last row wrong", last),
-                         F.work("single (4, 4)", SE3[0]), F.work("batch (2, 3, 5)", SE3.expand(2, 3, 5, 4, 4))]
+        muts += extra + [
+            F.bad("rotation block off SO(3)", scaled),
+            F.bad("last row wrong", last),
+            F.work("single (4, 4)", SE3[0]),
+            F.work("batch (2, 3, 5)", SE3.expand(2, 3, 5, 4, 4)),
+        ]
         for m in muts:
             c = F.build_case(entry, f"T={m.label}", fn, {"T": m})
             c.check = checker({"T": m.value})
             cases.append(c)
     # from_transform3d's own arguments
     tf = K.to_transform3d(SE3)
-    for label, bs, expect in [("None", None, F.WORK), ("(5,)", (5,), F.WORK), ("(5, 1)", (5, 1), F.WORK), ("torch.Size", torch.Size([5]), F.WORK),
-                              ("list [5]", [5], F.EITHER), ("()", (), F.RAISE), ("(2,)", (2,), F.RAISE), ("'a'", "a", F.RAISE),
-                              ("(-5,)", (-5,), F.RAISE), ("(2.5,)", (2.5,), F.RAISE), ("int 5", 5, F.RAISE)]:
-        cases.append(F.Case("kinematics.from_transform3d", f"batch_shape={label}", lambda bs=bs: K.from_transform3d(tf, bs), expect))
+    for label, bs, expect in [
+        ("None", None, F.WORK),
+        ("(5,)", (5,), F.WORK),
+        ("(5, 1)", (5, 1), F.WORK),
+        ("torch.Size", torch.Size([5]), F.WORK),
+        ("list [5]", [5], F.EITHER),
+        ("()", (), F.RAISE),
+        ("(2,)", (2,), F.RAISE),
+        ("'a'", "a", F.RAISE),
+        ("(-5,)", (-5,), F.RAISE),
+        ("(2.5,)", (2.5,), F.RAISE),
+        ("int 5", 5, F.RAISE),
+    ]:
+        cases.append(
+            F.Case("kinematics.from_transform3d", f"batch_shape={label}", lambda bs=bs: K.from_transform3d(tf, bs), expect)
+        )
     for label, v in [("None", None), ("tensor", SE3), ("str", "tf")]:
         cases.append(F.Case("kinematics.from_transform3d", f"tf={label}", lambda v=v: K.from_transform3d(v), F.RAISE))
     # from_pos_quat(pos, quat)
@@ -93,14 +114,22 @@ def _transform_cases():
         return K.from_pos_quat(pos, quat)
 
     muts = {
-        "pos": F.tensor_mutations(pos, core=1, nan=F.RAISE, f32=F.RAISE, meta=F.RAISE, other_dtypes=F.RAISE, lists=F.RAISE,
-                                  empty_batch=F.RAISE) + [F.same("broadcast (1, 3)", pos[:1].expand(5, 3), pos[:1].expand(5, 3).contiguous())],
-        "quat": F.tensor_mutations(quat, core=1, nan=F.RAISE, f32=F.RAISE, meta=F.RAISE, other_dtypes=F.RAISE, lists=F.RAISE,
-                                   empty_batch=F.RAISE) + [F.bad("zero quaternion", torch.zeros_like(quat)),
-                                                           F.same("-q (same rotation)", -quat, quat), F.work("unnormalized 3q", 3 * quat)],
+        "pos": F.tensor_mutations(
+            pos, core=1, nan=F.RAISE, f32=F.RAISE, meta=F.RAISE, other_dtypes=F.RAISE, lists=F.RAISE, empty_batch=F.RAISE
+        )
+        + [F.same("broadcast (1, 3)", pos[:1].expand(5, 3), pos[:1].expand(5, 3).contiguous())],
+        "quat": F.tensor_mutations(
+            quat, core=1, nan=F.RAISE, f32=F.RAISE, meta=F.RAISE, other_dtypes=F.RAISE, lists=F.RAISE, empty_batch=F.RAISE
+        )
+        + [
+            F.bad("zero quaternion", torch.zeros_like(quat)),
+            F.same("-q (same rotation)", -quat, quat),
+            F.work("unnormalized 3q", 3 * quat),
+        ],
     }
-    cases += F.single_slot_cases("kinematics.from_pos_quat", from_pq, base, muts,
-                                 check=lambda slot, m: lambda out: F.expect_shape(out, (5, 4, 4)))
+    cases += F.single_slot_cases(
+        "kinematics.from_pos_quat", from_pq, base, muts, check=lambda slot, m: lambda out: F.expect_shape(out, (5, 4, 4))
+    )
     cases += F.combination_cases("kinematics.from_pos_quat", from_pq, base, muts, count=8, seed=9)
     return cases
 
@@ -129,18 +158,32 @@ def _chain_cases():
         cases.append(c)
     cases += [
         F.Case("kinematics.forward_kinematics", "q=(7, 5) for 6 joints", lambda: fk(CHAIN, Q[:, :5]), F.RAISE),
-        F.Case("kinematics.forward_kinematics", "q=single (6,)", lambda: fk(CHAIN, Q[0]), F.WORK,
-               check=lambda out: F.expect_shape(out, (4, 4))),
-        F.Case("kinematics.forward_kinematics", "q=batch (2, 7, 6)", lambda: fk(CHAIN, Q.expand(2, 7, 6)), F.WORK,
-               check=lambda out: F.expect_shape(out, (2, 7, 4, 4))),
+        F.Case(
+            "kinematics.forward_kinematics",
+            "q=single (6,)",
+            lambda: fk(CHAIN, Q[0]),
+            F.WORK,
+            check=lambda out: F.expect_shape(out, (4, 4)),
+        ),
+        F.Case(
+            "kinematics.forward_kinematics",
+            "q=batch (2, 7, 6)",
+            lambda: fk(CHAIN, Q.expand(2, 7, 6)),
+            F.WORK,
+            check=lambda out: F.expect_shape(out, (2, 7, 4, 4)),
+        ),
         F.Case("kinematics.forward_kinematics", "chain=None", lambda: fk(None, Q), F.RAISE),
         F.Case("kinematics.forward_kinematics", "chain=float32, q=float64", lambda: fk(chain32, Q), F.RAISE),
         F.Case("kinematics.forward_kinematics", "chain=float32, q=float32", lambda: fk(chain32, Q.float()), F.WORK),
     ]
     base = {"chain": CHAIN, "q": Q, "qd": QD}
     muts = {
-        "q": F.tensor_mutations(Q, core=1, nan=F.WORK, f32=F.RAISE, meta=F.RAISE, other_dtypes=F.RAISE, lists=F.RAISE, empty_batch=F.RAISE),
-        "qd": F.tensor_mutations(QD, core=1, nan=F.WORK, f32=F.RAISE, meta=F.RAISE, other_dtypes=F.RAISE, lists=F.RAISE, empty_batch=F.RAISE),
+        "q": F.tensor_mutations(
+            Q, core=1, nan=F.WORK, f32=F.RAISE, meta=F.RAISE, other_dtypes=F.RAISE, lists=F.RAISE, empty_batch=F.RAISE
+        ),
+        "qd": F.tensor_mutations(
+            QD, core=1, nan=F.WORK, f32=F.RAISE, meta=F.RAISE, other_dtypes=F.RAISE, lists=F.RAISE, empty_batch=F.RAISE
+        ),
     }
     for slot, ms in muts.items():
         for m in ms:
@@ -166,8 +209,11 @@ def _chain_cases():
         ("dtype 'float64' (a str)", lambda: K.load_arm6(dtype="float64"), F.EITHER),
         ("device meta", lambda: K.load_arm6(device="meta"), F.EITHER),
     ]:
-        cases.append(F.Case("kinematics.load_serial_chain/load_arm6", label, lambda call=call: (call(), None)[1], expect,
-                            accept=LOAD_ACCEPT))
+        cases.append(
+            F.Case(
+                "kinematics.load_serial_chain/load_arm6", label, lambda call=call: (call(), None)[1], expect, accept=LOAD_ACCEPT
+            )
+        )
     return cases
 
 
@@ -199,15 +245,38 @@ def _trajectory_cases():
                 F.expect_shape(out.pose, (*b, shape[-1], 4, 4), "pose")
                 if args["derivatives"] >= 1:
                     F.expect_shape(out.twist, (*b, shape[-1], 6), "twist")
+
             return check
 
-        t_muts = F.tensor_mutations(t, core=1, nan=F.RAISE, f32=F.RAISE, meta=F.RAISE, other_dtypes=F.RAISE, free_last=True,
-                                    lists=F.SAME, empty_batch=None)
+        t_muts = F.tensor_mutations(
+            t,
+            core=1,
+            nan=F.RAISE,
+            f32=F.RAISE,
+            meta=F.RAISE,
+            other_dtypes=F.RAISE,
+            free_last=True,
+            lists=F.SAME,
+            empty_batch=None,
+        )
         F.override(t_muts, extra_trailing_dim=F.WORK if batch == () else F.RAISE)
-        t_muts += [F.work("M = 0", t[:0]), F.bad("outside", t + 100.0), F.same(f"per-trajectory {(*batch, 6)}", t.expand(*batch, 6), t),
-                   F.work(f"query batch {(2, *batch, 6)}", t.expand(2, *batch, 6).contiguous())]
-        muts = {"t": t_muts, "derivatives": [F.work("0", 0), F.work("1", 1), F.bad("3", 3), F.bad("-1", -1), F.bad("None", None),
-                                             F.bad("1.0", 1.0)]}
+        t_muts += [
+            F.work("M = 0", t[:0]),
+            F.bad("outside", t + 100.0),
+            F.same(f"per-trajectory {(*batch, 6)}", t.expand(*batch, 6), t),
+            F.work(f"query batch {(2, *batch, 6)}", t.expand(2, *batch, 6).contiguous()),
+        ]
+        muts = {
+            "t": t_muts,
+            "derivatives": [
+                F.work("0", 0),
+                F.work("1", 1),
+                F.bad("3", 3),
+                F.bad("-1", -1),
+                F.bad("None", None),
+                F.bad("1.0", 1.0),
+            ],
+        }
         base = {"t": t, "derivatives": 2}
         cases += F.single_slot_cases(entry, fn, base, muts, check=lambda slot, m: check_for({**base, slot: m.value}))
     spline = _trajectory().spline
@@ -235,8 +304,16 @@ def test_joint_space_trajectory_inputs():
 
 
 # ---- serialization (part 4) -----------------------------------------------------------------------------
-SAFE_GLOBALS = [*ts.safe_globals(), K.JointSpaceTrajectory, pk.chain.SerialChain, pk.frame.Frame, pk.frame.Link,
-                pk.frame.Visual, pk.frame.Joint, pk.transforms.transform3d.Transform3d]
+SAFE_GLOBALS = [
+    *ts.safe_globals(),
+    K.JointSpaceTrajectory,
+    pk.chain.SerialChain,
+    pk.frame.Frame,
+    pk.frame.Link,
+    pk.frame.Visual,
+    pk.frame.Joint,
+    pk.transforms.transform3d.Transform3d,
+]
 
 
 def _traj_outputs(traj):
@@ -244,8 +321,16 @@ def _traj_outputs(traj):
     out = traj.evaluate(t, 2)
     with torch.no_grad():
         plain = traj.evaluate(t, 2)
-    fields = [out.joints.value, out.joints.velocity, out.joints.acceleration, out.pose, out.twist, out.base_velocity,
-              plain.pose, plain.twist]
+    fields = [
+        out.joints.value,
+        out.joints.velocity,
+        out.joints.acceleration,
+        out.pose,
+        out.twist,
+        out.base_velocity,
+        plain.pose,
+        plain.twist,
+    ]
     return [x.detach() for x in fields]
 
 

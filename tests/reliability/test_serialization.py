@@ -33,9 +33,9 @@ import pytest
 import torch
 
 import torchspline as ts
-from torchspline.splines.base import VersionedCache
 
-from ..conftest import KINDS, SPLINE_CLASSES as CLASSES, random_walk_knots
+from ..conftest import KINDS, random_walk_knots
+from ..conftest import SPLINE_CLASSES as CLASSES
 
 F64 = torch.float64
 SAFE_GLOBALS = ts.safe_globals()
@@ -91,8 +91,15 @@ def _outputs(spline) -> list[tuple[str, torch.Tensor]]:
 
 def _assert_identical(a, b, what):
     assert type(a) is type(b)
-    assert (a.t0, a.dt, a.order, a.num_knots, a.batch_shape, a.dtype, a.t_max) == \
-        (b.t0, b.dt, b.order, b.num_knots, b.batch_shape, b.dtype, b.t_max), f"{what}: spline metadata differs"
+    assert (a.t0, a.dt, a.order, a.num_knots, a.batch_shape, a.dtype, a.t_max) == (
+        b.t0,
+        b.dt,
+        b.order,
+        b.num_knots,
+        b.batch_shape,
+        b.dtype,
+        b.t_max,
+    ), f"{what}: spline metadata differs"
     pa, pb = dict(a.named_parameters()), dict(b.named_parameters())
     assert pa.keys() == pb.keys(), f"{what}: parameters {list(pa)} vs {list(pb)}"
     for name in pa:
@@ -138,7 +145,9 @@ def _state_dict_round_trip(spline, kind, trainable, batch):
 ROUND_TRIPS = {
     "torch.save/load(weights_only=False)": lambda s, *a: _torch_save_load(s, False),
     "torch.save/load(weights_only=True, safe_globals)": lambda s, *a: _torch_save_load(s, True),
-    "state_dict -> torch.load(weights_only=True) -> load_state_dict": lambda s, kind, tr, b: _state_dict_round_trip(s, kind, tr, b),
+    "state_dict -> torch.load(weights_only=True) -> load_state_dict": lambda s, kind, tr, b: _state_dict_round_trip(
+        s, kind, tr, b
+    ),
     "pickle": lambda s, *a: pickle.loads(pickle.dumps(s)),
     "copy.deepcopy": lambda s, *a: copy.deepcopy(s),
 }
@@ -147,14 +156,20 @@ BATCHES = ((), (2, 3))
 # Every kind in every state (trainable: all four; fixed: fresh and popped), each in one batch shape,
 # alternating so that every kind sees both shapes and every (trainable, state, shape) occurs for
 # half of the kinds; "pending" (a step not folded in) in both shapes for every kind.
-PARAMS = [(k, tr, b, st) for i, k in enumerate(KINDS) for tr in (False, True) for j, st in enumerate(STATES)
-          if tr or st in ("fresh", "popped")
-          for b in (BATCHES if tr and st == "pending" else (BATCHES[(i + j + tr) % 2],))]
+PARAMS = [
+    (k, tr, b, st)
+    for i, k in enumerate(KINDS)
+    for tr in (False, True)
+    for j, st in enumerate(STATES)
+    if tr or st in ("fresh", "popped")
+    for b in (BATCHES if tr and st == "pending" else (BATCHES[(i + j + tr) % 2],))
+]
 
 
 @pytest.mark.parametrize("path", list(ROUND_TRIPS))
-@pytest.mark.parametrize("kind, trainable, batch, state", PARAMS,
-                         ids=[f"{k}-{'trainable' if t else 'fixed'}-{b}-{s}" for k, t, b, s in PARAMS])
+@pytest.mark.parametrize(
+    "kind, trainable, batch, state", PARAMS, ids=[f"{k}-{'trainable' if t else 'fixed'}-{b}-{s}" for k, t, b, s in PARAMS]
+)
 def test_round_trip_is_bit_identical(kind, trainable, batch, state, path):
     spline = _make(kind, trainable, batch, state)
     loaded = ROUND_TRIPS[path](spline, kind, trainable, batch)
@@ -197,8 +212,9 @@ def test_weights_only_load_of_a_whole_module_needs_the_allowlist(kind):
     torch.save(spline.state_dict(), buf)
     buf.seek(0)
     state = torch.load(buf, weights_only=True)
-    assert all(isinstance(v, torch.Tensor) or k.endswith("_extra_state") and isinstance(v["grid"]["dt"], float)
-               for k, v in state.items())
+    assert all(
+        isinstance(v, torch.Tensor) or k.endswith("_extra_state") and isinstance(v["grid"]["dt"], float) for k, v in state.items()
+    )
 
 
 def test_checkpoint_file_on_disk(tmp_path):
@@ -242,8 +258,14 @@ def test_spline_layer_round_trips(group):
             copy_.load_state_dict(torch.load(io.BytesIO(_saved(layer.state_dict())), weights_only=True))
         else:
             copy_ = fn(layer)
-        assert (copy_.group, copy_.num_knots, copy_.order, copy_.dt, copy_.t0, copy_.tangent_dim) == \
-            (layer.group, layer.num_knots, layer.order, layer.dt, layer.t0, layer.tangent_dim)
+        assert (copy_.group, copy_.num_knots, copy_.order, copy_.dt, copy_.t0, copy_.tangent_dim) == (
+            layer.group,
+            layer.num_knots,
+            layer.order,
+            layer.dt,
+            layer.t0,
+            layer.tangent_dim,
+        )
         out = copy_(tangents, t, 3)
         for field in ("value", "velocity", "acceleration", "jerk"):
             assert torch.equal(getattr(out, field), getattr(ref, field)), f"{name}: {field} differs"

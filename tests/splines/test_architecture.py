@@ -50,8 +50,12 @@ def test_finite_velocity_and_left_velocity_agree_with_the_spline(name):
     rate of the left error, checked by a central difference of kind.error."""
     kind = ts.kind_by_name(name, 3)
     g = torch.Generator().manual_seed(2)
-    spline = kind.make_spline(kind.from_tangents((0.4 * torch.randn(8, kind.tangent_dim, generator=g, dtype=F64)).cumsum(0)),
-                              order=5, dt=0.3, trainable=False)
+    spline = kind.make_spline(
+        kind.from_tangents((0.4 * torch.randn(8, kind.tangent_dim, generator=g, dtype=F64)).cumsum(0)),
+        order=5,
+        dt=0.3,
+        trainable=False,
+    )
     t = torch.tensor([0.41, 0.77], dtype=F64)
     h = 1e-5
     out = spline.evaluate(t, 1)
@@ -112,9 +116,11 @@ class _Recording:
     def __getattr__(self, name):
         attr = getattr(self._kernel, name)
         if name in ("prepare", "forward", "backward", "jacobians", "differentiable"):
+
             def recorded(*args, **kwargs):
                 self._calls.append(name)
                 return attr(*args, **kwargs)
+
             return recorded
         return attr
 

@@ -10,7 +10,6 @@ import pytest
 import torch
 
 import torchspline as ts
-
 from tests.conftest import KINDS, LIE_KINDS, make_spline, random_spline, random_walk_knots, single_threaded
 
 
@@ -126,6 +125,7 @@ def test_planar_relative_rotation_of_exactly_pi(kind):
     """The planar half turn: so2.log returns +π for it (never -π), so the spline turns counter-clockwise
     through it (ω ≥ 0 and d = +π), agrees with the product rule, has finite gradients, and a knot
     perturbed by ±1e-9 rad around the half turn flips the direction of travel."""
+
     def knots_at(angle):
         R = ts.so2.exp(torch.tensor([[0.0], [0.0], [angle], [angle], [angle]], dtype=torch.float64))
         if kind == "so2":
@@ -164,11 +164,12 @@ def test_extreme_knot_spacing(kind, dt, dtype):
     ref = unit.evaluate(s, 3)
     out = scaled.evaluate((s * dt).to(dtype).clamp(max=scaled.t_max), 3)
     tol = 2e-5 if dtype == torch.float32 else 1e-12
-    for r, (a, b) in enumerate(zip((out.value, out.velocity, out.acceleration, out.jerk),
-                                   (ref.value, ref.velocity, ref.acceleration, ref.jerk))):
+    for r, (a, b) in enumerate(
+        zip((out.value, out.velocity, out.acceleration, out.jerk), (ref.value, ref.velocity, ref.acceleration, ref.jerk))
+    ):
         scale = 1.0 + b.abs().amax()
         error = float(((a.double() * dt**r - b).abs() / scale).max())
-        assert error < (10 ** r) * tol, (r, error)
+        assert error < (10**r) * tol, (r, error)
     J = scaled.jacobians((s * dt).to(dtype).clamp(max=scaled.t_max), 2)
     assert bool(torch.isfinite(J.acceleration).all())
 

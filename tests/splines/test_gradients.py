@@ -129,7 +129,9 @@ def test_analytic_backward_equals_autograd(kind, k, dtype):
     batch of 2 and per-trajectory times; float32 to 2e-5 relative, float64 to 1e-12."""
     knots = [x.to(dtype) for x in random_walk_knots(kind, k + 3, (2,), step=1.0)]
     spline = SPLINE_CLASSES[kind](*knots, order=k, dt=0.7, t0=0.3, trainable=False)
-    t = spline.t0 + torch.rand(2, 11, generator=torch.Generator().manual_seed(k), dtype=F64).to(dtype) * (spline.t_max - spline.t0)
+    t = spline.t0 + torch.rand(2, 11, generator=torch.Generator().manual_seed(k), dtype=F64).to(dtype) * (
+        spline.t_max - spline.t0
+    )
     analytic, raw, _ = _grads(kind, knots, t, 3, "analytic", k)
     reference, _, _ = _grads(kind, knots, t, 3, "autograd", k)
     tol = 1e-12 if dtype == torch.float64 else 2e-5
@@ -203,5 +205,8 @@ def test_unused_outputs_cost_nothing_and_are_none_safe():
     t = torch.linspace(0.1, spline.t_max - 0.1, 7, dtype=F64)
     (g_analytic,) = torch.autograd.grad(spline.evaluate(t, 3).acceleration.sum(), knots)
     (g_autograd,) = torch.autograd.grad(spline.evaluate(t, 3, backward="autograd").acceleration.sum(), knots)
-    assert torch.allclose(ts.so3.left_tangent_gradient(knots.detach(), g_analytic),
-                          ts.so3.left_tangent_gradient(knots.detach(), g_autograd), atol=1e-12)
+    assert torch.allclose(
+        ts.so3.left_tangent_gradient(knots.detach(), g_analytic),
+        ts.so3.left_tangent_gradient(knots.detach(), g_autograd),
+        atol=1e-12,
+    )

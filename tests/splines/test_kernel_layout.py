@@ -161,8 +161,9 @@ def test_chunked_equals_unchunked(kind, order, layout, chunk, monkeypatch):
 
     chunked_jac = spline.jacobians(t, 2)
     assert torch.equal(chunked_jac.start_index, jac.start_index)
-    assert_all_close([chunked_jac.value, chunked_jac.velocity, chunked_jac.acceleration],
-                     [jac.value, jac.velocity, jac.acceleration])
+    assert_all_close(
+        [chunked_jac.value, chunked_jac.velocity, chunked_jac.acceleration], [jac.value, jac.velocity, jac.acceleration]
+    )
 
 
 @pytest.mark.parametrize("kind", list(GROUPS))
@@ -170,7 +171,7 @@ def test_chunked_gradient_for_knots_with_a_graph(kind, monkeypatch):
     """Knots that require grad (a network's output): the tangential knot gradient is chunk-independent."""
     base = random_walk_knots(kind, 7, (2,), F64, torch.Generator().manual_seed(5))[0]
     group, _, D = GROUPS[kind]
-    phi = (0.1 * torch.randn(2, 7, D, generator=torch.Generator().manual_seed(6), dtype=F64))
+    phi = 0.1 * torch.randn(2, 7, D, generator=torch.Generator().manual_seed(6), dtype=F64)
     t = query_times(make(kind, (2,), num_knots=7), (2,), 17, seed=7)
 
     def grads():
@@ -228,8 +229,20 @@ def reference_inputs(kind, spline, knots, t, R):
     return X0, A, d, lam
 
 
-REF_CASES = [("so3", 2), ("so3", 4), ("so3", 5), ("se3", 2), ("se3", 4), ("se3", 5), ("se2", 2), ("se2", 4), ("se2", 5),
-             ("so2", 2), ("so2", 4), ("so2", 5)]
+REF_CASES = [
+    ("so3", 2),
+    ("so3", 4),
+    ("so3", 5),
+    ("se3", 2),
+    ("se3", 4),
+    ("se3", 5),
+    ("se2", 2),
+    ("se2", 4),
+    ("se2", 5),
+    ("so2", 2),
+    ("so2", 4),
+    ("so2", 5),
+]
 
 
 @pytest.mark.parametrize("per_trajectory", [False, True])
@@ -260,7 +273,7 @@ def _reference_vjp_by_autograd(kind, spline, t, cots):
     flat_lam = [x for row in lam for x in row]
     grads = torch.autograd.grad(loss, d + [eta] + flat_lam, allow_unused=True)
     k1 = len(d)
-    g_lam = [list(grads[k1 + 1 + r * k1: k1 + 1 + (r + 1) * k1]) for r in range(4)]
+    g_lam = [list(grads[k1 + 1 + r * k1 : k1 + 1 + (r + 1) * k1]) for r in range(4)]
     return list(grads[:k1]), grads[k1], g_lam
 
 
@@ -301,7 +314,8 @@ def test_reference_layout_backward(kind, order, per_trajectory):
     assert_all_close([K.to_matrices(st["value"])], [outs[0]], rtol=1e-12, atol=1e-12)
     g_value_cm = K.right_tangent_gradient(st["value"], K.from_matrices(cots[0]))
     cm_d, cm_eta, cm_lam = recursive_backward(
-        K, st["A"], st["d"], st["lam"], st, g_value_cm, *(c.movedim(-1, 0) for c in cots[1:]), need_weights=True)
+        K, st["A"], st["d"], st["lam"], st, g_value_cm, *(c.movedim(-1, 0) for c in cots[1:]), need_weights=True
+    )
     assert_all_close([x.movedim(0, -1) for x in cm_d], g_d)
     torch.testing.assert_close(cm_eta.movedim(0, -1), g_eta, **EXACT)
     for r in range(4):
@@ -354,8 +368,9 @@ def manual_knots(kind, spline):
 
 
 def fresh(kind, knots, like, dtype=None):
-    spline = SPLINE_CLASSES[kind](*(k.to(dtype) if dtype else k for k in knots), order=like.order, dt=like.dt,
-                                  t0=like.t0, trainable=False)
+    spline = SPLINE_CLASSES[kind](
+        *(k.to(dtype) if dtype else k for k in knots), order=like.order, dt=like.dt, t0=like.t0, trainable=False
+    )
     return spline
 
 
@@ -422,7 +437,7 @@ def test_trainable_cache_sees_optimizer_steps_and_retract(kind):
     t = query_times(spline, (), 15, seed=71)
     opt = torch.optim.SGD(spline.parameters(), lr=0.05)
     previous = evaluate_no_grad(spline, t)
-    for step in range(3):
+    for _ in range(3):
         evaluate_no_grad(spline, t)  # fills the knots / tables caches
         opt.zero_grad()
         out = spline.evaluate(t, 2)

@@ -9,7 +9,6 @@ import torch
 from torch import nn
 
 import torchspline as ts
-
 from tests.conftest import KINDS, autograd_nodes, tangent_difference
 
 DIMS = {"rd": 2, "so3": 3, "se3": 6, "so3xr3": 6, "se2": 3, "so2": 1}
@@ -107,8 +106,7 @@ def test_gradient_flows_to_the_network_through_the_analytic_function(kind):
     spline = layer.spline(net(inputs))
     product = spline.evaluate(t.clamp(layer.t0, layer.t_max), 1, method="product")
     assert "SplineEvaluateBackward" not in graph_node_names(product.velocity)
-    reference = torch.autograd.grad(pose_velocity_loss(kind, product, target.value, target.velocity),
-                                    list(net.parameters()))
+    reference = torch.autograd.grad(pose_velocity_loss(kind, product, target.value, target.velocity), list(net.parameters()))
     for a, r in zip(analytic, reference):
         torch.testing.assert_close(a, r, rtol=1e-9, atol=1e-12)
 

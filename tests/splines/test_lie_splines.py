@@ -10,7 +10,7 @@ import torch
 
 import torchspline as ts
 
-from ..conftest import LIE_KINDS, ORDERS, KINDS, interior_times, random_spline, tangent_difference
+from ..conftest import KINDS, LIE_KINDS, ORDERS, interior_times, random_spline, tangent_difference
 
 DERIVS = ("velocity", "acceleration", "jerk")
 

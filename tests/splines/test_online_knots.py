@@ -470,7 +470,11 @@ def test_knots_with_a_graph_are_refused(kind):
     else:
         knots = (ts.so3.exp(leaf) @ knots[0], knots[1] + leaf)
     s = make_spline(kind, *knots, order=4, trainable=None)
-    for call in (lambda: s.extend_to(s.t_max), lambda: s.extend_to(s.t_max + 1), lambda: s.pop_front(1),
-                 lambda: s.append_knots(as_knots([x.detach() for x in knot_slice(kind, knots, 0, 1)]))):
+    for call in (
+        lambda: s.extend_to(s.t_max),
+        lambda: s.extend_to(s.t_max + 1),
+        lambda: s.pop_front(1),
+        lambda: s.append_knots(as_knots([x.detach() for x in knot_slice(kind, knots, 0, 1)])),
+    ):
         with pytest.raises(ValueError, match="require grad.*cannot be resized in place"):
             call()

@@ -172,8 +172,10 @@ def test_adam_fit_recovers_so3_trajectory(retract):
             spline.retract_()
             assert not spline.delta.any()
     final_error = held_out_error()
-    print(f"Adam SO3 fit (retract={retract}): held-out max angle error {initial_error:.3g} -> {final_error:.3g} rad, "
-          f"loss {float(loss.detach()):.3g}")
+    print(
+        f"Adam SO3 fit (retract={retract}): held-out max angle error {initial_error:.3g} -> {final_error:.3g} rad, "
+        f"loss {float(loss.detach()):.3g}"
+    )
     assert final_error < 0.02
     assert float(loss.detach()) < 1.3 * NOISE_FLOOR["so3"]
     if not retract:  # the whole step lives in delta
@@ -201,8 +203,15 @@ def test_lbfgs_fit_converges(kind):
     with torch.no_grad():
         initial = float(_fit_loss(kind, spline, t, measured))
     assert initial > 100 * floor
-    opt = torch.optim.LBFGS(spline.parameters(), lr=1.0, max_iter=100, history_size=20,
-                            line_search_fn="strong_wolfe", tolerance_grad=1e-12, tolerance_change=1e-15)
+    opt = torch.optim.LBFGS(
+        spline.parameters(),
+        lr=1.0,
+        max_iter=100,
+        history_size=20,
+        line_search_fn="strong_wolfe",
+        tolerance_grad=1e-12,
+        tolerance_change=1e-15,
+    )
     evaluations = 0
 
     def closure():
@@ -219,8 +228,10 @@ def test_lbfgs_fit_converges(kind):
     with torch.no_grad():
         final = float(_fit_loss(kind, spline, t, measured))
         error = float(tangent_difference(kind, spline.evaluate(t_held, derivatives=0).value, true_held).norm(dim=-1).max())
-    print(f"LBFGS {kind}: loss {initial:.3g} -> {final:.3g} (floor {floor:.1e}) in {evaluations} evaluations, "
-          f"held-out error {error:.3g}")
+    print(
+        f"LBFGS {kind}: loss {initial:.3g} -> {final:.3g} (floor {floor:.1e}) in {evaluations} evaluations, "
+        f"held-out error {error:.3g}"
+    )
     assert final < 1.3 * floor
     assert error < 0.02
 
@@ -287,8 +298,10 @@ def _check_on_manifold(spline, initial, label, bound=1e-12):
     error = _orthonormality_error(R)
     det = torch.linalg.det(R)
     moved = float(ts.so3.log(R @ _rotation_block(initial).transpose(-1, -2)).norm(dim=-1).max())
-    print(f"{label}: max|RᵀR - I| = {error:.2g}, det in [{float(det.min()):.17g}, {float(det.max()):.17g}], "
-          f"knots moved up to {moved:.3g} rad")
+    print(
+        f"{label}: max|RᵀR - I| = {error:.2g}, det in [{float(det.min()):.17g}, {float(det.max()):.17g}], "
+        f"knots moved up to {moved:.3g} rad"
+    )
     assert error <= bound
     assert (det > 0).all()
     assert moved > 0.1  # the run really changed the knots
@@ -334,8 +347,10 @@ def test_optimizers_keep_so3_knots_on_manifold(optimizer, retract):
     steps = 300
     seconds, evaluations = _run_drift(spline, t, targets, optimizer, steps, retract)
     label = f"{optimizer} retract={retract} {steps} steps"
-    print(f"{label}: {seconds * 1e3:.2f} ms/step, {evaluations} loss evaluations, "
-          f"max|δ| = {float(spline.delta.detach().norm(dim=-1).max()):.3g}")
+    print(
+        f"{label}: {seconds * 1e3:.2f} ms/step, {evaluations} loss evaluations, "
+        f"max|δ| = {float(spline.delta.detach().norm(dim=-1).max()):.3g}"
+    )
     assert evaluations >= (2 * steps if optimizer == "lbfgs" else steps)
     if retract:
         assert not spline.delta.any()
@@ -472,9 +487,19 @@ def test_state_dict_round_trip_is_bit_exact(kind, tmp_path):
     trained = _train_a_few_steps(_trainable(kind, seed=8), seed=9)
     t = interior_times(trained, 25, torch.Generator().manual_seed(10))
     state = trained.state_dict()
-    expected_keys = {"base_knots", "delta", "_extra_state"} if kind != "so3xr3" else {
-        "rotation.base_knots", "rotation.delta", "position.base_knots", "position.delta",
-        "_extra_state", "rotation._extra_state", "position._extra_state"}  # the time grid, with each module
+    expected_keys = (
+        {"base_knots", "delta", "_extra_state"}
+        if kind != "so3xr3"
+        else {
+            "rotation.base_knots",
+            "rotation.delta",
+            "position.base_knots",
+            "position.delta",
+            "_extra_state",
+            "rotation._extra_state",
+            "position._extra_state",
+        }
+    )  # the time grid, with each module
     assert set(state) == expected_keys
     path = tmp_path / f"{kind}.pt"
     torch.save(state, path)
@@ -504,8 +529,7 @@ def test_pickle_and_deepcopy_evaluate_bit_identically(kind):
     names = [n for n, _ in trained.named_parameters()]
     for clone in (pickle.loads(pickle.dumps(trained)), copy.deepcopy(trained)):
         assert type(clone) is type(trained)
-        assert (clone.order, clone.dt, clone.t0, clone.num_knots) == (trained.order, trained.dt, trained.t0,
-                                                                      trained.num_knots)
+        assert (clone.order, clone.dt, clone.t0, clone.num_knots) == (trained.order, trained.dt, trained.t0, trained.num_knots)
         assert [n for n, _ in clone.named_parameters()] == names
         with torch.no_grad():
             _assert_evaluations_equal(clone, trained, t)
@@ -526,8 +550,7 @@ def test_gradient_reaches_delta(kind):
     (relative 1e-6). The parameters are exactly the deltas."""
     spline = _trainable(kind, seed=15)
     _set_random_step(spline, seed=16, size=0.2)
-    expected = {"delta": (7, spline.tangent_dim)} if kind != "so3xr3" else {
-        "rotation.delta": (7, 3), "position.delta": (7, 3)}
+    expected = {"delta": (7, spline.tangent_dim)} if kind != "so3xr3" else {"rotation.delta": (7, 3), "position.delta": (7, 3)}
     assert {n: tuple(p.shape) for n, p in spline.named_parameters()} == expected
     t = interior_times(spline, 30, torch.Generator().manual_seed(17))
     weights = _random_weights(spline, t, seed=18)

@@ -17,7 +17,9 @@ def test_matches_scipy(k, method):
     N, dt, t0 = 11, 0.37, -2.1
     P = torch.randn(N, 3, generator=g, dtype=torch.float64)
     spline = ts.RdSpline(P, order=k, dt=dt, t0=t0)
-    t = torch.cat((torch.linspace(spline.t0, spline.t_max, 97, dtype=torch.float64), torch.tensor([spline.t_max], dtype=torch.float64)))
+    t = torch.cat(
+        (torch.linspace(spline.t0, spline.t_max, 97, dtype=torch.float64), torch.tensor([spline.t_max], dtype=torch.float64))
+    )
     ref = BSpline(t0 + dt * (np.arange(N + k) - (k - 1)), P.numpy(), k - 1)
     out = spline.evaluate(t, derivatives=3, method=method)
     s = (t - t0) / dt

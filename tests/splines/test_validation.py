@@ -57,14 +57,17 @@ def test_bad_order(order):
         ts.SO3Spline(rotations(), order=order)
 
 
-@pytest.mark.parametrize("dt, exc, match", [
-    (0.0, ValueError, "dt must be > 0"),
-    (-1.0, ValueError, "dt must be > 0"),
-    (math.nan, ValueError, "dt must be finite"),
-    (math.inf, ValueError, "dt must be finite"),
-    ("1", TypeError, "dt must be a real number"),
-    (torch.tensor([1.0, 2.0]), ValueError, "dt must be a scalar"),
-])
+@pytest.mark.parametrize(
+    "dt, exc, match",
+    [
+        (0.0, ValueError, "dt must be > 0"),
+        (-1.0, ValueError, "dt must be > 0"),
+        (math.nan, ValueError, "dt must be finite"),
+        (math.inf, ValueError, "dt must be finite"),
+        ("1", TypeError, "dt must be a real number"),
+        (torch.tensor([1.0, 2.0]), ValueError, "dt must be a scalar"),
+    ],
+)
 def test_bad_dt(dt, exc, match):
     with pytest.raises(exc, match=match):
         ts.RdSpline(torch.zeros(6, 2, dtype=F64), dt=dt)
@@ -157,11 +160,14 @@ def test_project_cleans_noisy_rotations():
     ts.SO3Spline(ts.so3.project(R))
 
 
-@pytest.mark.parametrize("knots, exc", [
-    (torch.zeros(6, 2, dtype=torch.int64), TypeError),
-    (torch.zeros(6, 2, dtype=torch.float16), TypeError),
-    ([[0.0, 1.0]] * 6, TypeError),
-])
+@pytest.mark.parametrize(
+    "knots, exc",
+    [
+        (torch.zeros(6, 2, dtype=torch.int64), TypeError),
+        (torch.zeros(6, 2, dtype=torch.float16), TypeError),
+        ([[0.0, 1.0]] * 6, TypeError),
+    ],
+)
 def test_bad_knot_types(knots, exc):
     with pytest.raises(exc, match="knots must be"):
         ts.RdSpline(knots)

@@ -8,8 +8,18 @@ import pytest
 
 from train import broad, fit_imu
 
-KEYS = ("gyro_rms", "accel_rms", "orientation_rms_rad", "position_rms_m", "time_offset_s", "gyro_bias",
-        "accel_bias", "gravity", "iterations", "seconds")
+KEYS = (
+    "gyro_rms",
+    "accel_rms",
+    "orientation_rms_rad",
+    "position_rms_m",
+    "time_offset_s",
+    "gyro_bias",
+    "accel_bias",
+    "gravity",
+    "iterations",
+    "seconds",
+)
 
 
 def _window_csv(tmp_path, seconds: float, nan_rows=(), imu_nan_rows=()):
@@ -68,7 +78,9 @@ def test_se3_group_runs(tmp_path):
 
 
 def test_fixed_parameters_stay_put(tmp_path):
-    summary = fit_imu.main(["--duration", "1.5", "--fix", "gravity", "time_offset", "--out", str(tmp_path), "--quiet", "--no-plots"])
+    summary = fit_imu.main(
+        ["--duration", "1.5", "--fix", "gravity", "time_offset", "--out", str(tmp_path), "--quiet", "--no-plots"]
+    )
     assert summary["gravity"] == [0.0, 0.0, 9.81] and summary["time_offset_s"] == 0.0
 
 
@@ -96,7 +108,9 @@ def test_loaded_columns_match_the_file():
 
 
 def test_compare_runs_the_three_optimizers_on_the_same_cost(tmp_path):
-    summary = fit_imu.main(["--duration", "1", "--compare", "--adam-steps", "30", "--out", str(tmp_path), "--quiet", "--no-plots"])
+    summary = fit_imu.main(
+        ["--duration", "1", "--compare", "--adam-steps", "30", "--out", str(tmp_path), "--quiet", "--no-plots"]
+    )
     c = summary["comparison"]
     assert set(c) == {"lm_analytic", "lm_autograd", "adam"}
     # Same problem, same start: the two LM runs reach the same minimum; Adam (30 steps) is above it.

@@ -57,7 +57,8 @@ def test_other_networks_and_groups_train(tmp_path, model, group):
     summary = learn_layer.main(TINY + ["--epochs", "2", "--model", model, "--group", group, "--out", str(tmp_path)])
     assert summary["final_val_loss"] < summary["baseline_val_loss"]
     expected = {"rms_rotation_deg", "rms_angular_velocity_rad_s"} | (
-        set() if group == "so3" else {"rms_position_mm", "rms_velocity_m_s"})
+        set() if group == "so3" else {"rms_position_mm", "rms_velocity_m_s"}
+    )
     assert set(summary["val_errors"]) == expected
 
 
@@ -112,14 +113,15 @@ def test_broad_windows_match_the_trial():
     R = ts.so3.from_quaternion(part.quaternion)
     torch.testing.assert_close(w.rotation[2], R[first].T @ R[rows], atol=1e-12, rtol=0)
     torch.testing.assert_close(w.position[2], (part.position[rows] - part.position[first]) @ R[first], atol=1e-12, rtol=0)
-    torch.testing.assert_close(w.imu[2, :, :3], part.gyro[first:first + 286:3], atol=0, rtol=0)
+    torch.testing.assert_close(w.imu[2, :, :3], part.gyro[first : first + 286 : 3], atol=0, rtol=0)
     # Velocity targets are smooth differences: compare with differences of the position targets.
     assert float((w.velocity.norm(dim=-1)).max()) < 3.0
 
 
 def test_broad_dataset_trains(tmp_path):
-    summary = learn_layer.main(["--dataset", "broad", "--quick", "--epochs", "2", "--out", str(tmp_path),
-                                "--no-plots", "--quiet"])
+    summary = learn_layer.main(
+        ["--dataset", "broad", "--quick", "--epochs", "2", "--out", str(tmp_path), "--no-plots", "--quiet"]
+    )
     assert summary["train_windows"] == 256 and summary["val_windows"] >= 10
     assert summary["final_val_loss"] < summary["baseline_val_loss"]
 
@@ -136,9 +138,24 @@ def test_ddp_two_processes_match_one_process(tmp_path):
     args = TINY + ["--dtype", "float64", "--max-steps", "3", "--save-replicas"]
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
     ddp = subprocess.run(
-        [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_addr=127.0.0.1",
-         f"--master_port={_free_port()}", "-m", "train.learn_layer", *args, "--out", str(tmp_path / "ddp")],
-        cwd=REPO, env=env, capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--nproc_per_node=2",
+            "--master_addr=127.0.0.1",
+            f"--master_port={_free_port()}",
+            "-m",
+            "train.learn_layer",
+            *args,
+            "--out",
+            str(tmp_path / "ddp"),
+        ],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert ddp.returncode == 0, ddp.stderr[-3000:]
     assert ddp.stdout.strip().splitlines()[-1].startswith("final_loss=")

@@ -7,9 +7,22 @@ import torch
 
 from train import robot_reach
 
-KEYS = ("initial_loss", "final_loss", "initial_loss_terms", "final_loss_terms", "target_error_mm",
-        "target_error_max_mm", "target_error_mean_mm", "initial_target_error_max_mm", "max_velocity_violation",
-        "max_acceleration_violation", "max_position_violation", "seconds", "log", "plots")
+KEYS = (
+    "initial_loss",
+    "final_loss",
+    "initial_loss_terms",
+    "final_loss_terms",
+    "target_error_mm",
+    "target_error_max_mm",
+    "target_error_mean_mm",
+    "initial_target_error_max_mm",
+    "max_velocity_violation",
+    "max_acceleration_violation",
+    "max_position_violation",
+    "seconds",
+    "log",
+    "plots",
+)
 
 
 def test_quick_run_reaches_the_targets(tmp_path, capsys):
@@ -52,7 +65,7 @@ def test_end_knots_stay_at_home_and_the_arm_rests():
     delta = spline.delta.detach()
     assert delta[k - 1 : spline.num_knots - (k - 1)].abs().max() > 1e-3  # the free knots moved
     assert torch.equal(delta[: k - 1], torch.zeros_like(delta[: k - 1]))
-    assert torch.equal(delta[spline.num_knots - (k - 1):], torch.zeros_like(delta[: k - 1]))
+    assert torch.equal(delta[spline.num_knots - (k - 1) :], torch.zeros_like(delta[: k - 1]))
     with torch.no_grad():
         ends = spline.evaluate(torch.tensor([spline.t0, spline.t_max], dtype=torch.float64), derivatives=2)
     home = torch.tensor(robot_reach.HOME, dtype=torch.float64)

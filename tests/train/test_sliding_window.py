@@ -9,10 +9,25 @@ import torch
 import torchspline as ts
 from train import sliding_window
 
-KEYS = ("num_updates", "seconds", "update_ms_median", "update_ms_max", "iterations_mean", "converged_fraction",
-        "newest_orientation_rms_deg", "newest_position_rms_mm", "window_orientation_rms_deg_max",
-        "window_position_rms_mm_max", "final_window_orientation_rms_deg", "final_window_position_rms_mm",
-        "final_t0", "final_num_knots", "final_error", "updates", "plot")
+KEYS = (
+    "num_updates",
+    "seconds",
+    "update_ms_median",
+    "update_ms_max",
+    "iterations_mean",
+    "converged_fraction",
+    "newest_orientation_rms_deg",
+    "newest_position_rms_mm",
+    "window_orientation_rms_deg_max",
+    "window_position_rms_mm_max",
+    "final_window_orientation_rms_deg",
+    "final_window_position_rms_mm",
+    "final_t0",
+    "final_num_knots",
+    "final_error",
+    "updates",
+    "plot",
+)
 
 
 def test_quick_run_tracks_the_truth(tmp_path, capsys):

@@ -25,8 +25,24 @@ from .robust import CauchyLoss, HuberLoss, RobustLoss, TrivialLoss
 from .solver import IterationLog, Problem, SolverResult, solve
 
 __all__ = [
-    "AccelerationResidual", "AccelerometerResidual", "BandedNormalEquations", "CauchyLoss", "GyroscopeResidual",
-    "HuberLoss", "IterationLog", "Linearization", "NotPositiveDefinite", "OrientationResidual", "PoseResidual",
-    "PositionResidual", "Problem", "Residual", "RobustLoss", "SolverResult", "TimeOutOfRange", "TrivialLoss",
-    "VelocityResidual", "solve",
+    "AccelerationResidual",
+    "AccelerometerResidual",
+    "BandedNormalEquations",
+    "CauchyLoss",
+    "GyroscopeResidual",
+    "HuberLoss",
+    "IterationLog",
+    "Linearization",
+    "NotPositiveDefinite",
+    "OrientationResidual",
+    "PoseResidual",
+    "PositionResidual",
+    "Problem",
+    "Residual",
+    "RobustLoss",
+    "SolverResult",
+    "TimeOutOfRange",
+    "TrivialLoss",
+    "VelocityResidual",
+    "solve",
 ]

@@ -43,7 +43,9 @@ class BandedNormalEquations:
         self._local = a * w + b  # index into the flattened local block
         self._band_offset = (a - b) * n + b  # position in band.view(-1) for a window starting at 0
 
-    def add(self, start: Tensor, knot_jacobian: Tensor, residual: Tensor, weight: Tensor, extra_jacobian: Tensor | None = None) -> None:
+    def add(
+        self, start: Tensor, knot_jacobian: Tensor, residual: Tensor, weight: Tensor, extra_jacobian: Tensor | None = None
+    ) -> None:
         """Add residual blocks.
 
         start: (M,) first active knot. knot_jacobian: (M, k, m, D). residual: (M, m).

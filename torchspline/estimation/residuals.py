@@ -125,8 +125,14 @@ class Residual:
     derivatives: int  # the highest spline time derivative the prediction uses
 
     def __init__(
-        self, times: Tensor, measured: Tensor, *, information=None, loss: RobustLoss | None = None,
-        time_offset: str | None = None, name: str | None = None,
+        self,
+        times: Tensor,
+        measured: Tensor,
+        *,
+        information=None,
+        loss: RobustLoss | None = None,
+        time_offset: str | None = None,
+        name: str | None = None,
     ) -> None:
         times = _as_float_tensor(times, "times", measured)
         measured = _as_float_tensor(measured, "measured", times)
@@ -206,7 +212,9 @@ class Residual:
         if spline.device.type == "meta":
             raise ValueError(f"{self.name}: the spline is on the meta device")
         if self.times.device != spline.device:
-            raise ValueError(f"{self.name}: the measurements (on {self.times.device}) must be on the spline's device ({spline.device})")
+            raise ValueError(
+                f"{self.name}: the measurements (on {self.times.device}) must be on the spline's device ({spline.device})"
+            )
         self._check_spline(spline, kind)
         if not isinstance(params, dict):
             raise TypeError(f"params must be a dict name → tensor, got {type(params).__name__}")
@@ -310,8 +318,9 @@ def _as_rotations(measured: Tensor, what: str) -> Tensor:
     if measured.ndim == 2 and measured.shape[1] == 4:
         return so3.from_quaternion(measured / measured.norm(dim=-1, keepdim=True))
     if measured.ndim != 3 or measured.shape[1:] not in ((3, 3), (2, 2)):
-        raise ValueError(f"{what} measurements must be (M, 3, 3) or (M, 2, 2) rotations or (M, 4) quaternions, "
-                         f"got {tuple(measured.shape)}")
+        raise ValueError(
+            f"{what} measurements must be (M, 3, 3) or (M, 2, 2) rotations or (M, 4) quaternions, got {tuple(measured.shape)}"
+        )
     return measured
 
 
@@ -341,8 +350,9 @@ class OrientationResidual(Residual):
         super().check_kind(kind)
         n = kind.rotation_matrix_size
         if tuple(self.measured.shape[1:]) != (n, n):
-            raise ValueError(f"{self.name}: orientations for a {kind.name} spline must be (M, {n}, {n}), "
-                             f"got {tuple(self.measured.shape)}")
+            raise ValueError(
+                f"{self.name}: orientations for a {kind.name} spline must be (M, {n}, {n}), got {tuple(self.measured.shape)}"
+            )
 
     def predict(self, out, kind, params):
         R = kind.rotation(out.value)
@@ -378,8 +388,9 @@ class PositionResidual(Residual):
 
     def _check_spline(self, spline, kind):
         if self.dim != kind.position_dim:
-            raise ValueError(f"{self.name}: a {kind.name} spline has {kind.position_dim}-D positions, "
-                             f"got measurements (M, {self.dim})")
+            raise ValueError(
+                f"{self.name}: a {kind.name} spline has {kind.position_dim}-D positions, got measurements (M, {self.dim})"
+            )
 
     def predict(self, out, kind, params):
         p = kind.position(out.value)
@@ -421,8 +432,9 @@ class PoseResidual(Residual):
     def check_kind(self, kind):
         super().check_kind(kind)
         if tuple(self.measured.shape[1:]) != kind.value_shape:
-            raise ValueError(f"pose measurements for a {kind.name} spline must be {kind.describe_value()}, "
-                             f"got {tuple(self.measured.shape)}")
+            raise ValueError(
+                f"pose measurements for a {kind.name} spline must be {kind.describe_value()}, got {tuple(self.measured.shape)}"
+            )
         self.dim = kind.tangent_dim  # SE(2) and SO(3) values are both 3×3: the kind decides
 
     def predict(self, out, kind, params):
@@ -450,8 +462,9 @@ class _DerivativeResidual(Residual):
     def check_kind(self, kind):
         super().check_kind(kind)
         if self.dim != kind.tangent_dim:
-            raise ValueError(f"{self.name}: a {kind.name} spline's derivatives have {kind.tangent_dim} components, "
-                             f"got {self.dim}")
+            raise ValueError(
+                f"{self.name}: a {kind.name} spline's derivatives have {kind.tangent_dim} components, got {self.dim}"
+            )
 
     def predict(self, out, kind, params):
         x = getattr(out, self._field)
@@ -574,7 +587,9 @@ class AccelerometerResidual(Residual):
 
     def _check_spline(self, spline, kind):
         if not isinstance(self.gravity, str) and self.gravity.device != spline.device:
-            raise ValueError(f"{self.name}: the fixed gravity (on {self.gravity.device}) must be on the spline's device ({spline.device})")
+            raise ValueError(
+                f"{self.name}: the fixed gravity (on {self.gravity.device}) must be on the spline's device ({spline.device})"
+            )
 
     def _g(self, params, like: Tensor) -> Tensor:
         g = params[self.gravity] if isinstance(self.gravity, str) else self.gravity
@@ -592,7 +607,9 @@ class AccelerometerResidual(Residual):
     def _knot_jacobian(self, out, blocks, kind, params, r):
         Rt = kind.rotation(out.value).transpose(-1, -2)
         g = self._g(params, Rt)
-        return kind.body_acceleration_jacobian(out, blocks) + _left(Rt @ so3.hat(g).expand_as(Rt), kind.angular_rows(blocks.value))
+        return kind.body_acceleration_jacobian(out, blocks) + _left(
+            Rt @ so3.hat(g).expand_as(Rt), kind.angular_rows(blocks.value)
+        )
 
     def _parameter_jacobians(self, out, kind, params, r):
         jac = {}

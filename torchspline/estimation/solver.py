@@ -49,7 +49,10 @@ class Problem:
     """
 
     def __init__(
-        self, spline: UniformSpline, residuals: Iterable[Residual], parameters: dict[str, Tensor] | None = None,
+        self,
+        spline: UniformSpline,
+        residuals: Iterable[Residual],
+        parameters: dict[str, Tensor] | None = None,
         fixed: Iterable[str] = (),
     ) -> None:
         check_spline(spline)
@@ -94,8 +97,10 @@ class Problem:
             res.check_kind(self.kind)
             for name, shape in res.parameter_shapes().items():
                 if tuple(self.parameters[name].shape) != shape:
-                    raise ValueError(f"{res.name} needs parameter {name!r} of shape {shape}, "
-                                     f"got {tuple(parameters[name].shape) if isinstance(parameters[name], Tensor) else tuple(self.parameters[name].shape)}")
+                    raise ValueError(
+                        f"{res.name} needs parameter {name!r} of shape {shape}, "
+                        f"got {tuple(parameters[name].shape) if isinstance(parameters[name], Tensor) else tuple(self.parameters[name].shape)}"
+                    )
         if fixed is None or not isinstance(fixed, Iterable):
             raise TypeError(f"fixed must be an iterable of parameter names, got {type(fixed).__name__}")
         self.fixed = set(fixed)
@@ -131,7 +136,7 @@ class Problem:
         buffers = self._knot_buffers()
         for b, saved in zip(buffers, state):
             b.copy_(saved)
-        for p, saved in zip(self.parameters.values(), state[len(buffers):]):
+        for p, saved in zip(self.parameters.values(), state[len(buffers) :]):
             p.copy_(saved)
 
     @torch.no_grad()
@@ -330,8 +335,10 @@ def solve(
         if callback:
             callback(log)
         if verbose:
-            print(f"iter {iteration:3d}  cost {cost:.8g}  change {change:.3e}  |step| {step_norm:.3e}  "
-                  f"damping {damping:.2e}  {'accepted' if accepted else 'rejected'}  {log.seconds:.3f} s")
+            print(
+                f"iter {iteration:3d}  cost {cost:.8g}  change {change:.3e}  |step| {step_norm:.3e}  "
+                f"damping {damping:.2e}  {'accepted' if accepted else 'rejected'}  {log.seconds:.3f} s"
+            )
         if accepted and abs(change) <= function_tolerance * max(previous, 1e-300):
             result.termination, result.converged = f"relative cost change below {function_tolerance:g}", True
             break

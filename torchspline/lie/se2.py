@@ -253,8 +253,7 @@ def check_transforms(T: Tensor, name: str) -> None:
 
 def inverse_adjoint_transpose_apply(T: Tensor, g: Tensor) -> Tensor:
     """Adj_{T⁻¹}ᵀ g = [R g_v, p × (R g_v) + g_ω]: (..., 3, 3), (..., 3) -> (..., 3)."""
-    _V.check_lie_pair(T, "se2.inverse_adjoint_transpose_apply T", (3, 3), g,
-                      "se2.inverse_adjoint_transpose_apply g", (3,))
+    _V.check_lie_pair(T, "se2.inverse_adjoint_transpose_apply T", (3, 3), g, "se2.inverse_adjoint_transpose_apply g", (3,))
     gx, gy, gw = g.unbind(-1)
     r00, r01, r10, r11 = T[..., 0, 0], T[..., 0, 1], T[..., 1, 0], T[..., 1, 1]
     px, py = T[..., 0, 2], T[..., 1, 2]
@@ -275,8 +274,7 @@ def right_jacobian_transpose_apply(xi: Tensor, y: Tensor) -> Tensor:
 
     From J_r(ξ) = J_l(-ξ) = [[V(ω)ᵀ, c₁ J v + c₂ ω v], [0, 1]], without forming the 3×3 matrix.
     """
-    _V.check_lie_pair(xi, "se2.right_jacobian_transpose_apply xi", (3,), y,
-                      "se2.right_jacobian_transpose_apply y", (3,))
+    _V.check_lie_pair(xi, "se2.right_jacobian_transpose_apply xi", (3,), y, "se2.right_jacobian_transpose_apply y", (3,))
     vx, vy, w = xi.unbind(-1)
     yx, yy, yw = y.unbind(-1)
     sinc, one_minus_cos, theta_minus_sin = _series.rotation_coefficients(w * w)
@@ -290,8 +288,7 @@ def right_jacobian_inv_transpose_apply(xi: Tensor, y: Tensor) -> Tensor:
 
     From J_r⁻¹(ξ) = J_l⁻¹(-ξ) = [[α I + (ω/2) J, c ω v - ½ J v], [0, 1]], without forming 3×3.
     """
-    _V.check_lie_pair(xi, "se2.right_jacobian_inv_transpose_apply xi", (3,), y,
-                      "se2.right_jacobian_inv_transpose_apply y", (3,))
+    _V.check_lie_pair(xi, "se2.right_jacobian_inv_transpose_apply xi", (3,), y, "se2.right_jacobian_inv_transpose_apply y", (3,))
     vx, vy, w = xi.unbind(-1)
     yx, yy, yw = y.unbind(-1)
     c = _series.jr_inv_coefficient(w * w)

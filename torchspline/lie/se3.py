@@ -162,12 +162,7 @@ def _q_matrix(xi: Tensor) -> Tensor:
     c1 = _series.theta_minus_sin(theta2)[..., None, None]
     c2 = _series.se3_q2(theta2)[..., None, None]
     c3 = _series.se3_q3(theta2)[..., None, None]
-    return (
-        0.5 * V
-        + c1 * (WV + VW + WVW)
-        + c2 * (W @ WV + VW @ W - 3.0 * WVW)
-        + c3 * (WVW @ W + W @ WVW)
-    )
+    return 0.5 * V + c1 * (WV + VW + WVW) + c2 * (W @ WV + VW @ W - 3.0 * WVW) + c3 * (WVW @ W + W @ WVW)
 
 
 def _block_upper(A: Tensor, B: Tensor) -> Tensor:
@@ -252,8 +247,7 @@ def right_jacobian_inv_transpose_apply(xi: Tensor, y: Tensor) -> Tensor:
 
     Blockwise from J_r⁻¹(ξ) = [[J⁻¹, -J⁻¹ Q J⁻¹], [0, J⁻¹]], without forming the 6×6 matrix.
     """
-    _V.check_lie_pair(xi, "se3.right_jacobian_inv_transpose_apply xi", (6,), y,
-                      "se3.right_jacobian_inv_transpose_apply y", (6,))
+    _V.check_lie_pair(xi, "se3.right_jacobian_inv_transpose_apply xi", (6,), y, "se3.right_jacobian_inv_transpose_apply y", (6,))
     yv, yw = _split(y)
     w = xi[..., 3:]
     top = so3._right_jacobian_inv_transpose_apply(w, yv)

@@ -176,8 +176,9 @@ def check_rotations(R: Tensor, name: str) -> None:
 
 def inverse_adjoint_transpose_apply(R: Tensor, g: Tensor) -> Tensor:
     """Adj_{R⁻¹}ᵀ g = g: (..., 2, 2), (..., 1) -> (..., 1) (a copy, broadcast over the batch)."""
-    batch = _V.check_lie_pair(R, "so2.inverse_adjoint_transpose_apply R", (2, 2), g,
-                              "so2.inverse_adjoint_transpose_apply g", (1,))
+    batch = _V.check_lie_pair(
+        R, "so2.inverse_adjoint_transpose_apply R", (2, 2), g, "so2.inverse_adjoint_transpose_apply g", (1,)
+    )
     return g.expand(*batch, 1).clone()
 
 
@@ -189,15 +190,17 @@ def ad_transpose_apply(v: Tensor, g: Tensor) -> Tensor:
 
 def right_jacobian_transpose_apply(theta: Tensor, y: Tensor) -> Tensor:
     """J_r(θ)ᵀ y = y: (..., 1), (..., 1) -> (..., 1) (a copy, broadcast over the batch)."""
-    batch = _V.check_lie_pair(theta, "so2.right_jacobian_transpose_apply theta", (1,), y,
-                              "so2.right_jacobian_transpose_apply y", (1,))
+    batch = _V.check_lie_pair(
+        theta, "so2.right_jacobian_transpose_apply theta", (1,), y, "so2.right_jacobian_transpose_apply y", (1,)
+    )
     return y.expand(*batch, 1).clone()
 
 
 def right_jacobian_inv_transpose_apply(theta: Tensor, y: Tensor) -> Tensor:
     """J_r⁻¹(θ)ᵀ y = y: (..., 1), (..., 1) -> (..., 1) (a copy, broadcast over the batch)."""
-    batch = _V.check_lie_pair(theta, "so2.right_jacobian_inv_transpose_apply theta", (1,), y,
-                              "so2.right_jacobian_inv_transpose_apply y", (1,))
+    batch = _V.check_lie_pair(
+        theta, "so2.right_jacobian_inv_transpose_apply theta", (1,), y, "so2.right_jacobian_inv_transpose_apply y", (1,)
+    )
     return y.expand(*batch, 1).clone()
 
 

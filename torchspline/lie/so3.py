@@ -26,7 +26,7 @@ def check_trailing(x: Tensor, shape: tuple[int, ...], what: str) -> None:
     """Raise ValueError unless x has the trailing shape ``shape`` (cheap: no data is read)."""
     if not isinstance(x, Tensor):
         raise TypeError(f"{what} must be a torch.Tensor, got {type(x).__name__}")
-    if x.ndim < len(shape) or tuple(x.shape[x.ndim - len(shape):]) != shape:
+    if x.ndim < len(shape) or tuple(x.shape[x.ndim - len(shape) :]) != shape:
         expected = "(..., " + ", ".join(map(str, shape)) + ")"
         raise ValueError(f"{what} must have shape {expected}, got {tuple(x.shape)}")
 
@@ -229,9 +229,7 @@ def _to_quaternion(R: Tensor) -> Tensor:
     r01, r02, r10 = R[..., 0, 1], R[..., 0, 2], R[..., 1, 0]
     r12, r20, r21 = R[..., 1, 2], R[..., 2, 0], R[..., 2, 1]
     # 4·(w², x², y², z²) up to the common factor; their sum is 4.
-    args = torch.stack(
-        (1 + r00 + r11 + r22, 1 + r00 - r11 - r22, 1 - r00 + r11 - r22, 1 - r00 - r11 + r22), dim=-1
-    )
+    args = torch.stack((1 + r00 + r11 + r22, 1 + r00 - r11 - r22, 1 - r00 + r11 - r22, 1 - r00 - r11 + r22), dim=-1)
     best = args.argmax(dim=-1, keepdim=True)  # (..., 1)
     # Safe value 1 for the three unused candidates: their arguments may be 0, and even a clamp to
     # a tiny positive number would make the second derivative of 1/root overflow (NaN Hessians).
@@ -305,8 +303,9 @@ def _right_jacobian_transpose_apply(phi: Tensor, y: Tensor) -> Tensor:
 
 def right_jacobian_inv_transpose_apply(phi: Tensor, y: Tensor) -> Tensor:
     """J_r⁻¹(φ)ᵀ y = J_l⁻¹(φ) y: (..., 3), (..., 3) -> (..., 3)."""
-    _V.check_lie_pair(phi, "so3.right_jacobian_inv_transpose_apply phi", (3,), y,
-                      "so3.right_jacobian_inv_transpose_apply y", (3,))
+    _V.check_lie_pair(
+        phi, "so3.right_jacobian_inv_transpose_apply phi", (3,), y, "so3.right_jacobian_inv_transpose_apply y", (3,)
+    )
     return _right_jacobian_inv_transpose_apply(phi, y)
 
 

@@ -159,8 +159,15 @@ class MatrixLieGroup:
         is ``kernel_module`` (``torchspline.lie.component_major.so3`` or ``se3``)."""
         fixed = {"name", "matrix_size", "tangent_dim", "project", "check", "kernel"}
         ops = {f.name: getattr(module, f.name) for f in fields(cls) if f.name not in fixed}
-        return cls(name=name, matrix_size=matrix_size, tangent_dim=tangent_dim, project=module.normalize,
-                   check=check, kernel=KernelOps.from_module(kernel_module), **ops)
+        return cls(
+            name=name,
+            matrix_size=matrix_size,
+            tangent_dim=tangent_dim,
+            project=module.normalize,
+            check=check,
+            kernel=KernelOps.from_module(kernel_module),
+            **ops,
+        )
 
 
 @functools.cache
@@ -196,8 +203,9 @@ def _highest_present(values) -> int:
     return top
 
 
-def recursive_forward(ops: KernelOps, X0, A: Sequence[Tensor], d: Sequence[Tensor], lam: Sequence[Sequence[Tensor]],
-                      R: int, keep: bool):
+def recursive_forward(
+    ops: KernelOps, X0, A: Sequence[Tensor], d: Sequence[Tensor], lam: Sequence[Sequence[Tensor]], R: int, keep: bool
+):
     """Theorems 5.2/5.3 and the jerk recursion, in the layout of ``ops``.
 
     X0: the first knot of each query's window; A[j], d[j] (j < k-1): the factors A_j and the
@@ -241,8 +249,15 @@ def recursive_forward(ops: KernelOps, X0, A: Sequence[Tensor], d: Sequence[Tenso
 
 
 def recursive_backward(
-    ops: KernelOps, A: Sequence[Tensor], d: Sequence[Tensor], lam: Sequence[Sequence[Tensor]], state: dict,
-    g_value, g_vel, g_acc, g_jerk,
+    ops: KernelOps,
+    A: Sequence[Tensor],
+    d: Sequence[Tensor],
+    lam: Sequence[Sequence[Tensor]],
+    state: dict,
+    g_value,
+    g_vel,
+    g_acc,
+    g_jerk,
     need_weights: bool = True,
 ):
     """Vector–Jacobian product of :func:`recursive_forward` (see the module docstring).
@@ -387,8 +402,9 @@ def window_forward(K: KernelOps, k: int, D: int, window: Tensor, lam: Tensor, R:
     return outputs, state
 
 
-def window_backward(K: KernelOps, k: int, D: int, window: Tensor, lam: Tensor, R: int,
-                    G_value, g_vel, g_acc, g_jerk, need_u: bool):
+def window_backward(
+    K: KernelOps, k: int, D: int, window: Tensor, lam: Tensor, R: int, G_value, g_vel, g_acc, g_jerk, need_u: bool
+):
     """Recompute :func:`window_forward`'s intermediates and pull the cotangents back.
 
     G_value: matrix cotangent of the value (element layout) or None; g_vel, g_acc, g_jerk:
@@ -397,8 +413,7 @@ def window_backward(K: KernelOps, k: int, D: int, window: Tensor, lam: Tensor, R
     """
     _, st = window_forward(K, k, D, window, lam, R, True)
     g_value = None if G_value is None else K.right_tangent_gradient(st["value"], G_value)
-    g_d, g_eta, g_lam = recursive_backward(K, st["A"], st["d"], st["lam"], st, g_value, g_vel, g_acc, g_jerk,
-                                           need_weights=need_u)
+    g_d, g_eta, g_lam = recursive_backward(K, st["A"], st["d"], st["lam"], st, g_value, g_vel, g_acc, g_jerk, need_weights=need_u)
     grad_u = weights_gradient_to_u(g_lam, st["lam"]) if need_u else None
     g_first = None if g_eta is None else K.inverse_adjoint_transpose_apply(st["X0"], g_eta)
     return g_d, g_first, grad_u
@@ -411,8 +426,21 @@ def chunk_forward(K: KernelOps, k: int, D: int, table: Tensor, start: Tensor, u:
     return window_forward(K, k, D, window, lam, R, False)[0]
 
 
-def chunk_backward(K: KernelOps, k: int, D: int, table: Tensor, start: Tensor, u: Tensor, coefficients: Tensor,
-                   R: int, G_value, g_vel, g_acc, g_jerk, need_u: bool):
+def chunk_backward(
+    K: KernelOps,
+    k: int,
+    D: int,
+    table: Tensor,
+    start: Tensor,
+    u: Tensor,
+    coefficients: Tensor,
+    R: int,
+    G_value,
+    g_vel,
+    g_acc,
+    g_jerk,
+    need_u: bool,
+):
     """:func:`window_backward` of one chunk (coefficients with R + 2 rows, for ∂/∂u)."""
     window, lam = window_inputs(table, start, u, coefficients)
     return window_backward(K, k, D, window, lam, R, G_value, g_vel, g_acc, g_jerk, need_u)
@@ -444,7 +472,7 @@ class LieGroupKernel:
         d = d_all.movedim(-1, 0)  # (D, *B, N-1)
         count = X.shape[-3] - k + 1
         X_first = K.from_matrices(X[..., :count, :, :]).flatten(0, K.component_dims - 1)
-        segments = torch.cat([X_first] + [d[..., j:j + count] for j in range(k - 1)], dim=0)
+        segments = torch.cat([X_first] + [d[..., j : j + count] for j in range(k - 1)], dim=0)
         return {"X": X, "d_all": d_all, "segments": segments}
 
     # ---- chunking ------------------------------------------------------------------------------
@@ -502,8 +530,9 @@ class LieGroupKernel:
         pieces, outputs = [], None
         for s in chunks:
             start_c, u_c = self._chunk_inputs(s, size, start, u)
-            chunk = _compiled.run(chunk_forward, self.compiled, K, k, D, tables["segments"], start_c, u_c,
-                                  coefficients, derivatives)
+            chunk = _compiled.run(
+                chunk_forward, self.compiled, K, k, D, tables["segments"], start_c, u_c, coefficients, derivatives
+            )
             chunk = [x[..., : s.stop - s.start] for x in chunk]  # drop the padding, if any
             chunk = self._standard_outputs(chunk)
             if len(chunks) == 1:
@@ -541,8 +570,7 @@ class LieGroupKernel:
             start_c, u_c, G_c, *cot_c = self._chunk_inputs(s, size, start, u, G_value, *cot)
             cot_c = [None if g is None else g.contiguous() for g in cot_c]
             g_d, g_X0, g_u = _compiled.run(
-                chunk_backward, self.compiled, K, k, D, tables["segments"], start_c, u_c, coefficients, top, G_c,
-                *cot_c, need_u
+                chunk_backward, self.compiled, K, k, D, tables["segments"], start_c, u_c, coefficients, top, G_c, *cot_c, need_u
             )
             if need_u:
                 grad_u.append(g_u[..., : s.stop - s.start])
@@ -774,7 +802,12 @@ class LieGroupSpline(KnotTensorSpline):
     kind: LieGroupKind
 
     def __init__(
-        self, knots: Tensor, order: int = 4, dt: float = 1.0, t0: float = 0.0, trainable: bool | None = None,
+        self,
+        knots: Tensor,
+        order: int = 4,
+        dt: float = 1.0,
+        t0: float = 0.0,
+        trainable: bool | None = None,
         grid=None,
     ) -> None:
         super().__init__(type(self).kind, knots, order, dt, t0, trainable, grid)

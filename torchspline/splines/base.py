@@ -88,7 +88,7 @@ def gather_windows(x: Tensor, start: Tensor, width: int, feature_dims: int) -> T
     num = index.shape[-2] * width
     x = x.expand(*batch, *x.shape[row_dim:])
     index = index.expand(*batch, *index.shape[-2:]).reshape(*batch, num)
-    index = index.view(*batch, num, *([1] * feature_dims)).expand(*batch, num, *x.shape[len(batch) + 1:])
+    index = index.view(*batch, num, *([1] * feature_dims)).expand(*batch, num, *x.shape[len(batch) + 1 :])
     return torch.gather(x, len(batch), index).unflatten(len(batch), (start.shape[-1], width))
 
 
@@ -99,7 +99,7 @@ def scatter_windows(values: Tensor, start: Tensor, length: int, feature_dims: in
     """
     width = values.shape[-1 - feature_dims]
     batch = values.shape[: values.ndim - 2 - feature_dims]
-    features = values.shape[values.ndim - feature_dims:]
+    features = values.shape[values.ndim - feature_dims :]
     count = values.shape[-2 - feature_dims] * width  # explicit: -1 cannot be inferred for an empty batch
     flat = values.reshape(*batch, count, *features)  # (*B', M·width, *F)
     out = torch.zeros(*batch, length, *features, dtype=values.dtype, device=values.device)
@@ -155,8 +155,6 @@ def resolve_trainable(trainable: bool | None, knots_require_grad: bool) -> bool:
             "parameter; pass trainable=False (gradients then flow to the knots' producer)"
         )
     return bool(trainable)
-
-
 
 
 class UniformSpline(OnTimeGrid, nn.Module):
@@ -292,8 +290,9 @@ class UniformSpline(OnTimeGrid, nn.Module):
             return SplineEvaluation(*(outputs + [None] * (4 - len(outputs))))
         return self.evaluate_segments(knots, start, self.grid.normalized_time(t, start), derivatives, method)
 
-    def evaluate_segments(self, knots: tuple[Tensor, ...], start: Tensor, u: Tensor, derivatives: int,
-                          method: str = "recursive") -> SplineEvaluation:
+    def evaluate_segments(
+        self, knots: tuple[Tensor, ...], start: Tensor, u: Tensor, derivatives: int, method: str = "recursive"
+    ) -> SplineEvaluation:
         """The outputs (per second) for given knot tensors, segment indices and u, from plain
         differentiable torch ops: autograd and forward-mode AD (``torch.func``) can differentiate
         them w.r.t. the knots and u. For solvers' reference Jacobians and tests.
@@ -305,9 +304,7 @@ class UniformSpline(OnTimeGrid, nn.Module):
         outputs = self.grid.per_second(raw)
         return SplineEvaluation(*outputs)  # the derivatives not computed default to None
 
-    def forward(
-        self, t: Tensor, derivatives: int = 2, method: str = "recursive", backward: str = "analytic"
-    ) -> SplineEvaluation:
+    def forward(self, t: Tensor, derivatives: int = 2, method: str = "recursive", backward: str = "analytic") -> SplineEvaluation:
         """Same as :meth:`evaluate`, so a spline can be used as a layer."""
         return self.evaluate(t, derivatives, method, backward)
 
@@ -340,14 +337,14 @@ class UniformSpline(OnTimeGrid, nn.Module):
         self.grid.load_state(state["grid"])
         self._tables_cache = VersionedCache()
 
-    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
-                              error_msgs) -> None:
+    def _load_from_state_dict(
+        self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
+    ) -> None:
         extra = prefix + "_extra_state"
         if extra not in state_dict:  # saved before the grid was part of the state: keep this grid
             state_dict = {**state_dict, extra: self.get_extra_state()}
         self._resize_for_state(state_dict, prefix)
-        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
-                                      error_msgs)
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs)
 
     def _resize_for_state(self, state_dict: dict, prefix: str) -> None:
         """Give the storage the saved number of knots, so that loading copies into the right shapes."""
@@ -519,8 +516,16 @@ class KnotTensorSpline(UniformSpline):
     case gradients flow to them instead.
     """
 
-    def __init__(self, kind: SplineKind, knots: object, order: int, dt: float, t0: float,
-                 trainable: bool | None, grid: TimeGrid | None = None) -> None:
+    def __init__(
+        self,
+        kind: SplineKind,
+        knots: object,
+        order: int,
+        dt: float,
+        t0: float,
+        trainable: bool | None,
+        grid: TimeGrid | None = None,
+    ) -> None:
         order = V.check_order(order)
         knots = V.check_tensor(knots, "knots")
         trailing = kind.value_shape
@@ -646,7 +651,7 @@ class KnotTensorSpline(UniformSpline):
         dim = self._knot_dim()
         last = self.base_knots.narrow(dim, self._stored_count() - 1, 1)
         if fill == "last":
-            return last.expand(*last.shape[:dim], count, *last.shape[dim + 1:])
+            return last.expand(*last.shape[:dim], count, *last.shape[dim + 1 :])
         previous = self.base_knots.narrow(dim, self._stored_count() - 2, 1)
         steps = torch.arange(1, count + 1, dtype=self.dtype, device=self.device)
         return self.kind.extrapolate(previous, last, steps)

@@ -119,8 +119,7 @@ class TimeGrid:
                 )
             if t_min < self.t0 - slack or t_max > self.t_max + slack:
                 raise ValueError(
-                    f"query times must lie in [t0, t_max] = [{self.t0!r}, {self.t_max!r}], "
-                    f"got values in [{t_min!r}, {t_max!r}]"
+                    f"query times must lie in [t0, t_max] = [{self.t0!r}, {self.t_max!r}], got values in [{t_min!r}, {t_max!r}]"
                 )
         return t
 
@@ -146,8 +145,13 @@ class TimeGrid:
     # ---- saved state ------------------------------------------------------------------------
     def state(self) -> dict:
         """The grid as plain numbers (what ``state_dict`` stores)."""
-        return {"order": self._order, "dt": self._dt, "t0_origin": self._origin, "knots_dropped": self._dropped,
-                "num_knots": self._num_knots}
+        return {
+            "order": self._order,
+            "dt": self._dt,
+            "t0_origin": self._origin,
+            "knots_dropped": self._dropped,
+            "num_knots": self._num_knots,
+        }
 
     def load_state(self, state: dict) -> None:
         """Set the grid from :meth:`state` (in place: splines sharing this grid see the change)."""

@@ -49,13 +49,20 @@ class SplineKernel(Protocol):
         """Per-knot tables for the calls below; depends on the knots only (never on the times)."""
         ...
 
-    def forward(self, tables: Any, start: Tensor, u: Tensor, derivatives: int,
-                keep_state: bool) -> tuple[list[Tensor], Any]:
+    def forward(self, tables: Any, start: Tensor, u: Tensor, derivatives: int, keep_state: bool) -> tuple[list[Tensor], Any]:
         """[value, d/du, …, d^R/du^R] (R = derivatives) and, if ``keep_state``, what backward needs."""
         ...
 
-    def backward(self, tables: Any, start: Tensor, u: Tensor, state: Any, grads: Sequence[Tensor | None],
-                 need_u: bool, need_knots: Sequence[bool]) -> tuple[list[Tensor | None], Tensor | None]:
+    def backward(
+        self,
+        tables: Any,
+        start: Tensor,
+        u: Tensor,
+        state: Any,
+        grads: Sequence[Tensor | None],
+        need_u: bool,
+        need_knots: Sequence[bool],
+    ) -> tuple[list[Tensor | None], Tensor | None]:
         """Cotangents of the knot tensors and of u from cotangents of the u-derivative outputs
         (None for outputs without one); skips what ``need_u`` / ``need_knots`` do not ask for."""
         ...
@@ -65,8 +72,7 @@ class SplineKernel(Protocol):
         perturbations of the k active knots."""
         ...
 
-    def differentiable(self, knots: Sequence[Tensor], start: Tensor, u: Tensor, derivatives: int,
-                       method: str) -> list[Tensor]:
+    def differentiable(self, knots: Sequence[Tensor], start: Tensor, u: Tensor, derivatives: int, method: str) -> list[Tensor]:
         """The u-derivative outputs from plain differentiable torch ops (autograd and forward-mode AD
         record them): ``method="recursive"`` or the classic ``"product"`` rule."""
         ...

@@ -100,8 +100,9 @@ class SplineKind:
         return {None: None, 3: 3, 1: 2}[self.rotation_tangent_dim]
 
     # ---- building splines and knots ---------------------------------------------------------
-    def make_spline(self, knots: Tensor, order: int = 4, dt: float = 1.0, t0: float = 0.0,
-                    trainable: bool | None = None) -> UniformSpline:
+    def make_spline(
+        self, knots: Tensor, order: int = 4, dt: float = 1.0, t0: float = 0.0, trainable: bool | None = None
+    ) -> UniformSpline:
         """A spline of this kind from knots in value layout (*B, N, *value_shape)."""
         raise NotImplementedError
 

@@ -170,7 +170,12 @@ class RdSpline(KnotTensorSpline):
     """
 
     def __init__(
-        self, knots: Tensor, order: int = 4, dt: float = 1.0, t0: float = 0.0, trainable: bool | None = None,
+        self,
+        knots: Tensor,
+        order: int = 4,
+        dt: float = 1.0,
+        t0: float = 0.0,
+        trainable: bool | None = None,
         grid=None,
     ) -> None:
         knots = V.check_tensor(knots, "knots")

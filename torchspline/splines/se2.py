@@ -10,9 +10,7 @@ from .kind import register_kind
 
 __all__ = ["SE2Kind", "SE2", "SE2Spline"]
 
-SE2_GROUP = MatrixLieGroup.from_modules(
-    se2, component_major.se2, "SE2", matrix_size=3, tangent_dim=3, check=se2.check_transforms
-)
+SE2_GROUP = MatrixLieGroup.from_modules(se2, component_major.se2, "SE2", matrix_size=3, tangent_dim=3, check=se2.check_transforms)
 
 
 class SE2Kind(RigidMotionKind):

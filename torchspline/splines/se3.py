@@ -8,9 +8,7 @@ from ..lie import component_major, se3, so3
 from ._lie_group import LieGroupSpline, MatrixLieGroup, RigidMotionKind
 from .kind import register_kind
 
-SE3_GROUP = MatrixLieGroup.from_modules(
-    se3, component_major.se3, "SE3", matrix_size=4, tangent_dim=6, check=V.check_transforms
-)
+SE3_GROUP = MatrixLieGroup.from_modules(se3, component_major.se3, "SE3", matrix_size=4, tangent_dim=6, check=V.check_transforms)
 
 
 class SE3Kind(RigidMotionKind):
@@ -37,8 +35,11 @@ class SE3Kind(RigidMotionKind):
     def body_acceleration_jacobian(self, out, blocks):
         v, w = out.velocity[..., :3], out.velocity[..., 3:]
         J1 = blocks.velocity
-        return (so3.hat(w).unsqueeze(-3) @ J1[..., :3, :] - so3.hat(v).unsqueeze(-3) @ J1[..., 3:, :]
-                + blocks.acceleration[..., :3, :])
+        return (
+            so3.hat(w).unsqueeze(-3) @ J1[..., :3, :]
+            - so3.hat(v).unsqueeze(-3) @ J1[..., 3:, :]
+            + blocks.acceleration[..., :3, :]
+        )
 
     def body_acceleration_rate(self, out):
         v, w = out.velocity[..., :3], out.velocity[..., 3:]

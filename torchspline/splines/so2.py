@@ -13,9 +13,7 @@ from .kind import register_kind
 
 __all__ = ["SO2Kind", "SO2", "SO2Spline"]
 
-SO2_GROUP = MatrixLieGroup.from_modules(
-    so2, component_major.so2, "SO2", matrix_size=2, tangent_dim=1, check=so2.check_rotations
-)
+SO2_GROUP = MatrixLieGroup.from_modules(so2, component_major.so2, "SO2", matrix_size=2, tangent_dim=1, check=so2.check_rotations)
 
 
 class SO2Kind(LieGroupKind):

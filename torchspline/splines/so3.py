@@ -8,9 +8,7 @@ from ..lie import component_major, so3
 from ._lie_group import LieGroupKind, LieGroupSpline, MatrixLieGroup
 from .kind import register_kind
 
-SO3_GROUP = MatrixLieGroup.from_modules(
-    so3, component_major.so3, "SO3", matrix_size=3, tangent_dim=3, check=V.check_rotations
-)
+SO3_GROUP = MatrixLieGroup.from_modules(so3, component_major.so3, "SO3", matrix_size=3, tangent_dim=3, check=V.check_rotations)
 
 
 class SO3Kind(LieGroupKind):

@@ -87,8 +87,10 @@ class SO3xR3Kind(SplineKind):
 
     def body_acceleration_jacobian(self, out, blocks):
         Rt = out.value[..., :3, :3].transpose(-1, -2)
-        return (Rt.unsqueeze(-3) @ blocks.acceleration[..., :3, :]
-                + (Rt @ so3.hat(out.acceleration[..., :3])).unsqueeze(-3) @ blocks.value[..., 3:, :])
+        return (
+            Rt.unsqueeze(-3) @ blocks.acceleration[..., :3, :]
+            + (Rt @ so3.hat(out.acceleration[..., :3])).unsqueeze(-3) @ blocks.value[..., 3:, :]
+        )
 
     def body_acceleration_rate(self, out):
         w = out.velocity[..., 3:]
@@ -188,7 +190,12 @@ class SO3xR3Spline(UniformSpline):
     kind = SO3XR3
 
     def __init__(
-        self, rotations: Tensor, positions: Tensor, order: int = 4, dt: float = 1.0, t0: float = 0.0,
+        self,
+        rotations: Tensor,
+        positions: Tensor,
+        order: int = 4,
+        dt: float = 1.0,
+        t0: float = 0.0,
         trainable: bool | None = None,
     ) -> None:
         order = V.check_order(order)
@@ -266,8 +273,10 @@ class SO3xR3Spline(UniformSpline):
     def _checked_new_knots(self, knots: Any) -> tuple[Tensor, Tensor]:
         if isinstance(knots, (tuple, list)):
             if len(knots) != 2:
-                raise ValueError(f"SO3xR3 knots to append are (*B, n, 4, 4) matrices or a (rotations, positions) pair, "
-                                 f"got a sequence of {len(knots)}")
+                raise ValueError(
+                    f"SO3xR3 knots to append are (*B, n, 4, 4) matrices or a (rotations, positions) pair, "
+                    f"got a sequence of {len(knots)}"
+                )
             rotations, positions = knots
         else:
             knots = V.check_tensor(knots, "knots")

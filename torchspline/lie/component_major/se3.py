@@ -110,4 +110,3 @@ def to_matrices(T: Tensor) -> Tensor:
     bottom = torch.zeros_like(top[..., :1, :])
     bottom[..., 0, 3] = 1
     return torch.cat((top, bottom), dim=-2)
-

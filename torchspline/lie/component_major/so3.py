@@ -30,11 +30,13 @@ def cross(a: Tensor, b: Tensor) -> Tensor:
     a0, a1, a2 = a.unbind(0)
     b0, b1, b2 = b.unbind(0)
     if recorded(a, b):
-        return torch.stack((
-            torch.addcmul(a1 * b2, a2, b1, value=-1),
-            torch.addcmul(a2 * b0, a0, b2, value=-1),
-            torch.addcmul(a0 * b1, a1, b0, value=-1),
-        ))
+        return torch.stack(
+            (
+                torch.addcmul(a1 * b2, a2, b1, value=-1),
+                torch.addcmul(a2 * b0, a0, b2, value=-1),
+                torch.addcmul(a0 * b1, a1, b0, value=-1),
+            )
+        )
     out = a.new_empty(torch.broadcast_shapes(a.shape, b.shape))
     x, y, z = out.unbind(0)
     torch.mul(a1, b2, out=x).addcmul_(a2, b1, value=-1)
@@ -72,11 +74,19 @@ def _rodrigues(a: Tensor, b: Tensor, phi: Tensor, theta2: Tensor) -> Tensor:
     c = 1 - b * theta2
     bxy, bxz, byz = bx * y, bx * z, by * z
     if recorded(a, b, phi):
-        return torch.stack((
-            torch.addcmul(c, bx, x), bxy - az, bxz + ay,
-            bxy + az, torch.addcmul(c, by, y), byz - ax,
-            bxz - ay, byz + ax, torch.addcmul(c, bz, z),
-        )).unflatten(0, (3, 3))
+        return torch.stack(
+            (
+                torch.addcmul(c, bx, x),
+                bxy - az,
+                bxz + ay,
+                bxy + az,
+                torch.addcmul(c, by, y),
+                byz - ax,
+                bxz - ay,
+                byz + ax,
+                torch.addcmul(c, bz, z),
+            )
+        ).unflatten(0, (3, 3))
     out = phi.new_empty((3, 3) + c.shape)
     e = out.flatten(0, 1).unbind(0)
     torch.addcmul(c, bx, x, out=e[0]), torch.sub(bxy, az, out=e[1]), torch.add(bxz, ay, out=e[2])
@@ -133,4 +143,3 @@ def from_matrices(R: Tensor) -> Tensor:
 def to_matrices(R: Tensor) -> Tensor:
     """(3, 3, *b) -> (*b, 3, 3) in the standard layout (a view)."""
     return R.movedim((0, 1), (-2, -1))
-
