@@ -11,3 +11,14 @@ def test_benchmark_smoke(capsys):
     assert all(r["recursive_ns"] > 0 and r["product_ns"] > 0 for r in rows)
     derivatives.main(["--queries", "32", "--repeats", "1", "--orders", "4"])
     assert "| SE3 | 4 | vel. + acc. |" in capsys.readouterr().out
+
+
+def test_check_overhead_benchmark_measures_both_modes():
+    from benchmarks import checks
+
+    rows = [checks.measure(kind, rounds=1, min_seconds=0.0, queries=8) for kind in ("so3", "rd")]
+    assert all(r[k] > 0 for r in rows for k in ("eval_checked", "eval_unchecked", "build_checked", "build_unchecked"))
+    assert "| so3 |" in checks.table(rows) and "| rd |" in checks.table(rows)
+    import torchspline as ts
+
+    assert ts.checks_enabled()  # the benchmark leaves the checks on
