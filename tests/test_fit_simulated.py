@@ -1,4 +1,4 @@
-"""The simulated-fit experiment (paper 000 §6.1) runs in quick mode and its three solvers agree."""
+"""The simulated-fit experiment (Sommer et al., CVPR 2020, §6.1) runs in quick mode and its three solvers agree."""
 
 import json
 

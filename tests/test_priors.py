@@ -29,7 +29,7 @@ def rd_spline(order, num_knots=12, dim=2, batch=(), seed=0, trainable=False):
 
 
 def scipy_spline(spline, knots=None):
-    """The same curve as a scipy BSpline (DESIGN.md: knot vector t0 + dt·(arange(N + k) − (k − 1)))."""
+    """The same curve as a scipy BSpline (the convention: knot vector t0 + dt·(arange(N + k) − (k − 1)))."""
     k, N = spline.order, spline.num_knots
     vector = spline.t0 + spline.dt * (np.arange(N + k) - (k - 1))
     c = (spline.knots if knots is None else knots).detach().numpy()

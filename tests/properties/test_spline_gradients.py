@@ -135,7 +135,7 @@ def _check_analytic_against_product(case, spline, t, seed, dtype):
 @property_settings(1)
 @given(data=st.data())
 def test_analytic_backward_with_times_that_broadcast_against_the_knots(kind, batch, dtype, data):
-    """As above for times (2, *B, M) with more batch dimensions than the knots (README, Usage: *B'
+    """As above for times (2, *B, M) with more batch dimensions than the knots (docs/usage.md: *B'
     broadcasts against *B): gradients w.r.t. t (2, *B, M) and delta (summed over the extra dim)."""
     order = data.draw(st.sampled_from(ORDERS), label="order")
     case, spline, t, seed = data.draw(trainable_setups(kind, order, batch, dtype, include_t_max=False, extra_time_batch=True))

@@ -13,7 +13,7 @@ identity and near-π (π - 1e-6) relative motions (see strategies.py):
   unchanged; for Rd any affine map p → L p + c gives L p(t) + c and L·(derivatives);
 - a batched spline equals each trajectory's spline alone, for shared (M,) and per-trajectory
   (*B, M) query times, and for times (2, *B, M) with more batch dimensions than the knots, which
-  broadcast against them (README, Usage).
+  broadcast against them (docs/usage.md).
 
 Errors are relative, |a - b| / (1 + max|b| + S_r) per query point, with S_r = rate^r + (1 + P)/dt^r
 the size of the terms the r-th derivative is computed from (rate = max|d_j|/dt, P the largest
@@ -253,7 +253,7 @@ def test_batch_equals_each_trajectory_alone(kind, order, batch, dtype, data):
 @given(data=st.data())
 def test_time_batch_broadcasts_against_the_knot_batch(kind, batch, dtype, data):
     """Times (*Bt, M) whose batch shape has more dimensions than the knots' (here (2, *B, M) and,
-    for B = (), (2, M)) broadcast as the README states: output (2, *B, M), each row the
+    for B = (), (2, M)) broadcast as docs/usage.md states: output (2, *B, M), each row the
     trajectory's own spline at those times. (Order drawn: the batch layout is what matters here.)"""
     order = data.draw(st.sampled_from(ORDERS), label="order")
     case = data.draw(spline_cases(kind, order, dtype, batches=(batch,)), label="case")

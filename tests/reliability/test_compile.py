@@ -5,7 +5,7 @@
   and compiles the pieces between them (6 graphs for SO3 k = 4, derivatives = 2; measured ~6–22 s for
   the first call on this 2-core machine, ~2 ms afterwards). Results agree with eager to ~2e-16
   (inductor reorders floating-point ops, so not bit for bit), and the input validation still runs.
-  The supported fast path for the kernels themselves is ``ts.compile_kernels`` (README
+  The supported fast path for the kernels themselves is ``ts.compile_kernels`` (docs/benchmarks.md
   "Performance"; tested in tests/splines/test_compiled.py). One compile here, skipped without
   inductor / a C++ compiler.
 - TorchScript is not supported: ``torch.jit.script`` of a spline fails at compile time

@@ -2,7 +2,7 @@
 analytic backward, ``retract_``, ``append_knots``, ``extend_to``, ``pop_front`` and
 ``ts.SplineLayer`` (part 3 of the Reliability issue; harness in ``fuzz.py``).
 
-Contract (README "Numerics and errors"): bad input raises ``ValueError`` or ``TypeError`` — wrong
+Contract (docs/numerics.md): bad input raises ``ValueError`` or ``TypeError`` — wrong
 knot shapes, N < k, order < 2, dt ≤ 0 or non-finite, non-finite knots or times, times outside
 [t0, t_max], knots off the manifold, reflections, a wrong SE(3) / SE(2) last row, knots and times with
 different dtypes or devices, batch shapes that do not broadcast. Knots and times are float32 or
@@ -10,7 +10,7 @@ float64 tensors (times may also be Python sequences / numpy arrays, converted to
 Valid-but-unusual inputs must work and give the same result as their contiguous equivalent:
 non-contiguous and stride-0 expanded knots and times, M = 0 queries, an empty batch (*B = (0,)),
 per-trajectory times (*B, M) equal to shared ones, query batch shapes with more dimensions than the
-knots' (broadcasting, README "Usage"), a requires-grad copy.
+knots' (broadcasting, docs/usage.md), a requires-grad copy.
 
 A lone meta tensor (all of a spline's knots on "meta") may build a shape-only spline or raise
 ValueError/TypeError; meta times next to CPU knots must raise.

@@ -1,4 +1,4 @@
-"""Blending matrices (paper 000 eq. 18–21) against closed forms and basic B-spline identities."""
+"""Blending matrices (Sommer et al., CVPR 2020, eq. 18–21) against closed forms and basic B-spline identities."""
 
 from fractions import Fraction
 
@@ -11,7 +11,7 @@ ORDERS = range(2, 9)
 
 
 def test_cubic_matrix_is_the_known_closed_form():
-    # Qin 2000 / paper 000 (k = 4): (1/6) [[1, -3, 3, -1], [4, 0, -6, 3], [1, 3, 3, -3], [0, 0, 0, 1]]
+    # Qin 2000 / Sommer et al. (k = 4): (1/6) [[1, -3, 3, -1], [4, 0, -6, 3], [1, 3, 3, -3], [0, 0, 0, 1]]
     expected = torch.tensor([[1, -3, 3, -1], [4, 0, -6, 3], [1, 3, 3, -3], [0, 0, 0, 1]], dtype=torch.float64) / 6
     assert torch.equal(basis.blending_matrix(4), expected)
     cumulative = torch.tensor([[6, 0, 0, 0], [5, 3, -3, 1], [1, 3, 3, -2], [0, 0, 0, 1]], dtype=torch.float64) / 6

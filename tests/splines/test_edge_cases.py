@@ -1,4 +1,4 @@
-"""Numerical edge cases (documented in README "Numerics and errors"): identity and repeated knots,
+"""Numerical edge cases (documented in docs/numerics.md): identity and repeated knots,
 a relative rotation of exactly π, extreme knot spacings, epoch-style times, and float32 bounds."""
 
 from __future__ import annotations
@@ -220,7 +220,7 @@ def test_float32_epoch_times_are_refused():
 
 
 # float32 against float64 (relative to 1 + max|x|) for knot steps of 0.6 rad ("moderate") and 3.0 rad
-# ("near_pi"), worst over the cases below, stated in the README with a factor ~2 margin.
+# ("near_pi"), worst over the cases below, stated in docs/numerics.md with a factor ~2 margin.
 # Measured (k = 4, 6; 3 seeds; dt = 0.1 s): value 5.7e-7 (planar kinds: 7.9e-7, SO2 near π), velocity
 # 9.6e-7, acceleration 1.5e-6.
 FLOAT32_BOUNDS = {"moderate": (1.2e-6, 2e-6, 3e-6), "near_pi": (1.2e-6, 2e-6, 3e-6)}
