@@ -27,6 +27,8 @@ from .splines import (
     kind_by_name,
     set_kernels,
 )
+from .splines import base as _spline_base
+from .splines import kind as _spline_kind
 from .splines._compiled import compile_kernels, kernels_compiled
 from .times import seconds_since
 
@@ -37,10 +39,8 @@ def safe_globals() -> list:
     """What ``torch.load(..., weights_only=True)`` must allow to load whole torchspline modules
     (saved with ``torch.save(module)``): use ``with torch.serialization.safe_globals(ts.safe_globals()):``.
     A ``state_dict`` needs nothing (its grid is plain numbers)."""
-    from .splines import base, kind
-
     classes = [getattr(splines, name) for name in splines.__all__ if name.endswith("Spline")]
-    return [*classes, SplineLayer, TimeGrid, base.VersionedCache, kind._restore_kind]
+    return [*classes, SplineLayer, TimeGrid, _spline_base.VersionedCache, _spline_kind._restore_kind]
 
 
 def __getattr__(name: str):

@@ -43,16 +43,12 @@ from torch import Tensor
 from .. import _validation as V
 from ..lie import so3
 from ..splines import SplineEvaluation, SplineKind, UniformSpline, check_spline
+from ..splines.kind import apply as _apply
 from .robust import RobustLoss, TrivialLoss
 
 
 class TimeOutOfRange(ValueError):
     """A measurement time (shifted by its time offset) fell outside the spline's valid range."""
-
-
-def _apply(A: Tensor, x: Tensor) -> Tensor:
-    """A x for (..., m, n) and (..., n)."""
-    return (A @ x.unsqueeze(-1)).squeeze(-1)
 
 
 def _identity(r: Tensor) -> Tensor:
@@ -435,7 +431,6 @@ class PoseResidual(Residual):
             raise ValueError(
                 f"pose measurements for a {kind.name} spline must be {kind.describe_value()}, got {tuple(self.measured.shape)}"
             )
-        self.dim = kind.tangent_dim  # SE(2) and SO(3) values are both 3×3: the kind decides
 
     def predict(self, out, kind, params):
         return kind.error(out.value, self.measured.to(out.value.dtype))
