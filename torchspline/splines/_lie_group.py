@@ -86,7 +86,7 @@ import torch
 from torch import Tensor
 
 from .. import basis
-from . import _compiled
+from . import _compiled, _native
 from .base import KnotTensorSpline, gather_windows, sum_to_batch
 from .kind import SplineKind, apply
 
@@ -475,6 +475,10 @@ class LieGroupKernel:
         segments = torch.cat([X_first] + [d[..., j : j + count] for j in range(k - 1)], dim=0)
         return {"X": X, "d_all": d_all, "segments": segments}
 
+    def differences(self, X: Tensor) -> Tensor:
+        """d = Log(X_{n-1}⁻¹ X_n) (*B, N-1, D), as :func:`knot_differences`."""
+        return knot_differences(self.group, X)
+
     # ---- chunking ------------------------------------------------------------------------------
     @staticmethod
     def _query_batch(X: Tensor, start: Tensor) -> tuple[int, ...]:
@@ -719,6 +723,8 @@ class LieGroupKind(SplineKind):
         self.value_shape = (n, n)
 
     def make_kernel(self, order, backend):
+        if backend == "native":
+            return _native.NativeLieKernel(LieGroupKernel(self.group, order))
         return LieGroupKernel(self.group, order, compiled=backend == "compiled")
 
     def from_tangents(self, tangents):

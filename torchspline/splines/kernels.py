@@ -11,9 +11,13 @@ time u of a segment; the spline applies the chain rule through u = (t − t0)/dt
 The autograd Function (:mod:`._function`) and the spline's ``jacobians`` call only this interface.
 Which implementation runs is the process-wide *backend*:
 
-- ``"torch"`` (default): eager torch ops, chunked so intermediates stay in cache;
-- ``"compiled"``: the same functions through ``torch.compile`` (tens of seconds of compilation per
-  new signature; see :mod:`._compiled`).
+- ``"native"`` (the default where the extension is built): C++ CPU kernels registered as torch
+  custom operators (:mod:`._native`); tensors they do not take (other devices, autograd recording
+  through the kernel, ``torch.func`` wrappers inside it) go to the torch kernels automatically;
+- ``"torch"`` (the default without the extension): eager torch ops, chunked so intermediates stay
+  in cache; the reference the other backends are tested against;
+- ``"compiled"``: the torch kernels' functions through ``torch.compile`` (tens of seconds of
+  compilation per new signature; see :mod:`._compiled`).
 
 The environment variable ``TORCHSPLINE_KERNELS`` sets the backend at import.
 """
@@ -22,16 +26,19 @@ from __future__ import annotations
 
 import functools
 import os
+import warnings
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 from torch import Tensor
 
+from . import _native
+
 if TYPE_CHECKING:
     from .kind import SplineKind
 
-BACKENDS = ("torch", "compiled")
-_active = {"name": "torch"}
+BACKENDS = ("native", "torch", "compiled")
+_active = {"name": "native" if _native.AVAILABLE else "torch"}
 
 
 @runtime_checkable
@@ -79,10 +86,18 @@ class SplineKernel(Protocol):
 
 
 def set_kernels(name: str) -> None:
-    """Choose the kernel backend for the whole process: ``"torch"`` (default) or ``"compiled"``."""
+    """Choose the kernel backend for the whole process: ``"native"`` (the default where built),
+    ``"torch"`` or ``"compiled"``. Raises RuntimeError for ``"native"`` when the extension is not built."""
     if name not in BACKENDS:
         raise ValueError(f"kernels must be one of {BACKENDS}, got {name!r}")
+    if name == "native" and not _native.AVAILABLE:
+        raise RuntimeError(f"the native kernels are not available: {_native.UNAVAILABLE_REASON}; {_native.HOW_TO_BUILD}")
     _active["name"] = name
+
+
+def native_available() -> bool:
+    """Whether the native kernels are built (see :data:`._native.UNAVAILABLE_REASON` otherwise)."""
+    return _native.AVAILABLE
 
 
 def get_kernels() -> str:
@@ -108,3 +123,10 @@ def _cached_kernel(kind: SplineKind, order: int, backend: str) -> SplineKernel:
 _env = os.environ.get("TORCHSPLINE_KERNELS")
 if _env:
     set_kernels(_env)
+elif not _native.AVAILABLE and not os.environ.get("TORCHSPLINE_NO_NATIVE"):
+    warnings.warn(
+        f"torchspline runs on its pure-torch kernels: {_native.UNAVAILABLE_REASON}. The native CPU kernels are several "
+        f"times faster; {_native.HOW_TO_BUILD}. Set TORCHSPLINE_KERNELS=torch to silence this.",
+        RuntimeWarning,
+        stacklevel=2,
+    )

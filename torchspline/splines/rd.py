@@ -9,6 +9,7 @@ from torch import Tensor
 
 from .. import _validation as V
 from .. import basis
+from . import _native
 from .base import KnotTensorSpline, gather_windows, scatter_windows, sum_to_batch
 from .kind import SplineKind, eye_like, register_kind
 
@@ -32,8 +33,9 @@ class RdKind(SplineKind):
     def from_tangents(self, tangents: Tensor) -> Tensor:
         return tangents
 
-    def make_kernel(self, order: int, backend: str) -> RdKernel:
-        return RdKernel(order, self.tangent_dim)  # one torch kernel for every backend: a small blend
+    def make_kernel(self, order: int, backend: str):
+        kernel = RdKernel(order, self.tangent_dim)  # "torch" and "compiled" alike: a small blend, not compiled
+        return _native.NativeRdKernel(kernel) if backend == "native" else kernel
 
     def retract(self, knots: Tensor, delta: Tensor) -> Tensor:
         return knots + delta

@@ -16,7 +16,7 @@ from .base import UniformSpline
 from .grid import TimeGrid
 from .kernels import SplineKernel
 from .kind import SplineKind, apply, eye_like, register_kind
-from .rd import RdKernel, RdSpline
+from .rd import RdSpline, rd_kind
 from .so3 import SO3, SO3Spline
 
 
@@ -46,7 +46,7 @@ class SO3xR3Kind(SplineKind):
         return se3.from_rotation_translation(so3.exp(tangents[..., 3:]), tangents[..., :3])
 
     def make_kernel(self, order, backend):
-        return SplitKernel(SO3.make_kernel(order, backend), RdKernel(order, 3))
+        return SplitKernel(SO3.make_kernel(order, backend), rd_kind(3).make_kernel(order, backend))
 
     def check_values(self, values, name):
         V.check_transforms(values, name)

@@ -1,0 +1,61 @@
+"""Builds the optional native CPU kernels (torchspline/csrc) with torch's cpp_extension.
+
+Everything else about the package is in pyproject.toml. The extension is compiled against the torch
+that is already installed, so install with ``pip install --no-build-isolation .`` (scripts/setup_env.sh
+does): an isolated build environment would download another torch. If torch is not importable at
+build time, or the compiler fails, the package installs without the extension and runs on the pure
+torch kernels (importing it warns once, saying why).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+from setuptools import setup
+
+SOURCES = ["torchspline/csrc/ops.cpp"]
+# -O3 for the per-query loops; -fno-math-errno lets sqrt/sin/cos compile to instructions. No
+# -ffast-math: NaN and infinity must propagate as in the torch kernels.
+FLAGS = ["-O3", "-fno-math-errno"]
+SANITIZE = os.environ.get("TORCHSPLINE_SANITIZE")  # e.g. "address,undefined": an instrumented build for tests
+
+
+def _extensions():
+    if os.environ.get("TORCHSPLINE_NO_NATIVE"):
+        return [], {}
+    try:
+        from torch.utils.cpp_extension import BuildExtension, CppExtension
+    except Exception as error:  # no torch in the build environment (an isolated pip build)
+        print(f"torchspline: not building the native kernels (torch is not importable here: {error})", file=sys.stderr)
+        return [], {}
+
+    class OptionalBuild(BuildExtension):
+        """A failed compile leaves the pure-torch package installed instead of failing the install."""
+
+        def build_extension(self, ext):
+            try:
+                super().build_extension(ext)
+            except Exception as error:
+                print(
+                    f"torchspline: building the native kernels failed ({type(error).__name__}: {error}); "
+                    "installing without them (the torch kernels are used)",
+                    file=sys.stderr,
+                )
+
+    compile_flags, link_flags = list(FLAGS), []
+    if SANITIZE:
+        compile_flags = ["-O1", "-g", "-fno-omit-frame-pointer", f"-fsanitize={SANITIZE}"]
+        link_flags = [f"-fsanitize={SANITIZE}"]
+    ext = CppExtension(
+        "torchspline._native_ops",
+        SOURCES,
+        extra_compile_args=compile_flags,
+        extra_link_args=link_flags,
+        depends=["torchspline/csrc/groups.h", "torchspline/csrc/lie_kernel.h"],
+    )
+    return [ext], {"build_ext": OptionalBuild}
+
+
+ext_modules, cmdclass = _extensions()
+setup(ext_modules=ext_modules, cmdclass=cmdclass)

@@ -1,0 +1,432 @@
+// Per-query group operations of the native kernels: SO(3), SE(3), SO(2), SE(2) on plain arrays.
+//
+// The formulas are those of torchspline/lie/component_major (the torch kernels' reference), one
+// element at a time. Storage: a group element is its top rows in row-major order (SO(3) 3x3: 9
+// entries; SE(3) [R | p] 3x4: 12; SO(2) 2x2: 4; SE(2) [R | p] 2x3: 6), which is also the first C
+// entries of the standard (n, n) matrix, so a knot or an output is read and written in place.
+// Tangents: SE(n) twists are [v; omega] (translation first).
+#pragma once
+
+#include <cmath>
+
+namespace torchspline {
+namespace native {
+
+// Taylor coefficients in powers of theta^2 (the same series as torchspline/lie/_series.py).
+constexpr double kSinc[7] = {1.0, -1.0 / 6, 1.0 / 120, -1.0 / 5040, 1.0 / 362880, -1.0 / 39916800, 1.0 / 6227020800};
+constexpr double kOneMinusCos[7] = {1.0 / 2,        -1.0 / 24,         1.0 / 720,         -1.0 / 40320,
+                                    1.0 / 3628800,  -1.0 / 479001600,  1.0 / 87178291200};
+constexpr double kThetaMinusSin[7] = {1.0 / 6,          -1.0 / 120,         1.0 / 5040,          -1.0 / 362880,
+                                      1.0 / 39916800,   -1.0 / 6227020800,  1.0 / 1307674368000};
+constexpr double kSe3Q2[7] = {1.0 / 24,           -1.0 / 720,           1.0 / 40320,          -1.0 / 3628800,
+                              1.0 / 479001600,    -1.0 / 87178291200,   1.0 / 20922789888000};
+constexpr double kSe3Q3[7] = {1.0 / 120,           -1.0 / 2520,            1.0 / 120960,         -1.0 / 9979200,
+                              1.0 / 1245404160,    -1.0 / 217945728000,    1.0 / 50812489728000};
+
+template <typename T>
+inline T horner(T x, const double (&c)[7]) {
+  T r = T(c[6]);
+  for (int i = 5; i >= 0; --i) r = r * x + T(c[i]);
+  return r;
+}
+
+// Below this angle the Taylor branch is used (0.3 in float64, 0.6 in float32, as in _series.py).
+template <typename T>
+constexpr T small_angle() {
+  return sizeof(T) == 8 ? T(0.3) : T(0.6);
+}
+
+// (sin t / t, (1 - cos t) / t^2, (t - sin t) / t^3) as functions of t^2.
+template <typename T>
+inline void rotation_coefficients(T theta2, T& sinc, T& one_minus_cos, T& theta_minus_sin) {
+  const T ts = small_angle<T>();
+  if (theta2 < ts * ts) {
+    sinc = horner(theta2, kSinc);
+    one_minus_cos = horner(theta2, kOneMinusCos);
+    theta_minus_sin = horner(theta2, kThetaMinusSin);
+    return;
+  }
+  const T t = std::sqrt(theta2);
+  const T s = std::sin(T(0.5) * t), c = std::cos(T(0.5) * t);
+  const T sin = T(2) * s * c;
+  sinc = sin / t;
+  one_minus_cos = T(2) * s * s / theta2;
+  theta_minus_sin = (t - sin) / (theta2 * t);
+}
+
+template <typename T>
+inline void se3_q_coefficients(T theta2, T& c2, T& c3) {
+  const T ts = small_angle<T>();
+  if (theta2 < ts * ts) {
+    c2 = horner(theta2, kSe3Q2);
+    c3 = horner(theta2, kSe3Q3);
+    return;
+  }
+  const T t = std::sqrt(theta2);
+  const T s = std::sin(T(0.5) * t);
+  c2 = (theta2 - T(4) * s * s) / (T(2) * theta2 * theta2);
+  c3 = (T(2) * t - T(3) * std::sin(t) + t * std::cos(t)) / (T(2) * theta2 * theta2 * t);
+}
+
+template <typename T>
+inline void cross3(const T* a, const T* b, T* out) {
+  const T x = a[1] * b[2] - a[2] * b[1];
+  const T y = a[2] * b[0] - a[0] * b[2];
+  const T z = a[0] * b[1] - a[1] * b[0];
+  out[0] = x, out[1] = y, out[2] = z;
+}
+
+template <typename T>
+inline T dot3(const T* a, const T* b) {
+  return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+}
+
+// R v and R^T v for a 3x3 block with row stride `s` (3 for SO(3), 4 inside an SE(3) [R | p]).
+template <typename T, int s>
+inline void matvec3(const T* R, const T* v, T* out) {
+  const T x = R[0] * v[0] + R[1] * v[1] + R[2] * v[2];
+  const T y = R[s] * v[0] + R[s + 1] * v[1] + R[s + 2] * v[2];
+  const T z = R[2 * s] * v[0] + R[2 * s + 1] * v[1] + R[2 * s + 2] * v[2];
+  out[0] = x, out[1] = y, out[2] = z;
+}
+
+template <typename T, int s>
+inline void matvec3_t(const T* R, const T* v, T* out) {
+  const T x = R[0] * v[0] + R[s] * v[1] + R[2 * s] * v[2];
+  const T y = R[1] * v[0] + R[s + 1] * v[1] + R[2 * s + 1] * v[2];
+  const T z = R[2] * v[0] + R[s + 2] * v[1] + R[2 * s + 2] * v[2];
+  out[0] = x, out[1] = y, out[2] = z;
+}
+
+// I + a phi^ + b phi^2 = (1 - b theta^2) I + b phi phi^T + a phi^, into a 3x3 block with row stride s.
+template <typename T, int s>
+inline void rodrigues(T a, T b, const T* phi, T theta2, T* R) {
+  const T x = phi[0], y = phi[1], z = phi[2];
+  const T c = T(1) - b * theta2;
+  const T bxy = b * x * y, bxz = b * x * z, byz = b * y * z;
+  R[0] = c + b * x * x, R[1] = bxy - a * z, R[2] = bxz + a * y;
+  R[s] = bxy + a * z, R[s + 1] = c + b * y * y, R[s + 2] = byz - a * x;
+  R[2 * s] = bxz - a * y, R[2 * s + 1] = byz + a * x, R[2 * s + 2] = c + b * z * z;
+}
+
+// J_r(phi)^T y = J_l(phi) y = y + a phi x y + b phi x (phi x y).
+template <typename T>
+inline void so3_jr_t(const T* phi, const T* y, T* out) {
+  T sinc, a, b;
+  rotation_coefficients(dot3(phi, phi), sinc, a, b);
+  T py[3], ppy[3];
+  cross3(phi, y, py);
+  cross3(phi, py, ppy);
+  for (int i = 0; i < 3; ++i) out[i] = y[i] + a * py[i] + b * ppy[i];
+}
+
+// (M - M^T)^v of M = R^T G for 3x3 blocks R (row stride sr) and G (row stride sg).
+template <typename T, int sr, int sg>
+inline void skew_of_rt_g(const T* R, const T* G, T* out) {
+  auto m = [&](int i, int j) { return R[i] * G[j] + R[sr + i] * G[sg + j] + R[2 * sr + i] * G[2 * sg + j]; };
+  out[0] = m(2, 1) - m(1, 2);
+  out[1] = m(0, 2) - m(2, 0);
+  out[2] = m(1, 0) - m(0, 1);
+}
+
+// w^ R for a 3x3 block R with row stride sr, into a block with row stride so.
+template <typename T, int sr, int so>
+inline void hat_times(const T* w, const T* R, T* out) {
+  for (int j = 0; j < 3; ++j) {
+    const T r0 = R[j], r1 = R[sr + j], r2 = R[2 * sr + j];
+    out[j] = -w[2] * r1 + w[1] * r2;
+    out[so + j] = w[2] * r0 - w[0] * r2;
+    out[2 * so + j] = -w[1] * r0 + w[0] * r1;
+  }
+}
+
+template <typename T>
+struct SO3 {
+  static constexpr int D = 3, C = 9, N = 3;  // tangent size, stored entries, matrix size
+
+  static void exp(const T* phi, T* X) {
+    const T theta2 = dot3(phi, phi);
+    T a, b, c;
+    rotation_coefficients(theta2, a, b, c);
+    rodrigues<T, 3>(a, b, phi, theta2, X);
+  }
+  static void compose(const T* A, const T* B, T* out) {
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) out[3 * i + j] = A[3 * i] * B[j] + A[3 * i + 1] * B[3 + j] + A[3 * i + 2] * B[6 + j];
+  }
+  static void inverse(const T* X, T* out) {
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) out[3 * i + j] = X[3 * j + i];
+  }
+  static void inverse_adjoint_apply(const T* X, const T* v, T* out) { matvec3_t<T, 3>(X, v, out); }
+  static void inverse_adjoint_transpose_apply(const T* X, const T* g, T* out) { matvec3<T, 3>(X, g, out); }
+  static void adjoint_transpose_apply(const T* X, const T* g, T* out) { matvec3_t<T, 3>(X, g, out); }
+  static void bracket(const T* a, const T* b, T* out) { cross3(a, b, out); }
+  static void ad_transpose_apply(const T* v, const T* g, T* out) { cross3(g, v, out); }
+  static void right_jacobian_transpose_apply(const T* phi, const T* y, T* out) { so3_jr_t(phi, y, out); }
+  // Cotangent of X Exp(eps) from the matrix gradient G (its first C entries, row-major n x n).
+  static void right_tangent_gradient(const T* X, const T* G, T* out) { skew_of_rt_g<T, 3, 3>(X, G, out); }
+  // The tangential matrix gradient (full n x n) whose left cotangent is g: 1/2 g^ R.
+  static void tangential_gradient(const T* X, const T* g, T* G) {
+    const T w[3] = {T(0.5) * g[0], T(0.5) * g[1], T(0.5) * g[2]};
+    hat_times<T, 3, 3>(w, X, G);
+  }
+  static void write_matrix(const T* X, T* out) {
+    for (int i = 0; i < 9; ++i) out[i] = X[i];
+  }
+};
+
+template <typename T>
+struct SE3 {
+  static constexpr int D = 6, C = 12, N = 4;
+
+  static void exp(const T* xi, T* X) {
+    const T* v = xi;
+    const T* w = xi + 3;
+    const T theta2 = dot3(w, w);
+    T a, b, c;
+    rotation_coefficients(theta2, a, b, c);
+    rodrigues<T, 4>(a, b, w, theta2, X);
+    T wv[3], wwv[3];
+    cross3(w, v, wv);
+    cross3(w, wv, wwv);
+    for (int i = 0; i < 3; ++i) X[4 * i + 3] = v[i] + b * wv[i] + c * wwv[i];
+  }
+  static void compose(const T* A, const T* B, T* out) {
+    for (int i = 0; i < 3; ++i) {
+      for (int j = 0; j < 4; ++j) out[4 * i + j] = A[4 * i] * B[j] + A[4 * i + 1] * B[4 + j] + A[4 * i + 2] * B[8 + j];
+      out[4 * i + 3] += A[4 * i + 3];
+    }
+  }
+  static void inverse(const T* X, T* out) {  // [R^T | -R^T p]
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) out[4 * i + j] = X[4 * j + i];
+    const T p[3] = {X[3], X[7], X[11]};
+    T q[3];
+    matvec3_t<T, 4>(X, p, q);
+    for (int i = 0; i < 3; ++i) out[4 * i + 3] = -q[i];
+  }
+  // Adj_{T^-1} [v; w] = [R^T (v - p x w); R^T w]
+  static void inverse_adjoint_apply(const T* X, const T* xi, T* out) {
+    const T p[3] = {X[3], X[7], X[11]};
+    T pw[3], u[3];
+    cross3(p, xi + 3, pw);
+    for (int i = 0; i < 3; ++i) u[i] = xi[i] - pw[i];
+    T w[3];
+    matvec3_t<T, 4>(X, xi + 3, w);
+    matvec3_t<T, 4>(X, u, out);
+    out[3] = w[0], out[4] = w[1], out[5] = w[2];
+  }
+  // Adj_{T^-1}^T g = [R g_v; p x (R g_v) + R g_w]
+  static void inverse_adjoint_transpose_apply(const T* X, const T* g, T* out) {
+    const T p[3] = {X[3], X[7], X[11]};
+    T gv[3], gw[3], pg[3];
+    matvec3<T, 4>(X, g, gv);
+    matvec3<T, 4>(X, g + 3, gw);
+    cross3(p, gv, pg);
+    for (int i = 0; i < 3; ++i) out[i] = gv[i], out[3 + i] = pg[i] + gw[i];
+  }
+  // Adj_T^T g = [R^T g_v; R^T (g_w - p x g_v)]
+  static void adjoint_transpose_apply(const T* X, const T* g, T* out) {
+    const T p[3] = {X[3], X[7], X[11]};
+    T pg[3], u[3], top[3];
+    cross3(p, g, pg);
+    for (int i = 0; i < 3; ++i) u[i] = g[3 + i] - pg[i];
+    matvec3_t<T, 4>(X, g, top);
+    matvec3_t<T, 4>(X, u, out + 3);
+    out[0] = top[0], out[1] = top[1], out[2] = top[2];
+  }
+  // ad_a b = [w_a x v_b + v_a x w_b; w_a x w_b]
+  static void bracket(const T* a, const T* b, T* out) {
+    T x[3], y[3], z[3];
+    cross3(a + 3, b, x);
+    cross3(a, b + 3, y);
+    cross3(a + 3, b + 3, z);
+    for (int i = 0; i < 3; ++i) out[i] = x[i] + y[i], out[3 + i] = z[i];
+  }
+  // ad_xi^T g = [g_v x w; g_v x v + g_w x w]
+  static void ad_transpose_apply(const T* xi, const T* g, T* out) {
+    T x[3], y[3], z[3];
+    cross3(g, xi + 3, x);
+    cross3(g, xi, y);
+    cross3(g + 3, xi + 3, z);
+    for (int i = 0; i < 3; ++i) out[i] = x[i], out[3 + i] = y[i] + z[i];
+  }
+  // J_r(xi)^T y = [J_r(w)^T y_v; Q(xi) y_v + J_r(w)^T y_w] (see component_major/se3.py).
+  static void right_jacobian_transpose_apply(const T* xi, const T* y, T* out) {
+    const T* v = xi;
+    const T* w = xi + 3;
+    const T theta2 = dot3(w, w);
+    T sinc, omc, c1, c2, c3;
+    rotation_coefficients(theta2, sinc, omc, c1);
+    se3_q_coefficients(theta2, c2, c3);
+    const T* yv = y;
+    T vy[3], wy[3], wvy[3], vwy[3], wwy[3], wvwy[3], t1[3], t2[3], t3[3], t4[3];
+    cross3(v, yv, vy);
+    cross3(w, yv, wy);
+    cross3(w, vy, wvy);
+    cross3(v, wy, vwy);
+    cross3(w, wy, wwy);
+    cross3(w, vwy, wvwy);
+    cross3(w, wvy, t1);   // w x (w x (v x y))
+    cross3(v, wwy, t2);   // v x (w x (w x y))
+    cross3(w, t2, t3);    // w x (v x (w x (w x y)))
+    cross3(w, wvwy, t4);  // w x (w x (v x (w x y)))
+    T top[3], rot[3];
+    // J_r(w)^T y = y + omc w x y + c1 w x (w x y)
+    for (int i = 0; i < 3; ++i) top[i] = yv[i] + omc * wy[i] + c1 * wwy[i];
+    so3_jr_t(w, y + 3, rot);
+    for (int i = 0; i < 3; ++i) {
+      const T first = vwy[i] + wvy[i] + wvwy[i];
+      const T second = t1[i] + t2[i] - T(3) * wvwy[i];
+      const T third = t3[i] + t4[i];
+      out[3 + i] = T(0.5) * vy[i] + c1 * first + c2 * second + c3 * third + rot[i];
+      out[i] = top[i];
+    }
+  }
+  // [R^T G_p; (M - M^T)^v], M = R^T G_R
+  static void right_tangent_gradient(const T* X, const T* G, T* out) {
+    const T gp[3] = {G[3], G[7], G[11]};
+    matvec3_t<T, 4>(X, gp, out);
+    skew_of_rt_g<T, 4, 4>(X, G, out + 3);
+  }
+  // [[1/2 (g_w - p x g_v)^ R, g_v], [0, 0]]
+  static void tangential_gradient(const T* X, const T* g, T* G) {
+    const T p[3] = {X[3], X[7], X[11]};
+    T pg[3], w[3];
+    cross3(p, g, pg);
+    for (int i = 0; i < 3; ++i) w[i] = T(0.5) * (g[3 + i] - pg[i]);
+    hat_times<T, 4, 4>(w, X, G);
+    for (int i = 0; i < 3; ++i) G[4 * i + 3] = g[i];
+    for (int j = 0; j < 4; ++j) G[12 + j] = T(0);
+  }
+  static void write_matrix(const T* X, T* out) {
+    for (int i = 0; i < 12; ++i) out[i] = X[i];
+    out[12] = out[13] = out[14] = T(0), out[15] = T(1);
+  }
+};
+
+template <typename T>
+struct SO2 {
+  static constexpr int D = 1, C = 4, N = 2;
+
+  static void exp(const T* theta, T* X) {
+    const T c = std::cos(theta[0]), s = std::sin(theta[0]);
+    X[0] = c, X[1] = -s, X[2] = s, X[3] = c;
+  }
+  static void compose(const T* A, const T* B, T* out) {
+    const T a = A[0] * B[0] + A[1] * B[2], b = A[0] * B[1] + A[1] * B[3];
+    const T c = A[2] * B[0] + A[3] * B[2], d = A[2] * B[1] + A[3] * B[3];
+    out[0] = a, out[1] = b, out[2] = c, out[3] = d;
+  }
+  static void inverse(const T* X, T* out) { out[0] = X[0], out[1] = X[2], out[2] = X[1], out[3] = X[3]; }
+  // SO(2) is abelian: the adjoint actions and Jacobians are identities, the brackets vanish.
+  static void inverse_adjoint_apply(const T*, const T* v, T* out) { out[0] = v[0]; }
+  static void inverse_adjoint_transpose_apply(const T*, const T* g, T* out) { out[0] = g[0]; }
+  static void adjoint_transpose_apply(const T*, const T* g, T* out) { out[0] = g[0]; }
+  static void bracket(const T*, const T*, T* out) { out[0] = T(0); }
+  static void ad_transpose_apply(const T*, const T*, T* out) { out[0] = T(0); }
+  static void right_jacobian_transpose_apply(const T*, const T* y, T* out) { out[0] = y[0]; }
+  // M10 - M01 with M = R^T G
+  static void right_tangent_gradient(const T* R, const T* G, T* out) {
+    out[0] = (R[1] * G[0] + R[3] * G[2]) - (R[0] * G[1] + R[2] * G[3]);
+  }
+  // 1/2 g J R, J R = [[-r10, -r11], [r00, r01]]
+  static void tangential_gradient(const T* R, const T* g, T* G) {
+    const T a = T(0.5) * g[0];
+    G[0] = -a * R[2], G[1] = -a * R[3], G[2] = a * R[0], G[3] = a * R[1];
+  }
+  static void write_matrix(const T* X, T* out) {
+    for (int i = 0; i < 4; ++i) out[i] = X[i];
+  }
+};
+
+template <typename T>
+struct SE2 {
+  static constexpr int D = 3, C = 6, N = 3;
+
+  static T cross2(T ax, T ay, T bx, T by) { return ax * by - ay * bx; }
+
+  static void exp(const T* xi, T* X) {
+    const T vx = xi[0], vy = xi[1], w = xi[2];
+    T sinc, omc, tms;
+    rotation_coefficients(w * w, sinc, omc, tms);
+    const T b = w * omc;  // V(w) = sinc I + b J
+    const T c = std::cos(w), s = std::sin(w);
+    X[0] = c, X[1] = -s, X[2] = sinc * vx - b * vy;
+    X[3] = s, X[4] = c, X[5] = sinc * vy + b * vx;
+  }
+  static void compose(const T* A, const T* B, T* out) {
+    T r[6];
+    for (int i = 0; i < 2; ++i)
+      for (int j = 0; j < 3; ++j) r[3 * i + j] = A[3 * i] * B[j] + A[3 * i + 1] * B[3 + j];
+    r[2] += A[2], r[5] += A[5];
+    for (int i = 0; i < 6; ++i) out[i] = r[i];
+  }
+  static void inverse(const T* X, T* out) {  // [R^T | -R^T p]
+    const T px = X[2], py = X[5];
+    out[0] = X[0], out[1] = X[3], out[3] = X[1], out[4] = X[4];
+    out[2] = -(X[0] * px + X[3] * py);
+    out[5] = -(X[1] * px + X[4] * py);
+  }
+  // Adj_{T^-1} [v; w] = [R^T (v + w J p); w], J p = [-p_y, p_x]
+  static void inverse_adjoint_apply(const T* X, const T* xi, T* out) {
+    const T ux = xi[0] - xi[2] * X[5], uy = xi[1] + xi[2] * X[2];
+    const T w = xi[2];
+    out[0] = X[0] * ux + X[3] * uy;
+    out[1] = X[1] * ux + X[4] * uy;
+    out[2] = w;
+  }
+  // Adj_{T^-1}^T g = [R g_v; p x (R g_v) + g_w]
+  static void inverse_adjoint_transpose_apply(const T* X, const T* g, T* out) {
+    const T gx = X[0] * g[0] + X[1] * g[1], gy = X[3] * g[0] + X[4] * g[1];
+    const T w = cross2(X[2], X[5], gx, gy) + g[2];
+    out[0] = gx, out[1] = gy, out[2] = w;
+  }
+  // Adj_T^T g = [R^T g_v; g_w - p x g_v]
+  static void adjoint_transpose_apply(const T* X, const T* g, T* out) {
+    const T w = g[2] - cross2(X[2], X[5], g[0], g[1]);
+    const T x = X[0] * g[0] + X[3] * g[1], y = X[1] * g[0] + X[4] * g[1];
+    out[0] = x, out[1] = y, out[2] = w;
+  }
+  // ad_a b = [w_b a_y - w_a b_y, w_a b_x - w_b a_x, 0]
+  static void bracket(const T* a, const T* b, T* out) {
+    const T x = b[2] * a[1] - a[2] * b[1], y = a[2] * b[0] - b[2] * a[0];
+    out[0] = x, out[1] = y, out[2] = T(0);
+  }
+  // ad_xi^T g = [w g_y, -w g_x, g_v x v]
+  static void ad_transpose_apply(const T* xi, const T* g, T* out) {
+    const T x = xi[2] * g[1], y = -xi[2] * g[0], w = cross2(g[0], g[1], xi[0], xi[1]);
+    out[0] = x, out[1] = y, out[2] = w;
+  }
+  // J_r(xi)^T y = [V(w) y_v; y_w + c2 w (v . y_v) + c1 (v x y_v)]
+  static void right_jacobian_transpose_apply(const T* xi, const T* y, T* out) {
+    const T vx = xi[0], vy = xi[1], w = xi[2];
+    T sinc, omc, tms;
+    rotation_coefficients(w * w, sinc, omc, tms);
+    const T b = w * omc;
+    const T x = sinc * y[0] - b * y[1], yy = sinc * y[1] + b * y[0];
+    const T last = y[2] + w * tms * (vx * y[0] + vy * y[1]) + omc * cross2(vx, vy, y[0], y[1]);
+    out[0] = x, out[1] = yy, out[2] = last;
+  }
+  // [R^T G_p; M10 - M01], M = R^T G_R
+  static void right_tangent_gradient(const T* X, const T* G, T* out) {
+    const T px = X[0] * G[2] + X[3] * G[5], py = X[1] * G[2] + X[4] * G[5];
+    const T m10 = X[1] * G[0] + X[4] * G[3], m01 = X[0] * G[1] + X[3] * G[4];
+    out[0] = px, out[1] = py, out[2] = m10 - m01;
+  }
+  // [[a J R, g_v], [0, 0]], a = 1/2 (g_w - p x g_v)
+  static void tangential_gradient(const T* X, const T* g, T* G) {
+    const T a = T(0.5) * (g[2] - cross2(X[2], X[5], g[0], g[1]));
+    G[0] = -a * X[3], G[1] = -a * X[4], G[2] = g[0];
+    G[3] = a * X[0], G[4] = a * X[1], G[5] = g[1];
+    G[6] = G[7] = G[8] = T(0);
+  }
+  static void write_matrix(const T* X, T* out) {
+    for (int i = 0; i < 6; ++i) out[i] = X[i];
+    out[6] = out[7] = T(0), out[8] = T(1);
+  }
+};
+
+}  // namespace native
+}  // namespace torchspline

@@ -1,0 +1,220 @@
+// The per-query recursions of a cumulative spline on a matrix Lie group, and their reverse.
+//
+// A line-by-line port of recursive_forward / recursive_backward in torchspline/splines/_lie_group.py
+// (whose module docstring derives them: Sommer et al., CVPR 2020, Theorems 5.2-5.6, plus the jerk
+// recursion), on one query at a time with everything on the stack: no heap allocation per query.
+// Absent cotangents are zeros here, which gives the same values as the torch code's None branches.
+#pragma once
+
+#include <cstdint>
+
+#include "groups.h"
+
+namespace torchspline {
+namespace native {
+
+constexpr int kMaxOrder = 16;  // orders 2..16 run natively; higher orders use the torch kernels
+constexpr int kMaxRows = 5;    // weights lambda^(r) for r = 0..4 (jerk, plus one for d/du)
+
+template <typename T>
+struct Weights {
+  // lam[r][j] = d^r lambda_{j+1} / du^r at u, j = 0..k-2 (cumulative), or w[r][j], j = 0..k-1 (R^d).
+  T lam[kMaxRows][kMaxOrder];
+};
+
+// lam[r][j - first] = sum_i coefficients[r, j, i] u^i for j = first..k-1, r < rows.
+template <typename T>
+inline void blend_weights(const T* coefficients, int k, int rows, int first, T u, Weights<T>& w) {
+  T powers[kMaxOrder];
+  powers[0] = T(1);
+  for (int i = 1; i < k; ++i) powers[i] = powers[i - 1] * u;
+  for (int r = 0; r < rows; ++r)
+    for (int j = first; j < k; ++j) {
+      const T* c = coefficients + (static_cast<int64_t>(r) * k + j) * k;
+      T s = T(0);
+      for (int i = 0; i < k; ++i) s += c[i] * powers[i];
+      w.lam[r][j - first] = s;
+    }
+}
+
+template <class G, typename T>
+struct LieState {
+  static constexpr int D = G::D, C = G::C;
+  T A[kMaxOrder][C];
+  T value[C];
+  T omega[kMaxOrder][D], omega_dot[kMaxOrder][D], abar[kMaxOrder][D], bbar[kMaxOrder][D];
+  T out[4][D];  // omega, omega_dot, omega_ddot of the last step (u-derivatives)
+};
+
+template <int D, typename T>
+inline void axpy(T* acc, T a, const T* x) {
+  for (int i = 0; i < D; ++i) acc[i] += a * x[i];
+}
+
+template <int D, typename T>
+inline T dot(const T* a, const T* b) {
+  T s = T(0);
+  for (int i = 0; i < D; ++i) s += a[i] * b[i];
+  return s;
+}
+
+// value = X0 A_1 ... A_{k-1} and omega, omega_dot, omega_ddot up to R (Theorems 5.2/5.3 and jerk).
+template <class G, typename T>
+inline void lie_forward_query(int k, int R, const T* X0, const T* d, const Weights<T>& w, LieState<G, T>& st) {
+  constexpr int D = G::D, C = G::C;
+  const int steps = k - 1;
+  T value[C], tmp[C];
+  for (int i = 0; i < C; ++i) value[i] = X0[i];
+  for (int j = 0; j < steps; ++j) {
+    T phi[D];
+    for (int i = 0; i < D; ++i) phi[i] = w.lam[0][j] * d[j * D + i];
+    G::exp(phi, st.A[j]);
+    G::compose(value, st.A[j], tmp);
+    for (int i = 0; i < C; ++i) value[i] = tmp[i];
+  }
+  for (int i = 0; i < C; ++i) st.value[i] = value[i];
+  if (R == 0) return;
+  T om[D] = {}, omd[D] = {}, omdd[D] = {};
+  for (int j = 0; j < steps; ++j) {
+    const T* dj = d + j * D;
+    const T l1 = w.lam[1][j];
+    T t[D];
+    if (j) {
+      G::inverse_adjoint_apply(st.A[j], om, t);
+      for (int i = 0; i < D; ++i) om[i] = t[i] + l1 * dj[i];
+    } else {
+      for (int i = 0; i < D; ++i) om[i] = l1 * dj[i];
+    }
+    if (R >= 2) {
+      const T l2 = w.lam[2][j];
+      T abar[D] = {}, br[D] = {}, nomd[D];
+      if (j) {
+        G::inverse_adjoint_apply(st.A[j], omd, abar);
+        G::bracket(om, dj, br);
+        for (int i = 0; i < D; ++i) nomd[i] = abar[i] + l1 * br[i] + l2 * dj[i];
+      } else {
+        for (int i = 0; i < D; ++i) nomd[i] = l2 * dj[i];
+      }
+      if (R >= 3) {
+        const T l3 = w.lam[3][j];
+        T bbar[D] = {};
+        if (j) {
+          G::inverse_adjoint_apply(st.A[j], omdd, bbar);
+          T mixed[D], br2[D];
+          for (int i = 0; i < D; ++i) mixed[i] = nomd[i] + abar[i];
+          G::bracket(mixed, dj, br2);
+          for (int i = 0; i < D; ++i) omdd[i] = bbar[i] + l2 * br[i] + l1 * br2[i] + l3 * dj[i];
+        } else {
+          for (int i = 0; i < D; ++i) omdd[i] = l3 * dj[i];
+        }
+        for (int i = 0; i < D; ++i) st.bbar[j][i] = bbar[i];
+      }
+      for (int i = 0; i < D; ++i) omd[i] = nomd[i], st.abar[j][i] = abar[i], st.omega_dot[j][i] = nomd[i];
+    }
+    for (int i = 0; i < D; ++i) st.omega[j][i] = om[i];
+  }
+  for (int i = 0; i < D; ++i) st.out[1][i] = om[i], st.out[2][i] = omd[i], st.out[3][i] = omdd[i];
+}
+
+// Cotangents in (g[0]: right tangent of the value, g[1..3]: u-derivatives; has[r] says which are
+// present) -> g_d[j] (k-1 rows of D), g_eta (D, the first knot's right tangent) and dL/du.
+template <class G, typename T>
+inline T lie_backward_query(int k, int top, const T* d, const Weights<T>& w, const LieState<G, T>& st, const T (*g)[G::D],
+                            const bool* has, bool need_u, T* g_d, T* g_eta) {
+  constexpr int D = G::D;
+  const int steps = k - 1;
+  T gV[D] = {}, gw[D] = {}, gwd[D] = {}, gwdd[D] = {};
+  const bool hV = has[0], hW = top >= 1, hWd = top >= 2, hWdd = top >= 3;
+  if (hV)
+    for (int i = 0; i < D; ++i) gV[i] = g[0][i];
+  if (top >= 1 && has[1])
+    for (int i = 0; i < D; ++i) gw[i] = g[1][i];
+  if (top >= 2 && has[2])
+    for (int i = 0; i < D; ++i) gwd[i] = g[2][i];
+  if (top >= 3 && has[3])
+    for (int i = 0; i < D; ++i) gwdd[i] = g[3][i];
+  T grad_u = T(0);
+  for (int j = steps - 1; j >= 0; --j) {
+    const T* dj = d + j * D;
+    const T l0 = w.lam[0][j], l1 = top >= 1 ? w.lam[1][j] : T(0), l2 = top >= 2 ? w.lam[2][j] : T(0);
+    const T l3 = top >= 3 ? w.lam[3][j] : T(0);
+    T gd[D] = {}, y[D] = {}, glam[4] = {};
+    T g_abar[D] = {}, t[D], t2[D];
+    const T* w1 = st.omega[j];
+    if (hWdd) {  // omega_ddot = bbar + l2 [omega, d] + l1 [omega_dot + abar, d] + l3 d
+      const T* wd1 = st.omega_dot[j];
+      T mixed[D];
+      for (int i = 0; i < D; ++i) mixed[i] = wd1[i] + st.abar[j][i];
+      T pulled[D];
+      G::ad_transpose_apply(dj, gwdd, pulled);  // the VJP of [., d] is -ad_d^T
+      for (int i = 0; i < D; ++i) gw[i] -= l2 * pulled[i], gwd[i] -= l1 * pulled[i];
+      if (j)
+        for (int i = 0; i < D; ++i) g_abar[i] = -l1 * pulled[i];
+      G::ad_transpose_apply(w1, gwdd, t);
+      G::ad_transpose_apply(mixed, gwdd, t2);
+      for (int i = 0; i < D; ++i) gd[i] = l3 * gwdd[i] + l2 * t[i] + l1 * t2[i];
+      if (need_u) {
+        glam[3] = dot<D>(gwdd, dj);
+        G::bracket(w1, dj, t);
+        glam[2] = dot<D>(gwdd, t);
+        G::bracket(mixed, dj, t);
+        glam[1] = dot<D>(gwdd, t);
+      }
+      if (j) {
+        G::ad_transpose_apply(st.bbar[j], gwdd, t);
+        for (int i = 0; i < D; ++i) y[i] += t[i];
+        G::inverse_adjoint_transpose_apply(st.A[j], gwdd, t);
+        for (int i = 0; i < D; ++i) gwdd[i] = t[i];
+      }
+    }
+    if (hWd) {  // omega_dot = l1 [omega, d] + abar + l2 d
+      T pulled[D];
+      G::ad_transpose_apply(dj, gwd, pulled);
+      for (int i = 0; i < D; ++i) gw[i] -= l1 * pulled[i];
+      G::ad_transpose_apply(w1, gwd, t);
+      for (int i = 0; i < D; ++i) gd[i] += l2 * gwd[i] + l1 * t[i];
+      if (need_u) {
+        glam[2] += dot<D>(gwd, dj);
+        G::bracket(w1, dj, t);
+        glam[1] += dot<D>(gwd, t);
+      }
+      if (j) {
+        for (int i = 0; i < D; ++i) g_abar[i] += gwd[i];
+        G::ad_transpose_apply(st.abar[j], g_abar, t);
+        for (int i = 0; i < D; ++i) y[i] += t[i];
+        G::inverse_adjoint_transpose_apply(st.A[j], g_abar, gwd);
+      }
+    }
+    if (hW) {  // omega = omega_bar + l1 d
+      for (int i = 0; i < D; ++i) gd[i] += l1 * gw[i];
+      if (need_u) glam[1] += dot<D>(gw, dj);
+      if (j) {
+        T wbar[D];
+        for (int i = 0; i < D; ++i) wbar[i] = w1[i] - l1 * dj[i];
+        G::ad_transpose_apply(wbar, gw, t);
+        for (int i = 0; i < D; ++i) y[i] += t[i];
+        G::inverse_adjoint_transpose_apply(st.A[j], gw, t);
+        for (int i = 0; i < D; ++i) gw[i] = t[i];
+      }
+    }
+    if (hV) {
+      for (int i = 0; i < D; ++i) y[i] += gV[i];
+      G::inverse_adjoint_transpose_apply(st.A[j], gV, t);
+      for (int i = 0; i < D; ++i) gV[i] = t[i];
+    }
+    // everything that reaches d_j and lambda_j through A_j = Exp(lambda_j d_j)
+    T phi[D];
+    for (int i = 0; i < D; ++i) phi[i] = dj[i] * l0;
+    G::right_jacobian_transpose_apply(phi, y, t);
+    for (int i = 0; i < D; ++i) g_d[j * D + i] = gd[i] + l0 * t[i];
+    if (need_u) {
+      glam[0] = dot<D>(y, dj);
+      for (int r = 0; r <= top; ++r) grad_u += glam[r] * w.lam[r + 1][j];
+    }
+  }
+  for (int i = 0; i < D; ++i) g_eta[i] = gV[i];
+  return grad_u;
+}
+
+}  // namespace native
+}  // namespace torchspline

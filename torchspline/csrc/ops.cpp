@@ -1,0 +1,645 @@
+// torch custom operators torchspline::lie_forward / lie_backward / lie_jacobians / rd_forward /
+// rd_backward: the native CPU kernels behind ts.set_kernels("native") (torchspline/splines/_native.py).
+//
+// Layout: knots (Bk, N, n, n) or points (Bk, N, d) and knot differences (Bk, N-1, D), contiguous;
+// segment indices and unit times (Bq, M); outputs (batch, M, ...). Output batch entry b reads the
+// knots of knot_batch[b] and the times of time_batch[b]; an empty map means b itself, or 0 when that
+// side has a single batch entry (shared times, shared knots).
+//
+// Threads: one parallel region per phase (per call: one for a forward, two or three for a
+// backward), over blocks of queries that the threads take from a shared counter, so a thread that
+// the OS deschedules (another process on the machine) delays its current block only, not a static
+// share of the call. Small calls (below one block) run on the calling thread with no region at all.
+#include <ATen/Parallel.h>
+#include <ATen/core/Tensor.h>
+#include <ATen/ops/empty.h>
+#include <ATen/ops/zeros.h>
+#include <Python.h>
+#include <torch/library.h>
+
+#include <algorithm>
+#include <atomic>
+#include <optional>
+#include <vector>
+
+#include "groups.h"
+#include "lie_kernel.h"
+
+namespace torchspline {
+namespace native {
+namespace {
+
+using at::Tensor;
+
+constexpr int64_t kBlock = 256;  // queries per block of work
+
+enum GroupId : int64_t { kSO3 = 0, kSE3 = 1, kSO2 = 2, kSE2 = 3 };
+
+// Runs f(participant, block) for every block in [0, blocks); participants take blocks dynamically.
+template <class F>
+void run_blocks(int64_t blocks, F&& f) {
+  const int64_t participants = std::min<int64_t>(at::get_num_threads(), blocks);
+  if (participants <= 1 || at::in_parallel_region()) {
+    for (int64_t i = 0; i < blocks; ++i) f(0, i);
+    return;
+  }
+  std::atomic<int64_t> next{0};
+  at::parallel_for(0, participants, 1, [&](int64_t begin, int64_t end) {
+    for (int64_t p = begin; p < end; ++p)
+      for (int64_t i = next.fetch_add(1, std::memory_order_relaxed); i < blocks; i = next.fetch_add(1, std::memory_order_relaxed))
+        f(p, i);
+  });
+}
+
+int64_t participants_for(int64_t blocks) {
+  if (at::in_parallel_region()) return 1;
+  return std::max<int64_t>(1, std::min<int64_t>(at::get_num_threads(), blocks));
+}
+
+// Which knot / time batch entry output batch entry b uses.
+struct BatchMap {
+  const int64_t* map = nullptr;
+  int64_t size = 1;
+  int64_t operator()(int64_t b) const { return map ? map[b] : (size == 1 ? 0 : b); }
+  bool identity(int64_t batch) const { return map == nullptr && size == batch; }
+};
+
+BatchMap batch_map(const Tensor& map, int64_t size, int64_t batch, const char* what) {
+  BatchMap m;
+  m.size = size;
+  if (map.numel()) {
+    TORCH_CHECK(map.scalar_type() == at::kLong && map.dim() == 1 && map.size(0) == batch && map.is_contiguous(),
+                "torchspline: ", what, " map must be a contiguous long tensor of length ", batch);
+    m.map = map.data_ptr<int64_t>();
+    for (int64_t b = 0; b < batch; ++b)
+      TORCH_CHECK(m.map[b] >= 0 && m.map[b] < size, "torchspline: ", what, " map entry out of range");
+  } else {
+    TORCH_CHECK(size == 1 || size == batch, "torchspline: ", what, " batch ", size, " does not match the output batch ", batch);
+  }
+  return m;
+}
+
+struct Queries {
+  const int64_t* start;
+  int64_t M, batch;
+  BatchMap knots, times;
+};
+
+void check_cpu_float(const Tensor& x, at::ScalarType dtype, const char* name) {
+  TORCH_CHECK(x.device().is_cpu(), "torchspline native kernels: ", name, " must be on the CPU (other devices use the torch kernels)");
+  TORCH_CHECK(x.scalar_type() == dtype, "torchspline native kernels: ", name, " must be ", dtype, ", got ", x.scalar_type());
+}
+
+Queries check_queries(const Tensor& start, const Tensor& u, int64_t knot_batch, int64_t batch, const Tensor& knot_map,
+                      const Tensor& time_map) {
+  TORCH_CHECK(start.dim() == 2 && start.scalar_type() == at::kLong && start.is_contiguous() && start.device().is_cpu(),
+              "torchspline native kernels: start must be a contiguous CPU long tensor (Bq, M)");
+  TORCH_CHECK(u.sizes() == start.sizes() && u.is_contiguous(), "torchspline native kernels: u must be contiguous, shaped like start");
+  TORCH_CHECK(batch >= 0, "torchspline native kernels: negative batch");
+  Queries q;
+  q.start = start.data_ptr<int64_t>();
+  q.M = start.size(1);
+  q.batch = batch;
+  q.knots = batch_map(knot_map, knot_batch, batch, "knot batch");
+  q.times = batch_map(time_map, start.size(0), batch, "time batch");
+  return q;
+}
+
+int check_order(const Tensor& coefficients, int64_t rows_needed, at::ScalarType dtype) {
+  check_cpu_float(coefficients, dtype, "coefficients");
+  TORCH_CHECK(coefficients.dim() == 3 && coefficients.size(1) == coefficients.size(2) && coefficients.is_contiguous(),
+              "torchspline native kernels: coefficients must be a contiguous (R+1, k, k) stack");
+  const int64_t k = coefficients.size(1);
+  TORCH_CHECK(k >= 2 && k <= kMaxOrder, "torchspline native kernels: order ", k, " outside 2..", kMaxOrder);
+  TORCH_CHECK(coefficients.size(0) >= rows_needed && rows_needed <= kMaxRows,
+              "torchspline native kernels: the coefficient stack needs ", rows_needed, " rows");
+  return static_cast<int>(k);
+}
+
+// The segment index of query (b, m), or -1 (counted in `bad`) outside [0, N - k].
+inline int64_t segment(const Queries& q, int64_t b, int64_t m, int64_t last, std::atomic<int64_t>& bad) {
+  const int64_t s = q.start[q.times(b) * q.M + m];
+  if (s < 0 || s > last) {
+    bad.fetch_add(1, std::memory_order_relaxed);
+    return -1;
+  }
+  return s;
+}
+
+void check_segments(const std::atomic<int64_t>& bad, int64_t last) {
+  TORCH_CHECK(bad.load() == 0, "torchspline native kernels: ", bad.load(), " segment indices outside [0, ", last, "]");
+}
+
+Tensor optional_contiguous(const std::optional<Tensor>& g, at::ScalarType dtype, const char* name) {
+  if (!g.has_value() || !g->defined()) return Tensor();
+  check_cpu_float(*g, dtype, name);
+  return g->contiguous();
+}
+
+// ---- Lie groups ---------------------------------------------------------------------------------
+struct LieInputs {
+  Tensor knots, differences;
+  int64_t knot_batch, N;
+};
+
+template <class G>
+LieInputs check_lie(const Tensor& knots, const Tensor& differences, at::ScalarType dtype) {
+  check_cpu_float(knots, dtype, "knots");
+  check_cpu_float(differences, dtype, "differences");
+  TORCH_CHECK(knots.dim() == 4 && knots.size(2) == G::N && knots.size(3) == G::N && knots.is_contiguous(),
+              "torchspline native kernels: knots must be contiguous (Bk, N, ", G::N, ", ", G::N, ")");
+  const int64_t Bk = knots.size(0), N = knots.size(1);
+  TORCH_CHECK(differences.dim() == 3 && differences.size(0) == Bk && differences.size(1) == N - 1 && differences.size(2) == G::D &&
+                  differences.is_contiguous(),
+              "torchspline native kernels: differences must be contiguous (Bk, N-1, ", G::D, ")");
+  return {knots, differences, Bk, N};
+}
+
+template <class G, typename T>
+std::vector<Tensor> lie_forward_impl(const Tensor& knots, const Tensor& differences, const Tensor& start, const Tensor& u,
+                                     const Tensor& coefficients, int64_t R, int64_t batch, const Tensor& knot_map,
+                                     const Tensor& time_map) {
+  constexpr int D = G::D, C = G::C, n = G::N;
+  const auto dtype = knots.scalar_type();
+  auto in = check_lie<G>(knots, differences, dtype);
+  check_cpu_float(u, dtype, "u");
+  TORCH_CHECK(R >= 0 && R <= 3, "torchspline native kernels: derivatives must be 0..3");
+  const int k = check_order(coefficients, R + 1, dtype);
+  TORCH_CHECK(in.N >= k, "torchspline native kernels: ", in.N, " knots, order ", k);
+  const Queries q = check_queries(start, u, in.knot_batch, batch, knot_map, time_map);
+  const int64_t M = q.M, last = in.N - k;
+  std::vector<Tensor> outputs;
+  outputs.push_back(at::empty({batch, M, n, n}, knots.options()));
+  for (int64_t r = 1; r <= R; ++r) outputs.push_back(at::empty({batch, M, D}, knots.options()));
+  const T* X = knots.data_ptr<T>();
+  const T* dd = differences.data_ptr<T>();
+  const T* uu = u.data_ptr<T>();
+  const T* coef = coefficients.data_ptr<T>();
+  T* value = outputs[0].data_ptr<T>();
+  T* deriv[4] = {nullptr, nullptr, nullptr, nullptr};
+  for (int64_t r = 1; r <= R; ++r) deriv[r] = outputs[r].data_ptr<T>();
+  const int64_t total = batch * M, blocks = (total + kBlock - 1) / kBlock;
+  std::atomic<int64_t> bad{0};
+  run_blocks(blocks, [&](int64_t, int64_t block) {
+    LieState<G, T> st;
+    Weights<T> w;
+    for (int64_t o = block * kBlock, end = std::min(total, o + kBlock); o < end; ++o) {
+      const int64_t b = o / M, m = o - b * M;
+      const int64_t s = segment(q, b, m, last, bad);
+      if (s < 0) continue;
+      const int64_t kb = q.knots(b);
+      blend_weights(coef, k, static_cast<int>(R) + 1, 1, uu[q.times(b) * M + m], w);
+      const T* X0 = X + (kb * in.N + s) * n * n;
+      const T* d = dd + (kb * (in.N - 1) + s) * D;
+      lie_forward_query<G, T>(k, static_cast<int>(R), X0, d, w, st);
+      G::write_matrix(st.value, value + o * n * n);
+      for (int64_t r = 1; r <= R; ++r)
+        for (int i = 0; i < D; ++i) deriv[r][o * D + i] = st.out[r][i];
+    }
+  });
+  check_segments(bad, last);
+  (void)C;
+  return outputs;
+}
+
+// Gathers the per-query cotangents of the knot differences and of the first window knots, then
+// maps them to the knots: z_m = K_m^T g_m (K_m = J_r^-1(d_m) Adj_{X_{m+1}^-1}, from `pullback`),
+// left cotangent of knot n = z_{n-1} - z_n + g_first_n, returned as the tangential matrix gradient.
+template <class G, typename T>
+std::tuple<Tensor, Tensor> lie_backward_impl(const Tensor& knots, const Tensor& differences, const Tensor& pullback,
+                                             const Tensor& start, const Tensor& u, const Tensor& coefficients, int64_t top,
+                                             const std::optional<Tensor>& grad_value, const std::optional<Tensor>& grad_velocity,
+                                             const std::optional<Tensor>& grad_acceleration,
+                                             const std::optional<Tensor>& grad_jerk, bool need_u, bool need_knots, int64_t batch,
+                                             const Tensor& knot_map, const Tensor& time_map) {
+  constexpr int D = G::D, C = G::C, n = G::N;
+  const auto dtype = knots.scalar_type();
+  auto in = check_lie<G>(knots, differences, dtype);
+  check_cpu_float(u, dtype, "u");
+  TORCH_CHECK(top >= 0 && top <= 3, "torchspline native kernels: top must be 0..3");
+  const int k = check_order(coefficients, top + 2, dtype);
+  TORCH_CHECK(in.N >= k, "torchspline native kernels: ", in.N, " knots, order ", k);
+  const Queries q = check_queries(start, u, in.knot_batch, batch, knot_map, time_map);
+  const int64_t M = q.M, N = in.N, Bk = in.knot_batch, last = N - k;
+  Tensor g[4] = {optional_contiguous(grad_value, dtype, "grad_value"), optional_contiguous(grad_velocity, dtype, "grad_velocity"),
+                 optional_contiguous(grad_acceleration, dtype, "grad_acceleration"), optional_contiguous(grad_jerk, dtype, "grad_jerk")};
+  bool has[4];
+  const T* gp[4];
+  for (int r = 0; r < 4; ++r) {
+    has[r] = g[r].defined() && r <= top;
+    gp[r] = has[r] ? g[r].data_ptr<T>() : nullptr;
+    if (has[r]) {
+      const int64_t per = r == 0 ? n * n : D;
+      TORCH_CHECK(g[r].numel() == batch * M * per, "torchspline native kernels: cotangent ", r, " has ", g[r].numel(),
+                  " entries, expected ", batch * M * per);
+    }
+  }
+  if (need_knots) {
+    check_cpu_float(pullback, dtype, "pullback");
+    TORCH_CHECK(pullback.dim() == 4 && pullback.size(0) == Bk && pullback.size(1) == N - 1 && pullback.size(2) == D &&
+                    pullback.size(3) == D && pullback.is_contiguous(),
+                "torchspline native kernels: pullback must be contiguous (Bk, N-1, D, D)");
+  }
+  Tensor grad_u = need_u ? at::empty({batch, M}, knots.options()) : at::empty({0}, knots.options());
+  T* gu = need_u ? grad_u.data_ptr<T>() : nullptr;
+  const T* X = knots.data_ptr<T>();
+  const T* dd = differences.data_ptr<T>();
+  const T* uu = u.data_ptr<T>();
+  const T* coef = coefficients.data_ptr<T>();
+  const int64_t total = batch * M;
+  const int64_t per_knot_batch = (N - 1) * D + N * D;  // accumulators: differences, then first knots
+  // Whole trajectories per block when there are many (no two blocks share knots), else query blocks
+  // with one accumulator per participant, summed afterwards.
+  const bool by_trajectory = q.knots.identity(batch) && batch >= 8 * at::get_num_threads();
+  const int64_t blocks = by_trajectory ? batch : (total + kBlock - 1) / kBlock;
+  const int64_t copies = (!need_knots || by_trajectory) ? 1 : participants_for(blocks);
+  Tensor acc = need_knots ? at::zeros({copies, Bk, per_knot_batch}, knots.options()) : Tensor();
+  T* acc_base = need_knots ? acc.data_ptr<T>() : nullptr;
+  std::atomic<int64_t> bad{0};
+  auto query = [&](int64_t p, int64_t o, LieState<G, T>& st, Weights<T>& w) {
+    const int64_t b = o / M, m = o - b * M;
+    const int64_t s = segment(q, b, m, last, bad);
+    if (s < 0) return;
+    const int64_t kb = q.knots(b);
+    blend_weights(coef, k, static_cast<int>(top) + 2, 1, uu[q.times(b) * M + m], w);
+    const T* X0 = X + (kb * N + s) * n * n;
+    const T* d = dd + (kb * (N - 1) + s) * D;
+    lie_forward_query<G, T>(k, static_cast<int>(top), X0, d, w, st);
+    T cot[4][D] = {};
+    if (has[0]) G::right_tangent_gradient(st.value, gp[0] + o * n * n, cot[0]);
+    for (int r = 1; r <= top; ++r)
+      if (has[r])
+        for (int i = 0; i < D; ++i) cot[r][i] = gp[r][o * D + i];
+    T g_d[kMaxOrder * D], g_eta[D];
+    const T du = lie_backward_query<G, T>(k, static_cast<int>(top), d, w, st, cot, has, need_u, g_d, g_eta);
+    if (need_u) gu[o] = du;
+    if (!need_knots) return;
+    T* a = acc_base + (p * Bk + kb) * per_knot_batch;
+    T* a_diff = a + s * D;
+    for (int i = 0; i < (k - 1) * D; ++i) a_diff[i] += g_d[i];
+    if (has[0]) {
+      T first[D];
+      G::inverse_adjoint_transpose_apply(X0, g_eta, first);
+      T* a_first = a + (N - 1) * D + s * D;
+      for (int i = 0; i < D; ++i) a_first[i] += first[i];
+    }
+  };
+  run_blocks(blocks, [&](int64_t p, int64_t block) {
+    LieState<G, T> st;
+    Weights<T> w;
+    if (by_trajectory) {
+      for (int64_t o = block * M, end = o + M; o < end; ++o) query(0, o, st, w);
+    } else {
+      for (int64_t o = block * kBlock, end = std::min(total, o + kBlock); o < end; ++o) query(p, o, st, w);
+    }
+  });
+  check_segments(bad, last);
+  if (!need_knots) return {at::empty({0}, knots.options()), grad_u};
+  // Sum the participants' accumulators, then the O(N) map to the knots, in parallel over knots.
+  Tensor grad_knots = at::empty({Bk, N, n, n}, knots.options());
+  T* gk = grad_knots.data_ptr<T>();
+  const T* K = pullback.data_ptr<T>();
+  const int64_t knot_total = Bk * N, knot_blocks = (knot_total + kBlock - 1) / kBlock;
+  auto z = [&](int64_t kb, int64_t m, T* out) {  // K_m^T (sum over copies of g_diff_m)
+    T gsum[D] = {};
+    for (int64_t c = 0; c < copies; ++c) {
+      const T* a = acc_base + (c * Bk + kb) * per_knot_batch + m * D;
+      for (int i = 0; i < D; ++i) gsum[i] += a[i];
+    }
+    const T* Km = K + (kb * (N - 1) + m) * D * D;
+    for (int c = 0; c < D; ++c) {
+      T s = T(0);
+      for (int a = 0; a < D; ++a) s += Km[a * D + c] * gsum[a];
+      out[c] = s;
+    }
+  };
+  run_blocks(knot_blocks, [&](int64_t, int64_t block) {
+    for (int64_t i = block * kBlock, end = std::min(knot_total, i + kBlock); i < end; ++i) {
+      const int64_t kb = i / N, j = i - kb * N;
+      T left[D] = {}, zz[D];
+      if (j >= 1) {
+        z(kb, j - 1, zz);
+        for (int c = 0; c < D; ++c) left[c] += zz[c];
+      }
+      if (j <= N - 2) {
+        z(kb, j, zz);
+        for (int c = 0; c < D; ++c) left[c] -= zz[c];
+      }
+      for (int64_t c = 0; c < copies; ++c) {
+        const T* a = acc_base + (c * Bk + kb) * per_knot_batch + (N - 1) * D + j * D;
+        for (int e = 0; e < D; ++e) left[e] += a[e];
+      }
+      G::tangential_gradient(X + i * n * n, left, gk + i * n * n);
+    }
+  });
+  (void)C;
+  return {grad_knots, grad_u};
+}
+
+// Blocks (batch, M, k, D, D) of value (left error), d/du, ... w.r.t. left perturbations of the k
+// window knots: one reverse pass per output component (probe e_a; the value's probes are the rows
+// of Adj_X, as the left error is Adj_X times the right one), mapped to the window knots with K.
+template <class G, typename T>
+std::vector<Tensor> lie_jacobians_impl(const Tensor& knots, const Tensor& differences, const Tensor& pullback,
+                                       const Tensor& start, const Tensor& u, const Tensor& coefficients, int64_t R,
+                                       int64_t batch, const Tensor& knot_map, const Tensor& time_map) {
+  constexpr int D = G::D, n = G::N;
+  const auto dtype = knots.scalar_type();
+  auto in = check_lie<G>(knots, differences, dtype);
+  check_cpu_float(u, dtype, "u");
+  check_cpu_float(pullback, dtype, "pullback");
+  TORCH_CHECK(R >= 0 && R <= 3, "torchspline native kernels: derivatives must be 0..3");
+  const int k = check_order(coefficients, R + 1, dtype);
+  const int64_t N = in.N, last = N - k;
+  TORCH_CHECK(N >= k, "torchspline native kernels: ", N, " knots, order ", k);
+  TORCH_CHECK(pullback.dim() == 4 && pullback.size(0) == in.knot_batch && pullback.size(1) == N - 1 && pullback.is_contiguous(),
+              "torchspline native kernels: pullback must be contiguous (Bk, N-1, D, D)");
+  const Queries q = check_queries(start, u, in.knot_batch, batch, knot_map, time_map);
+  const int64_t M = q.M;
+  std::vector<Tensor> blocks_out;
+  std::vector<T*> out;
+  for (int64_t r = 0; r <= R; ++r) {
+    blocks_out.push_back(at::empty({batch, M, k, D, D}, knots.options()));
+    out.push_back(blocks_out.back().template data_ptr<T>());
+  }
+  const T* X = knots.data_ptr<T>();
+  const T* dd = differences.data_ptr<T>();
+  const T* K = pullback.data_ptr<T>();
+  const T* uu = u.data_ptr<T>();
+  const T* coef = coefficients.data_ptr<T>();
+  const int64_t total = batch * M, nblocks = (total + kBlock - 1) / kBlock;
+  std::atomic<int64_t> bad{0};
+  run_blocks(nblocks, [&](int64_t, int64_t block) {
+    LieState<G, T> st;
+    Weights<T> w;
+    for (int64_t o = block * kBlock, end = std::min(total, o + kBlock); o < end; ++o) {
+      const int64_t b = o / M, m = o - b * M;
+      const int64_t s = segment(q, b, m, last, bad);
+      if (s < 0) continue;
+      const int64_t kb = q.knots(b);
+      blend_weights(coef, k, static_cast<int>(R) + 1, 1, uu[q.times(b) * M + m], w);
+      const T* X0 = X + (kb * N + s) * n * n;
+      const T* d = dd + (kb * (N - 1) + s) * D;
+      lie_forward_query<G, T>(k, static_cast<int>(R), X0, d, w, st);
+      const T* Kw = K + (kb * (N - 1) + s) * D * D;
+      for (int64_t r = 0; r <= R; ++r) {
+        bool has[4] = {r == 0, r == 1, r == 2, r == 3};
+        for (int a = 0; a < D; ++a) {
+          T cot[4][D] = {};
+          T e[D] = {};
+          e[a] = T(1);
+          if (r == 0)
+            G::adjoint_transpose_apply(st.value, e, cot[0]);
+          else
+            cot[r][a] = T(1);
+          T g_d[kMaxOrder * D], g_eta[D], first[D] = {};
+          lie_backward_query<G, T>(k, static_cast<int>(r), d, w, st, cot, has, false, g_d, g_eta);
+          if (r == 0) G::inverse_adjoint_transpose_apply(X0, g_eta, first);
+          T* J = out[r] + o * k * D * D;  // (k, D_out, D)
+          T zprev[D] = {};
+          for (int i = 0; i < k; ++i) {
+            T zi[D] = {};
+            if (i <= k - 2) {
+              const T* Km = Kw + i * D * D;
+              for (int c = 0; c < D; ++c) {
+                T acc = T(0);
+                for (int a2 = 0; a2 < D; ++a2) acc += Km[a2 * D + c] * g_d[i * D + a2];
+                zi[c] = acc;
+              }
+            }
+            for (int c = 0; c < D; ++c) J[(i * D + a) * D + c] = zprev[c] - zi[c] + (i == 0 ? first[c] : T(0));
+            for (int c = 0; c < D; ++c) zprev[c] = zi[c];
+          }
+        }
+      }
+    }
+  });
+  check_segments(bad, last);
+  return blocks_out;
+}
+
+template <template <typename> class Op>
+auto dispatch_group(int64_t group, at::ScalarType dtype) {
+  TORCH_CHECK(dtype == at::kDouble || dtype == at::kFloat, "torchspline native kernels: float32 or float64 only, got ", dtype);
+  const bool f64 = dtype == at::kDouble;
+  switch (group) {
+    case kSO3: return f64 ? Op<SO3<double>>::fn : Op<SO3<float>>::fn;
+    case kSE3: return f64 ? Op<SE3<double>>::fn : Op<SE3<float>>::fn;
+    case kSO2: return f64 ? Op<SO2<double>>::fn : Op<SO2<float>>::fn;
+    case kSE2: return f64 ? Op<SE2<double>>::fn : Op<SE2<float>>::fn;
+    default: break;
+  }
+  TORCH_CHECK(false, "torchspline native kernels: unknown group id ", group);
+  return Op<SO3<double>>::fn;  // not reached
+}
+
+template <class G> struct ScalarOf;
+template <template <typename> class GT, typename T> struct ScalarOf<GT<T>> { using type = T; };
+
+template <class G> struct ForwardOp { static constexpr auto fn = &lie_forward_impl<G, typename ScalarOf<G>::type>; };
+template <class G> struct BackwardOp { static constexpr auto fn = &lie_backward_impl<G, typename ScalarOf<G>::type>; };
+template <class G> struct JacobiansOp { static constexpr auto fn = &lie_jacobians_impl<G, typename ScalarOf<G>::type>; };
+
+std::vector<Tensor> lie_forward(int64_t group, const Tensor& knots, const Tensor& differences, const Tensor& start, const Tensor& u,
+                                const Tensor& coefficients, int64_t derivatives, int64_t batch, const Tensor& knot_map,
+                                const Tensor& time_map) {
+  return dispatch_group<ForwardOp>(group, knots.scalar_type())(knots, differences, start, u, coefficients, derivatives, batch,
+                                                                knot_map, time_map);
+}
+
+std::tuple<Tensor, Tensor> lie_backward(int64_t group, const Tensor& knots, const Tensor& differences, const Tensor& pullback,
+                                        const Tensor& start, const Tensor& u, const Tensor& coefficients, int64_t top,
+                                        const std::optional<Tensor>& grad_value, const std::optional<Tensor>& grad_velocity,
+                                        const std::optional<Tensor>& grad_acceleration, const std::optional<Tensor>& grad_jerk,
+                                        bool need_u, bool need_knots, int64_t batch, const Tensor& knot_map,
+                                        const Tensor& time_map) {
+  return dispatch_group<BackwardOp>(group, knots.scalar_type())(knots, differences, pullback, start, u, coefficients, top,
+                                                                 grad_value, grad_velocity, grad_acceleration, grad_jerk, need_u,
+                                                                 need_knots, batch, knot_map, time_map);
+}
+
+std::vector<Tensor> lie_jacobians(int64_t group, const Tensor& knots, const Tensor& differences, const Tensor& pullback,
+                                  const Tensor& start, const Tensor& u, const Tensor& coefficients, int64_t derivatives,
+                                  int64_t batch, const Tensor& knot_map, const Tensor& time_map) {
+  return dispatch_group<JacobiansOp>(group, knots.scalar_type())(knots, differences, pullback, start, u, coefficients, derivatives,
+                                                                  batch, knot_map, time_map);
+}
+
+// ---- R^d ----------------------------------------------------------------------------------------
+// p^(r)(u) = sum_j w_j^(r)(u) p_{i+j}; the backward is the transposed blend.
+template <typename T>
+std::vector<Tensor> rd_forward_impl(const Tensor& points, const Tensor& start, const Tensor& u, const Tensor& coefficients, int64_t R,
+                                    int64_t batch, const Tensor& knot_map, const Tensor& time_map) {
+  const auto dtype = points.scalar_type();
+  check_cpu_float(points, dtype, "points");
+  check_cpu_float(u, dtype, "u");
+  TORCH_CHECK(points.dim() == 3 && points.is_contiguous(), "torchspline native kernels: points must be contiguous (Bk, N, d)");
+  TORCH_CHECK(R >= 0 && R <= 3, "torchspline native kernels: derivatives must be 0..3");
+  const int k = check_order(coefficients, R + 1, dtype);
+  const int64_t N = points.size(1), dim = points.size(2), last = N - k;
+  TORCH_CHECK(N >= k, "torchspline native kernels: ", N, " knots, order ", k);
+  const Queries q = check_queries(start, u, points.size(0), batch, knot_map, time_map);
+  const int64_t M = q.M;
+  std::vector<Tensor> outputs;
+  std::vector<T*> out;
+  for (int64_t r = 0; r <= R; ++r) {
+    outputs.push_back(at::empty({batch, M, dim}, points.options()));
+    out.push_back(outputs.back().template data_ptr<T>());
+  }
+  const T* P = points.data_ptr<T>();
+  const T* uu = u.data_ptr<T>();
+  const T* coef = coefficients.data_ptr<T>();
+  const int64_t total = batch * M, blocks = (total + kBlock - 1) / kBlock;
+  std::atomic<int64_t> bad{0};
+  run_blocks(blocks, [&](int64_t, int64_t block) {
+    Weights<T> w;
+    for (int64_t o = block * kBlock, end = std::min(total, o + kBlock); o < end; ++o) {
+      const int64_t b = o / M, m = o - b * M;
+      const int64_t s = segment(q, b, m, last, bad);
+      if (s < 0) continue;
+      blend_weights(coef, k, static_cast<int>(R) + 1, 0, uu[q.times(b) * M + m], w);
+      const T* window = P + (q.knots(b) * N + s) * dim;
+      for (int64_t r = 0; r <= R; ++r) {
+        T* y = out[r] + o * dim;
+        for (int64_t c = 0; c < dim; ++c) {
+          T acc = T(0);
+          for (int j = 0; j < k; ++j) acc += w.lam[r][j] * window[j * dim + c];
+          y[c] = acc;
+        }
+      }
+    }
+  });
+  check_segments(bad, last);
+  return outputs;
+}
+
+template <typename T>
+std::tuple<Tensor, Tensor> rd_backward_impl(const Tensor& points, const Tensor& start, const Tensor& u, const Tensor& coefficients,
+                                            int64_t top, const std::vector<std::optional<Tensor>>& grads, bool need_u,
+                                            bool need_knots, int64_t batch, const Tensor& knot_map, const Tensor& time_map) {
+  const auto dtype = points.scalar_type();
+  check_cpu_float(points, dtype, "points");
+  check_cpu_float(u, dtype, "u");
+  TORCH_CHECK(points.dim() == 3 && points.is_contiguous(), "torchspline native kernels: points must be contiguous (Bk, N, d)");
+  TORCH_CHECK(top >= 0 && top <= 3 && static_cast<int64_t>(grads.size()) >= top + 1,
+              "torchspline native kernels: top must be 0..3 with a cotangent slot for each output");
+  const int k = check_order(coefficients, top + 2, dtype);
+  const int64_t N = points.size(1), dim = points.size(2), Bk = points.size(0), last = N - k;
+  TORCH_CHECK(N >= k, "torchspline native kernels: ", N, " knots, order ", k);
+  const Queries q = check_queries(start, u, Bk, batch, knot_map, time_map);
+  const int64_t M = q.M;
+  std::vector<Tensor> g;
+  std::vector<const T*> gp;
+  for (int64_t r = 0; r <= top; ++r) {
+    g.push_back(optional_contiguous(grads[r], dtype, "grad"));
+    if (g.back().defined())
+      TORCH_CHECK(g.back().numel() == batch * M * dim, "torchspline native kernels: cotangent ", r, " has the wrong size");
+    gp.push_back(g.back().defined() ? g.back().template data_ptr<T>() : nullptr);
+  }
+  Tensor grad_u = need_u ? at::empty({batch, M}, points.options()) : at::empty({0}, points.options());
+  T* gu = need_u ? grad_u.data_ptr<T>() : nullptr;
+  const T* P = points.data_ptr<T>();
+  const T* uu = u.data_ptr<T>();
+  const T* coef = coefficients.data_ptr<T>();
+  const int64_t total = batch * M;
+  const bool by_trajectory = q.knots.identity(batch) && batch >= 8 * at::get_num_threads();
+  const int64_t blocks = by_trajectory ? batch : (total + kBlock - 1) / kBlock;
+  const int64_t copies = (!need_knots || by_trajectory) ? 1 : participants_for(blocks);
+  Tensor acc = need_knots ? at::zeros({copies, Bk, N, dim}, points.options()) : Tensor();
+  T* acc_base = need_knots ? acc.data_ptr<T>() : nullptr;
+  std::atomic<int64_t> bad{0};
+  auto query = [&](int64_t p, int64_t o, Weights<T>& w) {
+    const int64_t b = o / M, m = o - b * M;
+    const int64_t s = segment(q, b, m, last, bad);
+    if (s < 0) return;
+    const int64_t kb = q.knots(b);
+    blend_weights(coef, k, static_cast<int>(top) + 2, 0, uu[q.times(b) * M + m], w);
+    const T* window = P + (kb * N + s) * dim;
+    T du = T(0);
+    T* a = need_knots ? acc_base + ((p * Bk + kb) * N + s) * dim : nullptr;
+    for (int64_t r = 0; r <= top; ++r) {
+      if (!gp[r]) continue;
+      const T* gr = gp[r] + o * dim;
+      for (int j = 0; j < k; ++j) {
+        if (need_u) {
+          T pg = T(0);
+          for (int64_t c = 0; c < dim; ++c) pg += window[j * dim + c] * gr[c];
+          du += w.lam[r + 1][j] * pg;
+        }
+        if (a)
+          for (int64_t c = 0; c < dim; ++c) a[j * dim + c] += w.lam[r][j] * gr[c];
+      }
+    }
+    if (need_u) gu[o] = du;
+  };
+  run_blocks(blocks, [&](int64_t p, int64_t block) {
+    Weights<T> w;
+    if (by_trajectory) {
+      for (int64_t o = block * M, end = o + M; o < end; ++o) query(0, o, w);
+    } else {
+      for (int64_t o = block * kBlock, end = std::min(total, o + kBlock); o < end; ++o) query(p, o, w);
+    }
+  });
+  check_segments(bad, last);
+  if (!need_knots) return {at::empty({0}, points.options()), grad_u};
+  if (copies == 1) return {acc[0], grad_u};
+  return {acc.sum(0), grad_u};
+}
+
+std::vector<Tensor> rd_forward(const Tensor& points, const Tensor& start, const Tensor& u, const Tensor& coefficients,
+                               int64_t derivatives, int64_t batch, const Tensor& knot_map, const Tensor& time_map) {
+  TORCH_CHECK(points.scalar_type() == at::kDouble || points.scalar_type() == at::kFloat,
+              "torchspline native kernels: float32 or float64 only");
+  if (points.scalar_type() == at::kDouble)
+    return rd_forward_impl<double>(points, start, u, coefficients, derivatives, batch, knot_map, time_map);
+  return rd_forward_impl<float>(points, start, u, coefficients, derivatives, batch, knot_map, time_map);
+}
+
+std::tuple<Tensor, Tensor> rd_backward(const Tensor& points, const Tensor& start, const Tensor& u, const Tensor& coefficients,
+                                       int64_t top, const std::vector<std::optional<Tensor>>& grads, bool need_u, bool need_knots,
+                                       int64_t batch, const Tensor& knot_map, const Tensor& time_map) {
+  TORCH_CHECK(points.scalar_type() == at::kDouble || points.scalar_type() == at::kFloat,
+              "torchspline native kernels: float32 or float64 only");
+  if (points.scalar_type() == at::kDouble)
+    return rd_backward_impl<double>(points, start, u, coefficients, top, grads, need_u, need_knots, batch, knot_map, time_map);
+  return rd_backward_impl<float>(points, start, u, coefficients, top, grads, need_u, need_knots, batch, knot_map, time_map);
+}
+
+}  // namespace
+
+TORCH_LIBRARY(torchspline, m) {
+  m.def(
+      "lie_forward(int group, Tensor knots, Tensor differences, Tensor start, Tensor u, Tensor coefficients, int derivatives, "
+      "int batch, Tensor knot_batch, Tensor time_batch) -> Tensor[]");
+  m.def(
+      "lie_backward(int group, Tensor knots, Tensor differences, Tensor pullback, Tensor start, Tensor u, Tensor coefficients, "
+      "int top, Tensor? grad_value, Tensor? grad_velocity, Tensor? grad_acceleration, Tensor? grad_jerk, bool need_u, "
+      "bool need_knots, int batch, Tensor knot_batch, Tensor time_batch) -> (Tensor, Tensor)");
+  m.def(
+      "lie_jacobians(int group, Tensor knots, Tensor differences, Tensor pullback, Tensor start, Tensor u, Tensor coefficients, "
+      "int derivatives, int batch, Tensor knot_batch, Tensor time_batch) -> Tensor[]");
+  m.def(
+      "rd_forward(Tensor points, Tensor start, Tensor u, Tensor coefficients, int derivatives, int batch, Tensor knot_batch, "
+      "Tensor time_batch) -> Tensor[]");
+  m.def(
+      "rd_backward(Tensor points, Tensor start, Tensor u, Tensor coefficients, int top, Tensor?[] grads, bool need_u, "
+      "bool need_knots, int batch, Tensor knot_batch, Tensor time_batch) -> (Tensor, Tensor)");
+}
+
+TORCH_LIBRARY_IMPL(torchspline, CPU, m) {
+  m.impl("lie_forward", &lie_forward);
+  m.impl("lie_backward", &lie_backward);
+  m.impl("lie_jacobians", &lie_jacobians);
+  m.impl("rd_forward", &rd_forward);
+  m.impl("rd_backward", &rd_backward);
+}
+
+}  // namespace native
+}  // namespace torchspline
+
+// A Python module with no functions: importing it loads the library, which registers the operators.
+extern "C" PyObject* PyInit__native_ops(void) {
+  static PyModuleDef module = {PyModuleDef_HEAD_INIT, "_native_ops", "torchspline native CPU kernels (torch.ops.torchspline)", -1,
+                               nullptr};
+  return PyModule_Create(&module);
+}

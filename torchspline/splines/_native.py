@@ -1,0 +1,281 @@
+"""The ``"native"`` kernel backend: C++ CPU kernels (``torchspline/csrc``) as torch custom operators.
+
+The extension ``torchspline._native_ops`` is compiled by the package build (``setup.py``, torch's
+``cpp_extension``; ``bash run.sh`` does it in its set-up) and registers the operators
+``torch.ops.torchspline.lie_forward`` / ``lie_backward`` / ``lie_jacobians`` / ``rd_forward`` /
+``rd_backward``. Each one runs a whole call — every query of every trajectory — in C++ with the
+per-query state on the stack, over blocks of queries that torch's intra-op threads take from a
+shared counter (a few parallel regions per call, robust to a busy machine).
+
+:class:`NativeLieKernel` and :class:`NativeRdKernel` implement :class:`~.kernels.SplineKernel` on
+these operators and keep the kind's torch kernel beside them for what the operators do not cover:
+
+- knots on another device (CUDA, MPS), dtypes other than float32/float64, orders above 16;
+- evaluations that autograd records through the kernel itself: the double backward
+  (``create_graph=True``), ``method="product"``/``backward="autograd"``, ``evaluate_segments``;
+- tensors wrapped by ``torch.func`` transforms inside the kernel (e.g. the cotangents of ``jacrev``).
+
+The per-knot tables (knot differences d_m = Log(X_m⁻¹ X_{m+1}) and, for the backward and the
+Jacobian blocks, K_m = J_r⁻¹(d_m) Adj_{X_{m+1}⁻¹}) are computed once per call with torch ops and
+reused while the knots are unchanged. Without a compiler the package imports fine and
+:data:`AVAILABLE` is False (the reason in :data:`UNAVAILABLE_REASON`).
+"""
+
+from __future__ import annotations
+
+import os
+from math import prod
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from .. import basis
+
+MAX_ORDER = 16  # orders the operators accept (kMaxOrder in csrc/lie_kernel.h)
+GROUP_IDS = {"SO3": 0, "SE3": 1, "SO2": 2, "SE2": 3}
+
+
+def _load() -> tuple[bool, str]:
+    if os.environ.get("TORCHSPLINE_NO_NATIVE"):
+        return False, "TORCHSPLINE_NO_NATIVE is set"
+    try:
+        from .. import _native_ops  # noqa: F401  (importing registers torch.ops.torchspline)
+    except ImportError as error:
+        return False, f"the extension torchspline._native_ops is not built ({error})"
+    return True, ""
+
+
+AVAILABLE, UNAVAILABLE_REASON = _load()
+HOW_TO_BUILD = (
+    "build it with `pip install --no-build-isolation -e .` (or `bash scripts/setup_env.sh`) on a machine with a C++ compiler"
+)
+_EMPTY = torch.empty(0, dtype=torch.long)
+
+
+def _wrapped(*tensors: Tensor | None) -> bool:
+    return any(t is not None and torch._C._functorch.is_functorch_wrapped_tensor(t) for t in tensors)
+
+
+def native_ok(x: Tensor, order: int) -> bool:
+    """Whether the operators can take knots ``x`` at ``order`` without autograd recording them."""
+    return (
+        AVAILABLE
+        and x.device.type == "cpu"
+        and x.dtype in (torch.float32, torch.float64)
+        and order <= MAX_ORDER
+        and not (torch.is_grad_enabled() and x.requires_grad)
+        and not _wrapped(x)
+        and not torch.compiler.is_compiling()
+    )
+
+
+class _Batch:
+    """The output batch *B' of knots with batch *Bk and times (M,) or (*Bt, M), as the operators take it:
+    flattened (Bq, M) start and u, and the maps from output batch entries to knot / time entries."""
+
+    __slots__ = ("shape", "size", "knot_map", "time_map", "start", "u")
+
+    def __init__(self, knot_batch: tuple[int, ...], start: Tensor, u: Tensor) -> None:
+        M = start.shape[-1]
+        if start.ndim == 1 or tuple(start.shape[:-1]) == knot_batch:
+            self.shape, self.knot_map, self.time_map = knot_batch, _EMPTY, _EMPTY
+        else:
+            times = tuple(start.shape[:-1])
+            self.shape = tuple(torch.broadcast_shapes(knot_batch, times))
+            self.knot_map = self._map(knot_batch)
+            self.time_map = self._map(times)
+        self.size = prod(self.shape)
+        self.start = start.reshape(-1, M).contiguous()
+        self.u = u.reshape(-1, M).contiguous()
+
+    def _map(self, side: tuple[int, ...]) -> Tensor:
+        padded = (1,) * (len(self.shape) - len(side)) + side
+        if padded == self.shape or prod(side) == 1:
+            return _EMPTY  # the identity, or the single entry
+        return torch.arange(prod(side)).view(padded).expand(self.shape).reshape(-1)
+
+    def view(self, x: Tensor) -> Tensor:
+        """(size, M, ...) -> (*B', M, ...)."""
+        return x.view(*self.shape, *x.shape[1:])
+
+
+def _highest_present(values) -> int:
+    top = -1
+    for r, v in enumerate(values):
+        if v is not None:
+            top = r
+    return top
+
+
+class NativeLieKernel:
+    """The native kernel of a matrix Lie group at one order; ``torch_kernel`` (a
+    :class:`~._lie_group.LieGroupKernel`) serves what the operators do not (see the module docstring)."""
+
+    def __init__(self, torch_kernel: Any) -> None:
+        self.torch = torch_kernel
+        self.group = torch_kernel.group
+        self.order = torch_kernel.order
+        self.group_id = GROUP_IDS[self.group.name]
+
+    # ---- per-knot tables -----------------------------------------------------------------------
+    def prepare(self, knots):
+        (X,) = knots
+        if not native_ok(X, self.order):
+            return self.torch.prepare(knots)
+        n, D = self.group.matrix_size, self.group.tangent_dim
+        flat = X.reshape(-1, X.shape[-3], n, n).contiguous()
+        d_all = self.torch.differences(X)
+        return {"native": True, "X": X, "flat": flat, "d": d_all.reshape(-1, X.shape[-3] - 1, D).contiguous(), "d_all": d_all}
+
+    def _pullback(self, tables: dict) -> Tensor:
+        """K_m = J_r⁻¹(d_m) Adj_{X_{m+1}⁻¹} (Bk, N-1, D, D), computed on first use."""
+        K = tables.get("K")
+        if K is None:
+            G, X = self.group, tables["flat"]
+            K = (G.left_jacobian_inv(-tables["d"]) @ G.adjoint(G.inverse(X[:, 1:]))).contiguous()
+            tables["K"] = K
+        return K
+
+    def _torch_tables(self, tables):
+        if "native" not in tables:
+            return tables
+        torch_tables = tables.get("torch")
+        if torch_tables is None:
+            torch_tables = tables["torch"] = self.torch.prepare((tables["X"],))
+        return torch_tables
+
+    def _use_torch(self, tables, *tensors) -> bool:
+        return "native" not in tables or _wrapped(*tensors) or torch.compiler.is_compiling()
+
+    # ---- the kernel interface ------------------------------------------------------------------
+    def forward(self, tables, start, u, derivatives, keep_state):
+        if self._use_torch(tables, start, u) or (torch.is_grad_enabled() and u.requires_grad):
+            return self.torch.forward(self._torch_tables(tables), start, u, derivatives, keep_state)
+        X = tables["X"]
+        batch = _Batch(tuple(X.shape[:-3]), start, u)
+        coefficients = basis.coefficient_stack(self.order, derivatives, cumulative=True, dtype=u.dtype, device=u.device)
+        outputs = torch.ops.torchspline.lie_forward(
+            self.group_id, tables["flat"], tables["d"], batch.start, batch.u, coefficients, derivatives,
+            batch.size, batch.knot_map, batch.time_map,
+        )  # fmt: skip
+        return [batch.view(x) for x in outputs], ({} if keep_state else None)
+
+    def backward(self, tables, start, u, state, grads, need_u, need_knots):
+        if self._use_torch(tables, start, u, *grads) or (torch.is_grad_enabled() and any(g is not None and g.requires_grad for g in grads)):
+            return self.torch.backward(self._torch_tables(tables), start, u, state, grads, need_u, need_knots)
+        top = _highest_present(grads)
+        if top < 0:
+            return [None], None
+        X = tables["X"]
+        batch = _Batch(tuple(X.shape[:-3]), start, u)
+        coefficients = basis.coefficient_stack(self.order, top + 1, cumulative=True, dtype=u.dtype, device=u.device)
+        grads = list(grads) + [None] * (4 - len(grads))
+        K = self._pullback(tables) if need_knots[0] else tables["d"]  # (unused without need_knots)
+        g_knots, grad_u = torch.ops.torchspline.lie_backward(
+            self.group_id, tables["flat"], tables["d"], K, batch.start, batch.u, coefficients, top, *grads,
+            need_u, need_knots[0], batch.size, batch.knot_map, batch.time_map,
+        )  # fmt: skip
+        g_knots = g_knots.view(X.shape) if need_knots[0] else None
+        return [g_knots], (batch.view(grad_u) if need_u else None)
+
+    def jacobians(self, tables, start, u, derivatives):
+        if self._use_torch(tables, start, u):
+            return self.torch.jacobians(self._torch_tables(tables), start, u, derivatives)
+        X = tables["X"]
+        batch = _Batch(tuple(X.shape[:-3]), start, u)
+        coefficients = basis.coefficient_stack(self.order, derivatives, cumulative=True, dtype=u.dtype, device=u.device)
+        blocks = torch.ops.torchspline.lie_jacobians(
+            self.group_id, tables["flat"], tables["d"], self._pullback(tables), batch.start, batch.u, coefficients,
+            derivatives, batch.size, batch.knot_map, batch.time_map,
+        )  # fmt: skip
+        return [batch.view(b) for b in blocks]
+
+    def differentiable(self, knots, start, u, derivatives, method):
+        return self.torch.differentiable(knots, start, u, derivatives, method)
+
+
+class NativeRdKernel:
+    """The native kernel of R^d at one order; ``torch_kernel`` (an :class:`~.rd.RdKernel`) serves
+    what the operators do not, and the Jacobian blocks (b_j^(r)(u)·I, a few torch ops)."""
+
+    def __init__(self, torch_kernel: Any) -> None:
+        self.torch = torch_kernel
+        self.order = torch_kernel.order
+
+    def prepare(self, knots):
+        (P,) = knots
+        if not native_ok(P, self.order):
+            return self.torch.prepare(knots)
+        return {"native": True, "P": P, "flat": P.reshape(-1, *P.shape[-2:]).contiguous()}
+
+    @staticmethod
+    def _torch_table(tables):
+        return tables["P"] if isinstance(tables, dict) else tables
+
+    def _use_torch(self, tables, *tensors) -> bool:
+        return not isinstance(tables, dict) or _wrapped(*tensors) or torch.compiler.is_compiling()
+
+    def forward(self, tables, start, u, derivatives, keep_state):
+        if self._use_torch(tables, start, u) or (torch.is_grad_enabled() and u.requires_grad):
+            return self.torch.forward(self._torch_table(tables), start, u, derivatives, keep_state)
+        P = tables["P"]
+        batch = _Batch(tuple(P.shape[:-2]), start, u)
+        coefficients = basis.coefficient_stack(self.order, derivatives, cumulative=False, dtype=u.dtype, device=u.device)
+        outputs = torch.ops.torchspline.rd_forward(
+            tables["flat"], batch.start, batch.u, coefficients, derivatives, batch.size, batch.knot_map, batch.time_map
+        )
+        return [batch.view(x) for x in outputs], ({} if keep_state else None)
+
+    def backward(self, tables, start, u, state, grads, need_u, need_knots):
+        if self._use_torch(tables, start, u, *grads) or (torch.is_grad_enabled() and any(g is not None and g.requires_grad for g in grads)):
+            P = self._torch_table(tables)
+            if not state:  # the native forward keeps nothing: the torch backward needs its own state
+                _, state = self.torch.forward(P, start, u, len(grads) - 1, True)
+            return self.torch.backward(P, start, u, state, grads, need_u, need_knots)
+        top = _highest_present(grads)
+        if top < 0:
+            return [None], None
+        P = tables["P"]
+        batch = _Batch(tuple(P.shape[:-2]), start, u)
+        coefficients = basis.coefficient_stack(self.order, top + 1, cumulative=False, dtype=u.dtype, device=u.device)
+        g_points, grad_u = torch.ops.torchspline.rd_backward(
+            tables["flat"], batch.start, batch.u, coefficients, top, list(grads[: top + 1]), need_u, need_knots[0],
+            batch.size, batch.knot_map, batch.time_map,
+        )  # fmt: skip
+        return [g_points.view(P.shape) if need_knots[0] else None], (batch.view(grad_u) if need_u else None)
+
+    def jacobians(self, tables, start, u, derivatives):
+        return self.torch.jacobians(self._torch_table(tables), start, u, derivatives)
+
+    def differentiable(self, knots, start, u, derivatives, method):
+        return self.torch.differentiable(knots, start, u, derivatives, method)
+
+
+# ---- fake (meta) implementations: shapes only, so torch.compile and FakeTensor tracing see the ops --
+if AVAILABLE:
+
+    @torch.library.register_fake("torchspline::lie_forward")
+    def _lie_forward_fake(group, knots, differences, start, u, coefficients, derivatives, batch, knot_batch, time_batch):
+        n, D, M = knots.shape[-1], differences.shape[-1], start.shape[-1]
+        return [knots.new_empty(batch, M, n, n)] + [knots.new_empty(batch, M, D) for _ in range(derivatives)]
+
+    @torch.library.register_fake("torchspline::lie_backward")
+    def _lie_backward_fake(group, knots, differences, pullback, start, u, coefficients, top, grad_value, grad_velocity,
+                           grad_acceleration, grad_jerk, need_u, need_knots, batch, knot_batch, time_batch):  # fmt: skip
+        g_knots = knots.new_empty(knots.shape) if need_knots else knots.new_empty(0)
+        return g_knots, (u.new_empty(batch, start.shape[-1]) if need_u else u.new_empty(0))
+
+    @torch.library.register_fake("torchspline::lie_jacobians")
+    def _lie_jacobians_fake(group, knots, differences, pullback, start, u, coefficients, derivatives, batch, knot_batch, time_batch):
+        k, D, M = coefficients.shape[-1], differences.shape[-1], start.shape[-1]
+        return [knots.new_empty(batch, M, k, D, D) for _ in range(derivatives + 1)]
+
+    @torch.library.register_fake("torchspline::rd_forward")
+    def _rd_forward_fake(points, start, u, coefficients, derivatives, batch, knot_batch, time_batch):
+        return [points.new_empty(batch, start.shape[-1], points.shape[-1]) for _ in range(derivatives + 1)]
+
+    @torch.library.register_fake("torchspline::rd_backward")
+    def _rd_backward_fake(points, start, u, coefficients, top, grads, need_u, need_knots, batch, knot_batch, time_batch):
+        g_points = points.new_empty(points.shape) if need_knots else points.new_empty(0)
+        return g_points, (u.new_empty(batch, start.shape[-1]) if need_u else u.new_empty(0))
