@@ -15,9 +15,11 @@ import sys
 from setuptools import setup
 
 SOURCES = ["torchspline/csrc/ops.cpp"]
-# -O3 for the per-query loops; -fno-math-errno lets sqrt/sin/cos compile to instructions. No
-# -ffast-math: NaN and infinity must propagate as in the torch kernels.
-FLAGS = ["-O3", "-fno-math-errno"]
+# -O3 for the per-query loops; -fno-math-errno lets sqrt compile to an instruction and sin/cos to one
+# sincos call; -fopenmp because at::parallel_for is a header template over torch's OpenMP pool (without
+# it the loops run on one thread); -march=native since the build is always on the machine that runs it
+# (TORCHSPLINE_PORTABLE=1 leaves it out). No -ffast-math: NaN and infinity propagate as in the torch kernels.
+FLAGS = ["-O3", "-fno-math-errno", "-fopenmp"] + ([] if os.environ.get("TORCHSPLINE_PORTABLE") else ["-march=native"])
 SANITIZE = os.environ.get("TORCHSPLINE_SANITIZE")  # e.g. "address,undefined": an instrumented build for tests
 
 
@@ -43,10 +45,10 @@ def _extensions():
                     file=sys.stderr,
                 )
 
-    compile_flags, link_flags = list(FLAGS), []
+    compile_flags, link_flags = list(FLAGS), ["-fopenmp"]
     if SANITIZE:
-        compile_flags = ["-O1", "-g", "-fno-omit-frame-pointer", f"-fsanitize={SANITIZE}"]
-        link_flags = [f"-fsanitize={SANITIZE}"]
+        compile_flags = ["-O1", "-g", "-fopenmp", "-fno-omit-frame-pointer", f"-fsanitize={SANITIZE}"]
+        link_flags = ["-fopenmp", f"-fsanitize={SANITIZE}"]
     ext = CppExtension(
         "torchspline._native_ops",
         SOURCES,

@@ -47,11 +47,12 @@ inline void rotation_coefficients(T theta2, T& sinc, T& one_minus_cos, T& theta_
     return;
   }
   const T t = std::sqrt(theta2);
+  const T inv = T(1) / t;  // one division for the three (they are latency-bound in the kernels)
   const T s = std::sin(T(0.5) * t), c = std::cos(T(0.5) * t);
   const T sin = T(2) * s * c;
-  sinc = sin / t;
-  one_minus_cos = T(2) * s * s / theta2;
-  theta_minus_sin = (t - sin) / (theta2 * t);
+  sinc = sin * inv;
+  one_minus_cos = T(2) * (s * inv) * (s * inv);
+  theta_minus_sin = (t - sin) * (inv * inv * inv);
 }
 
 template <typename T>

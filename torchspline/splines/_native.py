@@ -86,8 +86,9 @@ class _Batch:
             self.knot_map = self._map(knot_batch)
             self.time_map = self._map(times)
         self.size = prod(self.shape)
-        self.start = start.reshape(-1, M).contiguous()
-        self.u = u.reshape(-1, M).contiguous()
+        rows = prod(start.shape[:-1])  # explicit: reshape(-1, 0) is ambiguous for M = 0
+        self.start = start.reshape(rows, M).contiguous()
+        self.u = u.reshape(rows, M).contiguous()
 
     def _map(self, side: tuple[int, ...]) -> Tensor:
         padded = (1,) * (len(self.shape) - len(side)) + side
@@ -230,8 +231,6 @@ class NativeRdKernel:
     def backward(self, tables, start, u, state, grads, need_u, need_knots):
         if self._use_torch(tables, start, u, *grads) or (torch.is_grad_enabled() and any(g is not None and g.requires_grad for g in grads)):
             P = self._torch_table(tables)
-            if not state:  # the native forward keeps nothing: the torch backward needs its own state
-                _, state = self.torch.forward(P, start, u, len(grads) - 1, True)
             return self.torch.backward(P, start, u, state, grads, need_u, need_knots)
         top = _highest_present(grads)
         if top < 0:

@@ -280,12 +280,14 @@ class UniformSpline(OnTimeGrid, nn.Module):
         t, start = self._query(t)
         knots = self.knot_tensors()
         if method == "recursive" and backward == "analytic":
-            tables = self.knot_tables(knots)
             needs_grad = torch.is_grad_enabled() and (t.requires_grad or any(k.requires_grad for k in knots))
-            if needs_grad:
-                outputs = list(SplineEvaluate.apply(self.kernel, self.grid, tables, derivatives, start, t, *knots))
+            transformed = torch._C._are_functorch_transforms_active()  # torch.func: the Function's own rules
+            if needs_grad or transformed:
+                tables = None if transformed else self.knot_tables(knots)
+                trailing = tuple(k.ndim - len(self.batch_shape) for k in knots)
+                outputs = list(SplineEvaluate.apply(self.kernel, self.grid, tables, derivatives, trailing, start, t, *knots))
             else:
-                raw, _ = self.kernel.forward(tables, start, self.grid.normalized_time(t, start), derivatives, False)
+                raw, _ = self.kernel.forward(self.knot_tables(knots), start, self.grid.normalized_time(t, start), derivatives, False)
                 outputs = self.grid.per_second(raw)
             return SplineEvaluation(*(outputs + [None] * (4 - len(outputs))))
         return self.evaluate_segments(knots, start, self.grid.normalized_time(t, start), derivatives, method)

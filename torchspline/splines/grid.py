@@ -105,6 +105,12 @@ class TimeGrid:
             raise ValueError("query times t must have shape (M,) or (*B, M), got a 0-d tensor; use t.reshape(1)")
         if t.ndim > 1:
             V.broadcast_batch(batch_shape, tuple(t.shape[:-1]), "query times")
+        if not torch._C._functorch.is_functorch_wrapped_tensor(t):  # else: inside the transform (SplineEvaluate)
+            self.check_time_values(t)
+        return t
+
+    def check_time_values(self, t: Tensor) -> None:
+        """The value checks of :meth:`check_times` (finite, in range, resolvable), with one host sync."""
         if t.numel() and V.checks_enabled():
             # One host sync: NaN propagates through min/max, so finite extremes mean finite times.
             t_min, t_max = torch.stack(torch.aminmax(t.detach())).tolist()
@@ -121,7 +127,6 @@ class TimeGrid:
                 raise ValueError(
                     f"query times must lie in [t0, t_max] = [{self.t0!r}, {self.t_max!r}], got values in [{t_min!r}, {t_max!r}]"
                 )
-        return t
 
     def segment_start(self, t: Tensor) -> Tensor:
         """Index of the first active knot (long, same shape as t) for validated times t."""

@@ -113,6 +113,8 @@ class RdKernel:
 
     def backward(self, tables, start, u, state, grads, need_u, need_knots):
         P = tables
+        if not state:  # recompute what the forward would have kept (the autograd Function keeps nothing)
+            _, state = self.forward(P, start, u, len(grads) - 1, True)
         w, window = state["w"], state["window"]
         g_window = grad_u = None
         for r, g in enumerate(grads):

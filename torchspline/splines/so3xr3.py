@@ -137,7 +137,7 @@ class SplitKernel:
         return self._combine(rot, pos), ((rot_state, pos_state) if keep_state else None)
 
     def backward(self, tables, start, u, state, grads, need_u, need_knots):
-        rot_state, pos_state = state
+        rot_state, pos_state = state if state else (None, None)
         g_value = grads[0]
         rot_grads = [None if g_value is None else g_value[..., :3, :3]] + [None if g is None else g[..., 3:] for g in grads[1:]]
         pos_grads = [None if g_value is None else g_value[..., :3, 3]] + [None if g is None else g[..., :3] for g in grads[1:]]
