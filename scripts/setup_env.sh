@@ -13,9 +13,18 @@ if [ ! -x "$VENV/bin/python" ]; then
     "$PYTHON" -m venv "$VENV"
 fi
 stamp="$VENV/.torchspline-installed"
-want="$(cat pyproject.toml scripts/setup_env.sh | sha256sum | cut -d' ' -f1) $TORCH_SPEC"
+# Re-install when the packaging or the native kernels' sources change.
+want="$(cat pyproject.toml setup.py scripts/setup_env.sh torchspline/csrc/* | sha256sum | cut -d' ' -f1) $TORCH_SPEC"
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
-    "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check "$TORCH_SPEC"
-    "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -e ".[test,plot,docs,lint]"
+    PIP=("$VENV/bin/python" -m pip install --quiet --disable-pip-version-check)
+    "${PIP[@]}" "$TORCH_SPEC"
+    # The native kernels (setup.py) compile against the torch just installed, so the package is
+    # built without build isolation (an isolated build would download another torch); its build
+    # tools come first. ninja lets torch's cpp_extension compile in parallel.
+    "${PIP[@]}" "setuptools>=70" wheel ninja
+    start=$(date +%s)
+    "${PIP[@]}" --no-build-isolation -e ".[test,plot,docs,lint]"
+    echo "setup_env: installed torchspline in $(( $(date +%s) - start )) s" >&2
+    "$VENV/bin/python" -c "import torchspline as ts; print('torchspline kernels:', ts.get_kernels())" >&2
     echo "$want" > "$stamp"
 fi

@@ -119,6 +119,15 @@ def interior_times(spline, count, generator, margin=0.05):
     return (spline.t0 + (i + u) * spline.dt).to(spline.dtype)
 
 
+@pytest.fixture(autouse=True)
+def _restore_kernel_backend():
+    """Every test starts on the default kernel backend, whatever the previous one switched to."""
+    default = ts.splines.kernels.default_backend()
+    ts.set_kernels(default)
+    yield
+    ts.set_kernels(default)
+
+
 @pytest.fixture
 def generator():
     return torch.Generator().manual_seed(1234)
@@ -136,3 +145,21 @@ def single_threaded():
         yield
     finally:
         torch.set_num_threads(threads)
+
+
+#: The kernel backends every spline-evaluating suite runs on (the "native" one where it is built).
+KERNEL_BACKENDS = ("native", "torch") if ts.native_available() else ("torch",)
+
+
+@pytest.fixture(params=KERNEL_BACKENDS)
+def kernels(request):
+    """Runs the test once per kernel backend (ts.set_kernels), restoring the previous one after.
+
+    Suites that evaluate splines use it for every test (``pytestmark = pytest.mark.usefixtures("kernels")``
+    or an autouse fixture in their conftest); tests that need one backend set it themselves."""
+    previous = ts.get_kernels()
+    ts.set_kernels(request.param)
+    try:
+        yield request.param
+    finally:
+        ts.set_kernels(previous)

@@ -25,6 +25,7 @@ from .splines import (
     UniformSpline,
     get_kernels,
     kind_by_name,
+    native_available,
     set_kernels,
 )
 from .splines import base as _spline_base
@@ -82,6 +83,7 @@ __all__ = [
     "kind_by_name",
     "set_kernels",
     "get_kernels",
+    "native_available",
     "compile_kernels",
     "safe_globals",
     "kernels_compiled",

@@ -77,7 +77,7 @@ class _no_warning:
 
 def test_failed_compilation_falls_back_to_eager(compiled, monkeypatch):
     spline, t, cot = _spline_and_times()
-    ts.compile_kernels(False)
+    ts.set_kernels("torch")  # the failed call finishes on the eager torch functions
     expected = _run(spline, t, cot)
     ts.compile_kernels(True)
 
@@ -88,7 +88,7 @@ def test_failed_compilation_falls_back_to_eager(compiled, monkeypatch):
         return fail
 
     monkeypatch.setattr(_compiled, "_compiled", broken)
-    with pytest.warns(RuntimeWarning, match="using the eager kernels"):
+    with pytest.warns(RuntimeWarning, match="on the eager torch kernels"):
         got = _run(spline, t, cot)
     assert not ts.kernels_compiled()
     for x, y in zip(got, expected):
@@ -98,9 +98,10 @@ def test_failed_compilation_falls_back_to_eager(compiled, monkeypatch):
 def test_compiled_kernels_are_off_by_default_and_skip_recorded_evaluations(compiled):
     spline, _, _ = _spline_and_times()
     ts.compile_kernels(False)
-    assert ts.get_kernels() == "torch" and not spline.kernel.compiled
+    assert ts.get_kernels() == ("native" if ts.native_available() else "torch")
+    assert not getattr(spline.kernel, "compiled", False)
     with torch.no_grad():
-        assert not ts.kernels_compiled() and not _compiled.active(spline.kernel.compiled)
+        assert not ts.kernels_compiled()
     ts.compile_kernels(True)
     assert ts.get_kernels() == "compiled" and spline.kernel.compiled  # the spline follows the backend
     with torch.no_grad():  # evaluate under no_grad, and inside the analytic Function
@@ -110,7 +111,7 @@ def test_compiled_kernels_are_off_by_default_and_skip_recorded_evaluations(compi
 
 
 def test_set_kernels_selects_the_backend_and_rejects_unknown_names():
-    assert ts.get_kernels() == "torch"
+    assert ts.get_kernels() == ("native" if ts.native_available() else "torch")  # the default
     with pytest.raises(ValueError, match="kernels must be one of"):
         ts.set_kernels("fortran")
     ts.set_kernels("compiled")

@@ -6,7 +6,9 @@
 // Absent cotangents are zeros here, which gives the same values as the torch code's None branches.
 #pragma once
 
+#include <cmath>
 #include <cstdint>
+#include <utility>
 
 #include "groups.h"
 
@@ -214,6 +216,38 @@ inline T lie_backward_query(int k, int top, const T* d, const Weights<T>& w, con
   }
   for (int i = 0; i < D; ++i) g_eta[i] = gV[i];
   return grad_u;
+}
+
+// x = J_r(phi)^-T g: J_r(phi)^T built column by column from right_jacobian_transpose_apply, then
+// Gaussian elimination with partial pivoting (D <= 6; J_r is invertible for rotation angles < 2 pi).
+template <class G, typename T>
+inline void right_jacobian_inverse_transpose_apply(const T* phi, const T* g, T* x) {
+  constexpr int D = G::D;
+  T M[D][D + 1];
+  for (int c = 0; c < D; ++c) {
+    T e[D] = {}, col[D];
+    e[c] = T(1);
+    G::right_jacobian_transpose_apply(phi, e, col);
+    for (int r = 0; r < D; ++r) M[r][c] = col[r];
+  }
+  for (int r = 0; r < D; ++r) M[r][D] = g[r];
+  for (int c = 0; c < D; ++c) {
+    int pivot = c;
+    for (int r = c + 1; r < D; ++r)
+      if (std::abs(M[r][c]) > std::abs(M[pivot][c])) pivot = r;
+    if (pivot != c)
+      for (int j = 0; j <= D; ++j) std::swap(M[c][j], M[pivot][j]);
+    const T inv = T(1) / M[c][c];
+    for (int r = c + 1; r < D; ++r) {
+      const T f = M[r][c] * inv;
+      for (int j = c; j <= D; ++j) M[r][j] -= f * M[c][j];
+    }
+  }
+  for (int r = D - 1; r >= 0; --r) {
+    T s = M[r][D];
+    for (int j = r + 1; j < D; ++j) s -= M[r][j] * x[j];
+    x[r] = s / M[r][r];
+  }
 }
 
 }  // namespace native

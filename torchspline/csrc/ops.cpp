@@ -203,11 +203,10 @@ std::vector<Tensor> lie_forward_impl(const Tensor& knots, const Tensor& differen
 }
 
 // Gathers the per-query cotangents of the knot differences and of the first window knots, then
-// maps them to the knots: z_m = K_m^T g_m (K_m = J_r^-1(d_m) Adj_{X_{m+1}^-1}, from `pullback`),
-// left cotangent of knot n = z_{n-1} - z_n + g_first_n, returned as the tangential matrix gradient.
+// maps them to the knots: z_m = Adj_{X_{m+1}^-1}^T J_r^-T(d_m) g_m (Sommer et al. eq. 47), left
+// cotangent of knot n = z_{n-1} - z_n + g_first_n, returned as the tangential matrix gradient.
 template <class G, typename T>
-std::tuple<Tensor, Tensor> lie_backward_impl(const Tensor& knots, const Tensor& differences, const Tensor& pullback,
-                                             const Tensor& start, const Tensor& u, const Tensor& coefficients, int64_t top,
+std::tuple<Tensor, Tensor> lie_backward_impl(const Tensor& knots, const Tensor& differences, const Tensor& start, const Tensor& u, const Tensor& coefficients, int64_t top,
                                              const std::optional<Tensor>& grad_value, const std::optional<Tensor>& grad_velocity,
                                              const std::optional<Tensor>& grad_acceleration,
                                              const std::optional<Tensor>& grad_jerk, bool need_u, bool need_knots, int64_t batch,
@@ -233,12 +232,6 @@ std::tuple<Tensor, Tensor> lie_backward_impl(const Tensor& knots, const Tensor& 
       TORCH_CHECK(g[r].numel() == batch * M * per, "torchspline native kernels: cotangent ", r, " has ", g[r].numel(),
                   " entries, expected ", batch * M * per);
     }
-  }
-  if (need_knots) {
-    check_cpu_float(pullback, dtype, "pullback");
-    TORCH_CHECK(pullback.dim() == 4 && pullback.size(0) == Bk && pullback.size(1) == N - 1 && pullback.size(2) == D &&
-                    pullback.size(3) == D && pullback.is_contiguous(),
-                "torchspline native kernels: pullback must be contiguous (Bk, N-1, D, D)");
   }
   Tensor grad_u = need_u ? at::empty({batch, M}, knots.options()) : at::empty({0}, knots.options());
   T* gu = need_u ? grad_u.data_ptr<T>() : nullptr;
@@ -298,20 +291,15 @@ std::tuple<Tensor, Tensor> lie_backward_impl(const Tensor& knots, const Tensor& 
   // Sum the participants' accumulators, then the O(N) map to the knots, in parallel over knots.
   Tensor grad_knots = at::empty({Bk, N, n, n}, knots.options());
   T* gk = grad_knots.data_ptr<T>();
-  const T* K = pullback.data_ptr<T>();
   const int64_t knot_total = Bk * N, knot_blocks = (knot_total + kBlock - 1) / kBlock;
-  auto z = [&](int64_t kb, int64_t m, T* out) {  // K_m^T (sum over copies of g_diff_m)
-    T gsum[D] = {};
+  auto z = [&](int64_t kb, int64_t m, T* out) {  // Adj_{X_{m+1}^-1}^T J_r^-T(d_m) (sum over copies of g_diff_m)
+    T gsum[D] = {}, x[D];
     for (int64_t c = 0; c < copies; ++c) {
       const T* a = acc_base + (c * Bk + kb) * per_knot_batch + m * D;
       for (int i = 0; i < D; ++i) gsum[i] += a[i];
     }
-    const T* Km = K + (kb * (N - 1) + m) * D * D;
-    for (int c = 0; c < D; ++c) {
-      T s = T(0);
-      for (int a = 0; a < D; ++a) s += Km[a * D + c] * gsum[a];
-      out[c] = s;
-    }
+    right_jacobian_inverse_transpose_apply<G, T>(dd + (kb * (N - 1) + m) * D, gsum, x);
+    G::inverse_adjoint_transpose_apply(X + (kb * N + m + 1) * n * n, x, out);
   };
   run_blocks(knot_blocks, [&](int64_t, int64_t block) {
     for (int64_t i = block * kBlock, end = std::min(knot_total, i + kBlock); i < end; ++i) {
@@ -447,13 +435,12 @@ std::vector<Tensor> lie_forward(int64_t group, const Tensor& knots, const Tensor
                                                                 knot_map, time_map);
 }
 
-std::tuple<Tensor, Tensor> lie_backward(int64_t group, const Tensor& knots, const Tensor& differences, const Tensor& pullback,
-                                        const Tensor& start, const Tensor& u, const Tensor& coefficients, int64_t top,
+std::tuple<Tensor, Tensor> lie_backward(int64_t group, const Tensor& knots, const Tensor& differences, const Tensor& start, const Tensor& u, const Tensor& coefficients, int64_t top,
                                         const std::optional<Tensor>& grad_value, const std::optional<Tensor>& grad_velocity,
                                         const std::optional<Tensor>& grad_acceleration, const std::optional<Tensor>& grad_jerk,
                                         bool need_u, bool need_knots, int64_t batch, const Tensor& knot_map,
                                         const Tensor& time_map) {
-  return dispatch_group<BackwardOp>(group, knots.scalar_type())(knots, differences, pullback, start, u, coefficients, top,
+  return dispatch_group<BackwardOp>(group, knots.scalar_type())(knots, differences, start, u, coefficients, top,
                                                                  grad_value, grad_velocity, grad_acceleration, grad_jerk, need_u,
                                                                  need_knots, batch, knot_map, time_map);
 }
@@ -612,7 +599,7 @@ TORCH_LIBRARY(torchspline, m) {
       "lie_forward(int group, Tensor knots, Tensor differences, Tensor start, Tensor u, Tensor coefficients, int derivatives, "
       "int batch, Tensor knot_batch, Tensor time_batch) -> Tensor[]");
   m.def(
-      "lie_backward(int group, Tensor knots, Tensor differences, Tensor pullback, Tensor start, Tensor u, Tensor coefficients, "
+      "lie_backward(int group, Tensor knots, Tensor differences, Tensor start, Tensor u, Tensor coefficients, "
       "int top, Tensor? grad_value, Tensor? grad_velocity, Tensor? grad_acceleration, Tensor? grad_jerk, bool need_u, "
       "bool need_knots, int batch, Tensor knot_batch, Tensor time_batch) -> (Tensor, Tensor)");
   m.def(

@@ -3,7 +3,7 @@
 
 from .base import KnotTensorSpline, SplineEvaluation, SplineJacobians, UniformSpline, check_spline
 from .grid import TimeGrid
-from .kernels import SplineKernel, get_kernels, set_kernels
+from .kernels import SplineKernel, get_kernels, native_available, set_kernels
 from .kind import SplineKind, kind_by_name, kind_names
 from .rd import RdKind, RdSpline
 from .se2 import SE2, SE2Kind, SE2Spline
@@ -21,6 +21,7 @@ __all__ = [
     "TimeGrid",
     "SplineKernel",
     "get_kernels",
+    "native_available",
     "set_kernels",
     "SplineKind",
     "kind_by_name",

@@ -28,12 +28,13 @@ _failed = {"value": False}
 
 
 def compile_kernels(enabled: bool = True) -> None:
-    """Switch between the ``"compiled"`` and the ``"torch"`` kernel backend (process-wide).
+    """Switch to the ``"compiled"`` kernel backend, or back to the default one (process-wide).
 
-    The same as ``ts.set_kernels("compiled" if enabled else "torch")``. Raises the dynamo recompile
-    limit to 64, since each (group, order, derivative count) is its own graph.
+    The same as ``ts.set_kernels("compiled")``, or ``ts.set_kernels(kernels.default_backend())``
+    ("native" where built, else "torch") for ``enabled=False``. Raises the dynamo recompile limit to
+    64, since each (group, order, derivative count) is its own graph.
     """
-    kernels.set_kernels("compiled" if enabled else "torch")
+    kernels.set_kernels("compiled" if enabled else kernels.default_backend())
     if enabled:
         _failed["value"] = False
         torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit, 64)
@@ -63,10 +64,10 @@ def run(fn, compiled: bool, *args):
     except Exception as error:  # e.g. no C++ compiler; the eager kernel computes the same values
         warnings.warn(
             f"torch.compile of the spline kernel {fn.__name__} failed ({type(error).__name__}: {error}); "
-            "using the eager kernels from now on",
+            f"finishing this call on the eager torch kernels and using the {kernels.default_backend()!r} kernels from now on",
             RuntimeWarning,
             stacklevel=2,
         )
         _failed["value"] = True
-        kernels.set_kernels("torch")
+        kernels.set_kernels(kernels.default_backend())
         return fn(*args)

@@ -75,9 +75,11 @@ component-last functions of ``torchspline.so3`` / ``se3`` and stays an independe
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import itertools
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, fields
 from math import factorial, prod
 from typing import Any
@@ -496,6 +498,20 @@ class LieGroupKernel:
         size = max(MIN_CHUNK_QUERIES, CHUNK_ELEMENTS // max(1, prod(self._query_batch(X, start))))
         return [slice(i, min(i + size, M)) for i in range(0, M, size)] or [slice(0, 0)]
 
+    def _map_chunks(self, run: Callable[[slice], Any], chunks: list[slice]):
+        """run(chunk) for each chunk, in order. Several chunks without autograd recording run on a
+        pool of torch.get_num_threads() Python threads with torch's intra-op parallelism off: each op
+        then runs on one thread with no barrier, so a thread descheduled by another process on the
+        machine delays its own chunk only (many small parallel regions, each waiting for every thread,
+        are what made the eager kernels collapse under load). The ops release the GIL while they
+        compute, so the threads overlap."""
+        threads = torch.get_num_threads()
+        if len(chunks) == 1 or threads == 1 or torch.is_grad_enabled() or _compiled.active(self.compiled):
+            yield from map(run, chunks)
+            return
+        with _single_threaded_ops(), ThreadPoolExecutor(min(threads, len(chunks))) as pool:
+            yield from pool.map(run, chunks)
+
     def _coefficients(self, R: int, u: Tensor) -> Tensor:
         return basis.coefficient_stack(self.order, R, cumulative=True, dtype=u.dtype, device=u.device)
 
@@ -532,12 +548,15 @@ class LieGroupKernel:
         # The backward recomputes each chunk's intermediates from the tables (see the module docstring).
         state = {} if keep_state else None
         pieces, outputs = [], None
-        for s in chunks:
+
+        def run(s: slice) -> list[Tensor]:
             start_c, u_c = self._chunk_inputs(s, size, start, u)
             chunk = _compiled.run(
                 chunk_forward, self.compiled, K, k, D, tables["segments"], start_c, u_c, coefficients, derivatives
             )
-            chunk = [x[..., : s.stop - s.start] for x in chunk]  # drop the padding, if any
+            return [x[..., : s.stop - s.start] for x in chunk]  # drop the padding, if any
+
+        for s, chunk in zip(chunks, self._map_chunks(run, chunks)):
             chunk = self._standard_outputs(chunk)
             if len(chunks) == 1:
                 return [x.contiguous() for x in chunk], state
@@ -570,12 +589,15 @@ class LieGroupKernel:
         coefficients = self._coefficients(top + 1, u)
         chunks = self._chunks(X, start)
         size = chunks[0].stop - chunks[0].start
-        for s in chunks:
+        def run(s: slice):
             start_c, u_c, G_c, *cot_c = self._chunk_inputs(s, size, start, u, G_value, *cot)
             cot_c = [None if g is None else g.contiguous() for g in cot_c]
-            g_d, g_X0, g_u = _compiled.run(
+            result = _compiled.run(
                 chunk_backward, self.compiled, K, k, D, tables["segments"], start_c, u_c, coefficients, top, G_c, *cot_c, need_u
             )
+            return start_c, result
+
+        for s, (start_c, (g_d, g_X0, g_u)) in zip(chunks, self._map_chunks(run, chunks)):
             if need_u:
                 grad_u.append(g_u[..., : s.stop - s.start])
             if g_diff is not None:  # padded queries have zero cotangents: they add nothing
@@ -701,6 +723,17 @@ class LieGroupKernel:
         if R >= 3:
             out.append(G.vee(X_inv @ X_derivs[3] - W @ W @ W - 2 * W @ Wd - Wd @ W))
         return out
+
+
+@contextlib.contextmanager
+def _single_threaded_ops():
+    """torch's intra-op parallelism off (process-wide) while the chunk pool runs, restored after."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
 
 
 def knot_differences(group: MatrixLieGroup, X: Tensor) -> Tensor:

@@ -15,14 +15,15 @@ these operators and keep the kind's torch kernel beside them for what the operat
   (``create_graph=True``), ``method="product"``/``backward="autograd"``, ``evaluate_segments``;
 - tensors wrapped by ``torch.func`` transforms inside the kernel (e.g. the cotangents of ``jacrev``).
 
-The per-knot tables (knot differences d_m = Log(X_m⁻¹ X_{m+1}) and, for the backward and the
-Jacobian blocks, K_m = J_r⁻¹(d_m) Adj_{X_{m+1}⁻¹}) are computed once per call with torch ops and
-reused while the knots are unchanged. Without a compiler the package imports fine and
+The per-knot tables (knot differences d_m = Log(X_m⁻¹ X_{m+1}) and, for the Jacobian blocks,
+K_m = J_r⁻¹(d_m) Adj_{X_{m+1}⁻¹}) are computed once per call with torch ops and reused while the
+knots are unchanged. Without a compiler the package imports fine and
 :data:`AVAILABLE` is False (the reason in :data:`UNAVAILABLE_REASON`).
 """
 
 from __future__ import annotations
 
+import importlib
 import os
 from math import prod
 from typing import Any
@@ -39,8 +40,8 @@ GROUP_IDS = {"SO3": 0, "SE3": 1, "SO2": 2, "SE2": 3}
 def _load() -> tuple[bool, str]:
     if os.environ.get("TORCHSPLINE_NO_NATIVE"):
         return False, "TORCHSPLINE_NO_NATIVE is set"
-    try:
-        from .. import _native_ops  # noqa: F401  (importing registers torch.ops.torchspline)
+    try:  # a leaf C++ module that imports nothing of the package; importing it registers torch.ops.torchspline
+        importlib.import_module("torchspline._native_ops")
     except ImportError as error:
         return False, f"the extension torchspline._native_ops is not built ({error})"
     return True, ""
@@ -130,7 +131,8 @@ class NativeLieKernel:
         return {"native": True, "X": X, "flat": flat, "d": d_all.reshape(-1, X.shape[-3] - 1, D).contiguous(), "d_all": d_all}
 
     def _pullback(self, tables: dict) -> Tensor:
-        """K_m = J_r⁻¹(d_m) Adj_{X_{m+1}⁻¹} (Bk, N-1, D, D), computed on first use."""
+        """K_m = J_r⁻¹(d_m) Adj_{X_{m+1}⁻¹} (Bk, N-1, D, D) for the Jacobian blocks, computed on first use
+        (the backward solves with J_r(d_m)ᵀ in C++ instead)."""
         K = tables.get("K")
         if K is None:
             G, X = self.group, tables["flat"]
@@ -172,9 +174,8 @@ class NativeLieKernel:
         batch = _Batch(tuple(X.shape[:-3]), start, u)
         coefficients = basis.coefficient_stack(self.order, top + 1, cumulative=True, dtype=u.dtype, device=u.device)
         grads = list(grads) + [None] * (4 - len(grads))
-        K = self._pullback(tables) if need_knots[0] else tables["d"]  # (unused without need_knots)
         g_knots, grad_u = torch.ops.torchspline.lie_backward(
-            self.group_id, tables["flat"], tables["d"], K, batch.start, batch.u, coefficients, top, *grads,
+            self.group_id, tables["flat"], tables["d"], batch.start, batch.u, coefficients, top, *grads,
             need_u, need_knots[0], batch.size, batch.knot_map, batch.time_map,
         )  # fmt: skip
         g_knots = g_knots.view(X.shape) if need_knots[0] else None
@@ -260,7 +261,7 @@ if AVAILABLE:
         return [knots.new_empty(batch, M, n, n)] + [knots.new_empty(batch, M, D) for _ in range(derivatives)]
 
     @torch.library.register_fake("torchspline::lie_backward")
-    def _lie_backward_fake(group, knots, differences, pullback, start, u, coefficients, top, grad_value, grad_velocity,
+    def _lie_backward_fake(group, knots, differences, start, u, coefficients, top, grad_value, grad_velocity,
                            grad_acceleration, grad_jerk, need_u, need_knots, batch, knot_batch, time_batch):  # fmt: skip
         g_knots = knots.new_empty(knots.shape) if need_knots else knots.new_empty(0)
         return g_knots, (u.new_empty(batch, start.shape[-1]) if need_u else u.new_empty(0))

@@ -41,6 +41,11 @@ BACKENDS = ("native", "torch", "compiled")
 _active = {"name": "native" if _native.AVAILABLE else "torch"}
 
 
+def default_backend() -> str:
+    """The backend at import without ``TORCHSPLINE_KERNELS``: "native" where built, else "torch"."""
+    return "native" if _native.AVAILABLE else "torch"
+
+
 @runtime_checkable
 class SplineKernel(Protocol):
     """Per-query evaluation, analytic backward and Jacobian blocks of one kind at one order.

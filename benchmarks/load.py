@@ -1,0 +1,131 @@
+"""Speed under load: the same evaluation idle and beside a competing CPU-bound process, per kernel backend.
+
+    python -m benchmarks.load            # ~1 min: SO(3) k = 4 float64, 2·10⁵ queries, 2 threads
+    python -m benchmarks.load --rounds 9 --queries 1000000
+
+A machine is rarely idle: on 2 cores another process (a build, a test run, a data loader) takes one
+core for a while. Kernels made of thousands of small parallel regions then stall at every barrier
+waiting for the descheduled thread (measured before the native kernels: 7.9× slower, up to 16×).
+This benchmark times forward (no grad) and forward + analytic backward, alternating idle samples and
+samples with a competitor running — a Python busy loop in a subprocess, started before and ended by
+its pid right after each loaded sample (and bounded by its own timeout, so it can never outlive the
+run) — and reports the median loaded / idle ratio for each backend. Ratios are taken within one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+import torchspline as ts
+from benchmarks.speed import make_spline, random_times
+
+COMPETITOR = "import time\nend = time.time() + {limit}\nwhile time.time() < end:\n    pass\n"
+
+
+class Competitor:
+    """One CPU-bound process for the duration of a ``with`` block (killed by pid on exit)."""
+
+    def __init__(self, limit_s: float = 120.0) -> None:
+        self.limit_s = limit_s
+
+    def __enter__(self) -> Competitor:
+        self.process = subprocess.Popen([sys.executable, "-c", COMPETITOR.format(limit=self.limit_s)])
+        time.sleep(0.2)  # let it start spinning
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.process.kill()
+        self.process.wait()
+
+
+def _sample(fn, repeats: int) -> float:
+    fn()  # warm-up (and the allocator's caches)
+    start = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    return (time.perf_counter() - start) / repeats
+
+
+def run(queries: int, rounds: int, backends: list[str], threads: int, log=print) -> list[dict]:
+    torch.set_num_threads(threads)
+    spline = make_spline("SO3", 4, torch.float64)
+    t = random_times(spline, queries)
+    weights = [torch.randn(shape, dtype=torch.float64) for shape in ((queries, 3, 3), (queries, 3), (queries, 3))]
+
+    def forward():
+        with torch.no_grad():
+            spline.evaluate(t, 2)
+
+    def forward_backward():
+        spline.delta.grad = None
+        out = spline.evaluate(t, 2)
+        sum((w * x).sum() for w, x in zip(weights, (out.value, out.velocity, out.acceleration))).backward()
+
+    rows = []
+    for backend in backends:
+        ts.set_kernels(backend)
+        for what, fn in (("fwd", forward), ("fwd+bwd", forward_backward)):
+            repeats = max(1, round(0.3 / max(_sample(fn, 1), 1e-4)))  # ~0.3 s per sample
+            idle, loaded = [], []
+            for r in range(rounds):
+                idle.append(_sample(fn, repeats))
+                with Competitor():
+                    loaded.append(_sample(fn, repeats))
+                log(f"  {backend} {what} round {r + 1}/{rounds}: idle {idle[-1] * 1e3:.1f} ms, loaded {loaded[-1] * 1e3:.1f} ms")
+            ratios = [b / a for a, b in zip(idle, loaded)]
+            rows.append(
+                {
+                    "backend": backend,
+                    "what": what,
+                    "idle_ms": statistics.median(idle) * 1e3,
+                    "loaded_ms": statistics.median(loaded) * 1e3,
+                    "ratio_median": statistics.median(ratios),
+                    "ratio_max": max(ratios),
+                    "queries": queries,
+                    "threads": threads,
+                }
+            )
+    return rows
+
+
+def markdown(rows: list[dict]) -> str:
+    lines = [
+        f"SO(3) k=4 float64, {rows[0]['queries']:,} queries, {rows[0]['threads']} threads, one competing CPU-bound process",
+        "",
+        "| backend | what | idle (ms) | loaded (ms) | loaded / idle (median) | worst round |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['backend']} | {r['what']} | {r['idle_ms']:.1f} | {r['loaded_ms']:.1f} | {r['ratio_median']:.2f}× | {r['ratio_max']:.2f}× |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--queries", type=int, default=200_000)
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--backends", nargs="+", default=["native", "torch"] if ts.native_available() else ["torch"])
+    parser.add_argument("--out", type=Path, default=Path("out/benchmarks/load"))
+    args = parser.parse_args(argv)
+    rows = run(args.queries, args.rounds, args.backends, args.threads, log=lambda m: print(m, file=sys.stderr, flush=True))
+    text = markdown(rows)
+    print(text)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "load.md").write_text(text + "\n")
+    (args.out / "load.json").write_text(json.dumps(rows, indent=1))
+    return rows
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,98 @@
+"""torch.func through spline.evaluate (the analytic Function), on both kernel backends.
+
+Oracle: plain autograd through the product rule (``method="product"``), which shares no code with
+the recursion, its analytic backward or the Function's vmap rules.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from torch.func import functional_call, grad, jacrev, vmap
+
+from tests.conftest import random_spline
+
+F64 = torch.float64
+KINDS = ("so3", "se3", "so3xr3", "rd", "se2")
+pytestmark = pytest.mark.usefixtures("kernels")
+
+
+def _times(spline, shape, seed):
+    g = torch.Generator().manual_seed(seed)
+    return spline.t0 + torch.rand(shape, generator=g, dtype=F64) * (spline.t_max - spline.t0)
+
+
+def _params(spline):
+    return {name: p.detach().clone() for name, p in spline.named_parameters()}
+
+
+def _loss(spline, params, t, method="recursive"):
+    out = functional_call(spline, params, (t, 2), {"method": method})
+    return (out.velocity**2).sum() + (out.acceleration * out.velocity).sum() + out.value.sum()
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_grad_and_per_sample_gradients(kind):
+    spline = random_spline(kind, order=4, num_knots=8, trainable=True, seed=1)
+    params = _params(spline)
+    t = _times(spline, (12,), 2)
+    got = grad(lambda p: _loss(spline, p, t))(params)
+    expected = torch.autograd.grad(_loss(spline, dict(spline.named_parameters()), t, "product"), list(spline.parameters()))
+    for name, e in zip(params, expected):
+        torch.testing.assert_close(got[name], e, rtol=1e-10, atol=1e-10)
+    # Per-sample gradients: one sample = one batch of query times.
+    samples = _times(spline, (4, 12), 3)
+    per_sample = vmap(grad(lambda p, tt: _loss(spline, p, tt)), in_dims=(None, 0))(params, samples)
+    for i in range(samples.shape[0]):
+        loss = _loss(spline, dict(spline.named_parameters()), samples[i], "product")
+        for name, e in zip(params, torch.autograd.grad(loss, list(spline.parameters()))):
+            torch.testing.assert_close(per_sample[name][i], e, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_jacrev_in_the_times(kind):
+    spline = random_spline(kind, order=4, num_knots=8, seed=4)
+    t = _times(spline, (5,), 5)
+    got = jacrev(lambda tt: spline.evaluate(tt, 2).acceleration)(t)
+    expected = torch.autograd.functional.jacobian(lambda tt: spline.evaluate(tt, 2, method="product").acceleration, t)
+    torch.testing.assert_close(got, expected, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_vmap_over_knot_steps_and_over_times(kind):
+    spline = random_spline(kind, order=4, num_knots=8, trainable=True, seed=6)
+    params = _params(spline)
+    t = _times(spline, (9,), 7)
+    g = torch.Generator().manual_seed(8)
+    steps = {name: 0.05 * torch.randn(3, *p.shape, generator=g, dtype=F64) for name, p in params.items()}
+
+    def velocity(p, tt):
+        return functional_call(spline, p, (tt, 2)).velocity
+
+    got = vmap(velocity, in_dims=(0, None))(steps, t)
+    for i in range(3):
+        expected = functional_call(spline, {n: s[i] for n, s in steps.items()}, (t, 2), {"method": "product"}).velocity
+        torch.testing.assert_close(got[i], expected.detach(), rtol=1e-10, atol=1e-10)
+    batched_times = _times(spline, (3, 9), 9)
+    got = vmap(velocity, in_dims=(None, 0))(params, batched_times)
+    for i in range(3):
+        expected = functional_call(spline, params, (batched_times[i], 2), {"method": "product"}).velocity
+        torch.testing.assert_close(got[i], expected.detach(), rtol=1e-10, atol=1e-10)
+
+
+def test_forward_mode_raises_a_clear_error_and_works_through_autograd_ops():
+    spline = random_spline("so3", order=4, num_knots=8, seed=10)
+    t = _times(spline, (4,), 11)
+    tangent = torch.ones_like(t)
+    with pytest.raises(NotImplementedError, match="backward='autograd'"):
+        torch.func.jvp(lambda tt: spline.evaluate(tt, 1).velocity, (t,), (tangent,))
+    _, jvp = torch.func.jvp(lambda tt: spline.evaluate(tt, 1, backward="autograd").velocity, (t,), (tangent,))
+    expected = torch.autograd.functional.jvp(lambda tt: spline.evaluate(tt, 1, method="product").velocity, t, tangent)[1]
+    torch.testing.assert_close(jvp, expected, rtol=1e-9, atol=1e-9)
+
+
+def test_out_of_range_times_raise_inside_transforms():
+    spline = random_spline("so3", order=4, num_knots=8, seed=12)
+    bad = torch.stack([_times(spline, (4,), 13), torch.full((4,), spline.t_max + 5.0, dtype=F64)])
+    with pytest.raises(ValueError, match="query times must lie in"):
+        vmap(lambda tt: spline.evaluate(tt, 1).velocity)(bad)
