@@ -1,17 +1,18 @@
 """Speed of the spline kernels against the project's speed goals, measured round-robin in one process.
 
-    python -m benchmarks.speed --quick     # < 1 min on 2 cores: 10⁵ queries, eager kernels only
-    python -m benchmarks.speed             # full (~15 min): 10⁶ queries, eager and compiled kernels
+    python -m benchmarks.speed --quick     # ~2 min on 2 cores: 10⁵ queries, native and torch kernels
+    python -m benchmarks.speed             # full: 10⁶ queries (add --compile for the compiled kernels)
     bash run.sh bench [--quick]            # the same through the project's entry point
 
 Sections (each a Markdown table; all timings are medians over interleaved rounds, so machine
 noise hits the cases alike, and every ratio is taken within the same run):
 
-1. Goals: SO(3) k=4 / k=6 and SE(3) k=4, float64 and float32, M random queries on 100 knots:
-   value + velocity + acceleration without autograd (``torch.no_grad``), and forward + analytic
-   backward w.r.t. the knots (a trainable spline, loss = random weights · outputs, ``backward()``),
-   for the eager kernels and (full mode, or ``--compile``) the opt-in ``ts.compile_kernels()``.
-   The compiled kernels' first call per case (which compiles) is reported separately.
+1. Goals: SO(3) k=4 / k=6, SE(3) k=4 and R³ k=4, float64 and float32, M random queries on 100
+   knots: value + velocity + acceleration without autograd (``torch.no_grad``), and forward +
+   analytic backward w.r.t. the knots (a trainable spline, loss = random weights · outputs,
+   ``backward()``), for each kernel backend ("native", "torch", and with ``--compile`` "compiled",
+   whose first call per case compiles and is reported separately). Also the thread scaling of the
+   native kernels (2 threads / 1 thread) and the small call (1 trajectory, 100 queries).
 2. Table 1 of Sommer et al. as same-run ratios product rule / recursion (:mod:`benchmarks.derivatives`)
    next to the paper's speedups.
 3. Scaling: throughput against the number of queries (one trajectory) and of trajectories (100
@@ -39,10 +40,12 @@ from benchmarks.machine import hwm_reset_works, machine_info, proc_status_bytes,
 
 NUM_KNOTS = 100
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
-GOAL_CASES = (("SO3", 4), ("SO3", 6), ("SE3", 4))
-GOALS_NS = {"fwd": 250.0, "fwd+bwd": 600.0}  # SO(3) k = 4 float64 (the project's goal)
+GOAL_CASES = (("SO3", 4), ("SO3", 6), ("SE3", 4), ("RD3", 4))
+GOALS_NS = {"fwd": 100.0, "fwd+bwd": 300.0}  # SO(3) k = 4 float64 (the project's goal)
+MOONSHOT_NS = {"fwd": 50.0, "fwd+bwd": 150.0}
 BASALT_NS = {("SO3", 4): {"fwd": 894.0, "fwd+bwd": 1664.0}, ("SO3", 6): {"fwd": 1486.0, "fwd+bwd": 2817.0}}
-SMALL_CALL_GOAL_US = 100.0
+SMALL_CALL_GOAL_US = {"fwd": 30.0, "fwd+bwd": 80.0}
+THREAD_SCALING_GOAL = 1.7  # 2 threads / 1 thread throughput at M queries
 # Paper Table 1 (speedup of the recursion over the product rule, optimization time), k = 4, 5, 6.
 PAPER_TABLE1 = {
     ("SO3", 1): (1.52, 1.73, 1.95),
@@ -59,6 +62,9 @@ def _log(msg: str) -> None:
 def make_spline(group: str, order: int, dtype: torch.dtype, batch: tuple[int, ...] = (), seed: int = 0):
     """A trainable spline on random knots (relative rotations ~1 rad), 100 knots per trajectory."""
     g = torch.Generator().manual_seed(seed)
+    if group == "RD3":  # a random walk in R³
+        knots = torch.randn(*batch, NUM_KNOTS, 3, generator=g, dtype=torch.float64).cumsum(-2)
+        return ts.kind_by_name("rd", 3).make_spline(knots.to(dtype), order=order, dt=1.0)
     kind = ts.kind_by_name(group.lower())
     knots = kind.from_tangents(torch.randn(*batch, NUM_KNOTS, kind.tangent_dim, generator=g, dtype=torch.float64))
     return kind.make_spline(knots.to(dtype), order=order, dt=1.0)
@@ -91,13 +97,14 @@ def _timed(fn, min_sample_s: float = 0.0) -> float:
             return elapsed / calls
 
 
-def _with_backend(compiled: bool, fn):
+def _with_backend(backend: str, fn):
     def run():
-        ts.compile_kernels(compiled)
+        default = ts.get_kernels()
+        ts.set_kernels(backend)
         try:
             fn()
         finally:
-            ts.compile_kernels(False)
+            ts.set_kernels(default)
 
     return run
 
@@ -115,7 +122,6 @@ def goals(M: int, rounds: int, backends: list[str], dtypes: list[str], log=_log)
                 torch.randn(shape, generator=g, dtype=torch.float64).to(spline.dtype) for shape in ((M, *shape), (M, D), (M, D))
             ]
             for backend in backends:
-                compiled = backend == "compiled"
                 for what, fn in (
                     ("fwd", lambda s=spline, t=t: _forward(s, t)),
                     ("fwd+bwd", lambda s=spline, t=t, w=weights: _forward_backward(s, t, w)),
@@ -127,7 +133,7 @@ def goals(M: int, rounds: int, backends: list[str], dtypes: list[str], log=_log)
                             "dtype": dtype_name,
                             "backend": backend,
                             "what": what,
-                            "run": _with_backend(compiled, fn),
+                            "run": _with_backend(backend, fn),
                             "samples": [],
                         }
                     )
@@ -153,6 +159,47 @@ def goals(M: int, rounds: int, backends: list[str], dtypes: list[str], log=_log)
     return rows
 
 
+def small_call(rounds: int, backends: list[str]) -> list[dict]:
+    """µs per call for 1 trajectory × 100 queries: forward (no grad) and forward + backward."""
+    spline = make_spline("SO3", 4, torch.float64)
+    t = random_times(spline, 100)
+    weights = [torch.randn(shape, dtype=torch.float64) for shape in ((100, 3, 3), (100, 3), (100, 3))]
+    cases = [
+        {"backend": b, "what": w, "run": _with_backend(b, fn), "samples": []}
+        for b in backends
+        for w, fn in (("fwd", lambda: _forward(spline, t)), ("fwd+bwd", lambda: _forward_backward(spline, t, weights)))
+    ]
+    for case in cases:
+        case["run"]()
+    for r in range(rounds):
+        for case in cases if r % 2 == 0 else reversed(cases):
+            case["samples"].append(_timed(case["run"], 0.2))
+    return [{"backend": c["backend"], "what": c["what"], "call_us": statistics.median(c["samples"]) * 1e6} for c in cases]
+
+
+def thread_scaling(M: int, rounds: int) -> list[dict]:
+    """Native SO(3) k=4 float64 at M queries on 1 and 2 threads (interleaved)."""
+    if not ts.native_available():
+        return []
+    spline = make_spline("SO3", 4, torch.float64)
+    t = random_times(spline, M)
+    weights = [torch.randn(shape, dtype=torch.float64) for shape in ((M, 3, 3), (M, 3), (M, 3))]
+    threads_before = torch.get_num_threads()
+    rows = []
+    for what, fn in (("fwd", lambda: _forward(spline, t)), ("fwd+bwd", lambda: _forward_backward(spline, t, weights))):
+        samples = {1: [], 2: []}
+        run = _with_backend("native", fn)
+        run()
+        for r in range(rounds):
+            for threads in (1, 2) if r % 2 == 0 else (2, 1):
+                torch.set_num_threads(threads)
+                samples[threads].append(_timed(run))
+        one, two = statistics.median(samples[1]), statistics.median(samples[2])
+        rows.append({"what": what, "M": M, "one_thread_ns": one / M * 1e9, "two_threads_ns": two / M * 1e9, "speedup": one / two})
+    torch.set_num_threads(threads_before)
+    return rows
+
+
 # ---- 2. Table 1 ----------------------------------------------------------------------------------
 def table1(queries: int, rounds: int) -> list[dict]:
     rows = derivatives.run(queries, rounds, [4, 5, 6], torch.float64)
@@ -174,7 +221,7 @@ def scaling(query_sizes: list[int], batch_sizes: list[int], rounds: int, min_sam
                     "backend": backend,
                     "B": 1,
                     "M": M,
-                    "run": _with_backend(backend == "compiled", lambda s=spline, t=t: _forward(s, t)),
+                    "run": _with_backend(backend, lambda s=spline, t=t: _forward(s, t)),
                 }
             )
         for B in batch_sizes:
@@ -186,7 +233,7 @@ def scaling(query_sizes: list[int], batch_sizes: list[int], rounds: int, min_sam
                     "backend": backend,
                     "B": B,
                     "M": 100,
-                    "run": _with_backend(backend == "compiled", lambda s=spline, t=t: _forward(s, t)),
+                    "run": _with_backend(backend, lambda s=spline, t=t: _forward(s, t)),
                 }
             )
     for case in cases:
@@ -208,7 +255,7 @@ def scaling(query_sizes: list[int], batch_sizes: list[int], rounds: int, min_sam
 
 # ---- 4. memory -----------------------------------------------------------------------------------
 def memory(M: int) -> list[dict]:
-    """Peak RSS of one call above the RSS just before it, per query (SO(3) k = 4, float64, eager)."""
+    """Peak RSS of one call above the RSS just before it, per query (SO(3) k = 4, float64, default kernels)."""
     if not hwm_reset_works():
         return []
     spline = make_spline("SO3", 4, torch.float64)
@@ -281,17 +328,39 @@ def markdown(result: dict) -> str:
                     ratios.append(f"{group} k={order} {what} {r32['ns_per_query'] / r64['ns_per_query']:.2f}")
         if ratios:
             lines.append(f"\nfloat32 / float64 time ({backend}): " + ", ".join(ratios))
+    for what, target in MOONSHOT_NS.items():
+        r = by_key.get(("SO3", 4, "float64", "native", what))
+        if r is not None:
+            lines.append(
+                f"\nmoonshot {what} ≤ {target:.0f} ns: native {r['ns_per_query']:.0f} ns ({_verdict(r['ns_per_query'], target)})"
+            )
     basalt = [
-        f"{g} k={k} {w}: {BASALT_NS[(g, k)][w] / by_key[(g, k, 'float64', 'eager', w)]['ns_per_query']:.2f}×"
+        f"{g} k={k} {w}: {BASALT_NS[(g, k)][w] / by_key[(g, k, 'float64', 'native', w)]['ns_per_query']:.2f}×"
         for (g, k) in BASALT_NS
         for w in GOALS_NS
-        if (g, k, "float64", "eager", w) in by_key
+        if (g, k, "float64", "native", w) in by_key
     ]
     if basalt:
         lines.append(
             "\nbasalt-headers (C++, 1 thread; reference figures: value+vel+acc, and with knot Jacobians) "
-            "/ our eager float64 time: " + ", ".join(basalt)
+            "/ our native float64 time (2 threads): " + ", ".join(basalt)
         )
+    if result.get("threads"):
+        lines += ["", "Thread scaling (native, SO3 k=4 float64): 2 threads / 1 thread throughput", ""]
+        lines += ["| call | M | 1 thread ns/query | 2 threads ns/query | speedup | goal ≥ 1.7 |", "|---|---|---|---|---|---|"]
+        for r in result["threads"]:
+            verdict = "met" if r["speedup"] >= THREAD_SCALING_GOAL else "missed"
+            lines.append(
+                f"| {r['what']} | {r['M']:,} | {r['one_thread_ns']:.0f} | {r['two_threads_ns']:.0f} | {r['speedup']:.2f}× | {verdict} |"
+            )
+    if result.get("small"):
+        lines += ["", "Small call (1 trajectory, 100 queries, SO3 k=4 float64)", ""]
+        lines += ["| kernels | call | µs per call | goal |", "|---|---|---|---|"]
+        for r in result["small"]:
+            goal = SMALL_CALL_GOAL_US[r["what"]]
+            lines.append(
+                f"| {r['backend']} | {r['what']} | {r['call_us']:.0f} | ≤ {goal:.0f} µs ({_verdict(r['call_us'], goal)}) |"
+            )
 
     lines += [
         "",
@@ -320,17 +389,11 @@ def markdown(result: dict) -> str:
             f"| {r['sweep']} | {r['backend']} | {r['B']} | {r['M']} | {r['call_us']:.1f} | "
             f"{r['ns_per_query']:.0f} | {r['queries_per_s']:.3g} |"
         )
-    for r in result["scaling"]["rows"]:
-        if r["sweep"] == "queries" and r["M"] == 100:
-            lines.append(
-                f"\nsmall call (1 trajectory, 100 queries), {r['backend']}: {r['call_us']:.0f} µs "
-                f"(goal ≤ {SMALL_CALL_GOAL_US:.0f} µs: {_verdict(r['call_us'], SMALL_CALL_GOAL_US)})"
-            )
 
     if result["memory"]:
         lines += [
             "",
-            "### 4. Peak memory per query (SO3 k=4 float64, eager, peak RSS above the RSS before the call)",
+            f"### 4. Peak memory per query (SO3 k=4 float64, {ts.get_kernels()} kernels, peak RSS above the RSS before the call)",
             "",
             "| call | M | peak bytes/query | of which outputs (value+vel+acc) |",
             "|---|---|---|---|",
@@ -387,12 +450,15 @@ def _save(plt, fig, path: Path) -> Path:
 
 def run(quick: bool, compile_kernels: bool | None, threads: int, log=_log) -> dict:
     torch.set_num_threads(threads)
-    backends = ["eager"] + (["compiled"] if (compile_kernels if compile_kernels is not None else not quick) else [])
+    backends = (["native"] if ts.native_available() else []) + ["torch"] + (["compiled"] if compile_kernels else [])
     M = 100_000 if quick else 1_000_000
     rounds = 3 if quick else 5
     result = {"mode": "quick" if quick else "full", "date": time.strftime("%Y-%m-%d"), "machine": machine_info(threads)}
     log("goals …")
     result["goals"] = goals(M, rounds, backends, list(DTYPES), log)
+    log("small call and thread scaling …")
+    result["small"] = small_call(rounds, backends)
+    result["threads"] = thread_scaling(M, rounds)
     log("Table 1 …")
     result["table1"] = table1(10_000 if quick else 100_000, rounds)
     log("scaling …")
@@ -406,13 +472,13 @@ def run(quick: bool, compile_kernels: bool | None, threads: int, log=_log) -> di
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="10⁵ queries, 3 rounds, eager only (< 1 min)")
+    parser.add_argument("--quick", action="store_true", help="10⁵ queries, 3 rounds (~2 min)")
     parser.add_argument(
         "--compile",
         dest="compile_kernels",
         action=argparse.BooleanOptionalAction,
         default=None,
-        help="also measure ts.compile_kernels() (default: in full mode)",
+        help="also measure the compiled kernels (minutes of compilation per case)",
     )
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("out/benchmarks/speed"))

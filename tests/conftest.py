@@ -120,10 +120,12 @@ def interior_times(spline, count, generator, margin=0.05):
 
 
 @pytest.fixture(autouse=True)
-def _restore_kernel_backend():
-    """Every test starts on the default kernel backend, whatever the previous one switched to."""
+def _kernel_backend(request):
+    """Every test starts on its kernel backend — the ``kernels`` parameter that pytest_generate_tests
+    gives the spline-evaluating suites, else the default one — whatever the previous test switched to."""
     default = ts.splines.kernels.default_backend()
-    ts.set_kernels(default)
+    callspec = getattr(request.node, "callspec", None)
+    ts.set_kernels(callspec.params.get("kernels", default) if callspec is not None else default)
     yield
     ts.set_kernels(default)
 
@@ -151,12 +153,43 @@ def single_threaded():
 KERNEL_BACKENDS = ("native", "torch") if ts.native_available() else ("torch",)
 
 
+#: The suites that evaluate splines: each of their tests runs once per backend (see pytest_generate_tests),
+#: except those marked ``one_backend`` (long runs whose subject is not the kernel, e.g. 10⁴ optimizer steps).
+BOTH_BACKEND_SUITES = (
+    "tests/splines/",
+    "tests/properties/",
+    "tests/reliability/test_fuzz_splines.py",
+    "tests/reliability/test_determinism.py",
+    "tests/estimation/test_residual_jacobians.py",
+    "tests/estimation/test_residual_values.py",
+)
+ONE_BACKEND_MODULES = (
+    "tests/splines/test_native.py",  # native against torch in every test
+    "tests/splines/test_compiled.py",  # the compiled backend against the torch one
+    "tests/splines/test_kernel_layout.py",  # the torch kernels' chunked component-major layout
+    "tests/splines/test_basis.py",  # no evaluation
+)
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "one_backend: run on the default kernel backend only (not parametrized over backends)")
+
+
+def pytest_generate_tests(metafunc):
+    """Parametrize every test of the spline-evaluating suites over the kernel backends."""
+    path = metafunc.definition.path.relative_to(metafunc.config.rootpath).as_posix()
+    if not path.startswith(BOTH_BACKEND_SUITES) or path.startswith(ONE_BACKEND_MODULES):
+        return
+    if metafunc.definition.get_closest_marker("one_backend") or "kernels" in metafunc.fixturenames:
+        return
+    metafunc.fixturenames.append("kernels")
+    metafunc.parametrize("kernels", KERNEL_BACKENDS)  # read by the autouse _kernel_backend fixture
+
+
 @pytest.fixture(params=KERNEL_BACKENDS)
 def kernels(request):
-    """Runs the test once per kernel backend (ts.set_kernels), restoring the previous one after.
-
-    Suites that evaluate splines use it for every test (``pytestmark = pytest.mark.usefixtures("kernels")``
-    or an autouse fixture in their conftest); tests that need one backend set it themselves."""
+    """Runs the test once per kernel backend (ts.set_kernels), restoring the previous one after;
+    added to every test of BOTH_BACKEND_SUITES, and usable by any test."""
     previous = ts.get_kernels()
     ts.set_kernels(request.param)
     try:

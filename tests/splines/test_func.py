@@ -14,7 +14,6 @@ from tests.conftest import random_spline
 
 F64 = torch.float64
 KINDS = ("so3", "se3", "so3xr3", "rd", "se2")
-pytestmark = pytest.mark.usefixtures("kernels")
 
 
 def _times(spline, shape, seed):

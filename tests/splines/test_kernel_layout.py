@@ -89,6 +89,12 @@ def assert_all_close(a, b, **tol):
         torch.testing.assert_close(x, y, **(tol or EXACT))
 
 
+@pytest.fixture(autouse=True)
+def _torch_kernels():
+    """This module tests the torch kernels' layout and chunking (the native kernels have neither)."""
+    ts.set_kernels("torch")
+
+
 class ChunkCounter:
     """Counts calls of the per-chunk forward kernel (so a test knows the queries were split)."""
 

@@ -241,7 +241,9 @@ def test_double_backward_goes_through_the_torch_kernels():
 
 def _run_python(code: str, **env) -> subprocess.CompletedProcess:
     environment = {name: value for name, value in os.environ.items() if name != "TORCHSPLINE_KERNELS"} | env
-    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True, env=environment, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True, env=environment, timeout=300
+    )
 
 
 def test_without_the_extension_the_library_warns_once_and_runs_on_torch():

@@ -308,6 +308,7 @@ def _check_on_manifold(spline, initial, label, bound=1e-12):
     return error
 
 
+@pytest.mark.one_backend  # 10⁴ steps: the subject is retract_'s drift, the same code on both backends
 def test_adam_retract_every_step_1e4_steps_stays_on_so3():
     """The harshest drift case: 10⁴ Adam steps on the tiny SO(3) problem with retract_() after every
     step, so each step composes Exp(δ) into base_knots.

@@ -589,6 +589,7 @@ class LieGroupKernel:
         coefficients = self._coefficients(top + 1, u)
         chunks = self._chunks(X, start)
         size = chunks[0].stop - chunks[0].start
+
         def run(s: slice):
             start_c, u_c, G_c, *cot_c = self._chunk_inputs(s, size, start, u, G_value, *cot)
             cot_c = [None if g is None else g.contiguous() for g in cot_c]

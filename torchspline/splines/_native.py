@@ -165,7 +165,9 @@ class NativeLieKernel:
         return [batch.view(x) for x in outputs], ({} if keep_state else None)
 
     def backward(self, tables, start, u, state, grads, need_u, need_knots):
-        if self._use_torch(tables, start, u, *grads) or (torch.is_grad_enabled() and any(g is not None and g.requires_grad for g in grads)):
+        if self._use_torch(tables, start, u, *grads) or (
+            torch.is_grad_enabled() and any(g is not None and g.requires_grad for g in grads)
+        ):
             return self.torch.backward(self._torch_tables(tables), start, u, state, grads, need_u, need_knots)
         top = _highest_present(grads)
         if top < 0:
@@ -230,7 +232,9 @@ class NativeRdKernel:
         return [batch.view(x) for x in outputs], ({} if keep_state else None)
 
     def backward(self, tables, start, u, state, grads, need_u, need_knots):
-        if self._use_torch(tables, start, u, *grads) or (torch.is_grad_enabled() and any(g is not None and g.requires_grad for g in grads)):
+        if self._use_torch(tables, start, u, *grads) or (
+            torch.is_grad_enabled() and any(g is not None and g.requires_grad for g in grads)
+        ):
             P = self._torch_table(tables)
             return self.torch.backward(P, start, u, state, grads, need_u, need_knots)
         top = _highest_present(grads)
@@ -267,7 +271,9 @@ if AVAILABLE:
         return g_knots, (u.new_empty(batch, start.shape[-1]) if need_u else u.new_empty(0))
 
     @torch.library.register_fake("torchspline::lie_jacobians")
-    def _lie_jacobians_fake(group, knots, differences, pullback, start, u, coefficients, derivatives, batch, knot_batch, time_batch):
+    def _lie_jacobians_fake(
+        group, knots, differences, pullback, start, u, coefficients, derivatives, batch, knot_batch, time_batch
+    ):
         k, D, M = coefficients.shape[-1], differences.shape[-1], start.shape[-1]
         return [knots.new_empty(batch, M, k, D, D) for _ in range(derivatives + 1)]
 

@@ -287,7 +287,9 @@ class UniformSpline(OnTimeGrid, nn.Module):
                 trailing = tuple(k.ndim - len(self.batch_shape) for k in knots)
                 outputs = list(SplineEvaluate.apply(self.kernel, self.grid, tables, derivatives, trailing, start, t, *knots))
             else:
-                raw, _ = self.kernel.forward(self.knot_tables(knots), start, self.grid.normalized_time(t, start), derivatives, False)
+                raw, _ = self.kernel.forward(
+                    self.knot_tables(knots), start, self.grid.normalized_time(t, start), derivatives, False
+                )
                 outputs = self.grid.per_second(raw)
             return SplineEvaluation(*(outputs + [None] * (4 - len(outputs))))
         return self.evaluate_segments(knots, start, self.grid.normalized_time(t, start), derivatives, method)
