@@ -9,6 +9,9 @@
 
 #include <cmath>
 
+// The per-element helpers are small and called in the innermost loops: always inline them.
+#define TS_INLINE inline __attribute__((always_inline))
+
 namespace torchspline {
 namespace native {
 
@@ -24,7 +27,7 @@ constexpr double kSe3Q3[7] = {1.0 / 120,           -1.0 / 2520,            1.0 /
                               1.0 / 1245404160,    -1.0 / 217945728000,    1.0 / 50812489728000};
 
 template <typename T>
-inline T horner(T x, const double (&c)[7]) {
+TS_INLINE T horner(T x, const double (&c)[7]) {
   T r = T(c[6]);
   for (int i = 5; i >= 0; --i) r = r * x + T(c[i]);
   return r;
@@ -38,7 +41,7 @@ constexpr T small_angle() {
 
 // (sin t / t, (1 - cos t) / t^2, (t - sin t) / t^3) as functions of t^2.
 template <typename T>
-inline void rotation_coefficients(T theta2, T& sinc, T& one_minus_cos, T& theta_minus_sin) {
+TS_INLINE void rotation_coefficients(T theta2, T& sinc, T& one_minus_cos, T& theta_minus_sin) {
   const T ts = small_angle<T>();
   if (theta2 < ts * ts) {
     sinc = horner(theta2, kSinc);
@@ -56,7 +59,7 @@ inline void rotation_coefficients(T theta2, T& sinc, T& one_minus_cos, T& theta_
 }
 
 template <typename T>
-inline void se3_q_coefficients(T theta2, T& c2, T& c3) {
+TS_INLINE void se3_q_coefficients(T theta2, T& c2, T& c3) {
   const T ts = small_angle<T>();
   if (theta2 < ts * ts) {
     c2 = horner(theta2, kSe3Q2);
@@ -70,7 +73,7 @@ inline void se3_q_coefficients(T theta2, T& c2, T& c3) {
 }
 
 template <typename T>
-inline void cross3(const T* a, const T* b, T* out) {
+TS_INLINE void cross3(const T* a, const T* b, T* out) {
   const T x = a[1] * b[2] - a[2] * b[1];
   const T y = a[2] * b[0] - a[0] * b[2];
   const T z = a[0] * b[1] - a[1] * b[0];
@@ -78,13 +81,13 @@ inline void cross3(const T* a, const T* b, T* out) {
 }
 
 template <typename T>
-inline T dot3(const T* a, const T* b) {
+TS_INLINE T dot3(const T* a, const T* b) {
   return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
 }
 
 // R v and R^T v for a 3x3 block with row stride `s` (3 for SO(3), 4 inside an SE(3) [R | p]).
 template <typename T, int s>
-inline void matvec3(const T* R, const T* v, T* out) {
+TS_INLINE void matvec3(const T* R, const T* v, T* out) {
   const T x = R[0] * v[0] + R[1] * v[1] + R[2] * v[2];
   const T y = R[s] * v[0] + R[s + 1] * v[1] + R[s + 2] * v[2];
   const T z = R[2 * s] * v[0] + R[2 * s + 1] * v[1] + R[2 * s + 2] * v[2];
@@ -92,7 +95,7 @@ inline void matvec3(const T* R, const T* v, T* out) {
 }
 
 template <typename T, int s>
-inline void matvec3_t(const T* R, const T* v, T* out) {
+TS_INLINE void matvec3_t(const T* R, const T* v, T* out) {
   const T x = R[0] * v[0] + R[s] * v[1] + R[2 * s] * v[2];
   const T y = R[1] * v[0] + R[s + 1] * v[1] + R[2 * s + 1] * v[2];
   const T z = R[2] * v[0] + R[s + 2] * v[1] + R[2 * s + 2] * v[2];
@@ -101,7 +104,7 @@ inline void matvec3_t(const T* R, const T* v, T* out) {
 
 // I + a phi^ + b phi^2 = (1 - b theta^2) I + b phi phi^T + a phi^, into a 3x3 block with row stride s.
 template <typename T, int s>
-inline void rodrigues(T a, T b, const T* phi, T theta2, T* R) {
+TS_INLINE void rodrigues(T a, T b, const T* phi, T theta2, T* R) {
   const T x = phi[0], y = phi[1], z = phi[2];
   const T c = T(1) - b * theta2;
   const T bxy = b * x * y, bxz = b * x * z, byz = b * y * z;
@@ -110,9 +113,17 @@ inline void rodrigues(T a, T b, const T* phi, T theta2, T* R) {
   R[2 * s] = bxz - a * y, R[2 * s + 1] = byz + a * x, R[2 * s + 2] = c + b * z * z;
 }
 
-// J_r(phi)^T y = J_l(phi) y = y + a phi x y + b phi x (phi x y).
+// J_r(phi)^T y = J_l(phi) y = y + a phi x y + b phi x (phi x y), a = (1 - cos)/t^2, b = (t - sin)/t^3.
 template <typename T>
-inline void so3_jr_t(const T* phi, const T* y, T* out) {
+TS_INLINE void so3_jr_t_with(const T* phi, const T* y, T a, T b, T* out) {
+  T py[3], ppy[3];
+  cross3(phi, y, py);
+  cross3(phi, py, ppy);
+  for (int i = 0; i < 3; ++i) out[i] = y[i] + a * py[i] + b * ppy[i];
+}
+
+template <typename T>
+TS_INLINE void so3_jr_t(const T* phi, const T* y, T* out) {
   T sinc, a, b;
   rotation_coefficients(dot3(phi, phi), sinc, a, b);
   T py[3], ppy[3];
@@ -123,7 +134,7 @@ inline void so3_jr_t(const T* phi, const T* y, T* out) {
 
 // (M - M^T)^v of M = R^T G for 3x3 blocks R (row stride sr) and G (row stride sg).
 template <typename T, int sr, int sg>
-inline void skew_of_rt_g(const T* R, const T* G, T* out) {
+TS_INLINE void skew_of_rt_g(const T* R, const T* G, T* out) {
   auto m = [&](int i, int j) { return R[i] * G[j] + R[sr + i] * G[sg + j] + R[2 * sr + i] * G[2 * sg + j]; };
   out[0] = m(2, 1) - m(1, 2);
   out[1] = m(0, 2) - m(2, 0);
@@ -132,7 +143,7 @@ inline void skew_of_rt_g(const T* R, const T* G, T* out) {
 
 // w^ R for a 3x3 block R with row stride sr, into a block with row stride so.
 template <typename T, int sr, int so>
-inline void hat_times(const T* w, const T* R, T* out) {
+TS_INLINE void hat_times(const T* w, const T* R, T* out) {
   for (int j = 0; j < 3; ++j) {
     const T r0 = R[j], r1 = R[sr + j], r2 = R[2 * sr + j];
     out[j] = -w[2] * r1 + w[1] * r2;
@@ -141,38 +152,52 @@ inline void hat_times(const T* w, const T* R, T* out) {
   }
 }
 
+// The angle coefficients of one Exp, kept by the forward recursion so that the reverse one applies
+// J_r(phi)^T at the same phi without another sqrt and sin/cos.
+template <typename T>
+struct AngleCoefficients {
+  T sinc, one_minus_cos, theta_minus_sin;
+};
+
 template <typename T>
 struct SO3 {
   static constexpr int D = 3, C = 9, N = 3;  // tangent size, stored entries, matrix size
+  using Coefficients = AngleCoefficients<T>;
 
-  static void exp(const T* phi, T* X) {
+  static TS_INLINE void exp(const T* phi, T* X, Coefficients& k) {
     const T theta2 = dot3(phi, phi);
-    T a, b, c;
-    rotation_coefficients(theta2, a, b, c);
-    rodrigues<T, 3>(a, b, phi, theta2, X);
+    rotation_coefficients(theta2, k.sinc, k.one_minus_cos, k.theta_minus_sin);
+    rodrigues<T, 3>(k.sinc, k.one_minus_cos, phi, theta2, X);
   }
-  static void compose(const T* A, const T* B, T* out) {
+  static TS_INLINE void exp(const T* phi, T* X) {
+    Coefficients k;
+    exp(phi, X, k);
+  }
+  static TS_INLINE void compose(const T* A, const T* B, T* out) {
     for (int i = 0; i < 3; ++i)
       for (int j = 0; j < 3; ++j) out[3 * i + j] = A[3 * i] * B[j] + A[3 * i + 1] * B[3 + j] + A[3 * i + 2] * B[6 + j];
   }
-  static void inverse(const T* X, T* out) {
+  static TS_INLINE void inverse(const T* X, T* out) {
     for (int i = 0; i < 3; ++i)
       for (int j = 0; j < 3; ++j) out[3 * i + j] = X[3 * j + i];
   }
-  static void inverse_adjoint_apply(const T* X, const T* v, T* out) { matvec3_t<T, 3>(X, v, out); }
-  static void inverse_adjoint_transpose_apply(const T* X, const T* g, T* out) { matvec3<T, 3>(X, g, out); }
-  static void adjoint_transpose_apply(const T* X, const T* g, T* out) { matvec3_t<T, 3>(X, g, out); }
-  static void bracket(const T* a, const T* b, T* out) { cross3(a, b, out); }
-  static void ad_transpose_apply(const T* v, const T* g, T* out) { cross3(g, v, out); }
-  static void right_jacobian_transpose_apply(const T* phi, const T* y, T* out) { so3_jr_t(phi, y, out); }
+  static TS_INLINE void inverse_adjoint_apply(const T* X, const T* v, T* out) { matvec3_t<T, 3>(X, v, out); }
+  static TS_INLINE void inverse_adjoint_transpose_apply(const T* X, const T* g, T* out) { matvec3<T, 3>(X, g, out); }
+  static TS_INLINE void adjoint_transpose_apply(const T* X, const T* g, T* out) { matvec3_t<T, 3>(X, g, out); }
+  static TS_INLINE void bracket(const T* a, const T* b, T* out) { cross3(a, b, out); }
+  static TS_INLINE void ad_transpose_apply(const T* v, const T* g, T* out) { cross3(g, v, out); }
+  static TS_INLINE void right_jacobian_transpose_apply(const T* phi, const T* y, T* out) { so3_jr_t(phi, y, out); }
+  static TS_INLINE void right_jacobian_transpose_apply(const T* phi, const T* y, T* out, const Coefficients& k) {
+    so3_jr_t_with(phi, y, k.one_minus_cos, k.theta_minus_sin, out);
+  }
   // Cotangent of X Exp(eps) from the matrix gradient G (its first C entries, row-major n x n).
-  static void right_tangent_gradient(const T* X, const T* G, T* out) { skew_of_rt_g<T, 3, 3>(X, G, out); }
+  static TS_INLINE void right_tangent_gradient(const T* X, const T* G, T* out) { skew_of_rt_g<T, 3, 3>(X, G, out); }
   // The tangential matrix gradient (full n x n) whose left cotangent is g: 1/2 g^ R.
-  static void tangential_gradient(const T* X, const T* g, T* G) {
+  static TS_INLINE void tangential_gradient(const T* X, const T* g, T* G) {
     const T w[3] = {T(0.5) * g[0], T(0.5) * g[1], T(0.5) * g[2]};
     hat_times<T, 3, 3>(w, X, G);
   }
-  static void write_matrix(const T* X, T* out) {
+  static TS_INLINE void write_matrix(const T* X, T* out) {
     for (int i = 0; i < 9; ++i) out[i] = X[i];
   }
 };
@@ -180,26 +205,31 @@ struct SO3 {
 template <typename T>
 struct SE3 {
   static constexpr int D = 6, C = 12, N = 4;
+  using Coefficients = AngleCoefficients<T>;
 
-  static void exp(const T* xi, T* X) {
+  static TS_INLINE void exp(const T* xi, T* X) {
+    Coefficients k;
+    exp(xi, X, k);
+  }
+  static TS_INLINE void exp(const T* xi, T* X, Coefficients& k) {
     const T* v = xi;
     const T* w = xi + 3;
     const T theta2 = dot3(w, w);
-    T a, b, c;
-    rotation_coefficients(theta2, a, b, c);
+    rotation_coefficients(theta2, k.sinc, k.one_minus_cos, k.theta_minus_sin);
+    const T a = k.sinc, b = k.one_minus_cos, c = k.theta_minus_sin;
     rodrigues<T, 4>(a, b, w, theta2, X);
     T wv[3], wwv[3];
     cross3(w, v, wv);
     cross3(w, wv, wwv);
     for (int i = 0; i < 3; ++i) X[4 * i + 3] = v[i] + b * wv[i] + c * wwv[i];
   }
-  static void compose(const T* A, const T* B, T* out) {
+  static TS_INLINE void compose(const T* A, const T* B, T* out) {
     for (int i = 0; i < 3; ++i) {
       for (int j = 0; j < 4; ++j) out[4 * i + j] = A[4 * i] * B[j] + A[4 * i + 1] * B[4 + j] + A[4 * i + 2] * B[8 + j];
       out[4 * i + 3] += A[4 * i + 3];
     }
   }
-  static void inverse(const T* X, T* out) {  // [R^T | -R^T p]
+  static TS_INLINE void inverse(const T* X, T* out) {  // [R^T | -R^T p]
     for (int i = 0; i < 3; ++i)
       for (int j = 0; j < 3; ++j) out[4 * i + j] = X[4 * j + i];
     const T p[3] = {X[3], X[7], X[11]};
@@ -208,7 +238,7 @@ struct SE3 {
     for (int i = 0; i < 3; ++i) out[4 * i + 3] = -q[i];
   }
   // Adj_{T^-1} [v; w] = [R^T (v - p x w); R^T w]
-  static void inverse_adjoint_apply(const T* X, const T* xi, T* out) {
+  static TS_INLINE void inverse_adjoint_apply(const T* X, const T* xi, T* out) {
     const T p[3] = {X[3], X[7], X[11]};
     T pw[3], u[3];
     cross3(p, xi + 3, pw);
@@ -219,7 +249,7 @@ struct SE3 {
     out[3] = w[0], out[4] = w[1], out[5] = w[2];
   }
   // Adj_{T^-1}^T g = [R g_v; p x (R g_v) + R g_w]
-  static void inverse_adjoint_transpose_apply(const T* X, const T* g, T* out) {
+  static TS_INLINE void inverse_adjoint_transpose_apply(const T* X, const T* g, T* out) {
     const T p[3] = {X[3], X[7], X[11]};
     T gv[3], gw[3], pg[3];
     matvec3<T, 4>(X, g, gv);
@@ -228,7 +258,7 @@ struct SE3 {
     for (int i = 0; i < 3; ++i) out[i] = gv[i], out[3 + i] = pg[i] + gw[i];
   }
   // Adj_T^T g = [R^T g_v; R^T (g_w - p x g_v)]
-  static void adjoint_transpose_apply(const T* X, const T* g, T* out) {
+  static TS_INLINE void adjoint_transpose_apply(const T* X, const T* g, T* out) {
     const T p[3] = {X[3], X[7], X[11]};
     T pg[3], u[3], top[3];
     cross3(p, g, pg);
@@ -238,7 +268,7 @@ struct SE3 {
     out[0] = top[0], out[1] = top[1], out[2] = top[2];
   }
   // ad_a b = [w_a x v_b + v_a x w_b; w_a x w_b]
-  static void bracket(const T* a, const T* b, T* out) {
+  static TS_INLINE void bracket(const T* a, const T* b, T* out) {
     T x[3], y[3], z[3];
     cross3(a + 3, b, x);
     cross3(a, b + 3, y);
@@ -246,7 +276,7 @@ struct SE3 {
     for (int i = 0; i < 3; ++i) out[i] = x[i] + y[i], out[3 + i] = z[i];
   }
   // ad_xi^T g = [g_v x w; g_v x v + g_w x w]
-  static void ad_transpose_apply(const T* xi, const T* g, T* out) {
+  static TS_INLINE void ad_transpose_apply(const T* xi, const T* g, T* out) {
     T x[3], y[3], z[3];
     cross3(g, xi + 3, x);
     cross3(g, xi, y);
@@ -254,12 +284,17 @@ struct SE3 {
     for (int i = 0; i < 3; ++i) out[i] = x[i], out[3 + i] = y[i] + z[i];
   }
   // J_r(xi)^T y = [J_r(w)^T y_v; Q(xi) y_v + J_r(w)^T y_w] (see component_major/se3.py).
-  static void right_jacobian_transpose_apply(const T* xi, const T* y, T* out) {
+  static TS_INLINE void right_jacobian_transpose_apply(const T* xi, const T* y, T* out) {
+    Coefficients k;
+    rotation_coefficients(dot3(xi + 3, xi + 3), k.sinc, k.one_minus_cos, k.theta_minus_sin);
+    right_jacobian_transpose_apply(xi, y, out, k);
+  }
+  static TS_INLINE void right_jacobian_transpose_apply(const T* xi, const T* y, T* out, const Coefficients& k) {
     const T* v = xi;
     const T* w = xi + 3;
     const T theta2 = dot3(w, w);
-    T sinc, omc, c1, c2, c3;
-    rotation_coefficients(theta2, sinc, omc, c1);
+    const T omc = k.one_minus_cos, c1 = k.theta_minus_sin;
+    T c2, c3;
     se3_q_coefficients(theta2, c2, c3);
     const T* yv = y;
     T vy[3], wy[3], wvy[3], vwy[3], wwy[3], wvwy[3], t1[3], t2[3], t3[3], t4[3];
@@ -276,7 +311,7 @@ struct SE3 {
     T top[3], rot[3];
     // J_r(w)^T y = y + omc w x y + c1 w x (w x y)
     for (int i = 0; i < 3; ++i) top[i] = yv[i] + omc * wy[i] + c1 * wwy[i];
-    so3_jr_t(w, y + 3, rot);
+    so3_jr_t_with(w, y + 3, omc, c1, rot);
     for (int i = 0; i < 3; ++i) {
       const T first = vwy[i] + wvy[i] + wvwy[i];
       const T second = t1[i] + t2[i] - T(3) * wvwy[i];
@@ -286,13 +321,13 @@ struct SE3 {
     }
   }
   // [R^T G_p; (M - M^T)^v], M = R^T G_R
-  static void right_tangent_gradient(const T* X, const T* G, T* out) {
+  static TS_INLINE void right_tangent_gradient(const T* X, const T* G, T* out) {
     const T gp[3] = {G[3], G[7], G[11]};
     matvec3_t<T, 4>(X, gp, out);
     skew_of_rt_g<T, 4, 4>(X, G, out + 3);
   }
   // [[1/2 (g_w - p x g_v)^ R, g_v], [0, 0]]
-  static void tangential_gradient(const T* X, const T* g, T* G) {
+  static TS_INLINE void tangential_gradient(const T* X, const T* g, T* G) {
     const T p[3] = {X[3], X[7], X[11]};
     T pg[3], w[3];
     cross3(p, g, pg);
@@ -301,7 +336,7 @@ struct SE3 {
     for (int i = 0; i < 3; ++i) G[4 * i + 3] = g[i];
     for (int j = 0; j < 4; ++j) G[12 + j] = T(0);
   }
-  static void write_matrix(const T* X, T* out) {
+  static TS_INLINE void write_matrix(const T* X, T* out) {
     for (int i = 0; i < 12; ++i) out[i] = X[i];
     out[12] = out[13] = out[14] = T(0), out[15] = T(1);
   }
@@ -310,34 +345,38 @@ struct SE3 {
 template <typename T>
 struct SO2 {
   static constexpr int D = 1, C = 4, N = 2;
+  struct Coefficients {};
 
-  static void exp(const T* theta, T* X) {
+  static TS_INLINE void exp(const T* theta, T* X, Coefficients&) { exp(theta, X); }
+  static TS_INLINE void right_jacobian_transpose_apply(const T*, const T* y, T* out, const Coefficients&) { out[0] = y[0]; }
+
+  static TS_INLINE void exp(const T* theta, T* X) {
     const T c = std::cos(theta[0]), s = std::sin(theta[0]);
     X[0] = c, X[1] = -s, X[2] = s, X[3] = c;
   }
-  static void compose(const T* A, const T* B, T* out) {
+  static TS_INLINE void compose(const T* A, const T* B, T* out) {
     const T a = A[0] * B[0] + A[1] * B[2], b = A[0] * B[1] + A[1] * B[3];
     const T c = A[2] * B[0] + A[3] * B[2], d = A[2] * B[1] + A[3] * B[3];
     out[0] = a, out[1] = b, out[2] = c, out[3] = d;
   }
-  static void inverse(const T* X, T* out) { out[0] = X[0], out[1] = X[2], out[2] = X[1], out[3] = X[3]; }
+  static TS_INLINE void inverse(const T* X, T* out) { out[0] = X[0], out[1] = X[2], out[2] = X[1], out[3] = X[3]; }
   // SO(2) is abelian: the adjoint actions and Jacobians are identities, the brackets vanish.
-  static void inverse_adjoint_apply(const T*, const T* v, T* out) { out[0] = v[0]; }
-  static void inverse_adjoint_transpose_apply(const T*, const T* g, T* out) { out[0] = g[0]; }
-  static void adjoint_transpose_apply(const T*, const T* g, T* out) { out[0] = g[0]; }
-  static void bracket(const T*, const T*, T* out) { out[0] = T(0); }
-  static void ad_transpose_apply(const T*, const T*, T* out) { out[0] = T(0); }
-  static void right_jacobian_transpose_apply(const T*, const T* y, T* out) { out[0] = y[0]; }
+  static TS_INLINE void inverse_adjoint_apply(const T*, const T* v, T* out) { out[0] = v[0]; }
+  static TS_INLINE void inverse_adjoint_transpose_apply(const T*, const T* g, T* out) { out[0] = g[0]; }
+  static TS_INLINE void adjoint_transpose_apply(const T*, const T* g, T* out) { out[0] = g[0]; }
+  static TS_INLINE void bracket(const T*, const T*, T* out) { out[0] = T(0); }
+  static TS_INLINE void ad_transpose_apply(const T*, const T*, T* out) { out[0] = T(0); }
+  static TS_INLINE void right_jacobian_transpose_apply(const T*, const T* y, T* out) { out[0] = y[0]; }
   // M10 - M01 with M = R^T G
-  static void right_tangent_gradient(const T* R, const T* G, T* out) {
+  static TS_INLINE void right_tangent_gradient(const T* R, const T* G, T* out) {
     out[0] = (R[1] * G[0] + R[3] * G[2]) - (R[0] * G[1] + R[2] * G[3]);
   }
   // 1/2 g J R, J R = [[-r10, -r11], [r00, r01]]
-  static void tangential_gradient(const T* R, const T* g, T* G) {
+  static TS_INLINE void tangential_gradient(const T* R, const T* g, T* G) {
     const T a = T(0.5) * g[0];
     G[0] = -a * R[2], G[1] = -a * R[3], G[2] = a * R[0], G[3] = a * R[1];
   }
-  static void write_matrix(const T* X, T* out) {
+  static TS_INLINE void write_matrix(const T* X, T* out) {
     for (int i = 0; i < 4; ++i) out[i] = X[i];
   }
 };
@@ -345,33 +384,38 @@ struct SO2 {
 template <typename T>
 struct SE2 {
   static constexpr int D = 3, C = 6, N = 3;
+  using Coefficients = AngleCoefficients<T>;
 
-  static T cross2(T ax, T ay, T bx, T by) { return ax * by - ay * bx; }
+  static TS_INLINE T cross2(T ax, T ay, T bx, T by) { return ax * by - ay * bx; }
 
-  static void exp(const T* xi, T* X) {
+  static TS_INLINE void exp(const T* xi, T* X) {
+    Coefficients k;
+    exp(xi, X, k);
+  }
+  static TS_INLINE void exp(const T* xi, T* X, Coefficients& k) {
     const T vx = xi[0], vy = xi[1], w = xi[2];
-    T sinc, omc, tms;
-    rotation_coefficients(w * w, sinc, omc, tms);
-    const T b = w * omc;  // V(w) = sinc I + b J
+    rotation_coefficients(w * w, k.sinc, k.one_minus_cos, k.theta_minus_sin);
+    const T sinc = k.sinc;
+    const T b = w * k.one_minus_cos;  // V(w) = sinc I + b J
     const T c = std::cos(w), s = std::sin(w);
     X[0] = c, X[1] = -s, X[2] = sinc * vx - b * vy;
     X[3] = s, X[4] = c, X[5] = sinc * vy + b * vx;
   }
-  static void compose(const T* A, const T* B, T* out) {
+  static TS_INLINE void compose(const T* A, const T* B, T* out) {
     T r[6];
     for (int i = 0; i < 2; ++i)
       for (int j = 0; j < 3; ++j) r[3 * i + j] = A[3 * i] * B[j] + A[3 * i + 1] * B[3 + j];
     r[2] += A[2], r[5] += A[5];
     for (int i = 0; i < 6; ++i) out[i] = r[i];
   }
-  static void inverse(const T* X, T* out) {  // [R^T | -R^T p]
+  static TS_INLINE void inverse(const T* X, T* out) {  // [R^T | -R^T p]
     const T px = X[2], py = X[5];
     out[0] = X[0], out[1] = X[3], out[3] = X[1], out[4] = X[4];
     out[2] = -(X[0] * px + X[3] * py);
     out[5] = -(X[1] * px + X[4] * py);
   }
   // Adj_{T^-1} [v; w] = [R^T (v + w J p); w], J p = [-p_y, p_x]
-  static void inverse_adjoint_apply(const T* X, const T* xi, T* out) {
+  static TS_INLINE void inverse_adjoint_apply(const T* X, const T* xi, T* out) {
     const T ux = xi[0] - xi[2] * X[5], uy = xi[1] + xi[2] * X[2];
     const T w = xi[2];
     out[0] = X[0] * ux + X[3] * uy;
@@ -379,51 +423,55 @@ struct SE2 {
     out[2] = w;
   }
   // Adj_{T^-1}^T g = [R g_v; p x (R g_v) + g_w]
-  static void inverse_adjoint_transpose_apply(const T* X, const T* g, T* out) {
+  static TS_INLINE void inverse_adjoint_transpose_apply(const T* X, const T* g, T* out) {
     const T gx = X[0] * g[0] + X[1] * g[1], gy = X[3] * g[0] + X[4] * g[1];
     const T w = cross2(X[2], X[5], gx, gy) + g[2];
     out[0] = gx, out[1] = gy, out[2] = w;
   }
   // Adj_T^T g = [R^T g_v; g_w - p x g_v]
-  static void adjoint_transpose_apply(const T* X, const T* g, T* out) {
+  static TS_INLINE void adjoint_transpose_apply(const T* X, const T* g, T* out) {
     const T w = g[2] - cross2(X[2], X[5], g[0], g[1]);
     const T x = X[0] * g[0] + X[3] * g[1], y = X[1] * g[0] + X[4] * g[1];
     out[0] = x, out[1] = y, out[2] = w;
   }
   // ad_a b = [w_b a_y - w_a b_y, w_a b_x - w_b a_x, 0]
-  static void bracket(const T* a, const T* b, T* out) {
+  static TS_INLINE void bracket(const T* a, const T* b, T* out) {
     const T x = b[2] * a[1] - a[2] * b[1], y = a[2] * b[0] - b[2] * a[0];
     out[0] = x, out[1] = y, out[2] = T(0);
   }
   // ad_xi^T g = [w g_y, -w g_x, g_v x v]
-  static void ad_transpose_apply(const T* xi, const T* g, T* out) {
+  static TS_INLINE void ad_transpose_apply(const T* xi, const T* g, T* out) {
     const T x = xi[2] * g[1], y = -xi[2] * g[0], w = cross2(g[0], g[1], xi[0], xi[1]);
     out[0] = x, out[1] = y, out[2] = w;
   }
   // J_r(xi)^T y = [V(w) y_v; y_w + c2 w (v . y_v) + c1 (v x y_v)]
-  static void right_jacobian_transpose_apply(const T* xi, const T* y, T* out) {
+  static TS_INLINE void right_jacobian_transpose_apply(const T* xi, const T* y, T* out) {
+    Coefficients k;
+    rotation_coefficients(xi[2] * xi[2], k.sinc, k.one_minus_cos, k.theta_minus_sin);
+    right_jacobian_transpose_apply(xi, y, out, k);
+  }
+  static TS_INLINE void right_jacobian_transpose_apply(const T* xi, const T* y, T* out, const Coefficients& k) {
     const T vx = xi[0], vy = xi[1], w = xi[2];
-    T sinc, omc, tms;
-    rotation_coefficients(w * w, sinc, omc, tms);
+    const T sinc = k.sinc, omc = k.one_minus_cos, tms = k.theta_minus_sin;
     const T b = w * omc;
     const T x = sinc * y[0] - b * y[1], yy = sinc * y[1] + b * y[0];
     const T last = y[2] + w * tms * (vx * y[0] + vy * y[1]) + omc * cross2(vx, vy, y[0], y[1]);
     out[0] = x, out[1] = yy, out[2] = last;
   }
   // [R^T G_p; M10 - M01], M = R^T G_R
-  static void right_tangent_gradient(const T* X, const T* G, T* out) {
+  static TS_INLINE void right_tangent_gradient(const T* X, const T* G, T* out) {
     const T px = X[0] * G[2] + X[3] * G[5], py = X[1] * G[2] + X[4] * G[5];
     const T m10 = X[1] * G[0] + X[4] * G[3], m01 = X[0] * G[1] + X[3] * G[4];
     out[0] = px, out[1] = py, out[2] = m10 - m01;
   }
   // [[a J R, g_v], [0, 0]], a = 1/2 (g_w - p x g_v)
-  static void tangential_gradient(const T* X, const T* g, T* G) {
+  static TS_INLINE void tangential_gradient(const T* X, const T* g, T* G) {
     const T a = T(0.5) * (g[2] - cross2(X[2], X[5], g[0], g[1]));
     G[0] = -a * X[3], G[1] = -a * X[4], G[2] = g[0];
     G[3] = a * X[0], G[4] = a * X[1], G[5] = g[1];
     G[6] = G[7] = G[8] = T(0);
   }
-  static void write_matrix(const T* X, T* out) {
+  static TS_INLINE void write_matrix(const T* X, T* out) {
     for (int i = 0; i < 6; ++i) out[i] = X[i];
     out[6] = out[7] = T(0), out[8] = T(1);
   }

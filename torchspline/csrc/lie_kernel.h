@@ -43,6 +43,7 @@ template <class G, typename T>
 struct LieState {
   static constexpr int D = G::D, C = G::C;
   T A[kMaxOrder][C];
+  typename G::Coefficients coefficients[kMaxOrder];  // of each A_j = Exp(lambda_j d_j), for J_r in the reverse walk
   T value[C];
   T omega[kMaxOrder][D], omega_dot[kMaxOrder][D], abar[kMaxOrder][D], bbar[kMaxOrder][D];
   T out[4][D];  // omega, omega_dot, omega_ddot of the last step (u-derivatives)
@@ -60,8 +61,9 @@ inline T dot(const T* a, const T* b) {
   return s;
 }
 
-// value = X0 A_1 ... A_{k-1} and omega, omega_dot, omega_ddot up to R (Theorems 5.2/5.3 and jerk).
-template <class G, typename T>
+// value = X0 A_1 ... A_{k-1} and omega, omega_dot, omega_ddot up to R (Theorems 5.2/5.3 and jerk);
+// with Keep, also the per-step intermediates of the reverse walk (a plain forward skips those stores).
+template <class G, typename T, bool Keep = true>
 inline void lie_forward_query(int k, int R, const T* X0, const T* d, const Weights<T>& w, LieState<G, T>& st) {
   constexpr int D = G::D, C = G::C;
   const int steps = k - 1;
@@ -70,7 +72,7 @@ inline void lie_forward_query(int k, int R, const T* X0, const T* d, const Weigh
   for (int j = 0; j < steps; ++j) {
     T phi[D];
     for (int i = 0; i < D; ++i) phi[i] = w.lam[0][j] * d[j * D + i];
-    G::exp(phi, st.A[j]);
+    G::exp(phi, st.A[j], st.coefficients[j]);
     G::compose(value, st.A[j], tmp);
     for (int i = 0; i < C; ++i) value[i] = tmp[i];
   }
@@ -109,11 +111,15 @@ inline void lie_forward_query(int k, int R, const T* X0, const T* d, const Weigh
         } else {
           for (int i = 0; i < D; ++i) omdd[i] = l3 * dj[i];
         }
-        for (int i = 0; i < D; ++i) st.bbar[j][i] = bbar[i];
+        if (Keep)
+          for (int i = 0; i < D; ++i) st.bbar[j][i] = bbar[i];
       }
-      for (int i = 0; i < D; ++i) omd[i] = nomd[i], st.abar[j][i] = abar[i], st.omega_dot[j][i] = nomd[i];
+      for (int i = 0; i < D; ++i) omd[i] = nomd[i];
+      if (Keep)
+        for (int i = 0; i < D; ++i) st.abar[j][i] = abar[i], st.omega_dot[j][i] = nomd[i];
     }
-    for (int i = 0; i < D; ++i) st.omega[j][i] = om[i];
+    if (Keep)
+      for (int i = 0; i < D; ++i) st.omega[j][i] = om[i];
   }
   for (int i = 0; i < D; ++i) st.out[1][i] = om[i], st.out[2][i] = omd[i], st.out[3][i] = omdd[i];
 }
@@ -207,7 +213,7 @@ inline T lie_backward_query(int k, int top, const T* d, const Weights<T>& w, con
     // everything that reaches d_j and lambda_j through A_j = Exp(lambda_j d_j)
     T phi[D];
     for (int i = 0; i < D; ++i) phi[i] = dj[i] * l0;
-    G::right_jacobian_transpose_apply(phi, y, t);
+    G::right_jacobian_transpose_apply(phi, y, t, st.coefficients[j]);
     for (int i = 0; i < D; ++i) g_d[j * D + i] = gd[i] + l0 * t[i];
     if (need_u) {
       glam[0] = dot<D>(y, dj);

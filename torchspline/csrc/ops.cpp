@@ -191,7 +191,7 @@ std::vector<Tensor> lie_forward_impl(const Tensor& knots, const Tensor& differen
       blend_weights(coef, k, static_cast<int>(R) + 1, 1, uu[q.times(b) * M + m], w);
       const T* X0 = X + (kb * in.N + s) * n * n;
       const T* d = dd + (kb * (in.N - 1) + s) * D;
-      lie_forward_query<G, T>(k, static_cast<int>(R), X0, d, w, st);
+      lie_forward_query<G, T, false>(k, static_cast<int>(R), X0, d, w, st);
       G::write_matrix(st.value, value + o * n * n);
       for (int64_t r = 1; r <= R; ++r)
         for (int i = 0; i < D; ++i) deriv[r][o * D + i] = st.out[r][i];
