@@ -1,7 +1,8 @@
 """Speed under load: the same evaluation idle and beside a competing CPU-bound process, per kernel backend.
 
-    python -m benchmarks.load            # ~1 min: SO(3) k = 4 float64, 2·10⁵ queries, 2 threads
+    python -m benchmarks.load            # ~2 min: SO(3) k = 4 float64, 2·10⁵ queries, 2 threads
     python -m benchmarks.load --rounds 9 --queries 1000000
+    python -m benchmarks.load --fit 2    # also the real-data fit (train.fit_imu), 2 idle + 2 loaded runs
 
 A machine is rarely idle: on 2 cores another process (a build, a test run, a data loader) takes one
 core for a while. Kernels made of thousands of small parallel regions then stall at every barrier
@@ -16,9 +17,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -54,7 +57,7 @@ def _sample(fn, repeats: int) -> float:
     return (time.perf_counter() - start) / repeats
 
 
-def run(queries: int, rounds: int, backends: list[str], threads: int, log=print) -> list[dict]:
+def run(queries: int, rounds: int, backends: list[str], threads: int, log=print, sample_s: float = 0.3) -> list[dict]:
     torch.set_num_threads(threads)
     spline = make_spline("SO3", 4, torch.float64)
     t = random_times(spline, queries)
@@ -73,7 +76,7 @@ def run(queries: int, rounds: int, backends: list[str], threads: int, log=print)
     for backend in backends:
         ts.set_kernels(backend)
         for what, fn in (("fwd", forward), ("fwd+bwd", forward_backward)):
-            repeats = max(1, round(0.3 / max(_sample(fn, 1), 1e-4)))  # ~0.3 s per sample
+            repeats = max(1, round(sample_s / max(_sample(fn, 1), 1e-4)))  # ~sample_s per sample
             idle, loaded = [], []
             for r in range(rounds):
                 idle.append(_sample(fn, repeats))
@@ -96,7 +99,27 @@ def run(queries: int, rounds: int, backends: list[str], threads: int, log=print)
     return rows
 
 
-def markdown(rows: list[dict]) -> str:
+def fit_under_load(rounds: int, threads: int, backend: str, log=print) -> dict:
+    """Wall time of the real-data fit (``python -m train.fit_imu``, a subprocess) idle and loaded."""
+    env = {**os.environ, "TORCHSPLINE_KERNELS": backend}
+    times: dict[str, list[float]] = {"idle": [], "loaded": []}
+    with tempfile.TemporaryDirectory() as out:
+        command = [sys.executable, "-m", "train.fit_imu", "--out", out, "--threads", str(threads)]
+        for r in range(rounds):
+            for state in ("idle", "loaded"):
+                start = time.perf_counter()
+                if state == "idle":
+                    subprocess.run(command, check=True, capture_output=True, env=env)
+                else:
+                    with Competitor(limit_s=600.0):
+                        subprocess.run(command, check=True, capture_output=True, env=env)
+                times[state].append(time.perf_counter() - start)
+                log(f"  fit ({backend}) round {r + 1}/{rounds} {state}: {times[state][-1]:.1f} s")
+    idle, loaded = statistics.median(times["idle"]), statistics.median(times["loaded"])
+    return {"backend": backend, "idle_s": idle, "loaded_s": loaded, "ratio": loaded / idle, "runs": rounds, "threads": threads}
+
+
+def markdown(rows: list[dict], fits: list[dict] | None = None) -> str:
     lines = [
         f"SO(3) k=4 float64, {rows[0]['queries']:,} queries, {rows[0]['threads']} threads, one competing CPU-bound process",
         "",
@@ -107,6 +130,11 @@ def markdown(rows: list[dict]) -> str:
         lines.append(
             f"| {r['backend']} | {r['what']} | {r['idle_ms']:.1f} | {r['loaded_ms']:.1f} | {r['ratio_median']:.2f}× | {r['ratio_max']:.2f}× |"
         )
+    if fits:
+        lines += ["", "Real-data fit (`python -m train.fit_imu`, whole process, wall time, medians)", ""]
+        lines += ["| backend | threads | idle (s) | loaded (s) | loaded / idle |", "|---|---|---:|---:|---:|"]
+        for f in fits:
+            lines.append(f"| {f['backend']} | {f['threads']} | {f['idle_s']:.1f} | {f['loaded_s']:.1f} | {f['ratio']:.2f}× |")
     return "\n".join(lines)
 
 
@@ -116,14 +144,17 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--backends", nargs="+", default=["native", "torch"] if ts.native_available() else ["torch"])
+    parser.add_argument("--fit", type=int, default=0, metavar="RUNS", help="also time the real-data fit, RUNS idle and loaded")
     parser.add_argument("--out", type=Path, default=Path("out/benchmarks/load"))
     args = parser.parse_args(argv)
-    rows = run(args.queries, args.rounds, args.backends, args.threads, log=lambda m: print(m, file=sys.stderr, flush=True))
-    text = markdown(rows)
+    log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
+    rows = run(args.queries, args.rounds, args.backends, args.threads, log=log)
+    fits = [fit_under_load(args.fit, args.threads, b, log) for b in args.backends] if args.fit else []
+    text = markdown(rows, fits)
     print(text)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "load.md").write_text(text + "\n")
-    (args.out / "load.json").write_text(json.dumps(rows, indent=1))
+    (args.out / "load.json").write_text(json.dumps({"evaluation": rows, "fit": fits}, indent=1))
     return rows
 
 

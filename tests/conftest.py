@@ -157,7 +157,8 @@ KERNEL_BACKENDS = ("native", "torch") if ts.native_available() else ("torch",)
 #: except those marked ``one_backend`` (long runs whose subject is not the kernel, e.g. 10⁴ optimizer steps).
 BOTH_BACKEND_SUITES = (
     "tests/splines/",
-    "tests/properties/",
+    "tests/properties/test_spline_properties.py",
+    "tests/properties/test_spline_gradients.py",
     "tests/reliability/test_fuzz_splines.py",
     "tests/reliability/test_determinism.py",
     "tests/estimation/test_residual_jacobians.py",

@@ -218,6 +218,25 @@ def test_bad_operator_input_raises_instead_of_crashing():
         )
 
 
+def test_native_backward_is_bit_identical_from_run_to_run():
+    """Few trajectories, many queries: the knot cotangents are summed per thread in fixed shares, so
+    repeated backward passes (2 threads) give the same bits."""
+    spline = random_spline("se3", order=4, num_knots=20, batch=(2,), trainable=True, seed=9)
+    t = _times(spline, (6000,))
+    weights = torch.randn(2, 6000, 6, dtype=F64)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        grads = []
+        for _ in range(3):
+            spline.delta.grad = None
+            (spline.evaluate(t, 1).velocity * weights).sum().backward()
+            grads.append(spline.delta.grad.clone())
+    finally:
+        torch.set_num_threads(threads)
+    assert all(torch.equal(grads[0], g) for g in grads[1:])
+
+
 def test_orders_above_the_native_limit_use_the_torch_kernels():
     spline = random_spline("so3", order=_native.MAX_ORDER + 1, num_knots=_native.MAX_ORDER + 3, seed=0)
     t = _times(spline, (5,))

@@ -6,10 +6,12 @@
 // knots of knot_batch[b] and the times of time_batch[b]; an empty map means b itself, or 0 when that
 // side has a single batch entry (shared times, shared knots).
 //
-// Threads: one parallel region per phase (per call: one for a forward, two or three for a
-// backward), over blocks of queries that the threads take from a shared counter, so a thread that
-// the OS deschedules (another process on the machine) delays its current block only, not a static
-// share of the call. Small calls (below one block) run on the calling thread with no region at all.
+// Threads: one parallel region per phase (per call: one for a forward, two for a backward), over
+// blocks of queries that the threads take from a shared counter, so a thread that the OS deschedules
+// (another process on the machine) delays its current block only, not a static share of the call.
+// The exception is a backward whose queries of one trajectory are spread over the threads: there
+// each thread sums a fixed share into its own accumulator, so that results are bit-identical from
+// run to run. Small calls (below one block) run on the calling thread with no region at all.
 #include <ATen/Parallel.h>
 #include <ATen/core/Tensor.h>
 #include <ATen/ops/empty.h>
@@ -48,6 +50,22 @@ void run_blocks(int64_t blocks, F&& f) {
     for (int64_t p = begin; p < end; ++p)
       for (int64_t i = next.fetch_add(1, std::memory_order_relaxed); i < blocks; i = next.fetch_add(1, std::memory_order_relaxed))
         f(p, i);
+  });
+}
+
+// Runs f(participant, block) with participant p taking the p-th contiguous share of the blocks: for
+// sums into per-participant accumulators, whose order must not depend on the scheduling (bit-identical
+// results from run to run), at the cost of the dynamic balance of run_blocks.
+template <class F>
+void run_blocks_static(int64_t blocks, F&& f) {
+  const int64_t participants = std::min<int64_t>(at::get_num_threads(), blocks);
+  if (participants <= 1 || at::in_parallel_region()) {
+    for (int64_t i = 0; i < blocks; ++i) f(0, i);
+    return;
+  }
+  at::parallel_for(0, participants, 1, [&](int64_t begin, int64_t end) {
+    for (int64_t p = begin; p < end; ++p)
+      for (int64_t i = p * blocks / participants, stop = (p + 1) * blocks / participants; i < stop; ++i) f(p, i);
   });
 }
 
@@ -277,7 +295,9 @@ std::tuple<Tensor, Tensor> lie_backward_impl(const Tensor& knots, const Tensor& 
       for (int i = 0; i < D; ++i) a_first[i] += first[i];
     }
   };
-  run_blocks(blocks, [&](int64_t p, int64_t block) {
+  // Per trajectory: one thread sums each trajectory's queries in order, so the blocks may be taken
+  // dynamically; per query block: fixed shares, so each accumulator sums in a fixed order.
+  auto each_block = [&](int64_t p, int64_t block) {
     LieState<G, T> st;
     Weights<T> w;
     if (by_trajectory) {
@@ -285,7 +305,11 @@ std::tuple<Tensor, Tensor> lie_backward_impl(const Tensor& knots, const Tensor& 
     } else {
       for (int64_t o = block * kBlock, end = std::min(total, o + kBlock); o < end; ++o) query(p, o, st, w);
     }
-  });
+  };
+  if (by_trajectory || !need_knots)
+    run_blocks(blocks, each_block);
+  else
+    run_blocks_static(blocks, each_block);
   check_segments(bad, last);
   if (!need_knots) return {at::empty({0}, knots.options()), grad_u};
   // Sum the participants' accumulators, then the O(N) map to the knots, in parallel over knots.
@@ -559,14 +583,18 @@ std::tuple<Tensor, Tensor> rd_backward_impl(const Tensor& points, const Tensor& 
     }
     if (need_u) gu[o] = du;
   };
-  run_blocks(blocks, [&](int64_t p, int64_t block) {
+  auto each_block = [&](int64_t p, int64_t block) {
     Weights<T> w;
     if (by_trajectory) {
       for (int64_t o = block * M, end = o + M; o < end; ++o) query(0, o, w);
     } else {
       for (int64_t o = block * kBlock, end = std::min(total, o + kBlock); o < end; ++o) query(p, o, w);
     }
-  });
+  };
+  if (by_trajectory || !need_knots)  // see lie_backward_impl
+    run_blocks(blocks, each_block);
+  else
+    run_blocks_static(blocks, each_block);
   check_segments(bad, last);
   if (!need_knots) return {at::empty({0}, points.options()), grad_u};
   if (copies == 1) return {acc[0], grad_u};
