@@ -155,11 +155,12 @@ KERNEL_BACKENDS = ("native", "torch") if ts.native_available() else ("torch",)
 
 #: The suites that evaluate splines: each of their tests runs once per backend (see pytest_generate_tests),
 #: except those marked ``one_backend`` (long runs whose subject is not the kernel, e.g. 10⁴ optimizer steps).
+#: The fuzz suite (tests/reliability) runs on the default backend, the native one where it is built: its
+#: subject is that bad input raises the library's errors and never crashes the process.
 BOTH_BACKEND_SUITES = (
     "tests/splines/",
     "tests/properties/test_spline_properties.py",
     "tests/properties/test_spline_gradients.py",
-    "tests/reliability/test_fuzz_splines.py",
     "tests/reliability/test_determinism.py",
     "tests/estimation/test_residual_jacobians.py",
     "tests/estimation/test_residual_values.py",
