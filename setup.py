@@ -33,17 +33,19 @@ def _extensions():
         return [], {}
 
     class OptionalBuild(BuildExtension):
-        """A failed compile leaves the pure-torch package installed instead of failing the install."""
+        """A failed build (no compiler, a compiler error) leaves the pure-torch package installed
+        instead of failing the install; the package says why when it is imported."""
 
-        def build_extension(self, ext):
+        def run(self):
             try:
-                super().build_extension(ext)
-            except Exception as error:
+                super().run()
+            except Exception as error:  # torch checks the compiler before building, so catch here
                 print(
                     f"torchspline: building the native kernels failed ({type(error).__name__}: {error}); "
                     "installing without them (the torch kernels are used)",
                     file=sys.stderr,
                 )
+                self.extensions = []  # nothing for the (editable) wheel to collect
 
     compile_flags, link_flags = list(FLAGS), ["-fopenmp"]
     if SANITIZE:
