@@ -153,14 +153,18 @@ def single_threaded():
 KERNEL_BACKENDS = ("native", "torch") if ts.native_available() else ("torch",)
 
 
-#: The suites that evaluate splines: each of their tests runs once per backend (see pytest_generate_tests),
-#: except those marked ``one_backend`` (long runs whose subject is not the kernel, e.g. 10⁴ optimizer steps).
-#: The fuzz suite (tests/reliability) runs on the default backend, the native one where it is built: its
-#: subject is that bad input raises the library's errors and never crashes the process.
+#: The suites whose subject is the kernels' results: each of their tests runs once per backend (see
+#: pytest_generate_tests), except tests marked ``one_backend``. The other suites that evaluate splines
+#: run on the default backend (the native one where it is built), to keep the suite's time:
+#: - the property suites (tests/properties): their 2300 random cases check the splines' invariants; the
+#:   torch kernels, the oracle, are checked against the native ones to 1e-12 over every kind, order 2–7,
+#:   derivative count and batch layout in tests/splines/test_native.py;
+#: - optimization, online knots and the layer (test_optimization, test_online_knots, test_layer): their
+#:   subject is code above the kernel interface (optimizer steps and retract_, knot storage, SplineLayer);
+#: - the fuzz suite (tests/reliability): its subject is that bad input raises the library's errors and
+#:   never crashes the process, which matters for the native operators.
 BOTH_BACKEND_SUITES = (
     "tests/splines/",
-    "tests/properties/test_spline_properties.py",
-    "tests/properties/test_spline_gradients.py",
     "tests/reliability/test_determinism.py",
     "tests/estimation/test_residual_jacobians.py",
     "tests/estimation/test_residual_values.py",
@@ -170,6 +174,9 @@ ONE_BACKEND_MODULES = (
     "tests/splines/test_compiled.py",  # the compiled backend against the torch one
     "tests/splines/test_kernel_layout.py",  # the torch kernels' chunked component-major layout
     "tests/splines/test_basis.py",  # no evaluation
+    "tests/splines/test_optimization.py",
+    "tests/splines/test_online_knots.py",
+    "tests/splines/test_layer.py",
 )
 
 

@@ -173,6 +173,29 @@ LieInputs check_lie(const Tensor& knots, const Tensor& differences, at::ScalarTy
   return {knots, differences, Bk, N};
 }
 
+// Where query o of a call reads its window: segment s, knot batch entry kb, first knot X0, the k-1
+// differences d, and its cumulative weights (`rows` derivative rows). false (counted in `bad`) for a
+// segment index outside [0, N - k].
+template <class G, typename T>
+struct LieWindows {
+  const Queries& q;
+  const T *X, *differences, *u, *coefficients;
+  int k;
+  int64_t N, last;
+  std::atomic<int64_t>& bad;
+
+  bool load(int64_t o, int rows, Weights<T>& w, int64_t& s, int64_t& kb, const T*& X0, const T*& d) const {
+    const int64_t b = o / q.M, m = o - b * q.M;
+    s = segment(q, b, m, last, bad);
+    if (s < 0) return false;
+    kb = q.knots(b);
+    blend_weights(coefficients, k, rows, 1, u[q.times(b) * q.M + m], w);
+    X0 = X + (kb * N + s) * G::N * G::N;
+    d = differences + (kb * (N - 1) + s) * G::D;
+    return true;
+  }
+};
+
 template <class G, typename T>
 std::vector<Tensor> lie_forward_impl(const Tensor& knots, const Tensor& differences, const Tensor& start, const Tensor& u,
                                      const Tensor& coefficients, int64_t R, int64_t batch, const Tensor& knot_map,
@@ -198,17 +221,14 @@ std::vector<Tensor> lie_forward_impl(const Tensor& knots, const Tensor& differen
   for (int64_t r = 1; r <= R; ++r) deriv[r] = outputs[r].data_ptr<T>();
   const int64_t total = batch * M, blocks = (total + kBlock - 1) / kBlock;
   std::atomic<int64_t> bad{0};
+  const LieWindows<G, T> windows{q, X, dd, uu, coef, k, in.N, last, bad};
   run_blocks(blocks, [&](int64_t, int64_t block) {
     LieState<G, T> st;
     Weights<T> w;
+    int64_t s, kb;
+    const T *X0, *d;
     for (int64_t o = block * kBlock, end = std::min(total, o + kBlock); o < end; ++o) {
-      const int64_t b = o / M, m = o - b * M;
-      const int64_t s = segment(q, b, m, last, bad);
-      if (s < 0) continue;
-      const int64_t kb = q.knots(b);
-      blend_weights(coef, k, static_cast<int>(R) + 1, 1, uu[q.times(b) * M + m], w);
-      const T* X0 = X + (kb * in.N + s) * n * n;
-      const T* d = dd + (kb * (in.N - 1) + s) * D;
+      if (!windows.load(o, static_cast<int>(R) + 1, w, s, kb, X0, d)) continue;
       lie_forward_query<G, T, false>(k, static_cast<int>(R), X0, d, w, st);
       G::write_matrix(st.value, value + o * n * n);
       for (int64_t r = 1; r <= R; ++r)
@@ -267,14 +287,11 @@ std::tuple<Tensor, Tensor> lie_backward_impl(const Tensor& knots, const Tensor& 
   Tensor acc = need_knots ? at::zeros({copies, Bk, per_knot_batch}, knots.options()) : Tensor();
   T* acc_base = need_knots ? acc.data_ptr<T>() : nullptr;
   std::atomic<int64_t> bad{0};
+  const LieWindows<G, T> windows{q, X, dd, uu, coef, k, N, last, bad};
   auto query = [&](int64_t p, int64_t o, LieState<G, T>& st, Weights<T>& w) {
-    const int64_t b = o / M, m = o - b * M;
-    const int64_t s = segment(q, b, m, last, bad);
-    if (s < 0) return;
-    const int64_t kb = q.knots(b);
-    blend_weights(coef, k, static_cast<int>(top) + 2, 1, uu[q.times(b) * M + m], w);
-    const T* X0 = X + (kb * N + s) * n * n;
-    const T* d = dd + (kb * (N - 1) + s) * D;
+    int64_t s, kb;
+    const T *X0, *d;
+    if (!windows.load(o, static_cast<int>(top) + 2, w, s, kb, X0, d)) return;
     lie_forward_query<G, T>(k, static_cast<int>(top), X0, d, w, st);
     T cot[4][D] = {};
     if (has[0]) G::right_tangent_gradient(st.value, gp[0] + o * n * n, cot[0]);
@@ -355,7 +372,7 @@ template <class G, typename T>
 std::vector<Tensor> lie_jacobians_impl(const Tensor& knots, const Tensor& differences, const Tensor& pullback,
                                        const Tensor& start, const Tensor& u, const Tensor& coefficients, int64_t R,
                                        int64_t batch, const Tensor& knot_map, const Tensor& time_map) {
-  constexpr int D = G::D, n = G::N;
+  constexpr int D = G::D;
   const auto dtype = knots.scalar_type();
   auto in = check_lie<G>(knots, differences, dtype);
   check_cpu_float(u, dtype, "u");
@@ -381,17 +398,14 @@ std::vector<Tensor> lie_jacobians_impl(const Tensor& knots, const Tensor& differ
   const T* coef = coefficients.data_ptr<T>();
   const int64_t total = batch * M, nblocks = (total + kBlock - 1) / kBlock;
   std::atomic<int64_t> bad{0};
+  const LieWindows<G, T> windows{q, X, dd, uu, coef, k, N, last, bad};
   run_blocks(nblocks, [&](int64_t, int64_t block) {
     LieState<G, T> st;
     Weights<T> w;
+    int64_t s, kb;
+    const T *X0, *d;
     for (int64_t o = block * kBlock, end = std::min(total, o + kBlock); o < end; ++o) {
-      const int64_t b = o / M, m = o - b * M;
-      const int64_t s = segment(q, b, m, last, bad);
-      if (s < 0) continue;
-      const int64_t kb = q.knots(b);
-      blend_weights(coef, k, static_cast<int>(R) + 1, 1, uu[q.times(b) * M + m], w);
-      const T* X0 = X + (kb * N + s) * n * n;
-      const T* d = dd + (kb * (N - 1) + s) * D;
+      if (!windows.load(o, static_cast<int>(R) + 1, w, s, kb, X0, d)) continue;
       lie_forward_query<G, T>(k, static_cast<int>(R), X0, d, w, st);
       const T* Kw = K + (kb * (N - 1) + s) * D * D;
       for (int64_t r = 0; r <= R; ++r) {

@@ -89,6 +89,7 @@ from torch import Tensor
 
 from .. import basis
 from . import _compiled, _native
+from ._native import highest_present
 from .base import KnotTensorSpline, gather_windows, sum_to_batch
 from .kind import SplineKind, apply
 
@@ -196,15 +197,6 @@ def _fma(acc: Tensor | None, scale: Tensor, v: Tensor, value: float = 1.0) -> Te
     return torch.addcmul(acc, scale, v, value=value)
 
 
-def _highest_present(values) -> int:
-    """The largest index r with values[r] not None, or -1 (max(..., default=) breaks torch.compile graphs)."""
-    top = -1
-    for r, v in enumerate(values):
-        if v is not None:
-            top = r
-    return top
-
-
 def recursive_forward(
     ops: KernelOps, X0, A: Sequence[Tensor], d: Sequence[Tensor], lam: Sequence[Sequence[Tensor]], R: int, keep: bool
 ):
@@ -271,7 +263,7 @@ def recursive_backward(
     gradient w.r.t. t wanted) the ∂L/∂λ terms are not computed.
     """
     steps = len(A)
-    top = _highest_present((g_value, g_vel, g_acc, g_jerk))
+    top = highest_present((g_value, g_vel, g_acc, g_jerk))
     gV, gw, gwd, gwdd = g_value, g_vel, g_acc, g_jerk
     g_d: list[Tensor | None] = [None] * steps
     g_lam: list[list[Tensor | None]] = [[None] * steps for _ in range(top + 1)]
@@ -574,7 +566,7 @@ class LieGroupKernel:
     def backward(self, tables, start, u, state, grads, need_u, need_knots):
         X = tables["X"]
         G, K, k, D = self.group, self.group.kernel, self.order, self.group.tangent_dim
-        top = _highest_present(grads)
+        top = highest_present(grads)
         if top < 0:
             return [None], None
         grads = list(grads) + [None] * (4 - len(grads))

@@ -102,7 +102,9 @@ class _Batch:
         return x.view(*self.shape, *x.shape[1:])
 
 
-def _highest_present(values) -> int:
+def highest_present(values) -> int:
+    """The largest index r with values[r] not None, or -1 (also used by the torch kernels; a loop,
+    since max(..., default=) breaks torch.compile graphs)."""
     top = -1
     for r, v in enumerate(values):
         if v is not None:
@@ -169,7 +171,7 @@ class NativeLieKernel:
             torch.is_grad_enabled() and any(g is not None and g.requires_grad for g in grads)
         ):
             return self.torch.backward(self._torch_tables(tables), start, u, state, grads, need_u, need_knots)
-        top = _highest_present(grads)
+        top = highest_present(grads)
         if top < 0:
             return [None], None
         X = tables["X"]
@@ -237,7 +239,7 @@ class NativeRdKernel:
         ):
             P = self._torch_table(tables)
             return self.torch.backward(P, start, u, state, grads, need_u, need_knots)
-        top = _highest_present(grads)
+        top = highest_present(grads)
         if top < 0:
             return [None], None
         P = tables["P"]
