@@ -308,23 +308,23 @@ def _check_on_manifold(spline, initial, label, bound=1e-12):
     return error
 
 
-@pytest.mark.one_backend  # 10⁴ steps: the subject is retract_'s drift, the same code on both backends
-def test_adam_retract_every_step_1e4_steps_stays_on_so3():
-    """The harshest drift case: 10⁴ Adam steps on the tiny SO(3) problem with retract_() after every
+@pytest.mark.one_backend  # 4000 steps: the subject is retract_'s drift, the same code on both backends
+def test_adam_retract_every_step_4000_steps_stays_on_so3():
+    """The harshest drift case: 4000 Adam steps on the tiny SO(3) problem with retract_() after every
     step, so each step composes Exp(δ) into base_knots.
 
     Asserted: max|RᵀR - I| ≤ 1e-12 and det > 0 (the requirement), and the tighter ≤ 5e-15: measured
-    2.2e-16 (1 ulp), while the same run with the re-orthonormalization in retract_ disabled (identity
-    ``_project``) drifts to 2.7e-14 — still far below 1e-12, so only the tight bound catches a retract_
-    that forgets to project. ≈3.1–3.3 ms per step on the development machine (≈31–33 s for this test,
-    the bulk of this file; the other optimizers run fewer steps below)."""
+    4.4e-16 (2 ulps), while the same run with the projection in retract_ disabled (identity
+    ``LieGroupKind.project``) drifts to 1.3e-14 (2.7e-14 after 10⁴ steps) — still far below 1e-12, so
+    only the tight bound catches a retract_ that forgets to project. ≈4.5–5 ms per step on the
+    development machine (≈18–20 s, the bulk of this file; the other optimizers run fewer steps below)."""
     spline, t, targets = _drift_problem("so3")
     initial = spline.knots.detach().clone()
-    seconds, _ = _run_drift(spline, t, targets, "adam", 10_000, retract=True)
-    print(f"adam retract 1e4 steps: {seconds * 1e3:.2f} ms/step")
+    seconds, _ = _run_drift(spline, t, targets, "adam", 4000, retract=True)
+    print(f"adam retract 4000 steps: {seconds * 1e3:.2f} ms/step")
     assert not spline.delta.any()
     assert torch.equal(spline.knots, spline.base_knots)
-    _check_on_manifold(spline, initial, "adam retract 1e4", bound=5e-15)
+    _check_on_manifold(spline, initial, "adam retract 4000", bound=5e-15)
 
 
 @pytest.mark.parametrize(
