@@ -200,7 +200,7 @@ template <class G, typename T>
 std::vector<Tensor> lie_forward_impl(const Tensor& knots, const Tensor& differences, const Tensor& start, const Tensor& u,
                                      const Tensor& coefficients, int64_t R, int64_t batch, const Tensor& knot_map,
                                      const Tensor& time_map) {
-  constexpr int D = G::D, C = G::C, n = G::N;
+  constexpr int D = G::D, n = G::N;
   const auto dtype = knots.scalar_type();
   auto in = check_lie<G>(knots, differences, dtype);
   check_cpu_float(u, dtype, "u");
@@ -236,7 +236,6 @@ std::vector<Tensor> lie_forward_impl(const Tensor& knots, const Tensor& differen
     }
   });
   check_segments(bad, last);
-  (void)C;
   return outputs;
 }
 
@@ -249,7 +248,7 @@ std::tuple<Tensor, Tensor> lie_backward_impl(const Tensor& knots, const Tensor& 
                                              const std::optional<Tensor>& grad_acceleration,
                                              const std::optional<Tensor>& grad_jerk, bool need_u, bool need_knots, int64_t batch,
                                              const Tensor& knot_map, const Tensor& time_map) {
-  constexpr int D = G::D, C = G::C, n = G::N;
+  constexpr int D = G::D, n = G::N;
   const auto dtype = knots.scalar_type();
   auto in = check_lie<G>(knots, differences, dtype);
   check_cpu_float(u, dtype, "u");
@@ -361,7 +360,6 @@ std::tuple<Tensor, Tensor> lie_backward_impl(const Tensor& knots, const Tensor& 
       G::tangential_gradient(X + i * n * n, left, gk + i * n * n);
     }
   });
-  (void)C;
   return {grad_knots, grad_u};
 }
 

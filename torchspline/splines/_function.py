@@ -92,7 +92,7 @@ class SplineEvaluate(torch.autograd.Function):
         """
         mapped = _Mapped(info.batch_size, trailing, knots, in_dims[7:], t, in_dims[6])
         knots = mapped.knots(knots, in_dims[7:], expand=False)
-        t, start = mapped.times(t, in_dims[6]), mapped.times(start, in_dims[5])
+        t, start = mapped.times(t, in_dims[6], start, in_dims[5])
         outputs = SplineEvaluate.apply(kernel, grid, None, derivatives, trailing, start, t, *knots)
         return outputs, tuple(0 for _ in outputs)
 
@@ -129,7 +129,7 @@ class SplineVJP(torch.autograd.Function):
         knots, grads, knot_dims, grad_dims = rest[:n], rest[n:], in_dims[8 : 8 + n], in_dims[8 + n :]
         mapped = _Mapped(info.batch_size, trailing, knots, knot_dims, t, in_dims[7])
         knots = mapped.knots(knots, knot_dims, expand=True)  # every sample has its own knot gradient
-        t, start = mapped.times(t, in_dims[7]), mapped.times(start, in_dims[6])
+        t, start = mapped.times(t, in_dims[7], start, in_dims[6])
         value_dims = trailing[0] - 1  # the value's trailing dims (matrix: 2, point: 1); derivatives: 1
         outputs = [r for r, p in enumerate(present) if p]
         grads = tuple(mapped.output(g, d, value_dims if r == 0 else 1) for g, d, r in zip(grads, grad_dims, outputs))
@@ -180,8 +180,12 @@ class _Mapped:
     def knots(self, knots, dims, expand: bool) -> tuple[Tensor, ...]:
         return tuple(self.lead(x, d, b, expand) for x, d, b in zip(knots, dims, self.knot_batch))
 
-    def times(self, x: Tensor, dim: int | None) -> Tensor:
-        return self.lead(x, dim, self.time_batch)
+    def times(self, t: Tensor, t_dim: int | None, start: Tensor, start_dim: int | None) -> tuple[Tensor, Tensor]:
+        """The query times and segment indices, led alike (the kernels take them with one shape)."""
+        t, start = self.lead(t, t_dim, self.time_batch), self.lead(start, start_dim, self.time_batch)
+        if t.shape != start.shape:  # one of them mapped, the other shared
+            t, start = (x.contiguous() for x in torch.broadcast_tensors(t, start))
+        return t, start
 
     def output(self, g: Tensor, dim: int | None, value_dims: int) -> Tensor:
         own = _sample_shape(g, dim)[: g.ndim - (dim is not None) - 1 - value_dims]
