@@ -4,6 +4,7 @@ import time
 
 from benchmarks import speed
 from benchmarks.machine import machine_info
+from tests.conftest import KERNEL_BACKENDS
 
 
 def test_speed_benchmark_sections_and_report(tmp_path):
@@ -11,19 +12,21 @@ def test_speed_benchmark_sections_and_report(tmp_path):
         "mode": "test",
         "date": time.strftime("%Y-%m-%d"),
         "machine": machine_info(1),
-        "goals": speed.goals(64, 1, ["native", "torch"], ["float64", "float32"], log=lambda msg: None),
-        "small": speed.small_call(1, ["native", "torch"]),
+        "goals": speed.goals(64, 1, list(KERNEL_BACKENDS), ["float64", "float32"], log=lambda msg: None),
+        "small": speed.small_call(1, list(KERNEL_BACKENDS)),
         "threads": speed.thread_scaling(256, 1),
         "table1": speed.table1(32, 1),
-        "scaling": speed.scaling([10, 100], [1, 2], 1, 0.0, ["native"]),
+        "scaling": speed.scaling([10, 100], [1, 2], 1, 0.0, [KERNEL_BACKENDS[0]]),
         "memory": speed.memory(2000),
     }
     cases = {(r["group"], r["order"], r["dtype"], r["backend"], r["what"]) for r in result["goals"]}
-    assert len(cases) == len(speed.GOAL_CASES) * 2 * 2 * 2 and all(r["ns_per_query"] > 0 for r in result["goals"])
-    assert [(r["backend"], r["what"]) for r in result["small"]] == [
-        (b, w) for b in ("native", "torch") for w in ("fwd", "fwd+bwd")
-    ]
-    assert [r["what"] for r in result["threads"]] == ["fwd", "fwd+bwd"] and all(r["speedup"] > 0 for r in result["threads"])
+    assert len(cases) == len(speed.GOAL_CASES) * 2 * 2 * len(KERNEL_BACKENDS) and all(
+        r["ns_per_query"] > 0 for r in result["goals"]
+    )
+    assert [(r["backend"], r["what"]) for r in result["small"]] == [(b, w) for b in KERNEL_BACKENDS for w in ("fwd", "fwd+bwd")]
+    native = "native" in KERNEL_BACKENDS  # thread scaling measures the native kernels (empty without them)
+    assert [r["what"] for r in result["threads"]] == (["fwd", "fwd+bwd"] if native else [])
+    assert all(r["speedup"] > 0 for r in result["threads"])
     assert {(r["group"], r["order"], r["derivatives"]) for r in result["table1"]} == {
         (g, k, d) for g in ("SO3", "SE3") for k in (4, 5, 6) for d in (1, 2)
     }
@@ -35,8 +38,9 @@ def test_speed_benchmark_sections_and_report(tmp_path):
         ("trajectories", 2, 100),
     ]
     text = speed.markdown(result)
-    assert "| fwd | ≤ 100 ns |" in text and "| SE3 | 6 | vel. + acc. |" in text and "| RD3 | 4 | float32 | native |" in text
-    assert "| native | fwd+bwd |" in text and "Thread scaling" in text
+    assert "| fwd | ≤ 100 ns |" in text and "| SE3 | 6 | vel. + acc. |" in text
+    assert f"| RD3 | 4 | float32 | {KERNEL_BACKENDS[0]} |" in text and f"| {KERNEL_BACKENDS[0]} | fwd+bwd |" in text
+    assert ("Thread scaling" in text) == native
     if result["memory"]:  # Linux with a resettable VmHWM
         assert [r["what"] for r in result["memory"]] == ["fwd", "fwd+bwd"] and "### 4." in text
     written = speed.plot(result, tmp_path)

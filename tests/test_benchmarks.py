@@ -31,7 +31,9 @@ def test_load_benchmark_runs_idle_and_loaded_and_ends_its_competitor():
     with load.Competitor(limit_s=30.0) as competitor:
         assert competitor.process.poll() is None  # spinning
     assert competitor.process.poll() is not None  # killed by pid and reaped
-    rows = load.run(queries=256, rounds=1, backends=["native", "torch"], threads=2, log=lambda msg: None, sample_s=0.01)
-    assert [(r["backend"], r["what"]) for r in rows] == [(b, w) for b in ("native", "torch") for w in ("fwd", "fwd+bwd")]
+    from tests.conftest import KERNEL_BACKENDS
+
+    rows = load.run(queries=256, rounds=1, backends=list(KERNEL_BACKENDS), threads=2, log=lambda msg: None, sample_s=0.01)
+    assert [(r["backend"], r["what"]) for r in rows] == [(b, w) for b in KERNEL_BACKENDS for w in ("fwd", "fwd+bwd")]
     assert all(r["idle_ms"] > 0 and r["loaded_ms"] > 0 and r["ratio_median"] > 0 for r in rows)
-    assert "| native | fwd+bwd |" in load.markdown(rows)
+    assert f"| {KERNEL_BACKENDS[0]} | fwd+bwd |" in load.markdown(rows)
