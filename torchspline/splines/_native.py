@@ -112,14 +112,48 @@ def highest_present(values) -> int:
     return top
 
 
-class NativeLieKernel:
+class _NativeKernel:
+    """What both native kernels share: the kind's torch kernel beside them, and the decision per call
+    whether the operators run or the torch kernel does (see the module docstring)."""
+
+    def __init__(self, torch_kernel: Any) -> None:
+        self.torch = torch_kernel
+        self.order = torch_kernel.order
+
+    def _torch_tables(self, tables):
+        """The torch kernel's tables: ``tables`` themselves, or made from the knots on first use."""
+        if not _is_native(tables):
+            return tables
+        torch_tables = tables.get("torch")
+        if torch_tables is None:
+            torch_tables = tables["torch"] = self.torch.prepare(tables["knots"])
+        return torch_tables
+
+    @staticmethod
+    def _use_torch(tables, *tensors: Tensor | None) -> bool:
+        """Torch tables, tensors wrapped by torch.func or traced, or autograd recording through the kernel."""
+        return (
+            not _is_native(tables)
+            or _wrapped(*tensors)
+            or torch.compiler.is_compiling()
+            or (torch.is_grad_enabled() and any(x is not None and x.requires_grad for x in tensors))
+        )
+
+    def differentiable(self, knots, start, u, derivatives, method):
+        return self.torch.differentiable(knots, start, u, derivatives, method)
+
+
+def _is_native(tables) -> bool:
+    return isinstance(tables, dict) and tables.get("native", False)
+
+
+class NativeLieKernel(_NativeKernel):
     """The native kernel of a matrix Lie group at one order; ``torch_kernel`` (a
     :class:`~._lie_group.LieGroupKernel`) serves what the operators do not (see the module docstring)."""
 
     def __init__(self, torch_kernel: Any) -> None:
-        self.torch = torch_kernel
+        super().__init__(torch_kernel)
         self.group = torch_kernel.group
-        self.order = torch_kernel.order
         self.group_id = GROUP_IDS[self.group.name]
 
     # ---- per-knot tables -----------------------------------------------------------------------
@@ -129,8 +163,8 @@ class NativeLieKernel:
             return self.torch.prepare(knots)
         n, D = self.group.matrix_size, self.group.tangent_dim
         flat = X.reshape(-1, X.shape[-3], n, n).contiguous()
-        d_all = self.torch.differences(X)
-        return {"native": True, "X": X, "flat": flat, "d": d_all.reshape(-1, X.shape[-3] - 1, D).contiguous(), "d_all": d_all}
+        d = self.torch.differences(X).reshape(-1, X.shape[-3] - 1, D).contiguous()
+        return {"native": True, "knots": knots, "X": X, "flat": flat, "d": d}
 
     def _pullback(self, tables: dict) -> Tensor:
         """K_m = J_r⁻¹(d_m) Adj_{X_{m+1}⁻¹} (Bk, N-1, D, D) for the Jacobian blocks, computed on first use
@@ -142,20 +176,9 @@ class NativeLieKernel:
             tables["K"] = K
         return K
 
-    def _torch_tables(self, tables):
-        if "native" not in tables:
-            return tables
-        torch_tables = tables.get("torch")
-        if torch_tables is None:
-            torch_tables = tables["torch"] = self.torch.prepare((tables["X"],))
-        return torch_tables
-
-    def _use_torch(self, tables, *tensors) -> bool:
-        return "native" not in tables or _wrapped(*tensors) or torch.compiler.is_compiling()
-
     # ---- the kernel interface ------------------------------------------------------------------
     def forward(self, tables, start, u, derivatives, keep_state):
-        if self._use_torch(tables, start, u) or (torch.is_grad_enabled() and u.requires_grad):
+        if self._use_torch(tables, start, u):
             return self.torch.forward(self._torch_tables(tables), start, u, derivatives, keep_state)
         X = tables["X"]
         batch = _Batch(tuple(X.shape[:-3]), start, u)
@@ -167,9 +190,7 @@ class NativeLieKernel:
         return [batch.view(x) for x in outputs], ({} if keep_state else None)
 
     def backward(self, tables, start, u, state, grads, need_u, need_knots):
-        if self._use_torch(tables, start, u, *grads) or (
-            torch.is_grad_enabled() and any(g is not None and g.requires_grad for g in grads)
-        ):
+        if self._use_torch(tables, start, u, *grads):
             return self.torch.backward(self._torch_tables(tables), start, u, state, grads, need_u, need_knots)
         top = highest_present(grads)
         if top < 0:
@@ -197,34 +218,21 @@ class NativeLieKernel:
         )  # fmt: skip
         return [batch.view(b) for b in blocks]
 
-    def differentiable(self, knots, start, u, derivatives, method):
-        return self.torch.differentiable(knots, start, u, derivatives, method)
 
-
-class NativeRdKernel:
+class NativeRdKernel(_NativeKernel):
     """The native kernel of R^d at one order; ``torch_kernel`` (an :class:`~.rd.RdKernel`) serves
     what the operators do not, and the Jacobian blocks (b_j^(r)(u)·I, a few torch ops)."""
-
-    def __init__(self, torch_kernel: Any) -> None:
-        self.torch = torch_kernel
-        self.order = torch_kernel.order
 
     def prepare(self, knots):
         (P,) = knots
         if not native_ok(P, self.order):
             return self.torch.prepare(knots)
-        return {"native": True, "P": P, "flat": P.reshape(-1, *P.shape[-2:]).contiguous()}
-
-    @staticmethod
-    def _torch_table(tables):
-        return tables["P"] if isinstance(tables, dict) else tables
-
-    def _use_torch(self, tables, *tensors) -> bool:
-        return not isinstance(tables, dict) or _wrapped(*tensors) or torch.compiler.is_compiling()
+        # The torch kernel's table is the points tensor itself.
+        return {"native": True, "knots": knots, "P": P, "torch": P, "flat": P.reshape(-1, *P.shape[-2:]).contiguous()}
 
     def forward(self, tables, start, u, derivatives, keep_state):
-        if self._use_torch(tables, start, u) or (torch.is_grad_enabled() and u.requires_grad):
-            return self.torch.forward(self._torch_table(tables), start, u, derivatives, keep_state)
+        if self._use_torch(tables, start, u):
+            return self.torch.forward(self._torch_tables(tables), start, u, derivatives, keep_state)
         P = tables["P"]
         batch = _Batch(tuple(P.shape[:-2]), start, u)
         coefficients = basis.coefficient_stack(self.order, derivatives, cumulative=False, dtype=u.dtype, device=u.device)
@@ -234,11 +242,8 @@ class NativeRdKernel:
         return [batch.view(x) for x in outputs], ({} if keep_state else None)
 
     def backward(self, tables, start, u, state, grads, need_u, need_knots):
-        if self._use_torch(tables, start, u, *grads) or (
-            torch.is_grad_enabled() and any(g is not None and g.requires_grad for g in grads)
-        ):
-            P = self._torch_table(tables)
-            return self.torch.backward(P, start, u, state, grads, need_u, need_knots)
+        if self._use_torch(tables, start, u, *grads):
+            return self.torch.backward(self._torch_tables(tables), start, u, state, grads, need_u, need_knots)
         top = highest_present(grads)
         if top < 0:
             return [None], None
@@ -252,10 +257,7 @@ class NativeRdKernel:
         return [g_points.view(P.shape) if need_knots[0] else None], (batch.view(grad_u) if need_u else None)
 
     def jacobians(self, tables, start, u, derivatives):
-        return self.torch.jacobians(self._torch_table(tables), start, u, derivatives)
-
-    def differentiable(self, knots, start, u, derivatives, method):
-        return self.torch.differentiable(knots, start, u, derivatives, method)
+        return self.torch.jacobians(self._torch_tables(tables), start, u, derivatives)
 
 
 # ---- fake (meta) implementations: shapes only, so torch.compile and FakeTensor tracing see the ops --
