@@ -134,6 +134,23 @@ int check_order(const Tensor& coefficients, int64_t rows_needed, at::ScalarType 
   return static_cast<int>(k);
 }
 
+// The checks every operator makes of its times and blending stack: u on the CPU in the knots' dtype,
+// a (rows, k, k) stack, at least k knots, start/u/batch maps consistent. Returns k, the queries and
+// the last valid segment index N - k.
+struct CallShape {
+  int k;
+  Queries q;
+  int64_t last;
+};
+
+CallShape check_call(int64_t knot_batch, int64_t N, const Tensor& start, const Tensor& u, const Tensor& coefficients,
+                     int64_t rows, at::ScalarType dtype, int64_t batch, const Tensor& knot_map, const Tensor& time_map) {
+  check_cpu_float(u, dtype, "u");
+  const int k = check_order(coefficients, rows, dtype);
+  TORCH_CHECK(N >= k, "torchspline native kernels: ", N, " knots, order ", k);
+  return {k, check_queries(start, u, knot_batch, batch, knot_map, time_map), N - k};
+}
+
 // The segment index of query (b, m), or -1 (counted in `bad`) outside [0, N - k].
 inline int64_t segment(const Queries& q, int64_t b, int64_t m, int64_t last, std::atomic<int64_t>& bad) {
   const int64_t s = q.start[q.times(b) * q.M + m];
@@ -203,12 +220,9 @@ std::vector<Tensor> lie_forward_impl(const Tensor& knots, const Tensor& differen
   constexpr int D = G::D, n = G::N;
   const auto dtype = knots.scalar_type();
   auto in = check_lie<G>(knots, differences, dtype);
-  check_cpu_float(u, dtype, "u");
   TORCH_CHECK(R >= 0 && R <= 3, "torchspline native kernels: derivatives must be 0..3");
-  const int k = check_order(coefficients, R + 1, dtype);
-  TORCH_CHECK(in.N >= k, "torchspline native kernels: ", in.N, " knots, order ", k);
-  const Queries q = check_queries(start, u, in.knot_batch, batch, knot_map, time_map);
-  const int64_t M = q.M, last = in.N - k;
+  const auto [k, q, last] = check_call(in.knot_batch, in.N, start, u, coefficients, R + 1, dtype, batch, knot_map, time_map);
+  const int64_t M = q.M;
   std::vector<Tensor> outputs;
   outputs.push_back(at::empty({batch, M, n, n}, knots.options()));
   for (int64_t r = 1; r <= R; ++r) outputs.push_back(at::empty({batch, M, D}, knots.options()));
@@ -251,12 +265,9 @@ std::tuple<Tensor, Tensor> lie_backward_impl(const Tensor& knots, const Tensor& 
   constexpr int D = G::D, n = G::N;
   const auto dtype = knots.scalar_type();
   auto in = check_lie<G>(knots, differences, dtype);
-  check_cpu_float(u, dtype, "u");
   TORCH_CHECK(top >= 0 && top <= 3, "torchspline native kernels: top must be 0..3");
-  const int k = check_order(coefficients, top + 2, dtype);
-  TORCH_CHECK(in.N >= k, "torchspline native kernels: ", in.N, " knots, order ", k);
-  const Queries q = check_queries(start, u, in.knot_batch, batch, knot_map, time_map);
-  const int64_t M = q.M, N = in.N, Bk = in.knot_batch, last = N - k;
+  const auto [k, q, last] = check_call(in.knot_batch, in.N, start, u, coefficients, top + 2, dtype, batch, knot_map, time_map);
+  const int64_t M = q.M, N = in.N, Bk = in.knot_batch;
   Tensor g[4] = {optional_contiguous(grad_value, dtype, "grad_value"), optional_contiguous(grad_velocity, dtype, "grad_velocity"),
                  optional_contiguous(grad_acceleration, dtype, "grad_acceleration"), optional_contiguous(grad_jerk, dtype, "grad_jerk")};
   bool has[4];
@@ -373,16 +384,12 @@ std::vector<Tensor> lie_jacobians_impl(const Tensor& knots, const Tensor& differ
   constexpr int D = G::D;
   const auto dtype = knots.scalar_type();
   auto in = check_lie<G>(knots, differences, dtype);
-  check_cpu_float(u, dtype, "u");
   check_cpu_float(pullback, dtype, "pullback");
   TORCH_CHECK(R >= 0 && R <= 3, "torchspline native kernels: derivatives must be 0..3");
-  const int k = check_order(coefficients, R + 1, dtype);
-  const int64_t N = in.N, last = N - k;
-  TORCH_CHECK(N >= k, "torchspline native kernels: ", N, " knots, order ", k);
+  const auto [k, q, last] = check_call(in.knot_batch, in.N, start, u, coefficients, R + 1, dtype, batch, knot_map, time_map);
+  const int64_t N = in.N, M = q.M;
   TORCH_CHECK(pullback.dim() == 4 && pullback.size(0) == in.knot_batch && pullback.size(1) == N - 1 && pullback.is_contiguous(),
               "torchspline native kernels: pullback must be contiguous (Bk, N-1, D, D)");
-  const Queries q = check_queries(start, u, in.knot_batch, batch, knot_map, time_map);
-  const int64_t M = q.M;
   std::vector<Tensor> blocks_out;
   std::vector<T*> out;
   for (int64_t r = 0; r <= R; ++r) {
@@ -495,13 +502,10 @@ std::vector<Tensor> rd_forward_impl(const Tensor& points, const Tensor& start, c
                                     int64_t batch, const Tensor& knot_map, const Tensor& time_map) {
   const auto dtype = points.scalar_type();
   check_cpu_float(points, dtype, "points");
-  check_cpu_float(u, dtype, "u");
   TORCH_CHECK(points.dim() == 3 && points.is_contiguous(), "torchspline native kernels: points must be contiguous (Bk, N, d)");
   TORCH_CHECK(R >= 0 && R <= 3, "torchspline native kernels: derivatives must be 0..3");
-  const int k = check_order(coefficients, R + 1, dtype);
-  const int64_t N = points.size(1), dim = points.size(2), last = N - k;
-  TORCH_CHECK(N >= k, "torchspline native kernels: ", N, " knots, order ", k);
-  const Queries q = check_queries(start, u, points.size(0), batch, knot_map, time_map);
+  const int64_t N = points.size(1), dim = points.size(2);
+  const auto [k, q, last] = check_call(points.size(0), N, start, u, coefficients, R + 1, dtype, batch, knot_map, time_map);
   const int64_t M = q.M;
   std::vector<Tensor> outputs;
   std::vector<T*> out;
@@ -542,14 +546,11 @@ std::tuple<Tensor, Tensor> rd_backward_impl(const Tensor& points, const Tensor& 
                                             bool need_knots, int64_t batch, const Tensor& knot_map, const Tensor& time_map) {
   const auto dtype = points.scalar_type();
   check_cpu_float(points, dtype, "points");
-  check_cpu_float(u, dtype, "u");
   TORCH_CHECK(points.dim() == 3 && points.is_contiguous(), "torchspline native kernels: points must be contiguous (Bk, N, d)");
   TORCH_CHECK(top >= 0 && top <= 3 && static_cast<int64_t>(grads.size()) >= top + 1,
               "torchspline native kernels: top must be 0..3 with a cotangent slot for each output");
-  const int k = check_order(coefficients, top + 2, dtype);
-  const int64_t N = points.size(1), dim = points.size(2), Bk = points.size(0), last = N - k;
-  TORCH_CHECK(N >= k, "torchspline native kernels: ", N, " knots, order ", k);
-  const Queries q = check_queries(start, u, Bk, batch, knot_map, time_map);
+  const int64_t N = points.size(1), dim = points.size(2), Bk = points.size(0);
+  const auto [k, q, last] = check_call(Bk, N, start, u, coefficients, top + 2, dtype, batch, knot_map, time_map);
   const int64_t M = q.M;
   std::vector<Tensor> g;
   std::vector<const T*> gp;
