@@ -38,12 +38,14 @@ if TYPE_CHECKING:
     from .kind import SplineKind
 
 BACKENDS = ("native", "torch", "compiled")
-_active = {"name": "native" if _native.AVAILABLE else "torch"}
 
 
 def default_backend() -> str:
     """The backend at import without ``TORCHSPLINE_KERNELS``: "native" where built, else "torch"."""
     return "native" if _native.AVAILABLE else "torch"
+
+
+_active = {"name": default_backend()}
 
 
 @runtime_checkable
