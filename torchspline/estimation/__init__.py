@@ -9,7 +9,9 @@ banded structure of spline problems.
 """
 
 from .normal_equations import BandedNormalEquations, NotPositiveDefinite
+from .parameters import Euclidean, ParameterSpace, Rotation, Sphere
 from .residuals import (
+    IDENTITY_INTRINSICS,
     AccelerationResidual,
     AccelerometerResidual,
     GyroscopeResidual,
@@ -20,11 +22,13 @@ from .residuals import (
     Residual,
     TimeOutOfRange,
     VelocityResidual,
+    triangular,
 )
 from .robust import CauchyLoss, HuberLoss, RobustLoss, TrivialLoss
-from .solver import IterationLog, Problem, SolverResult, solve
+from .solver import IterationLog, ParameterUncertainty, Problem, SolverResult, parameter_uncertainty, solve
 
 __all__ = [
+    "IDENTITY_INTRINSICS",
     "AccelerationResidual",
     "AccelerometerResidual",
     "BandedNormalEquations",
@@ -44,5 +48,12 @@ __all__ = [
     "TimeOutOfRange",
     "TrivialLoss",
     "VelocityResidual",
+    "Euclidean",
+    "ParameterSpace",
+    "Rotation",
+    "Sphere",
+    "ParameterUncertainty",
+    "parameter_uncertainty",
     "solve",
+    "triangular",
 ]

@@ -9,7 +9,8 @@ yields all Jacobian blocks at once (Curtis–Powell–Reid compression).
 
 The spline is evaluated through plain torch ops (:meth:`~torchspline.UniformSpline.evaluate_segments`
 on :meth:`~torchspline.UniformSpline.stepped_knot_tensors`), so both derivative formulations can be
-differentiated: the recursive one and the product rule (``method``).
+differentiated: the recursive one and the product rule (``method``). Extra parameters enter through
+their retraction (:mod:`.parameters`), so the Jacobians are w.r.t. the solver's tangent steps.
 """
 
 from __future__ import annotations
@@ -18,11 +19,22 @@ import torch
 from torch import Tensor
 
 from ..splines import UniformSpline
+from .parameters import Euclidean, ParameterSpace
 from .residuals import Linearization, Residual
 
 
-def linearize(residual: Residual, spline: UniformSpline, params: dict[str, Tensor], method: str = "recursive") -> Linearization:
-    """Residuals and Jacobian blocks of one residual block by ``torch.func.jacfwd`` (see the module docstring)."""
+def linearize(
+    residual: Residual,
+    spline: UniformSpline,
+    params: dict[str, Tensor],
+    method: str = "recursive",
+    spaces: dict[str, ParameterSpace] | None = None,
+) -> Linearization:
+    """Residuals and Jacobian blocks of one residual block by ``torch.func.jacfwd`` (see the module docstring).
+
+    The parameter Jacobians are w.r.t. each parameter's tangent step h (``spaces``, default
+    Euclidean): the prediction is differentiated through ``space.retract(value, h)`` at h = 0.
+    """
     kind = residual.check(spline, params)
     k, D, N = spline.order, spline.tangent_dim, spline.num_knots
     names = residual.parameter_names()
@@ -31,9 +43,11 @@ def linearize(residual: Residual, spline: UniformSpline, params: dict[str, Tenso
     colour = torch.arange(N, device=spline.device) % k
     derivatives = residual.derivatives
 
-    def predict(c: Tensor, *extras: Tensor) -> Tensor:
+    spaces = {n: (spaces or {}).get(n, Euclidean()) for n in names}
+
+    def predict(c: Tensor, *steps: Tensor) -> Tensor:
         knots = spline.stepped_knot_tensors(c[colour])
-        p = {**params, **dict(zip(names, extras))}
+        p = {**params, **{n: spaces[n].retract(params[n], h) for n, h in zip(names, steps)}}
         t = residual.times.to(spline.dtype)
         if residual.time_offset:
             t = t + p[residual.time_offset]
@@ -41,7 +55,7 @@ def linearize(residual: Residual, spline: UniformSpline, params: dict[str, Tenso
         return residual.predict(out, kind, p)
 
     c0 = torch.zeros(k, D, dtype=spline.dtype, device=spline.device)
-    extras0 = tuple(params[n] for n in names)
+    extras0 = tuple(params[n].new_zeros(spaces[n].tangent_dim(params[n])) for n in names)
     jac = torch.func.jacfwd(predict, argnums=tuple(range(1 + len(names))))(c0, *extras0)
     with torch.no_grad():
         r = predict(c0, *extras0)

@@ -111,6 +111,37 @@ class BandedNormalEquations:
         h_k = -(Ainv_g + Ainv_B @ h_e)
         return torch.from_numpy(np.concatenate((h_k, h_e))), scale
 
+    def extra_covariance(self, rcond: float = 1e-10) -> tuple[Tensor, Tensor]:
+        """The extra-parameter block of H⁻¹ (E × E), S⁻¹ with S = C − Bᵀ A⁻¹ B, undamped.
+
+        Returns (covariance, observable): ``observable`` (E,) is False for the variables that take
+        part in a direction S cannot determine (an eigenvalue of the Jacobi-scaled S below
+        ``rcond`` times the largest); their rows and columns of the covariance are inf, the rest is
+        the pseudo-inverse restricted to the determined directions. Raises
+        :class:`NotPositiveDefinite` if the knot block A itself is singular.
+        """
+        E = self.E
+        if E == 0:
+            return torch.zeros(0, 0, dtype=self.band.dtype), torch.zeros(0, dtype=torch.bool)
+        try:
+            factor = scipy.linalg.cholesky_banded(self.band.numpy(), lower=True, check_finite=False)
+        except np.linalg.LinAlgError as error:
+            raise NotPositiveDefinite(f"knot block of the normal equations is not positive definite ({error})") from None
+        B = self.B.numpy()
+        S = self.C.numpy() - B.T @ scipy.linalg.cho_solve_banded((factor, True), B, check_finite=False)
+        S = 0.5 * (S + S.T)
+        d = np.sqrt(np.clip(np.diag(S), 0.0, None))
+        scaled = np.divide(S, np.outer(d, d), out=np.zeros_like(S), where=np.outer(d, d) > 0)
+        eigenvalues, U = np.linalg.eigh(scaled)
+        keep = eigenvalues > rcond * max(float(eigenvalues.max()), 0.0)
+        observable = (d > 0) & (np.abs(U[:, ~keep]).max(axis=1, initial=0.0) < 1e-6)
+        inverse = (U[:, keep] / eigenvalues[keep]) @ U[:, keep].T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            covariance = inverse / np.outer(d, d)
+        covariance[~observable, :] = np.inf
+        covariance[:, ~observable] = np.inf
+        return torch.from_numpy(covariance), torch.from_numpy(observable)
+
     def dense(self) -> Tensor:
         """H as a dense matrix ((N·D + E)²) — for tests and small problems only."""
         n = self.N * self.D

@@ -19,8 +19,12 @@ which is only right to first order in r (tests check both at residuals of 0.3–
 
 IMU residuals (Sommer et al., CVPR 2020, eq. 69–70; Geneva's notes eq. 24–27), with R(t) body → world:
 
-    gyroscope      r_ω = ω(t) − ω̃ + b_g                       ω: body angular velocity
-    accelerometer  r_a = R(t)ᵀ (p̈(t) + g) − ã + b_a            g: gravity "up" (≈ +9.81 e_z in ENU)
+    gyroscope      r_ω = T_g Qᵀ ω(t) − ω̃ + b_g                      ω: body angular velocity
+    accelerometer  r_a = T_a Qᵀ f(t) − ã + b_a                       g: gravity "up" (≈ +9.81 e_z in ENU)
+                   f = R(t)ᵀ (p̈(t) + g) + ω̇ × r + ω × (ω × r)       r: lever arm of the IMU in the body
+
+Q (IMU → body), the intrinsics T (lower-triangular scale and misalignment) and the lever arm r are
+optional parameters (identity / zero when not named).
 
 Each residual asks the spline's kind (:class:`~torchspline.splines.SplineKind`) for what depends on
 it: the rotation and position of a value, the value error and its Jacobian, the world velocity of
@@ -485,27 +489,125 @@ class AccelerationResidual(_DerivativeResidual):
 
 
 # ---- IMU ---------------------------------------------------------------------------------------
-class GyroscopeResidual(Residual):
-    """r_ω = ω(t) − ω̃ + b_g (Sommer et al. eq. 69), body frame; (M, 3), or (M, 1) yaw rates for
-    the planar kinds.
+TRIANGULAR_ROWS, TRIANGULAR_COLUMNS = (0, 1, 1, 2, 2, 2), (0, 0, 1, 0, 1, 2)
+IDENTITY_INTRINSICS = (1.0, 0.0, 1.0, 0.0, 0.0, 1.0)  # the (6,) entries of T = I
+
+
+def triangular(entries: Tensor) -> Tensor:
+    """The lower-triangular 3×3 matrix T of a (6,) parameter, row by row: [T00, T10, T11, T20, T21, T22]."""
+    T = entries.new_zeros(3, 3)
+    T[TRIANGULAR_ROWS, TRIANGULAR_COLUMNS] = entries
+    return T
+
+
+def _triangular_jacobian(x: Tensor) -> Tensor:
+    """∂(T x)/∂(entries of T) (M, 3, 6): entry (i, j) of T contributes x_j to row i."""
+    J = x.new_zeros(len(x), 3, 6)
+    for e, (i, j) in enumerate(zip(TRIANGULAR_ROWS, TRIANGULAR_COLUMNS)):
+        J[:, i, e] = x[:, j]
+    return J
+
+
+class _ImuResidual(Residual):
+    """What the gyroscope and the accelerometer share: a bias and the sensor's calibration.
+
+    A 3-axis IMU reading is s = T Qᵀ v + b (+ noise) for the body-frame quantity v (angular rate or
+    specific force): Q (IMU → body) is the rotation of the sensor axes in the body frame whose pose
+    the spline holds, T a lower-triangular scale-and-misalignment matrix (the intrinsics; Kalibr's
+    model, 6 parameters), b the bias. Each of them is optional and named by a parameter:
+
+        bias: (3,) (or (1,) for a planar gyroscope), Euclidean.
+        rotation: (3, 3), a :class:`~.parameters.Rotation` parameter (left steps Q ← Exp(φ) Q).
+        intrinsics: (6,), the entries of T row by row (:func:`triangular`; T = I is
+            ``IDENTITY_INTRINSICS``), Euclidean.
+
+    With A = T Qᵀ: ∂s/∂v = A, ∂s/∂φ = T Qᵀ v^ (Qᵀ ← Qᵀ Exp(−φ)), ∂s/∂T from x = Qᵀ v.
+    """
+
+    def __init__(self, times, measured, *, bias=None, rotation=None, intrinsics=None, **kwargs) -> None:
+        super().__init__(times, measured, **kwargs)
+        for what, value in (("bias", bias), ("rotation", rotation), ("intrinsics", intrinsics)):
+            if value is not None and not isinstance(value, str):
+                raise TypeError(f"{what} must be a parameter name or None, got {type(value).__name__}")
+        self.bias, self.rotation, self.intrinsics = bias, rotation, intrinsics
+
+    def parameter_names(self):
+        names = super().parameter_names()
+        return names + [n for n in (self.bias, self.rotation, self.intrinsics) if n]
+
+    def parameter_shapes(self):
+        shapes = dict(super().parameter_shapes())
+        if self.bias:
+            shapes[self.bias] = (self.dim,)
+        if self.rotation:
+            shapes[self.rotation] = (3, 3)
+        if self.intrinsics:
+            shapes[self.intrinsics] = (6,)
+        return shapes
+
+    def check_kind(self, kind):
+        super().check_kind(kind)
+        if self.dim != 3 and (self.rotation or self.intrinsics):
+            raise ValueError(f"{self.name}: a sensor rotation or intrinsics need a 3-axis sensor, got {self.dim} axes")
+
+    def _sensor_matrix(self, params, like: Tensor) -> Tensor | None:
+        """A = T Qᵀ (3, 3), or None when the sensor is the body frame with unit scale."""
+        A = None
+        if self.rotation:
+            A = params[self.rotation].to(like.dtype).transpose(0, 1)
+        if self.intrinsics:
+            T = triangular(params[self.intrinsics].to(like.dtype))
+            A = T if A is None else T @ A
+        return A
+
+    def _sensor(self, v: Tensor, params) -> Tensor:
+        """T Qᵀ v (M, 3): a body-frame quantity as the sensor reports it (before the bias)."""
+        A = self._sensor_matrix(params, v)
+        return v if A is None else _apply(A, v)
+
+    def _sensor_blocks(self, J: Tensor, params) -> Tensor:
+        """A applied to Jacobian blocks (M, k, 3, D)."""
+        A = self._sensor_matrix(params, J)
+        return J if A is None else A @ J
+
+    def _measurement(self, v: Tensor, params) -> Tensor:
+        r = self._sensor(v, params) - self.measured.to(v.dtype)
+        return r + params[self.bias] if self.bias else r
+
+    def _calibration_jacobians(self, v: Tensor, params) -> dict[str, Tensor]:
+        """∂r/∂(bias, rotation, intrinsics) at the body-frame quantity v (M, 3)."""
+        jac = {}
+        if self.bias:
+            jac[self.bias] = _identity(v)
+        x = v
+        if self.rotation:
+            Qt = params[self.rotation].to(v.dtype).transpose(0, 1)
+            x = _apply(Qt, v)
+            J = Qt @ so3.hat(v)  # Qᵀ v^ : a left step of Q rotates the sensor axes by Exp(φ)
+            if self.intrinsics:
+                J = triangular(params[self.intrinsics].to(v.dtype)) @ J
+            jac[self.rotation] = J
+        if self.intrinsics:
+            jac[self.intrinsics] = _triangular_jacobian(x)
+        return jac
+
+
+class GyroscopeResidual(_ImuResidual):
+    """r_ω = T Qᵀ ω(t) − ω̃ + b_g (Sommer et al. eq. 69 with a calibrated sensor), body frame;
+    (M, 3), or (M, 1) yaw rates for the planar kinds.
 
     Args:
         bias: name of a parameter b_g of the measurements' size, or None for no bias.
+        rotation, intrinsics: names of the IMU-to-body rotation Q and the intrinsics T, or None
+            (see :class:`_ImuResidual`; 3-axis sensors only).
     """
 
     derivatives = 1
 
-    def __init__(self, times, measured, *, bias: str | None = None, **kwargs) -> None:
+    def __init__(self, times, measured, *, bias: str | None = None, rotation=None, intrinsics=None, **kwargs) -> None:
         measured = _as_float_tensor(measured, "measured", times)
         self.dim = 1 if measured.ndim == 2 and measured.shape[1] == 1 else 3
-        super().__init__(times, measured, **kwargs)
-        self.bias = bias
-
-    def parameter_names(self):
-        return super().parameter_names() + ([self.bias] if self.bias else [])
-
-    def parameter_shapes(self):
-        return {**super().parameter_shapes(), **({self.bias: (self.dim,)} if self.bias else {})}
+        super().__init__(times, measured, bias=bias, rotation=rotation, intrinsics=intrinsics, **kwargs)
 
     @classmethod
     def supports(cls, kind):
@@ -518,40 +620,64 @@ class GyroscopeResidual(Residual):
             raise ValueError(f"{self.name}: a {kind.name} spline's angular velocity has {size} components, got {self.dim}")
 
     def predict(self, out, kind, params):
-        w = kind.angular(out.velocity)
-        r = w - self.measured.to(w.dtype)
-        return r + params[self.bias] if self.bias else r
+        return self._measurement(kind.angular(out.velocity), params)
 
     def _knot_jacobian(self, out, blocks, kind, params, r):
-        return kind.angular_rows(blocks.velocity)
+        return self._sensor_blocks(kind.angular_rows(blocks.velocity), params)
 
     def _parameter_jacobians(self, out, kind, params, r):
-        if not self.bias:
-            return {}
-        return {self.bias: _identity(r)}
+        return self._calibration_jacobians(kind.angular(out.velocity), params)
 
     def _time_derivative(self, out, kind, params, r):
-        return kind.angular(out.acceleration)
+        return self._sensor(kind.angular(out.acceleration), params)
 
 
-class AccelerometerResidual(Residual):
-    """r_a = R(t)ᵀ (p̈(t) + g) − ã + b_a (Sommer et al. eq. 70), body frame (specific force).
+def _lever_arm_acceleration(w: Tensor, w_dot: Tensor, lever: Tensor) -> Tensor:
+    """ω̇ × r + ω × (ω × r) (M, 3): the acceleration of a point r fixed in the body, relative to
+    the body origin, in the body frame."""
+    return so3.cross(w_dot, lever.expand_as(w)) + so3.cross(w, so3.cross(w, lever.expand_as(w)))
+
+
+class AccelerometerResidual(_ImuResidual):
+    """r_a = T Qᵀ f(t) − ã + b_a, with f the specific force at the IMU point in the body frame:
+
+        f = Rᵀ (p̈ + g) + ω̇ × r + ω × (ω × r)
+
+    (Sommer et al. eq. 70 for r = 0). p̈ is the acceleration of the body origin whose pose the
+    spline holds, r the lever arm (the IMU's origin in the body frame), ω the body angular
+    velocity; the last two terms are the tangential and centripetal acceleration of the IMU point.
 
     Args:
         bias: name of a (3,) parameter b_a, or None.
         gravity: name of a (3,) parameter g (world frame, pointing up: ≈ [0, 0, 9.81] in ENU), or a
-            fixed (3,) tensor.
+            fixed (3,) tensor. As a :class:`~.parameters.Sphere` parameter it is a direction of
+            fixed magnitude.
+        lever_arm: name of a (3,) parameter r [m], or None (the IMU at the body origin).
+        rotation, intrinsics: names of the IMU-to-body rotation Q and the intrinsics T, or None
+            (see :class:`_ImuResidual`).
 
-    With a_lin = Rᵀ p̈ from the kind (:meth:`~torchspline.splines.SplineKind.body_acceleration`),
-    r = a_lin + Rᵀ g − ã + b_a, ∂r/∂δ = ∂a_lin/∂δ + Rᵀ g^ J0_R (a left rotation step ε gives
-    Rᵀ ← Rᵀ Exp(−ε)) and dr/dt = d a_lin/dt − ω × (Rᵀ g). Defined for the kinds of 3-D rigid motion
-    (SE(3), SO(3)×R³).
+    Jacobians: with a_lin = Rᵀ p̈ from the kind (:meth:`~torchspline.splines.SplineKind.body_acceleration`)
+    and A = T Qᵀ, ∂r/∂δ = A (∂a_lin/∂δ + Rᵀ g^ J0_R − r^ ∂ω̇/∂δ + (ω rᵀ + (ω·r) I − 2 r ωᵀ) ∂ω/∂δ)
+    (a left rotation step ε gives Rᵀ ← Rᵀ Exp(−ε)), ∂r/∂r = A (ω̇^ + ω^ ω^), ∂r/∂g = A Rᵀ, and
+    dr/dt = A (d a_lin/dt − ω × (Rᵀ g) + ω̈ × r + ω̇ × (ω × r) + ω × (ω̇ × r)). Defined for the
+    kinds of 3-D rigid motion (SE(3), SO(3)×R³).
     """
 
     dim, derivatives = 3, 2
 
-    def __init__(self, times, measured, *, bias: str | None = None, gravity: str | Tensor = "gravity", **kwargs) -> None:
-        super().__init__(times, measured, **kwargs)
+    def __init__(
+        self,
+        times,
+        measured,
+        *,
+        bias: str | None = None,
+        gravity: str | Tensor = "gravity",
+        lever_arm: str | None = None,
+        rotation: str | None = None,
+        intrinsics: str | None = None,
+        **kwargs,
+    ) -> None:
+        super().__init__(times, measured, bias=bias, rotation=rotation, intrinsics=intrinsics, **kwargs)
         if not isinstance(gravity, str):
             if gravity is None or isinstance(gravity, bool):
                 raise TypeError(f"gravity must be a parameter name or a (3,) tensor, got {gravity!r}")
@@ -566,15 +692,21 @@ class AccelerometerResidual(Residual):
                 raise ValueError(f"gravity must be a parameter name or a (3,) tensor, got shape {tuple(gravity.shape)}")
             if not bool(torch.isfinite(gravity).all()):
                 raise ValueError(f"gravity contains non-finite values: {gravity.tolist()}")
-        self.bias, self.gravity = bias, gravity
+        if lever_arm is not None and not isinstance(lever_arm, str):
+            raise TypeError(f"lever_arm must be a parameter name or None, got {type(lever_arm).__name__}")
+        self.gravity, self.lever_arm = gravity, lever_arm
 
     def parameter_names(self):
-        names = super().parameter_names() + ([self.bias] if self.bias else [])
-        return names + ([self.gravity] if isinstance(self.gravity, str) else [])
+        names = super().parameter_names()
+        return names + [n for n in (self.gravity if isinstance(self.gravity, str) else None, self.lever_arm) if n]
 
     def parameter_shapes(self):
-        shapes = {**super().parameter_shapes(), **({self.bias: (3,)} if self.bias else {})}
-        return {**shapes, **({self.gravity: (3,)} if isinstance(self.gravity, str) else {})}
+        shapes = dict(super().parameter_shapes())
+        if isinstance(self.gravity, str):
+            shapes[self.gravity] = (3,)
+        if self.lever_arm:
+            shapes[self.lever_arm] = (3,)
+        return shapes
 
     @classmethod
     def supports(cls, kind):
@@ -594,26 +726,48 @@ class AccelerometerResidual(Residual):
         R = kind.rotation(out.value)
         return _apply(R.transpose(-1, -2), self._g(params, R))
 
+    def specific_force(self, out: SplineEvaluation, kind: SplineKind, params: dict[str, Tensor]) -> Tensor:
+        """f (M, 3): the specific force at the IMU point in the body frame (before T Qᵀ and the bias)."""
+        f = kind.body_acceleration(out) + self._body_gravity(out, kind, params)
+        if self.lever_arm:
+            w, w_dot = kind.angular(out.velocity), kind.angular(out.acceleration)
+            f = f + _lever_arm_acceleration(w, w_dot, params[self.lever_arm].to(f.dtype))
+        return f
+
     def predict(self, out, kind, params):
-        a = kind.body_acceleration(out) + self._body_gravity(out, kind, params)
-        r = a - self.measured.to(a.dtype)
-        return r + params[self.bias] if self.bias else r
+        return self._measurement(self.specific_force(out, kind, params), params)
 
     def _knot_jacobian(self, out, blocks, kind, params, r):
         Rt = kind.rotation(out.value).transpose(-1, -2)
         g = self._g(params, Rt)
-        return kind.body_acceleration_jacobian(out, blocks) + _left(
-            Rt @ so3.hat(g).expand_as(Rt), kind.angular_rows(blocks.value)
-        )
+        J = kind.body_acceleration_jacobian(out, blocks) + _left(Rt @ so3.hat(g).expand_as(Rt), kind.angular_rows(blocks.value))
+        if self.lever_arm:
+            lever = params[self.lever_arm].to(Rt.dtype)
+            w = kind.angular(out.velocity)
+            eye = torch.eye(3, dtype=w.dtype, device=w.device)
+            # d/dω [ω × (ω × r)] = d/dω [ω (ω·r) − r |ω|²] = ω rᵀ + (ω·r) I − 2 r ωᵀ
+            dw = w[:, :, None] * lever + (w @ lever)[:, None, None] * eye - 2 * lever[:, None] * w[:, None, :]
+            J = J - so3.hat(lever) @ kind.angular_rows(blocks.acceleration) + _left(dw, kind.angular_rows(blocks.velocity))
+        return self._sensor_blocks(J, params)
 
     def _parameter_jacobians(self, out, kind, params, r):
-        jac = {}
-        if self.bias:
-            jac[self.bias] = _identity(r)
+        jac = self._calibration_jacobians(self.specific_force(out, kind, params), params)
+        A = self._sensor_matrix(params, r)
         if isinstance(self.gravity, str):
-            jac[self.gravity] = kind.rotation(out.value).transpose(-1, -2)
+            Rt = kind.rotation(out.value).transpose(-1, -2)
+            jac[self.gravity] = Rt if A is None else A @ Rt
+        if self.lever_arm:
+            w, w_dot = kind.angular(out.velocity), kind.angular(out.acceleration)
+            W = so3.hat(w)
+            J = so3.hat(w_dot) + W @ W
+            jac[self.lever_arm] = J if A is None else A @ J
         return jac
 
     def _time_derivative(self, out, kind, params, r):
         w = kind.angular(out.velocity)
-        return kind.body_acceleration_rate(out) - so3.cross(w, self._body_gravity(out, kind, params))
+        rate = kind.body_acceleration_rate(out) - so3.cross(w, self._body_gravity(out, kind, params))
+        if self.lever_arm:
+            lever = params[self.lever_arm].to(w.dtype).expand_as(w)
+            w_dot, w_ddot = kind.angular(out.acceleration), kind.angular(out.jerk)
+            rate = rate + so3.cross(w_ddot, lever) + so3.cross(w_dot, so3.cross(w, lever)) + so3.cross(w, so3.cross(w_dot, lever))
+        return self._sensor(rate, params)

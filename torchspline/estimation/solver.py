@@ -30,6 +30,7 @@ from .. import _validation as V
 from ..splines import UniformSpline, check_spline
 from . import autodiff
 from .normal_equations import BandedNormalEquations, NotPositiveDefinite
+from .parameters import SPACES, Euclidean, ParameterSpace
 from .residuals import Residual, TimeOutOfRange
 
 JACOBIANS = ("analytic", "autograd")
@@ -46,6 +47,10 @@ class Problem:
         parameters: name → initial value (a 1-D tensor, e.g. (3,) biases, (1,) time offset). Every
             name a residual refers to must be here.
         fixed: names of parameters to hold constant.
+        spaces: name → the space a parameter lives on (:mod:`.parameters`): an
+            :class:`~.parameters.Euclidean` vector (the default), a :class:`~.parameters.Sphere`
+            (a direction of fixed length, 2 tangent variables) or a :class:`~.parameters.Rotation`
+            ((3, 3), 3 tangent variables); also by name ("euclidean", "sphere", "rotation").
     """
 
     def __init__(
@@ -54,6 +59,7 @@ class Problem:
         residuals: Iterable[Residual],
         parameters: dict[str, Tensor] | None = None,
         fixed: Iterable[str] = (),
+        spaces: dict[str, ParameterSpace | str] | None = None,
     ) -> None:
         check_spline(spline)
         if spline.batch_shape != ():
@@ -77,6 +83,7 @@ class Problem:
             parameters = {}
         if not isinstance(parameters, dict):
             raise TypeError(f"parameters must be a dict name → initial value, got {type(parameters).__name__}")
+        self.spaces = _resolve_spaces(spaces, parameters)
         self.parameters = {}
         for name, value in parameters.items():
             V.reject_meta(value, f"parameter {name!r}")
@@ -86,10 +93,10 @@ class Problem:
                 value = torch.as_tensor(value, dtype=spline.dtype, device=spline.device)
             except (TypeError, ValueError, RuntimeError) as e:
                 raise TypeError(f"parameter {name!r} must be a tensor of real numbers: {e}") from None
-            self.parameters[name] = value.detach().clone().reshape(-1)
-        for name, value in self.parameters.items():
             if not bool(torch.isfinite(value).all()):
                 raise ValueError(f"parameter {name!r} has non-finite values")
+            self.parameters[name] = self.spaces[name].standardize(value.detach().clone(), f"parameter {name!r}")
+            self.spaces[name] = self.spaces[name].resolved(self.parameters[name])
         missing = {n for r in self.residuals for n in r.parameter_names()} - set(self.parameters)
         if missing:
             raise ValueError(f"residuals use parameters that were not given: {sorted(missing)}")
@@ -111,7 +118,7 @@ class Problem:
         self.offsets, total = {}, 0
         for name in self.free:
             self.offsets[name] = total
-            total += self.parameters[name].numel()
+            total += self.spaces[name].tangent_dim(self.parameters[name])
         self.num_extra = total
         with torch.no_grad():
             spline.retract_()
@@ -119,6 +126,11 @@ class Problem:
     @property
     def knot_dim(self) -> int:
         return self.spline.tangent_dim
+
+    @property
+    def num_observations(self) -> int:
+        """Σ over the residual blocks of rows × residual size."""
+        return sum(len(res) * res.dim for res in self.residuals)
 
     @property
     def num_variables(self) -> int:
@@ -146,8 +158,13 @@ class Problem:
         h = h.to(s.dtype)
         s.apply_knot_step_(h[: N * D].view(N, D))
         for name, offset in self.offsets.items():
-            p = self.parameters[name]
-            p.add_(h[N * D + offset : N * D + offset + p.numel()])
+            space, p = self.spaces[name], self.parameters[name]
+            step = h[N * D + offset : N * D + offset + space.tangent_dim(p)]
+            p.copy_(space.project(space.retract(p, step)))
+
+    def parameter_slices(self) -> dict[str, slice]:
+        """Where each free parameter's tangent variables sit among the E extra variables."""
+        return {n: slice(o, o + self.spaces[n].tangent_dim(self.parameters[n])) for n, o in self.offsets.items()}
 
     @torch.no_grad()
     def cost(self, method: str = "recursive") -> float:
@@ -181,8 +198,11 @@ class Problem:
         for res in self.residuals:
             if jacobians == "analytic":
                 lin = res.linearize(s, self.parameters)
-            else:
-                lin = autodiff.linearize(res, s, self.parameters, method)
+                lin.parameter_jacobians = {
+                    n: self.spaces[n].tangent_jacobian(self.parameters[n], J) for n, J in lin.parameter_jacobians.items()
+                }
+            else:  # forward mode through each parameter's retraction: tangent Jacobians directly
+                lin = autodiff.linearize(res, s, self.parameters, method, self.spaces)
             squared = res.squared_norms(lin.residual)
             cost += 0.5 * float(res.loss.rho(squared).sum())
             weight = res.loss.weight(squared)[:, None, None] * lin.information
@@ -195,6 +215,28 @@ class Problem:
                         extra[:, :, o : o + J.shape[-1]] = J
             normal.add(lin.start_index, lin.knot_jacobian, lin.residual, weight, extra)
         return cost, normal
+
+
+def _resolve_spaces(spaces, parameters: dict) -> dict[str, ParameterSpace]:
+    """name → ParameterSpace for every parameter (Euclidean where ``spaces`` says nothing)."""
+    if spaces is None:
+        spaces = {}
+    if not isinstance(spaces, dict):
+        raise TypeError(f"spaces must be a dict name → ParameterSpace, got {type(spaces).__name__}")
+    unknown = set(spaces) - set(parameters)
+    if unknown:
+        raise ValueError(f"spaces names unknown parameters: {sorted(unknown)}")
+    resolved = {}
+    for name in parameters:
+        space = spaces.get(name, Euclidean())
+        if isinstance(space, str):
+            if space not in SPACES:
+                raise ValueError(f"unknown space {space!r} for parameter {name!r}; choose one of {sorted(SPACES)}")
+            space = SPACES[space]()
+        if not isinstance(space, ParameterSpace):
+            raise TypeError(f"the space of parameter {name!r} must be a ParameterSpace or a name, got {type(space).__name__}")
+        resolved[name] = space
+    return resolved
 
 
 @dataclass
@@ -212,8 +254,43 @@ class IterationLog:
 
 
 @dataclass
+class ParameterUncertainty:
+    """How well the free extra parameters are determined at the solution (tangent coordinates).
+
+    covariance: (E, E) the extra-parameter block of (JᵀWJ)⁻¹ times ``variance_factor``; rows of
+        variables that the data cannot determine are inf.
+    variance_factor: σ̂₀² = 2·cost / (observations − variables), the a-posteriori variance of unit
+        weight (1 means the information matrices match the actual residual scatter).
+    slices: name → its variables among the E.
+    """
+
+    covariance: Tensor
+    variance_factor: float
+    slices: dict[str, slice]
+    observable: Tensor
+
+    @property
+    def std(self) -> dict[str, Tensor]:
+        """name → standard deviations of its tangent variables (inf where not determined)."""
+        sd = self.covariance.diagonal().clamp_min(0).sqrt()
+        return {name: sd[sl] for name, sl in self.slices.items()}
+
+    @property
+    def correlation(self) -> Tensor:
+        """(E, E) correlation matrix (NaN in the rows of undetermined variables)."""
+        sd = self.covariance.diagonal().clamp_min(0).sqrt()
+        with torch.no_grad():
+            return self.covariance / (sd[:, None] * sd[None, :])
+
+    def unobservable(self) -> list[str]:
+        """Names of the parameters that have an undetermined variable."""
+        return [name for name, sl in self.slices.items() if not bool(self.observable[sl].all())]
+
+
+@dataclass
 class SolverResult:
-    """Outcome of :func:`solve`: costs, the per-iteration log, why it stopped and the time taken."""
+    """Outcome of :func:`solve`: costs, the per-iteration log, why it stopped, the time taken, and
+    the uncertainty of the extra parameters (None when there are none or ``covariance=False``)."""
 
     initial_cost: float
     cost: float
@@ -221,6 +298,16 @@ class SolverResult:
     termination: str = ""
     converged: bool = False
     seconds: float = 0.0
+    uncertainty: ParameterUncertainty | None = None
+
+    @property
+    def std(self) -> dict[str, Tensor]:
+        """name → standard deviations of each free parameter's tangent variables ({} without)."""
+        return self.uncertainty.std if self.uncertainty is not None else {}
+
+    @property
+    def correlation(self) -> Tensor | None:
+        return self.uncertainty.correlation if self.uncertainty is not None else None
 
     @property
     def num_iterations(self) -> int:
@@ -251,6 +338,7 @@ def solve(
     step_tolerance: float = 1e-10,
     callback: Callable[[IterationLog], None] | None = None,
     verbose: bool = False,
+    covariance: bool = True,
 ) -> SolverResult:
     """Minimize the problem's cost in place; returns a :class:`SolverResult`.
 
@@ -265,6 +353,8 @@ def solve(
         step_tolerance: stop when the RMS step per variable is below it.
         callback: called with each :class:`IterationLog` (e.g. to drive a progress bar).
         verbose: print one line per iteration.
+        covariance: also compute the extra parameters' :class:`ParameterUncertainty` at the
+            solution (one more factorization; ``result.uncertainty``, ``result.std``).
 
     Stops on the first criterion met, or after ``max_iterations`` (``converged`` is then False).
     Raises :class:`~.normal_equations.NotPositiveDefinite` if Gauss–Newton meets a singular system.
@@ -345,5 +435,20 @@ def solve(
     else:
         result.termination = f"reached max_iterations = {max_iterations}"
     result.cost = cost
+    if covariance and problem.num_extra:
+        result.uncertainty = parameter_uncertainty(problem, normal, cost)
     result.seconds = time.perf_counter() - started
     return result
+
+
+def parameter_uncertainty(problem: Problem, normal: BandedNormalEquations, cost: float) -> ParameterUncertainty | None:
+    """The :class:`ParameterUncertainty` of the problem's free extra parameters from the normal
+    equations at the solution; None if the knots themselves are not determined."""
+    try:
+        cov, observable = normal.extra_covariance()
+    except NotPositiveDefinite:
+        return None
+    redundancy = problem.num_observations - problem.num_variables
+    factor = 2 * cost / redundancy if redundancy > 0 else math.nan
+    scaled = cov * factor if math.isfinite(factor) else cov
+    return ParameterUncertainty(scaled, factor, problem.parameter_slices(), observable)
