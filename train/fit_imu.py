@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -34,7 +35,26 @@ from .broad import Trial, initial_knots, load_trial
 from .cli import pyplot, save_figure
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1] / "data" / "broad" / "broad_10_slow_translation_A_30s.csv"
-PARAMETERS = ("gyro_bias", "accel_bias", "gravity", "time_offset")
+PARAMETERS = (
+    "gyro_bias",
+    "accel_bias",
+    "gravity",
+    "time_offset",
+    "lever_arm",
+    "imu_rotation",
+    "gyro_intrinsics",
+    "accel_intrinsics",
+)
+# Residual blocks and the command-line σ each is weighted with (information = σ⁻² I).
+SIGMA_ARGUMENTS = {
+    "orientation": "orientation_sigma",
+    "position": "position_sigma",
+    "gyroscope": "gyro_sigma",
+    "accelerometer": "accel_sigma",
+}
+# A parameter whose std exceeds this is reported as poorly determined (its value is not to be trusted).
+POORLY_DETERMINED = {"lever_arm": 0.01, "time_offset": 0.002, "imu_rotation": 0.02, "gravity": 0.02}
+GRAVITY_INIT_SECONDS = 0.5  # the accelerometer samples that initialize the gravity direction
 
 
 def make_spline(group: str, rotations, positions, order: int, dt: float, t0: float, trainable: bool = False):
@@ -43,13 +63,41 @@ def make_spline(group: str, rotations, positions, order: int, dt: float, t0: flo
     return ts.kind_by_name(group).make_spline(poses, order=order, dt=dt, t0=t0, trainable=trainable)
 
 
-def initial_parameters(dtype=torch.float64) -> dict[str, torch.Tensor]:
-    return {
+def initial_gravity(trial: Trial, magnitude: float, seconds: float = GRAVITY_INIT_SECONDS) -> torch.Tensor:
+    """g (3,) "up" in the world frame from the first ``seconds`` of accelerometer samples: with the
+    IMU near rest ã ≈ Rᵀ g, so g ≈ mean(R ã) (R from motion capture), scaled to ``magnitude``."""
+    rows = (trial.time < float(trial.time[0]) + seconds) & trial.mocap_valid & trial.imu_valid
+    if int(rows.sum()) == 0:
+        rows = trial.mocap_valid & trial.imu_valid
+    if int(rows.sum()) == 0:
+        return torch.tensor([0.0, 0.0, magnitude], dtype=trial.time.dtype)
+    q = trial.quaternion[rows]
+    R = ts.so3.from_quaternion(q / q.norm(dim=-1, keepdim=True))
+    g = (R @ trial.accel[rows].unsqueeze(-1)).squeeze(-1).mean(0)
+    return g * (magnitude / g.norm())
+
+
+def initial_parameters(trial: Trial, args) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
+    """Initial values and spaces of the parameters the options ask for: zero biases, offset and lever
+    arm, identity IMU rotation and intrinsics, gravity from the first accelerometer samples (a
+    direction of ``--gravity-magnitude``, or ``--gravity free``: a 3-vector)."""
+    dtype = trial.time.dtype
+    params = {
         "gyro_bias": torch.zeros(3, dtype=dtype),
         "accel_bias": torch.zeros(3, dtype=dtype),
-        "gravity": torch.tensor([0.0, 0.0, 9.81], dtype=dtype),
+        "gravity": initial_gravity(trial, args.gravity_magnitude),
         "time_offset": torch.zeros(1, dtype=dtype),
     }
+    spaces = {"gravity": "sphere" if args.gravity == "direction" else "euclidean"}
+    if args.lever_arm:
+        params["lever_arm"] = torch.zeros(3, dtype=dtype)
+    if args.imu_rotation:
+        params["imu_rotation"] = torch.eye(3, dtype=dtype)
+        spaces["imu_rotation"] = "rotation"
+    if args.intrinsics:
+        params["gyro_intrinsics"] = torch.tensor(est.IDENTITY_INTRINSICS, dtype=dtype)
+        params["accel_intrinsics"] = torch.tensor(est.IDENTITY_INTRINSICS, dtype=dtype)
+    return params, spaces
 
 
 def build_problem(trial: Trial, args) -> est.Problem:
@@ -72,6 +120,8 @@ def build_problem(trial: Trial, args) -> est.Problem:
     # inside the spline while τ is estimated; motion capture covers the whole range.
     imu = (t >= t_first + margin) & (t <= t_last - margin)
     t_imu = t[imu]
+    params, spaces = initial_parameters(trial, args)
+    sensor = {"rotation": "imu_rotation" if args.imu_rotation else None}
     residuals = [
         est.OrientationResidual(t, trial.quaternion, information=args.orientation_sigma**-2, name="orientation"),
         est.PositionResidual(t, trial.position, information=args.position_sigma**-2, name="position"),
@@ -79,23 +129,33 @@ def build_problem(trial: Trial, args) -> est.Problem:
             t_imu,
             trial.gyro[imu],
             bias="gyro_bias",
+            intrinsics="gyro_intrinsics" if args.intrinsics else None,
             time_offset="time_offset",
             information=args.gyro_sigma**-2,
             loss=loss,
             name="gyroscope",
+            **sensor,
         ),
         est.AccelerometerResidual(
             t_imu,
             trial.accel[imu],
             bias="accel_bias",
             gravity="gravity",
+            lever_arm="lever_arm" if args.lever_arm else None,
+            intrinsics="accel_intrinsics" if args.intrinsics else None,
             time_offset="time_offset",
             information=args.accel_sigma**-2,
             loss=loss,
             name="accelerometer",
+            **sensor,
         ),
     ]
-    return est.Problem(spline, residuals, initial_parameters(trial.time.dtype), fixed=args.fix)
+    unknown = set(args.fix) - set(params)
+    if unknown:
+        raise ValueError(
+            f"--fix names parameters this model does not have: {sorted(unknown)} (see --lever-arm, --imu-rotation, --intrinsics)"
+        )
+    return est.Problem(spline, residuals, params, fixed=args.fix, spaces=spaces)
 
 
 def _rms(x: torch.Tensor) -> float:
@@ -108,11 +168,51 @@ def residual_table(problem: est.Problem) -> dict[str, torch.Tensor]:
         return {res.name: res.residuals(problem.spline, problem.parameters) for res in problem.residuals}
 
 
-def summarize(problem: est.Problem, result: est.SolverResult, trial: Trial, args, seconds: float) -> dict:
-    r = residual_table(problem)
-    p = {name: value.tolist() for name, value in problem.parameters.items()}
-    blocks = {res.name: res for res in problem.residuals}
+def _variable_labels(problem: est.Problem) -> list[str]:
+    """A label per extra variable in tangent order (e.g. "gravity[0]", "lever_arm[2]")."""
+    labels = [""] * problem.num_extra
+    for name, sl in problem.parameter_slices().items():
+        for i in range(sl.stop - sl.start):
+            labels[sl.start + i] = f"{name}[{i}]"
+    return labels
+
+
+def _finite_or_none(x: float) -> float | None:
+    """JSON has no inf / NaN: undetermined values are written as null."""
+    return x if math.isfinite(x) else None
+
+
+def uncertainty_summary(problem: est.Problem, result: est.SolverResult) -> dict:
+    """std per parameter (tangent coordinates: vectors in their units, gravity direction and IMU
+    rotation in rad), the correlation matrix with its variable labels, the variance factor, and
+    the parameters whose std exceeds POORLY_DETERMINED."""
+    u = result.uncertainty
+    if u is None:
+        return {"std": {}, "correlation": None, "variance_factor": None, "poorly_determined": []}
+    std = {name: [_finite_or_none(float(v)) for v in sd] for name, sd in u.std.items()}
+    poorly = []
+    for name, sd in u.std.items():
+        limit = POORLY_DETERMINED.get(name)
+        if name in u.unobservable() or (limit is not None and float(sd.max()) > limit):
+            poorly.append(
+                f"{name}: std {float(sd.max()):.3g} (above {limit:g})" if limit else f"{name}: not determined by the data"
+            )
+    correlation = [[_finite_or_none(float(v)) for v in row] for row in u.correlation]
     return {
+        "std": std,
+        "correlation": {"variables": _variable_labels(problem), "matrix": correlation},
+        "variance_factor": u.variance_factor,
+        "poorly_determined": poorly,
+    }
+
+
+def summarize(problem: est.Problem, result: est.SolverResult, trial: Trial, args, seconds: float, noise=None) -> dict:
+    r = residual_table(problem)
+    params = problem.parameters
+    p = {name: value.tolist() for name, value in params.items()}
+    blocks = {res.name: res for res in problem.residuals}
+    prior = {name: getattr(args, attr) for name, attr in SIGMA_ARGUMENTS.items()}
+    summary = {
         "data": str(args.data),
         "group": args.group,
         "order": args.order,
@@ -120,6 +220,14 @@ def summarize(problem: est.Problem, result: est.SolverResult, trial: Trial, args
         "num_knots": problem.spline.num_knots,
         "rows": len(trial),
         "rows_skipped": {name: res.num_dropped for name, res in blocks.items()},
+        "model": {
+            "gravity": args.gravity,
+            "gravity_magnitude": args.gravity_magnitude if args.gravity == "direction" else None,
+            "lever_arm": args.lever_arm,
+            "imu_rotation": args.imu_rotation,
+            "intrinsics": args.intrinsics,
+            "fixed": list(args.fix),
+        },
         "gyro_rms": _rms(r["gyroscope"]),
         "accel_rms": _rms(r["accelerometer"]),
         "orientation_rms_rad": _rms(r["orientation"]),
@@ -128,7 +236,8 @@ def summarize(problem: est.Problem, result: est.SolverResult, trial: Trial, args
         "gyro_bias": p["gyro_bias"],
         "accel_bias": p["accel_bias"],
         "gravity": p["gravity"],
-        "gravity_norm": float(problem.parameters["gravity"].norm()),
+        "gravity_norm": float(params["gravity"].norm()),
+        "lever_arm_m": p.get("lever_arm"),
         "iterations": result.num_iterations,
         "seconds": seconds,
         "initial_cost": result.initial_cost,
@@ -143,8 +252,26 @@ def summarize(problem: est.Problem, result: est.SolverResult, trial: Trial, args
             "accel_m_s2": args.accel_sigma,
         },
         "robust_loss": args.robust,
+        **uncertainty_summary(problem, result),
         "log": [vars(it) for it in result.iterations],
     }
+    if "imu_rotation" in params:
+        summary["imu_rotation"] = p["imu_rotation"]
+        summary["imu_rotation_vector_rad"] = ts.so3.log(params["imu_rotation"]).tolist()
+    if args.intrinsics:
+        summary["gyro_intrinsics"] = est.triangular(params["gyro_intrinsics"]).tolist()
+        summary["accel_intrinsics"] = est.triangular(params["accel_intrinsics"]).tolist()
+    if noise is not None:
+        # σ̂ in the units of the σ options; redundancy: the degrees of freedom each block kept.
+        summary["sigma"] = {name: prior[name] * noise.scale[name] for name in SIGMA_ARGUMENTS}
+        summary["sigma_estimation"] = {
+            "converged": noise.converged,
+            "rounds": len(noise.history),
+            "redundancy": noise.redundancy,
+            "observations": noise.observations,
+            "history": [{name: prior[name] * h[name] for name in SIGMA_ARGUMENTS} for h in noise.history],
+        }
+    return summary
 
 
 def progress_callback(total: int, enabled: bool, label: str = "analytic"):
@@ -183,34 +310,64 @@ def fit(problem: est.Problem, args, jacobians: str = "analytic", progress: bool 
     return result, seconds
 
 
-def adam_fit(initial: est.Problem, args, progress: bool = False) -> dict:
-    """Adam on the same cost from the same start: a trainable copy of the spline and leaf parameters.
+def fit_with_noise_estimation(problem: est.Problem, args, progress: bool = True) -> tuple[est.NoiseEstimate, float]:
+    """Variance-component estimation (:func:`~torchspline.estimation.estimate_noise`): fit,
+    re-estimate each block's σ from its residuals and redundancy, reweight, refit."""
 
-    The learning rates are per group (knot tangents and biases ``--adam-lr``, gravity 10×, time
-    offset 0.1×), since Adam's steps are about lr in every coordinate whatever its scale."""
+    def report(round_, scale):
+        if progress:
+            sigmas = ", ".join(f"{name} {getattr(args, attr) * scale[name]:.3g}" for name, attr in SIGMA_ARGUMENTS.items())
+            print(f"  noise round {round_}: σ = {sigmas}", file=sys.stderr)
+
+    tic = time.perf_counter()
+    noise = est.estimate_noise(
+        problem,
+        rounds=args.noise_rounds,
+        callback=report,
+        max_iterations=args.max_iterations,
+        function_tolerance=args.function_tolerance,
+    )
+    return noise, time.perf_counter() - tic
+
+
+def adam_fit(initial: est.Problem, args, progress: bool = False) -> dict:
+    """Adam on the same cost from the same start: a trainable copy of the spline, and each free
+    parameter as its space's retraction of a leaf tangent step (so gravity stays on its sphere).
+
+    The learning rates are per group (knot tangents, biases, lever arm, intrinsics, rotations
+    ``--adam-lr``, a free gravity vector 10×, the time offset 0.1×), since Adam's steps are about lr
+    in every coordinate whatever its scale."""
     s0 = initial.spline
     spline = s0.kind.make_spline(s0.knots, order=s0.order, dt=s0.dt, t0=s0.t0, trainable=True)
     knot_params = list(spline.parameters())
-    params = {n: v.clone().requires_grad_(True) for n, v in initial.parameters.items()}
+    start, spaces = initial.parameters, initial.spaces
+    steps = {n: start[n].new_zeros(spaces[n].tangent_dim(start[n])).requires_grad_(True) for n in initial.free}
+
+    def current() -> dict[str, torch.Tensor]:
+        return {n: spaces[n].retract(v, steps[n]) if n in steps else v for n, v in start.items()}
+
+    def rate(name: str) -> float:
+        if name == "time_offset":
+            return 0.1 * args.adam_lr
+        if name == "gravity" and spaces[name].name == "euclidean":
+            return 10 * args.adam_lr
+        return args.adam_lr
+
     optimizer = torch.optim.Adam(
-        [
-            {"params": knot_params, "lr": args.adam_lr},
-            {"params": [params["gyro_bias"], params["accel_bias"]], "lr": args.adam_lr},
-            {"params": [params["gravity"]], "lr": 10 * args.adam_lr},
-            {"params": [params["time_offset"]], "lr": 0.1 * args.adam_lr},
-        ]
+        [{"params": knot_params, "lr": args.adam_lr}] + [{"params": [h], "lr": rate(n)} for n, h in steps.items()]
     )
-    steps = range(args.adam_steps)
+    iterations = range(args.adam_steps)
     if progress:
         try:
             from tqdm import tqdm
 
-            steps = tqdm(steps, desc="Adam", unit="step", file=sys.stderr)
+            iterations = tqdm(iterations, desc="Adam", unit="step", file=sys.stderr)
         except ImportError:
             pass
     costs, stopped, tic = [], "", time.perf_counter()
-    for step in steps:
+    for step in iterations:
         optimizer.zero_grad()
+        params = current()
         try:
             cost = sum(res.cost(res.residuals(spline, params)) for res in initial.residuals)
         except est.TimeOutOfRange as error:
@@ -223,6 +380,7 @@ def adam_fit(initial: est.Problem, args, progress: bool = False) -> dict:
             spline.retract_()
     seconds = time.perf_counter() - tic
     with torch.no_grad():
+        params = current()
         final = float(sum(res.cost(res.residuals(spline, params)) for res in initial.residuals))
     return {
         "steps": len(costs),
@@ -230,8 +388,8 @@ def adam_fit(initial: est.Problem, args, progress: bool = False) -> dict:
         "final_cost": final,
         "cost_curve": costs,
         "stopped_early": stopped,
-        "time_offset_s": float(params["time_offset"].detach()),
-        "gyro_bias": params["gyro_bias"].detach().tolist(),
+        "time_offset_s": float(params["time_offset"]),
+        "gyro_bias": params["gyro_bias"].tolist(),
     }
 
 
@@ -325,6 +483,9 @@ def plot(problem: est.Problem, trial: Trial, result: est.SolverResult, out: Path
     fig.tight_layout()
     files.append(save_figure(fig, out / "residual_histograms.png"))
 
+    if "lever_arm" in params:
+        files.append(plot_lever_arm(problem, trial, out))
+
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.semilogy(
         [0] + [it.iteration for it in result.iterations],
@@ -345,6 +506,33 @@ def plot(problem: est.Problem, trial: Trial, result: est.SolverResult, out: Path
     return files
 
 
+def plot_lever_arm(problem: est.Problem, trial: Trial, out: Path) -> str:
+    """The accelerometer residual with the estimated lever arm and with its terms removed (r = 0,
+    everything else as fitted): the centripetal and tangential acceleration the lever arm explains."""
+    plt = pyplot()
+    accel = next(res for res in problem.residuals if res.name == "accelerometer")
+    params = problem.parameters
+    with torch.no_grad():
+        with_arm = accel.residuals(problem.spline, params)
+        without = accel.residuals(problem.spline, {**params, "lever_arm": torch.zeros_like(params["lever_arm"])})
+    t = (accel.times - trial.time[0]).numpy()
+    lever_mm = [round(1e3 * float(v), 1) for v in params["lever_arm"]]
+    fig, axes = plt.subplots(2, 1, figsize=(12, 6), gridspec_kw={"height_ratios": (2, 1)})
+    for r, label, color in (
+        (without, "without the lever-arm terms", "C3"),
+        (with_arm, f"with lever arm r = {lever_mm} mm", "C0"),
+    ):
+        norm = r.norm(dim=-1).numpy()
+        axes[0].plot(t, norm, lw=0.5, color=color, alpha=0.8, label=f"{label}: RMS {_rms(r):.3f} m/s²")
+        axes[1].hist(norm, bins=100, histtype="step", color=color, label=label)
+    axes[0].set_xlabel("t − t₀ [s]"), axes[0].set_ylabel("|accelerometer residual| [m/s²]")
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[0].set_title("accelerometer residual: what the IMU's lever arm (ω̇ × r + ω × (ω × r)) explains")
+    axes[1].set_xlabel("|residual| [m/s²]"), axes[1].set_yscale("log"), axes[1].legend(fontsize=8)
+    fig.tight_layout()
+    return save_figure(fig, out / "accelerometer_lever_arm.png")
+
+
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--data", type=Path, default=DEFAULT_DATA, help="BROAD trial CSV (or .csv.gz)")
@@ -360,6 +548,31 @@ def parse_args(argv=None):
         default=0.01,
         help="the largest |τ| allowed [s]: IMU samples this close to either end are not used",
     )
+    p.add_argument(
+        "--gravity",
+        choices=("direction", "free"),
+        default="direction",
+        help="gravity as a direction of fixed magnitude (2 DoF) or a free 3-vector (trades off against the accelerometer bias)",
+    )
+    p.add_argument("--gravity-magnitude", type=float, default=9.81, help="|g| [m/s²] when --gravity direction")
+    p.add_argument(
+        "--lever-arm",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="estimate the IMU's position in the marker body (the accelerometer's centripetal and tangential terms)",
+    )
+    p.add_argument("--imu-rotation", action="store_true", help="also estimate the rotation of the IMU axes in the marker body")
+    p.add_argument(
+        "--intrinsics",
+        action="store_true",
+        help="also estimate scale and misalignment (a lower-triangular 3×3 matrix) of the gyroscope and the accelerometer",
+    )
+    p.add_argument(
+        "--estimate-noise",
+        action="store_true",
+        help="estimate each block's σ from the data (variance-component estimation, several refits); the σ options start it",
+    )
+    p.add_argument("--noise-rounds", type=int, default=6, help="the most refits of --estimate-noise")
     p.add_argument("--orientation-sigma", type=float, default=0.005, help="mocap orientation noise [rad]")
     p.add_argument("--position-sigma", type=float, default=0.001, help="mocap position noise [m]")
     p.add_argument("--gyro-sigma", type=float, default=0.02, help="gyroscope noise [rad/s]")
@@ -374,7 +587,8 @@ def parse_args(argv=None):
         default=[],
         choices=PARAMETERS,
         metavar="NAME",
-        help=f"hold parameters at their initial values (zero biases and offset, g = [0, 0, 9.81]): any of {PARAMETERS}",
+        help=f"hold parameters at their initial values (zero biases, offset and lever arm, identity rotation and intrinsics, "
+        f"g from the first accelerometer samples): any of {PARAMETERS}",
     )
     p.add_argument("--compare", action="store_true", help="also run LM with autograd Jacobians and Adam (slow)")
     p.add_argument("--adam-steps", type=int, default=1000)
@@ -396,8 +610,13 @@ def main(argv=None) -> dict:
         f"{len(trial)} rows ({int((~trial.mocap_valid).sum())} without mocap), {float(trial.time[-1] - trial.time[0]):.2f} s; "
         f"{args.group} spline k={args.order}, dt={args.dt} s, {problem.spline.num_knots} knots, {problem.num_variables} variables"
     )
-    result, seconds = fit(problem, args, progress=not args.quiet)
-    summary = summarize(problem, result, trial, args, seconds)
+    noise = None
+    if args.estimate_noise:
+        noise, seconds = fit_with_noise_estimation(problem, args, progress=not args.quiet)
+        result = noise.result
+    else:
+        result, seconds = fit(problem, args, progress=not args.quiet)
+    summary = summarize(problem, result, trial, args, seconds, noise)
     if args.compare:
         summary["comparison"] = compare(initial, result, seconds, args)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -416,12 +635,20 @@ def main(argv=None) -> dict:
         "accel_bias",
         "gravity",
         "gravity_norm",
+        "lever_arm_m",
         "iterations",
         "seconds",
     )
     for key in keys:
         value = summary[key]
-        print(f"  {key:20s} {[round(v, 5) for v in value] if isinstance(value, list) else round(value, 6)}")
+        if value is not None:
+            print(f"  {key:20s} {[round(v, 5) for v in value] if isinstance(value, list) else round(value, 6)}")
+    for name, sd in summary["std"].items():
+        print(f"  std {name:16s} {[None if v is None else float(f'{v:.3g}') for v in sd]}")
+    if "sigma" in summary:
+        print("  estimated σ          " + ", ".join(f"{n} {v:.4g}" for n, v in summary["sigma"].items()))
+    for warning in summary["poorly_determined"]:
+        print(f"  warning: poorly determined by this data: {warning}")
     if args.compare:
         for name, c in summary["comparison"].items():
             print(f"  {name:12s} final cost {c['final_cost']:.6g}  {c['seconds']:.2f} s")

@@ -57,8 +57,15 @@ def test_fit_writes_summary_and_plots(tmp_path):
     # mocap body rates taken 3.5 ms earlier (RMS 0.080 rad/s at -3.5 ms vs 0.100 at -1.75 and 0.095
     # at -7 ms, on the whole excerpt); the fit on 6 s gave -3.48 ms.
     assert -0.0055 < summary["time_offset_s"] < -0.002
-    assert 9.5 < summary["gravity_norm"] < 10.2
-    for name in ("trajectory", "gyroscope", "accelerometer", "residual_histograms", "convergence"):
+    assert summary["gravity_norm"] == pytest.approx(9.81)  # a direction of fixed magnitude by default
+    # The lever arm is estimated (millimetres, along z mostly: an independent numpy fit on
+    # mocap-differentiated data finds about 8 mm), with its std and the correlation matrix.
+    assert summary["lever_arm_m"] is not None and abs(summary["lever_arm_m"][2]) < 0.03
+    assert set(summary["std"]) == {"gyro_bias", "accel_bias", "gravity", "time_offset", "lever_arm"}
+    assert len(summary["std"]["gravity"]) == 2 and all(v > 0 for v in summary["std"]["time_offset"])
+    n = len(summary["correlation"]["variables"])
+    assert n == 12 and len(summary["correlation"]["matrix"]) == n
+    for name in ("trajectory", "gyroscope", "accelerometer", "residual_histograms", "convergence", "accelerometer_lever_arm"):
         png = out / f"{name}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
 
@@ -79,9 +86,23 @@ def test_se3_group_runs(tmp_path):
 
 def test_fixed_parameters_stay_put(tmp_path):
     summary = fit_imu.main(
-        ["--duration", "1.5", "--fix", "gravity", "time_offset", "--out", str(tmp_path), "--quiet", "--no-plots"]
+        ["--duration", "1.5", "--fix", "gravity", "time_offset", "lever_arm", "--out", str(tmp_path), "--quiet", "--no-plots"]
     )
-    assert summary["gravity"] == [0.0, 0.0, 9.81] and summary["time_offset_s"] == 0.0
+    trial = broad.load_trial(fit_imu.DEFAULT_DATA).window(None, 1.5)
+    assert summary["gravity"] == fit_imu.initial_gravity(trial, 9.81).tolist() and summary["time_offset_s"] == 0.0
+    assert summary["lever_arm_m"] == [0.0, 0.0, 0.0]
+    assert set(summary["std"]) == {"gyro_bias", "accel_bias"}  # fixed parameters have no uncertainty
+    with pytest.raises(ValueError, match="does not have"):
+        fit_imu.main(["--duration", "1", "--no-lever-arm", "--fix", "lever_arm", "--out", str(tmp_path), "--quiet", "--no-plots"])
+
+
+def test_initial_gravity_is_the_mean_specific_force_in_the_world():
+    """At rest ã = Rᵀ g: the first samples rotated by the mocap orientation give g's direction."""
+    trial = broad.load_trial(fit_imu.DEFAULT_DATA)
+    g = fit_imu.initial_gravity(trial, 9.81)
+    assert float(g.norm()) == pytest.approx(9.81)
+    # ENU "up" up to the IMU's tilt errors and the (slow) motion: within 2 degrees of +z.
+    assert float(g[2] / g.norm()) > math.cos(math.radians(2))
 
 
 def test_loader_rejects_bad_files(tmp_path):

@@ -8,6 +8,7 @@ banded structure of spline problems.
     result = est.solve(problem)           # knots and problem.parameters are updated in place
 """
 
+from .noise import NoiseEstimate, block_redundancies, estimate_noise
 from .normal_equations import BandedNormalEquations, NotPositiveDefinite
 from .parameters import Euclidean, ParameterSpace, Rotation, Sphere
 from .residuals import (
@@ -54,6 +55,9 @@ __all__ = [
     "Sphere",
     "ParameterUncertainty",
     "parameter_uncertainty",
+    "NoiseEstimate",
+    "block_redundancies",
+    "estimate_noise",
     "solve",
     "triangular",
 ]

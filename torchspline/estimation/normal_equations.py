@@ -111,6 +111,30 @@ class BandedNormalEquations:
         h_k = -(Ainv_g + Ainv_B @ h_e)
         return torch.from_numpy(np.concatenate((h_k, h_e))), scale
 
+    def inverse_times(self, rhs: Tensor) -> Tensor:
+        """H⁻¹ X for X (N·D + E, s), undamped: banded Cholesky of A and the Schur complement.
+
+        Raises :class:`NotPositiveDefinite` if H is singular.
+        """
+        n = self.N * self.D
+        X = rhs.to(self.band.dtype).numpy()
+        try:
+            factor = scipy.linalg.cholesky_banded(self.band.numpy(), lower=True, check_finite=False)
+        except np.linalg.LinAlgError as error:
+            raise NotPositiveDefinite(f"knot block of the normal equations is not positive definite ({error})") from None
+        solve_A = lambda Y: scipy.linalg.cho_solve_banded((factor, True), Y, check_finite=False)  # noqa: E731
+        if self.E == 0:
+            return torch.from_numpy(solve_A(X))
+        B = self.B.numpy()
+        Ainv_B = solve_A(B)
+        Ainv_X = solve_A(X[:n])
+        S = self.C.numpy() - B.T @ Ainv_B
+        try:
+            y = scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, lower=True), X[n:] - B.T @ Ainv_X)
+        except np.linalg.LinAlgError as error:
+            raise NotPositiveDefinite(f"parameter block (Schur complement) is not positive definite ({error})") from None
+        return torch.from_numpy(np.concatenate((Ainv_X - Ainv_B @ y, y)))
+
     def extra_covariance(self, rcond: float = 1e-10) -> tuple[Tensor, Tensor]:
         """The extra-parameter block of H⁻¹ (E × E), S⁻¹ with S = C − Bᵀ A⁻¹ B, undamped.
 

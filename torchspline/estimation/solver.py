@@ -31,7 +31,7 @@ from ..splines import UniformSpline, check_spline
 from . import autodiff
 from .normal_equations import BandedNormalEquations, NotPositiveDefinite
 from .parameters import SPACES, Euclidean, ParameterSpace
-from .residuals import Residual, TimeOutOfRange
+from .residuals import Linearization, Residual, TimeOutOfRange
 
 JACOBIANS = ("analytic", "autograd")
 METHODS = ("levenberg-marquardt", "gauss-newton")
@@ -186,15 +186,15 @@ class Problem:
         return costs
 
     @torch.no_grad()
-    def linearize(self, jacobians: str = "analytic", method: str = "recursive") -> tuple[float, BandedNormalEquations]:
-        """The cost and the (robustly reweighted) normal equations at the current estimate."""
+    def block_linearizations(self, jacobians: str = "analytic", method: str = "recursive"):
+        """Yield (residual, linearization, extra Jacobian (M, m, E) or None, effective weight
+        (M or 1, m, m)) per residual block at the current estimate; the parameter Jacobians are
+        w.r.t. the tangent steps and the weight includes the robust loss's reweighting."""
         if jacobians not in JACOBIANS:
             raise ValueError(f"jacobians must be one of {JACOBIANS}, got {jacobians!r}")
         if jacobians == "analytic" and method != "recursive":
             raise ValueError("analytic Jacobians are the recursive ones; use jacobians='autograd' with method='product'")
         s = self.spline
-        normal = BandedNormalEquations(s.num_knots, self.knot_dim, s.order, self.num_extra)
-        cost = 0.0
         for res in self.residuals:
             if jacobians == "analytic":
                 lin = res.linearize(s, self.parameters)
@@ -204,7 +204,6 @@ class Problem:
             else:  # forward mode through each parameter's retraction: tangent Jacobians directly
                 lin = autodiff.linearize(res, s, self.parameters, method, self.spaces)
             squared = res.squared_norms(lin.residual)
-            cost += 0.5 * float(res.loss.rho(squared).sum())
             weight = res.loss.weight(squared)[:, None, None] * lin.information
             extra = None
             if self.num_extra:
@@ -213,8 +212,30 @@ class Problem:
                     if name in self.offsets:
                         o = self.offsets[name]
                         extra[:, :, o : o + J.shape[-1]] = J
+            yield res, lin, extra, weight
+
+    @torch.no_grad()
+    def linearize(self, jacobians: str = "analytic", method: str = "recursive") -> tuple[float, BandedNormalEquations]:
+        """The cost and the (robustly reweighted) normal equations at the current estimate."""
+        s = self.spline
+        normal = BandedNormalEquations(s.num_knots, self.knot_dim, s.order, self.num_extra)
+        cost = 0.0
+        for res, lin, extra, weight in self.block_linearizations(jacobians, method):
+            cost += 0.5 * float(res.loss.rho(res.squared_norms(lin.residual)).sum())
             normal.add(lin.start_index, lin.knot_jacobian, lin.residual, weight, extra)
         return cost, normal
+
+    def jacobian_times(self, lin: Linearization, extra: Tensor | None, X: Tensor) -> Tensor:
+        """J X (M, m, s) of one block for variables X (num_variables, s)."""
+        N, D = self.spline.num_knots, self.knot_dim
+        X = X.to(lin.knot_jacobian.dtype)
+        k = lin.knot_jacobian.shape[1]
+        index = lin.start_index.to(torch.long)[:, None] + torch.arange(k, device=X.device)
+        knots = X[: N * D].reshape(N, D, -1)[index]  # (M, k, D, s)
+        out = torch.einsum("mkad,mkds->mas", lin.knot_jacobian, knots)
+        if extra is not None:
+            out = out + extra @ X[N * D :]
+        return out
 
 
 def _resolve_spaces(spaces, parameters: dict) -> dict[str, ParameterSpace]:
