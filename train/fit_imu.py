@@ -31,6 +31,7 @@ import torch
 import torchspline as ts
 import torchspline.estimation as est
 
+from . import imu_simulation
 from .broad import Trial, initial_knots, load_trial
 from .cli import pyplot, save_figure
 
@@ -506,6 +507,42 @@ def plot(problem: est.Problem, trial: Trial, result: est.SolverResult, out: Path
     return files
 
 
+def simulated_trial(args) -> tuple[Trial, dict[str, torch.Tensor], dict[str, float]]:
+    """``--simulate SEED``: a trial with a known calibration (:mod:`train.imu_simulation`); what the
+    model does not estimate is ideal in the simulation (no lever arm, Q = I, T = I)."""
+    calibration = imu_simulation.Calibration()
+    if not args.lever_arm:
+        calibration.lever_arm = torch.zeros(3, dtype=torch.float64)
+    if not args.imu_rotation:
+        calibration.imu_rotation = torch.eye(3, dtype=torch.float64)
+    if not args.intrinsics:
+        calibration.gyro_intrinsics = torch.tensor(est.IDENTITY_INTRINSICS, dtype=torch.float64)
+        calibration.accel_intrinsics = torch.tensor(est.IDENTITY_INTRINSICS, dtype=torch.float64)
+    calibration.gravity = calibration.gravity * (args.gravity_magnitude / calibration.gravity.norm())
+    trial, calibration, noise = imu_simulation.simulate_trial(
+        args.simulate,
+        duration=args.duration or 10.0,
+        rate=args.simulate_rate,
+        calibration=calibration,
+        rotation_step=0.0 if args.simulate_motion == "translation" else 0.5,
+    )
+    return trial, calibration.as_dict(), noise.as_dict()
+
+
+def simulation_errors(problem: est.Problem, result: est.SolverResult, truth: dict[str, torch.Tensor]) -> dict:
+    """Per free parameter: the error in its tangent coordinates (the step from the estimate to the
+    truth) and z = error / std (|z| of a few at most when the reported std is right)."""
+    errors, z = {}, {}
+    std = result.std
+    for name in problem.free:
+        space, estimate = problem.spaces[name], problem.parameters[name]
+        error = space.local(truth[name].to(estimate.dtype), estimate)
+        errors[name] = error.tolist()
+        if name in std:
+            z[name] = [_finite_or_none(float(e / s)) for e, s in zip(error, std[name])]
+    return {"error": errors, "z": z}
+
+
 def plot_lever_arm(problem: est.Problem, trial: Trial, out: Path) -> str:
     """The accelerometer residual with the estimated lever arm and with its terms removed (r = 0,
     everything else as fitted): the centripetal and tangential acceleration the lever arm explains."""
@@ -573,6 +610,21 @@ def parse_args(argv=None):
         help="estimate each block's σ from the data (variance-component estimation, several refits); the σ options start it",
     )
     p.add_argument("--noise-rounds", type=int, default=6, help="the most refits of --estimate-noise")
+    p.add_argument(
+        "--simulate",
+        type=int,
+        default=None,
+        metavar="SEED",
+        help="fit a simulated trial with a known calibration instead of --data (train/imu_simulation.py); "
+        "summary.json then has the truth and each parameter's error in std",
+    )
+    p.add_argument("--simulate-rate", type=float, default=100.0, help="sample rate of --simulate [Hz]")
+    p.add_argument(
+        "--simulate-motion",
+        choices=("full", "translation"),
+        default="full",
+        help="--simulate with rotation (about 2 rad/s), or translation only (the lever arm is then unobservable)",
+    )
     p.add_argument("--orientation-sigma", type=float, default=0.005, help="mocap orientation noise [rad]")
     p.add_argument("--position-sigma", type=float, default=0.001, help="mocap position noise [m]")
     p.add_argument("--gyro-sigma", type=float, default=0.02, help="gyroscope noise [rad/s]")
@@ -603,7 +655,12 @@ def main(argv=None) -> dict:
     args = parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    trial = load_trial(args.data).window(args.start, args.duration)
+    truth = None
+    if args.simulate is not None:
+        trial, truth, noise_truth = simulated_trial(args)
+        args.data = f"simulated (seed {args.simulate}, {args.simulate_motion} motion)"
+    else:
+        trial = load_trial(args.data).window(args.start, args.duration)
     problem = build_problem(trial, args)
     initial = copy.deepcopy(problem) if args.compare else None
     print(
@@ -617,6 +674,12 @@ def main(argv=None) -> dict:
     else:
         result, seconds = fit(problem, args, progress=not args.quiet)
     summary = summarize(problem, result, trial, args, seconds, noise)
+    if truth is not None:
+        summary["simulation"] = {
+            "truth": {name: value.tolist() for name, value in truth.items() if name in problem.parameters},
+            "noise": noise_truth,
+            **simulation_errors(problem, result, truth),
+        }
     if args.compare:
         summary["comparison"] = compare(initial, result, seconds, args)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -649,6 +712,9 @@ def main(argv=None) -> dict:
         print("  estimated σ          " + ", ".join(f"{n} {v:.4g}" for n, v in summary["sigma"].items()))
     for warning in summary["poorly_determined"]:
         print(f"  warning: poorly determined by this data: {warning}")
+    if truth is not None:
+        for name, z in summary["simulation"]["z"].items():
+            print(f"  error/std {name:14s} {[None if v is None else round(v, 2) for v in z]}")
     if args.compare:
         for name, c in summary["comparison"].items():
             print(f"  {name:12s} final cost {c['final_cost']:.6g}  {c['seconds']:.2f} s")

@@ -1,0 +1,133 @@
+"""Simulated IMU + motion-capture trials with a known calibration, in the BROAD trial format, so
+that ``train.fit_imu`` can be checked against the truth (``python -m train.fit_imu --simulate SEED``).
+
+Ground truth: an SO(3)×R³ spline of order 5 with knots every 0.25 s, a random walk (rotation steps
+of ``rotation_step`` rad about random axes — about 2 rad/s by default — and position steps of
+0.1 m), so that its derivatives are exact. The marker body's pose (R, p) is that spline; the IMU
+sits at the lever arm r in the body, its axes rotated by Q (IMU → body), and it reads, at stamp t
+(the trajectory at t + τ),
+
+    gyroscope      ω̃ = T_g Qᵀ ω + b_g + n_g
+    accelerometer  ã = T_a Qᵀ (Rᵀ (p̈ + g) + ω̇ × r + ω × (ω × r)) + b_a + n_a
+
+(ω, ω̇ body angular velocity and acceleration, T lower-triangular intrinsics). Motion capture
+reports the body pose with orientation noise Exp(n_R) R and position noise p + n_p, at the IMU's
+stamps. Everything here is written out from the truth spline's outputs, independent of the
+residual classes of :mod:`torchspline.estimation`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+import torchspline as ts
+
+from .broad import Trial
+
+F64 = torch.float64
+
+
+def _vector(*values: float) -> Tensor:
+    return torch.tensor(values, dtype=F64)
+
+
+@dataclass
+class Calibration:
+    """The true sensor model (the fit_imu parameter names; intrinsics as their 6 entries)."""
+
+    gyro_bias: Tensor = field(default_factory=lambda: _vector(0.004, -0.003, 0.005))
+    accel_bias: Tensor = field(default_factory=lambda: _vector(0.05, -0.08, 0.06))
+    gravity: Tensor = field(default_factory=lambda: 9.81 * torch.nn.functional.normalize(_vector(0.02, -0.03, 1.0), dim=0))
+    time_offset: Tensor = field(default_factory=lambda: _vector(-0.0035))
+    lever_arm: Tensor = field(default_factory=lambda: _vector(0.006, -0.004, 0.012))
+    imu_rotation: Tensor = field(default_factory=lambda: ts.so3.exp(_vector(0.01, -0.02, 0.015)))
+    gyro_intrinsics: Tensor = field(default_factory=lambda: _vector(1.01, 0.004, 0.995, -0.003, 0.002, 1.005))
+    accel_intrinsics: Tensor = field(default_factory=lambda: _vector(0.99, -0.005, 1.008, 0.004, 0.003, 1.003))
+
+    def as_dict(self) -> dict[str, Tensor]:
+        return {name: getattr(self, name) for name in self.__dataclass_fields__}
+
+
+@dataclass
+class NoiseLevels:
+    """White-noise standard deviations of the simulated streams."""
+
+    orientation: float = 0.003  # rad
+    position: float = 0.0005  # m
+    gyro: float = 0.01  # rad/s
+    accel: float = 0.1  # m/s²
+
+    def as_dict(self) -> dict[str, float]:
+        return {"orientation": self.orientation, "position": self.position, "gyroscope": self.gyro, "accelerometer": self.accel}
+
+
+def _triangular(entries: Tensor) -> Tensor:
+    T = torch.zeros(3, 3, dtype=entries.dtype)
+    T[(0, 1, 1, 2, 2, 2), (0, 0, 1, 0, 1, 2)] = entries
+    return T
+
+
+def truth_spline(seed: int, duration: float, rotation_step: float = 0.5, position_step: float = 0.1) -> ts.SO3xR3Spline:
+    """The ground-truth body trajectory over at least [−0.1, duration + 0.1] s."""
+    g = torch.Generator().manual_seed(seed)
+    order, dt = 5, 0.25
+    t0 = -0.1
+    num_knots = math.ceil((duration + 0.2) / dt) + order
+    steps = rotation_step * torch.nn.functional.normalize(torch.randn(num_knots, 3, generator=g, dtype=F64), dim=-1)
+    rotations = [ts.so3.exp(torch.randn(3, generator=g, dtype=F64))]
+    for n in range(1, num_knots):
+        rotations.append(ts.so3.exp(steps[n]) @ rotations[-1])
+    positions = (position_step * torch.randn(num_knots, 3, generator=g, dtype=F64)).cumsum(0)
+    return ts.SO3xR3Spline(torch.stack(rotations), positions, order=order, dt=dt, t0=t0, trainable=False)
+
+
+def simulate_trial(
+    seed: int,
+    duration: float = 10.0,
+    rate: float = 100.0,
+    calibration: Calibration | None = None,
+    noise: NoiseLevels | None = None,
+    rotation_step: float = 0.5,
+) -> tuple[Trial, Calibration, NoiseLevels]:
+    """A simulated trial of ``duration`` s at ``rate`` Hz (see the module docstring).
+
+    ``rotation_step=0`` gives a trajectory without rotation (the lever arm is then unobservable).
+    Returns (trial, the true calibration, the noise levels used).
+    """
+    calibration = calibration or Calibration()
+    noise = noise or NoiseLevels()
+    truth = truth_spline(seed, duration, rotation_step)
+    g = torch.Generator().manual_seed(10_000 + seed)
+    t = torch.arange(0, round(duration * rate), dtype=F64) / rate
+    M = len(t)
+
+    def white(sigma: float) -> Tensor:
+        return sigma * torch.randn(M, 3, generator=g, dtype=F64)
+
+    pose = truth.evaluate(t, derivatives=0).value
+    R_mocap = ts.so3.exp(white(noise.orientation)) @ pose[:, :3, :3]
+    p_mocap = pose[:, :3, 3] + white(noise.position)
+
+    c = calibration
+    out = truth.evaluate(t + float(c.time_offset), derivatives=2)
+    R = out.value[:, :3, :3]
+    w, w_dot, p_ddot = out.velocity[:, 3:], out.acceleration[:, 3:], out.acceleration[:, :3]
+    r = c.lever_arm.expand(M, 3)
+    f = (R.transpose(-1, -2) @ (p_ddot + c.gravity).unsqueeze(-1)).squeeze(-1)
+    f = f + torch.linalg.cross(w_dot, r) + torch.linalg.cross(w, torch.linalg.cross(w, r))
+    Qt = c.imu_rotation.transpose(0, 1)
+    gyro = (_triangular(c.gyro_intrinsics) @ Qt @ w.unsqueeze(-1)).squeeze(-1) + c.gyro_bias + white(noise.gyro)
+    accel = (_triangular(c.accel_intrinsics) @ Qt @ f.unsqueeze(-1)).squeeze(-1) + c.accel_bias + white(noise.accel)
+    trial = Trial(
+        time=t,
+        gyro=gyro,
+        accel=accel,
+        quaternion=ts.so3.to_quaternion(R_mocap),
+        position=p_mocap,
+        movement=torch.ones(M, dtype=torch.bool),
+    )
+    return trial, calibration, noise
