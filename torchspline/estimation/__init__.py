@@ -8,6 +8,7 @@ banded structure of spline problems.
     result = est.solve(problem)           # knots and problem.parameters are updated in place
 """
 
+from .marginalization import MarginalPrior, marginalize
 from .noise import NoiseEstimate, block_redundancies, estimate_noise
 from .normal_equations import BandedNormalEquations, NotPositiveDefinite
 from .parameters import Euclidean, ParameterSpace, Rotation, Sphere
@@ -56,6 +57,8 @@ __all__ = [
     "ParameterUncertainty",
     "parameter_uncertainty",
     "NoiseEstimate",
+    "MarginalPrior",
+    "marginalize",
     "block_redundancies",
     "estimate_noise",
     "solve",

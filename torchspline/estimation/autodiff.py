@@ -63,4 +63,6 @@ def linearize(
     block_colour = (start.unsqueeze(1) + torch.arange(k, device=start.device)) % k  # (M, k)
     index = block_colour[:, None, :, None].expand(-1, Jc.shape[1], -1, D)
     knot = torch.gather(Jc, 2, index).permute(0, 2, 1, 3)  # (M, k, m, D)
-    return Linearization(r, start, knot, dict(zip(names, jac[1:])), residual.information.to(r.dtype))
+    return Linearization(
+        r, start, knot, dict(zip(names, jac[1:])), residual.information.to(r.dtype), parameter_jacobians_in_tangent=True
+    )

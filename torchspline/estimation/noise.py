@@ -94,7 +94,7 @@ def estimate_noise(
         redundancy, weighted = block_redundancies(problem, probes, seed)
         factors = {}
         for i, res in enumerate(problem.residuals):
-            if redundancy[i] <= 0.5:  # the block has no degrees of freedom left: keep its weight
+            if res.fixed_weight or redundancy[i] <= 0.5:  # a prior, or no degrees of freedom left: keep its weight
                 factors[i] = 1.0
                 continue
             factors[i] = weighted[i] / redundancy[i]

@@ -96,6 +96,9 @@ class Linearization:
     residual: (M, m). start_index: (M,) first active knot. knot_jacobian: (M, k, m, D), block j
     w.r.t. knot start_index + j. parameter_jacobians: name → (M, m, E) for the extra parameters.
     information: (M, m, m) or (1, m, m), the weight W (robust weights not applied).
+    parameter_jacobians_in_tangent: False when the parameter Jacobians are w.r.t. the parameters'
+    differential coordinates (:mod:`.parameters`; the residual classes), True when already
+    w.r.t. the solver's tangent steps (forward-mode autograd, the marginalization prior).
     """
 
     residual: Tensor
@@ -103,6 +106,7 @@ class Linearization:
     knot_jacobian: Tensor
     parameter_jacobians: dict[str, Tensor]
     information: Tensor
+    parameter_jacobians_in_tangent: bool = False
 
 
 class Residual:
@@ -123,6 +127,8 @@ class Residual:
 
     dim: int  # m
     derivatives: int  # the highest spline time derivative the prediction uses
+    autograd_jacobians = True  # whether jacobians="autograd" differentiates this block (else its own linearize)
+    fixed_weight = False  # True: noise-level estimation leaves its information alone
 
     def __init__(
         self,

@@ -196,13 +196,14 @@ class Problem:
             raise ValueError("analytic Jacobians are the recursive ones; use jacobians='autograd' with method='product'")
         s = self.spline
         for res in self.residuals:
-            if jacobians == "analytic":
+            if jacobians == "analytic" or not res.autograd_jacobians:
                 lin = res.linearize(s, self.parameters)
+            else:  # forward mode through each parameter's retraction: tangent Jacobians directly
+                lin = autodiff.linearize(res, s, self.parameters, method, self.spaces)
+            if not lin.parameter_jacobians_in_tangent:
                 lin.parameter_jacobians = {
                     n: self.spaces[n].tangent_jacobian(self.parameters[n], J) for n, J in lin.parameter_jacobians.items()
                 }
-            else:  # forward mode through each parameter's retraction: tangent Jacobians directly
-                lin = autodiff.linearize(res, s, self.parameters, method, self.spaces)
             squared = res.squared_norms(lin.residual)
             weight = res.loss.weight(squared)[:, None, None] * lin.information
             extra = None
