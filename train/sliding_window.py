@@ -4,13 +4,15 @@ with ``extend_to`` and forgets at the back with ``pop_front``.
     python -m train.sliding_window               # 20 s of data, a 2 s window, an update every 0.25 s
     python -m train.sliding_window --quick       # 4 s of data (a few seconds; for tests)
     python -m train.sliding_window --window 1 --update 0.1 --iterations 3
+    python -m train.sliding_window --biases --compare-batch [--no-marginalize]   # window vs full batch
+    python -m train.sliding_window --data data/broad/broad_10_slow_translation_A_30s.csv --duration 10 --compare-batch
 
 Simulation. The ground truth is an analytic trajectory (not a spline, so the estimate also carries
 a representation error): R(t) = Exp(φ(t)) and p(t) with sinusoidal components (up to ~1 rad and
 ~1 m, periods 2–9 s), body angular velocity ω = J_r(φ) φ̇, specific force a = Rᵀ(p̈ + g) with
 g = 9.81 e_z (up). Measurements: poses at ``--pose-rate`` Hz (orientation Exp(n_R)·R, n_R ~ N(0,
 σ_R² I); position p + n_p), gyroscope and accelerometer at ``--imu-rate`` Hz with white noise. The
-IMU is calibrated: no biases, gravity known and held fixed.
+IMU is calibrated (no biases unless ``--biases``), gravity known and held fixed.
 
 Estimator. The spline (order ``--order``, knots every ``--knot-dt`` s) starts with k knots at the
 first pose. Every ``--update`` seconds the measurements of that interval arrive, and
@@ -19,24 +21,30 @@ first pose. Every ``--update`` seconds the measurements of that interval arrive,
    by continuing the last relative motion (a constant-velocity prediction);
 2. ``spline.pop_front(c)`` drops the knots that only shape times before t_newest − ``--window``
    (t0 advances by c·dt, so every remaining knot keeps its time), and the measurements older than
-   the new t0 are discarded;
+   the new t0 are discarded (with marginalization, after they became the prior, see below);
 3. an :class:`~torchspline.estimation.Problem` is built from the measurements in [t0, t_newest]
-   (pose, gyroscope and accelerometer residuals weighted by their σ⁻²) and at most
+   (pose, gyroscope and accelerometer residuals weighted by their σ⁻², and the prior) and at most
    ``--iterations`` Levenberg–Marquardt iterations run on it, warm-started from the previous window
    (the kept knots) and the extrapolated new ones.
 
 The problem is rebuilt each update because its variables (the knots) change size; the spline here is
 not trainable, so no optimizer has to be re-created.
 
-No marginalization: popped knots are simply dropped, together with everything the measurements
-before the window said about the knots that remain — there is no prior from the past. Each window's
-estimate uses only its own data (plus the warm start as the initial guess), so (a) the oldest knots of
-a window, constrained by fewer measurements, are less certain than in a full smoother and can move
-between updates; (b) quantities only observable over a longer span (slowly varying biases, or
-position and yaw from an IMU without poses) would not be held by anything outside the window and
-would drift or become unobservable. Here every window has pose measurements, so all knots are
-observable and the window's error stays at the noise level. A marginalization prior (a Gaussian on
-the first kept knots from the Schur complement of the popped ones) would retain that information.
+Marginalization (on by default; ``--no-marginalize`` drops popped knots and their measurements
+outright). Before knots are popped, the measurements of their segments and the previous prior are
+linearized at the current estimate and the popped knots are eliminated by a Schur complement
+(:func:`~torchspline.estimation.marginalize`): what those measurements said about the k − 1 knots
+that stay and about the extra parameters becomes a Gaussian prior
+(:class:`~torchspline.estimation.MarginalPrior`) in every later window. Without it, each window
+rests on its own data alone: its oldest knots, constrained from one side, move between updates, and
+quantities only observable over a longer span (biases, the gravity direction) are re-estimated from
+the last ``--window`` seconds each time. ``--compare-batch`` solves all the data at once on the same
+knot grid and reports how far the last window is from that batch solution (trajectory RMS,
+parameters in the batch's own std).
+
+Options: ``--biases`` simulates constant IMU biases and estimates them in the window; ``--data CSV``
+runs on a BROAD trial instead (motion-capture poses, IMU; biases and the gravity direction
+estimated, errors taken against the motion capture; the σ defaults become train.fit_imu's).
 
 Errors against the truth after every update: of the newest pose (at t_newest, the online estimate,
 extrapolation-free but constrained from one side only) and RMS over the whole window (a dense grid
@@ -53,7 +61,7 @@ import math
 import statistics
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -70,6 +78,12 @@ GRAVITY = (0.0, 0.0, 9.81)  # world "up", as est.AccelerometerResidual expects
 ROTATION_WAVES = ((0.6, 1.3, 0.0), (0.4, 2.1, 0.5), (1.0, 0.7, 1.0))  # rad
 POSITION_WAVES = ((1.0, 0.9, 0.0), (0.8, 1.4, 1.0), (0.3, 2.9, 0.3))  # m
 SENSORS = ("pose", "gyroscope", "accelerometer")
+TRUE_BIASES = {"gyroscope": (0.01, -0.02, 0.015), "accelerometer": (0.1, -0.05, 0.08)}  # with --biases
+# The σ defaults of the simulation, and of real data (--data; those of train.fit_imu).
+SIGMA_DEFAULTS = {
+    "simulated": {"orientation_sigma": 0.5, "position_sigma": 0.005, "gyro_sigma": 0.005, "accel_sigma": 0.05},
+    "data": {"orientation_sigma": math.degrees(0.005), "position_sigma": 0.001, "gyro_sigma": 0.02, "accel_sigma": 0.2},
+}
 
 
 # ---- ground truth and measurements ------------------------------------------------------------
@@ -103,13 +117,14 @@ def simulate(args) -> dict[str, tuple[Tensor, Tensor]]:
         return torch.arange(0, math.floor(args.duration * rate + 1e-9) + 1, dtype=F64) / rate
 
     t_pose, t_imu = grid(args.pose_rate), grid(args.imu_rate)
+    bias = {name: torch.tensor(b if args.biases else (0.0, 0.0, 0.0), dtype=F64) for name, b in TRUE_BIASES.items()}
     pose, imu = true_state(t_pose), true_state(t_imu)
     R = ts.so3.exp(noise(len(t_pose), 3, sigma=math.radians(args.orientation_sigma))) @ pose["R"]
     p = pose["p"] + noise(len(t_pose), 3, sigma=args.position_sigma)
     return {
         "pose": (t_pose, ts.se3.from_rotation_translation(R, p)),
-        "gyroscope": (t_imu, imu["omega"] + noise(len(t_imu), 3, sigma=args.gyro_sigma)),
-        "accelerometer": (t_imu, imu["force"] + noise(len(t_imu), 3, sigma=args.accel_sigma)),
+        "gyroscope": (t_imu, imu["omega"] + bias["gyroscope"] + noise(len(t_imu), 3, sigma=args.gyro_sigma)),
+        "accelerometer": (t_imu, imu["force"] + bias["accelerometer"] + noise(len(t_imu), 3, sigma=args.accel_sigma)),
     }
 
 
@@ -130,7 +145,7 @@ def stream(measurements: dict[str, tuple[Tensor, Tensor]], update: float, durati
 # ---- the estimator ----------------------------------------------------------------------------
 @dataclass
 class UpdateLog:
-    """One update: when, the window, the solve, and the errors against the truth."""
+    """One update: when, the window, the solve, and the errors against the reference."""
 
     time: float
     t0: float
@@ -149,23 +164,73 @@ class UpdateLog:
     window_position_rms_mm: float
 
 
-class SlidingWindowEstimator:
-    """An SO(3)×R³ spline over the last ``window`` seconds of pose + IMU data (see the module docstring)."""
+@dataclass
+class SensorModel:
+    """The residual blocks built from a window's measurements, and the extra parameters they use.
 
-    def __init__(self, first_pose: Tensor, t_first: float, args) -> None:
+    information: sensor name → information of its block; gravity: a fixed (3,) tensor or the name
+    of the gravity parameter; parameters / spaces: initial values and spaces of the extra
+    parameters (biases "gyro_bias" / "accel_bias" when ``biases``).
+    """
+
+    information: dict
+    gravity: Tensor | str
+    biases: bool = False
+    parameters: dict[str, Tensor] = field(default_factory=dict)
+    spaces: dict[str, str | est.ParameterSpace] = field(default_factory=dict)
+
+    def residuals(self, data: dict[str, tuple[Tensor, Tensor]]) -> list[est.Residual]:
+        """Pose, gyroscope and accelerometer blocks of the sensors that have measurements."""
+        info, blocks = self.information, []
+        bias = (lambda name: name) if self.biases else (lambda name: None)
+        if len(data["pose"][0]):
+            blocks.append(est.PoseResidual(*data["pose"], information=info["pose"], name="pose"))
+        if len(data["gyroscope"][0]):
+            blocks.append(
+                est.GyroscopeResidual(*data["gyroscope"], bias=bias("gyro_bias"), information=info["gyroscope"], name="gyroscope")
+            )
+        if len(data["accelerometer"][0]):
+            blocks.append(
+                est.AccelerometerResidual(
+                    *data["accelerometer"],
+                    bias=bias("accel_bias"),
+                    gravity=self.gravity,
+                    information=info["accelerometer"],
+                    name="accelerometer",
+                )
+            )
+        return blocks
+
+
+class SlidingWindowEstimator:
+    """An SO(3)×R³ spline over the last ``window`` seconds of pose + IMU data (see the module docstring).
+
+    With ``args.marginalize`` the knots and measurements that leave the window become a
+    :class:`~torchspline.estimation.MarginalPrior` on the knots that stay and on the extra
+    parameters (:func:`~torchspline.estimation.marginalize`).
+    """
+
+    def __init__(self, first_pose: Tensor, t_first: float, args, model: SensorModel) -> None:
         k = args.order
         R = first_pose[:3, :3].expand(k, 3, 3)
         p = first_pose[:3, 3].expand(k, 3)
         self.spline = ts.SO3xR3Spline(R, p, order=k, dt=args.knot_dt, t0=t_first, trainable=False)
-        self.args = args
+        self.t_first = t_first
+        self.args, self.model = args, model
+        self.parameters = {n: v.clone() for n, v in model.parameters.items()}
         self.buffer = {name: [] for name in SENSORS}  # per sensor: a list of (times, values) batches
-        pose_info = torch.tensor([args.position_sigma**-2] * 3 + [math.radians(args.orientation_sigma) ** -2] * 3, dtype=F64)
-        self.information = {"pose": pose_info, "gyroscope": args.gyro_sigma**-2, "accelerometer": args.accel_sigma**-2}
-        self.gravity = torch.tensor(GRAVITY, dtype=F64)
+        self.prior: est.MarginalPrior | None = None
+        self.popped: list[Tensor] = []  # the estimate of every knot when it left the window
 
-    def _window_data(self, name: str) -> tuple[Tensor, Tensor]:
-        times = torch.cat([t for t, _ in self.buffer[name]])
-        values = torch.cat([x for _, x in self.buffer[name]])
+    def _window_data(self, name: str, before: float | None = None) -> tuple[Tensor, Tensor]:
+        """The buffered measurements of one sensor (only those stamped before ``before``, if given)."""
+        times = torch.cat([t for t, _ in self.buffer[name]]) if self.buffer[name] else torch.zeros(0, dtype=F64)
+        values = torch.cat([x for _, x in self.buffer[name]]) if self.buffer[name] else None
+        if values is None:
+            return times, torch.zeros(0, *((4, 4) if name == "pose" else (3,)), dtype=F64)
+        if before is not None:
+            keep = times < before
+            return times[keep], values[keep]
         return times, values
 
     def _forget(self) -> None:
@@ -175,16 +240,22 @@ class SlidingWindowEstimator:
             kept = [(t[t >= t0], x[t >= t0]) for t, x in batches]
             self.buffer[name] = [(t, x) for t, x in kept if len(t)]
 
+    def _pop(self, count: int) -> None:
+        """Drop the first ``count`` knots; with marginalization, keep what their measurements said."""
+        s = self.spline
+        if self.args.marginalize:
+            before = s.t0 + count * s.dt  # the measurements of the popped knots' segments
+            old = self.model.residuals({name: self._window_data(name, before) for name in SENSORS})
+            blocks = old + ([self.prior] if self.prior is not None else [])
+            if blocks:
+                problem = est.Problem(s, blocks, self.parameters, spaces=self.model.spaces)
+                self.prior = est.marginalize(problem, count)
+        self.popped.append(s.knots[:count].clone())
+        s.pop_front(count)
+
     def residuals(self) -> list[est.Residual]:
-        info = self.information
-        t_pose, poses = self._window_data("pose")
-        t_gyro, gyro = self._window_data("gyroscope")
-        t_acc, acc = self._window_data("accelerometer")
-        return [
-            est.PoseResidual(t_pose, poses, information=info["pose"], name="pose"),
-            est.GyroscopeResidual(t_gyro, gyro, information=info["gyroscope"], name="gyroscope"),
-            est.AccelerometerResidual(t_acc, acc, gravity=self.gravity, information=info["accelerometer"], name="accelerometer"),
-        ]
+        blocks = self.model.residuals({name: self._window_data(name) for name in SENSORS})
+        return blocks + ([self.prior] if self.prior is not None else [])
 
     def update(self, t_now: float, batch: dict[str, tuple[Tensor, Tensor]]) -> tuple[est.SolverResult, dict]:
         """Take the new measurements, move the window to end at the newest one, and re-solve."""
@@ -197,33 +268,109 @@ class SlidingWindowEstimator:
         # Knot 0 shapes only [t0, t0 + dt): pop while that lies wholly before the window start,
         # keeping t0 ≤ t_newest − window (and at least k knots).
         stale = math.floor((t_newest - args.window - s.t0) / s.dt + 1e-9)
-        dropped = s.pop_front(max(0, min(stale, s.num_knots - s.order)))
+        dropped = max(0, min(stale, s.num_knots - s.order))
+        if dropped:
+            self._pop(dropped)
         self._forget()
         residuals = self.residuals()
-        problem = est.Problem(s, residuals)
-        result = est.solve(problem, max_iterations=args.iterations, function_tolerance=args.function_tolerance)
-        info = {"t_newest": t_newest, "added": added, "dropped": dropped, "measurements": sum(len(r) for r in residuals)}
+        problem = est.Problem(s, residuals, self.parameters, spaces=self.model.spaces)
+        result = est.solve(problem, max_iterations=args.iterations, function_tolerance=args.function_tolerance, covariance=False)
+        self.parameters = problem.parameters
+        measurements = sum(len(r) for r in residuals if not isinstance(r, est.MarginalPrior))
+        info = {"t_newest": t_newest, "added": added, "dropped": dropped, "measurements": measurements}
         return result, info
+
+    def trajectory_knots(self) -> Tensor:
+        """Every knot since the start: the popped ones as they left the window, then the window's."""
+        return torch.cat(self.popped + [self.spline.knots])
+
+
+def batch_solution(estimator: SlidingWindowEstimator, measurements: dict, t_end: float, args) -> tuple[ts.SO3xR3Spline, dict]:
+    """The full-batch estimate over [t_first, t_end] on the same knot grid: every measurement at
+    once, started from the window's estimates (the knots as they left the window)."""
+    s = estimator.spline
+    spline = s.kind.make_spline(estimator.trajectory_knots(), order=s.order, dt=s.dt, t0=estimator.t_first)
+    data = {name: (t[t <= t_end], x[t <= t_end]) for name, (t, x) in measurements.items()}
+    problem = est.Problem(spline, estimator.model.residuals(data), estimator.parameters, spaces=estimator.model.spaces)
+    result = est.solve(problem, max_iterations=args.batch_iterations)
+    info = {"converged": result.converged, "iterations": result.num_iterations, "parameters": problem.parameters}
+    info["std"], info["spaces"] = result.std, problem.spaces
+    return spline, info
 
 
 # ---- errors -----------------------------------------------------------------------------------
-@torch.no_grad()
-def errors(spline: ts.SO3xR3Spline, t: Tensor) -> tuple[Tensor, Tensor]:
-    """Orientation error (deg) and position error (mm) of the estimate at times t (M,)."""
-    value = spline.evaluate(t, 0).value
+def truth_reference(t: Tensor) -> tuple[Tensor, Tensor]:
+    """The simulated ground truth (R (M, 3, 3), p (M, 3)) at times t."""
     truth = true_state(t)
-    angle = ts.so3.log(value[..., :3, :3] @ truth["R"].transpose(-1, -2)).norm(dim=-1)
-    return torch.rad2deg(angle), 1e3 * (value[..., :3, 3] - truth["p"]).norm(dim=-1)
+    return truth["R"], truth["p"]
+
+
+@torch.no_grad()
+def errors(spline: ts.SO3xR3Spline, t: Tensor, reference=truth_reference) -> tuple[Tensor, Tensor]:
+    """Orientation error (deg) and position error (mm) of the estimate at times t (M,) against
+    ``reference(t)`` → (R, p) (default: the simulated truth)."""
+    value = spline.evaluate(t, 0).value
+    R, p = reference(t)
+    angle = ts.so3.log(value[..., :3, :3] @ R.transpose(-1, -2)).norm(dim=-1)
+    return torch.rad2deg(angle), 1e3 * (value[..., :3, 3] - p).norm(dim=-1)
 
 
 def _rms(x: Tensor) -> float:
     return float(x.square().mean().sqrt())
 
 
-def run(args, progress: bool = True) -> list[UpdateLog]:
-    measurements = simulate(args)
+# ---- data sources -----------------------------------------------------------------------------
+@dataclass
+class Source:
+    """What the estimator runs on: the measurements (sensor → (times, values), times from 0), the
+    sensor model, the reference the errors are taken against, and a label."""
+
+    measurements: dict[str, tuple[Tensor, Tensor]]
+    model: SensorModel
+    reference: object
+    label: str
+
+
+def simulated_source(args) -> Source:
+    pose_info = torch.tensor([args.position_sigma**-2] * 3 + [math.radians(args.orientation_sigma) ** -2] * 3, dtype=F64)
+    information = {"pose": pose_info, "gyroscope": args.gyro_sigma**-2, "accelerometer": args.accel_sigma**-2}
+    parameters = {}
+    if args.biases:
+        parameters = {"gyro_bias": torch.zeros(3, dtype=F64), "accel_bias": torch.zeros(3, dtype=F64)}
+    model = SensorModel(information, torch.tensor(GRAVITY, dtype=F64), biases=args.biases, parameters=parameters)
+    return Source(simulate(args), model, truth_reference, "simulated")
+
+
+def broad_source(args) -> Source:
+    """A BROAD trial as a stream (times shifted to start at 0), with the gyroscope and
+    accelerometer biases and the gravity direction estimated in the window; errors against the
+    motion capture (its nearest rotation and interpolated position)."""
+    from .broad import Trial, initial_knots, load_trial
+    from .fit_imu import initial_gravity
+
+    trial = load_trial(args.data).window(args.start, args.duration)
+    t = trial.time - trial.time[0]
+    trial = Trial(t, trial.gyro, trial.accel, trial.quaternion, trial.position, trial.movement)
+    valid = trial.mocap_valid
+    q = trial.quaternion[valid]
+    poses = ts.se3.from_rotation_translation(ts.so3.from_quaternion(q / q.norm(dim=-1, keepdim=True)), trial.position[valid])
+    measurements = {"pose": (t[valid], poses), "gyroscope": (t, trial.gyro), "accelerometer": (t, trial.accel)}
+    pose_info = torch.tensor([args.position_sigma**-2] * 3 + [math.radians(args.orientation_sigma) ** -2] * 3, dtype=F64)
+    information = {"pose": pose_info, "gyroscope": args.gyro_sigma**-2, "accelerometer": args.accel_sigma**-2}
+    parameters = {
+        "gyro_bias": torch.zeros(3, dtype=F64),
+        "accel_bias": torch.zeros(3, dtype=F64),
+        "gravity": initial_gravity(trial, 9.81),
+    }
+    model = SensorModel(information, "gravity", biases=True, parameters=parameters, spaces={"gravity": est.Sphere(9.81)})
+    return Source(measurements, model, lambda times: initial_knots(trial, times), str(args.data))
+
+
+def run(args, progress: bool = True, source: Source | None = None) -> tuple[list[UpdateLog], SlidingWindowEstimator]:
+    source = source or (broad_source(args) if args.data else simulated_source(args))
+    measurements = source.measurements
     t_pose, poses = measurements["pose"]
-    estimator = SlidingWindowEstimator(poses[0], float(t_pose[0]), args)
+    estimator = SlidingWindowEstimator(poses[0], float(t_pose[0]), args, source.model)
     updates = list(stream(measurements, args.update, args.duration))
     bar = _progress(len(updates), progress)
     logs = []
@@ -234,8 +381,8 @@ def run(args, progress: bool = True) -> list[UpdateLog]:
         s = estimator.spline
         t_new = torch.tensor([info["t_newest"]], dtype=F64)
         t_win = torch.linspace(s.t0, info["t_newest"], max(2, round((info["t_newest"] - s.t0) * 100) + 1), dtype=F64)
-        new_rot, new_pos = errors(s, t_new)
-        win_rot, win_pos = errors(s, t_win)
+        new_rot, new_pos = errors(s, t_new, source.reference)
+        win_rot, win_pos = errors(s, t_win, source.reference)
         logs.append(
             UpdateLog(
                 time=info["t_newest"],
@@ -260,7 +407,39 @@ def run(args, progress: bool = True) -> list[UpdateLog]:
             t=f"{t_now:.2f}", knots=s.num_knots, pos_mm=f"{logs[-1].window_position_rms_mm:.2f}", ms=f"{1e3 * seconds:.0f}"
         )
     bar.close()
-    return logs
+    estimator.source = source
+    return logs, estimator
+
+
+@torch.no_grad()
+def compare_with_batch(estimator: SlidingWindowEstimator, t_end: float, args) -> dict:
+    """How far the last window's estimate is from the full-batch solution on the same interval
+    (orientation in degrees and position in mm, RMS over a 100 Hz grid; parameters by norm)."""
+    source = estimator.source
+    batch, info = batch_solution(estimator, source.measurements, t_end, args)
+    s = estimator.spline
+    t = torch.linspace(s.t0, t_end, max(2, round((t_end - s.t0) * 100) + 1), dtype=F64)
+    window_value = s.evaluate(t, 0).value
+    rotation, position = errors(batch, t, lambda _: (window_value[:, :3, :3], window_value[:, :3, 3]))
+    batch_rot, batch_pos = errors(batch, t, source.reference)
+    return {
+        "orientation_rms_deg": _rms(rotation),
+        "position_rms_mm": _rms(position),
+        "parameters": {n: float((v - info["parameters"][n]).norm()) for n, v in estimator.parameters.items()},
+        # The difference in the batch's own std (tangent coordinates): what "close" means for a
+        # parameter the data determine only weakly (accelerometer bias vs gravity tilt).
+        "parameters_in_batch_std": {
+            n: (info["spaces"][n].local(v, info["parameters"][n]) / info["std"][n]).tolist()
+            for n, v in estimator.parameters.items()
+        },
+        "window_parameters": {n: v.tolist() for n, v in estimator.parameters.items()},
+        "batch_parameters": {n: v.tolist() for n, v in info["parameters"].items()},
+        "batch_orientation_error_rms_deg": _rms(batch_rot),
+        "batch_position_error_rms_mm": _rms(batch_pos),
+        "batch_converged": info["converged"],
+        "batch_iterations": info["iterations"],
+        "interval": [s.t0, t_end],
+    }
 
 
 class _NoBar:
@@ -337,17 +516,35 @@ def parse_args(argv=None):
     p.add_argument("--knot-dt", type=float, default=0.1, help="knot spacing [s]")
     p.add_argument("--pose-rate", type=float, default=20.0, help="pose measurements per second")
     p.add_argument("--imu-rate", type=float, default=200.0, help="gyroscope and accelerometer samples per second")
-    p.add_argument("--orientation-sigma", type=float, default=0.5, help="pose orientation noise [deg]")
-    p.add_argument("--position-sigma", type=float, default=0.005, help="pose position noise [m]")
-    p.add_argument("--gyro-sigma", type=float, default=0.005, help="gyroscope noise [rad/s]")
-    p.add_argument("--accel-sigma", type=float, default=0.05, help="accelerometer noise [m/s²]")
+    p.add_argument(
+        "--orientation-sigma", type=float, default=None, help="pose orientation noise [deg] (default 0.5, --data 0.29)"
+    )
+    p.add_argument("--position-sigma", type=float, default=None, help="pose position noise [m] (default 0.005, --data 0.001)")
+    p.add_argument("--gyro-sigma", type=float, default=None, help="gyroscope noise [rad/s] (default 0.005, --data 0.02)")
+    p.add_argument("--accel-sigma", type=float, default=None, help="accelerometer noise [m/s²] (default 0.05, --data 0.2)")
     p.add_argument("--seed", type=int, default=0, help="seed of the measurement noise")
+    p.add_argument(
+        "--marginalize",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="keep the information of popped knots as a Gaussian prior (else they are simply dropped)",
+    )
+    p.add_argument(
+        "--compare-batch", action="store_true", help="also solve all data at once and report the last window's difference"
+    )
+    p.add_argument("--batch-iterations", type=int, default=30, help="the most LM iterations of --compare-batch")
+    p.add_argument("--biases", action="store_true", help="simulate constant IMU biases and estimate them in the window")
+    p.add_argument("--data", type=Path, default=None, help="run on a BROAD trial (CSV) instead of the simulation")
+    p.add_argument("--start", type=float, default=None, help="with --data: the first sample time to use [s]")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (small ops: 1 is fastest)")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     if args.duration is None:
         args.duration = 4.0 if args.quick else 20.0
+    for name, value in SIGMA_DEFAULTS["data" if args.data else "simulated"].items():
+        if getattr(args, name) is None:
+            setattr(args, name, value)
     if args.knot_dt <= 0 or args.update <= 0 or args.duration <= 0:
         p.error("--knot-dt, --update and --duration must be positive")
     if args.window < args.order * args.knot_dt:
@@ -366,7 +563,7 @@ def main(argv=None) -> dict:
         f"knots every {args.knot_dt:g} s, ≤ {args.iterations} LM iterations"
     )
     tic = time.perf_counter()
-    logs = run(args, progress=not args.quiet)
+    logs, estimator = run(args, progress=not args.quiet)
     seconds = time.perf_counter() - tic
     update_ms = [1e3 * log.update_seconds for log in logs]
     last = logs[-1]
@@ -401,8 +598,13 @@ def main(argv=None) -> dict:
         "final_t0": last.t0,
         "final_num_knots": last.num_knots,
         "final_error": last.window_position_rms_mm,
+        "data": estimator.source.label,
+        "marginalize": args.marginalize,
+        "parameters": {n: v.tolist() for n, v in estimator.parameters.items()},
         "updates": [vars(log) for log in logs],
     }
+    if args.compare_batch:
+        summary["batch_comparison"] = compare_with_batch(estimator, last.time, args)
     args.out.mkdir(parents=True, exist_ok=True)
     if not args.no_plots:
         summary["plot"] = plot(logs, args, args.out / "sliding_window.png")
@@ -423,6 +625,16 @@ def main(argv=None) -> dict:
         f"{summary['window_position_rms_mm_max']:.2f} mm; last window: {last.window_orientation_rms_deg:.3f} deg, "
         f"{last.window_position_rms_mm:.2f} mm"
     )
+    if args.compare_batch:
+        c = summary["batch_comparison"]
+        print(
+            f"  last window vs the full batch solution ({'with' if args.marginalize else 'without'} marginalization): "
+            f"{c['orientation_rms_deg']:.4f} deg, {c['position_rms_mm']:.3f} mm RMS"
+            + "".join(
+                f", {n} {d:.2e} ({max(abs(z) for z in c['parameters_in_batch_std'][n]):.2f} std)"
+                for n, d in c["parameters"].items()
+            )
+        )
     print(f"wrote {args.out / 'summary.json'}" + ("" if args.no_plots else " and sliding_window.png"))
     print(f"final_error={summary['final_error']:.6g}")
     return summary

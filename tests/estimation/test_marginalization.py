@@ -107,14 +107,55 @@ def test_a_prior_taken_at_the_batch_optimum_keeps_it_for_knots_and_manifold_para
     assert float(ts.so3.log(moved.rotations @ truth.rotations[c:].transpose(-1, -2)).norm(dim=-1).max()) < 1e-7
     for name in ("b", "g", "Q"):
         assert torch.allclose(problem.parameters[name], batch.parameters[name], atol=1e-7, rtol=0), name
-    # The prior is linearized once (first estimates): its Jacobian does not change with the estimate.
+    # The prior's residual is differentiated exactly (its H*, g* are the first estimates):
+    # its Jacobian matches central differences in the knots and in each parameter's tangent.
     lin = prior.linearize(moved, problem.parameters)
-    assert torch.equal(
-        lin.knot_jacobian[0, : prior.count].permute(1, 0, 2).reshape(prior.dim, -1), prior.jacobian[:, : prior.count * 6]
-    )
+    h = 1e-6
+    knots = (moved.rotations.clone(), moved.positions.clone())
+    for j in range(prior.count):
+        for i in range(6):
+            e = torch.zeros(6, dtype=F64)
+            e[i] = h
+            r = [prior.residuals(_moved_knot(knots, j, sign * e, moved), problem.parameters)[0] for sign in (1, -1)]
+            assert torch.allclose(lin.knot_jacobian[0, j, :, i], (r[0] - r[1]) / (2 * h), atol=1e-5, rtol=1e-6)
+    for name, J in lin.parameter_jacobians.items():
+        space = spaces.get(name, est.Euclidean())
+        space = est.parameters.SPACES[space]() if isinstance(space, str) else space
+        for i in range(J.shape[-1]):
+            step = torch.zeros(J.shape[-1], dtype=F64)
+            step[i] = h
+            r = [
+                prior.residuals(moved, {**problem.parameters, name: space.retract(problem.parameters[name], sign * step)})[0]
+                for sign in (1, -1)
+            ]
+            assert torch.allclose(J[0, :, i], (r[0] - r[1]) / (2 * h), atol=1e-5, rtol=1e-6), name
     _, analytic = problem.linearize("analytic")
-    _, autograd = problem.linearize("autograd")  # the prior takes its own Jacobian in both modes
-    assert torch.allclose(analytic.dense(), autograd.dense(), rtol=1e-8, atol=1e-6)
+    _, autograd = problem.linearize("autograd")  # the prior takes its own linearization in both modes
+    assert torch.allclose(analytic.dense(), autograd.dense(), rtol=1e-8, atol=1e-6 * float(analytic.dense().abs().max()))
+
+
+def _moved_knot(knots, j, delta, like):
+    """The spline with knot j moved on the left by delta = [δp, δφ]."""
+    R, p = knots[0].clone(), knots[1].clone()
+    R[j] = ts.so3.exp(delta[3:]) @ R[j]
+    p[j] = p[j] + delta[:3]
+    return ts.SO3xR3Spline(R, p, order=like.order, dt=like.dt, t0=like.t0, trainable=False)
+
+
+def test_sphere_local_coordinates_follow_a_switch_of_the_tangent_basis():
+    """Near |x_x| = |x_y| the helper axis of the sphere's tangent basis switches and the basis
+    turns by 90°: local_jacobian carries a step at the current point into the reference's
+    coordinates, so the prior still pulls the right way."""
+    space = est.Sphere(9.81)
+    reference = torch.tensor([0.011, 0.010, 9.81], dtype=F64)  # helper axis y
+    value = torch.tensor([0.010, 0.011, 9.81], dtype=F64)  # helper axis x
+    B_ref, B_val = est.parameters.tangent_basis(reference), est.parameters.tangent_basis(value)
+    assert float((B_ref.T @ B_val - torch.eye(2, dtype=F64)).abs().max()) > 0.5  # the bases disagree
+    J = space.local_jacobian(value, reference)
+    assert torch.allclose(J, B_ref.T @ B_val, atol=1e-3)  # ≈ the change of basis (the points are close)
+    h = torch.tensor([1e-6, 0.0], dtype=F64)
+    fd = (space.local(space.retract(value, h), reference) - space.local(space.retract(value, -h), reference)) / 2e-6
+    assert torch.allclose(J[:, 0], fd, atol=1e-7)
 
 
 def test_marginalize_checks_what_it_is_given():

@@ -96,3 +96,35 @@ def test_help_and_bad_arguments(capsys):
     assert exit_info.value.code == 0 and "--window" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         sliding_window.parse_args(["--window", "0.2"])
+
+
+def _batch_difference(tmp_path, *extra):
+    summary = sliding_window.main(["--quiet", "--no-plots", "--compare-batch", "--out", str(tmp_path), *extra])
+    c = summary["batch_comparison"]
+    assert c["batch_converged"]
+    return c, summary
+
+
+def test_marginalization_keeps_the_window_on_the_batch_solution(tmp_path):
+    """Simulated biased IMU, 4 s: the last window against all data solved at once. Measured: with
+    the prior 0.006 deg / 0.11 mm and biases within 0.1 batch std; without it (popped knots
+    simply dropped) 0.18 deg / 1.3 mm and the gyroscope bias 5 std off."""
+    with_prior, summary = _batch_difference(tmp_path, "--quick", "--biases")
+    without, _ = _batch_difference(tmp_path, "--quick", "--biases", "--no-marginalize")
+    assert summary["marginalize"] and set(summary["parameters"]) == {"gyro_bias", "accel_bias"}
+    assert with_prior["orientation_rms_deg"] < 0.02 and with_prior["position_rms_mm"] < 0.3
+    assert all(abs(z) < 0.5 for zs in with_prior["parameters_in_batch_std"].values() for z in zs)
+    assert without["orientation_rms_deg"] > 10 * with_prior["orientation_rms_deg"]
+    assert without["position_rms_mm"] > 5 * with_prior["position_rms_mm"]
+    assert max(abs(z) for z in without["parameters_in_batch_std"]["gyro_bias"]) > 2
+
+
+def test_real_data_window_with_marginalization_matches_the_batch(tmp_path):
+    """3 s of BROAD trial 10 as a stream, biases and the gravity direction (a sphere parameter)
+    estimated in the window and carried by the prior."""
+    data = str(sliding_window.Path(__file__).resolve().parents[2] / "data" / "broad" / "broad_10_slow_translation_A_30s.csv")
+    c, summary = _batch_difference(tmp_path, "--data", data, "--duration", "3", "--iterations", "10")
+    assert set(summary["parameters"]) == {"gyro_bias", "accel_bias", "gravity"}
+    assert abs(sum(v * v for v in summary["parameters"]["gravity"]) ** 0.5 - 9.81) < 1e-9
+    assert c["orientation_rms_deg"] < 0.01 and c["position_rms_mm"] < 0.05
+    assert all(abs(z) < 0.3 for zs in c["parameters_in_batch_std"].values() for z in zs)

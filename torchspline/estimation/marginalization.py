@@ -18,11 +18,14 @@ which :class:`MarginalPrior` stores as a residual r(x) = r₀ + J e(x) with Jᵀ
 tangent difference of x_r from its value x̄_r at marginalization (``kind.error`` for the knots, the
 space's ``local`` for the parameters).
 
-First-estimate Jacobians: J stays the Jacobian at x̄_r, whatever the estimate later does (the
-consistent choice of sliding-window estimators: re-linearizing the prior at new estimates would
-let it claim information about directions the dropped measurements never saw). The prior's
-linearization therefore reports ∂r/∂δ = J, not J ∂e/∂δ; the two differ by O(|e|), e being how far
-the kept variables moved since they were marginalized.
+First estimates: H* and g* stay those of x̄_r, whatever the estimate later does (the consistent
+choice of sliding-window estimators: re-linearizing the dropped measurements at new estimates is
+impossible, they are gone, and mixing linearization points would let the prior claim information
+about directions those measurements never saw). The prior's own residual r₀ + J e(x) is then
+differentiated exactly, ∂r/∂δ = J ∂e/∂δ (J_l⁻¹(e) for the knots and rotations, the change of tangent
+basis for a sphere parameter), so that the solver's gradient is the gradient of the cost it
+evaluates. Using J alone would be wrong for a sphere, whose tangent basis at the current estimate
+can be turned against the one at x̄ (by up to 90° where the basis' helper axis switches).
 """
 
 from __future__ import annotations
@@ -118,15 +121,19 @@ class MarginalPrior(Residual):
     @torch.no_grad()
     def linearize(self, spline, params) -> Linearization:
         r = self.residuals(spline, params)
+        kind = spline.kind
         k, D = spline.order, spline.tangent_dim
         blocks = r.new_zeros(1, k, self.dim, D)
         J = self.jacobian.to(r.dtype)
+        knots = spline.knots[self.first : self.first + self.count]
+        de = kind.error_jacobian(kind.error(knots, self.reference.to(knots.dtype)))  # (count, D, D)
         for j in range(self.count):  # the prior spans count ≤ k − 1 knots; later blocks stay zero
-            blocks[0, j] = J[:, j * D : (j + 1) * D]
+            blocks[0, j] = J[:, j * D : (j + 1) * D] @ de[j]
         jac, offset = {}, self.count * D
         for n, ref in self.parameter_reference.items():
-            size = self.spaces[n].tangent_dim(ref)
-            jac[n] = J[None, :, offset : offset + size]
+            space = self.spaces[n]
+            size = space.tangent_dim(ref)
+            jac[n] = (J[:, offset : offset + size] @ space.local_jacobian(params[n], ref.to(params[n].dtype)))[None]
             offset += size
         start = torch.tensor([self.first], device=r.device)
         return Linearization(r, start, blocks, jac, self.information.to(r.dtype), parameter_jacobians_in_tangent=True)

@@ -50,6 +50,12 @@ class ParameterSpace:
         """The tangent h with ``retract(reference, h) == value`` (the inverse of the retraction)."""
         raise NotImplementedError
 
+    def local_jacobian(self, value: Tensor, reference: Tensor) -> Tensor:
+        """∂ local(retract(value, h), reference) / ∂h at h = 0 (t × t): how a solver step at
+        ``value`` moves the local coordinates around ``reference`` (identity when they coincide)."""
+        zero = value.new_zeros(self.tangent_dim(value))
+        return torch.func.jacfwd(lambda h: self.local(self.retract(value, h), reference))(zero)
+
     def tangent_jacobian(self, value: Tensor, jacobian: Tensor) -> Tensor:
         """∂r/∂h (M, m, t) from the Jacobian in differential coordinates (M, m, n) at ``value``."""
         return jacobian
@@ -86,6 +92,9 @@ class Euclidean(ParameterSpace):
 
     def local(self, value, reference):
         return value - reference
+
+    def local_jacobian(self, value, reference):
+        return torch.eye(value.numel(), dtype=value.dtype, device=value.device)
 
 
 def tangent_basis(x: Tensor) -> Tensor:
@@ -141,10 +150,14 @@ class Sphere(ParameterSpace):
 
     def local(self, value, reference):
         # The rotation about reference × value that takes reference to value, in reference's basis.
+        # Written without data-dependent branches (torch.where), so that local_jacobian can run
+        # forward-mode autograd through it; at value ∥ reference angle/|axis| → 1/(|r||v|).
         axis = torch.linalg.cross(reference, value)
-        angle = torch.atan2(axis.norm(), reference @ value)
-        w = axis * (angle / axis.norm()) if float(axis.norm()) > 0 else torch.zeros_like(axis)
-        return tangent_basis(reference).transpose(0, 1) @ w
+        n = axis.norm()
+        angle = torch.atan2(n, reference @ value)
+        small = n <= 1e-12 * reference.norm() * value.norm()
+        factor = torch.where(small, 1 / (reference.norm() * value.norm()), angle / torch.where(small, torch.ones_like(n), n))
+        return tangent_basis(reference).transpose(0, 1) @ (axis * factor)
 
     def tangent_jacobian(self, value, jacobian):
         # d/dh Exp(B h) x at h = 0 is (B h) × x = −x^ B h.
@@ -178,6 +191,9 @@ class Rotation(ParameterSpace):
 
     def local(self, value, reference):
         return so3.log(value @ reference.transpose(0, 1))
+
+    def local_jacobian(self, value, reference):
+        return so3.left_jacobian_inv(self.local(value, reference))
 
     def project(self, value):
         return so3.project(value)
