@@ -1,19 +1,36 @@
-"""Fit a continuous-time trajectory to real IMU + motion-capture data (BROAD trial format).
+"""Fit a continuous-time trajectory and the IMU's calibration to IMU + motion-capture data (BROAD trial format).
 
     python -m train.fit_imu --data data/broad/broad_10_slow_translation_A_30s.csv --out out/fit_imu
+    python -m train.fit_imu --data data/broad/broad_09_fast_rotation_with_breaks_B_full.csv.gz
     python -m train.fit_imu --group se3 ...          # a coupled SE(3) spline instead of SO(3)×R³
+    python -m train.fit_imu --imu-rotation --intrinsics --estimate-noise ...   # the full model, σ from the data
+    python -m train.fit_imu --simulate 0 ...         # a simulated trial with a known calibration
     python -m train.fit_imu --compare ...            # also LM with autograd Jacobians, and Adam
 
-Estimates the trajectory of the IMU frame (rotation IMU → ENU world, position of the marker body),
-the gyroscope and accelerometer biases, the gravity vector g (world, "up"; the accelerometer model
-is r_a = Rᵀ(p̈ + g) − ã + b_a) and the time offset τ of the IMU against motion capture (an IMU
-sample stamped t belongs to trajectory time t + τ), by Levenberg–Marquardt over four residual
-blocks: mocap orientation and position, gyroscope, accelerometer. Rows with NaN (mocap dropouts)
-are skipped. Writes DIR/summary.json and PNG plots (trajectory, gyroscope, accelerometer, residual
-histograms, convergence).
+Estimates the trajectory of the marker body (rotation body → ENU world, position of its origin),
+and the sensor model
 
-Not modelled: the lever arm between the marker body and the IMU (not given by the dataset), scale
-factors and axis misalignment of the IMU; their effect stays in the accelerometer residual.
+    gyroscope      ω̃ = T_g Qᵀ ω + b_g
+    accelerometer  ã = T_a Qᵀ (Rᵀ (p̈ + g) + ω̇ × r + ω × (ω × r)) + b_a
+
+by Levenberg–Marquardt over four residual blocks (mocap orientation and position, gyroscope,
+accelerometer): the biases b_g, b_a; gravity g (world, "up") as a direction of fixed magnitude
+(``--gravity-magnitude``, 9.81 m/s²; ``--gravity free`` for a 3-vector), initialized from the first
+accelerometer samples; the time offset τ of the IMU against motion capture (an IMU sample stamped t
+belongs to trajectory time t + τ); the lever arm r, the IMU's origin in the body frame (on by
+default, ``--no-lever-arm``); optionally the rotation Q of the IMU axes in the body
+(``--imu-rotation``; BROAD's orientations are already those of the IMU axes, so Q ≈ I there) and the
+lower-triangular scale-and-misalignment matrices T_g, T_a (``--intrinsics``). Every estimated
+parameter gets a standard deviation from the Gauss–Newton matrix at the solution, scaled by the
+a-posteriori variance factor, and the correlation matrix; parameters whose std exceeds
+``POORLY_DETERMINED`` are reported (e.g. a lever arm without rotation). ``--estimate-noise``
+replaces the σ options by estimates from the data (variance-component estimation). Rows with NaN
+(mocap dropouts) are skipped.
+
+Writes DIR/summary.json and PNG plots (trajectory, gyroscope, accelerometer, the accelerometer
+residual with and without the lever-arm terms, residual histograms, convergence). The std assume
+white measurement noise; real residuals are correlated in time (the spline cannot follow every
+vibration), so they are lower bounds of the actual uncertainty.
 """
 
 from __future__ import annotations
@@ -239,6 +256,8 @@ def summarize(problem: est.Problem, result: est.SolverResult, trial: Trial, args
         "gravity": p["gravity"],
         "gravity_norm": float(params["gravity"].norm()),
         "lever_arm_m": p.get("lever_arm"),
+        # The same fit with the lever-arm terms taken out of the accelerometer model (None without one).
+        "accel_rms_without_lever_terms": _rms(lever_arm_residuals(problem)[1]) if "lever_arm" in params else None,
         "iterations": result.num_iterations,
         "seconds": seconds,
         "initial_cost": result.initial_cost,
@@ -543,15 +562,23 @@ def simulation_errors(problem: est.Problem, result: est.SolverResult, truth: dic
     return {"error": errors, "z": z}
 
 
+@torch.no_grad()
+def lever_arm_residuals(problem: est.Problem) -> tuple[torch.Tensor, torch.Tensor]:
+    """The accelerometer residual (M, 3) with the estimated lever arm, and with its terms removed
+    (r = 0, everything else as fitted): what the centripetal and tangential terms explain."""
+    accel = next(res for res in problem.residuals if res.name == "accelerometer")
+    params = problem.parameters
+    with_arm = accel.residuals(problem.spline, params)
+    without = accel.residuals(problem.spline, {**params, "lever_arm": torch.zeros_like(params["lever_arm"])})
+    return with_arm, without
+
+
 def plot_lever_arm(problem: est.Problem, trial: Trial, out: Path) -> str:
-    """The accelerometer residual with the estimated lever arm and with its terms removed (r = 0,
-    everything else as fitted): the centripetal and tangential acceleration the lever arm explains."""
+    """The accelerometer residual with the estimated lever arm and with its terms removed."""
     plt = pyplot()
     accel = next(res for res in problem.residuals if res.name == "accelerometer")
     params = problem.parameters
-    with torch.no_grad():
-        with_arm = accel.residuals(problem.spline, params)
-        without = accel.residuals(problem.spline, {**params, "lever_arm": torch.zeros_like(params["lever_arm"])})
+    with_arm, without = lever_arm_residuals(problem)
     t = (accel.times - trial.time[0]).numpy()
     lever_mm = [round(1e3 * float(v), 1) for v in params["lever_arm"]]
     fig, axes = plt.subplots(2, 1, figsize=(12, 6), gridspec_kw={"height_ratios": (2, 1)})

@@ -139,3 +139,27 @@ def test_compare_runs_the_three_optimizers_on_the_same_cost(tmp_path):
     assert c["adam"]["steps"] == 30 and math.isfinite(c["adam"]["final_cost"])
     assert c["adam"]["final_cost"] > c["lm_analytic"]["final_cost"]
     assert c["adam"]["cost_curve"][-1] < c["adam"]["cost_curve"][0]
+
+
+TRIAL_09 = fit_imu.DEFAULT_DATA.parent / "broad_09_fast_rotation_with_breaks_B_full.csv.gz"
+
+
+def test_lever_arm_in_fast_rotation(tmp_path):
+    """6 s of fast rotation (|ω| ≈ 7 rad/s) from BROAD trial 09: the lever arm comes out at about
+    8 mm along z (an independent numpy least-squares on mocap-differentiated data finds that too)
+    and well determined. Measured: taking its terms out of the fitted model raises the accelerometer
+    residual from 1.09 to 1.18 m/s² RMS. Without a lever arm
+    the fit absorbs them in the trajectory instead: the accelerometer RMS is the same (1.09), but the
+    spline leaves the motion capture (position RMS 0.56 mm instead of 0.24). The accelerometer
+    residual left here is mostly the 25 ms knot spacing, too coarse for this motion (6.25 ms:
+    0.39 m/s², with the same lever arm to 0.3 mm)."""
+    common = ["--data", str(TRIAL_09), "--start", "38", "--duration", "6", "--out", str(tmp_path), "--quiet", "--no-plots"]
+    with_arm = fit_imu.main(common)
+    without = fit_imu.main(common + ["--no-lever-arm"])
+    assert with_arm["converged"] and without["converged"]
+    r = with_arm["lever_arm_m"]
+    assert 0.004 < r[2] < 0.012 and abs(r[0]) < 0.004 and abs(r[1]) < 0.004
+    assert max(with_arm["std"]["lever_arm"]) < 0.002 and not with_arm["poorly_determined"]
+    assert with_arm["position_rms_m"] < 0.6 * without["position_rms_m"]
+    assert with_arm["accel_rms_without_lever_terms"] > 1.05 * with_arm["accel_rms"]
+    assert without["lever_arm_m"] is None and "lever_arm" not in without["std"]
