@@ -732,8 +732,9 @@ class AccelerometerResidual(_ImuResidual):
         R = kind.rotation(out.value)
         return _apply(R.transpose(-1, -2), self._g(params, R))
 
-    def specific_force(self, out: SplineEvaluation, kind: SplineKind, params: dict[str, Tensor]) -> Tensor:
-        """f (M, 3): the specific force at the IMU point in the body frame (before T Qᵀ and the bias)."""
+    def specific_force(self, out, kind: SplineKind, params: dict[str, Tensor]) -> Tensor:
+        """f (M, 3): the specific force at the IMU point in the body frame (before T Qᵀ and the bias), from
+        the spline outputs ``out`` (a :class:`~torchspline.SplineEvaluation` with the acceleration)."""
         f = kind.body_acceleration(out) + self._body_gravity(out, kind, params)
         if self.lever_arm:
             w, w_dot = kind.angular(out.velocity), kind.angular(out.acceleration)
