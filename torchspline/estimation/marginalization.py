@@ -154,11 +154,12 @@ def marginalize(problem: Problem, count: int, rcond: float = 1e-12) -> MarginalP
         raise ValueError(f"can marginalize 1 … {s.num_knots - k} knots of this spline (it must keep k), got {count}")
     kept = k - 1
     reach = count + kept  # knots 0 … reach − 1 are involved
-    for res, lin, _, _ in problem.block_linearizations():
+    blocks = list(problem.block_linearizations())
+    for res, lin, _, _ in blocks:
         last = int(lin.start_index.max()) + lin.knot_jacobian.shape[1] - 1 if len(lin.start_index) else -1
         if not isinstance(res, MarginalPrior) and last >= reach:
             raise ValueError(f"{res.name} reaches knot {last}; the residuals to marginalize must end by knot {reach - 1}")
-    _, normal = problem.linearize()
+    _, normal = problem.assemble(blocks)
     H = normal.dense().numpy()
     g = normal.gradient.numpy()
     n_knots = s.num_knots * D

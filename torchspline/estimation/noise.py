@@ -8,9 +8,13 @@ factor from its own residuals at the solution,
     f_b = r_bᵀ W_b r_b / ρ_b,   ρ_b = n_b − tr(H⁻¹ J_bᵀ W_b J_b)   (the block's redundancy),
 
 rescales W_b ← W_b / f_b and refits, until every f_b is 1 (σ̂_b = σ_b √(Π f_b)). The redundancy
-subtracts what the fit absorbed: a block that pins many variables (here the motion capture, which
-fixes the spline between IMU samples) keeps far fewer than its n_b degrees of freedom, and dividing
-by n_b would underestimate its σ by that much.
+subtracts what the fit absorbed: a block that determines many variables keeps fewer than its n_b
+degrees of freedom (in the simulated test of train.fit_imu the IMU blocks keep 61–64% of theirs),
+and dividing by n_b would underestimate its σ by that much (there by about 20%).
+
+The estimate assumes white noise. Where the residuals are correlated in time and the spline can
+follow part of that (real motion capture at 285 Hz with 25 ms knots), the rounds need not
+converge: the block that the spline follows most closely looks ever less noisy.
 
 The trace is estimated by Hutchinson's estimator, tr(H⁻¹ H_b) ≈ mean_s z_sᵀ H⁻¹ H_b z_s over
 Rademacher probes z_s: H⁻¹ H_b has eigenvalues in [0, 1], so its trace t_b is estimated with a
@@ -52,7 +56,7 @@ def block_redundancies(problem: Problem, probes: int = 32, seed: int = 0) -> tup
     Raises :class:`~.normal_equations.NotPositiveDefinite` if H is singular.
     """
     blocks = list(problem.block_linearizations())
-    _, normal = problem.linearize()
+    _, normal = problem.assemble(blocks)
     g = torch.Generator().manual_seed(seed)
     Z = torch.randint(0, 2, (problem.num_variables, probes), generator=g).to(torch.float64) * 2 - 1
     U = normal.inverse_times(Z)

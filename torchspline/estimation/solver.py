@@ -218,10 +218,16 @@ class Problem:
     @torch.no_grad()
     def linearize(self, jacobians: str = "analytic", method: str = "recursive") -> tuple[float, BandedNormalEquations]:
         """The cost and the (robustly reweighted) normal equations at the current estimate."""
+        return self.assemble(self.block_linearizations(jacobians, method))
+
+    @torch.no_grad()
+    def assemble(self, blocks) -> tuple[float, BandedNormalEquations]:
+        """The cost and the normal equations from :meth:`block_linearizations` (e.g. kept as a list
+        by a caller that needs the blocks too)."""
         s = self.spline
         normal = BandedNormalEquations(s.num_knots, self.knot_dim, s.order, self.num_extra)
         cost = 0.0
-        for res, lin, extra, weight in self.block_linearizations(jacobians, method):
+        for res, lin, extra, weight in blocks:
             cost += 0.5 * float(res.loss.rho(res.squared_norms(lin.residual)).sum())
             normal.add(lin.start_index, lin.knot_jacobian, lin.residual, weight, extra)
         return cost, normal
