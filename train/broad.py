@@ -66,6 +66,17 @@ class Trial:
         return Trial(*(getattr(self, f)[keep] for f in ("time", "gyro", "accel", "quaternion", "position", "movement")))
 
 
+def trim_to_mocap(trial: Trial) -> Trial:
+    """The rows from the first to the last valid motion-capture row: at the ends of a trial where
+    the optical pose is missing (BROAD trial 09 ends with 2.1 s of dropout) nothing but the IMU
+    observes the trajectory, and the last knots of a fine spline would not be determined at all."""
+    valid = torch.nonzero(trial.mocap_valid).flatten()
+    if len(valid) == 0:
+        raise ValueError("the trial has no valid motion-capture rows")
+    keep = slice(int(valid[0]), int(valid[-1]) + 1)
+    return Trial(*(getattr(trial, f)[keep] for f in ("time", "gyro", "accel", "quaternion", "position", "movement")))
+
+
 def load_trial(path: str | Path, dtype: torch.dtype = torch.float64) -> Trial:
     """Read a BROAD CSV (optionally .gz). Raises ValueError for missing columns or unsorted times."""
     path = Path(path)

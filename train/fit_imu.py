@@ -49,7 +49,7 @@ import torchspline as ts
 import torchspline.estimation as est
 
 from . import imu_simulation
-from .broad import Trial, initial_knots, load_trial
+from .broad import Trial, initial_knots, load_trial, trim_to_mocap
 from .cli import pyplot, save_figure
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1] / "data" / "broad" / "broad_10_slow_translation_A_30s.csv"
@@ -206,7 +206,14 @@ def uncertainty_summary(problem: est.Problem, result: est.SolverResult) -> dict:
     the parameters whose std exceeds POORLY_DETERMINED."""
     u = result.uncertainty
     if u is None:
-        return {"std": {}, "correlation": None, "variance_factor": None, "poorly_determined": []}
+        unavailable = result.uncertainty_unavailable or "no free extra parameters"
+        return {
+            "std": {},
+            "correlation": None,
+            "variance_factor": None,
+            "poorly_determined": [],
+            "uncertainty_unavailable": unavailable,
+        }
     std = {name: [_finite_or_none(float(v)) for v in sd] for name, sd in u.std.items()}
     poorly = []
     for name, sd in u.std.items():
@@ -687,7 +694,10 @@ def main(argv=None) -> dict:
         trial, truth, noise_truth = simulated_trial(args)
         args.data = f"simulated (seed {args.simulate}, {args.simulate_motion} motion)"
     else:
-        trial = load_trial(args.data).window(args.start, args.duration)
+        loaded = load_trial(args.data).window(args.start, args.duration)
+        trial = trim_to_mocap(loaded)
+        if len(trial) < len(loaded):
+            print(f"left out {len(loaded) - len(trial)} rows before the first / after the last motion-capture pose")
     problem = build_problem(trial, args)
     initial = copy.deepcopy(problem) if args.compare else None
     print(
@@ -737,6 +747,8 @@ def main(argv=None) -> dict:
         print(f"  std {name:16s} {[None if v is None else float(f'{v:.3g}') for v in sd]}")
     if "sigma" in summary:
         print("  estimated σ          " + ", ".join(f"{n} {v:.4g}" for n, v in summary["sigma"].items()))
+    if summary.get("uncertainty_unavailable"):
+        print(f"  warning: no standard deviations: {summary['uncertainty_unavailable']}")
     for warning in summary["poorly_determined"]:
         print(f"  warning: poorly determined by this data: {warning}")
     if truth is not None:

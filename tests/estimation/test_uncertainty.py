@@ -105,3 +105,21 @@ def test_a_direction_without_information_is_reported_undetermined():
     H = normal.dense()
     expected = torch.linalg.inv(H[:-1, :-1])[-1, -1]
     assert float(cov[0, 0]) == pytest.approx(float(expected), rel=1e-9)
+
+
+def test_undetermined_knots_leave_no_uncertainty_and_say_why():
+    """Measurements on the first half only: LM (damped) still converges, but the knots at the end
+    are not determined, so there is no covariance of the parameters; the result says why."""
+    problem, _ = _gyro_bias_problem(0)
+    spline = problem.spline
+    early = [type(r) for r in problem.residuals]
+    t = problem.residuals[0].times
+    half = t < spline.t0 + 0.4 * (spline.t_max - spline.t0)
+    residuals = [
+        est.GyroscopeResidual(t[half], problem.residuals[0].measured[half], bias="b", information=1e4),
+        est.OrientationResidual(t[half], problem.residuals[1].measured[half], information=2500.0),
+    ]
+    assert early == [est.GyroscopeResidual, est.OrientationResidual]
+    result = est.solve(est.Problem(spline, residuals, {"b": torch.zeros(3, dtype=F64)}))
+    assert result.uncertainty is None and result.std == {}
+    assert "not all determined" in result.uncertainty_unavailable

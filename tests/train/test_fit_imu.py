@@ -163,3 +163,13 @@ def test_lever_arm_in_fast_rotation(tmp_path):
     assert with_arm["position_rms_m"] < 0.6 * without["position_rms_m"]
     assert with_arm["accel_rms_without_lever_terms"] > 1.05 * with_arm["accel_rms"]
     assert without["lever_arm_m"] is None and "lever_arm" not in without["std"]
+
+
+def test_rows_outside_the_motion_capture_are_left_out(tmp_path):
+    """A trial that starts and ends without optical poses (trial 09 ends with 2.1 s of dropout):
+    the fit spans the motion capture only, so every knot is observed and the std are reported."""
+    path = _window_csv(tmp_path, 2.0, nan_rows=(0, 1, 2, -1, -2))
+    trial = broad.trim_to_mocap(broad.load_trial(path))
+    assert len(trial) == len(broad.load_trial(path)) - 5 and bool(trial.mocap_valid[[0, -1]].all())
+    summary = fit_imu.main(["--data", str(path), "--out", str(tmp_path / "o"), "--quiet", "--no-plots"])
+    assert summary["rows"] == len(trial) and summary["std"] and "uncertainty_unavailable" not in summary

@@ -327,6 +327,7 @@ class SolverResult:
     converged: bool = False
     seconds: float = 0.0
     uncertainty: ParameterUncertainty | None = None
+    uncertainty_unavailable: str = ""  # why there is no uncertainty although it was asked for
 
     @property
     def std(self) -> dict[str, Tensor]:
@@ -464,18 +465,19 @@ def solve(
         result.termination = f"reached max_iterations = {max_iterations}"
     result.cost = cost
     if covariance and problem.num_extra:
-        result.uncertainty = parameter_uncertainty(problem, normal, cost)
+        try:
+            result.uncertainty = parameter_uncertainty(problem, normal, cost)
+        except NotPositiveDefinite as error:
+            result.uncertainty_unavailable = f"the knots are not all determined by the measurements ({error})"
     result.seconds = time.perf_counter() - started
     return result
 
 
-def parameter_uncertainty(problem: Problem, normal: BandedNormalEquations, cost: float) -> ParameterUncertainty | None:
+def parameter_uncertainty(problem: Problem, normal: BandedNormalEquations, cost: float) -> ParameterUncertainty:
     """The :class:`ParameterUncertainty` of the problem's free extra parameters from the normal
-    equations at the solution; None if the knots themselves are not determined."""
-    try:
-        cov, observable = normal.extra_covariance()
-    except NotPositiveDefinite:
-        return None
+    equations at the solution. Raises :class:`NotPositiveDefinite` if the knots themselves are not
+    all determined (their block of JᵀWJ is singular: knots without measurements)."""
+    cov, observable = normal.extra_covariance()
     redundancy = problem.num_observations - problem.num_variables
     factor = 2 * cost / redundancy if redundancy > 0 else math.nan
     scaled = cov * factor if math.isfinite(factor) else cov
