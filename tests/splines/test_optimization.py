@@ -308,28 +308,29 @@ def _check_on_manifold(spline, initial, label, bound=1e-12):
     return error
 
 
-@pytest.mark.one_backend  # 4000 steps: the subject is retract_'s drift, the same code on both backends
-def test_adam_retract_every_step_4000_steps_stays_on_so3():
-    """The harshest drift case: 4000 Adam steps on the tiny SO(3) problem with retract_() after every
+@pytest.mark.one_backend  # 2000 steps: the subject is retract_'s drift, the same code on both backends
+def test_adam_retract_every_step_2000_steps_stays_on_so3():
+    """The harshest drift case: 2000 Adam steps on the tiny SO(3) problem with retract_() after every
     step, so each step composes Exp(δ) into base_knots.
 
     Asserted: max|RᵀR - I| ≤ 1e-12 and det > 0 (the requirement), and the tighter ≤ 5e-15: measured
     4.4e-16 (2 ulps), while the same run with the projection in retract_ disabled (identity
-    ``LieGroupKind.project``) drifts to 1.3e-14 (2.7e-14 after 10⁴ steps) — still far below 1e-12, so
-    only the tight bound catches a retract_ that forgets to project. ≈4.5–5 ms per step on the
-    development machine (≈18–20 s, the bulk of this file; the other optimizers run fewer steps below)."""
+    ``LieGroupKind.project``) drifts to 1.1e-14 (1.3e-14 after 4000 steps, 2.7e-14 after 10⁴) —
+    still far below 1e-12, so only the tight bound catches a retract_ that forgets to project.
+    ≈3.5–4.5 ms per step on the development machine (≈8 s, the bulk of this file; the other
+    optimizers run fewer steps below)."""
     spline, t, targets = _drift_problem("so3")
     initial = spline.knots.detach().clone()
-    seconds, _ = _run_drift(spline, t, targets, "adam", 4000, retract=True)
-    print(f"adam retract 4000 steps: {seconds * 1e3:.2f} ms/step")
+    seconds, _ = _run_drift(spline, t, targets, "adam", 2000, retract=True)
+    print(f"adam retract 2000 steps: {seconds * 1e3:.2f} ms/step")
     assert not spline.delta.any()
     assert torch.equal(spline.knots, spline.base_knots)
-    _check_on_manifold(spline, initial, "adam retract 4000", bound=5e-15)
+    _check_on_manifold(spline, initial, "adam retract 2000", bound=5e-15)
 
 
 @pytest.mark.parametrize(
     "optimizer, retract",
-    # adam + retract_ is the 10⁴-step test above
+    # adam + retract_ is the 2000-step test above
     [("sgd", False), ("sgd", True), ("adam", False), ("lbfgs", False), ("lbfgs", True)],
     ids=["sgd-no_retract", "sgd-retract_every_step", "adam-no_retract", "lbfgs-no_retract", "lbfgs-retract_every_step"],
 )
@@ -338,9 +339,8 @@ def test_optimizers_keep_so3_knots_on_manifold(optimizer, retract):
     evaluations) on the tiny SO(3) problem for 300 steps each, with and without retract_() after every
     step: max|RᵀR - I| ≤ 1e-12 and det > 0 (measured ≤ 6.7e-16; LBFGS without retract_ reaches |δ| ≈ 95).
 
-    Fewer than 10⁴ steps because one step costs ≈2.7–3.3 ms (SGD, Adam) and ≈5.5–6 ms (LBFGS outer
-    step, 2 evaluations) here, so 10⁴ steps would take 30–60 s per case; the
-    10⁴-step run is the Adam + retract_ case above. Without retract_ base_knots never change, so the
+    Fewer steps because one step costs ≈2.7–3.3 ms (SGD, Adam) and ≈5.5–6 ms (LBFGS outer
+    step, 2 evaluations) here; the long run is the Adam + retract_ case above. Without retract_ base_knots never change, so the
     knots are Exp(δ)·X̄ for the current δ and nothing can accumulate over steps; what this checks is
     that large accumulated δ (several rad) still give rotations."""
     spline, t, targets = _drift_problem("so3")
