@@ -1,16 +1,21 @@
 """Least-squares problems over a spline's knots plus extra parameters, and their solvers.
 
 :class:`Problem` holds the spline (its knots are the main variables), named extra parameters
-(biases, gravity, time offsets: Euclidean vectors) and residual blocks. :func:`solve` runs
-Levenberg–Marquardt (or Gauss–Newton) on it:
+(biases, gravity, time offsets, a sensor's lever arm, rotation and intrinsics) and residual blocks.
+:func:`solve` runs Levenberg–Marquardt (or Gauss–Newton) on it:
 
-- knots are updated on the manifold with left steps X ← Exp(δ) X (R^d: p ← p + δ), extras additively;
+- knots are updated on the manifold with left steps X ← Exp(δ) X (R^d: p ← p + δ), extras by the
+  retraction of their space (:mod:`.parameters`: vectors additively, a direction of fixed length on
+  its sphere, a rotation by a left step);
 - the normal equations are block-banded in the knots and solved by banded Cholesky with the extras
   eliminated by a Schur complement (:mod:`.normal_equations`), never a dense N×N system;
 - Jacobians are the analytic O(k) blocks (``jacobians="analytic"``), or come from torch's forward-mode
   autograd (``jacobians="autograd"``, :mod:`.autodiff`) through the recursive or the product-rule
   derivatives (``method``) — the baselines of the simulated experiment;
-- robust losses are applied by iteratively reweighted least squares.
+- robust losses are applied by iteratively reweighted least squares;
+- at the solution, the extra parameters' covariance (the inverse of the Schur complement, scaled by
+  the a-posteriori variance factor) gives their standard deviations and correlations
+  (:class:`ParameterUncertainty`).
 
 Levenberg–Marquardt follows Nielsen's damping update (Madsen, Nielsen & Tingleff, "Methods for
 non-linear least squares problems", 2004, §3.2) with Marquardt's diagonal scaling.
@@ -44,8 +49,8 @@ class Problem:
         spline: an unbatched spline (batch shape ()); its knots are updated in place by the solver.
             A trainable spline's pending step is folded in first (``retract_``).
         residuals: residual blocks (:mod:`.residuals`).
-        parameters: name → initial value (a 1-D tensor, e.g. (3,) biases, (1,) time offset). Every
-            name a residual refers to must be here.
+        parameters: name → initial value (e.g. (3,) biases, (1,) time offset, (3, 3) a rotation).
+            Every name a residual refers to must be here.
         fixed: names of parameters to hold constant.
         spaces: name → the space a parameter lives on (:mod:`.parameters`): an
             :class:`~.parameters.Euclidean` vector (the default), a :class:`~.parameters.Sphere`
