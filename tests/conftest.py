@@ -168,6 +168,7 @@ BOTH_BACKEND_SUITES = (
     "tests/reliability/test_determinism.py",
     "tests/estimation/test_residual_jacobians.py",
     "tests/estimation/test_residual_values.py",
+    "tests/estimation/test_normal_equations.py",  # native: the C++ accumulation (normal_add)
 )
 ONE_BACKEND_MODULES = (
     "tests/splines/test_native.py",  # native against torch in every test

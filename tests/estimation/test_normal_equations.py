@@ -3,6 +3,7 @@
 import pytest
 import torch
 
+import torchspline as ts
 import torchspline.estimation as est
 
 F64 = torch.float64
@@ -151,3 +152,57 @@ def test_adding_an_empty_block_is_a_no_op(E):
         torch.zeros(0, m, E, dtype=F64) if E else None,
     )
     assert torch.count_nonzero(normal.dense()) == 0 and torch.count_nonzero(normal.gradient) == 0
+
+
+needs_native = pytest.mark.skipif(not ts.native_available(), reason="the native kernels are not built")
+
+
+@pytest.mark.one_backend  # native against torch inside the test
+@needs_native
+@pytest.mark.parametrize("E", [0, 3])
+@pytest.mark.parametrize("layout", ["sorted", "unsorted"])
+@pytest.mark.parametrize("threads", [1, 2])
+def test_native_accumulation_equals_the_torch_path(E, layout, threads):
+    """The C++ normal_add (per-segment sums, structural zeros skipped, per-thread windows) against
+    the torch path, with shared and per-residual weights, several residuals per segment, and a
+    block whose translation columns are all zero (like a gyroscope on an SO(3)×R³ spline)."""
+    N, D, k, m, M = 40, 6, 4, 3, 3000
+    start, J, r, W, extra = random_blocks(N, D, k, E, M, m, seed=3)
+    if layout == "sorted":
+        order = torch.argsort(start, stable=True)
+        start, J, r, W = start[order], J[order], r[order], W[order]
+        extra = extra[order] if E else None
+    J[:, :, :, :3] = 0.0  # structural zeros: only the rotation tangents are touched
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        results = {}
+        for backend in ("native", "torch"):
+            ts.set_kernels(backend)
+            normal = est.BandedNormalEquations(N, D, k, E)
+            normal.add(start, J, r, W, extra)
+            normal.add(start[:100], J[:100], r[:100], W[:1], extra[:100] if E else None)  # shared W
+            results[backend] = normal
+    finally:
+        torch.set_num_threads(previous)
+        ts.set_kernels("native")
+    a, b = results["native"], results["torch"]
+    for name in ("band", "B", "C", "g_knots", "g_extra"):
+        x, y = getattr(a, name), getattr(b, name)
+        scale = float(y.abs().max().clamp_min(1)) if y.numel() else 1.0
+        assert x.shape == y.shape and torch.allclose(x, y, rtol=1e-12, atol=1e-12 * scale), name
+
+
+@pytest.mark.one_backend
+@needs_native
+def test_native_accumulation_rejects_bad_input():
+    N, D, k, m = 8, 3, 4, 2
+    start, J, r, W, _ = random_blocks(N, D, k, 0, 10, m, seed=1)
+    ts.set_kernels("native")
+    normal = est.BandedNormalEquations(N, D, k, 0)
+    bad = start.clone()
+    bad[0] = N - k + 1  # its last knot would be N
+    with pytest.raises(RuntimeError, match="outside"):
+        normal.add(bad, J, r, W)
+    with pytest.raises(RuntimeError, match="W must be"):
+        normal.add(start, J, r, W[:, :1, :1].contiguous())

@@ -9,6 +9,13 @@ parameters (biases, gravity, time offsets) couple to every knot; they form a den
     H = [[A, B], [Bᵀ, C]],   A (ND × ND) banded,  B (ND × E),  C (E × E),
 
 which is eliminated by the Schur complement S = C − Bᵀ A⁻¹ B (E × E, small).
+
+Accumulation: with the native kernels (``ts.get_kernels() == "native"``, built) a residual block
+is added by the C++ operator ``torch.ops.torchspline.normal_add`` (torchspline/csrc/normal_equations.cpp):
+per residual only the products it needs, summed per segment before they touch the band, for the
+columns that are not structurally zero (e.g. a gyroscope on an SO(3)×R³ spline touches only the
+rotation tangents) — no (M, kD, kD) intermediate. Otherwise, and as its test oracle, the torch
+path forms each residual's dense kD × kD block and scatters it with ``index_add_``.
 """
 
 from __future__ import annotations
@@ -17,6 +24,8 @@ import numpy as np
 import scipy.linalg
 import torch
 from torch import Tensor
+
+from ..splines import _native, kernels
 
 
 class NotPositiveDefinite(RuntimeError):
@@ -56,6 +65,9 @@ class BandedNormalEquations:
         M, k, m, D = knot_jacobian.shape
         if M == 0:  # e.g. a block whose rows were all dropped as non-finite
             return
+        if self._native(knot_jacobian):
+            self._add_native(start, knot_jacobian, residual, weight, extra_jacobian)
+            return
         J = knot_jacobian.to(dtype).permute(0, 2, 1, 3).reshape(M, m, k * D)  # columns: knot-major
         Jt = J.transpose(1, 2).contiguous()  # batched matmul is ~50x slower on the transposed view
         W = weight.to(dtype)
@@ -72,6 +84,34 @@ class BandedNormalEquations:
             self.B.index_add_(0, cols, (WJ.transpose(1, 2) @ Je).reshape(-1, self.E))
             self.C += torch.einsum("mae,maf->ef", Je, W @ Je)
             self.g_extra += torch.einsum("mae,ma->e", Je, Wr)
+
+    def _native(self, knot_jacobian: Tensor) -> bool:
+        return (
+            _native.AVAILABLE
+            and kernels.get_kernels() == "native"
+            and self.band.dtype == torch.float64
+            and knot_jacobian.device.type == "cpu"
+        )
+
+    def _add_native(self, start, knot_jacobian, residual, weight, extra_jacobian) -> None:
+        f64 = torch.float64
+        J = knot_jacobian.to(f64).contiguous()
+        # The local columns j·D + d that some residual uses (structural zeros are skipped).
+        columns = torch.nonzero(J.abs().amax(dim=(0, 2)).reshape(-1) > 0).flatten()
+        Je = extra_jacobian.to(f64).contiguous() if extra_jacobian is not None and self.E else J.new_zeros(0)
+        torch.ops.torchspline.normal_add(
+            self.band,
+            self.B,
+            self.C,
+            self.g_knots,
+            self.g_extra,
+            start.to(torch.long).contiguous(),
+            J,
+            Je,
+            residual.to(f64).contiguous(),
+            weight.to(f64).contiguous(),
+            columns,
+        )
 
     @property
     def gradient(self) -> Tensor:

@@ -1,0 +1,215 @@
+// torch custom operator torchspline::normal_add: adds one residual block's Jᵀ W J and Jᵀ W r to
+// the block-banded normal equations of torchspline/estimation/normal_equations.py, in place.
+//
+// Layout (float64, contiguous): band (kD, N·D) in LAPACK's lower band layout (band[i − j, j] = A[i, j]),
+// B (N·D, E), C (E, E), g_knots (N·D), g_extra (E); per residual: start (M,) its first knot,
+// J (M, k, m, D) its knot blocks, Je (M, m, E) its extra-parameter Jacobian (empty when E = 0),
+// r (M, m), W (1 or M, m, m) symmetric. columns: the local columns j·D + d (increasing) that are
+// not zero for every residual — e.g. a gyroscope on an SO(3)×R³ spline never touches the
+// translation tangents — so that only their products are formed.
+//
+// The arithmetic is the block's own: per residual m × |columns| products for W J, |columns|²/2 · m
+// for Jᵀ W J, never a (M, kD, kD) intermediate. Residuals of one segment (same start: consecutive
+// when the measurements are sorted by time) are summed into a small local block first, and that is
+// added to the band once per segment. Threads: each takes a fixed contiguous share of the residuals
+// and sums into a private window of the band covering the knots its share touches; the windows are
+// added to the band afterwards in thread order, so results are the same from run to run for a
+// given thread count.
+#include <ATen/core/Tensor.h>
+#include <ATen/ops/zeros.h>
+#include <torch/library.h>
+
+#include <algorithm>
+#include <vector>
+
+#include "parallel.h"
+
+namespace torchspline {
+namespace native {
+namespace {
+
+using at::Tensor;
+
+void check_f64(const Tensor& x, int64_t dim, const char* name) {
+  TORCH_CHECK(x.device().is_cpu(), "torchspline normal_add: ", name, " must be on the CPU");
+  TORCH_CHECK(x.scalar_type() == at::kDouble, "torchspline normal_add: ", name, " must be float64, got ", x.scalar_type());
+  TORCH_CHECK(x.dim() == dim, "torchspline normal_add: ", name, " must have ", dim, " dimensions, got ", x.dim());
+  TORCH_CHECK(x.is_contiguous(), "torchspline normal_add: ", name, " must be contiguous");
+}
+
+// One participant's sums: a window of the band (and of B and g_knots) from knot `first`, and its
+// own C and g_extra.
+struct Window {
+  int64_t first = 0, knots = 0;
+  std::vector<double> band, B, g, C, ge;
+};
+
+void normal_add(Tensor band, Tensor B, Tensor C, Tensor g_knots, Tensor g_extra, const Tensor& start, const Tensor& J,
+                const Tensor& Je, const Tensor& r, const Tensor& W, const Tensor& columns) {
+  check_f64(band, 2, "band");
+  check_f64(B, 2, "B");
+  check_f64(C, 2, "C");
+  check_f64(g_knots, 1, "g_knots");
+  check_f64(g_extra, 1, "g_extra");
+  check_f64(J, 4, "J");
+  check_f64(r, 2, "r");
+  check_f64(W, 3, "W");
+  TORCH_CHECK(start.scalar_type() == at::kLong && start.dim() == 1 && start.is_contiguous(), "torchspline normal_add: start must be a contiguous long vector");
+  TORCH_CHECK(columns.scalar_type() == at::kLong && columns.dim() == 1 && columns.is_contiguous(), "torchspline normal_add: columns must be a contiguous long vector");
+  const int64_t M = J.size(0), k = J.size(1), m = J.size(2), D = J.size(3), kD = k * D;
+  const int64_t n = band.size(1), E = C.size(0);
+  TORCH_CHECK(band.size(0) == kD && n % D == 0, "torchspline normal_add: band must be (k·D, N·D) = (", kD, ", N·", D, ")");
+  TORCH_CHECK(B.size(0) == n && B.size(1) == E && C.size(1) == E && g_knots.size(0) == n && g_extra.size(0) == E,
+              "torchspline normal_add: B, C, g_knots, g_extra do not match the band and E = ", E);
+  TORCH_CHECK(start.size(0) == M && r.size(0) == M && r.size(1) == m, "torchspline normal_add: start (M,) and r (M, m) must match J (M, k, m, D)");
+  TORCH_CHECK((W.size(0) == 1 || W.size(0) == M) && W.size(1) == m && W.size(2) == m, "torchspline normal_add: W must be (1 or M, m, m)");
+  const bool extra = E > 0 && Je.numel() > 0;
+  if (extra) {
+    check_f64(Je, 3, "Je");
+    TORCH_CHECK(Je.size(0) == M && Je.size(1) == m && Je.size(2) == E, "torchspline normal_add: Je must be (M, m, E)");
+  }
+  const int64_t nc = columns.size(0);
+  const int64_t* col = columns.data_ptr<int64_t>();
+  for (int64_t a = 0; a < nc; ++a)
+    TORCH_CHECK(col[a] >= 0 && col[a] < kD && (a == 0 || col[a] > col[a - 1]), "torchspline normal_add: columns must be increasing in [0, k·D)");
+  const int64_t N = n / D;
+  const int64_t* s = start.data_ptr<int64_t>();
+  for (int64_t i = 0; i < M; ++i)
+    TORCH_CHECK(s[i] >= 0 && s[i] + k <= N, "torchspline normal_add: residual ", i, " starts at knot ", s[i], ", outside 0 … ", N - k);
+  if (M == 0 || nc == 0) return;
+
+  const double* Jp = J.data_ptr<double>();
+  const double* Jep = extra ? Je.data_ptr<double>() : nullptr;
+  const double* rp = r.data_ptr<double>();
+  const double* Wp = W.data_ptr<double>();
+  const bool shared_W = W.size(0) == 1;
+
+  const int64_t participants = participants_for(M / 2048 + 1);
+  std::vector<Window> windows(participants);
+  for (int64_t p = 0; p < participants; ++p) {
+    const int64_t lo = p * M / participants, hi = (p + 1) * M / participants;
+    const auto [mn, mx] = std::minmax_element(s + lo, s + hi);
+    Window& w = windows[p];
+    w.first = lo < hi ? *mn : 0;
+    w.knots = lo < hi ? *mx - *mn + k : 0;
+    w.band.assign(kD * w.knots * D, 0.0);
+    w.B.assign(w.knots * D * E, 0.0);
+    w.g.assign(w.knots * D, 0.0);
+    w.C.assign(E * E, 0.0);
+    w.ge.assign(E, 0.0);
+  }
+
+  run_blocks_static(participants, [&](int64_t, int64_t p) {
+    const int64_t lo = p * M / participants, hi = (p + 1) * M / participants;
+    Window& w = windows[p];
+    const int64_t width = w.knots * D;  // columns of the window
+    std::vector<double> L(m * nc), WL(m * nc), wr(m), WJe(extra ? m * E : 0);
+    std::vector<double> H(nc * nc, 0.0), gk(nc, 0.0), Bk(extra ? nc * E : 0, 0.0);
+    int64_t current = -1;
+    auto flush = [&]() {
+      if (current < 0) return;
+      const int64_t base = (current - w.first) * D;  // the segment's first column in the window
+      for (int64_t b = 0; b < nc; ++b) {
+        for (int64_t a = b; a < nc; ++a) w.band[(col[a] - col[b]) * width + base + col[b]] += H[a * nc + b];
+        w.g[base + col[b]] += gk[b];
+        for (int64_t e = 0; e < (extra ? E : 0); ++e) w.B[(base + col[b]) * E + e] += Bk[b * E + e];
+      }
+      std::fill(H.begin(), H.end(), 0.0);
+      std::fill(gk.begin(), gk.end(), 0.0);
+      std::fill(Bk.begin(), Bk.end(), 0.0);
+    };
+    for (int64_t i = lo; i < hi; ++i) {
+      if (s[i] != current) {
+        flush();
+        current = s[i];
+      }
+      const double* Ji = Jp + i * kD * m;  // (k, m, D)
+      const double* Wi = Wp + (shared_W ? 0 : i * m * m);
+      const double* ri = rp + i * m;
+      for (int64_t c = 0; c < m; ++c)
+        for (int64_t a = 0; a < nc; ++a) {
+          const int64_t j = col[a] / D, d = col[a] % D;
+          L[c * nc + a] = Ji[(j * m + c) * D + d];
+        }
+      for (int64_t c = 0; c < m; ++c) {
+        double acc = 0.0;
+        for (int64_t e = 0; e < m; ++e) acc += Wi[c * m + e] * ri[e];
+        wr[c] = acc;
+        for (int64_t a = 0; a < nc; ++a) {
+          double v = 0.0;
+          for (int64_t e = 0; e < m; ++e) v += Wi[c * m + e] * L[e * nc + a];
+          WL[c * nc + a] = v;
+        }
+      }
+      for (int64_t a = 0; a < nc; ++a) {
+        for (int64_t b = 0; b <= a; ++b) {
+          double v = 0.0;
+          for (int64_t c = 0; c < m; ++c) v += L[c * nc + a] * WL[c * nc + b];
+          H[a * nc + b] += v;
+        }
+        double v = 0.0;
+        for (int64_t c = 0; c < m; ++c) v += L[c * nc + a] * wr[c];
+        gk[a] += v;
+      }
+      if (extra) {
+        const double* Jei = Jep + i * m * E;
+        for (int64_t c = 0; c < m; ++c)
+          for (int64_t e = 0; e < E; ++e) {
+            double v = 0.0;
+            for (int64_t f = 0; f < m; ++f) v += Wi[c * m + f] * Jei[f * E + e];
+            WJe[c * E + e] = v;
+          }
+        for (int64_t a = 0; a < nc; ++a)
+          for (int64_t e = 0; e < E; ++e) {
+            double v = 0.0;
+            for (int64_t c = 0; c < m; ++c) v += WL[c * nc + a] * Jei[c * E + e];
+            Bk[a * E + e] += v;
+          }
+        for (int64_t e = 0; e < E; ++e) {
+          for (int64_t f = 0; f < E; ++f) {
+            double v = 0.0;
+            for (int64_t c = 0; c < m; ++c) v += Jei[c * E + e] * WJe[c * E + f];
+            w.C[e * E + f] += v;
+          }
+          double v = 0.0;
+          for (int64_t c = 0; c < m; ++c) v += Jei[c * E + e] * wr[c];
+          w.ge[e] += v;
+        }
+      }
+    }
+    flush();
+  });
+
+  double* bp = band.data_ptr<double>();
+  double* Bp = B.data_ptr<double>();
+  double* Cp = C.data_ptr<double>();
+  double* gp = g_knots.data_ptr<double>();
+  double* gep = g_extra.data_ptr<double>();
+  for (const Window& w : windows) {
+    const int64_t width = w.knots * D, base = w.first * D;
+    for (int64_t o = 0; o < kD; ++o) {
+      // Offset o of window column c is A[base + c + o, base + c]; entries past the matrix are zero.
+      const int64_t count = std::min(width, n - base);
+      for (int64_t c = 0; c < count; ++c) bp[o * n + base + c] += w.band[o * width + c];
+    }
+    for (int64_t c = 0; c < width; ++c) {
+      gp[base + c] += w.g[c];
+      for (int64_t e = 0; e < E; ++e) Bp[(base + c) * E + e] += w.B[c * E + e];
+    }
+    for (int64_t e = 0; e < E * E; ++e) Cp[e] += w.C[e];
+    for (int64_t e = 0; e < E; ++e) gep[e] += w.ge[e];
+  }
+}
+
+}  // namespace
+
+TORCH_LIBRARY_FRAGMENT(torchspline, m) {
+  m.def(
+      "normal_add(Tensor(a!) band, Tensor(b!) B, Tensor(c!) C, Tensor(d!) g_knots, Tensor(e!) g_extra, Tensor start, "
+      "Tensor J, Tensor Je, Tensor r, Tensor W, Tensor columns) -> ()");
+}
+
+TORCH_LIBRARY_IMPL(torchspline, CPU, m) { m.impl("normal_add", &normal_add); }
+
+}  // namespace native
+}  // namespace torchspline
