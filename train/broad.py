@@ -6,6 +6,7 @@ A. Cereatti, T. Seel, Data 6(7):72, 2021), CC BY 4.0.
 
 from __future__ import annotations
 
+import gzip
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -66,6 +67,24 @@ class Trial:
         return Trial(*(getattr(self, f)[keep] for f in ("time", "gyro", "accel", "quaternion", "position", "movement")))
 
 
+def write_trial(trial: Trial, path: str | Path) -> None:
+    """Write a trial in the BROAD CSV format (the columns of :data:`COLUMNS` and ``movement``;
+    gzip-compressed if the name ends in .gz). NaN rows stay "nan"."""
+    names = [c for cols in COLUMNS.values() for c in cols] + ["movement"]
+    data = torch.cat(
+        (
+            trial.time[:, None],
+            trial.gyro,
+            trial.accel,
+            trial.quaternion,
+            trial.position,
+            trial.movement[:, None].to(trial.time.dtype),
+        ),
+        dim=1,
+    ).numpy()
+    np.savetxt(path, data, fmt="%.10g", delimiter=",", header=",".join(names), comments="")
+
+
 def trim_to_mocap(trial: Trial) -> Trial:
     """The rows from the first to the last valid motion-capture row: at the ends of a trial where
     the optical pose is missing (BROAD trial 09 ends with 2.1 s of dropout) nothing but the IMU
@@ -82,19 +101,23 @@ def load_trial(path: str | Path, dtype: torch.dtype = torch.float64) -> Trial:
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no such data file: {path}")
-    table = np.genfromtxt(path, delimiter=",", names=True, dtype=np.float64)
-    names = set(table.dtype.names or ())
+    opener = gzip.open if path.suffix == ".gz" else open
+    with opener(path, "rt") as f:
+        header = f.readline().strip().split(",")
     needed = [c for cols in COLUMNS.values() for c in cols] + ["movement"]
-    missing = [c for c in needed if c not in names]
+    missing = [c for c in needed if c not in header]
     if missing:
         raise ValueError(f"{path} lacks the BROAD columns {missing}")
-    column = lambda cols: torch.as_tensor(np.stack([table[c] for c in cols], axis=-1), dtype=dtype)  # noqa: E731
+    # np.loadtxt parses in C (an hour at 285.714 Hz, a million rows, in seconds); "nan" fields are dropouts.
+    table = np.loadtxt(path, delimiter=",", skiprows=1, dtype=np.float64, ndmin=2)
+    index = {name: i for i, name in enumerate(header)}
+    column = lambda cols: torch.as_tensor(table[:, [index[c] for c in cols]], dtype=dtype)  # noqa: E731
     time = column(COLUMNS["time"])[:, 0]
     if not bool(torch.isfinite(time).all()):
         raise ValueError(f"{path}: the time column t_s has non-finite entries")
     if bool((time.diff() <= 0).any()):
         raise ValueError(f"{path}: times are not strictly increasing")
-    movement = torch.as_tensor(np.nan_to_num(table["movement"]) > 0.5)
+    movement = torch.as_tensor(np.nan_to_num(table[:, index["movement"]]) > 0.5)
     return Trial(
         time,
         column(COLUMNS["gyro"]),

@@ -317,7 +317,12 @@ def progress_callback(total: int, enabled: bool, label: str = "analytic"):
 
     def update(log):
         bar.update(1)
-        bar.set_postfix(cost=f"{log.cost:.6g}", damping=f"{log.damping:.1e}", step=f"{log.step_norm:.1e}")
+        bar.set_postfix(
+            cost=f"{log.cost:.6g}",
+            damping=f"{log.damping:.1e}",
+            solve=f"{log.solve_seconds:.2f}s",
+            linearize=f"{log.linearize_seconds + log.cost_seconds:.2f}s",
+        )
 
     return update, bar.close
 
@@ -335,6 +340,17 @@ def fit(problem: est.Problem, args, jacobians: str = "analytic", progress: bool 
     seconds = time.perf_counter() - tic
     close()
     return result, seconds
+
+
+def pose_prefit(problem: est.Problem, args) -> est.SolverResult:
+    """The spline fitted to the motion capture alone (orientation and position blocks, no
+    parameters), in place: the starting point of the full fit (``--init poses``). The knots start at
+    the nearest mocap samples, so the first full iterations would otherwise spend themselves on the
+    trajectory, and how many they need grows with the recording."""
+    poses = [res for res in problem.residuals if res.name in ("orientation", "position")]
+    return est.solve(
+        est.Problem(problem.spline, poses), max_iterations=args.init_iterations, function_tolerance=1e-6, covariance=False
+    )
 
 
 def fit_with_noise_estimation(problem: est.Problem, args, progress: bool = True) -> tuple[est.NoiseEstimate, float]:
@@ -645,12 +661,27 @@ def parse_args(argv=None):
     )
     p.add_argument("--noise-rounds", type=int, default=6, help="the most refits of --estimate-noise")
     p.add_argument(
+        "--init",
+        choices=("nearest", "poses"),
+        default="nearest",
+        help="start the knots at the nearest mocap samples, or first fit the spline to the motion capture alone "
+        "(measured: no fewer full iterations on BROAD, see train/RESULTS.md)",
+    )
+    p.add_argument("--init-iterations", type=int, default=10, help="the most LM iterations of --init poses")
+    p.add_argument(
         "--simulate",
         type=int,
         default=None,
         metavar="SEED",
         help="fit a simulated trial with a known calibration instead of --data (train/imu_simulation.py); "
         "summary.json then has the truth and each parameter's error in std",
+    )
+    p.add_argument(
+        "--truth",
+        type=Path,
+        default=None,
+        help="the ground truth of a simulated --data file (train.simulate_imu writes FILE.truth.json): "
+        "summary.json then has each parameter's error in std",
     )
     p.add_argument("--simulate-rate", type=float, default=100.0, help="sample rate of --simulate [Hz]")
     p.add_argument(
@@ -689,11 +720,15 @@ def main(argv=None) -> dict:
     args = parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    truth = None
+    truth, noise_truth = None, None
     if args.simulate is not None:
         trial, truth, noise_truth = simulated_trial(args)
         args.data = f"simulated (seed {args.simulate}, {args.simulate_motion} motion)"
     else:
+        if args.truth is not None:
+            recorded = json.loads(args.truth.read_text())
+            truth = {name: torch.tensor(value, dtype=torch.float64) for name, value in recorded["calibration"].items()}
+            noise_truth = recorded["noise"]
         loaded = load_trial(args.data).window(args.start, args.duration)
         trial = trim_to_mocap(loaded)
         if len(trial) < len(loaded):
@@ -704,13 +739,20 @@ def main(argv=None) -> dict:
         f"{len(trial)} rows ({int((~trial.mocap_valid).sum())} without mocap), {float(trial.time[-1] - trial.time[0]):.2f} s; "
         f"{args.group} spline k={args.order}, dt={args.dt} s, {problem.spline.num_knots} knots, {problem.num_variables} variables"
     )
-    noise = None
+    noise, init = None, None
+    if args.init == "poses":
+        tic = time.perf_counter()
+        init = pose_prefit(problem, args)
+        init_seconds = time.perf_counter() - tic
+        print(f"motion-capture pre-fit: {init.num_iterations} iterations, {init_seconds:.2f} s")
     if args.estimate_noise:
         noise, seconds = fit_with_noise_estimation(problem, args, progress=not args.quiet)
         result = noise.result
     else:
         result, seconds = fit(problem, args, progress=not args.quiet)
     summary = summarize(problem, result, trial, args, seconds, noise)
+    if init is not None:
+        summary["init"] = {"iterations": init.num_iterations, "seconds": init_seconds, "cost": init.cost}
     if truth is not None:
         summary["simulation"] = {
             "truth": {name: value.tolist() for name, value in truth.items() if name in problem.parameters},

@@ -92,10 +92,15 @@ def simulate_trial(
     calibration: Calibration | None = None,
     noise: NoiseLevels | None = None,
     rotation_step: float = 0.5,
+    bias_walk: tuple[float, float] = (0.0, 0.0),
+    dropouts: float = 0.0,
 ) -> tuple[Trial, Calibration, NoiseLevels]:
     """A simulated trial of ``duration`` s at ``rate`` Hz (see the module docstring).
 
     ``rotation_step=0`` gives a trajectory without rotation (the lever arm is then unobservable).
+    bias_walk: random-walk densities of the gyroscope and accelerometer biases (rad/s/√s, m/s²/√s):
+    the biases start at the calibration's and wander (the calibration then holds their mean).
+    dropouts: the fraction of rows without motion capture, in gaps of 5–100 rows.
     Returns (trial, the true calibration, the noise levels used).
     """
     calibration = calibration or Calibration()
@@ -113,6 +118,12 @@ def simulate_trial(
     p_mocap = pose[:, :3, 3] + white(noise.position)
 
     c = calibration
+    # (M, 3) each; drawn only when asked for, so that a trial without them is unchanged.
+    walks = [white(density / math.sqrt(rate)).cumsum(0) if density else torch.zeros(M, 3, dtype=F64) for density in bias_walk]
+    if bias_walk[0] or bias_walk[1]:
+        c.gyro_bias = c.gyro_bias + walks[0].mean(0)  # the constant a fit estimates: the mean bias
+        c.accel_bias = c.accel_bias + walks[1].mean(0)
+        walks = [w - w.mean(0) for w in walks]
     out = truth.evaluate(t + float(c.time_offset), derivatives=2)
     R = out.value[:, :3, :3]
     w, w_dot, p_ddot = out.velocity[:, 3:], out.acceleration[:, 3:], out.acceleration[:, :3]
@@ -120,13 +131,22 @@ def simulate_trial(
     f = (R.transpose(-1, -2) @ (p_ddot + c.gravity).unsqueeze(-1)).squeeze(-1)
     f = f + torch.linalg.cross(w_dot, r) + torch.linalg.cross(w, torch.linalg.cross(w, r))
     Qt = c.imu_rotation.transpose(0, 1)
-    gyro = (_triangular(c.gyro_intrinsics) @ Qt @ w.unsqueeze(-1)).squeeze(-1) + c.gyro_bias + white(noise.gyro)
-    accel = (_triangular(c.accel_intrinsics) @ Qt @ f.unsqueeze(-1)).squeeze(-1) + c.accel_bias + white(noise.accel)
+    gyro = (_triangular(c.gyro_intrinsics) @ Qt @ w.unsqueeze(-1)).squeeze(-1) + c.gyro_bias + walks[0] + white(noise.gyro)
+    accel = (_triangular(c.accel_intrinsics) @ Qt @ f.unsqueeze(-1)).squeeze(-1) + c.accel_bias + walks[1] + white(noise.accel)
+    quaternion = ts.so3.to_quaternion(R_mocap)
+    if dropouts > 0:
+        lost = torch.zeros(M, dtype=torch.bool)
+        while float(lost.float().mean()) < dropouts:
+            first = int(torch.randint(0, M, (1,), generator=g))
+            lost[first : first + int(torch.randint(5, 101, (1,), generator=g))] = True
+        lost[[0, -1]] = False  # the fit spans the motion capture: keep both ends
+        quaternion[lost] = float("nan")
+        p_mocap[lost] = float("nan")
     trial = Trial(
         time=t,
         gyro=gyro,
         accel=accel,
-        quaternion=ts.so3.to_quaternion(R_mocap),
+        quaternion=quaternion,
         position=p_mocap,
         movement=torch.ones(M, dtype=torch.bool),
     )

@@ -84,6 +84,9 @@ class MarginalPrior(Residual):
     def __len__(self) -> int:
         return 1
 
+    def rows(self, index: slice) -> MarginalPrior:
+        return self  # one row: nothing to split
+
     def parameter_names(self):
         return list(self.parameter_reference)
 

@@ -39,6 +39,7 @@ spline (for the accelerometer, the jerk).
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import torch
@@ -272,6 +273,15 @@ class Residual:
 
     def __len__(self) -> int:
         return self.times.shape[0]
+
+    def rows(self, index: slice) -> Residual:
+        """The same block restricted to the measurements ``index`` (a shallow copy sharing the
+        tensors): for linearizing a long block in chunks of bounded memory."""
+        part = copy.copy(self)
+        part.times, part.measured = self.times[index], self.measured[index]
+        if self.information.shape[0] > 1:
+            part.information = self.information[index]
+        return part
 
     def spline_times(self, spline: UniformSpline, params: dict[str, Tensor]) -> Tensor:
         """Measurement times on the spline's clock (t + τ), checked against its valid range."""

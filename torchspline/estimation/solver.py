@@ -128,6 +128,10 @@ class Problem:
         with torch.no_grad():
             spline.retract_()
 
+    # Measurements per linearization chunk: its Jacobians (SO(3)×R³, k = 5: 4096 × 3 blocks of
+    # 5 × 6 × 6 doubles, 3.5 MB) stay in cache, and memory does not grow with the block.
+    LINEARIZE_CHUNK = 4096
+
     @property
     def knot_dim(self) -> int:
         return self.spline.tangent_dim
@@ -191,16 +195,25 @@ class Problem:
         return costs
 
     @torch.no_grad()
-    def block_linearizations(self, jacobians: str = "analytic", method: str = "recursive"):
+    def block_linearizations(self, jacobians: str = "analytic", method: str = "recursive", chunk: int | None = None):
         """Yield (residual, linearization, extra Jacobian (M, m, E) or None, effective weight
         (M or 1, m, m)) per residual block at the current estimate; the parameter Jacobians are
-        w.r.t. the tangent steps and the weight includes the robust loss's reweighting."""
+        w.r.t. the tangent steps and the weight includes the robust loss's reweighting.
+
+        chunk: split blocks into parts of at most this many measurements (each part is yielded on
+        its own), so that the Jacobians held at once are bounded by the chunk, not the block.
+        """
         if jacobians not in JACOBIANS:
             raise ValueError(f"jacobians must be one of {JACOBIANS}, got {jacobians!r}")
         if jacobians == "analytic" and method != "recursive":
             raise ValueError("analytic Jacobians are the recursive ones; use jacobians='autograd' with method='product'")
         s = self.spline
-        for res in self.residuals:
+        parts = (
+            (res.rows(slice(i, i + chunk)) for res in self.residuals for i in range(0, max(len(res), 1), chunk))
+            if chunk
+            else iter(self.residuals)
+        )
+        for res in parts:
             if jacobians == "analytic" or not res.autograd_jacobians:
                 lin = res.linearize(s, self.parameters)
             else:  # forward mode through each parameter's retraction: tangent Jacobians directly
@@ -222,8 +235,9 @@ class Problem:
 
     @torch.no_grad()
     def linearize(self, jacobians: str = "analytic", method: str = "recursive") -> tuple[float, BandedNormalEquations]:
-        """The cost and the (robustly reweighted) normal equations at the current estimate."""
-        return self.assemble(self.block_linearizations(jacobians, method))
+        """The cost and the (robustly reweighted) normal equations at the current estimate, from
+        chunks of at most :attr:`LINEARIZE_CHUNK` measurements (bounded memory; the same sums)."""
+        return self.assemble(self.block_linearizations(jacobians, method, chunk=self.LINEARIZE_CHUNK))
 
     @torch.no_grad()
     def assemble(self, blocks) -> tuple[float, BandedNormalEquations]:
@@ -274,7 +288,9 @@ def _resolve_spaces(spaces, parameters: dict) -> dict[str, ParameterSpace]:
 
 @dataclass
 class IterationLog:
-    """One solver iteration: the cost after it, its change, the step, the damping used, wall time."""
+    """One solver iteration: the cost after it, its change, the step, the damping used, wall time,
+    and how that time split: the damped solve (factorization), the trial cost, the linearization
+    at the accepted step."""
 
     iteration: int
     cost: float
@@ -284,6 +300,9 @@ class IterationLog:
     damping: float
     accepted: bool
     seconds: float
+    solve_seconds: float = 0.0
+    cost_seconds: float = 0.0
+    linearize_seconds: float = 0.0
 
 
 @dataclass
@@ -350,11 +369,15 @@ class SolverResult:
 
     def table(self) -> str:
         """The iteration log as aligned text."""
-        lines = [f"{'iter':>4} {'cost':>14} {'change':>11} {'|step|':>10} {'|grad|max':>10} {'damping':>9} {'ok':>3} {'s':>7}"]
+        lines = [
+            f"{'iter':>4} {'cost':>14} {'change':>11} {'|step|':>10} {'|grad|max':>10} {'damping':>9} {'ok':>3} {'s':>7}"
+            f" {'solve':>6} {'cost':>6} {'lin.':>6}"
+        ]
         for it in self.iterations:
             lines.append(
                 f"{it.iteration:4d} {it.cost:14.8g} {it.cost_change:11.3e} {it.step_norm:10.3e} "
                 f"{it.gradient_max:10.3e} {it.damping:9.2e} {'y' if it.accepted else 'n':>3} {it.seconds:7.3f}"
+                f" {it.solve_seconds:6.3f} {it.cost_seconds:6.3f} {it.linearize_seconds:6.3f}"
             )
         return "\n".join(lines)
 
@@ -431,6 +454,7 @@ def solve(
             if callback:
                 callback(log)
             continue
+        solved = time.perf_counter()
         step_norm = float(h.norm())
         if step_norm / math.sqrt(h.numel()) <= step_tolerance:
             result.termination, result.converged = f"RMS step below {step_tolerance:g}", True
@@ -438,6 +462,7 @@ def solve(
         saved = problem.state()
         problem.apply_step(h)
         new_cost = problem.cost(derivatives)
+        evaluated = time.perf_counter()
         predicted = 0.5 * float(h @ (damping * scale * h - g))  # L(0) − L(h) of the damped model
         gain = (cost - new_cost) / predicted if predicted > 0 else -1.0
         accepted = (not lm and math.isfinite(new_cost)) or (math.isfinite(new_cost) and gain > 0)
@@ -454,7 +479,20 @@ def solve(
             if not lm:
                 raise ValueError("Gauss–Newton step left the valid time range; use Levenberg–Marquardt")
             damping, nu = damping * nu, nu * 2
-        log = IterationLog(iteration, cost, change, step_norm, g_max, damping, accepted, time.perf_counter() - tic)
+        done = time.perf_counter()
+        log = IterationLog(
+            iteration,
+            cost,
+            change,
+            step_norm,
+            g_max,
+            damping,
+            accepted,
+            done - tic,
+            solved - tic,
+            evaluated - solved,
+            done - evaluated,
+        )
         result.iterations.append(log)
         if callback:
             callback(log)

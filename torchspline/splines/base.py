@@ -326,7 +326,8 @@ class UniformSpline(OnTimeGrid, nn.Module):
             tables = self.knot_tables()
             u = self.grid.normalized_time(t.detach(), start)
             blocks = self.kernel.jacobians(tables, start, u, derivatives)
-        blocks = [b / self.dt**r for r, b in enumerate(blocks)]
+        # The kernels' outputs are fresh tensors: scale them in place where they own their memory.
+        blocks = [b if r == 0 else (b.div_(self.dt**r) if b.is_contiguous() else b / self.dt**r) for r, b in enumerate(blocks)]
         batch = blocks[0].shape[:-4]
         start_index = start.expand(*batch, start.shape[-1])
         return SplineJacobians(start_index, *blocks)  # the blocks not computed default to None

@@ -151,11 +151,11 @@ class SplitKernel:
         pos = self.position.jacobians(tables[1], start, u, derivatives)
         blocks = []
         for jr, jp in zip(rot, pos):
-            jr, jp = torch.broadcast_tensors(jr, jp)  # both (*B, M, k, 3, 3)
-            zero = torch.zeros_like(jr)
-            top = torch.cat((jp, zero), dim=-1)  # rows: translation
-            bottom = torch.cat((zero, jr), dim=-1)  # rows: rotation
-            blocks.append(torch.cat((top, bottom), dim=-2))
+            shape = torch.broadcast_shapes(jr.shape, jp.shape)[:-2]  # (*B, M, k)
+            block = jr.new_zeros(*shape, 6, 6)  # block-diagonal: translation rows, then rotation rows
+            block[..., :3, :3] = jp
+            block[..., 3:, 3:] = jr
+            blocks.append(block)
         return blocks
 
     def differentiable(self, knots, start, u, derivatives, method):
