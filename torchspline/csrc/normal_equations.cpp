@@ -6,7 +6,7 @@
 // J (M, k, m, D) its knot blocks, Je (M, m, E) its extra-parameter Jacobian (empty when E = 0),
 // r (M, m), W (1 or M, m, m) symmetric. columns: the local columns j·D + d (increasing) that are
 // not zero for every residual — e.g. a gyroscope on an SO(3)×R³ spline never touches the
-// translation tangents — so that only their products are formed.
+// translation tangents — so that only their products are formed; empty: found by a scan of J.
 //
 // The arithmetic is the block's own: per residual m × |columns| products for W J, |columns|²/2 · m
 // for Jᵀ W J, never a (M, kD, kD) intermediate. Residuals of one segment (same start: consecutive
@@ -20,6 +20,7 @@
 #include <torch/library.h>
 
 #include <algorithm>
+#include <type_traits>
 #include <vector>
 
 #include "parallel.h"
@@ -68,8 +69,24 @@ void normal_add(Tensor band, Tensor B, Tensor C, Tensor g_knots, Tensor g_extra,
     check_f64(Je, 3, "Je");
     TORCH_CHECK(Je.size(0) == M && Je.size(1) == m && Je.size(2) == E, "torchspline normal_add: Je must be (M, m, E)");
   }
-  const int64_t nc = columns.size(0);
-  const int64_t* col = columns.data_ptr<int64_t>();
+  // The active columns: given, or (columns empty) those with a nonzero entry in some residual —
+  // a scan that stops at the first nonzero, so it reads the structurally zero columns only.
+  std::vector<int64_t> active;
+  if (columns.numel()) {
+    const int64_t* given = columns.data_ptr<int64_t>();
+    active.assign(given, given + columns.size(0));
+  } else {
+    const double* Jq = J.data_ptr<double>();
+    for (int64_t j = 0; j < k; ++j)
+      for (int64_t d = 0; d < D; ++d) {
+        bool used = false;
+        for (int64_t i = 0; i < M && !used; ++i)
+          for (int64_t c = 0; c < m && !used; ++c) used = Jq[((i * k + j) * m + c) * D + d] != 0.0;
+        if (used) active.push_back(j * D + d);
+      }
+  }
+  const int64_t nc = static_cast<int64_t>(active.size());
+  const int64_t* col = active.data();
   for (int64_t a = 0; a < nc; ++a)
     TORCH_CHECK(col[a] >= 0 && col[a] < kD && (a == 0 || col[a] > col[a - 1]), "torchspline normal_add: columns must be increasing in [0, k·D)");
   const int64_t N = n / D;
@@ -99,86 +116,101 @@ void normal_add(Tensor band, Tensor B, Tensor C, Tensor g_knots, Tensor g_extra,
     w.ge.assign(E, 0.0);
   }
 
-  run_blocks_static(participants, [&](int64_t, int64_t p) {
-    const int64_t lo = p * M / participants, hi = (p + 1) * M / participants;
-    Window& w = windows[p];
-    const int64_t width = w.knots * D;  // columns of the window
-    std::vector<double> L(m * nc), WL(m * nc), wr(m), WJe(extra ? m * E : 0);
-    std::vector<double> H(nc * nc, 0.0), gk(nc, 0.0), Bk(extra ? nc * E : 0, 0.0);
-    int64_t current = -1;
-    auto flush = [&]() {
-      if (current < 0) return;
-      const int64_t base = (current - w.first) * D;  // the segment's first column in the window
-      for (int64_t b = 0; b < nc; ++b) {
-        for (int64_t a = b; a < nc; ++a) w.band[(col[a] - col[b]) * width + base + col[b]] += H[a * nc + b];
-        w.g[base + col[b]] += gk[b];
-        for (int64_t e = 0; e < (extra ? E : 0); ++e) w.B[(base + col[b]) * E + e] += Bk[b * E + e];
-      }
-      std::fill(H.begin(), H.end(), 0.0);
-      std::fill(gk.begin(), gk.end(), 0.0);
-      std::fill(Bk.begin(), Bk.end(), 0.0);
-    };
-    for (int64_t i = lo; i < hi; ++i) {
-      if (s[i] != current) {
-        flush();
-        current = s[i];
-      }
-      const double* Ji = Jp + i * kD * m;  // (k, m, D)
-      const double* Wi = Wp + (shared_W ? 0 : i * m * m);
-      const double* ri = rp + i * m;
-      for (int64_t c = 0; c < m; ++c)
+  auto accumulate = [&](auto fixed_m) {
+    constexpr int64_t Mc = decltype(fixed_m)::value;  // the residual size when known at compile time, else 0
+    const int64_t mm = Mc ? Mc : m;
+    run_blocks_static(participants, [&](int64_t, int64_t p) {
+      const int64_t lo = p * M / participants, hi = (p + 1) * M / participants;
+      Window& w = windows[p];
+      const int64_t width = w.knots * D;  // columns of the window
+      // Lt / WLt: the residual's active columns (rows) × its m components, so that every product
+      // below is a dot product of two contiguous m-vectors.
+      std::vector<double> Lt(nc * mm), WLt(nc * mm), wr(mm), WJe(extra ? mm * E : 0);
+      std::vector<double> H(nc * nc, 0.0), gk(nc, 0.0), Bk(extra ? nc * E : 0, 0.0);
+      int64_t current = -1;
+      auto flush = [&]() {
+        if (current < 0) return;
+        const int64_t base = (current - w.first) * D;  // the segment's first column in the window
+        for (int64_t b = 0; b < nc; ++b) {
+          for (int64_t a = b; a < nc; ++a) w.band[(col[a] - col[b]) * width + base + col[b]] += H[a * nc + b];
+          w.g[base + col[b]] += gk[b];
+          for (int64_t e = 0; e < (extra ? E : 0); ++e) w.B[(base + col[b]) * E + e] += Bk[b * E + e];
+        }
+        std::fill(H.begin(), H.end(), 0.0);
+        std::fill(gk.begin(), gk.end(), 0.0);
+        std::fill(Bk.begin(), Bk.end(), 0.0);
+      };
+      for (int64_t i = lo; i < hi; ++i) {
+        if (s[i] != current) {
+          flush();
+          current = s[i];
+        }
+        const double* Ji = Jp + i * kD * mm;  // (k, m, D)
+        const double* Wi = Wp + (shared_W ? 0 : i * mm * mm);
+        const double* ri = rp + i * mm;
         for (int64_t a = 0; a < nc; ++a) {
           const int64_t j = col[a] / D, d = col[a] % D;
-          L[c * nc + a] = Ji[(j * m + c) * D + d];
+          for (int64_t c = 0; c < mm; ++c) Lt[a * mm + c] = Ji[(j * mm + c) * D + d];
         }
-      for (int64_t c = 0; c < m; ++c) {
-        double acc = 0.0;
-        for (int64_t e = 0; e < m; ++e) acc += Wi[c * m + e] * ri[e];
-        wr[c] = acc;
-        for (int64_t a = 0; a < nc; ++a) {
-          double v = 0.0;
-          for (int64_t e = 0; e < m; ++e) v += Wi[c * m + e] * L[e * nc + a];
-          WL[c * nc + a] = v;
+        for (int64_t c = 0; c < mm; ++c) {
+          double acc = 0.0;
+          for (int64_t e = 0; e < mm; ++e) acc += Wi[c * mm + e] * ri[e];
+          wr[c] = acc;
         }
-      }
-      for (int64_t a = 0; a < nc; ++a) {
-        for (int64_t b = 0; b <= a; ++b) {
-          double v = 0.0;
-          for (int64_t c = 0; c < m; ++c) v += L[c * nc + a] * WL[c * nc + b];
-          H[a * nc + b] += v;
-        }
-        double v = 0.0;
-        for (int64_t c = 0; c < m; ++c) v += L[c * nc + a] * wr[c];
-        gk[a] += v;
-      }
-      if (extra) {
-        const double* Jei = Jep + i * m * E;
-        for (int64_t c = 0; c < m; ++c)
-          for (int64_t e = 0; e < E; ++e) {
-            double v = 0.0;
-            for (int64_t f = 0; f < m; ++f) v += Wi[c * m + f] * Jei[f * E + e];
-            WJe[c * E + e] = v;
-          }
         for (int64_t a = 0; a < nc; ++a)
-          for (int64_t e = 0; e < E; ++e) {
+          for (int64_t c = 0; c < mm; ++c) {
             double v = 0.0;
-            for (int64_t c = 0; c < m; ++c) v += WL[c * nc + a] * Jei[c * E + e];
-            Bk[a * E + e] += v;
+            for (int64_t e = 0; e < mm; ++e) v += Wi[c * mm + e] * Lt[a * mm + e];
+            WLt[a * mm + c] = v;
           }
-        for (int64_t e = 0; e < E; ++e) {
-          for (int64_t f = 0; f < E; ++f) {
+        for (int64_t a = 0; a < nc; ++a) {
+          const double* La = &Lt[a * mm];
+          double* Ha = &H[a * nc];
+          for (int64_t b = 0; b <= a; ++b) {
+            const double* Wb = &WLt[b * mm];
             double v = 0.0;
-            for (int64_t c = 0; c < m; ++c) v += Jei[c * E + e] * WJe[c * E + f];
-            w.C[e * E + f] += v;
+            for (int64_t c = 0; c < mm; ++c) v += La[c] * Wb[c];
+            Ha[b] += v;
           }
           double v = 0.0;
-          for (int64_t c = 0; c < m; ++c) v += Jei[c * E + e] * wr[c];
-          w.ge[e] += v;
+          for (int64_t c = 0; c < mm; ++c) v += La[c] * wr[c];
+          gk[a] += v;
+        }
+        if (extra) {
+          const double* Jei = Jep + i * mm * E;
+          for (int64_t c = 0; c < mm; ++c)
+            for (int64_t e = 0; e < E; ++e) {
+              double v = 0.0;
+              for (int64_t f = 0; f < mm; ++f) v += Wi[c * mm + f] * Jei[f * E + e];
+              WJe[c * E + e] = v;
+            }
+          for (int64_t a = 0; a < nc; ++a)
+            for (int64_t e = 0; e < E; ++e) {
+              double v = 0.0;
+              for (int64_t c = 0; c < mm; ++c) v += WLt[a * mm + c] * Jei[c * E + e];
+              Bk[a * E + e] += v;
+            }
+          for (int64_t e = 0; e < E; ++e) {
+            for (int64_t f = 0; f < E; ++f) {
+              double v = 0.0;
+              for (int64_t c = 0; c < mm; ++c) v += Jei[c * E + e] * WJe[c * E + f];
+              w.C[e * E + f] += v;
+            }
+            double v = 0.0;
+            for (int64_t c = 0; c < mm; ++c) v += Jei[c * E + e] * wr[c];
+            w.ge[e] += v;
+          }
         }
       }
-    }
-    flush();
-  });
+      flush();
+    });
+  };
+  switch (m) {  // the common residual sizes, unrolled by the compiler
+    case 1: accumulate(std::integral_constant<int64_t, 1>{}); break;
+    case 3: accumulate(std::integral_constant<int64_t, 3>{}); break;
+    case 6: accumulate(std::integral_constant<int64_t, 6>{}); break;
+    default: accumulate(std::integral_constant<int64_t, 0>{}); break;
+  }
 
   double* bp = band.data_ptr<double>();
   double* Bp = B.data_ptr<double>();

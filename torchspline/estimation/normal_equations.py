@@ -96,8 +96,7 @@ class BandedNormalEquations:
     def _add_native(self, start, knot_jacobian, residual, weight, extra_jacobian) -> None:
         f64 = torch.float64
         J = knot_jacobian.to(f64).contiguous()
-        # The local columns j·D + d that some residual uses (structural zeros are skipped).
-        columns = torch.nonzero(J.abs().amax(dim=(0, 2)).reshape(-1) > 0).flatten()
+        columns = J.new_zeros(0, dtype=torch.long)  # empty: the operator finds the columns some residual uses
         Je = extra_jacobian.to(f64).contiguous() if extra_jacobian is not None and self.E else J.new_zeros(0)
         torch.ops.torchspline.normal_add(
             self.band,
