@@ -176,6 +176,13 @@ def build_problem(trial: Trial, args) -> est.Problem:
     return est.Problem(spline, residuals, params, fixed=args.fix, spaces=spaces)
 
 
+def peak_memory_mb() -> float:
+    """The process's peak resident memory so far [MB] (Linux reports ru_maxrss in kB)."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def _rms(x: torch.Tensor) -> float:
     """sqrt(mean ‖r‖²) over the rows of x (M, m)."""
     return float(x.pow(2).sum(-1).mean().sqrt())
@@ -751,6 +758,7 @@ def main(argv=None) -> dict:
     else:
         result, seconds = fit(problem, args, progress=not args.quiet)
     summary = summarize(problem, result, trial, args, seconds, noise)
+    summary["peak_memory_mb"] = peak_memory_mb()
     if init is not None:
         summary["init"] = {"iterations": init.num_iterations, "seconds": init_seconds, "cost": init.cost}
     if truth is not None:

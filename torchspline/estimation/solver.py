@@ -128,9 +128,10 @@ class Problem:
         with torch.no_grad():
             spline.retract_()
 
-    # Measurements per linearization chunk: its Jacobians (SO(3)×R³, k = 5: 4096 × 3 blocks of
-    # 5 × 6 × 6 doubles, 3.5 MB) stay in cache, and memory does not grow with the block.
-    LINEARIZE_CHUNK = 4096
+    # Measurements per linearization chunk: memory does not grow with the block (SO(3)×R³, k = 5:
+    # 8192 × 3 blocks of 5 × 6 × 6 doubles, 35 MB), while the torch ops per chunk stay few enough
+    # (measured on 194 s of BROAD: 1.8 s per linearization at 1024, 1.0–1.1 s from 4096 to 16384).
+    LINEARIZE_CHUNK = 8192
 
     @property
     def knot_dim(self) -> int:
