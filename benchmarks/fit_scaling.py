@@ -32,14 +32,35 @@ DEFAULT_DURATIONS = (30.0, 180.0, 900.0, 3600.0)
 def simulated_file(out: Path, duration: float, seed: int) -> Path:
     path = out / f"sim_{int(duration)}s_seed{seed}.csv"
     if not path.exists():
-        command = [sys.executable, "-m", "train.simulate_imu", "--duration", str(duration), "--seed", str(seed), "--out", str(path)]
+        command = [
+            sys.executable,
+            "-m",
+            "train.simulate_imu",
+            "--duration",
+            str(duration),
+            "--seed",
+            str(seed),
+            "--out",
+            str(path),
+        ]
         subprocess.run(command, check=True)
     return path
 
 
 def fit(data: Path, out: Path, threads: int, plots: bool, truth: Path | None) -> dict:
     """One ``train.fit_imu`` process; returns its summary plus the wall time."""
-    command = [sys.executable, "-m", "train.fit_imu", "--data", str(data), "--out", str(out), "--threads", str(threads), "--quiet"]
+    command = [
+        sys.executable,
+        "-m",
+        "train.fit_imu",
+        "--data",
+        str(data),
+        "--out",
+        str(out),
+        "--threads",
+        str(threads),
+        "--quiet",
+    ]
     if not plots:
         command.append("--no-plots")
     if truth is not None:
@@ -119,7 +140,9 @@ def main(argv=None) -> list[dict]:
     rows = []
     for duration in args.durations:
         data = simulated_file(args.out, duration, args.seed)
-        rows.append(fit(data, args.out / f"fit_{int(duration)}s", args.threads, args.plots, data.with_name(data.name + ".truth.json")))
+        rows.append(
+            fit(data, args.out / f"fit_{int(duration)}s", args.threads, args.plots, data.with_name(data.name + ".truth.json"))
+        )
         print(table(rows[-1:]).splitlines()[-1], flush=True)
     for trial in args.trial:
         rows.append(fit(trial, args.out / f"fit_{trial.name.split('.')[0]}", args.threads, args.plots, None))

@@ -246,7 +246,11 @@ def test_iteration_log_and_callback():
     assert result.seconds >= sum(it.seconds for it in result.iterations) * 0.99
     table = result.table().splitlines()
     assert len(table) == 1 + len(result.iterations)
-    assert table[0].split() == ["iter", "cost", "change", "|step|", "|grad|max", "damping", "ok", "s"]
+    assert table[0].split() == ["iter", "cost", "change", "|step|", "|grad|max", "damping", "ok", "s", "solve", "cost", "lin."]
+    for it in result.iterations:  # the split is of the iteration's own time
+        parts = (it.solve_seconds, it.cost_seconds, it.linearize_seconds)
+        assert all(x >= 0 for x in parts) and sum(parts) <= it.seconds * (1 + 1e-9) + 1e-9
+        assert (it.linearize_seconds > 0) == it.accepted  # only an accepted step is linearized again
     assert table[1].split()[0] == "1" and table[1].split()[6] in ("y", "n")
 
 
@@ -337,3 +341,17 @@ def test_residual_costs_by_name():
         + costs["PoseResidual"],
         rel=1e-12,
     )
+
+
+def test_chunked_linearization_equals_one_chunk(monkeypatch):
+    """Linearizing in chunks of 7 measurements (several per segment, chunks across segments) gives
+    the same normal equations and cost as whole blocks."""
+    _, _, problem = small_problem()
+    monkeypatch.setattr(est.Problem, "LINEARIZE_CHUNK", None)
+    cost, whole = problem.linearize()
+    monkeypatch.setattr(est.Problem, "LINEARIZE_CHUNK", 7)
+    cost_chunked, chunked = problem.linearize()
+    assert cost_chunked == pytest.approx(cost, rel=1e-13)
+    for name in ("band", "B", "C", "g_knots", "g_extra"):
+        a, b = getattr(chunked, name), getattr(whole, name)
+        assert torch.allclose(a, b, rtol=1e-12, atol=1e-12 * float(b.abs().max())), name

@@ -173,3 +173,20 @@ def test_rows_outside_the_motion_capture_are_left_out(tmp_path):
     assert len(trial) == len(broad.load_trial(path)) - 5 and bool(trial.mocap_valid[[0, -1]].all())
     summary = fit_imu.main(["--data", str(path), "--out", str(tmp_path / "o"), "--quiet", "--no-plots"])
     assert summary["rows"] == len(trial) and summary["std"] and "uncertainty_unavailable" not in summary
+
+
+def test_fast_linearization_keeps_the_results_of_the_plain_path(tmp_path, monkeypatch):
+    """The native accumulation in chunks against whole blocks through the torch path (the
+    linearization before it): the same cost and estimates to 1e-9 relative on 3 s of the bundled fit."""
+    import torchspline.estimation as est
+
+    argv = ["--duration", "3", "--out", str(tmp_path), "--quiet", "--no-plots"]
+    fast = fit_imu.main(argv)
+    monkeypatch.setattr(est.Problem, "LINEARIZE_CHUNK", None)
+    monkeypatch.setattr(est.BandedNormalEquations, "_native", lambda self, J: False)
+    plain = fit_imu.main(argv)
+    assert fast["iterations"] == plain["iterations"]
+    assert fast["final_cost"] == pytest.approx(plain["final_cost"], rel=1e-9)
+    for key in ("gyro_bias", "accel_bias", "gravity", "lever_arm_m"):
+        assert fast[key] == pytest.approx(plain[key], rel=1e-9, abs=1e-12), key
+    assert fast["time_offset_s"] == pytest.approx(plain["time_offset_s"], rel=1e-9)
