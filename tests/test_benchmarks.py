@@ -37,3 +37,18 @@ def test_load_benchmark_runs_idle_and_loaded_and_ends_its_competitor():
     assert [(r["backend"], r["what"]) for r in rows] == [(b, w) for b in KERNEL_BACKENDS for w in ("fwd", "fwd+bwd")]
     assert all(r["idle_ms"] > 0 and r["loaded_ms"] > 0 and r["ratio_median"] > 0 for r in rows)
     assert f"| {KERNEL_BACKENDS[0]} | fwd+bwd |" in load.markdown(rows)
+
+
+def test_fit_scaling_benchmark_smoke(tmp_path):
+    """One short simulated recording through the whole benchmark: simulate, fit in a subprocess,
+    read its summary (iterations, time split, peak memory, error against the truth), write the table."""
+    from benchmarks import fit_scaling
+
+    rows = fit_scaling.main(["--durations", "4", "--out", str(tmp_path)])
+    (row,) = rows
+    assert row["converged"] and row["iterations"] >= 1 and row["knots"] > 100
+    parts = (row["linearize_s"], row["solve_s"], row["cost_s"])  # medians over the iterations, each
+    assert all(0 < x <= row["iteration_s"] * 1.01 for x in parts)
+    assert row["wall_s"] >= row["fit_s"] > 0 and row["peak_memory_mb"] > 50
+    assert row["max_abs_z"] < 5
+    assert "| sim_4s_seed0.csv | 4 s |" in (tmp_path / "table.md").read_text()
