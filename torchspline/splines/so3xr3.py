@@ -10,6 +10,7 @@ import torch
 from torch import Tensor
 
 from .. import _validation as V
+from .. import basis
 from ..lie import se3, so3
 from ._lie_group import _add
 from .base import UniformSpline
@@ -148,12 +149,15 @@ class SplitKernel:
 
     def jacobians(self, tables, start, u, derivatives):
         rot = self.rotation.jacobians(tables[0], start, u, derivatives)
-        pos = self.position.jacobians(tables[1], start, u, derivatives)
+        # The position blocks are b_j^(r)(u) I (the R³ spline is linear in its points): the weights
+        # go straight onto the diagonal, without forming (…, k, 3, 3) blocks of them first.
+        w = basis.weights(u, self.order, derivatives, cumulative=False)  # (..., M, R+1, k)
         blocks = []
-        for jr, jp in zip(rot, pos):
-            shape = torch.broadcast_shapes(jr.shape, jp.shape)[:-2]  # (*B, M, k)
+        for r, jr in enumerate(rot):
+            shape = torch.broadcast_shapes(jr.shape[:-2], w.shape[:-2] + w.shape[-1:])  # (*B, M, k)
             block = jr.new_zeros(*shape, 6, 6)  # block-diagonal: translation rows, then rotation rows
-            block[..., :3, :3] = jp
+            for i in range(3):
+                block[..., i, i] = w[..., r, :]
             block[..., 3:, 3:] = jr
             blocks.append(block)
         return blocks
