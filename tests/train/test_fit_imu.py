@@ -190,3 +190,12 @@ def test_fast_linearization_keeps_the_results_of_the_plain_path(tmp_path, monkey
     for key in ("gyro_bias", "accel_bias", "gravity", "lever_arm_m"):
         assert fast[key] == pytest.approx(plain[key], rel=1e-9, abs=1e-12), key
     assert fast["time_offset_s"] == pytest.approx(plain["time_offset_s"], rel=1e-9)
+
+
+def test_pose_prefit_and_the_progress_bar_split(tmp_path, capsys):
+    """--init poses fits the spline to the motion capture first; the progress bar shows each
+    iteration's solve and linearization times."""
+    summary = fit_imu.main(["--duration", "1.5", "--init", "poses", "--out", str(tmp_path), "--no-plots"])
+    assert summary["converged"] and summary["init"]["iterations"] >= 1 and summary["init"]["cost"] > 0
+    err = capsys.readouterr().err
+    assert "Levenberg–Marquardt (analytic)" in err and "solve=" in err and "linearize=" in err
