@@ -5,6 +5,7 @@
     python -m train.fit_imu --group se3 ...          # a coupled SE(3) spline instead of SO(3)×R³
     python -m train.fit_imu --imu-rotation --intrinsics --estimate-noise ...   # the full model, σ from the data
     python -m train.fit_imu --simulate 0 ...         # a simulated trial with a known calibration
+    python -m train.fit_imu --data sim.csv --truth sim.csv.truth.json   # a train.simulate_imu recording
     python -m train.fit_imu --compare ...            # also LM with autograd Jacobians, and Adam
 
 Estimates the trajectory of the marker body (rotation body → ENU world, position of its origin),
