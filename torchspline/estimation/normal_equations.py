@@ -131,48 +131,40 @@ class BandedNormalEquations:
         band = self.band.numpy().copy()
         band[0] += damping * scale[:n].numpy()
         C = self.C.numpy() + np.diag(damping * scale[n:].numpy())
-        try:
-            factor = scipy.linalg.cholesky_banded(band, lower=True, check_finite=False)
-        except np.linalg.LinAlgError as error:
-            raise NotPositiveDefinite(f"knot block of the normal equations is not positive definite ({error})") from None
-        g_k, g_e = self.g_knots.numpy(), self.g_extra.numpy()
-        if self.E == 0:
-            h = -scipy.linalg.cho_solve_banded((factor, True), g_k, check_finite=False)
-            return torch.from_numpy(h), scale
-        B = self.B.numpy()
-        rhs = scipy.linalg.cho_solve_banded((factor, True), np.concatenate((g_k[:, None], B), axis=1), check_finite=False)
-        Ainv_g, Ainv_B = rhs[:, 0], rhs[:, 1:]
-        S = C - B.T @ Ainv_B  # Schur complement of A
-        try:
-            h_e = -scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, lower=True), g_e - B.T @ Ainv_g)
-        except np.linalg.LinAlgError as error:
-            raise NotPositiveDefinite(f"parameter block (Schur complement) is not positive definite ({error})") from None
-        h_k = -(Ainv_g + Ainv_B @ h_e)
-        return torch.from_numpy(np.concatenate((h_k, h_e))), scale
+        h = -self._solve_system(band, C, self.gradient.numpy()[:, None])[:, 0]
+        return torch.from_numpy(h), scale
 
     def inverse_times(self, rhs: Tensor) -> Tensor:
         """H⁻¹ X for X (N·D + E, s), undamped: banded Cholesky of A and the Schur complement.
 
         Raises :class:`NotPositiveDefinite` if H is singular.
         """
-        n = self.N * self.D
-        X = rhs.to(self.band.dtype).numpy()
+        return torch.from_numpy(self._solve_system(self.band.numpy(), self.C.numpy(), rhs.to(self.band.dtype).numpy()))
+
+    def _knot_solver(self, band: np.ndarray):
+        """Y ↦ A⁻¹ Y for the knot block in band form (factorized once)."""
         try:
-            factor = scipy.linalg.cholesky_banded(self.band.numpy(), lower=True, check_finite=False)
+            factor = scipy.linalg.cholesky_banded(band, lower=True, check_finite=False)
         except np.linalg.LinAlgError as error:
             raise NotPositiveDefinite(f"knot block of the normal equations is not positive definite ({error})") from None
-        solve_A = lambda Y: scipy.linalg.cho_solve_banded((factor, True), Y, check_finite=False)  # noqa: E731
+        return lambda Y: scipy.linalg.cho_solve_banded((factor, True), Y, check_finite=False)
+
+    def _solve_system(self, band: np.ndarray, C: np.ndarray, X: np.ndarray) -> np.ndarray:
+        """[[A, B], [Bᵀ, C]]⁻¹ X (X: (N·D + E, s)) with A given by ``band``: the Schur complement
+        S = C − Bᵀ A⁻¹ B eliminates the extra parameters."""
+        n = self.N * self.D
+        solve_A = self._knot_solver(band)
         if self.E == 0:
-            return torch.from_numpy(solve_A(X))
+            return solve_A(X)
         B = self.B.numpy()
-        Ainv_B = solve_A(B)
-        Ainv_X = solve_A(X[:n])
-        S = self.C.numpy() - B.T @ Ainv_B
+        solved = solve_A(np.concatenate((X[:n], B), axis=1))  # one banded solve for both
+        Ainv_X, Ainv_B = solved[:, : X.shape[1]], solved[:, X.shape[1] :]
+        S = C - B.T @ Ainv_B
         try:
             y = scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, lower=True), X[n:] - B.T @ Ainv_X)
         except np.linalg.LinAlgError as error:
             raise NotPositiveDefinite(f"parameter block (Schur complement) is not positive definite ({error})") from None
-        return torch.from_numpy(np.concatenate((Ainv_X - Ainv_B @ y, y)))
+        return np.concatenate((Ainv_X - Ainv_B @ y, y))
 
     def extra_covariance(self, rcond: float = 1e-10) -> tuple[Tensor, Tensor]:
         """The extra-parameter block of H⁻¹ (E × E), S⁻¹ with S = C − Bᵀ A⁻¹ B, undamped.
@@ -186,12 +178,8 @@ class BandedNormalEquations:
         E = self.E
         if E == 0:
             return torch.zeros(0, 0, dtype=self.band.dtype), torch.zeros(0, dtype=torch.bool)
-        try:
-            factor = scipy.linalg.cholesky_banded(self.band.numpy(), lower=True, check_finite=False)
-        except np.linalg.LinAlgError as error:
-            raise NotPositiveDefinite(f"knot block of the normal equations is not positive definite ({error})") from None
         B = self.B.numpy()
-        S = self.C.numpy() - B.T @ scipy.linalg.cho_solve_banded((factor, True), B, check_finite=False)
+        S = self.C.numpy() - B.T @ self._knot_solver(self.band.numpy())(B)
         S = 0.5 * (S + S.T)
         d = np.sqrt(np.clip(np.diag(S), 0.0, None))
         scaled = np.divide(S, np.outer(d, d), out=np.zeros_like(S), where=np.outer(d, d) > 0)
