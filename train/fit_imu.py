@@ -560,14 +560,9 @@ def plot(problem: est.Problem, trial: Trial, result: est.SolverResult, out: Path
 def simulated_trial(args) -> tuple[Trial, dict[str, torch.Tensor], dict[str, float]]:
     """``--simulate SEED``: a trial with a known calibration (:mod:`train.imu_simulation`); what the
     model does not estimate is ideal in the simulation (no lever arm, Q = I, T = I)."""
-    calibration = imu_simulation.Calibration()
-    if not args.lever_arm:
-        calibration.lever_arm = torch.zeros(3, dtype=torch.float64)
-    if not args.imu_rotation:
-        calibration.imu_rotation = torch.eye(3, dtype=torch.float64)
-    if not args.intrinsics:
-        calibration.gyro_intrinsics = torch.tensor(est.IDENTITY_INTRINSICS, dtype=torch.float64)
-        calibration.accel_intrinsics = torch.tensor(est.IDENTITY_INTRINSICS, dtype=torch.float64)
+    calibration = imu_simulation.Calibration().ideal(
+        lever_arm=not args.lever_arm, rotation=not args.imu_rotation, intrinsics=not args.intrinsics
+    )
     calibration.gravity = calibration.gravity * (args.gravity_magnitude / calibration.gravity.norm())
     trial, calibration, noise = imu_simulation.simulate_trial(
         args.simulate,

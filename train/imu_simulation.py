@@ -29,6 +29,7 @@ import torchspline as ts
 from .broad import Trial
 
 F64 = torch.float64
+IDENTITY = (1.0, 0.0, 1.0, 0.0, 0.0, 1.0)  # the 6 entries of T = I (row by row, lower triangle)
 
 
 def _vector(*values: float) -> Tensor:
@@ -50,6 +51,18 @@ class Calibration:
 
     def as_dict(self) -> dict[str, Tensor]:
         return {name: getattr(self, name) for name in self.__dataclass_fields__}
+
+    def ideal(self, *, lever_arm: bool = False, rotation: bool = False, intrinsics: bool = False) -> Calibration:
+        """This calibration with the chosen parts made ideal (no lever arm, Q = I, T = I): what a
+        model that does not estimate them assumes."""
+        if lever_arm:
+            self.lever_arm = torch.zeros(3, dtype=F64)
+        if rotation:
+            self.imu_rotation = torch.eye(3, dtype=F64)
+        if intrinsics:
+            self.gyro_intrinsics = torch.tensor(IDENTITY, dtype=F64)
+            self.accel_intrinsics = torch.tensor(IDENTITY, dtype=F64)
+        return self
 
 
 @dataclass

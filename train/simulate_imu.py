@@ -21,10 +21,6 @@ import json
 import time
 from pathlib import Path
 
-import torch
-
-import torchspline.estimation as est
-
 from . import imu_simulation
 from .broad import write_trial
 from .cli import DefaultsHelpFormatter
@@ -56,11 +52,8 @@ def parse_args(argv=None):
 def main(argv=None) -> dict:
     args = parse_args(argv)
     tic = time.perf_counter()
-    calibration = imu_simulation.Calibration()
-    if not args.full_calibration:
-        calibration.imu_rotation = torch.eye(3, dtype=torch.float64)
-        calibration.gyro_intrinsics = torch.tensor(est.IDENTITY_INTRINSICS, dtype=torch.float64)
-        calibration.accel_intrinsics = torch.tensor(est.IDENTITY_INTRINSICS, dtype=torch.float64)
+    full = args.full_calibration
+    calibration = imu_simulation.Calibration().ideal(rotation=not full, intrinsics=not full)
     trial, calibration, noise = imu_simulation.simulate_trial(
         args.seed,
         duration=args.duration,

@@ -331,9 +331,14 @@ class Source:
     label: str
 
 
+def sensor_information(args) -> dict:
+    """The information of each sensor's block from the σ options (pose: [translation, rotation])."""
+    pose = torch.tensor([args.position_sigma**-2] * 3 + [math.radians(args.orientation_sigma) ** -2] * 3, dtype=F64)
+    return {"pose": pose, "gyroscope": args.gyro_sigma**-2, "accelerometer": args.accel_sigma**-2}
+
+
 def simulated_source(args) -> Source:
-    pose_info = torch.tensor([args.position_sigma**-2] * 3 + [math.radians(args.orientation_sigma) ** -2] * 3, dtype=F64)
-    information = {"pose": pose_info, "gyroscope": args.gyro_sigma**-2, "accelerometer": args.accel_sigma**-2}
+    information = sensor_information(args)
     parameters = {}
     if args.biases:
         parameters = {"gyro_bias": torch.zeros(3, dtype=F64), "accel_bias": torch.zeros(3, dtype=F64)}
@@ -355,8 +360,7 @@ def broad_source(args) -> Source:
     q = trial.quaternion[valid]
     poses = ts.se3.from_rotation_translation(ts.so3.from_quaternion(q / q.norm(dim=-1, keepdim=True)), trial.position[valid])
     measurements = {"pose": (t[valid], poses), "gyroscope": (t, trial.gyro), "accelerometer": (t, trial.accel)}
-    pose_info = torch.tensor([args.position_sigma**-2] * 3 + [math.radians(args.orientation_sigma) ** -2] * 3, dtype=F64)
-    information = {"pose": pose_info, "gyroscope": args.gyro_sigma**-2, "accelerometer": args.accel_sigma**-2}
+    information = sensor_information(args)
     parameters = {
         "gyro_bias": torch.zeros(3, dtype=F64),
         "accel_bias": torch.zeros(3, dtype=F64),

@@ -69,3 +69,13 @@ def test_free_gravity_has_three_variables_and_the_direction_two(tmp_path):
     # The free magnitude is less well determined than the fixed one (it trades off against the bias).
     assert max(free["std"]["accel_bias"]) > max(direction["std"]["accel_bias"])
     assert math.isfinite(free["gravity_norm"])
+
+
+def test_the_simulation_writes_ideal_parts_like_the_model():
+    """The simulator's identity intrinsics are the model's (written out separately on purpose)."""
+    import torchspline.estimation as est
+
+    assert imu_simulation.IDENTITY == est.IDENTITY_INTRINSICS
+    c = imu_simulation.Calibration().ideal(lever_arm=True, rotation=True, intrinsics=True)
+    assert c.lever_arm.abs().max() == 0 and torch.equal(c.imu_rotation, torch.eye(3, dtype=torch.float64))
+    assert torch.equal(est.triangular(c.accel_intrinsics), torch.eye(3, dtype=torch.float64))
