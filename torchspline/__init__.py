@@ -7,7 +7,7 @@
 Conventions (time, frames, tangent order, left perturbations) are documented in docs/conventions.md.
 """
 
-from . import basis, estimation, fitting, priors, splines
+from . import basis, estimation, fitting, io, metrics, priors, splines
 from ._validation import checks_enabled, manifold_tolerance, set_checks, unchecked
 from .layers import SplineLayer
 from .lie import se2, se3, so2, so3
@@ -62,6 +62,8 @@ __all__ = [
     "estimation",
     "priors",
     "fitting",
+    "io",
+    "metrics",
     "RdSpline",
     "SO3Spline",
     "SE3Spline",

@@ -50,7 +50,6 @@ import torchspline as ts
 import torchspline.estimation as est
 
 from . import imu_simulation
-from .broad import Trial, initial_knots, load_trial, trim_to_mocap
 from .cli import pyplot, save_figure
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1] / "data" / "broad" / "broad_10_slow_translation_A_30s.csv"
@@ -82,29 +81,61 @@ def make_spline(group: str, rotations, positions, order: int, dt: float, t0: flo
     return ts.kind_by_name(group).make_spline(poses, order=order, dt=dt, t0=t0, trainable=trainable)
 
 
-def initial_gravity(trial: Trial, magnitude: float, seconds: float = GRAVITY_INIT_SECONDS) -> torch.Tensor:
+def initial_knots(recording: ts.io.Recording, knot_times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Rotation (N, 3, 3) and position (N, 3) knots from the poses nearest the knot times.
+
+    A starting point for the solver, not an estimate: each knot takes the rotation of the pose
+    closest in time; positions are linearly interpolated between poses.
+    """
+    poses = recording.poses
+    if poses is None or len(poses) < 2:
+        raise ValueError("the recording has fewer than two poses")
+    t, q, p = recording.pose_times, poses.quaternion, poses.position
+    tk = knot_times.clamp(float(t[0]), float(t[-1]))
+    nearest = torch.searchsorted(t, tk).clamp(1, len(t) - 1)
+    left_closer = (tk - t[nearest - 1]) < (t[nearest] - tk)
+    idx = torch.where(left_closer, nearest - 1, nearest)
+    rotations = ts.so3.from_quaternion(q[idx] / q[idx].norm(dim=-1, keepdim=True))
+    w = ((tk - t[nearest - 1]) / (t[nearest] - t[nearest - 1])).unsqueeze(-1)
+    positions = (1 - w) * p[nearest - 1] + w * p[nearest]
+    return ts.so3.project(rotations), positions
+
+
+def nearest_pose_rows(recording: ts.io.Recording, times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """For each time (M,): the index of the nearest pose, and whether that pose lies within half
+    the median pose interval (a pose of "the same instant"; BROAD stamps the IMU and the mocap alike)."""
+    t = recording.pose_times
+    right = torch.searchsorted(t, times).clamp(1, len(t) - 1)
+    left_closer = (times - t[right - 1]).abs() <= (t[right] - times).abs()
+    idx = torch.where(left_closer, right - 1, right)
+    tolerance = 0.5 * float(t.diff().median()) if len(t) > 1 else 0.0
+    return idx, (t[idx] - times).abs() <= tolerance
+
+
+def initial_gravity(recording: ts.io.Recording, magnitude: float, seconds: float = GRAVITY_INIT_SECONDS) -> torch.Tensor:
     """g (3,) "up" in the world frame from the first ``seconds`` of accelerometer samples: with the
-    IMU near rest ã ≈ Rᵀ g, so g ≈ mean(R ã) (R from motion capture), scaled to ``magnitude``."""
-    rows = (trial.time < float(trial.time[0]) + seconds) & trial.mocap_valid & trial.imu_valid
+    IMU near rest ã ≈ Rᵀ g, so g ≈ mean(R ã) (R from the pose at the same instant), scaled to ``magnitude``."""
+    t_imu, imu = recording.imu_times, recording.imu
+    idx, matched = nearest_pose_rows(recording, t_imu)
+    rows = matched & (t_imu < float(recording.pose_times[0]) + seconds)
     if int(rows.sum()) == 0:
-        rows = trial.mocap_valid & trial.imu_valid
+        rows = matched
     if int(rows.sum()) == 0:
-        return torch.tensor([0.0, 0.0, magnitude], dtype=trial.time.dtype)
-    q = trial.quaternion[rows]
-    R = ts.so3.from_quaternion(q / q.norm(dim=-1, keepdim=True))
-    g = (R @ trial.accel[rows].unsqueeze(-1)).squeeze(-1).mean(0)
+        return torch.tensor([0.0, 0.0, magnitude], dtype=t_imu.dtype)
+    R = recording.poses.select(idx[rows]).rotations()
+    g = (R @ imu.accel[rows].unsqueeze(-1)).squeeze(-1).mean(0)
     return g * (magnitude / g.norm())
 
 
-def initial_parameters(trial: Trial, args) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
+def initial_parameters(recording: ts.io.Recording, args) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
     """Initial values and spaces of the parameters the options ask for: zero biases, offset and lever
     arm, identity IMU rotation and intrinsics, gravity from the first accelerometer samples (a
     direction of ``--gravity-magnitude``, or ``--gravity free``: a 3-vector)."""
-    dtype = trial.time.dtype
+    dtype = torch.float64
     params = {
         "gyro_bias": torch.zeros(3, dtype=dtype),
         "accel_bias": torch.zeros(3, dtype=dtype),
-        "gravity": initial_gravity(trial, args.gravity_magnitude),
+        "gravity": initial_gravity(recording, args.gravity_magnitude),
         "time_offset": torch.zeros(1, dtype=dtype),
     }
     spaces = {"gravity": "sphere" if args.gravity == "direction" else "euclidean"}
@@ -119,34 +150,44 @@ def initial_parameters(trial: Trial, args) -> tuple[dict[str, torch.Tensor], dic
     return params, spaces
 
 
-def build_problem(trial: Trial, args) -> est.Problem:
-    """The spline (initialized from the mocap poses), the four residual blocks and the parameters."""
+def build_problem(recording: ts.io.Recording, args) -> est.Problem:
+    """The spline (initialized from the poses), the four residual blocks and the parameters."""
+    if recording.imu is None or len(recording.imu) == 0:
+        raise ValueError(f"{recording.source}: no IMU samples to fit (for a bag, name the topic with --imu-topic)")
+    if recording.poses is None or len(recording.poses) < 2:
+        raise ValueError(f"{recording.source}: fewer than two poses to fit (for a bag, --pose-topic; for EuRoC, --pose-sensor)")
+    if not recording.poses.has_orientation:
+        raise ValueError(
+            f"{recording.source}: the pose stream has positions only (a laser tracker?): the fit needs orientations "
+            "(EuRoC: --pose-sensor state_groundtruth_estimate0 or vicon0)"
+        )
     k, margin = args.order, args.max_time_offset
-    t_first, t_last = float(trial.time[0]), float(trial.time[-1])
-    # The spline spans exactly the data: its end knots are weakly observed already (their largest
+    t_pose, t_imu_all = recording.pose_times, recording.imu_times
+    t_first, t_last = float(t_pose[0]), float(t_pose[-1])
+    # The spline spans exactly the poses: its end knots are weakly observed already (their largest
     # weight is 1/(k-1)! at the very end), and knots beyond the data would not be observed at all.
     # dt is adjusted slightly so that a whole number of segments fits.
     segments = max(1, round((t_last - t_first) / args.dt))
     t0, dt = t_first, (t_last - t_first) / segments
     num_knots = segments + k - 1
     # Knot n has its largest weight near t0 + (n + 1 - k/2)·dt (the middle of its support).
-    knot_times = t0 + (torch.arange(num_knots, dtype=trial.time.dtype) + 1 - k / 2) * dt
-    rotations, positions = initial_knots(trial, knot_times)
+    knot_times = t0 + (torch.arange(num_knots, dtype=t_pose.dtype) + 1 - k / 2) * dt
+    rotations, positions = initial_knots(recording, knot_times)
     spline = make_spline(args.group, rotations, positions, k, dt, t0)
     loss = {"none": None, "huber": est.HuberLoss(args.robust_scale), "cauchy": est.CauchyLoss(args.robust_scale)}[args.robust]
-    t = trial.time
     # IMU samples within the largest allowed |τ| of either end are left out, so that t + τ stays
-    # inside the spline while τ is estimated; motion capture covers the whole range.
-    imu = (t >= t_first + margin) & (t <= t_last - margin)
-    t_imu = t[imu]
-    params, spaces = initial_parameters(trial, args)
+    # inside the spline while τ is estimated; the poses cover the whole range.
+    imu = (t_imu_all >= t_first + margin) & (t_imu_all <= t_last - margin)
+    t_imu = t_imu_all[imu]
+    gyro, accel = recording.imu.gyro[imu], recording.imu.accel[imu]
+    params, spaces = initial_parameters(recording, args)
     sensor = {"rotation": "imu_rotation" if args.imu_rotation else None}
     residuals = [
-        est.OrientationResidual(t, trial.quaternion, information=args.orientation_sigma**-2, name="orientation"),
-        est.PositionResidual(t, trial.position, information=args.position_sigma**-2, name="position"),
+        est.OrientationResidual(t_pose, recording.poses.quaternion, information=args.orientation_sigma**-2, name="orientation"),
+        est.PositionResidual(t_pose, recording.poses.position, information=args.position_sigma**-2, name="position"),
         est.GyroscopeResidual(
             t_imu,
-            trial.gyro[imu],
+            gyro,
             bias="gyro_bias",
             intrinsics="gyro_intrinsics" if args.intrinsics else None,
             time_offset="time_offset",
@@ -157,7 +198,7 @@ def build_problem(trial: Trial, args) -> est.Problem:
         ),
         est.AccelerometerResidual(
             t_imu,
-            trial.accel[imu],
+            accel,
             bias="accel_bias",
             gravity="gravity",
             lever_arm="lever_arm" if args.lever_arm else None,
@@ -239,7 +280,9 @@ def uncertainty_summary(problem: est.Problem, result: est.SolverResult) -> dict:
     }
 
 
-def summarize(problem: est.Problem, result: est.SolverResult, trial: Trial, args, seconds: float, noise=None) -> dict:
+def summarize(
+    problem: est.Problem, result: est.SolverResult, recording: ts.io.Recording, args, seconds: float, noise=None
+) -> dict:
     r = residual_table(problem)
     params = problem.parameters
     p = {name: value.tolist() for name, value in params.items()}
@@ -251,7 +294,11 @@ def summarize(problem: est.Problem, result: est.SolverResult, trial: Trial, args
         "order": args.order,
         "dt": problem.spline.dt,
         "num_knots": problem.spline.num_knots,
-        "rows": len(trial),
+        "format": recording.format,
+        "imu_samples": len(recording.imu),
+        "poses": len(recording.poses),
+        # Rows with non-finite values the reader left out (in the whole file), and rows the blocks skipped.
+        "dropped_when_read": {"imu": recording.imu.dropped, "poses": recording.poses.dropped},
         "rows_skipped": {name: res.num_dropped for name, res in blocks.items()},
         "model": {
             "gravity": args.gravity,
@@ -461,11 +508,14 @@ def compare(initial: est.Problem, analytic: est.SolverResult, analytic_seconds: 
     }
 
 
-def plot(problem: est.Problem, trial: Trial, result: est.SolverResult, out: Path, comparison: dict | None = None) -> list[str]:
+def plot(
+    problem: est.Problem, recording: ts.io.Recording, result: est.SolverResult, out: Path, comparison: dict | None = None
+) -> list[str]:
     plt = pyplot()
 
     spline, params = problem.spline, problem.parameters
-    t = trial.time
+    t = recording.pose_times
+    position, quaternion = recording.poses.position, recording.poses.quaternion
     tau = float(params["time_offset"])
     rel = (t - t[0]).numpy()
     with torch.no_grad():
@@ -483,21 +533,18 @@ def plot(problem: est.Problem, trial: Trial, result: est.SolverResult, out: Path
 
     fig = plt.figure(figsize=(13, 5))
     ax = fig.add_subplot(1, 3, 1, projection="3d")
-    ax.plot(*trial.position.T.numpy(), ".", ms=1, color="0.6", label="motion capture")
+    ax.plot(*position.T.numpy(), ".", ms=1, color="0.6", label="motion capture")
     ax.plot(*dense[:, :3, 3].T.numpy(), lw=1.2, color="C3", label="spline")
     ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
     ax.legend(loc="upper left", fontsize=8)
     ax.set_title("position (ENU)")
     ax = fig.add_subplot(1, 3, 2)
     for i, c in enumerate("xyz"):
-        ax.plot(rel, trial.position[:, i].numpy(), ".", ms=1, color="0.6")
+        ax.plot(rel, position[:, i].numpy(), ".", ms=1, color="0.6")
         ax.plot(dense_rel, dense[:, i, 3].numpy(), lw=1, label=c)
     ax.set_xlabel("t − t₀ [s]"), ax.set_ylabel("m"), ax.legend(), ax.set_title("position: mocap (grey) vs spline")
     ax = fig.add_subplot(1, 3, 3)
-    mocap_rv = ts.so3.log(
-        ts.so3.from_quaternion(trial.quaternion.nan_to_num(1.0) / trial.quaternion.nan_to_num(1.0).norm(dim=-1, keepdim=True))
-    )
-    mocap_rv[~trial.mocap_valid] = float("nan")
+    mocap_rv = ts.so3.log(ts.so3.from_quaternion(quaternion / quaternion.norm(dim=-1, keepdim=True)))
     spline_rv = ts.so3.log(dense[:, :3, :3])
     for i, c in enumerate("xyz"):
         ax.plot(rel, mocap_rv[:, i].numpy(), ".", ms=1, color="0.6")
@@ -535,7 +582,7 @@ def plot(problem: est.Problem, trial: Trial, result: est.SolverResult, out: Path
     files.append(save_figure(fig, out / "residual_histograms.png"))
 
     if "lever_arm" in params:
-        files.append(plot_lever_arm(problem, trial, out))
+        files.append(plot_lever_arm(problem, float(t[0]), out))
 
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.semilogy(
@@ -557,7 +604,7 @@ def plot(problem: est.Problem, trial: Trial, result: est.SolverResult, out: Path
     return files
 
 
-def simulated_trial(args) -> tuple[Trial, dict[str, torch.Tensor], dict[str, float]]:
+def simulated_recording(args) -> tuple[ts.io.Recording, dict[str, torch.Tensor], dict[str, float]]:
     """``--simulate SEED``: a trial with a known calibration (:mod:`train.imu_simulation`); what the
     model does not estimate is ideal in the simulation (no lever arm, Q = I, T = I)."""
     calibration = imu_simulation.Calibration().ideal(
@@ -571,7 +618,7 @@ def simulated_trial(args) -> tuple[Trial, dict[str, torch.Tensor], dict[str, flo
         calibration=calibration,
         rotation_step=0.0 if args.simulate_motion == "translation" else 0.5,
     )
-    return trial, calibration.as_dict(), noise.as_dict()
+    return trial.recording("simulated"), calibration.as_dict(), noise.as_dict()
 
 
 def simulation_errors(problem: est.Problem, result: est.SolverResult, truth: dict[str, torch.Tensor]) -> dict:
@@ -599,13 +646,13 @@ def lever_arm_residuals(problem: est.Problem) -> tuple[torch.Tensor, torch.Tenso
     return with_arm, without
 
 
-def plot_lever_arm(problem: est.Problem, trial: Trial, out: Path) -> str:
+def plot_lever_arm(problem: est.Problem, t0: float, out: Path) -> str:
     """The accelerometer residual with the estimated lever arm and with its terms removed."""
     plt = pyplot()
     accel = next(res for res in problem.residuals if res.name == "accelerometer")
     params = problem.parameters
     with_arm, without = lever_arm_residuals(problem)
-    t = (accel.times - trial.time[0]).numpy()
+    t = (accel.times - t0).numpy()
     lever_mm = [round(1e3 * float(v), 1) for v in params["lever_arm"]]
     fig, axes = plt.subplots(2, 1, figsize=(12, 6), gridspec_kw={"height_ratios": (2, 1)})
     for r, label, color in (
@@ -623,14 +670,108 @@ def plot_lever_arm(problem: est.Problem, trial: Trial, out: Path) -> str:
     return save_figure(fig, out / "accelerometer_lever_arm.png")
 
 
+def load_recording(args) -> ts.io.Recording:
+    """``--data`` in its format (``--format``, detected by default), with the poses of ``--poses``
+    instead of its own if given, cut to ``--start`` / ``--duration`` and to the span of the poses."""
+    recording = ts.io.load(
+        args.data,
+        None if args.format == "auto" else args.format,
+        imu_topic=args.imu_topic,
+        pose_topic=args.pose_topic,
+        pose_sensor=args.pose_sensor,
+    )
+    if args.poses is not None:
+        reference = ts.io.load(args.poses, pose_topic=args.pose_topic, pose_sensor=args.pose_sensor)
+        if reference.poses is None:
+            raise ValueError(f"{args.poses} holds no poses")
+        if recording.imu is not None and len(recording.imu) and len(reference.poses):
+            imu, poses = recording.imu.stamps_ns, reference.poses.stamps_ns
+            if int(poses[0]) > int(imu[-1]) or int(poses[-1]) < int(imu[0]):
+                raise ValueError(
+                    f"the poses of {args.poses} ({int(poses[0])}–{int(poses[-1])} ns) and the IMU samples of {args.data} "
+                    f"({int(imu[0])}–{int(imu[-1])} ns) do not overlap in time: are they stamped on one clock?"
+                )
+        recording = recording.with_poses(reference.poses, f"{recording.source} + poses {args.poses}").with_origin()
+    print(recording.describe())
+    loaded = recording.window(args.start, args.duration)
+    recording = loaded.trim_to_poses()
+    left_out = len(loaded.imu) - len(recording.imu) if loaded.imu is not None else 0
+    if left_out:
+        print(f"left out {left_out} IMU samples before the first / after the last pose")
+    return recording
+
+
+def trajectory_errors(problem: est.Problem, recording: ts.io.Recording) -> dict:
+    """evo-style APE of the fitted trajectory against the poses it was fitted to (no alignment:
+    the same world frame): translation [m] and rotation angle [deg] statistics."""
+    reference = recording.poses.matrices()
+    times = recording.pose_times
+    with torch.no_grad():
+        return {
+            "translation_m": ts.metrics.spline_ape(problem.spline, times, reference).statistics.as_dict(),
+            "rotation_deg": ts.metrics.spline_ape(
+                problem.spline, times, reference, relation="rotation_angle_deg"
+            ).statistics.as_dict(),
+        }
+
+
+def export_tum(problem: est.Problem, recording: ts.io.Recording, path: Path, rate: float | None = None) -> dict:
+    """Write the fitted trajectory T_world_body as a TUM file: at the pose stamps, or every 1/rate s
+    (rounded to whole nanoseconds) from the first to the last pose, on the pose clock."""
+    stamps = recording.poses.stamps_ns
+    if rate is not None:
+        if rate <= 0:
+            raise ValueError(f"--export-rate must be positive, got {rate}")
+        step = round(1e9 / rate)
+        stamps = torch.arange(int(stamps[0]), int(stamps[-1]) + 1, step, dtype=torch.int64)
+    times = ts.seconds_since(stamps, recording.origin_ns)
+    with torch.no_grad():
+        poses = problem.spline.evaluate(times, derivatives=0).value
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    ts.io.write_tum(path, poses, stamps)
+    return {"file": str(path), "poses": len(stamps), "rate_hz": rate}
+
+
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--data", type=Path, default=DEFAULT_DATA, help="BROAD trial CSV (or .csv.gz)")
+    p.add_argument(
+        "--data",
+        type=Path,
+        default=DEFAULT_DATA,
+        help="the recording: a BROAD trial CSV (or .csv.gz), a EuRoC / ASL folder, a ROS 1 bag (.bag) or a ROS 2 bag (folder)",
+    )
+    p.add_argument(
+        "--format",
+        choices=("auto",) + ts.io.FORMATS + ("bag",),
+        default="auto",
+        help="the format of --data (auto: from the path and the first line)",
+    )
+    p.add_argument("--imu-topic", default=None, help="the sensor_msgs/Imu topic of a bag (default: its only one)")
+    p.add_argument(
+        "--pose-topic", default=None, help="the PoseStamped / TransformStamped / Odometry topic of a bag (default: its only one)"
+    )
+    p.add_argument(
+        "--pose-sensor",
+        default=None,
+        help="the EuRoC pose folder under mav0 (default: state_groundtruth_estimate0, else vicon0)",
+    )
+    p.add_argument(
+        "--poses",
+        type=Path,
+        default=None,
+        help="take the poses from this file (e.g. a TUM trajectory, stamped on the IMU's clock) instead of from --data",
+    )
+    p.add_argument("--export-tum", type=Path, default=None, metavar="FILE", help="write the fitted trajectory as a TUM file")
+    p.add_argument(
+        "--export-rate", type=float, default=None, metavar="HZ", help="--export-tum at this rate instead of at the pose stamps"
+    )
     p.add_argument("--out", type=Path, default=Path("out/fit_imu"), help="output folder for summary.json and plots")
     p.add_argument("--group", choices=("so3xr3", "se3"), default="so3xr3", help="split SO(3)×R³ or coupled SE(3) spline")
     p.add_argument("--order", type=int, default=5, help="spline order k")
     p.add_argument("--dt", type=float, default=0.025, help="knot spacing [s] (adjusted so whole segments span the data)")
-    p.add_argument("--start", type=float, default=None, help="first sample time to use [s] (default: the first row)")
+    p.add_argument(
+        "--start", type=float, default=None, help="first sample time to use [s since the recording's first stamp] (default: all)"
+    )
     p.add_argument("--duration", type=float, default=None, help="seconds of data to use (default: all)")
     p.add_argument(
         "--max-time-offset",
@@ -725,21 +866,19 @@ def main(argv=None) -> dict:
         torch.set_num_threads(args.threads)
     truth, noise_truth = None, None
     if args.simulate is not None:
-        trial, truth, noise_truth = simulated_trial(args)
+        recording, truth, noise_truth = simulated_recording(args)
         args.data = f"simulated (seed {args.simulate}, {args.simulate_motion} motion)"
     else:
         if args.truth is not None:
             recorded = json.loads(args.truth.read_text())
             truth = {name: torch.tensor(value, dtype=torch.float64) for name, value in recorded["calibration"].items()}
             noise_truth = recorded["noise"]
-        loaded = load_trial(args.data).window(args.start, args.duration)
-        trial = trim_to_mocap(loaded)
-        if len(trial) < len(loaded):
-            print(f"left out {len(loaded) - len(trial)} rows before the first / after the last motion-capture pose")
-    problem = build_problem(trial, args)
+        recording = load_recording(args)
+    problem = build_problem(recording, args)
     initial = copy.deepcopy(problem) if args.compare else None
+    span = float(recording.pose_times[-1] - recording.pose_times[0])
     print(
-        f"{len(trial)} rows ({int((~trial.mocap_valid).sum())} without mocap), {float(trial.time[-1] - trial.time[0]):.2f} s; "
+        f"{len(recording.imu)} IMU samples, {len(recording.poses)} poses, {span:.2f} s; "
         f"{args.group} spline k={args.order}, dt={args.dt} s, {problem.spline.num_knots} knots, {problem.num_variables} variables"
     )
     noise, init = None, None
@@ -753,7 +892,10 @@ def main(argv=None) -> dict:
         result = noise.result
     else:
         result, seconds = fit(problem, args, progress=not args.quiet)
-    summary = summarize(problem, result, trial, args, seconds, noise)
+    summary = summarize(problem, result, recording, args, seconds, noise)
+    summary["ape"] = trajectory_errors(problem, recording)
+    if args.export_tum is not None:
+        summary["export"] = export_tum(problem, recording, args.export_tum, args.export_rate)
     summary["peak_memory_mb"] = peak_memory_mb()
     if init is not None:
         summary["init"] = {"iterations": init.num_iterations, "seconds": init_seconds, "cost": init.cost}
@@ -767,7 +909,7 @@ def main(argv=None) -> dict:
         summary["comparison"] = compare(initial, result, seconds, args)
     args.out.mkdir(parents=True, exist_ok=True)
     if not args.no_plots:
-        summary["plots"] = plot(problem, trial, result, args.out, summary.get("comparison"))
+        summary["plots"] = plot(problem, recording, result, args.out, summary.get("comparison"))
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(result.table())
     print(f"{result.termination} after {result.num_iterations} iterations, {seconds:.2f} s")
@@ -789,6 +931,10 @@ def main(argv=None) -> dict:
         value = summary[key]
         if value is not None:
             print(f"  {key:20s} {[round(v, 5) for v in value] if isinstance(value, list) else round(value, 6)}")
+    ape = summary["ape"]
+    print(
+        f"  APE (vs the poses)   translation RMSE {1e3 * ape['translation_m']['rmse']:.3f} mm, rotation RMSE {ape['rotation_deg']['rmse']:.4f}°"
+    )
     for name, sd in summary["std"].items():
         print(f"  std {name:16s} {[None if v is None else float(f'{v:.3g}') for v in sd]}")
     if "sigma" in summary:
@@ -803,6 +949,8 @@ def main(argv=None) -> dict:
     if args.compare:
         for name, c in summary["comparison"].items():
             print(f"  {name:12s} final cost {c['final_cost']:.6g}  {c['seconds']:.2f} s")
+    if "export" in summary:
+        print(f"wrote {summary['export']['poses']} poses of the fitted trajectory to {summary['export']['file']} (TUM)")
     print(f"wrote {args.out / 'summary.json'}" + ("" if args.no_plots else " and plots"))
     return summary
 

@@ -42,8 +42,8 @@ the last ``--window`` seconds each time. ``--compare-batch`` solves all the data
 knot grid and reports how far the last window is from that batch solution (trajectory RMS,
 parameters in the batch's own std).
 
-Options: ``--biases`` simulates constant IMU biases and estimates them in the window; ``--data CSV``
-runs on a BROAD trial instead (motion-capture poses, IMU; biases and the gravity direction
+Options: ``--biases`` simulates constant IMU biases and estimates them in the window; ``--data PATH``
+runs on a recording instead (a BROAD CSV, a EuRoC folder or a ROS bag: motion-capture poses, IMU; biases and the gravity direction
 estimated, errors taken against the motion capture; the σ defaults become train.fit_imu's).
 
 Errors against the truth after every update: of the newest pose (at t_newest, the online estimate,
@@ -347,27 +347,30 @@ def simulated_source(args) -> Source:
 
 
 def broad_source(args) -> Source:
-    """A BROAD trial as a stream (times shifted to start at 0), with the gyroscope and
-    accelerometer biases and the gravity direction estimated in the window; errors against the
-    motion capture (its nearest rotation and interpolated position)."""
-    from .broad import Trial, initial_knots, load_trial
-    from .fit_imu import initial_gravity
+    """A recording (``--data``: BROAD CSV, EuRoC, bag; see torchspline.io) as a stream, times
+    from its first stamp in the window, with the gyroscope and accelerometer biases and the gravity
+    direction estimated in the window; errors against the poses (the nearest rotation and the
+    interpolated position)."""
+    from .fit_imu import initial_gravity, initial_knots
 
-    trial = load_trial(args.data).window(args.start, args.duration)
-    t = trial.time - trial.time[0]
-    trial = Trial(t, trial.gyro, trial.accel, trial.quaternion, trial.position, trial.movement)
-    valid = trial.mocap_valid
-    q = trial.quaternion[valid]
-    poses = ts.se3.from_rotation_translation(ts.so3.from_quaternion(q / q.norm(dim=-1, keepdim=True)), trial.position[valid])
-    measurements = {"pose": (t[valid], poses), "gyroscope": (t, trial.gyro), "accelerometer": (t, trial.accel)}
+    recording = ts.io.load(args.data).window(args.start, args.duration).with_origin()
+    imu = recording.imu
+    if imu is None or recording.poses is None:
+        raise ValueError(f"{args.data}: the sliding window needs IMU samples and poses")
+    t_imu = recording.imu_times
+    measurements = {
+        "pose": (recording.pose_times, recording.poses.matrices()),
+        "gyroscope": (t_imu, imu.gyro),
+        "accelerometer": (t_imu, imu.accel),
+    }
     information = sensor_information(args)
     parameters = {
         "gyro_bias": torch.zeros(3, dtype=F64),
         "accel_bias": torch.zeros(3, dtype=F64),
-        "gravity": initial_gravity(trial, 9.81),
+        "gravity": initial_gravity(recording, 9.81),
     }
     model = SensorModel(information, "gravity", biases=True, parameters=parameters, spaces={"gravity": est.Sphere(9.81)})
-    return Source(measurements, model, lambda times: initial_knots(trial, times), str(args.data))
+    return Source(measurements, model, lambda times: initial_knots(recording, times), str(args.data))
 
 
 def run(args, progress: bool = True, source: Source | None = None) -> tuple[list[UpdateLog], SlidingWindowEstimator]:
@@ -538,8 +541,8 @@ def parse_args(argv=None):
     )
     p.add_argument("--batch-iterations", type=int, default=30, help="the most LM iterations of --compare-batch")
     p.add_argument("--biases", action="store_true", help="simulate constant IMU biases and estimate them in the window")
-    p.add_argument("--data", type=Path, default=None, help="run on a BROAD trial (CSV) instead of the simulation")
-    p.add_argument("--start", type=float, default=None, help="with --data: the first sample time to use [s]")
+    p.add_argument("--data", type=Path, default=None, help="run on a recording (BROAD CSV, EuRoC folder, ROS bag) instead of the simulation")
+    p.add_argument("--start", type=float, default=None, help="with --data: the first sample time to use [s since its first stamp]")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (small ops: 1 is fastest)")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

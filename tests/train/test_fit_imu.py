@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 
+import torchspline as ts
 from train import broad, fit_imu
 
 KEYS = (
@@ -71,9 +72,13 @@ def test_fit_writes_summary_and_plots(tmp_path):
 
 
 def test_nan_rows_are_skipped(tmp_path):
+    """Rows with NaN are dropped per stream by the reader (a mocap dropout keeps its IMU row) and counted."""
     path = _window_csv(tmp_path, 2.0, nan_rows=(3, 4, 100), imu_nan_rows=(50,))
     summary = fit_imu.main(["--data", str(path), "--out", str(tmp_path / "o"), "--quiet", "--no-plots"])
-    assert summary["rows_skipped"] == {"orientation": 3, "position": 3, "gyroscope": 1, "accelerometer": 1}
+    rows = len(path.read_text().splitlines()) - 1
+    assert summary["dropped_when_read"] == {"imu": 1, "poses": 3}
+    assert summary["imu_samples"] == rows - 1 and summary["poses"] == rows - 3
+    assert summary["rows_skipped"] == {"orientation": 0, "position": 0, "gyroscope": 0, "accelerometer": 0}
     assert all(math.isfinite(summary[k]) for k in ("gyro_rms", "accel_rms", "orientation_rms_rad", "position_rms_m"))
     assert summary["converged"]
 
@@ -88,8 +93,8 @@ def test_fixed_parameters_stay_put(tmp_path):
     summary = fit_imu.main(
         ["--duration", "1.5", "--fix", "gravity", "time_offset", "lever_arm", "--out", str(tmp_path), "--quiet", "--no-plots"]
     )
-    trial = broad.load_trial(fit_imu.DEFAULT_DATA).window(None, 1.5)
-    assert summary["gravity"] == fit_imu.initial_gravity(trial, 9.81).tolist() and summary["time_offset_s"] == 0.0
+    recording = ts.io.load(fit_imu.DEFAULT_DATA).window(None, 1.5)
+    assert summary["gravity"] == fit_imu.initial_gravity(recording, 9.81).tolist() and summary["time_offset_s"] == 0.0
     assert summary["lever_arm_m"] == [0.0, 0.0, 0.0]
     assert set(summary["std"]) == {"gyro_bias", "accel_bias"}  # fixed parameters have no uncertainty
     with pytest.raises(ValueError, match="does not have"):
@@ -98,8 +103,7 @@ def test_fixed_parameters_stay_put(tmp_path):
 
 def test_initial_gravity_is_the_mean_specific_force_in_the_world():
     """At rest ã = Rᵀ g: the first samples rotated by the mocap orientation give g's direction."""
-    trial = broad.load_trial(fit_imu.DEFAULT_DATA)
-    g = fit_imu.initial_gravity(trial, 9.81)
+    g = fit_imu.initial_gravity(ts.io.load(fit_imu.DEFAULT_DATA), 9.81)
     assert float(g.norm()) == pytest.approx(9.81)
     # ENU "up" up to the IMU's tilt errors and the (slow) motion: within 2 degrees of +z.
     assert float(g[2] / g.norm()) > math.cos(math.radians(2))
@@ -115,8 +119,10 @@ def test_loader_rejects_bad_files(tmp_path):
     unsorted = _window_csv(tmp_path, 0.5)
     lines = unsorted.read_text().splitlines()
     unsorted.write_text("\n".join([lines[0], lines[2], lines[1]] + lines[3:]) + "\n")
-    with pytest.raises(ValueError, match="strictly increasing"):
+    with pytest.raises(ValueError, match="times go back at data rows 0 and 1.*strictly increasing"):
         broad.load_trial(unsorted)
+    with pytest.raises(ts.io.FormatError, match="times go back"):
+        ts.io.load(unsorted)
 
 
 def test_loaded_columns_match_the_file():
@@ -169,10 +175,12 @@ def test_rows_outside_the_motion_capture_are_left_out(tmp_path):
     """A trial that starts and ends without optical poses (trial 09 ends with 2.1 s of dropout):
     the fit spans the motion capture only, so every knot is observed and the std are reported."""
     path = _window_csv(tmp_path, 2.0, nan_rows=(0, 1, 2, -1, -2))
-    trial = broad.trim_to_mocap(broad.load_trial(path))
-    assert len(trial) == len(broad.load_trial(path)) - 5 and bool(trial.mocap_valid[[0, -1]].all())
+    loaded = ts.io.load(path)
+    trimmed = loaded.trim_to_poses()
+    assert len(trimmed.imu) == len(loaded.imu) - 5 and len(trimmed.poses) == len(loaded.poses)
+    assert trimmed.imu.stamps_ns[0] == trimmed.poses.stamps_ns[0] and trimmed.imu.stamps_ns[-1] == trimmed.poses.stamps_ns[-1]
     summary = fit_imu.main(["--data", str(path), "--out", str(tmp_path / "o"), "--quiet", "--no-plots"])
-    assert summary["rows"] == len(trial) and summary["std"] and "uncertainty_unavailable" not in summary
+    assert summary["imu_samples"] == len(trimmed.imu) and summary["std"] and "uncertainty_unavailable" not in summary
 
 
 def test_fast_linearization_keeps_the_results_of_the_plain_path(tmp_path, monkeypatch):

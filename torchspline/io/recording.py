@@ -1,0 +1,256 @@
+"""Recorded sensor streams: IMU samples and poses, stamped in integer nanoseconds.
+
+Every reader in :mod:`torchspline.io` returns a :class:`Recording`: an optional IMU stream, an
+optional pose stream and the origin of its time axis. Stamps stay int64 nanoseconds as the files
+give them (ROS ``header.stamp``, EuRoC's ``#timestamp [ns]``), and seconds for a spline are formed
+once, exactly, by :func:`torchspline.seconds_since` (``Recording.imu_times``, ``pose_times``):
+an epoch stamp of 1.7e18 ns does not fit in a float64 to the nanosecond, the difference to the
+origin does.
+
+Rows with a non-finite value are dropped when a file is read, and counted (``dropped``): a
+dropout of the motion capture or a sensor glitch, not an error. Stamps must be strictly
+increasing within a stream; a duplicate or a step back is an error (:class:`FormatError`), since a
+trajectory fit would silently weigh the doubled sample twice or sort the stream differently
+from the file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from ..lie import se3, so3
+from ..times import seconds_since
+
+
+class FormatError(ValueError):
+    """A file that does not follow its format: missing columns, stamps out of order, unknown types."""
+
+
+def check_stamps(stamps_ns: Tensor, where: str) -> None:
+    """Raise :class:`FormatError` unless ``stamps_ns`` (M,) int64 is strictly increasing, naming
+    the first offending row (0-based, in the stream as read) and the stamps around it."""
+    if stamps_ns.dtype != torch.int64 or stamps_ns.dim() != 1:
+        raise TypeError(
+            f"{where}: stamps must be a 1-D int64 tensor of nanoseconds, got {stamps_ns.dtype} {tuple(stamps_ns.shape)}"
+        )
+    if len(stamps_ns) < 2:
+        return
+    step = stamps_ns.diff()
+    bad = torch.nonzero(step <= 0).flatten()
+    if len(bad):
+        i = int(bad[0])
+        a, b = int(stamps_ns[i]), int(stamps_ns[i + 1])
+        kind = "duplicate stamp" if a == b else "stamps go back in time"
+        more = f" ({len(bad)} such rows in all)" if len(bad) > 1 else ""
+        raise FormatError(
+            f"{where}: {kind} at rows {i} and {i + 1}: {a} ns then {b} ns{more}; stamps must be strictly increasing"
+        )
+
+
+def finite_rows(*columns: np.ndarray | Tensor) -> np.ndarray:
+    """(M,) bool: the rows where every given column (M,) or (M, n) is finite."""
+    keep = None
+    for c in columns:
+        c = np.asarray(c, dtype=np.float64)
+        ok = np.isfinite(c.reshape(len(c), -1)).all(axis=1)
+        keep = ok if keep is None else keep & ok
+    if keep is None:
+        raise ValueError("finite_rows needs at least one column")
+    return keep
+
+
+def _float_rows(x, name: str, width: int, rows: int, where: str) -> Tensor:
+    t = torch.as_tensor(x, dtype=torch.float64)
+    if t.shape != (rows, width):
+        raise ValueError(f"{where}: {name} must have shape ({rows}, {width}), got {tuple(t.shape)}")
+    return t
+
+
+@dataclass(frozen=True)
+class ImuSamples:
+    """An IMU stream: stamps_ns (M,) int64; gyro (M, 3) rad/s and accel (M, 3) m/s² (specific
+    force, gravity included) in the IMU frame; ``dropped``: rows with non-finite values left out
+    when the file was read."""
+
+    stamps_ns: Tensor
+    gyro: Tensor
+    accel: Tensor
+    dropped: int = 0
+
+    def __post_init__(self):
+        stamps = torch.as_tensor(self.stamps_ns)
+        check_stamps(stamps, "IMU stream")
+        object.__setattr__(self, "stamps_ns", stamps)
+        object.__setattr__(self, "gyro", _float_rows(self.gyro, "gyro", 3, len(stamps), "IMU stream"))
+        object.__setattr__(self, "accel", _float_rows(self.accel, "accel", 3, len(stamps), "IMU stream"))
+
+    def __len__(self) -> int:
+        return len(self.stamps_ns)
+
+    def select(self, keep: Tensor) -> ImuSamples:
+        return replace(self, stamps_ns=self.stamps_ns[keep], gyro=self.gyro[keep], accel=self.accel[keep])
+
+
+@dataclass(frozen=True)
+class PoseSamples:
+    """A pose stream: stamps_ns (M,) int64; position (M, 3) m of the body (child) frame's origin in
+    the world (parent) frame; quaternion (M, 4) (w, x, y, z) of the rotation body → world, or None
+    for a position-only sensor (a laser tracker such as EuRoC's ``leica0``). ``frame`` and
+    ``child_frame`` name the two frames where the file does (ROS ``header.frame_id`` /
+    ``child_frame_id``). Quaternions are kept as the file gives them (rotations() normalizes), so
+    that a stream written back is the same bit for bit."""
+
+    stamps_ns: Tensor
+    position: Tensor
+    quaternion: Tensor | None = None
+    dropped: int = 0
+    frame: str = ""
+    child_frame: str = ""
+
+    def __post_init__(self):
+        stamps = torch.as_tensor(self.stamps_ns)
+        check_stamps(stamps, "pose stream")
+        object.__setattr__(self, "stamps_ns", stamps)
+        object.__setattr__(self, "position", _float_rows(self.position, "position", 3, len(stamps), "pose stream"))
+        if self.quaternion is not None:
+            q = _float_rows(self.quaternion, "quaternion", 4, len(stamps), "pose stream")
+            norm = q.norm(dim=-1, keepdim=True)
+            if len(q) and bool((norm < 1e-6).any()):
+                row = int(torch.nonzero(norm.flatten() < 1e-6)[0])
+                raise FormatError(f"pose stream: the quaternion of row {row} is zero (not a rotation)")
+            object.__setattr__(self, "quaternion", q)
+
+    def __len__(self) -> int:
+        return len(self.stamps_ns)
+
+    @property
+    def has_orientation(self) -> bool:
+        return self.quaternion is not None
+
+    def rotations(self) -> Tensor:
+        """(M, 3, 3) rotations body → world."""
+        if self.quaternion is None:
+            raise ValueError("this pose stream has positions only (no orientation)")
+        return so3.from_quaternion(self.quaternion)
+
+    def matrices(self) -> Tensor:
+        """(M, 4, 4) homogeneous poses T_world_body."""
+        return se3.from_rotation_translation(self.rotations(), self.position)
+
+    def select(self, keep: Tensor) -> PoseSamples:
+        q = None if self.quaternion is None else self.quaternion[keep]
+        return replace(self, stamps_ns=self.stamps_ns[keep], position=self.position[keep], quaternion=q)
+
+    @staticmethod
+    def from_matrices(stamps_ns: Tensor, poses: Tensor, **metadata) -> PoseSamples:
+        """A pose stream from homogeneous poses (M, 4, 4) T_world_body."""
+        return PoseSamples(torch.as_tensor(stamps_ns), poses[:, :3, 3], so3.to_quaternion(poses[:, :3, :3]), **metadata)
+
+
+@dataclass(frozen=True)
+class Recording:
+    """An IMU stream and a pose stream (either may be None) on one time axis.
+
+    ``origin_ns``: the stamp that is t = 0 s of :attr:`imu_times` / :attr:`pose_times` (by
+    default the first stamp of either stream: :meth:`of`). ``source``: where it was read from.
+    """
+
+    imu: ImuSamples | None
+    poses: PoseSamples | None
+    origin_ns: int
+    source: str = ""
+    format: str = ""
+
+    @staticmethod
+    def of(
+        imu: ImuSamples | None = None,
+        poses: PoseSamples | None = None,
+        origin_ns: int | None = None,
+        source: str = "",
+        format: str = "",
+    ) -> Recording:
+        """A recording whose origin is ``origin_ns`` or, by default, the earliest stamp."""
+        if origin_ns is None:
+            firsts = [int(s.stamps_ns[0]) for s in (imu, poses) if s is not None and len(s)]
+            if not firsts:
+                raise FormatError(f"{source or 'recording'}: no IMU samples and no poses")
+            origin_ns = min(firsts)
+        return Recording(imu, poses, int(origin_ns), source, format)
+
+    @property
+    def imu_times(self) -> Tensor:
+        """(M,) float64 seconds since the origin of the IMU samples."""
+        return seconds_since(self._require("imu").stamps_ns, self.origin_ns)
+
+    @property
+    def pose_times(self) -> Tensor:
+        """(M,) float64 seconds since the origin of the poses."""
+        return seconds_since(self._require("poses").stamps_ns, self.origin_ns)
+
+    def _require(self, stream: str):
+        s = getattr(self, stream)
+        if s is None:
+            what = "IMU samples" if stream == "imu" else "poses"
+            raise ValueError(f"{self.source or 'the recording'} has no {what}")
+        return s
+
+    def with_origin(self, origin_ns: int | None = None) -> Recording:
+        """The same samples with t = 0 at ``origin_ns`` (None: at the earliest stamp)."""
+        return Recording.of(self.imu, self.poses, origin_ns, self.source, self.format)
+
+    def with_poses(self, poses: PoseSamples, source: str | None = None) -> Recording:
+        """The same IMU stream with another pose stream (e.g. reference poses from a TUM file)."""
+        return replace(self, poses=poses, source=self.source if source is None else source)
+
+    def _select(self, imu_keep, pose_keep) -> Recording:
+        imu = None if self.imu is None else self.imu.select(imu_keep(self.imu_times))
+        poses = None if self.poses is None else self.poses.select(pose_keep(self.pose_times))
+        return replace(self, imu=imu, poses=poses)
+
+    def window(self, start: float | None = None, duration: float | None = None) -> Recording:
+        """Samples with start ≤ t < start + duration, t in seconds since the origin (None: from the
+        first sample / to the end). The origin is kept."""
+        if start is None and duration is None:
+            return self
+        first = min(float(s[0]) for s in self._times() if len(s))
+        lo = first if start is None else start
+        hi = float("inf") if duration is None else lo + duration
+        out = self._select(lambda t: (t >= lo) & (t < hi), lambda t: (t >= lo) & (t < hi))
+        if sum(len(s) for s in (out.imu, out.poses) if s is not None) == 0:
+            last = max(float(s[-1]) for s in self._times() if len(s))
+            raise ValueError(f"no samples in the window start={start}, duration={duration} (data spans {first:.3f}–{last:.3f} s)")
+        return out
+
+    def trim_to_poses(self) -> Recording:
+        """IMU samples from the first to the last pose only: outside the poses nothing but the IMU
+        observes the trajectory (a recording that starts before the motion capture, or trial 09 of
+        BROAD, which ends with 2.1 s of optical dropout)."""
+        poses = self._require("poses")
+        if len(poses) == 0:
+            raise ValueError(f"{self.source or 'the recording'} has no valid poses")
+        lo, hi = int(poses.stamps_ns[0]), int(poses.stamps_ns[-1])
+        if self.imu is None:
+            return self
+        keep = (self.imu.stamps_ns >= lo) & (self.imu.stamps_ns <= hi)
+        return replace(self, imu=self.imu.select(keep))
+
+    def _times(self) -> list[Tensor]:
+        return [seconds_since(s.stamps_ns, self.origin_ns) for s in (self.imu, self.poses) if s is not None]
+
+    def describe(self) -> str:
+        """One line: the streams, their sizes, rates and dropped rows."""
+        parts = []
+        for name, s in (("IMU", self.imu), ("pose", self.poses)):
+            if s is None:
+                continue
+            rate = ""
+            if len(s) > 1:
+                span = (int(s.stamps_ns[-1]) - int(s.stamps_ns[0])) / 1e9
+                rate = f" at {(len(s) - 1) / span:.1f} Hz"
+            dropped = f" ({s.dropped} non-finite rows dropped)" if s.dropped else ""
+            parts.append(f"{len(s)} {name} samples{rate}{dropped}")
+        return f"{self.format or 'recording'} {self.source}: " + ", ".join(parts)

@@ -1,0 +1,94 @@
+"""TUM trajectory files: one pose per line, ``timestamp tx ty tz qx qy qz qw``.
+
+The format of the TUM RGB-D benchmark (J. Sturm et al., *A benchmark for the evaluation of RGB-D
+SLAM systems*, IROS 2012), read by evo and most SLAM evaluation tools: space-separated, lines
+starting with ``#`` are comments, the timestamp is seconds (often since the Unix epoch), t is the
+position of the body in the world and q = (qx, qy, qz, qw) — scalar last — rotates body → world.
+So a line is T_world_body, as here. Timestamps are parsed from their decimal text to integer
+nanoseconds (a float64 keeps an epoch time only to ~0.1 µs) and written back the same way.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from .recording import FormatError, PoseSamples, Recording, check_stamps, finite_rows
+
+
+def decimal_seconds_to_ns(text: str) -> int:
+    """'1403636579.763555527' → 1403636579763555527, exactly (more than 9 decimals: rounded half up
+    at the nanosecond); other notations (1.4e9) through a float."""
+    s = text.strip()
+    sign, body = (-1, s[1:]) if s.startswith("-") else (1, s.lstrip("+"))
+    whole, _, frac = body.partition(".")
+    if (whole + frac).isdigit():
+        ns = int(whole or "0") * 10**9 + int(frac[:9].ljust(9, "0"))
+        return sign * (ns + (len(frac) > 9 and frac[9] >= "5"))
+    value = float(s)
+    if not math.isfinite(value):
+        raise ValueError(f"non-finite timestamp {text!r}")
+    return round(value * 1e9)
+
+
+def ns_to_decimal_seconds(ns: int) -> str:
+    """1403636579763555527 → '1403636579.763555527' (exact)."""
+    sign = "-" if ns < 0 else ""
+    whole, frac = divmod(abs(int(ns)), 10**9)
+    return f"{sign}{whole}.{frac:09d}"
+
+
+def read_tum(path: str | Path, origin_ns: int | None = None) -> Recording:
+    """A TUM trajectory file as a :class:`Recording` with poses only (origin: the first stamp,
+    unless given). Raises :class:`FormatError` for a line without 8 numbers or stamps out of order."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no such TUM file: {path}")
+    stamps, rows = [], []
+    with open(path) as f:
+        for number, line in enumerate(f, 1):
+            fields = line.replace(",", " ").split()
+            if not fields or fields[0].startswith("#"):
+                continue
+            if len(fields) != 8:
+                raise FormatError(
+                    f"{path}:{number}: a TUM line has 8 fields 'timestamp tx ty tz qx qy qz qw', this one {len(fields)}: {line.strip()[:80]!r}"
+                )
+            try:
+                stamps.append(decimal_seconds_to_ns(fields[0]))
+                rows.append([float(v) for v in fields[1:]])
+            except ValueError as error:
+                raise FormatError(f"{path}:{number}: not a number ({error})") from None
+    stamps_t = torch.tensor(stamps, dtype=torch.int64)
+    check_stamps(stamps_t, str(path))
+    values = np.array(rows, dtype=np.float64).reshape(-1, 7)
+    keep = torch.as_tensor(finite_rows(values))
+    values_t = torch.as_tensor(values)[keep]
+    poses = PoseSamples(stamps_t[keep], values_t[:, :3], values_t[:, [6, 3, 4, 5]], dropped=int((~keep).sum()))
+    if len(poses) == 0:
+        raise FormatError(f"{path}: no poses in the file")
+    return Recording.of(None, poses, origin_ns=origin_ns, source=str(path), format="tum")
+
+
+def write_tum(path: str | Path, poses: PoseSamples | Tensor, stamps_ns: Tensor | None = None) -> Path:
+    """Write a TUM file: a pose stream (with orientation) as it is, or poses T_world_body
+    (M, 4, 4) at ``stamps_ns`` (M,) int64. Stamps go out in seconds with 9 decimals and values
+    with 17 significant digits, so both read back exactly."""
+    if not isinstance(poses, PoseSamples):
+        if stamps_ns is None or poses.dim() != 3 or poses.shape[-2:] != (4, 4) or len(poses) != len(stamps_ns):
+            shape = None if stamps_ns is None else tuple(stamps_ns.shape)
+            raise ValueError(f"write_tum needs stamps_ns (M,) with poses (M, 4, 4), got {shape} and {tuple(poses.shape)}")
+        poses = PoseSamples.from_matrices(stamps_ns, poses.detach().to(torch.float64))
+    if poses.quaternion is None:
+        raise ValueError("a TUM file holds full poses; this pose stream has positions only")
+    q = poses.quaternion[:, [1, 2, 3, 0]]  # (w, x, y, z) → TUM's (x, y, z, w)
+    lines = ["# timestamp tx ty tz qx qy qz qw"]
+    for s, p, qq in zip(poses.stamps_ns.tolist(), poses.position.tolist(), q.tolist()):
+        lines.append(" ".join([ns_to_decimal_seconds(s)] + [repr(v) for v in p + qq]))
+    path = Path(path)
+    path.write_text("\n".join(lines) + "\n")
+    return path
