@@ -91,7 +91,7 @@ class Alignment:
 def umeyama(source: Tensor, target: Tensor, with_scale: bool = False) -> Alignment:
     """The similarity (or rigid motion) minimizing Σ ‖target_i − (s R source_i + t)‖², for point
     sets (M, 3). Raises ValueError when the points do not determine it (fewer than 3, or all on a
-    line: rank(cov) < 2)."""
+    line: the cross-covariance's second singular value below 1e-10 of the first)."""
     if source.shape != target.shape or source.dim() != 2 or source.shape[-1] != 3:
         raise ValueError(f"umeyama needs two (M, 3) point sets of one shape, got {tuple(source.shape)} and {tuple(target.shape)}")
     x, y = source.to(torch.float64), target.to(torch.float64)
@@ -100,7 +100,8 @@ def umeyama(source: Tensor, target: Tensor, with_scale: bool = False) -> Alignme
     variance = float(xc.square().sum()) / len(x)
     cov = yc.T @ xc / len(x)
     U, d, Vh = torch.linalg.svd(cov)
-    if int((d > torch.finfo(d.dtype).eps).sum()) < 2:
+    # Rank < 2 (relative to the largest singular value): the rotation about the points' line is free.
+    if not float(d[0]) > 0 or float(d[1]) <= 1e-10 * float(d[0]):
         raise ValueError("degenerate point sets (fewer than 3 points or all on a line): the alignment is not determined")
     S = torch.ones(3, dtype=x.dtype)
     if float(torch.linalg.det(U) * torch.linalg.det(Vh)) < 0:

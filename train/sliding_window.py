@@ -541,8 +541,12 @@ def parse_args(argv=None):
     )
     p.add_argument("--batch-iterations", type=int, default=30, help="the most LM iterations of --compare-batch")
     p.add_argument("--biases", action="store_true", help="simulate constant IMU biases and estimate them in the window")
-    p.add_argument("--data", type=Path, default=None, help="run on a recording (BROAD CSV, EuRoC folder, ROS bag) instead of the simulation")
-    p.add_argument("--start", type=float, default=None, help="with --data: the first sample time to use [s since its first stamp]")
+    p.add_argument(
+        "--data", type=Path, default=None, help="run on a recording (BROAD CSV, EuRoC folder, ROS bag) instead of the simulation"
+    )
+    p.add_argument(
+        "--start", type=float, default=None, help="with --data: the first sample time to use [s since its first stamp]"
+    )
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (small ops: 1 is fastest)")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -1,0 +1,288 @@
+"""torchspline.io: EuRoC, TUM, ROS 1 / ROS 2 bags and BROAD read into one Recording.
+
+The oracles are the files' own text (values written by hand in each format's layout), exact round
+trips (write, read back: the same int64 stamps and the same float64 bits), and the errors a
+broken file must give."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import torchspline as ts
+from train.fit_imu import DEFAULT_DATA
+
+EPOCH = 1_403_636_579_763_555_584  # a EuRoC stamp (MH_01_easy), beyond float64's integer range
+
+
+@pytest.fixture(scope="module")
+def excerpt() -> ts.io.Recording:
+    """The first second of the bundled BROAD excerpt (286 IMU samples, a few mocap dropouts)."""
+    return ts.io.load(DEFAULT_DATA).window(None, 1.0)
+
+
+def _same(a: ts.io.Recording, b: ts.io.Recording):
+    for stream, fields in (("imu", ("gyro", "accel")), ("poses", ("position", "quaternion"))):
+        x, y = getattr(a, stream), getattr(b, stream)
+        assert (x is None) == (y is None)
+        if x is None:
+            continue
+        assert torch.equal(x.stamps_ns, y.stamps_ns), stream
+        for f in fields:
+            assert torch.equal(getattr(x, f), getattr(y, f)), (stream, f)
+
+
+def test_broad_reader_keeps_each_streams_finite_rows(excerpt):
+    raw = np.genfromtxt(DEFAULT_DATA, delimiter=",", skip_header=1)
+    full = ts.io.load(DEFAULT_DATA)
+    assert ts.io.detect_format(DEFAULT_DATA) == "broad" and full.format == "broad"
+    mocap_ok = np.isfinite(raw[:, 10:17]).all(1)
+    assert len(full.imu) == len(raw) == 8571 and len(full.poses) == int(mocap_ok.sum()) == 8571 - 33
+    assert full.poses.dropped == 33 and full.imu.dropped == 0
+    np.testing.assert_array_equal(full.poses.quaternion.numpy(), raw[mocap_ok][:, 10:14])
+    # t = 0 at the first row; the times are the file's to the nanosecond.
+    assert full.origin_ns == 36_802_500_000
+    np.testing.assert_allclose(full.imu_times.numpy(), raw[:, 0] - raw[0, 0], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("target", ["euroc", "tum", "rosbag1", "rosbag2"])
+def test_round_trip_is_exact(excerpt, tmp_path, target):
+    """Written and read back: the same stamps and the same float64 values, bit for bit."""
+    rec = excerpt
+    if target == "euroc":
+        path = tmp_path / "seq"
+        ts.io.write_euroc(rec, path)
+    elif target == "tum":
+        path = ts.io.write_tum(tmp_path / "poses.txt", rec.poses)
+        rec = ts.io.Recording.of(None, rec.poses)
+    else:
+        path = ts.io.write_bag(rec, tmp_path / ("run.bag" if target == "rosbag1" else "run"), version=int(target[-1]))
+    assert ts.io.detect_format(path) == target
+    back = ts.io.load(path)
+    assert back.format == target
+    _same(back, rec)
+    assert torch.equal(back.pose_times, rec.pose_times - rec.pose_times[0] + (back.pose_times[0] if rec.imu is None else 0))
+
+
+@pytest.mark.parametrize("pose_type", ["PoseStamped", "TransformStamped", "Odometry"])
+def test_bag_pose_types(excerpt, tmp_path, pose_type):
+    path = ts.io.write_bag(excerpt, tmp_path / "b", version=2, pose_type=pose_type, pose_topic="/body")
+    assert ts.io.bag_topics(path)["/body"].endswith(pose_type)
+    back = ts.io.read_bag(path, pose_topic="/body")
+    _same(back, excerpt)
+    assert back.poses.frame == "world" and back.poses.child_frame == ("" if pose_type == "PoseStamped" else "body")
+
+
+def test_large_stamps_keep_every_nanosecond(tmp_path):
+    """Epoch stamps (1.4e18 ns) are not representable in float64 (spacing 256 ns): they stay int64,
+    and the times since the first stamp are the differences rounded once."""
+    offsets = torch.tensor([0, 1, 3_500_001, 7_000_003, 10_500_000], dtype=torch.int64)
+    stamps = EPOCH + offsets
+    imu = ts.io.ImuSamples(stamps, torch.zeros(5, 3), torch.ones(5, 3))
+    rec = ts.io.Recording.of(imu, None)
+    ts.io.write_euroc(rec, tmp_path / "seq")
+    back = ts.io.read_euroc(tmp_path / "seq")
+    assert back.imu.stamps_ns.tolist() == stamps.tolist()
+    assert back.imu_times.tolist() == [o / 1e9 for o in offsets.tolist()]
+    assert int(float(EPOCH + 1)) != EPOCH + 1  # what reading the stamps as floats would lose
+
+
+def test_euroc_layout_as_the_dataset_writes_it(tmp_path):
+    """Headers with spaces and units, ground truth with velocity and bias columns, a NaN row."""
+    mav0 = tmp_path / "MH_01" / "mav0"
+    (mav0 / "imu0").mkdir(parents=True)
+    (mav0 / "state_groundtruth_estimate0").mkdir()
+    (mav0 / "imu0" / "data.csv").write_text(
+        "#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]\n"
+        "1403636579758555392,-0.099134701513277898,0.14730578886832138,0.02722713633111154,8.1476917083333333,-0.37592158333333331,-2.4026292499999999\n"
+        "1403636579763555584,-0.099134701513277898,0.14032447186034408,0.029321531433504733,8.033280791666666,-0.40861041666666664,-2.4026292499999999\n"
+        "1403636579768555520,nan,0.13404128655316549,0.03211405823669005,7.8861066666666662,-0.42495483333333334,-2.3535934166666663\n"
+    )
+    (mav0 / "state_groundtruth_estimate0" / "data.csv").write_text(
+        "#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z [], v_RS_R_x [m s^-1], "
+        "v_RS_R_y [m s^-1], v_RS_R_z [m s^-1], b_w_RS_S_x [rad s^-1], b_w_RS_S_y [rad s^-1], b_w_RS_S_z [rad s^-1], "
+        "b_a_RS_S_x [m s^-2], b_a_RS_S_y [m s^-2], b_a_RS_S_z [m s^-2]\n"
+        "1403636580838555648,4.688319,-1.786938,0.783338,0.534108,-0.153029,-0.827383,-0.082152,-0.027876,0.033207,0.800006,"
+        "-0.003172,0.021267,0.078502,-0.025266,0.136696,0.075593\n"
+        "1403636580843555328,4.688177,-1.786770,0.787350,0.534640,-0.152990,-0.826976,-0.082863,-0.029272,0.033992,0.804771,"
+        "-0.003172,0.021267,0.078502,-0.025266,0.136696,0.075593\n"
+    )
+    assert ts.io.detect_format(tmp_path / "MH_01") == "euroc" and ts.io.detect_format(mav0) == "euroc"
+    rec = ts.io.load(tmp_path / "MH_01")
+    assert rec.imu.stamps_ns.tolist() == [1403636579758555392, 1403636579763555584]
+    assert rec.imu.dropped == 1
+    assert rec.imu.accel[1].tolist() == [8.033280791666666, -0.40861041666666664, -2.4026292499999999]
+    assert rec.poses.position[1].tolist() == [4.688177, -1.786770, 0.787350]
+    assert rec.poses.quaternion[0].tolist() == [0.534108, -0.153029, -0.827383, -0.082152]  # q_RS (w, x, y, z) as given
+    assert rec.origin_ns == 1403636579758555392 and float(rec.pose_times[0]) == 1.080000256
+
+
+def test_euroc_pose_sensors(excerpt, tmp_path):
+    """vicon0 is taken when there is no ground-truth estimate; leica0 (a laser tracker) has positions only."""
+    ts.io.write_euroc(excerpt, tmp_path, pose_sensor="vicon0")
+    assert ts.io.read_euroc(tmp_path).poses.stamps_ns.tolist() == excerpt.poses.stamps_ns.tolist()
+    leica = tmp_path / "mav0" / "leica0"
+    leica.mkdir()
+    (leica / "data.csv").write_text("#timestamp [ns],p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m]\n10,1.0,2.0,3.0\n20,1.5,2.0,3.0\n")
+    tracked = ts.io.read_euroc(tmp_path, pose_sensor="leica0")
+    assert tracked.poses.quaternion is None and tracked.poses.position.tolist() == [[1.0, 2.0, 3.0], [1.5, 2.0, 3.0]]
+    with pytest.raises(ValueError, match="positions only"):
+        tracked.poses.rotations()
+    with pytest.raises(FileNotFoundError, match=r"no pose sensor 'vicon1'.*\['imu0', 'leica0', 'vicon0'\]"):
+        ts.io.read_euroc(tmp_path, pose_sensor="vicon1")
+
+
+def test_tum_stamps_are_parsed_exactly(tmp_path):
+    assert ts.io.tum.decimal_seconds_to_ns("1403636579.763555527") == 1403636579763555527
+    assert ts.io.tum.decimal_seconds_to_ns("12.5") == 12_500_000_000
+    assert ts.io.tum.decimal_seconds_to_ns("0.0000000015") == 2  # 1.5 ns rounds half up
+    assert ts.io.tum.decimal_seconds_to_ns("1.2e3") == 1_200_000_000_000
+    assert ts.io.tum.ns_to_decimal_seconds(1403636579763555527) == "1403636579.763555527"
+    path = tmp_path / "t.txt"
+    path.write_text(
+        "# a comment\n\n1403636579.763555527 1 2 3 0 0 0 1\n1403636579.813555527 1 2 4 0 0 0.7071067811865476 0.7071067811865476\n"
+    )
+    rec = ts.io.read_tum(path)
+    assert rec.poses.stamps_ns.tolist() == [1403636579763555527, 1403636579813555527]
+    assert rec.pose_times.tolist() == [0.0, 0.05]
+    assert rec.poses.quaternion[1].tolist() == [0.7071067811865476, 0.0, 0.0, 0.7071067811865476]  # (w, x, y, z)
+    R = rec.poses.rotations()[1]
+    assert torch.allclose(R @ torch.tensor([1.0, 0, 0], dtype=R.dtype), torch.tensor([0, 1.0, 0], dtype=R.dtype), atol=1e-15)
+
+
+def test_evo_reads_what_write_tum_writes(excerpt, tmp_path):
+    file_interface = pytest.importorskip("evo.tools.file_interface")
+    path = ts.io.write_tum(tmp_path / "t.txt", excerpt.poses.matrices(), excerpt.poses.stamps_ns)
+    traj = file_interface.read_tum_trajectory_file(str(path))
+    np.testing.assert_array_equal(traj.positions_xyz, excerpt.poses.position.numpy())
+    # evo keeps the timestamps as float64 seconds: equal to ours to its own resolution.
+    np.testing.assert_allclose(traj.timestamps, excerpt.poses.stamps_ns.numpy() / 1e9, rtol=0, atol=1e-6)
+    q = excerpt.poses.quaternion / excerpt.poses.quaternion.norm(dim=-1, keepdim=True)
+    np.testing.assert_allclose(np.abs((traj.orientations_quat_wxyz * q.numpy()).sum(1)), 1.0, atol=1e-12)
+
+
+# ---------------------------------------------------------------- broken files
+
+
+def test_missing_columns(tmp_path):
+    seq = tmp_path / "mav0" / "imu0"
+    seq.mkdir(parents=True)
+    (seq / "data.csv").write_text(
+        "#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],a_RS_S_x [m s^-2],a_RS_S_y [m s^-2]\n1,0,0,0,0,0\n"
+    )
+    with pytest.raises(ts.io.FormatError, match=r"lacks the columns \['a_RS_S_z'\]"):
+        ts.io.load(tmp_path)
+    bad = tmp_path / "broad.csv"
+    bad.write_text("t_s,gyr_x_rad_s\n0,1\n")
+    with pytest.raises(ts.io.FormatError, match="lacks the BROAD columns"):
+        ts.io.load(bad)
+    tum = tmp_path / "short.txt"
+    tum.write_text("1.0 1 2 3 0 0 0 1\n2.0 1 2 3 0 0 1\n")
+    with pytest.raises(ts.io.FormatError, match=r"short.txt:2: a TUM line has 8 fields.*this one 7"):
+        ts.io.read_tum(tum)
+
+
+def test_stamps_out_of_order(tmp_path):
+    seq = tmp_path / "mav0" / "imu0"
+    seq.mkdir(parents=True)
+    header = "#timestamp [ns],w_RS_S_x,w_RS_S_y,w_RS_S_z,a_RS_S_x,a_RS_S_y,a_RS_S_z\n"
+    (seq / "data.csv").write_text(header + "100,0,0,0,0,0,9\n200,0,0,0,0,0,9\n200,0,0,0,0,0,9\n")
+    with pytest.raises(ts.io.FormatError, match="duplicate stamp at rows 1 and 2: 200 ns then 200 ns"):
+        ts.io.load(tmp_path)
+    (seq / "data.csv").write_text(header + "100,0,0,0,0,0,9\n300,0,0,0,0,0,9\n200,0,0,0,0,0,9\n")
+    with pytest.raises(ts.io.FormatError, match="stamps go back in time at rows 1 and 2"):
+        ts.io.load(tmp_path)
+    (seq / "data.csv").write_text(header + "1.5e9,0,0,0,0,0,9\n")
+    with pytest.raises(ts.io.FormatError, match="integer nanoseconds"):
+        ts.io.load(tmp_path)
+    tum = tmp_path / "t.txt"
+    tum.write_text("2.0 0 0 0 0 0 0 1\n1.0 0 0 0 0 0 0 1\n")
+    with pytest.raises(ts.io.FormatError, match="stamps go back in time at rows 0 and 1"):
+        ts.io.read_tum(tum)
+
+
+def _bag_with(tmp_path, topics: dict[str, str], stamps=(10, 20, 30), bag_time_offset=0):
+    """A ROS 2 bag with one message per stamp on each topic (std_msgs/String or sensor_msgs/Imu),
+    header stamps ``stamps``, bag (receive) times shifted by ``bag_time_offset``."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    T = store.types
+    path = tmp_path / "custom"
+    with Writer(path, version=9) as writer:
+        for topic, msgtype in topics.items():
+            conn = writer.add_connection(topic, msgtype, typestore=store)
+            for i, ns in enumerate(stamps):
+                if msgtype == "std_msgs/msg/String":
+                    msg = T[msgtype](data="hello")
+                else:
+                    v = T["geometry_msgs/msg/Vector3"](x=float(i), y=0.0, z=9.81)
+                    msg = T[msgtype](
+                        header=T["std_msgs/msg/Header"](
+                            stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9), frame_id="imu"
+                        ),
+                        orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+                        orientation_covariance=np.zeros(9),
+                        angular_velocity=v,
+                        angular_velocity_covariance=np.zeros(9),
+                        linear_acceleration=v,
+                        linear_acceleration_covariance=np.zeros(9),
+                    )
+                writer.write(conn, 10**9 + i * 1000 + bag_time_offset, store.serialize_cdr(msg, msgtype))
+    return path
+
+
+def test_bag_topics_and_message_types(tmp_path):
+    bag = _bag_with(tmp_path, {"/chatter": "std_msgs/msg/String"})
+    with pytest.raises(ts.io.FormatError, match=r"no topic of a supported type.*/chatter \(std_msgs/msg/String\)"):
+        ts.io.read_bag(bag)
+    with pytest.raises(
+        ts.io.FormatError, match=r"topic '/chatter' has message type std_msgs/msg/String, which is not a supported pose type"
+    ):
+        ts.io.read_bag(bag, pose_topic="/chatter")
+    with pytest.raises(ts.io.FormatError, match=r"no topic '/imu'; the bag has: /chatter"):
+        ts.io.read_bag(bag, imu_topic="/imu")
+
+
+def test_bag_stamps_come_from_the_header(tmp_path):
+    """Header stamps (the measurement time), not the bag's receive times; several IMU topics need a name."""
+    bag = _bag_with(
+        tmp_path, {"/imu_a": "sensor_msgs/msg/Imu", "/imu_b": "sensor_msgs/msg/Imu"}, stamps=(5, 1_000_000_007, 2_000_000_009)
+    )
+    with pytest.raises(ts.io.FormatError, match=r"several IMU topics \['/imu_a', '/imu_b'\]: name one \(--imu-topic\)"):
+        ts.io.read_bag(bag)
+    rec = ts.io.read_bag(bag, imu_topic="/imu_b")
+    assert rec.imu.stamps_ns.tolist() == [5, 1_000_000_007, 2_000_000_009] and rec.poses is None
+    assert rec.imu.gyro[:, 0].tolist() == [0.0, 1.0, 2.0]
+    bag2 = _bag_with(tmp_path / "x", {"/imu": "sensor_msgs/msg/Imu"}, stamps=(30, 20, 40))
+    with pytest.raises(ts.io.FormatError, match=r"topic /imu \(header.stamp\): stamps go back in time at rows 0 and 1"):
+        ts.io.read_bag(bag2)
+
+
+def test_not_a_bag_and_unknown_formats(tmp_path):
+    fake = tmp_path / "fake.bag"
+    fake.write_bytes(b"not a bag at all")
+    with pytest.raises(ts.io.FormatError, match="not a readable ROS bag"):
+        ts.io.load(fake)
+    odd = tmp_path / "odd.txt"
+    odd.write_text("hello world\n")
+    with pytest.raises(ts.io.FormatError, match="cannot tell its format"):
+        ts.io.load(odd)
+    with pytest.raises(FileNotFoundError):
+        ts.io.load(tmp_path / "missing")
+    with pytest.raises(ValueError, match="unknown format 'csv'"):
+        ts.io.load(odd, format="csv")
+
+
+def test_window_and_trim(excerpt):
+    w = excerpt.window(0.2, 0.3)
+    assert float(w.imu_times[0]) >= 0.2 and float(w.imu_times[-1]) < 0.5 and w.origin_ns == excerpt.origin_ns
+    shifted = w.with_origin()
+    assert float(shifted.imu_times[0]) == 0.0
+    with pytest.raises(ValueError, match="no samples in the window"):
+        excerpt.window(100.0, 1.0)
+    poses = excerpt.poses.select(slice(10, -10))
+    trimmed = excerpt.with_poses(poses).trim_to_poses()
+    assert int(trimmed.imu.stamps_ns[0]) == int(poses.stamps_ns[0]) and int(trimmed.imu.stamps_ns[-1]) == int(poses.stamps_ns[-1])

@@ -1,0 +1,92 @@
+"""The real-data fit through every format: the bundled BROAD excerpt converted by train.convert to
+EuRoC, TUM and ROS 1 / ROS 2 bags, fitted again, gives the CSV fit's cost and estimates."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import torchspline as ts
+from train import convert, fit_imu
+
+SECONDS = "2"
+ESTIMATES = ("gyro_bias", "accel_bias", "gravity", "lever_arm_m", "time_offset_s")
+
+
+@pytest.fixture(scope="module")
+def converted(tmp_path_factory):
+    """The first 2 s of the excerpt in each format (stamps on a Unix clock, 1.7e18 ns)."""
+    root = tmp_path_factory.mktemp("formats")
+    out = {
+        "euroc": root / "euroc",
+        "tum": root / "poses.txt",
+        "rosbag1": root / "run.bag",
+        "rosbag2": root / "run_bag",
+    }
+    for target, path in out.items():
+        extra = ["--pose-type", "TransformStamped"] if target == "rosbag2" else []
+        convert.main(["--to", target, "--out", str(path), "--duration", SECONDS, *extra])
+    return out
+
+
+def _fit(tmp_path, *argv):
+    return fit_imu.main([*argv, "--out", str(tmp_path), "--quiet", "--no-plots"])
+
+
+@pytest.fixture(scope="module")
+def csv_fit(tmp_path_factory):
+    return _fit(tmp_path_factory.mktemp("csv"), "--duration", SECONDS)
+
+
+@pytest.mark.parametrize("target", ["euroc", "rosbag1", "rosbag2", "tum"])
+def test_fit_through_each_format_agrees_with_the_csv(converted, csv_fit, tmp_path, target):
+    if target == "tum":  # poses only: the IMU from the EuRoC copy, the reference poses from the TUM file
+        summary = _fit(tmp_path, "--data", str(converted["euroc"]), "--poses", str(converted["tum"]))
+    else:
+        summary = _fit(tmp_path, "--data", str(converted[target]))
+    assert summary["format"] == ("euroc" if target == "tum" else target)
+    assert (summary["imu_samples"], summary["poses"]) == (csv_fit["imu_samples"], csv_fit["poses"])
+    assert summary["iterations"] == csv_fit["iterations"]
+    assert summary["final_cost"] == pytest.approx(csv_fit["final_cost"], rel=1e-9)
+    for key in ESTIMATES:
+        assert summary[key] == pytest.approx(csv_fit[key], rel=1e-9, abs=1e-15), key
+
+
+def test_formats_of_the_converted_files(converted):
+    assert {t: ts.io.detect_format(p) for t, p in converted.items()} == {t: t for t in converted}
+    topics = ts.io.bag_topics(converted["rosbag2"])
+    assert topics == {"/imu0": "sensor_msgs/msg/Imu", "/pose": "geometry_msgs/msg/TransformStamped"}
+    rec = ts.io.load(converted["rosbag1"])
+    assert int(rec.origin_ns) == convert.EPOCH_NS + 36_802_500_000  # the excerpt's first row, on the Unix clock
+
+
+def test_export_tum_at_the_pose_stamps_and_at_a_rate(converted, tmp_path):
+    tum = tmp_path / "fit.txt"
+    summary = _fit(tmp_path, "--data", str(converted["rosbag1"]), "--export-tum", str(tum))
+    exported = ts.io.read_tum(tum)
+    reference = ts.io.load(converted["rosbag1"])
+    assert torch.equal(exported.poses.stamps_ns, reference.poses.stamps_ns) and summary["export"]["poses"] == len(reference.poses)
+    # The exported trajectory against the poses it was fitted to: the APE in the summary (evo-style).
+    error = ts.metrics.ape(reference.poses.matrices(), exported.poses.matrices())
+    assert error.rmse == pytest.approx(summary["ape"]["translation_m"]["rmse"], rel=1e-9)
+    assert error.rmse < 0.001  # the fit follows the motion capture to about its noise (0.1 mm here)
+    rated = _fit(tmp_path, "--data", str(converted["euroc"]), "--export-tum", str(tmp_path / "r.txt"), "--export-rate", "50")
+    stamps = ts.io.read_tum(tmp_path / "r.txt").poses.stamps_ns
+    assert rated["export"]["poses"] == len(stamps) == 100  # 2 s at 50 Hz: 0, 20 ms, ..., 1.98 s
+    assert set(stamps.diff().tolist()) == {20_000_000}
+
+
+def test_poses_on_another_clock_are_refused(converted, tmp_path):
+    with pytest.raises(ValueError, match="do not overlap in time: are they stamped on one clock"):
+        _fit(tmp_path, "--poses", str(converted["tum"]))  # BROAD's clock (36.8 s) against the converted 1.7e9 s
+
+
+def test_a_position_only_sensor_is_refused(converted, tmp_path):
+    leica = converted["euroc"] / "mav0" / "leica0"
+    leica.mkdir(exist_ok=True)
+    poses = ts.io.load(converted["euroc"]).poses
+    lines = ["#timestamp [ns],p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m]"]
+    lines += [f"{s},{p[0]!r},{p[1]!r},{p[2]!r}" for s, p in zip(poses.stamps_ns.tolist(), poses.position.tolist())]
+    (leica / "data.csv").write_text("\n".join(lines) + "\n")
+    with pytest.raises(ValueError, match="positions only"):
+        _fit(tmp_path, "--data", str(converted["euroc"]), "--pose-sensor", "leica0")
