@@ -19,6 +19,7 @@ nav:
       - Learning pipelines: learning.md
       - Priors, integrals and fitting: priors.md
       - Online use: online.md
+      - Data formats and metrics: formats.md
   - Numerics and errors: numerics.md
   - Reliability: reliability.md
   - Performance and benchmarks: benchmarks.md
@@ -31,6 +32,7 @@ nav:
       - Estimation: api/estimation.md
       - Priors and fitting: api/priors.md
       - Layers and kinematics: api/layers.md
+      - Formats and metrics: api/io.md
       - Basis, times and checks: api/utilities.md
 
 exclude_docs: |

@@ -1,4 +1,4 @@
-"""Fit a continuous-time trajectory and the IMU's calibration to IMU + motion-capture data (BROAD trial format).
+"""Fit a continuous-time trajectory and the IMU's calibration to IMU + motion-capture data.
 
     python -m train.fit_imu --data data/broad/broad_10_slow_translation_A_30s.csv --out out/fit_imu
     python -m train.fit_imu --data data/broad/broad_09_fast_rotation_with_breaks_B_full.csv.gz
@@ -7,6 +7,11 @@
     python -m train.fit_imu --simulate 0 ...         # a simulated trial with a known calibration
     python -m train.fit_imu --data sim.csv --truth sim.csv.truth.json   # a train.simulate_imu recording
     python -m train.fit_imu --compare ...            # also LM with autograd Jacobians, and Adam
+    python -m train.fit_imu --data MH_01_easy        # a EuRoC / ASL folder; --data run.bag --imu-topic /imu0 --pose-topic /pose
+    python -m train.fit_imu --data MH_01_easy --poses traj.txt --export-tum fit.txt   # TUM poses in, the fit out
+
+--data is read by torchspline.io (BROAD CSV, EuRoC, ROS 1 / ROS 2 bag; detected from the path,
+--format to force); the fit uses the IMU samples between the first and the last pose.
 
 Estimates the trajectory of the marker body (rotation body → ENU world, position of its origin),
 and the sensor model
@@ -26,9 +31,9 @@ parameter gets a standard deviation from the Gauss–Newton matrix at the soluti
 a-posteriori variance factor, and the correlation matrix; parameters whose std exceeds
 ``POORLY_DETERMINED`` are reported (e.g. a lever arm without rotation). ``--estimate-noise``
 replaces the σ options by estimates from the data (variance-component estimation). Rows with NaN
-(mocap dropouts) are skipped.
+(mocap dropouts) are dropped per stream when read.
 
-Writes DIR/summary.json and PNG plots (trajectory, gyroscope, accelerometer, the accelerometer
+Writes DIR/summary.json (with the evo-style APE of the fit against the poses) and PNG plots (trajectory, gyroscope, accelerometer, the accelerometer
 residual with and without the lever-arm terms, residual histograms, convergence). The std assume
 white measurement noise; real residuals are correlated in time (the spline cannot follow every
 vibration), so they are lower bounds of the actual uncertainty.
