@@ -73,8 +73,8 @@ def fit(data: Path, out: Path, threads: int, plots: bool, truth: Path | None) ->
     accepted = [it for it in log if it["accepted"]]
     row = {
         "data": str(data),
-        "duration_s": float(summary.get("rows", 0)) / 285.714,
-        "rows": summary["rows"],
+        "duration_s": summary["duration_s"],
+        "rows": summary["imu_samples"],
         "knots": summary["num_knots"],
         "wall_s": wall,
         "fit_s": summary["seconds"],

@@ -8,11 +8,10 @@ import math
 import numpy as np
 import pytest
 import torch
+from evo.core import metrics as evo_metrics  # a test dependency (pyproject [test]): the reference numbers
+from evo.core import trajectory as evo_trajectory
 
 import torchspline as ts
-
-evo_metrics = pytest.importorskip("evo.core.metrics")
-evo_trajectory = pytest.importorskip("evo.core.trajectory")
 
 RELATIONS = {
     "translation": evo_metrics.PoseRelation.translation_part,

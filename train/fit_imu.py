@@ -300,6 +300,7 @@ def summarize(
         "dt": problem.spline.dt,
         "num_knots": problem.spline.num_knots,
         "format": recording.format,
+        "duration_s": float(recording.pose_times[-1] - recording.pose_times[0]),
         "imu_samples": len(recording.imu),
         "poses": len(recording.poses),
         # Rows with non-finite values the reader left out (in the whole file), and rows the blocks skipped.

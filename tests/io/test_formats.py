@@ -152,7 +152,7 @@ def test_tum_stamps_are_parsed_exactly(tmp_path):
 
 
 def test_evo_reads_what_write_tum_writes(excerpt, tmp_path):
-    file_interface = pytest.importorskip("evo.tools.file_interface")
+    from evo.tools import file_interface
     path = ts.io.write_tum(tmp_path / "t.txt", excerpt.poses.matrices(), excerpt.poses.stamps_ns)
     traj = file_interface.read_tum_trajectory_file(str(path))
     np.testing.assert_array_equal(traj.positions_xyz, excerpt.poses.position.numpy())
