@@ -685,9 +685,10 @@ def load_recording(args) -> ts.io.Recording:
         imu_topic=args.imu_topic,
         pose_topic=args.pose_topic,
         pose_sensor=args.pose_sensor,
+        progress=not args.quiet,
     )
     if args.poses is not None:
-        reference = ts.io.load(args.poses, pose_topic=args.pose_topic, pose_sensor=args.pose_sensor)
+        reference = ts.io.load(args.poses, pose_topic=args.pose_topic, pose_sensor=args.pose_sensor, progress=not args.quiet)
         if reference.poses is None:
             raise ValueError(f"{args.poses} holds no poses")
         if recording.imu is not None and len(recording.imu) and len(reference.poses):

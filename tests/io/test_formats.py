@@ -69,7 +69,7 @@ def test_round_trip_is_exact(excerpt, tmp_path, target):
 def test_bag_pose_types(excerpt, tmp_path, pose_type):
     path = ts.io.write_bag(excerpt, tmp_path / "b", version=2, pose_type=pose_type, pose_topic="/body")
     assert ts.io.bag_topics(path)["/body"].endswith(pose_type)
-    back = ts.io.read_bag(path, pose_topic="/body")
+    back = ts.io.read_bag(path, pose_topic="/body", progress=pose_type == "Odometry")  # a tqdm bar: the same data
     _same(back, excerpt)
     assert back.poses.frame == "world" and back.poses.child_frame == ("" if pose_type == "PoseStamped" else "body")
 
@@ -153,6 +153,7 @@ def test_tum_stamps_are_parsed_exactly(tmp_path):
 
 def test_evo_reads_what_write_tum_writes(excerpt, tmp_path):
     from evo.tools import file_interface
+
     path = ts.io.write_tum(tmp_path / "t.txt", excerpt.poses.matrices(), excerpt.poses.stamps_ns)
     traj = file_interface.read_tum_trajectory_file(str(path))
     np.testing.assert_array_equal(traj.positions_xyz, excerpt.poses.position.numpy())

@@ -82,10 +82,12 @@ def load(
     imu_topic: str | None = None,
     pose_topic: str | None = None,
     pose_sensor: str | None = None,
+    progress: bool = False,
 ) -> Recording:
     """Read a recording in any of :data:`FORMATS` (detected from the path unless ``format`` is
     given; ``"bag"`` takes either ROS version). ``imu_topic`` / ``pose_topic`` choose the bag
-    topics, ``pose_sensor`` the EuRoC pose folder (``vicon0``, ``leica0``, ...)."""
+    topics, ``pose_sensor`` the EuRoC pose folder (``vicon0``, ``leica0``, ...); ``progress``
+    shows a bar while a bag's messages are decoded (the text formats read in C, in seconds)."""
     path = Path(path)
     if format in (None, "auto"):
         format = detect_format(path)
@@ -95,9 +97,9 @@ def load(
         "broad": lambda: read_broad(path),
         "euroc": lambda: read_euroc(path, pose_sensor=pose_sensor),
         "tum": lambda: read_tum(path),
-        "rosbag1": lambda: read_bag(path, imu_topic, pose_topic),
-        "rosbag2": lambda: read_bag(path, imu_topic, pose_topic),
-        "bag": lambda: read_bag(path, imu_topic, pose_topic),
+        "rosbag1": lambda: read_bag(path, imu_topic, pose_topic, progress),
+        "rosbag2": lambda: read_bag(path, imu_topic, pose_topic, progress),
+        "bag": lambda: read_bag(path, imu_topic, pose_topic, progress),
     }
     if format not in readers:
         raise ValueError(f"unknown format {format!r}: one of {FORMATS} or 'bag'")

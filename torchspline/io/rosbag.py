@@ -80,7 +80,18 @@ def _pick_topic(topics: dict[str, str], wanted: str | None, types: tuple[str, ..
     return fitting[0] if fitting else None
 
 
-def read_bag(path: str | Path, imu_topic: str | None = None, pose_topic: str | None = None) -> Recording:
+def _with_progress(messages, total: int, enabled: bool, label: str):
+    """``messages`` under a tqdm bar (stderr) when enabled and tqdm is installed (the ``plot`` extra)."""
+    if not enabled:
+        return messages
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return messages
+    return tqdm(messages, total=total, desc=f"reading {label}", unit="msg", unit_scale=True, leave=False)
+
+
+def read_bag(path: str | Path, imu_topic: str | None = None, pose_topic: str | None = None, progress: bool = False) -> Recording:
     """IMU samples and poses from a ROS 1 bag (a ``.bag`` file) or a ROS 2 bag (its folder).
 
     Args:
@@ -88,6 +99,7 @@ def read_bag(path: str | Path, imu_topic: str | None = None, pose_topic: str | N
         imu_topic: the ``sensor_msgs/Imu`` topic; by default the bag's only one (none: ``imu=None``).
         pose_topic: a ``PoseStamped``, ``TransformStamped`` or ``Odometry`` topic; by default the
             bag's only one.
+        progress: a progress bar over the messages (about 15 µs each: a minute for 4 million).
     Raises:
         FormatError for an unknown topic, a topic of an unsupported message type, a bag with
         several candidate topics and none named, no topic at all, or stamps out of order.
@@ -116,7 +128,8 @@ def read_bag(path: str | Path, imu_topic: str | None = None, pose_topic: str | N
         values: dict[str, list[list[float]]] = {"imu": [], "pose": []}
         frames = ["", ""]
         wanted = [c for c in reader.connections if c.topic in (imu_name, pose_name)]
-        for connection, _, raw in reader.messages(connections=wanted):
+        total = sum(c.msgcount for c in wanted)
+        for connection, _, raw in _with_progress(reader.messages(connections=wanted), total, progress, path.name):
             msg: Any = reader.deserialize(raw, connection.msgtype)
             if connection.topic == imu_name:
                 w, a = msg.angular_velocity, msg.linear_acceleration
