@@ -8,6 +8,7 @@ banded structure of spline problems.
     result = est.solve(problem)           # knots and problem.parameters are updated in place
 """
 
+from .camera import ReprojectionResidual
 from .marginalization import MarginalPrior, marginalize
 from .noise import NoiseEstimate, block_redundancies, estimate_noise
 from .normal_equations import BandedNormalEquations, NotPositiveDefinite
@@ -43,6 +44,7 @@ __all__ = [
     "OrientationResidual",
     "PoseResidual",
     "PositionResidual",
+    "ReprojectionResidual",
     "Problem",
     "Residual",
     "RobustLoss",

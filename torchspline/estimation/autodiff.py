@@ -49,8 +49,9 @@ def linearize(
         knots = spline.stepped_knot_tensors(c[colour])
         p = {**params, **{n: spaces[n].retract(params[n], h) for n, h in zip(names, steps)}}
         t = residual.times.to(spline.dtype)
-        if residual.time_offset:
-            t = t + p[residual.time_offset]
+        shift = residual._time_shift(p)
+        if shift is not None:
+            t = t + shift.to(t.dtype)
         out = spline.evaluate_segments(knots, start, spline.normalized_time(t, start), derivatives, method)
         return residual.predict(out, kind, p)
 

@@ -283,11 +283,20 @@ class Residual:
             part.information = self.information[index]
         return part
 
+    def _time_shift(self, params: dict[str, Tensor]) -> Tensor | None:
+        """What is added to the stamps to put them on the spline's clock: τ (1,), or per row (M,)."""
+        return params[self.time_offset] if self.time_offset else None
+
+    def _has_time_parameters(self) -> bool:
+        """Whether a parameter moves the measurement times (then linearize() evaluates one more derivative)."""
+        return bool(self.time_offset)
+
     def spline_times(self, spline: UniformSpline, params: dict[str, Tensor]) -> Tensor:
         """Measurement times on the spline's clock (t + τ), checked against its valid range."""
         t = self.times.to(spline.dtype)
-        if self.time_offset:
-            t = t + params[self.time_offset]
+        shift = self._time_shift(params)
+        if shift is not None:
+            t = t + shift.to(t.dtype)
         if len(t):
             lo, hi = float(t.detach().min()), float(t.detach().max())
             slack = spline.time_slack(t.dtype)  # the rounding evaluate() accepts
@@ -317,7 +326,7 @@ class Residual:
         """Residuals and analytic Jacobians at the current estimate (see :class:`Linearization`)."""
         kind = self.check(spline, params)
         t = self.spline_times(spline, params)
-        extra = 1 if self.time_offset else 0
+        extra = 1 if self._has_time_parameters() else 0
         out = spline.evaluate(t, derivatives=self.derivatives + extra)
         blocks = spline.jacobians(t, derivatives=self.derivatives)
         r = self.predict(out, kind, params)
