@@ -136,7 +136,8 @@ class ReprojectionResidual(Residual):
         self.num_dropped += int((~keep).sum())
         self.points = None if points is None else points[keep]
         self.landmark_index = None if index is None else index[keep]
-        self.landmarks, self.num_landmarks = landmarks, (num_landmarks if landmarks else 0)
+        self.landmarks = landmarks
+        self.num_landmarks: int = int(num_landmarks) if landmarks and num_landmarks is not None else 0
         self.intrinsics = intrinsics if isinstance(intrinsics, str) else _FIXED
         self.rotation = rotation if isinstance(rotation, str) or rotation is None else _FIXED
         self.translation = translation if isinstance(translation, str) or translation is None else _FIXED
@@ -176,6 +177,7 @@ class ReprojectionResidual(Residual):
 
     def rows(self, index: slice) -> ReprojectionResidual:
         part = super().rows(index)
+        assert isinstance(part, ReprojectionResidual)
         part.points = None if self.points is None else self.points[index]
         part.landmark_index = None if self.landmark_index is None else self.landmark_index[index]
         return part
