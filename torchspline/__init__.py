@@ -7,7 +7,7 @@
 Conventions (time, frames, tangent order, left perturbations) are documented in docs/conventions.md.
 """
 
-from . import basis, cameras, estimation, fitting, io, metrics, priors, splines
+from . import basis, cameras, estimation, fitting, io, metrics, priors, splines, targets
 from ._validation import checks_enabled, manifold_tolerance, set_checks, unchecked
 from .layers import SplineLayer
 from .lie import se2, se3, so2, so3
@@ -60,6 +60,7 @@ __all__ = [
     "se2",
     "basis",
     "cameras",
+    "targets",
     "estimation",
     "priors",
     "fitting",

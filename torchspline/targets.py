@@ -1,0 +1,174 @@
+"""Planar calibration targets and the camera pose from one image of one.
+
+A :class:`CalibrationTarget` holds the 3-D corners of a checkerboard or an AprilGrid in the
+target's own frame (the plane z = 0, x along the columns, y along the rows). :func:`target_pose`
+finds the pose of the target in the camera, T_CT, from the pixels of its corners in one image:
+the homography of the plane (Zhang, *A flexible new technique for camera calibration*, IEEE PAMI
+2000) on the undistorted, normalized image points gives a first pose, and a few Gauss–Newton steps
+on the reprojection error (through the camera model, distortion included) refine it. That is the
+start of a camera–IMU fit far from the answer: no pose guess is needed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from .cameras import CameraModel, camera_model
+from .lie import se3, so3
+
+
+@dataclass(frozen=True)
+class CalibrationTarget:
+    """Corners (N, 3) of a planar target in its frame (z = 0), and how they are laid out."""
+
+    points: Tensor
+    layout: str
+    rows: int
+    cols: int
+
+    @staticmethod
+    def checkerboard(rows: int, cols: int, spacing: float, dtype: torch.dtype = torch.float64) -> CalibrationTarget:
+        """The rows × cols inner corners of a checkerboard with squares of ``spacing`` metres,
+        row-major: corner (i, j) at (j·spacing, i·spacing, 0)."""
+        _check_grid(rows, cols, spacing, "checkerboard")
+        i, j = torch.meshgrid(torch.arange(rows, dtype=dtype), torch.arange(cols, dtype=dtype), indexing="ij")
+        points = torch.stack((j * spacing, i * spacing, torch.zeros_like(i)), -1).reshape(-1, 3)
+        return CalibrationTarget(points, "checkerboard", rows, cols)
+
+    @staticmethod
+    def aprilgrid(
+        rows: int, cols: int, tag_size: float, tag_spacing: float = 0.3, dtype: torch.dtype = torch.float64
+    ) -> CalibrationTarget:
+        """An AprilGrid (Kalibr's layout): rows × cols tags of side ``tag_size`` metres, the gap
+        between tags ``tag_spacing`` × tag_size. Four corners per tag, tag by tag row-major, each
+        tag's corners counter-clockwise from its origin: (0, 0), (s, 0), (s, s), (0, s)."""
+        _check_grid(rows, cols, tag_size, "aprilgrid")
+        if not tag_spacing >= 0:
+            raise ValueError(f"tag_spacing must be ≥ 0, got {tag_spacing}")
+        pitch = tag_size * (1 + tag_spacing)
+        corners = torch.tensor([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]], dtype=dtype) * tag_size
+        i, j = torch.meshgrid(torch.arange(rows, dtype=dtype), torch.arange(cols, dtype=dtype), indexing="ij")
+        origins = torch.stack((j * pitch, i * pitch), -1).reshape(-1, 1, 2)
+        xy = (origins + corners).reshape(-1, 2)
+        return CalibrationTarget(torch.cat((xy, torch.zeros(len(xy), 1, dtype=dtype)), 1), "aprilgrid", rows, cols)
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def center(self) -> Tensor:
+        """(3,) the middle of the target."""
+        return 0.5 * (self.points.amin(0) + self.points.amax(0))
+
+
+def _check_grid(rows, cols, size, what):
+    if int(rows) != rows or int(cols) != cols or rows < 1 or cols < 1 or rows * cols < 2:
+        raise ValueError(f"a {what} needs whole rows, cols ≥ 1 (and at least 2 corners), got {rows} × {cols}")
+    if not size > 0:
+        raise ValueError(f"a {what}'s size must be positive, got {size}")
+
+
+def homography(source: Tensor, target: Tensor) -> Tensor:
+    """The 3 × 3 homography H with target ∝ H [source; 1] from N ≥ 4 point pairs (N, 2), by the
+    normalized direct linear transform (Hartley), H[2, 2] = 1."""
+    if source.shape != target.shape or source.dim() != 2 or source.shape[1] != 2 or len(source) < 4:
+        raise ValueError(
+            f"homography needs two (N, 2) point sets with N ≥ 4, got {tuple(source.shape)} and {tuple(target.shape)}"
+        )
+
+    def normalizer(x):
+        mean = x.mean(0)
+        scale = (2**0.5) / (x - mean).norm(dim=1).mean().clamp_min(1e-300)
+        T = torch.eye(3, dtype=x.dtype)
+        T[:2, :2] *= scale
+        T[:2, 2] = -scale * mean
+        return T
+
+    Ts, Tt = normalizer(source), normalizer(target)
+    s = source @ Ts[:2, :2].T + Ts[:2, 2]
+    t = target @ Tt[:2, :2].T + Tt[:2, 2]
+    ones, zeros = torch.ones(len(s), 1, dtype=s.dtype), torch.zeros(len(s), 3, dtype=s.dtype)
+    sh = torch.cat((s, ones), 1)
+    A = torch.cat(
+        (
+            torch.cat((sh, zeros, -t[:, :1] * sh), 1),
+            torch.cat((zeros, sh, -t[:, 1:] * sh), 1),
+        )
+    )
+    _, sv, Vh = torch.linalg.svd(A)
+    if float(sv[-2]) <= 1e-12 * float(sv[0]):
+        raise ValueError("the points do not determine a homography (collinear or repeated)")
+    Hn = Vh[-1].reshape(3, 3)
+    H = torch.linalg.solve(Tt, Hn @ Ts)
+    return H / H[2, 2]
+
+
+@dataclass(frozen=True)
+class TargetPose:
+    """The target's pose in the camera T_CT (4, 4), and the RMS reprojection error [px] of its corners."""
+
+    pose: Tensor
+    rms: float
+    iterations: int
+
+
+def target_pose(
+    target: CalibrationTarget | Tensor,
+    pixels: Tensor,
+    intrinsics: Tensor,
+    camera: str | CameraModel = "pinhole-radtan",
+    iterations: int = 10,
+) -> TargetPose:
+    """T_CT from one image: pixels (N, 2) of the target's corners (N, 3) (a
+    :class:`CalibrationTarget` or its points; rows with a NaN pixel are left out).
+
+    The homography of the plane on the undistorted normalized points, decomposed into R, t (R made
+    a rotation by SVD, the target in front of the camera), then up to ``iterations`` Gauss–Newton
+    steps on the reprojection error. Raises ValueError with fewer than 4 corners or a degenerate view.
+    """
+    points = target.points if isinstance(target, CalibrationTarget) else target
+    model = camera_model(camera)
+    points, pixels = points.to(torch.float64), pixels.to(torch.float64)
+    intrinsics = intrinsics.to(torch.float64)
+    keep = torch.isfinite(pixels).all(1)
+    points, pixels = points[keep], pixels[keep]
+    if len(points) < 4:
+        raise ValueError(f"target_pose needs at least 4 observed corners, got {len(points)}")
+    if float(points[:, 2].abs().max()) > 1e-9 * max(1.0, float(points.abs().max())):
+        raise ValueError("target_pose needs a planar target with its corners at z = 0 in the target frame")
+    rays = model.unproject(pixels, intrinsics)
+    if bool((rays[:, 2] <= 0).any()):
+        raise ValueError("some corners unproject behind the camera: a homography needs a pinhole-like view")
+    normalized = rays[:, :2] / rays[:, 2:]
+    H = homography(points[:, :2], normalized)
+    h1, h2, h3 = H[:, 0], H[:, 1], H[:, 2]
+    scale = 2 / (h1.norm() + h2.norm())
+    if float(h3[2]) < 0:  # the target in front (t_z > 0)
+        scale = -scale
+    r1, r2 = scale * h1, scale * h2
+    U, _, Vh = torch.linalg.svd(torch.stack((r1, r2, torch.linalg.cross(r1, r2)), 1))
+    R = U @ torch.diag(torch.tensor([1.0, 1.0, float(torch.linalg.det(U @ Vh))], dtype=U.dtype)) @ Vh
+    t = scale * h3
+    rms, done = _reprojection_rms(model, R, t, points, pixels, intrinsics), 0
+    for done in range(1, iterations + 1):
+        X_C = points @ R.T + t
+        uv, J_point, _ = model.project(X_C, intrinsics, jacobians=True)
+        r = (uv - pixels).reshape(-1)
+        # Left steps: R ← Exp(ω) R, t ← t + δt: ∂X_C/∂ω = −(R X)^, ∂X_C/∂δt = I.
+        J = torch.cat((J_point @ -so3.hat(points @ R.T), J_point), -1).reshape(-1, 6)
+        step = torch.linalg.lstsq(J, -r.unsqueeze(-1)).solution.squeeze(-1)
+        R_new, t_new = so3.exp(step[:3]) @ R, t + step[3:]
+        new_rms = _reprojection_rms(model, R_new, t_new, points, pixels, intrinsics)
+        if not new_rms <= rms:  # Gauss–Newton went uphill (or NaN): keep the last pose
+            break
+        converged = rms - new_rms <= 1e-12 * max(rms, 1e-12)
+        R, t, rms = R_new, t_new, new_rms
+        if converged:
+            break
+    return TargetPose(se3.from_rotation_translation(so3.project(R), t), rms, done)
+
+
+def _reprojection_rms(model, R, t, points, pixels, intrinsics) -> float:
+    return float((model.project(points @ R.T + t, intrinsics) - pixels).square().sum(1).mean().sqrt())
