@@ -152,7 +152,8 @@ def target_pose(
     R = U @ torch.diag(torch.tensor([1.0, 1.0, float(torch.linalg.det(U @ Vh))], dtype=U.dtype)) @ Vh
     t = scale * h3
     rms, done = _reprojection_rms(model, R, t, points, pixels, intrinsics), 0
-    for done in range(1, iterations + 1):
+    while done < iterations:
+        done += 1
         X_C = points @ R.T + t
         uv, J_point, _ = model.project(X_C, intrinsics, jacobians=True)
         r = (uv - pixels).reshape(-1)
