@@ -30,6 +30,7 @@ nav:
       - Splines: api/splines.md
       - Kinds, grid and kernels: api/internals.md
       - Estimation: api/estimation.md
+      - Cameras and targets: api/cameras.md
       - Priors and fitting: api/priors.md
       - Layers and kinematics: api/layers.md
       - Formats and metrics: api/io.md
