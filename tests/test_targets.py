@@ -38,6 +38,9 @@ def test_homography_is_recovered():
     assert torch.allclose(ts.targets.homography(x, y), H, atol=1e-10)
     with pytest.raises(ValueError, match="N ≥ 4"):
         ts.targets.homography(x[:3], y[:3])
+    line = torch.stack((torch.arange(4, dtype=F64), 2 * torch.arange(4, dtype=F64)), 1)  # 4 points on a line
+    with pytest.raises(ValueError, match="do not determine a homography"):
+        ts.targets.homography(line, y[:4])
 
 
 def _view(camera, K, noise=0.0, seed=0):

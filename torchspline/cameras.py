@@ -16,10 +16,11 @@ model                  intrinsics (8,)                               projection 
 =====================  ============================================  ================================================
 
 and u = fx a' + cx, v = fy b' + cy. These are the "pinhole-radtan" and "pinhole-equi" models of
-Kalibr and OpenCV's ``cv2.projectPoints`` / ``cv2.fisheye.projectPoints`` (J. Kannala and
-S. Brandt, *A generic camera model and calibration method for conventional, wide-angle, and
-fish-eye lenses*, IEEE PAMI 2006). The equidistant model stays defined beyond 90° off the axis
-(θ from atan2), where a pinhole cannot see.
+Kalibr and, for points in front of the camera, OpenCV's ``cv2.projectPoints`` /
+``cv2.fisheye.projectPoints`` (J. Kannala and S. Brandt, *A generic camera model and calibration
+method for conventional, wide-angle, and fish-eye lenses*, IEEE PAMI 2006). The equidistant model
+stays defined beyond 90° off the axis (θ from atan2, where OpenCV's atan(r) folds the rear
+hemisphere onto the front), up to the direction straight behind the camera.
 
 :meth:`CameraModel.project` with ``jacobians=True`` also returns ∂(u, v)/∂X (…, 2, 3) and
 ∂(u, v)/∂intrinsics (…, 2, 8); :meth:`CameraModel.unproject` inverts the distortion by Newton's
@@ -167,7 +168,7 @@ class Equidistant(CameraModel):
         rho = rho2.sqrt()
         theta = torch.atan2(rho, z)
         td, dtd = self._theta_d(theta, coeffs)
-        small = rho <= self._SMALL * z.abs()
+        small = (rho <= self._SMALL * z.abs()) & (z > 0)
         safe_rho = torch.where(small, torch.ones_like(rho), rho)
         # s = θ_d / ρ and its derivatives; at the axis (ρ → 0, z > 0) the series
         # s = 1/z + (k1 − 1/3) ρ²/z³ + …, (∂s/∂ρ)/ρ → 2 (k1 − 1/3)/z³, ∂s/∂z → −1/z².

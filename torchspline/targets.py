@@ -42,9 +42,11 @@ class CalibrationTarget:
     def aprilgrid(
         rows: int, cols: int, tag_size: float, tag_spacing: float = 0.3, dtype: torch.dtype = torch.float64
     ) -> CalibrationTarget:
-        """An AprilGrid (Kalibr's layout): rows × cols tags of side ``tag_size`` metres, the gap
+        """An AprilGrid with Kalibr's geometry: rows × cols tags of side ``tag_size`` metres, the gap
         between tags ``tag_spacing`` × tag_size. Four corners per tag, tag by tag row-major, each
-        tag's corners counter-clockwise from its origin: (0, 0), (s, 0), (s, s), (0, s)."""
+        tag's corners counter-clockwise from its origin: (0, 0), (s, 0), (s, s), (0, s). (The
+        positions are Kalibr's; its corner *numbering* runs row-major over the 2·rows × 2·cols
+        corner grid instead, so map Kalibr's ids before pairing them with these points.)"""
         _check_grid(rows, cols, tag_size, "aprilgrid")
         if not tag_spacing >= 0:
             raise ValueError(f"tag_spacing must be ≥ 0, got {tag_spacing}")
@@ -98,7 +100,9 @@ def homography(source: Tensor, target: Tensor) -> Tensor:
         )
     )
     _, sv, Vh = torch.linalg.svd(A)
-    if float(sv[-2]) <= 1e-12 * float(sv[0]):
+    # A (2N × 9) has rank 8 for a unique homography: its 8th singular value must not vanish
+    # (with N = 4 there are only 8, so sv[-2] would be the 7th).
+    if float(sv[7]) <= 1e-12 * float(sv[0]):
         raise ValueError("the points do not determine a homography (collinear or repeated)")
     Hn = Vh[-1].reshape(3, 3)
     H = torch.linalg.solve(Tt, Hn @ Ts)
@@ -144,9 +148,9 @@ def target_pose(
     normalized = rays[:, :2] / rays[:, 2:]
     H = homography(points[:, :2], normalized)
     h1, h2, h3 = H[:, 0], H[:, 1], H[:, 2]
+    # H ∝ [r1 r2 t]; homography() scaled it to H[2, 2] = 1 = t_z / λ, so a positive λ puts the
+    # target in front of the camera (t_z > 0).
     scale = 2 / (h1.norm() + h2.norm())
-    if float(h3[2]) < 0:  # the target in front (t_z > 0)
-        scale = -scale
     r1, r2 = scale * h1, scale * h2
     U, _, Vh = torch.linalg.svd(torch.stack((r1, r2, torch.linalg.cross(r1, r2)), 1))
     R = U @ torch.diag(torch.tensor([1.0, 1.0, float(torch.linalg.det(U @ Vh))], dtype=U.dtype)) @ Vh

@@ -29,6 +29,8 @@ from torch import Tensor
 
 import torchspline as ts
 
+from .fit_imu import knot_times
+
 F64 = torch.float64
 WIDTH, HEIGHT = 752, 480
 INTRINSICS = (458.654, 457.296, 367.215, 248.375, -0.28340811, 0.07395907, 0.00019359, 1.76187114e-05)  # EuRoC cam0
@@ -126,11 +128,10 @@ def simulate(
     target = ts.targets.CalibrationTarget.aprilgrid(6, 6, 0.088, 0.3)
     phase = 2 * math.pi * torch.rand(6, generator=g, dtype=F64)
     order = 5
-    # Knot n has its largest weight near t0 + (n + 1 − k/2)·dt: place the knots so that the spline
-    # spans [0, duration] and follows the camera motion there.
+    # Each knot samples the camera motion where it has its largest weight: the spline spans
+    # [0, duration] and follows the motion there.
     segments = round(duration / dt)
-    knot_times = (torch.arange(segments + order - 1, dtype=F64) + 1 - order / 2) * dt
-    T_wc = _camera_motion(knot_times, target.center(), phase)
+    T_wc = _camera_motion(knot_times(0.0, dt, segments + order - 1, order), target.center(), phase)
     T_bc = ts.se3.from_rotation_translation(truth.rotation, truth.translation)
     T_wb = T_wc @ ts.se3.inverse(T_bc)
     spline = ts.SO3xR3Spline(T_wb[:, :3, :3], T_wb[:, :3, 3], order=order, dt=dt, t0=0.0, trainable=False)

@@ -53,7 +53,7 @@ def convert(
     if out.exists():
         if not overwrite:
             raise FileExistsError(f"{out} exists (--overwrite to replace it)")
-        shutil.rmtree(out) if out.is_dir() else out.unlink()
+        _remove_earlier_output(out, target)
     out.parent.mkdir(parents=True, exist_ok=True)
     if target == "euroc":
         ts.io.write_euroc(recording, out)
@@ -71,6 +71,24 @@ def convert(
             pose_type=pose_type,
         )
     return out
+
+
+def _remove_earlier_output(out: Path, target: str) -> None:
+    """Delete ``out`` for --overwrite, but only if it is what this converter writes for ``target``
+    (a mistyped --out must not take a folder of other files with it)."""
+    if out.is_dir():
+        entries = {p.name for p in out.iterdir()}
+        looks_like = {
+            "euroc": entries <= {"mav0"},
+            "rosbag2": "metadata.yaml" in entries and all(n == "metadata.yaml" or n.endswith((".db3", ".mcap")) for n in entries),
+        }.get(target, False)
+        if not looks_like:
+            raise FileExistsError(f"{out} is a folder that is not an earlier {target} output of train.convert: not deleting it")
+        shutil.rmtree(out)
+    else:
+        if target in ("euroc", "rosbag2"):
+            raise FileExistsError(f"{out} is a file, and a {target} output is a folder: not deleting it")
+        out.unlink()
 
 
 def parse_args(argv=None):

@@ -41,7 +41,7 @@ import torchspline.estimation as est
 
 from . import camera_simulation
 from .cli import pyplot, save_figure
-from .fit_imu import initial_knots, simulation_errors
+from .fit_imu import finite_or_none, gravity_from_accelerometer, initial_knots, knot_times, robust_loss, simulation_errors
 
 F64 = torch.float64
 # Goals of the --quick run (the simulated pixel noise is 0.5 px per axis).
@@ -109,18 +109,16 @@ def initial_state(rec, args, intrinsics: torch.Tensor) -> dict:
     k, t_end = args.order, float(rec.imu_times[-1])
     segments = max(1, round(t_end / args.dt))
     dt = t_end / segments
-    knot_times = (torch.arange(segments + k - 1, dtype=F64) + 1 - k / 2) * dt
-    rotations, positions = initial_knots(poses, knot_times)
+    rotations, positions = initial_knots(poses, knot_times(0.0, dt, segments + k - 1, k))
     spline = ts.SO3xR3Spline(rotations, positions, order=k, dt=dt, t0=0.0, trainable=False)
     # Gravity "up" from the first 0.5 s of the accelerometer (the rig moves slowly there: ã ≈ Rᵀ g).
     rows = rec.imu_times < 0.5
     with torch.no_grad():
         R = spline.evaluate(rec.imu_times[rows], derivatives=0).value[:, :3, :3]
-    g = (R @ rec.accel[rows].unsqueeze(-1)).squeeze(-1).mean(0)
     return {
         "spline": spline,
         "rotation": R_bc,
-        "gravity": g * (9.81 / g.norm()),
+        "gravity": gravity_from_accelerometer(R, rec.accel[rows], 9.81),
         "frames_used": len(kept),
     }
 
@@ -137,7 +135,7 @@ def initial_intrinsics(truth: torch.Tensor) -> torch.Tensor:
 
 def build_problem(rec, start: dict, args, intrinsics: torch.Tensor) -> est.Problem:
     times, pixels, points, _ = observations(rec)
-    loss = {"none": None, "huber": est.HuberLoss(args.robust_scale), "cauchy": est.CauchyLoss(args.robust_scale)}[args.robust]
+    loss = robust_loss(args)
     residuals = [
         est.ReprojectionResidual(
             times,
@@ -336,7 +334,7 @@ def main(argv=None) -> dict:
         "global_shutter": args.global_shutter,
         "estimates": {name: value.tolist() for name, value in problem.parameters.items()},
         "truth": {name: value.tolist() for name, value in truth_values.items() if name in problem.parameters},
-        "std": {name: [float(v) for v in sd] for name, sd in std.items()},
+        "std": {name: [finite_or_none(float(v)) for v in sd] for name, sd in std.items()},
         **errors,
         **{f"{name}_in_std": z for name, z in simulation_errors(problem, result, truth_values)["z"].items()},
         "initial_extrinsic_rotation_error_rad": initial_rotation_error,

@@ -86,6 +86,20 @@ def make_spline(group: str, rotations, positions, order: int, dt: float, t0: flo
     return ts.kind_by_name(group).make_spline(poses, order=order, dt=dt, t0=t0, trainable=trainable)
 
 
+def knot_times(t0: float, dt: float, num_knots: int, order: int) -> torch.Tensor:
+    """(N,) the time near which each knot has its largest weight: t0 + (n + 1 − k/2)·dt, the
+    middle of its support (where a knot initialized from a sample at that time belongs)."""
+    return t0 + (torch.arange(num_knots, dtype=torch.float64) + 1 - order / 2) * dt
+
+
+def _nearest(t: torch.Tensor, times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """For sorted sample times t (S,) and query times (M,): the bracketing right index (M,) in
+    [1, S−1] and the index of the nearer sample (ties to the earlier one)."""
+    right = torch.searchsorted(t, times).clamp(1, len(t) - 1)
+    left_closer = (times - t[right - 1]).abs() <= (t[right] - times).abs()
+    return right, torch.where(left_closer, right - 1, right)
+
+
 def initial_knots(recording: ts.io.Recording, knot_times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Rotation (N, 3, 3) and position (N, 3) knots from the poses nearest the knot times.
 
@@ -97,12 +111,10 @@ def initial_knots(recording: ts.io.Recording, knot_times: torch.Tensor) -> tuple
         raise ValueError("the recording has fewer than two poses")
     t, q, p = recording.pose_times, poses.quaternion, poses.position
     tk = knot_times.clamp(float(t[0]), float(t[-1]))
-    nearest = torch.searchsorted(t, tk).clamp(1, len(t) - 1)
-    left_closer = (tk - t[nearest - 1]) < (t[nearest] - tk)
-    idx = torch.where(left_closer, nearest - 1, nearest)
+    right, idx = _nearest(t, tk)
     rotations = ts.so3.from_quaternion(q[idx] / q[idx].norm(dim=-1, keepdim=True))
-    w = ((tk - t[nearest - 1]) / (t[nearest] - t[nearest - 1])).unsqueeze(-1)
-    positions = (1 - w) * p[nearest - 1] + w * p[nearest]
+    w = ((tk - t[right - 1]) / (t[right] - t[right - 1])).unsqueeze(-1)
+    positions = (1 - w) * p[right - 1] + w * p[right]
     return ts.so3.project(rotations), positions
 
 
@@ -110,11 +122,21 @@ def nearest_pose_rows(recording: ts.io.Recording, times: torch.Tensor) -> tuple[
     """For each time (M,): the index of the nearest pose, and whether that pose lies within half
     the median pose interval (a pose of "the same instant"; BROAD stamps the IMU and the mocap alike)."""
     t = recording.pose_times
-    right = torch.searchsorted(t, times).clamp(1, len(t) - 1)
-    left_closer = (times - t[right - 1]).abs() <= (t[right] - times).abs()
-    idx = torch.where(left_closer, right - 1, right)
+    _, idx = _nearest(t, times)
     tolerance = 0.5 * float(t.diff().median()) if len(t) > 1 else 0.0
     return idx, (t[idx] - times).abs() <= tolerance
+
+
+def gravity_from_accelerometer(R: torch.Tensor, accel: torch.Tensor, magnitude: float) -> torch.Tensor:
+    """g (3,) "up" in the world from accelerometer samples (M, 3) and the body rotations (M, 3, 3)
+    at their times: near rest ã ≈ Rᵀ g, so g ≈ mean(R ã), scaled to ``magnitude``."""
+    g = (R @ accel.unsqueeze(-1)).squeeze(-1).mean(0)
+    return g * (magnitude / g.norm())
+
+
+def robust_loss(args) -> est.RobustLoss | None:
+    """The ``--robust`` / ``--robust-scale`` options as a loss (None: least squares)."""
+    return {"none": None, "huber": est.HuberLoss(args.robust_scale), "cauchy": est.CauchyLoss(args.robust_scale)}[args.robust]
 
 
 def initial_gravity(recording: ts.io.Recording, magnitude: float, seconds: float = GRAVITY_INIT_SECONDS) -> torch.Tensor:
@@ -127,9 +149,9 @@ def initial_gravity(recording: ts.io.Recording, magnitude: float, seconds: float
         rows = matched
     if int(rows.sum()) == 0:
         return torch.tensor([0.0, 0.0, magnitude], dtype=t_imu.dtype)
-    R = recording.poses.select(idx[rows]).rotations()
-    g = (R @ imu.accel[rows].unsqueeze(-1)).squeeze(-1).mean(0)
-    return g * (magnitude / g.norm())
+    # Indexing the quaternions, not selecting poses: with poses slower than the IMU an index repeats.
+    R = ts.so3.from_quaternion(recording.poses.quaternion[idx[rows]])
+    return gravity_from_accelerometer(R, imu.accel[rows], magnitude)
 
 
 def initial_parameters(recording: ts.io.Recording, args) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
@@ -175,11 +197,9 @@ def build_problem(recording: ts.io.Recording, args) -> est.Problem:
     segments = max(1, round((t_last - t_first) / args.dt))
     t0, dt = t_first, (t_last - t_first) / segments
     num_knots = segments + k - 1
-    # Knot n has its largest weight near t0 + (n + 1 - k/2)·dt (the middle of its support).
-    knot_times = t0 + (torch.arange(num_knots, dtype=t_pose.dtype) + 1 - k / 2) * dt
-    rotations, positions = initial_knots(recording, knot_times)
+    rotations, positions = initial_knots(recording, knot_times(t0, dt, num_knots, k))
     spline = make_spline(args.group, rotations, positions, k, dt, t0)
-    loss = {"none": None, "huber": est.HuberLoss(args.robust_scale), "cauchy": est.CauchyLoss(args.robust_scale)}[args.robust]
+    loss = robust_loss(args)
     # IMU samples within the largest allowed |τ| of either end are left out, so that t + τ stays
     # inside the spline while τ is estimated; the poses cover the whole range.
     imu = (t_imu_all >= t_first + margin) & (t_imu_all <= t_last - margin)
@@ -249,7 +269,7 @@ def _variable_labels(problem: est.Problem) -> list[str]:
     return labels
 
 
-def _finite_or_none(x: float) -> float | None:
+def finite_or_none(x: float) -> float | None:
     """JSON has no inf / NaN: undetermined values are written as null."""
     return x if math.isfinite(x) else None
 
@@ -268,7 +288,7 @@ def uncertainty_summary(problem: est.Problem, result: est.SolverResult) -> dict:
             "poorly_determined": [],
             "uncertainty_unavailable": unavailable,
         }
-    std = {name: [_finite_or_none(float(v)) for v in sd] for name, sd in u.std.items()}
+    std = {name: [finite_or_none(float(v)) for v in sd] for name, sd in u.std.items()}
     poorly = []
     for name, sd in u.std.items():
         limit = POORLY_DETERMINED.get(name)
@@ -276,7 +296,7 @@ def uncertainty_summary(problem: est.Problem, result: est.SolverResult) -> dict:
             poorly.append(
                 f"{name}: std {float(sd.max()):.3g} (above {limit:g})" if limit else f"{name}: not determined by the data"
             )
-    correlation = [[_finite_or_none(float(v)) for v in row] for row in u.correlation]
+    correlation = [[finite_or_none(float(v)) for v in row] for row in u.correlation]
     return {
         "std": std,
         "correlation": {"variables": _variable_labels(problem), "matrix": correlation},
@@ -637,7 +657,7 @@ def simulation_errors(problem: est.Problem, result: est.SolverResult, truth: dic
         error = space.local(truth[name].to(estimate.dtype), estimate)
         errors[name] = error.tolist()
         if name in std:
-            z[name] = [_finite_or_none(float(e / s)) for e, s in zip(error, std[name])]
+            z[name] = [finite_or_none(float(e / s)) for e, s in zip(error, std[name])]
     return {"error": errors, "z": z}
 
 

@@ -185,10 +185,32 @@ def test_dropped_rows_and_chunks():
     assert torch.equal(part.residuals(spline, params), clean.residuals(spline, params)[3:7])
 
 
+def test_per_observation_information_follows_the_dropped_rows():
+    _, _, spline, t, pixels, X_W, params = _scene("se3", seed=6)
+    W = torch.diag_embed(torch.linspace(1, 4, len(t), dtype=F64)[:, None].expand(-1, 2).contiguous())  # (M, 2, 2)
+    bad = pixels.clone()
+    bad[3] = float("nan")
+    residual = _residual(t, bad, X_W, information=W)
+    keep = torch.arange(len(t)) != 3
+    assert torch.equal(residual.information, W[keep])
+
+
+def test_a_point_behind_the_camera_is_named_in_the_error():
+    _, _, spline, t, pixels, X_W, params = _scene("se3", seed=7)
+    T = spline.evaluate(t, derivatives=0).value
+    behind = X_W.clone()
+    behind[0] = T[0, :3, 3] - 2 * (T[0, :3, :3] @ params["R_bc"])[:, 2]  # 2 m behind the camera's optical axis
+    problem = est.Problem(spline, [_residual(t, pixels, behind, name="reprojection")], params, spaces={"R_bc": "rotation"})
+    with pytest.raises(ValueError, match=r"not finite.*\['reprojection'\].*behind the camera"):
+        est.solve(problem, max_iterations=1)
+
+
 def test_bad_input():
     _, _, spline, t, pixels, X_W, params = _scene("se3")
     with pytest.raises(ValueError, match="give either points"):
         est.ReprojectionResidual(t, pixels)
+    with pytest.raises(TypeError, match="intrinsics must be a parameter name or a fixed"):
+        est.ReprojectionResidual(t, pixels, X_W, intrinsics=None)
     with pytest.raises(ValueError, match=r"points must have shape \(12, 3\)"):
         est.ReprojectionResidual(t, pixels, X_W[:5])
     with pytest.raises(ValueError, match=r"pixels must have shape \(M, 2\)"):

@@ -277,6 +277,19 @@ def test_not_a_bag_and_unknown_formats(tmp_path):
         ts.io.load(odd, format="csv")
 
 
+def test_detection_of_tum_files_with_a_header_and_gzip(excerpt, tmp_path):
+    import gzip
+
+    text = ts.io.write_tum(tmp_path / "t.txt", excerpt.poses).read_text()
+    named = tmp_path / "with_header.txt"
+    named.write_text("#timestamp tx ty tz qx qy qz qw\n" + text)
+    assert ts.io.detect_format(named) == "tum"
+    packed = tmp_path / "t.txt.gz"
+    with gzip.open(packed, "wt") as f:
+        f.write(text)
+    assert ts.io.detect_format(packed) == "tum"
+
+
 def test_window_and_trim(excerpt):
     w = excerpt.window(0.2, 0.3)
     assert float(w.imu_times[0]) >= 0.2 and float(w.imu_times[-1]) < 0.5 and w.origin_ns == excerpt.origin_ns

@@ -76,9 +76,33 @@ def test_export_tum_at_the_pose_stamps_and_at_a_rate(converted, tmp_path):
     assert set(stamps.diff().tolist()) == {20_000_000}
 
 
+def test_poses_slower_than_the_imu(converted, tmp_path):
+    """Reference poses at half the IMU rate (EuRoC's vicon0 is 100 Hz beside a 200 Hz IMU): the
+    fit takes every IMU sample and every other pose."""
+    poses = ts.io.load(converted["tum"]).poses
+    half = ts.io.write_tum(tmp_path / "half.txt", poses.select(slice(0, None, 2)))
+    summary = _fit(tmp_path, "--data", str(converted["euroc"]), "--poses", str(half))
+    assert summary["poses"] == (len(poses) + 1) // 2 and summary["converged"]
+    assert summary["imu_samples"] > 1.9 * summary["poses"]
+    assert summary["ape"]["translation_m"]["rmse"] < 0.001
+
+
 def test_poses_on_another_clock_are_refused(converted, tmp_path):
     with pytest.raises(ValueError, match="do not overlap in time: are they stamped on one clock"):
         _fit(tmp_path, "--poses", str(converted["tum"]))  # BROAD's clock (36.8 s) against the converted 1.7e9 s
+
+
+def test_convert_overwrites_only_its_own_output(tmp_path):
+    folder = tmp_path / "notes"
+    folder.mkdir()
+    (folder / "thesis.tex").write_text("keep me")
+    with pytest.raises(FileExistsError, match="not an earlier euroc output"):
+        convert.main(["--to", "euroc", "--out", str(folder), "--duration", "0.2", "--overwrite"])
+    assert (folder / "thesis.tex").exists()
+    out = tmp_path / "seq"
+    convert.main(["--to", "euroc", "--out", str(out), "--duration", "0.2"])
+    convert.main(["--to", "euroc", "--out", str(out), "--duration", "0.3", "--overwrite"])
+    assert len(ts.io.load(out).imu) == 86  # 0.3 s at 285.714 Hz
 
 
 def test_a_position_only_sensor_is_refused(converted, tmp_path):

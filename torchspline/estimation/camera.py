@@ -38,7 +38,15 @@ from ..lie import so3
 from ..splines import SplineKind
 from .residuals import Residual, _as_float_tensor, _left
 
-_FIXED = "fixed"
+
+class _Fixed:
+    """Marks a calibration part given as a fixed tensor (not a parameter name)."""
+
+    def __repr__(self) -> str:
+        return "<fixed>"
+
+
+_FIXED = _Fixed()
 
 
 class ReprojectionResidual(Residual):
@@ -59,8 +67,10 @@ class ReprojectionResidual(Residual):
         line_delay: the name of a (1,) parameter d [s per row], or None (a global shutter).
         time_offset, information, loss, name: as for every :class:`~.residuals.Residual`.
 
-    Observations with a non-finite time, pixel, point or index are dropped (``num_dropped``).
-    Defined for the kinds of 3-D rigid motion (SE(3), SO(3)×R³).
+    Observations with a non-finite time, pixel, point or index are dropped (``num_dropped``). A
+    point at or behind the pinhole (z ≤ 10⁻⁶ in the camera) has a NaN residual: the solver rejects
+    steps that move a point there, and an initial estimate with such points is an error naming
+    this block. Defined for the kinds of 3-D rigid motion (SE(3), SO(3)×R³).
     """
 
     dim, derivatives = 2, 0
@@ -112,8 +122,10 @@ class ReprojectionResidual(Residual):
             if num_landmarks < L:
                 raise ValueError(f"landmark_index reaches {L - 1}, beyond num_landmarks = {num_landmarks}")
             index = index.to(torch.long)
+        if intrinsics is None:
+            raise TypeError("intrinsics must be a parameter name or a fixed (8,) tensor, got None")
         self.model = camera_model(camera)
-        self._fixed = {}
+        self._fixed: dict[str, Tensor] = {}
         for what, value, shape in (
             ("intrinsics", intrinsics, (INTRINSICS,)),
             ("rotation", rotation, (3, 3)),
@@ -131,16 +143,20 @@ class ReprojectionResidual(Residual):
             self._fixed[what] = value
         if line_delay is not None and not isinstance(line_delay, str):
             raise TypeError(f"line_delay must be a parameter name or None, got {type(line_delay).__name__}")
-        # Drop here (points, indices and pixels together); the base class then sees finite rows only.
+        # Drop here (points, indices, pixels and per-observation weights together); the base class
+        # then sees finite rows only.
+        information = kwargs.get("information")
+        if isinstance(information, Tensor) and information.ndim == 3 and information.shape[0] == M:
+            kwargs["information"] = information[keep]
         super().__init__(times[keep], pixels[keep], **kwargs)
         self.num_dropped += int((~keep).sum())
         self.points = None if points is None else points[keep]
         self.landmark_index = None if index is None else index[keep]
         self.landmarks = landmarks
         self.num_landmarks: int = int(num_landmarks) if landmarks and num_landmarks is not None else 0
-        self.intrinsics = intrinsics if isinstance(intrinsics, str) else _FIXED
-        self.rotation = rotation if isinstance(rotation, str) or rotation is None else _FIXED
-        self.translation = translation if isinstance(translation, str) or translation is None else _FIXED
+        self.intrinsics: str | _Fixed = intrinsics if isinstance(intrinsics, str) else _FIXED
+        self.rotation: str | _Fixed | None = rotation if isinstance(rotation, str) or rotation is None else _FIXED
+        self.translation: str | _Fixed | None = translation if isinstance(translation, str) or translation is None else _FIXED
         self.line_delay = line_delay
 
     # ---- parameters ---------------------------------------------------------------------------
@@ -152,7 +168,7 @@ class ReprojectionResidual(Residual):
             (self.translation, (3,)),
             (self.line_delay, (1,)),
         ):
-            if name and name != _FIXED:
+            if isinstance(name, str):
                 shapes[name] = shape
         if self.landmarks:
             shapes[self.landmarks] = (3 * self.num_landmarks,)
@@ -168,7 +184,7 @@ class ReprojectionResidual(Residual):
         name = getattr(self, what)
         if name is None:
             return None
-        value = self._fixed[what] if name == _FIXED else params[name]
+        value = self._fixed[what] if name is _FIXED else params[name]
         return value.to(like.dtype)
 
     @classmethod
@@ -219,7 +235,27 @@ class ReprojectionResidual(Residual):
         X_C = self.camera_points(out, kind, params)
         return self.model.project(X_C, self._value("intrinsics", params, X_C)) - self.measured.to(X_C.dtype)
 
+    _memo: dict | None = None  # the projection of the linearization in progress
+
+    def linearize(self, spline, params):
+        # The knot, time and parameter Jacobians all need the projection at the same outputs:
+        # computed once per linearization.
+        self._memo = {}
+        try:
+            return super().linearize(spline, params)
+        finally:
+            self._memo = None
+
     def _projection(self, out, kind, params):
+        memo = self._memo
+        if memo is not None and memo.get("out") is out:
+            return memo["value"]
+        value = self._project_with_jacobians(out, kind, params)
+        if memo is not None:
+            memo.update(out=out, value=value)
+        return value
+
+    def _project_with_jacobians(self, out, kind, params):
         R, X_B, rel, Rt_bc, X_C = self._geometry(out, kind, params)
         _, J_point, J_int = self.model.project(X_C, self._value("intrinsics", params, X_C), jacobians=True)
         # ∂r/∂X_B = J_π R_BCᵀ
@@ -245,11 +281,11 @@ class ReprojectionResidual(Residual):
     def _parameter_jacobians(self, out, kind, params, r):
         R, _, rel, Rt_bc, J_point, J_body, J_int = self._projection(out, kind, params)
         jac = {}
-        if self.intrinsics != _FIXED:
+        if isinstance(self.intrinsics, str):
             jac[self.intrinsics] = J_int
-        if self.rotation and self.rotation != _FIXED:
+        if isinstance(self.rotation, str):
             jac[self.rotation] = J_point @ (Rt_bc @ so3.hat(rel))
-        if self.translation and self.translation != _FIXED:
+        if isinstance(self.translation, str):
             jac[self.translation] = -J_body
         if self.landmarks:
             J = J_body @ R.transpose(-1, -2)  # (M, 2, 3)

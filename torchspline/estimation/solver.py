@@ -432,7 +432,15 @@ def solve(
     started = time.perf_counter()
     cost, normal = problem.linearize(jacobians, derivatives)
     if not math.isfinite(cost):
-        raise ValueError(f"the initial cost is not finite ({cost}); check the measurements and the initial guess")
+        try:
+            blocks = [name for name, c in problem.residual_costs(derivatives).items() if not math.isfinite(c)]
+        except TimeOutOfRange:
+            blocks = []
+        where = f" in the blocks {blocks}" if blocks else ""
+        raise ValueError(
+            f"the initial cost is not finite ({cost}){where}; check the measurements and the initial guess "
+            "(e.g. times outside the spline, or camera points behind the camera)"
+        )
     result = SolverResult(initial_cost=cost, cost=cost)
     damping, nu = (initial_damping if lm else 0.0), 2.0
     if verbose:

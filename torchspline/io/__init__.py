@@ -56,11 +56,12 @@ def detect_format(path: str | Path) -> str:
     first = _first_line(path)
     if first.split(",")[0].strip() == "t_s":
         return "broad"
-    if first.startswith("#timestamp"):
+    if first.startswith("#timestamp") and "," in first:
         raise FormatError(f"{path} is one EuRoC sensor file: pass the sequence folder (the one holding mav0/)")
     body = first
     if first.startswith("#"):
-        with open(path) as f:
+        opener = gzip.open if path.suffix == ".gz" else open
+        with opener(path, "rt") as f:
             body = next((line for line in f if line.strip() and not line.startswith("#")), "")
     fields = body.replace(",", " ").split()
     try:
@@ -91,8 +92,8 @@ def load(
     path = Path(path)
     if format in (None, "auto"):
         format = detect_format(path)
-    if format in ("rosbag2",) and path.is_file():
-        path = path.parent  # a .db3 / .mcap inside the bag folder
+    if format in ("rosbag2", "bag") and path.is_file() and path.suffix in (".db3", ".mcap"):
+        path = path.parent  # a ROS 2 bag's storage file: the bag is its folder
     readers = {
         "broad": lambda: read_broad(path),
         "euroc": lambda: read_euroc(path, pose_sensor=pose_sensor),
