@@ -41,7 +41,15 @@ import torchspline.estimation as est
 
 from . import camera_simulation
 from .cli import pyplot, save_figure
-from .fit_imu import finite_or_none, gravity_from_accelerometer, initial_knots, knot_times, robust_loss, simulation_errors
+from .fit_imu import (
+    finite_or_none,
+    gravity_from_accelerometer,
+    initial_knots,
+    knot_times,
+    robust_loss,
+    rotation_from_rates,
+    simulation_errors,
+)
 
 F64 = torch.float64
 # Goals of the --quick run (the simulated pixel noise is 0.5 px per axis).
@@ -78,30 +86,12 @@ def frame_poses(rec, intrinsics: torch.Tensor) -> tuple[torch.Tensor, torch.Tens
     return torch.stack(poses), torch.tensor(kept)
 
 
-def rotation_from_rates(rec, frame_times: torch.Tensor, T_wc: torch.Tensor) -> torch.Tensor:
-    """R_BC (3, 3) with ω_B ≈ R_BC ω_C: ω_C from consecutive frame orientations, ω_B the mean of the
-    gyroscope between them; the rotation minimizing Σ‖ω_B − R ω_C‖² (Kabsch, by SVD)."""
-    R = T_wc[:, :3, :3]
-    dt = frame_times.diff()
-    close = dt < 1.5 * float(dt.median())  # consecutive frames only
-    w_c = ts.so3.log(R[:-1].transpose(-1, -2) @ R[1:]) / dt[:, None]
-    w_b = []
-    for a, b in zip(frame_times[:-1].tolist(), frame_times[1:].tolist()):
-        rows = (rec.imu_times >= a) & (rec.imu_times <= b)
-        w_b.append(rec.gyro[rows].mean(0) if bool(rows.any()) else torch.full((3,), float("nan"), dtype=F64))
-    w_b = torch.stack(w_b)
-    ok = close & torch.isfinite(w_b).all(1)
-    H = w_b[ok].T @ w_c[ok]
-    U, _, Vh = torch.linalg.svd(H)
-    S = torch.diag(torch.tensor([1.0, 1.0, float(torch.linalg.det(U @ Vh))], dtype=F64))
-    return U @ S @ Vh
-
-
 def initial_state(rec, args, intrinsics: torch.Tensor) -> dict:
     """The start of the fit from the images and the IMU alone (steps 1–3 of the module docstring)."""
     T_wc, kept = frame_poses(rec, intrinsics)
     frame_times = rec.frame_times[kept]
-    R_bc = rotation_from_rates(rec, frame_times, T_wc)
+    # The gyroscope's ω_B = R_BC ω_C: the rotation from the camera's rates to the gyroscope's is R_BCᵀ.
+    R_bc = rotation_from_rates(rec.imu_times, rec.gyro, frame_times, T_wc[:, :3, :3]).T
     T_wb = T_wc @ ts.se3.inverse(ts.se3.from_rotation_translation(R_bc, torch.zeros(3, dtype=F64)))
     # The body poses as a pose stream (stamps in ns on the spline's clock), for the knot initializer.
     stamps = torch.round(frame_times * 1e9).to(torch.int64)

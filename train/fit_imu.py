@@ -134,6 +134,33 @@ def gravity_from_accelerometer(R: torch.Tensor, accel: torch.Tensor, magnitude: 
     return g * (magnitude / g.norm())
 
 
+def rotation_from_rates(imu_times, gyro, pose_times, rotations, spacing: float = 0.05) -> torch.Tensor:
+    """Q (3, 3) with ω_pose ≈ Q ω_gyro: the rotation from the gyroscope's axes to the pose body's.
+
+    ω_pose from pairs of poses about ``spacing`` seconds apart (Log(R_iᵀ R_j)/Δt, body frame; a
+    longer baseline than consecutive mocap samples, whose noise would dominate), ω_gyro the mean
+    of the gyroscope between them; Q minimizes Σ‖ω_pose − Q ω_gyro‖² (Kabsch, by SVD). Raises
+    ValueError when the rates do not determine it (fewer than two independent directions)."""
+    dt = pose_times.diff()
+    step = max(1, round(spacing / float(dt.median()))) if len(dt) else 1
+    i = torch.arange(0, len(pose_times) - step, step)
+    j = i + step
+    span = pose_times[j] - pose_times[i]
+    close = span < 1.5 * step * float(dt.median())  # no dropout between the pair
+    w_pose = ts.so3.log(rotations[i].transpose(-1, -2) @ rotations[j]) / span[:, None]
+    cumulative = torch.cat((torch.zeros(1, 3, dtype=gyro.dtype), gyro.cumsum(0)))
+    lo, hi = torch.searchsorted(imu_times, pose_times[i]), torch.searchsorted(imu_times, pose_times[j], right=True)
+    count = (hi - lo).clamp_min(1)
+    w_gyro = (cumulative[hi] - cumulative[lo]) / count[:, None]
+    ok = close & (hi > lo)
+    H = w_pose[ok].T @ w_gyro[ok]
+    U, sv, Vh = torch.linalg.svd(H)
+    if int(ok.sum()) < 2 or not float(sv[1]) > 1e-6 * float(sv[0]):
+        raise ValueError("the rotation rates do not determine the sensor rotation (too little rotation about two axes)")
+    S = torch.diag(torch.tensor([1.0, 1.0, float(torch.linalg.det(U @ Vh))], dtype=U.dtype))
+    return U @ S @ Vh
+
+
 def robust_loss(args) -> est.RobustLoss | None:
     """The ``--robust`` / ``--robust-scale`` options as a loss (None: least squares)."""
     return {"none": None, "huber": est.HuberLoss(args.robust_scale), "cauchy": est.CauchyLoss(args.robust_scale)}[args.robust]
@@ -156,8 +183,9 @@ def initial_gravity(recording: ts.io.Recording, magnitude: float, seconds: float
 
 def initial_parameters(recording: ts.io.Recording, args) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
     """Initial values and spaces of the parameters the options ask for: zero biases, offset and lever
-    arm, identity IMU rotation and intrinsics, gravity from the first accelerometer samples (a
-    direction of ``--gravity-magnitude``, or ``--gravity free``: a 3-vector)."""
+    arm, identity intrinsics, the IMU rotation from the rotation rates (:func:`rotation_from_rates`),
+    gravity from the first accelerometer samples (a direction of ``--gravity-magnitude``, or
+    ``--gravity free``: a 3-vector)."""
     dtype = torch.float64
     params = {
         "gyro_bias": torch.zeros(3, dtype=dtype),
@@ -169,7 +197,10 @@ def initial_parameters(recording: ts.io.Recording, args) -> tuple[dict[str, torc
     if args.lever_arm:
         params["lever_arm"] = torch.zeros(3, dtype=dtype)
     if args.imu_rotation:
-        params["imu_rotation"] = torch.eye(3, dtype=dtype)
+        # From the rates (ω_body = Q ω_imu): the IMU's axes may be turned far from the pose body's
+        # (a mocap marker frame), beyond what the solver reaches from the identity.
+        t_pose, t_imu = recording.pose_times, recording.imu_times
+        params["imu_rotation"] = rotation_from_rates(t_imu, recording.imu.gyro, t_pose, recording.poses.rotations())
         spaces["imu_rotation"] = "rotation"
     if args.intrinsics:
         params["gyro_intrinsics"] = torch.tensor(est.IDENTITY_INTRINSICS, dtype=dtype)
@@ -875,8 +906,8 @@ def parse_args(argv=None):
         default=[],
         choices=PARAMETERS,
         metavar="NAME",
-        help=f"hold parameters at their initial values (zero biases, offset and lever arm, identity rotation and intrinsics, "
-        f"g from the first accelerometer samples): any of {PARAMETERS}",
+        help=f"hold parameters at their initial values (zero biases, offset and lever arm, identity intrinsics, the IMU "
+        f"rotation from the rotation rates, g from the first accelerometer samples): any of {PARAMETERS}",
     )
     p.add_argument("--compare", action="store_true", help="also run LM with autograd Jacobians and Adam (slow)")
     p.add_argument("--adam-steps", type=int, default=1000)

@@ -3,6 +3,9 @@ EuRoC, TUM and ROS 1 / ROS 2 bags, fitted again, gives the CSV fit's cost and es
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import pytest
 import torch
 
@@ -85,6 +88,24 @@ def test_poses_slower_than_the_imu(converted, tmp_path):
     assert summary["poses"] == (len(poses) + 1) // 2 and summary["converged"]
     assert summary["imu_samples"] > 1.9 * summary["poses"]
     assert summary["ape"]["translation_m"]["rmse"] < 0.001
+
+
+def test_an_imu_turned_far_from_the_pose_body(converted, tmp_path):
+    """The IMU axes turned 110° from the pose body's (EuRoC's vicon0 marker frame is): --imu-rotation
+    starts from the rotation rates and recovers the turn; the other estimates stay the CSV fit's."""
+    rec = ts.io.load(converted["euroc"])
+    axis = torch.nn.functional.normalize(torch.tensor([1.1, -1.3, 0.7], dtype=torch.float64), dim=0)
+    Q = ts.so3.exp(math.radians(110) * axis)  # IMU → body, 110° about an oblique axis
+    turned = dataclasses.replace(rec.imu, gyro=rec.imu.gyro @ Q, accel=rec.imu.accel @ Q)  # ω_imu = Qᵀ ω_body
+    ts.io.write_euroc(dataclasses.replace(rec, imu=turned), tmp_path / "turned")
+    plain = _fit(tmp_path / "a", "--data", str(converted["euroc"]), "--imu-rotation")
+    rotated = _fit(tmp_path / "b", "--data", str(tmp_path / "turned"), "--imu-rotation")
+    Q_plain, Q_turned = (torch.tensor(s["imu_rotation"], dtype=torch.float64) for s in (plain, rotated))
+    # The same fit turned by Q, to where two fits from different starts stop (measured 2.7e-5 rad;
+    # the rotation's std is 2.8–4.1 mrad, 100 times that).
+    assert float(ts.so3.log(Q_turned @ (Q_plain @ Q).T).norm()) < 1e-4
+    assert min(rotated["std"]["imu_rotation"]) > 1e-3
+    assert rotated["final_cost"] == pytest.approx(plain["final_cost"], rel=1e-6)
 
 
 def test_poses_on_another_clock_are_refused(converted, tmp_path):
