@@ -67,10 +67,26 @@ def test_pose_from_one_image(camera, K):
     assert angle < 3e-3 and float((noisy.pose[:3, 3] - T_ct[:3, 3]).norm()) < 6e-3  # (the fisheye: 190 px focal length)
 
 
+def test_pose_of_many_images_at_once():
+    """Batched over images, each with its own corners missing: the same poses as one at a time."""
+    target, T_ct, pixels = _view("pinhole-radtan", K_RADTAN, noise=0.3)
+    views = torch.stack([pixels, pixels.clone(), pixels.clone()])
+    views[1, :40] = float("nan")  # the second image sees only part of the grid
+    views[2] = ts.cameras.PinholeRadtan().project(
+        target.points @ T_ct[:3, :3].T + T_ct[:3, 3] + torch.tensor([0.05, 0, 0.1], dtype=F64), K_RADTAN
+    )
+    batched = ts.targets.target_pose(target, views, K_RADTAN)
+    assert batched.pose.shape == (3, 4, 4) and batched.rms.shape == (3,)
+    for i in range(3):
+        single = ts.targets.target_pose(target, views[i], K_RADTAN)
+        assert torch.allclose(batched.pose[i], single.pose, atol=1e-9), i
+    assert float(batched.pose[2, 0, 3] - T_ct[0, 3]) == pytest.approx(0.05, abs=1e-9)
+
+
 def test_pose_errors():
     target, _, pixels = _view("pinhole-radtan", K_RADTAN)
     with pytest.raises(ValueError, match="planar target"):
         ts.targets.target_pose(target.points + torch.tensor([0, 0, 0.1], dtype=F64), pixels, K_RADTAN)
     pixels[3:] = float("nan")
-    with pytest.raises(ValueError, match="at least 4 observed corners, got 3"):
+    with pytest.raises(ValueError, match=r"at least 4 observed corners per image, got 3 \(images \[0\]\)"):
         ts.targets.target_pose(target, pixels, K_RADTAN)

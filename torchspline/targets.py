@@ -72,49 +72,59 @@ def _check_grid(rows, cols, size, what):
         raise ValueError(f"a {what}'s size must be positive, got {size}")
 
 
-def homography(source: Tensor, target: Tensor) -> Tensor:
-    """The 3 × 3 homography H with target ∝ H [source; 1] from N ≥ 4 point pairs (N, 2), by the
-    normalized direct linear transform (Hartley), H[2, 2] = 1."""
-    if source.shape != target.shape or source.dim() != 2 or source.shape[1] != 2 or len(source) < 4:
+def homography(source: Tensor, target: Tensor, valid: Tensor | None = None) -> Tensor:
+    """The 3 × 3 homography H with target ∝ H [source; 1] from point pairs (..., N, 2), by the
+    normalized direct linear transform (Hartley), H[2, 2] = 1; batched over the leading dimensions.
+
+    ``valid`` (..., N) bool leaves pairs out (each problem needs at least 4). Raises ValueError
+    when the pairs do not determine H (fewer than 4, collinear or repeated points)."""
+    if source.shape != target.shape or source.dim() < 2 or source.shape[-1] != 2:
         raise ValueError(
-            f"homography needs two (N, 2) point sets with N ≥ 4, got {tuple(source.shape)} and {tuple(target.shape)}"
+            f"homography needs two (..., N, 2) point sets of one shape, got {tuple(source.shape)} and {tuple(target.shape)}"
         )
+    w = torch.ones(source.shape[:-1], dtype=source.dtype) if valid is None else valid.to(source.dtype)
+    if int(w.sum(-1).min()) < 4:
+        raise ValueError(f"homography needs N ≥ 4 point pairs per problem, got {int(w.sum(-1).min())}")
+    source, target = source.nan_to_num(0.0), target.nan_to_num(0.0)
+    n = w.sum(-1, keepdim=True)  # (..., 1)
 
-    def normalizer(x):
-        mean = x.mean(0)
-        scale = (2**0.5) / (x - mean).norm(dim=1).mean().clamp_min(1e-300)
-        T = torch.eye(3, dtype=x.dtype)
-        T[:2, :2] *= scale
-        T[:2, 2] = -scale * mean
-        return T
+    def normalize(x):
+        """Centred and scaled to a mean distance √2 from the origin (the pairs in w only)."""
+        mean = (w.unsqueeze(-1) * x).sum(-2) / n
+        spread = ((x - mean.unsqueeze(-2)).norm(dim=-1) * w).sum(-1, keepdim=True) / n
+        scale = (2**0.5) / spread.clamp_min(1e-300)
+        T = torch.zeros(*x.shape[:-2], 3, 3, dtype=x.dtype)
+        T[..., 0, 0] = T[..., 1, 1] = scale[..., 0]
+        T[..., :2, 2] = -scale * mean
+        T[..., 2, 2] = 1.0
+        return (x - mean.unsqueeze(-2)) * scale.unsqueeze(-1), T
 
-    Ts, Tt = normalizer(source), normalizer(target)
-    s = source @ Ts[:2, :2].T + Ts[:2, 2]
-    t = target @ Tt[:2, :2].T + Tt[:2, 2]
-    ones, zeros = torch.ones(len(s), 1, dtype=s.dtype), torch.zeros(len(s), 3, dtype=s.dtype)
-    sh = torch.cat((s, ones), 1)
-    A = torch.cat(
-        (
-            torch.cat((sh, zeros, -t[:, :1] * sh), 1),
-            torch.cat((zeros, sh, -t[:, 1:] * sh), 1),
-        )
-    )
+    s, Ts = normalize(source)
+    t, Tt = normalize(target)
+    ones = torch.ones(*s.shape[:-1], 1, dtype=s.dtype)
+    zeros = torch.zeros(*s.shape[:-1], 3, dtype=s.dtype)
+    sh = torch.cat((s, ones), -1)
+    mask = w.unsqueeze(-1)  # a left-out pair contributes zero rows: the null space is unchanged
+    A = torch.cat((mask * torch.cat((sh, zeros, -t[..., :1] * sh), -1), mask * torch.cat((zeros, sh, -t[..., 1:] * sh), -1)), -2)
     _, sv, Vh = torch.linalg.svd(A)
     # A (2N × 9) has rank 8 for a unique homography: its 8th singular value must not vanish
-    # (with N = 4 there are only 8, so sv[-2] would be the 7th).
-    if float(sv[7]) <= 1e-12 * float(sv[0]):
-        raise ValueError("the points do not determine a homography (collinear or repeated)")
-    Hn = Vh[-1].reshape(3, 3)
+    # (with N = 4 there are only 8, so sv[..., -2] would be the 7th).
+    degenerate = sv[..., 7] <= 1e-12 * sv[..., 0]
+    if bool(degenerate.any()):
+        which = torch.nonzero(degenerate.reshape(-1)).flatten().tolist()
+        raise ValueError(f"the points do not determine a homography (collinear or repeated) in problems {which[:10]}")
+    Hn = Vh[..., -1, :].reshape(*Vh.shape[:-2], 3, 3)
     H = torch.linalg.solve(Tt, Hn @ Ts)
-    return H / H[2, 2]
+    return H / H[..., 2:, 2:]
 
 
 @dataclass(frozen=True)
 class TargetPose:
-    """The target's pose in the camera T_CT (4, 4), and the RMS reprojection error [px] of its corners."""
+    """The target's pose in the camera T_CT (..., 4, 4), the RMS reprojection error [px] of its
+    observed corners (...,), and the Gauss–Newton iterations run."""
 
     pose: Tensor
-    rms: float
+    rms: Tensor
     iterations: int
 
 
@@ -125,55 +135,74 @@ def target_pose(
     camera: str | CameraModel = "pinhole-radtan",
     iterations: int = 10,
 ) -> TargetPose:
-    """T_CT from one image: pixels (N, 2) of the target's corners (N, 3) (a
-    :class:`CalibrationTarget` or its points; rows with a NaN pixel are left out).
+    """T_CT from one image, batched over images: pixels (..., N, 2) of the target's corners (N, 3)
+    (a :class:`CalibrationTarget` or its points); NaN pixels are corners not seen.
 
     The homography of the plane on the undistorted normalized points, decomposed into R, t (R made
     a rotation by SVD, the target in front of the camera), then up to ``iterations`` Gauss–Newton
-    steps on the reprojection error. Raises ValueError with fewer than 4 corners or a degenerate view.
+    steps on the reprojection error (a step that does not lower an image's error is not taken).
+    Raises ValueError for an image with fewer than 4 corners or a degenerate view, naming it.
     """
     points = target.points if isinstance(target, CalibrationTarget) else target
     model = camera_model(camera)
-    points, pixels = points.to(torch.float64), pixels.to(torch.float64)
-    intrinsics = intrinsics.to(torch.float64)
-    keep = torch.isfinite(pixels).all(1)
-    points, pixels = points[keep], pixels[keep]
-    if len(points) < 4:
-        raise ValueError(f"target_pose needs at least 4 observed corners, got {len(points)}")
+    points = points.to(torch.float64)
+    if points.dim() != 2 or points.shape[-1] != 3 or pixels.shape[-2:] != (len(points), 2):
+        raise ValueError(
+            f"target_pose needs corners (N, 3) and pixels (..., N, 2), got {tuple(points.shape)} and {tuple(pixels.shape)}"
+        )
     if float(points[:, 2].abs().max()) > 1e-9 * max(1.0, float(points.abs().max())):
         raise ValueError("target_pose needs a planar target with its corners at z = 0 in the target frame")
-    rays = model.unproject(pixels, intrinsics)
-    if bool((rays[:, 2] <= 0).any()):
+    batch = pixels.shape[:-2]
+    pixels = pixels.to(torch.float64).reshape(-1, len(points), 2)
+    intrinsics = intrinsics.to(torch.float64)
+    valid = torch.isfinite(pixels).all(-1)  # (B, N)
+    counts = valid.sum(-1)
+    if bool((counts < 4).any()):
+        few = torch.nonzero(counts < 4).flatten().tolist()
+        raise ValueError(f"target_pose needs at least 4 observed corners per image, got {int(counts.min())} (images {few[:10]})")
+    rays = model.unproject(torch.where(valid.unsqueeze(-1), pixels, intrinsics[2:4]), intrinsics)
+    if bool(((rays[..., 2] <= 0) & valid).any()):
         raise ValueError("some corners unproject behind the camera: a homography needs a pinhole-like view")
-    normalized = rays[:, :2] / rays[:, 2:]
-    H = homography(points[:, :2], normalized)
-    h1, h2, h3 = H[:, 0], H[:, 1], H[:, 2]
+    normalized = rays[..., :2] / rays[..., 2:]
+    H = homography(points[:, :2].expand(len(pixels), -1, -1), normalized, valid)
+    h1, h2, h3 = H[..., 0], H[..., 1], H[..., 2]
     # H ∝ [r1 r2 t]; homography() scaled it to H[2, 2] = 1 = t_z / λ, so a positive λ puts the
     # target in front of the camera (t_z > 0).
-    scale = 2 / (h1.norm() + h2.norm())
+    scale = (2 / (h1.norm(dim=-1) + h2.norm(dim=-1))).unsqueeze(-1)
     r1, r2 = scale * h1, scale * h2
-    U, _, Vh = torch.linalg.svd(torch.stack((r1, r2, torch.linalg.cross(r1, r2)), 1))
-    R = U @ torch.diag(torch.tensor([1.0, 1.0, float(torch.linalg.det(U @ Vh))], dtype=U.dtype)) @ Vh
+    U, _, Vh = torch.linalg.svd(torch.stack((r1, r2, torch.linalg.cross(r1, r2)), -1))
+    S = torch.ones(len(U), 3, dtype=U.dtype)
+    S[:, 2] = torch.linalg.det(U @ Vh)
+    R = U @ torch.diag_embed(S) @ Vh
     t = scale * h3
-    rms, done = _reprojection_rms(model, R, t, points, pixels, intrinsics), 0
+    rms = _reprojection_rms(model, R, t, points, pixels, valid, intrinsics)
+    done = 0
     while done < iterations:
         done += 1
-        X_C = points @ R.T + t
+        X_C = points @ R.transpose(-1, -2) + t.unsqueeze(-2)  # (B, N, 3)
         uv, J_point, _ = model.project(X_C, intrinsics, jacobians=True)
-        r = (uv - pixels).reshape(-1)
+        mask = valid.unsqueeze(-1).to(uv.dtype)
+        r = ((uv - pixels).nan_to_num(0.0) * mask).reshape(len(uv), -1)
         # Left steps: R ← Exp(ω) R, t ← t + δt: ∂X_C/∂ω = −(R X)^, ∂X_C/∂δt = I.
-        J = torch.cat((J_point @ -so3.hat(points @ R.T), J_point), -1).reshape(-1, 6)
+        J = torch.cat((J_point @ -so3.hat(points @ R.transpose(-1, -2)), J_point), -1) * mask.unsqueeze(-1)
+        J = J.reshape(len(uv), -1, 6)
         step = torch.linalg.lstsq(J, -r.unsqueeze(-1)).solution.squeeze(-1)
-        R_new, t_new = so3.exp(step[:3]) @ R, t + step[3:]
-        new_rms = _reprojection_rms(model, R_new, t_new, points, pixels, intrinsics)
-        if not new_rms <= rms:  # Gauss–Newton went uphill (or NaN): keep the last pose
+        R_new, t_new = so3.exp(step[:, :3]) @ R, t + step[:, 3:]
+        new_rms = _reprojection_rms(model, R_new, t_new, points, pixels, valid, intrinsics)
+        better = new_rms <= rms  # NaN (a point pushed behind the camera) is not better
+        converged = bool(((rms - new_rms).abs() <= 1e-12 * rms.clamp_min(1e-12)).all())
+        R = torch.where(better[:, None, None], R_new, R)
+        t = torch.where(better[:, None], t_new, t)
+        rms = torch.where(better, new_rms, rms)
+        if converged or not bool(better.any()):
             break
-        converged = rms - new_rms <= 1e-12 * max(rms, 1e-12)
-        R, t, rms = R_new, t_new, new_rms
-        if converged:
-            break
-    return TargetPose(se3.from_rotation_translation(so3.project(R), t), rms, done)
+    pose = se3.from_rotation_translation(so3.project(R), t)
+    return TargetPose(pose.reshape(*batch, 4, 4), rms.reshape(batch), done)
 
 
-def _reprojection_rms(model, R, t, points, pixels, intrinsics) -> float:
-    return float((model.project(points @ R.T + t, intrinsics) - pixels).square().sum(1).mean().sqrt())
+def _reprojection_rms(model, R, t, points, pixels, valid, intrinsics) -> Tensor:
+    """(B,) √(mean over the observed corners of |π(R X + t) − z|²)."""
+    uv = model.project(points @ R.transpose(-1, -2) + t.unsqueeze(-2), intrinsics)
+    # A NaN at an observed corner (pushed behind the camera) makes the image's error infinite.
+    squared = torch.where(valid, (uv - pixels).square().sum(-1).nan_to_num(float("inf")), 0.0)
+    return (squared.sum(-1) / valid.sum(-1)).sqrt()

@@ -72,18 +72,13 @@ def observations(rec: camera_simulation.CameraImuRecording) -> tuple[torch.Tenso
 
 def frame_poses(rec, intrinsics: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """T_WC (F', 4, 4) of the frames that see at least 8 corners (their indices (F',)): the world
-    is the target's frame, so T_WC = T_CT⁻¹ from :func:`~torchspline.targets.target_pose`."""
-    poses, kept = [], []
-    for i in range(len(rec.frame_times)):
-        pixels = rec.pixels[i]
-        if int(torch.isfinite(pixels).all(-1).sum()) < 8:
-            continue
-        pose = ts.targets.target_pose(rec.target, pixels, intrinsics)
-        poses.append(ts.se3.inverse(pose.pose))
-        kept.append(i)
-    if len(poses) < 3:
-        raise ValueError(f"only {len(poses)} frames see the target: too few to initialize")
-    return torch.stack(poses), torch.tensor(kept)
+    is the target's frame, so T_WC = T_CT⁻¹ from :func:`~torchspline.targets.target_pose`, all
+    frames in one batched call."""
+    kept = torch.nonzero(torch.isfinite(rec.pixels).all(-1).sum(-1) >= 8).flatten()
+    if len(kept) < 3:
+        raise ValueError(f"only {len(kept)} frames see the target: too few to initialize")
+    poses = ts.targets.target_pose(rec.target, rec.pixels[kept], intrinsics)
+    return ts.se3.inverse(poses.pose), kept
 
 
 def initial_state(rec, args, intrinsics: torch.Tensor) -> dict:
