@@ -106,14 +106,16 @@ def homography(source: Tensor, target: Tensor, valid: Tensor | None = None) -> T
     sh = torch.cat((s, ones), -1)
     mask = w.unsqueeze(-1)  # a left-out pair contributes zero rows: the null space is unchanged
     A = torch.cat((mask * torch.cat((sh, zeros, -t[..., :1] * sh), -1), mask * torch.cat((zeros, sh, -t[..., 1:] * sh), -1)), -2)
-    _, sv, Vh = torch.linalg.svd(A)
-    # A (2N × 9) has rank 8 for a unique homography: its 8th singular value must not vanish
-    # (with N = 4 there are only 8, so sv[..., -2] would be the 7th).
-    degenerate = sv[..., 7] <= 1e-12 * sv[..., 0]
+    # The null vector of A (2N × 9) from the 9 × 9 AᵀA (an SVD of A would also form 2N × 2N factors,
+    # gigabytes for a thousand images). A unique homography needs rank 8: the second-smallest
+    # eigenvalue (the 8th singular value squared) must not vanish — below 1e-12 of the largest
+    # (σ₈/σ₁ < 1e-6) it is rounding, since eigh of AᵀA is accurate to ε·‖A‖² only.
+    eigenvalues, eigenvectors = torch.linalg.eigh(A.transpose(-1, -2) @ A)
+    degenerate = eigenvalues[..., 1] <= 1e-12 * eigenvalues[..., -1]
     if bool(degenerate.any()):
         which = torch.nonzero(degenerate.reshape(-1)).flatten().tolist()
         raise ValueError(f"the points do not determine a homography (collinear or repeated) in problems {which[:10]}")
-    Hn = Vh[..., -1, :].reshape(*Vh.shape[:-2], 3, 3)
+    Hn = eigenvectors[..., :, 0].reshape(*A.shape[:-2], 3, 3)
     H = torch.linalg.solve(Tt, Hn @ Ts)
     return H / H[..., 2:, 2:]
 
