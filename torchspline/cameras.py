@@ -112,13 +112,13 @@ class PinholeRadtan(CameraModel):
         daa = radial + g * a * a + 2 * p1 * b + 6 * p2 * a
         dab = g * a * b + 2 * p1 * a + 2 * p2 * b
         dbb = radial + g * b * b + 6 * p1 * b + 2 * p2 * a
-        return ad, bd, (daa, dab, dab, dbb), r2, (k1, k2, p1, p2)
+        return ad, bd, (daa, dab, dab, dbb), r2
 
     def _distort(self, points, coeffs):
         z = points[..., 2]
         inv_z = torch.where(z > MIN_DEPTH, 1 / z, torch.full_like(z, float("nan")))
         a, b = points[..., 0] * inv_z, points[..., 1] * inv_z
-        ad, bd, (daa, dab, dba, dbb), r2, _ = self._normalized_distortion(a, b, coeffs)
+        ad, bd, (daa, dab, dba, dbb), r2 = self._normalized_distortion(a, b, coeffs)
         distorted = torch.stack((ad, bd), -1)
         # ∂(a, b)/∂X = [[1/z, 0, −a/z], [0, 1/z, −b/z]]
         zero = torch.zeros_like(a)
@@ -136,7 +136,7 @@ class PinholeRadtan(CameraModel):
     def _undistort(self, distorted, coeffs, iterations):
         a, b = distorted[..., 0].clone(), distorted[..., 1].clone()
         for _ in range(iterations):
-            ad, bd, (daa, dab, dba, dbb), _, _ = self._normalized_distortion(a, b, coeffs)
+            ad, bd, (daa, dab, dba, dbb), _ = self._normalized_distortion(a, b, coeffs)
             ea, eb = ad - distorted[..., 0], bd - distorted[..., 1]
             det = daa * dbb - dab * dba
             a = a - (dbb * ea - dab * eb) / det

@@ -196,22 +196,15 @@ def plot(rec, before: torch.Tensor, after: torch.Tensor, inlier: torch.Tensor, s
     error vectors, and the RMS per frame over time."""
     plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.6))
-    norms_before, norms_after = before.norm(dim=-1), after.norm(dim=-1)
     bins = torch.logspace(-2, 2.5, 90).numpy()
-    axes[0].hist(
-        norms_before.clamp(1e-2).numpy(),
-        bins=bins,
-        histtype="step",
-        color="C3",
-        label=f"initial: RMS/axis {rms_per_axis(before[inlier]):.2f} px",
-    )
-    axes[0].hist(
-        norms_after.clamp(1e-2).numpy(),
-        bins=bins,
-        histtype="step",
-        color="C0",
-        label=f"fitted: RMS/axis {rms_per_axis(after[inlier]):.3f} px",
-    )
+    for r, label, color, digits in ((before, "initial", "C3", 2), (after, "fitted", "C0", 3)):
+        axes[0].hist(
+            r.norm(dim=-1).clamp(1e-2).numpy(),
+            bins=bins,
+            histtype="step",
+            color=color,
+            label=f"{label}: RMS/axis {rms_per_axis(r[inlier]):.{digits}f} px",
+        )
     axes[0].axvline(sigma * math.sqrt(2), color="0.4", ls="--", lw=1, label=f"noise σ√2 = {sigma * math.sqrt(2):.2f} px")
     axes[0].set_xscale("log"), axes[0].set_yscale("log")
     axes[0].set_xlabel("|reprojection error| [px]"), axes[0].set_ylabel("observations"), axes[0].legend(fontsize=8)

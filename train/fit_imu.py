@@ -763,14 +763,12 @@ def trajectory_errors(problem: est.Problem, recording: ts.io.Recording) -> dict:
     """evo-style APE of the fitted trajectory against the poses it was fitted to (no alignment:
     the same world frame): translation [m] and rotation angle [deg] statistics."""
     reference = recording.poses.matrices()
-    times = recording.pose_times
     with torch.no_grad():
-        return {
-            "translation_m": ts.metrics.spline_ape(problem.spline, times, reference).statistics.as_dict(),
-            "rotation_deg": ts.metrics.spline_ape(
-                problem.spline, times, reference, relation="rotation_angle_deg"
-            ).statistics.as_dict(),
-        }
+        fitted = ts.metrics.spline_poses(problem.spline, recording.pose_times)
+    return {
+        "translation_m": ts.metrics.ape(reference, fitted).statistics.as_dict(),
+        "rotation_deg": ts.metrics.ape(reference, fitted, relation="rotation_angle_deg").statistics.as_dict(),
+    }
 
 
 def export_tum(problem: est.Problem, recording: ts.io.Recording, path: Path, rate: float | None = None) -> dict:

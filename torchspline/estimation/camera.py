@@ -272,6 +272,16 @@ class ReprojectionResidual(Residual):
         return _left(J_body, dXB)
 
     def _time_derivative(self, out, kind, params, r):
+        memo = self._memo
+        if memo is not None and memo.get("rate_out") is out:
+            return memo["rate"]
+        rate = self._pixel_rate(out, kind, params)
+        if memo is not None:
+            memo.update(rate_out=out, rate=rate)
+        return rate
+
+    def _pixel_rate(self, out, kind, params):
+        """dr/dt (M, 2): the pixels' motion at the observation times."""
         R, X_B, _, _, _, J_body, _ = self._projection(out, kind, params)
         w = kind.angular(out.velocity)
         v_world = kind.position_rate(out.value, out.velocity)
