@@ -37,20 +37,20 @@ NAMES = ("value", "velocity", "acceleration", "jerk")
 def trainable_setups(draw, kind, order, batch, dtype, include_t_max=True, extra_time_batch=False):
     """(case, trainable spline, query times that require grad, the loss weights' seed). Times are
     shared (M,) or per trajectory (*B, M) (drawn), or (2, *B, M) with ``extra_time_batch``."""
-    case = draw(spline_cases(kind, order, dtype, batches=(batch,)), label="case")
+    case = draw(spline_cases(kind, order, dtype, batches=(batch,)))
     if extra_time_batch:
         time_batch = (2, *case.batch)
     else:
-        time_batch = case.batch if draw(st.booleans(), label="per-trajectory times") else ()
-    t = draw(times_for(case, time_batch, include_t_max=include_t_max), label="t")
+        time_batch = case.batch if draw(st.booleans()) else ()
+    t = draw(times_for(case, time_batch, include_t_max=include_t_max))
     spline = case.spline(trainable=True)
-    perturb = draw(st.booleans(), label="delta != 0") and case.max_step_angle() < 3.0
+    perturb = draw(st.booleans()) and case.max_step_angle() < 3.0
     if perturb:
         g = torch.Generator().manual_seed(case.seed + 1)
         with torch.no_grad():
             for p in spline.parameters():
                 p.copy_(0.01 * torch.randn(p.shape, generator=g, dtype=F64))
-    return case, spline, t.clone().requires_grad_(True), draw(st.integers(0, 2**31 - 1), label="weights seed")
+    return case, spline, t.clone().requires_grad_(True), draw(st.integers(0, 2**31 - 1))
 
 
 def linear_loss(outputs, seed):
