@@ -6,6 +6,9 @@ broken file must give."""
 
 from __future__ import annotations
 
+import gzip
+import re
+
 import numpy as np
 import pytest
 import torch
@@ -166,17 +169,23 @@ def test_evo_reads_what_write_tum_writes(excerpt, tmp_path):
 # ---------------------------------------------------------------- broken files
 
 
+def _raises_at(path, line: int, message: str):
+    """pytest.raises for a FormatError that starts ``PATH:LINE: `` (the file line an editor shows)
+    followed by ``message`` (a regex)."""
+    return pytest.raises(ts.io.FormatError, match=rf"^{re.escape(str(path))}:{line}: {message}")
+
+
 def test_missing_columns(tmp_path):
     seq = tmp_path / "mav0" / "imu0"
     seq.mkdir(parents=True)
     (seq / "data.csv").write_text(
         "#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],a_RS_S_x [m s^-2],a_RS_S_y [m s^-2]\n1,0,0,0,0,0\n"
     )
-    with pytest.raises(ts.io.FormatError, match=r"lacks the columns \['a_RS_S_z'\]"):
+    with _raises_at(seq / "data.csv", 1, r"the header lacks the columns \['a_RS_S_z'\]"):
         ts.io.load(tmp_path)
     bad = tmp_path / "broad.csv"
     bad.write_text("t_s,gyr_x_rad_s\n0,1\n")
-    with pytest.raises(ts.io.FormatError, match="lacks the BROAD columns"):
+    with _raises_at(bad, 1, r"the header lacks the BROAD columns \['gyr_y_rad_s', .*\] \(it has \['t_s', 'gyr_x_rad_s'\]\)"):
         ts.io.load(bad)
     tum = tmp_path / "short.txt"
     tum.write_text("1.0 1 2 3 0 0 0 1\n2.0 1 2 3 0 0 1\n")
@@ -189,18 +198,158 @@ def test_stamps_out_of_order(tmp_path):
     seq.mkdir(parents=True)
     header = "#timestamp [ns],w_RS_S_x,w_RS_S_y,w_RS_S_z,a_RS_S_x,a_RS_S_y,a_RS_S_z\n"
     (seq / "data.csv").write_text(header + "100,0,0,0,0,0,9\n200,0,0,0,0,0,9\n200,0,0,0,0,0,9\n")
-    with pytest.raises(ts.io.FormatError, match="duplicate stamp at rows 1 and 2: 200 ns then 200 ns"):
+    # File lines as an editor numbers them: the header is line 1.
+    with _raises_at(
+        seq / "data.csv", 4, "duplicate stamp at lines 3 and 4: 200 ns then 200 ns; stamps must be strictly increasing"
+    ):
         ts.io.load(tmp_path)
     (seq / "data.csv").write_text(header + "100,0,0,0,0,0,9\n300,0,0,0,0,0,9\n200,0,0,0,0,0,9\n")
-    with pytest.raises(ts.io.FormatError, match="stamps go back in time at rows 1 and 2"):
+    with _raises_at(seq / "data.csv", 4, "stamps go back in time at lines 3 and 4: 300 ns then 200 ns"):
         ts.io.load(tmp_path)
     (seq / "data.csv").write_text(header + "1.5e9,0,0,0,0,0,9\n")
-    with pytest.raises(ts.io.FormatError, match="integer nanoseconds"):
+    with _raises_at(seq / "data.csv", 2, "the timestamp '1.5e9' is not an integer; EuRoC stamps are integer nanoseconds"):
         ts.io.load(tmp_path)
     tum = tmp_path / "t.txt"
     tum.write_text("2.0 0 0 0 0 0 0 1\n1.0 0 0 0 0 0 0 1\n")
-    with pytest.raises(ts.io.FormatError, match="stamps go back in time at rows 0 and 1"):
+    with _raises_at(tum, 2, "stamps go back in time at lines 1 and 2: 2000000000 ns then 1000000000 ns"):
         ts.io.read_tum(tum)
+
+
+BROAD_HEADER = "t_s,gyr_x_rad_s,gyr_y_rad_s,gyr_z_rad_s,acc_x_m_s2,acc_y_m_s2,acc_z_m_s2,q_w,q_x,q_y,q_z,p_x_m,p_y_m,p_z_m,mag_x,mag_y,mag_z,movement"
+
+
+def _broad_row(t, gyro_y="0", quaternion="1,0,0,0") -> str:
+    return f"{t},0,{gyro_y},0,0,0,9.81,{quaternion},1,2,3,0,0,0,1"
+
+
+# (what is broken, the file's lines, the line to name, the message after "PATH:LINE: ")
+BROKEN_BROAD = [
+    (
+        "a short line",
+        [BROAD_HEADER, _broad_row(0.0), _broad_row(0.0035), "1.0,2,3", _broad_row(0.007)],
+        4,
+        r"expected 18 comma-separated fields \(the header's\), found 3: '1\.0,2,3'",
+    ),
+    (
+        "a text field",
+        [BROAD_HEADER, _broad_row(0.0), _broad_row(0.0035), _broad_row(0.007, gyro_y="abc")],
+        4,
+        r"column 3 \(gyr_y_rad_s\) is not a number: 'abc'",
+    ),
+    (
+        "an empty field",
+        [BROAD_HEADER, _broad_row(0.0), _broad_row(0.0035, gyro_y="")],
+        3,
+        r"column 3 \(gyr_y_rad_s\) is not a number: ''",
+    ),
+    (
+        "every row short",
+        [BROAD_HEADER, _broad_row(0.0)[:-2], _broad_row(0.0035)[:-2]],
+        2,
+        "expected 18 comma-separated fields.*found 17",
+    ),
+    ("an empty file", [], 1, "the file is empty; a BROAD CSV starts with the header 't_s,gyr_x_rad_s,"),
+    ("a header only", [BROAD_HEADER], 1, "only a header, no data rows"),
+    # Comment and blank lines count: the numbers are those an editor shows.
+    (
+        "a NaN time",
+        [BROAD_HEADER, _broad_row(0.0), "# a comment", "", _broad_row("nan"), _broad_row(0.007)],
+        5,
+        "the time t_s is nan; times must be finite",
+    ),
+    (
+        "times going back",
+        [BROAD_HEADER, _broad_row(0.0), "", _broad_row(0.007), "# a comment", _broad_row(0.0035)],
+        6,
+        r"times go back at lines 4 and 6 \(0\.007 s then 0\.0035 s\); times must be strictly increasing",
+    ),
+    (
+        "a repeated time",
+        [BROAD_HEADER, _broad_row(0.0), _broad_row(0.0)],
+        3,
+        r"duplicate times at lines 2 and 3 \(0\.0 s then 0\.0 s\)",
+    ),
+    (
+        "a zero quaternion",
+        [BROAD_HEADER, _broad_row(0.0, quaternion="nan,nan,nan,nan"), _broad_row(0.0035, quaternion="0,0,0,0")],
+        3,
+        r"the quaternion is zero \(not a rotation\)",
+    ),
+]
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".csv.gz"])
+@pytest.mark.parametrize("broken", BROKEN_BROAD, ids=[b[0] for b in BROKEN_BROAD])
+def test_broken_broad_files_name_the_line(tmp_path, broken, suffix):
+    _, lines, line, message = broken
+    path = tmp_path / ("data" + suffix)
+    text = "".join(f"{x}\n" for x in lines)
+    if suffix.endswith(".gz"):
+        with gzip.open(path, "wt") as f:
+            f.write(text)
+    else:
+        path.write_text(text)
+    with _raises_at(path, line, message):
+        ts.io.read_broad(path)
+    if broken[0] != "a zero quaternion":  # the table reader of train/broad.py: the same errors
+        with _raises_at(path, line, message):
+            ts.io.broad.read_broad_table(path)
+
+
+def test_broken_euroc_files_name_the_line(tmp_path):
+    """The file line of the offending row, though comment and blank lines are skipped and NaN rows dropped."""
+    imu = tmp_path / "mav0" / "imu0" / "data.csv"
+    imu.parent.mkdir(parents=True)
+    header = "#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]\n"
+    cases = [
+        (
+            "100,0,0,0,0,0,9\n# paused\n\n150,nan,0,0,0,0,9\n300,0,0,0,0,0,9\n200,0,0,0,0,0,9\n",
+            7,
+            "stamps go back in time at lines 6 and 7: 300 ns then 200 ns",
+        ),
+        ("100,0,0,0,0,0,9\n200,0,x,0,0,0,9\n", 3, r"column 3 \(w_RS_S_y\) is not a number: 'x'"),
+        ("100,0,0,0,0,0,9\n\n200,0,0\n", 4, r"expected 7 comma-separated fields \(the header's\), found 3: '200,0,0'"),
+        ("100,0,0,0,0,0,9\n# a comment\n200.5,0,0,0,0,0,9\n", 4, "the timestamp '200.5' is not an integer"),
+        ("", 1, "only a header, no data rows"),
+    ]
+    for rows, line, message in cases:
+        imu.write_text(header + rows)
+        with _raises_at(imu, line, message):
+            ts.io.read_euroc(tmp_path)
+    imu.write_text(header + "100,0,0,0,0,0,9\n")
+    truth = tmp_path / "mav0" / "state_groundtruth_estimate0" / "data.csv"
+    truth.parent.mkdir()
+    truth.write_text(ts.io.euroc.POSE_HEADER + "\n10,1,2,3,nan,nan,nan,nan\n20,1,2,3,0,0,0,0\n")
+    with _raises_at(truth, 3, r"the quaternion is zero \(not a rotation\)"):
+        ts.io.read_euroc(tmp_path)
+
+
+def test_broken_tum_files_name_the_line(tmp_path):
+    path = tmp_path / "poses.txt"
+    cases = [
+        (
+            "# timestamp tx ty tz qx qy qz qw\n\n2.0 0 0 0 0 0 0 1\n3.0 nan 0 0 0 0 0 1\n1.0 0 0 0 0 0 0 1\n",
+            5,
+            "stamps go back in time at lines 4 and 5: 3000000000 ns then 1000000000 ns",
+        ),
+        ("1.0 0 0 0 0 0 0 1\n# again\n1.0 0 0 0 0 0 0 1\n", 3, "duplicate stamp at lines 1 and 3"),
+        ("1.0 1 2 3 0 0 0 1\n2.0 1 two 3 0 0 0 1\n", 2, r"column 3 \(ty\) is not a number: 'two'"),
+        ("1.0 1 2 3 0 0 0 1\n\nnan 1 2 3 0 0 0 1\n", 3, "the timestamp 'nan' is not a finite number of seconds"),
+        ("# c\n1.0 1 2 3 0 0 0 1\n2.0 nan 2 3 0 0 0 1\n3.0 1 2 3 0 0 0 0\n", 4, r"the quaternion is zero \(not a rotation\)"),
+    ]
+    for text, line, message in cases:
+        path.write_text(text)
+        with _raises_at(path, line, message):
+            ts.io.read_tum(path)
+
+
+def test_streams_in_memory_count_rows_from_0():
+    """Without a file there are no lines: a stream built in memory names the index into its tensors."""
+    with pytest.raises(ts.io.FormatError, match=r"^IMU stream: duplicate stamp at rows 1 and 2: 20 ns then 20 ns"):
+        ts.io.ImuSamples(torch.tensor([10, 20, 20]), torch.zeros(3, 3), torch.zeros(3, 3))
+    quaternion = torch.tensor([[1.0, 0, 0, 0], [0, 0, 0, 0]])
+    with pytest.raises(ts.io.FormatError, match=r"^pose stream: the quaternion of row 1 is zero"):
+        ts.io.PoseSamples(torch.tensor([10, 20]), torch.zeros(2, 3), quaternion)
 
 
 def _bag_with(tmp_path, topics: dict[str, str], stamps=(10, 20, 30), bag_time_offset=0):
@@ -258,8 +407,21 @@ def test_bag_stamps_come_from_the_header(tmp_path):
     assert rec.imu.stamps_ns.tolist() == [5, 1_000_000_007, 2_000_000_009] and rec.poses is None
     assert rec.imu.gyro[:, 0].tolist() == [0.0, 1.0, 2.0]
     bag2 = _bag_with(tmp_path / "x", {"/imu": "sensor_msgs/msg/Imu"}, stamps=(30, 20, 40))
-    with pytest.raises(ts.io.FormatError, match=r"topic /imu \(header.stamp\): stamps go back in time at rows 0 and 1"):
+    # A bag counts the topic's messages from 1.
+    with pytest.raises(
+        ts.io.FormatError, match=r"topic /imu \(header.stamp\): stamps go back in time at messages 1 and 2: 30 ns then 20 ns"
+    ):
         ts.io.read_bag(bag2)
+
+
+def test_bag_errors_count_the_topics_messages_from_1(excerpt, tmp_path):
+    poses = excerpt.poses.select(slice(0, 4))
+    quaternion = poses.quaternion.clone()
+    quaternion[2] = 0.0
+    object.__setattr__(poses, "quaternion", quaternion)  # past PoseSamples' own check: as a broken bag has it
+    bag = ts.io.write_bag(ts.io.Recording.of(None, poses), tmp_path / "zero", version=2, pose_topic="/body")
+    with pytest.raises(ts.io.FormatError, match=r"^.*zero topic /body: the quaternion of message 3 is zero \(not a rotation\)"):
+        ts.io.read_bag(bag)
 
 
 def test_not_a_bag_and_unknown_formats(tmp_path):
@@ -278,8 +440,6 @@ def test_not_a_bag_and_unknown_formats(tmp_path):
 
 
 def test_detection_of_tum_files_with_a_header_and_gzip(excerpt, tmp_path):
-    import gzip
-
     text = ts.io.write_tum(tmp_path / "t.txt", excerpt.poses).read_text()
     named = tmp_path / "with_header.txt"
     named.write_text("#timestamp tx ty tz qx qy qz qw\n" + text)

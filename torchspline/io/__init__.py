@@ -15,12 +15,11 @@ docs/formats.md.
 
 from __future__ import annotations
 
-import gzip
 from pathlib import Path
 
 from .broad import read_broad
 from .euroc import read_euroc, write_euroc
-from .recording import FormatError, ImuSamples, PoseSamples, Recording
+from .recording import FormatError, ImuSamples, PoseSamples, Recording, open_text
 from .rosbag import bag_topics, read_bag, write_bag
 from .tum import read_tum, write_tum
 
@@ -28,8 +27,7 @@ FORMATS = ("broad", "euroc", "tum", "rosbag1", "rosbag2")
 
 
 def _first_line(path: Path) -> str:
-    opener = gzip.open if path.suffix == ".gz" else open
-    with opener(path, "rt") as f:
+    with open_text(path) as f:
         for line in f:
             if line.strip():
                 return line.strip()
@@ -60,8 +58,7 @@ def detect_format(path: str | Path) -> str:
         raise FormatError(f"{path} is one EuRoC sensor file: pass the sequence folder (the one holding mav0/)")
     body = first
     if first.startswith("#"):
-        opener = gzip.open if path.suffix == ".gz" else open
-        with opener(path, "rt") as f:
+        with open_text(path) as f:
             body = next((line for line in f if line.strip() and not line.startswith("#")), "")
     fields = body.replace(",", " ").split()
     try:

@@ -6,17 +6,29 @@ the header ``t_s, gyr_x_rad_s .. gyr_z_rad_s, acc_x_m_s2 .. acc_z_m_s2, q_w .. q
 (more columns, such as the magnetometer and ``movement``, may follow). t_s is seconds; the
 quaternion (w, x, y, z) rotates IMU → world (ENU), p is the marker body's origin in the world.
 A row whose optical pose is NaN is a motion-capture dropout; the IMU values of that row still count.
+A broken file is a :class:`FormatError` that names the file line (``data.csv:201: ...``).
 """
 
 from __future__ import annotations
 
-import gzip
+import warnings
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from .recording import FormatError, ImuSamples, PoseSamples, Recording, finite_rows
+from .recording import (
+    FormatError,
+    ImuSamples,
+    PoseSamples,
+    Recording,
+    check_quaternions,
+    data_line_numbers,
+    data_lines,
+    finite_rows,
+    is_number,
+    open_text,
+)
 
 COLUMNS = {
     "time": ["t_s"],
@@ -33,33 +45,74 @@ def seconds_to_ns(t) -> torch.Tensor:
     return torch.as_tensor(np.rint(np.asarray(t, dtype=np.float64) * 1e9).astype(np.int64))
 
 
+def _broken_line(path: Path, header: list[str], error: Exception | None) -> FormatError:
+    """The error for the first data line that np.loadtxt cannot take (a field count other than
+    the header's, a field that is not a number), found by reading the text again; numpy's own
+    message (``error``) where no line is at fault."""
+    for number, text in data_lines(path, skip=1):
+        fields = text.split(",")
+        if len(fields) != len(header):
+            return FormatError(
+                f"{path}:{number}: expected {len(header)} comma-separated fields (the header's), "
+                f"found {len(fields)}: {text.strip()[:80]!r}"
+            )
+        if "_" not in text:  # (float() takes 1_000, np.loadtxt does not)
+            try:
+                list(map(float, fields))  # the whole line at once, the fields one by one only at fault
+                continue
+            except ValueError:
+                pass
+        column, name, field = next((j, name, f) for j, (name, f) in enumerate(zip(header, fields), 1) if not is_number(f))
+        return FormatError(f"{path}:{number}: column {column} ({name}) is not a number: {field.strip()[:40]!r}")
+    return FormatError(f"{path}: {error or 'no data rows'}")
+
+
 def read_broad_table(path: str | Path, required: tuple[str, ...] = ()) -> tuple[dict[str, int], np.ndarray]:
     """The header (name → column) and the float64 table (M, C) of a BROAD CSV (optionally .gz).
 
-    Raises FileNotFoundError, or :class:`FormatError` for missing columns, non-finite or
-    non-increasing times."""
+    Raises FileNotFoundError, or :class:`FormatError` naming the file line (``PATH:LINE: ...``,
+    the header is line 1) for an empty file, missing columns, no data rows, a row without the
+    header's number of fields, a field that is not a number, non-finite or non-increasing times."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no such data file: {path}")
-    opener = gzip.open if path.suffix == ".gz" else open
-    with opener(path, "rt") as f:
-        header = [c.strip() for c in f.readline().strip().split(",")]
+    with open_text(path) as f:
+        first = f.readline()
+    header = [c.strip() for c in first.strip().split(",")]
     needed = [c for cols in COLUMNS.values() for c in cols] + list(required)
+    if not first.strip():
+        found = "the file is empty" if not first else "the first line is blank"
+        raise FormatError(f"{path}:1: {found}; a BROAD CSV starts with the header {','.join(needed)!r}")
     missing = [c for c in needed if c not in header]
     if missing:
-        raise FormatError(f"{path} lacks the BROAD columns {missing} (its header: {header})")
-    # np.loadtxt parses in C (an hour at 285.714 Hz, a million rows, in seconds); "nan" fields are dropouts.
-    table = np.loadtxt(path, delimiter=",", skiprows=1, dtype=np.float64, ndmin=2)
+        raise FormatError(f"{path}:1: the header lacks the BROAD columns {missing} (it has {header})")
+    # np.loadtxt parses in C (an hour at 285.714 Hz, a million rows, in seconds); "nan" fields are
+    # dropouts. Only when it fails is the text read again, to find the line at fault.
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "loadtxt: input contained no data": raised below
+            table = np.loadtxt(path, delimiter=",", skiprows=1, dtype=np.float64, ndmin=2)
+    except ValueError as error:  # a UnicodeDecodeError too
+        raise _broken_line(path, header, error) from None
+    if len(table) == 0:
+        raise FormatError(f"{path}:1: only a header, no data rows")
+    if table.shape[1] != len(header):  # every row has the same count, another than the header's
+        raise _broken_line(path, header, None)
     index = {name: i for i, name in enumerate(header)}
     time = table[:, index["t_s"]]
-    if not np.isfinite(time).all():
-        raise FormatError(f"{path}: the time column t_s has non-finite entries")
+    lines = lambda: data_line_numbers(path, skip=1)  # noqa: E731 (the file line of each row, on an error only)
+    finite = np.isfinite(time)
+    if not finite.all():
+        i = int(np.flatnonzero(~finite)[0])
+        raise FormatError(f"{path}:{lines()[i]}: the time t_s is {float(time[i])!r}; times must be finite")
     step = np.diff(time)
     if (step <= 0).any():
         i = int(np.flatnonzero(step <= 0)[0])
         kind = "duplicate times" if step[i] == 0 else "times go back"
+        a, b = lines()[i : i + 2]
         raise FormatError(
-            f"{path}: {kind} at data rows {i} and {i + 1} ({time[i]!r} s, {time[i + 1]!r} s): times are not strictly increasing"
+            f"{path}:{b}: {kind} at lines {a} and {b} ({float(time[i])!r} s then {float(time[i + 1])!r} s); "
+            "times must be strictly increasing"
         )
     return index, table
 
@@ -84,6 +137,7 @@ def read_broad(path: str | Path) -> Recording:
     """A BROAD trial CSV (optionally .gz) as a :class:`Recording` (origin: the first row)."""
     index, table = read_broad_table(path)
     cols = {name: table[:, [index[c] for c in names]] for name, names in COLUMNS.items()}
+    check_quaternions(cols["quaternion"], str(path), lines=lambda: data_line_numbers(path, skip=1))
     return recording_from_rows(
         cols["time"][:, 0], cols["gyro"], cols["accel"], cols["quaternion"], cols["position"], source=str(path)
     )

@@ -22,7 +22,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .recording import FormatError, ImuSamples, PoseSamples, Recording, check_stamps, finite_rows
+from .recording import (
+    FormatError,
+    ImuSamples,
+    PoseSamples,
+    Recording,
+    check_quaternions,
+    check_stamps,
+    data_line_numbers,
+    data_lines,
+    finite_rows,
+    is_number,
+    open_text,
+)
 
 IMU_COLUMNS = ("w_RS_S_x", "w_RS_S_y", "w_RS_S_z", "a_RS_S_x", "a_RS_S_y", "a_RS_S_z")
 POSITION_COLUMNS = ("p_RS_R_x", "p_RS_R_y", "p_RS_R_z")
@@ -38,31 +50,61 @@ def _column_names(header: str) -> list[str]:
     return [c.strip().lstrip("#").split("[")[0].strip() for c in header.strip().split(",")]
 
 
+def _broken_line(path: Path, names: list[str], usecols: list[int], error: Exception) -> FormatError:
+    """The error for the first data line that np.loadtxt cannot take (too few fields, a stamp that
+    is not an integer, a value that is not a number), found by reading the text again; numpy's
+    own message where no line is at fault."""
+    for number, text in data_lines(path, comments="#"):
+        fields = text.split(",")
+        if len(fields) <= max(usecols):
+            return FormatError(
+                f"{path}:{number}: expected {len(names)} comma-separated fields (the header's), "
+                f"found {len(fields)}: {text.strip()[:80]!r}"
+            )
+        if not is_number(fields[0], integer=True):
+            return FormatError(
+                f"{path}:{number}: the timestamp {fields[0].strip()[:40]!r} is not an integer; "
+                "EuRoC stamps are integer nanoseconds"
+            )
+        for column in usecols:
+            if not is_number(fields[column]):
+                return FormatError(
+                    f"{path}:{number}: column {column + 1} ({names[column]}) is not a number: {fields[column].strip()[:40]!r}"
+                )
+    return FormatError(f"{path}: {error}")
+
+
 def read_sensor_csv(path: Path, columns: tuple[str, ...]) -> tuple[torch.Tensor, torch.Tensor, int]:
     """Stamps (M,) int64 [ns], the named float64 columns (M, C) and the number of rows dropped for
-    a non-finite value, of one EuRoC sensor file. Raises :class:`FormatError` for a missing column,
-    stamps that are not integers or not strictly increasing."""
+    a non-finite value, of one EuRoC sensor file. Raises :class:`FormatError` naming the file line
+    (``PATH:LINE: ...``, the header is line 1) for a missing column, a row with too few fields, a
+    value that is not a number, stamps that are not integers or not strictly increasing, a zero
+    quaternion."""
     if not path.exists():
         raise FileNotFoundError(f"no such EuRoC sensor file: {path}")
-    with open(path) as f:
+    with open_text(path) as f:
         header = f.readline()
     names = _column_names(header)
     if not header.startswith("#") or names[0] != "timestamp":
-        raise FormatError(f"{path}: the first line must be the EuRoC header '#timestamp [ns],...', got {header.strip()[:80]!r}")
+        raise FormatError(f"{path}:1: the first line must be the EuRoC header '#timestamp [ns],...', got {header.strip()[:80]!r}")
     missing = [c for c in columns if c not in names]
     if missing:
-        raise FormatError(f"{path} lacks the columns {missing} (its header names {names[1:]})")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # an empty file: "loadtxt: input contained no data"
-        try:
+        raise FormatError(f"{path}:1: the header lacks the columns {missing} (it names {names[1:]})")
+    usecols = [names.index(c) for c in columns]
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # an empty file: "loadtxt: input contained no data"
             # Stamps as int64 (a float64 holds 1.4e18 ns only to 256 ns), values as float64.
             stamps = np.loadtxt(path, delimiter=",", comments="#", usecols=0, dtype=np.int64, ndmin=1)
-        except ValueError as error:
-            raise FormatError(f"{path}: timestamps must be integer nanoseconds ({error})") from None
-        values = np.loadtxt(
-            path, delimiter=",", comments="#", usecols=[names.index(c) for c in columns], dtype=np.float64, ndmin=2
-        )
-    check_stamps(torch.as_tensor(stamps), f"{path} (data rows)")
+            values = np.loadtxt(path, delimiter=",", comments="#", usecols=usecols, dtype=np.float64, ndmin=2)
+    except ValueError as error:  # a UnicodeDecodeError too; only then is the text read again
+        raise _broken_line(path, names, usecols, error) from None
+    if len(stamps) == 0:
+        raise FormatError(f"{path}:1: only a header, no data rows")
+    lines = lambda: data_line_numbers(path, comments="#")  # noqa: E731 (the file line of each row, on an error only)
+    check_stamps(torch.as_tensor(stamps), str(path), lines=lines)
+    if all(c in columns for c in QUATERNION_COLUMNS):
+        check_quaternions(values[:, [columns.index(c) for c in QUATERNION_COLUMNS]], str(path), lines=lines)
     keep = finite_rows(values)
     return torch.as_tensor(stamps[keep]), torch.as_tensor(values[keep]), int((~keep).sum())
 
@@ -106,7 +148,7 @@ def read_euroc(path: str | Path, pose_sensor: str | None = None, imu_sensor: str
         if not file.exists():
             present = sorted(d.name for d in mav0.iterdir() if (d / "data.csv").exists())
             raise FileNotFoundError(f"no pose sensor {pose_sensor!r} in {mav0} (its sensors: {present})")
-        with open(file) as f:
+        with open_text(file) as f:
             names = _column_names(f.readline())
         has_orientation = all(c in names for c in QUATERNION_COLUMNS)
         columns = POSITION_COLUMNS + (QUATERNION_COLUMNS if has_orientation else ())

@@ -12,11 +12,21 @@ dropout of the motion capture or a sensor glitch, not an error. Stamps must be s
 increasing within a stream; a duplicate or a step back is an error (:class:`FormatError`), since a
 trajectory fit would silently weigh the doubled sample twice or sort the stream differently
 from the file.
+
+Errors name where the problem is, by one rule: a text file's reader says ``PATH:LINE: message``
+with LINE the 1-based line of the file as an editor shows it (the header is line 1; comment and
+blank lines count), a bag's reader says ``message N`` (1-based) of the topic, and a stream built
+in memory says ``row i`` (0-based, an index into its tensors).
 """
 
 from __future__ import annotations
 
+import gzip
+import re
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import IO
 
 import numpy as np
 import torch
@@ -30,9 +40,29 @@ class FormatError(ValueError):
     """A file that does not follow its format: missing columns, stamps out of order, unknown types."""
 
 
-def check_stamps(stamps_ns: Tensor, where: str) -> None:
+# The 1-based file line of each row of a stream, or a function that gives them (called only when
+# there is an error to report: a reader need not scan a million good rows to number them).
+LineNumbers = Sequence[int] | np.ndarray | Tensor | Callable[[], Sequence[int] | np.ndarray]
+
+
+def _located(where: str, rows: list[int], lines: LineNumbers | None, item: str, first: int) -> tuple[str, str]:
+    """The message's start and the rows' names: ``('data.csv:5', 'lines 4 and 5')`` with file
+    lines (the start names the last of the rows), else ``('IMU stream', 'rows 0 and 1')``."""
+    if lines is not None:
+        numbers = lines() if callable(lines) else lines
+        at = [int(numbers[r]) for r in rows]
+        return f"{where}:{at[-1]}", ("line " if len(at) == 1 else "lines ") + " and ".join(map(str, at))
+    return where, (f"{item} " if len(rows) == 1 else f"{item}s ") + " and ".join(str(r + first) for r in rows)
+
+
+def check_stamps(stamps_ns: Tensor, where: str, lines: LineNumbers | None = None, item: str = "row", first: int = 0) -> None:
     """Raise :class:`FormatError` unless ``stamps_ns`` (M,) int64 is strictly increasing, naming
-    the first offending row (0-based, in the stream as read) and the stamps around it."""
+    the first offending pair of rows and their stamps.
+
+    The rows are named ``rows i and i + 1`` counted from ``first`` (0: indices into the stream;
+    a bag's reader passes ``item="message", first=1``). A file's reader passes ``lines``, the
+    1-based file line of each row (see :data:`LineNumbers`): the message then reads
+    ``WHERE:LINE: ... at lines A and LINE``."""
     if stamps_ns.dtype != torch.int64 or stamps_ns.dim() != 1:
         raise TypeError(
             f"{where}: stamps must be a 1-D int64 tensor of nanoseconds, got {stamps_ns.dtype} {tuple(stamps_ns.shape)}"
@@ -45,10 +75,70 @@ def check_stamps(stamps_ns: Tensor, where: str) -> None:
         i = int(bad[0])
         a, b = int(stamps_ns[i]), int(stamps_ns[i + 1])
         kind = "duplicate stamp" if a == b else "stamps go back in time"
-        more = f" ({len(bad)} such rows in all)" if len(bad) > 1 else ""
-        raise FormatError(
-            f"{where}: {kind} at rows {i} and {i + 1}: {a} ns then {b} ns{more}; stamps must be strictly increasing"
-        )
+        more = f" ({len(bad)} such steps in all)" if len(bad) > 1 else ""
+        start, rows = _located(where, [i, i + 1], lines, item, first)
+        raise FormatError(f"{start}: {kind} at {rows}: {a} ns then {b} ns{more}; stamps must be strictly increasing")
+
+
+def check_quaternions(
+    quaternion: np.ndarray | Tensor, where: str, lines: LineNumbers | None = None, item: str = "row", first: int = 0
+) -> None:
+    """Raise :class:`FormatError` at the first zero quaternion of (M, 4) (NaN rows pass: they
+    are dropouts), its row named as by :func:`check_stamps`."""
+    q = torch.as_tensor(quaternion, dtype=torch.float64)
+    if len(q) == 0:
+        return
+    zero = q.norm(dim=-1) < 1e-6
+    if bool(zero.any()):
+        start, row = _located(where, [int(torch.nonzero(zero)[0])], lines, item, first)
+        what = "the quaternion" if lines is not None else f"the quaternion of {row}"
+        raise FormatError(f"{start}: {what} is zero (not a rotation)")
+
+
+def open_text(path: str | Path) -> IO[str]:
+    """A text file, or a gzip-compressed one (``.gz``), for reading; undecodable bytes become
+    U+FFFD, so that a scan for a broken line reads on to it."""
+    path = Path(path)
+    if path.suffix == ".gz":
+        return gzip.open(path, "rt", errors="replace")
+    return open(path, errors="replace")
+
+
+def data_lines(path: str | Path, skip: int = 0, comments: str | None = "#") -> Iterator[tuple[int, str]]:
+    """(1-based line number, text) of each data row of a text table as ``np.loadtxt(path,
+    skiprows=skip, comments=comments)`` takes them: after the first ``skip`` lines, every line
+    that is not empty once a comment is cut off (a line of spaces is a row)."""
+    with open_text(path) as f:
+        for number, line in enumerate(f, 1):
+            if number <= skip:
+                continue
+            text = line.rstrip("\r\n")
+            if comments is not None:
+                text = text.split(comments, 1)[0]
+            if text:
+                yield number, text
+
+
+def data_line_numbers(path: str | Path, skip: int = 0, comments: str | None = "#") -> np.ndarray:
+    """(M,) int64: the 1-based file line of each data row (see :func:`data_lines`)."""
+    return np.fromiter((number for number, _ in data_lines(path, skip, comments)), dtype=np.int64)
+
+
+_INTEGER = re.compile(r"\s*[+-]?[0-9]+\s*")
+
+
+def is_number(text: str, integer: bool = False) -> bool:
+    """Whether np.loadtxt reads ``text`` as a float64 (or, ``integer``, an int64): a decimal or
+    exponent notation, ``nan``, ``inf``, spaces around it."""
+    if integer:
+        return bool(_INTEGER.fullmatch(text)) and -(2**63) <= int(text) < 2**63
+    if "_" in text:  # float() takes 1_000, np.loadtxt does not
+        return False
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def finite_rows(*columns: np.ndarray | Tensor) -> np.ndarray:
@@ -56,7 +146,7 @@ def finite_rows(*columns: np.ndarray | Tensor) -> np.ndarray:
     keep = None
     for c in columns:
         c = np.asarray(c, dtype=np.float64)
-        ok = np.isfinite(c.reshape(len(c), -1)).all(axis=1)
+        ok = np.isfinite(c).all(axis=tuple(range(1, c.ndim)))  # (no reshape: it cannot infer -1 for 0 rows)
         keep = ok if keep is None else keep & ok
     if keep is None:
         raise ValueError("finite_rows needs at least one column")
@@ -118,10 +208,7 @@ class PoseSamples:
         object.__setattr__(self, "position", _float_rows(self.position, "position", 3, len(stamps), "pose stream"))
         if self.quaternion is not None:
             q = _float_rows(self.quaternion, "quaternion", 4, len(stamps), "pose stream")
-            norm = q.norm(dim=-1, keepdim=True)
-            if len(q) and bool((norm < 1e-6).any()):
-                row = int(torch.nonzero(norm.flatten() < 1e-6)[0])
-                raise FormatError(f"pose stream: the quaternion of row {row} is zero (not a rotation)")
+            check_quaternions(q, "pose stream")
             object.__setattr__(self, "quaternion", q)
 
     def __len__(self) -> int:

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .recording import FormatError, ImuSamples, PoseSamples, Recording, check_stamps, finite_rows
+from .recording import FormatError, ImuSamples, PoseSamples, Recording, check_quaternions, check_stamps, finite_rows
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
 POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/TransformStamped", "nav_msgs/msg/Odometry")
@@ -147,9 +147,12 @@ def read_bag(path: str | Path, imu_topic: str | None = None, pose_topic: str | N
         if topic is None:
             return None, None, 0
         s = torch.tensor(stamps[role], dtype=torch.int64)
-        # Messages come in receive-time order; header stamps must still increase.
-        check_stamps(s, f"{path} topic {topic} (header.stamp)")
+        # Messages come in receive-time order; header stamps must still increase. Errors count the
+        # topic's messages from 1.
+        check_stamps(s, f"{path} topic {topic} (header.stamp)", item="message", first=1)
         v = np.array(values[role], dtype=np.float64).reshape(-1, width)
+        if role == "pose":
+            check_quaternions(v[:, 3:], f"{path} topic {topic}", item="message", first=1)
         keep = torch.as_tensor(finite_rows(v))
         return s[keep], torch.as_tensor(v)[keep], int((~keep).sum())
 

@@ -6,6 +6,7 @@ starting with ``#`` are comments, the timestamp is seconds (often since the Unix
 position of the body in the world and q = (qx, qy, qz, qw) — scalar last — rotates body → world.
 So a line is T_world_body, as here. Timestamps are parsed from their decimal text to integer
 nanoseconds (a float64 keeps an epoch time only to ~0.1 µs) and written back the same way.
+Errors name the file line (``poses.txt:12: ...``, comment and blank lines counted).
 """
 
 from __future__ import annotations
@@ -17,7 +18,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .recording import FormatError, PoseSamples, Recording, check_stamps, finite_rows
+from .recording import FormatError, PoseSamples, Recording, check_quaternions, check_stamps, finite_rows, is_number, open_text
+
+FIELDS = ("timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
 
 
 def decimal_seconds_to_ns(text: str) -> int:
@@ -44,12 +47,13 @@ def ns_to_decimal_seconds(ns: int) -> str:
 
 def read_tum(path: str | Path, origin_ns: int | None = None) -> Recording:
     """A TUM trajectory file as a :class:`Recording` with poses only (origin: the first stamp,
-    unless given). Raises :class:`FormatError` for a line without 8 numbers or stamps out of order."""
+    unless given). Raises :class:`FormatError` naming the file line (``PATH:LINE: ...``) for a
+    line without 8 numbers, stamps out of order or a zero quaternion."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no such TUM file: {path}")
-    stamps, rows = [], []
-    with open(path) as f:
+    stamps, rows, lines = [], [], []
+    with open_text(path) as f:
         for number, line in enumerate(f, 1):
             fields = line.replace(",", " ").split()
             if not fields or fields[0].startswith("#"):
@@ -60,12 +64,22 @@ def read_tum(path: str | Path, origin_ns: int | None = None) -> Recording:
                 )
             try:
                 stamps.append(decimal_seconds_to_ns(fields[0]))
+            except ValueError:
+                raise FormatError(
+                    f"{path}:{number}: the timestamp {fields[0][:40]!r} is not a finite number of seconds"
+                ) from None
+            try:
                 rows.append([float(v) for v in fields[1:]])
-            except ValueError as error:
-                raise FormatError(f"{path}:{number}: not a number ({error})") from None
+            except ValueError:
+                column = next(j for j in range(1, 8) if not is_number(fields[j]))
+                raise FormatError(
+                    f"{path}:{number}: column {column + 1} ({FIELDS[column]}) is not a number: {fields[column][:40]!r}"
+                ) from None
+            lines.append(number)
     stamps_t = torch.tensor(stamps, dtype=torch.int64)
-    check_stamps(stamps_t, str(path))
+    check_stamps(stamps_t, str(path), lines=lines)
     values = np.array(rows, dtype=np.float64).reshape(-1, 7)
+    check_quaternions(values[:, [6, 3, 4, 5]], str(path), lines=lines)
     keep = torch.as_tensor(finite_rows(values))
     values_t = torch.as_tensor(values)[keep]
     poses = PoseSamples(stamps_t[keep], values_t[:, :3], values_t[:, [6, 3, 4, 5]], dropped=int((~keep).sum()))
