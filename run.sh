@@ -2,6 +2,8 @@
 # The project's entry points; each sets up .venv on first use (scripts/setup_env.sh).
 #   bash run.sh fit [args]    — the main job: the real-data IMU + motion-capture fit (train.fit_imu)
 #   bash run.sh test [args]   — the test suite (pytest)
+#   bash run.sh test-latest [args] — the suite against the newest releases, in a separate .venv-latest
+#   bash run.sh lock          — test-latest, then (if it passes) write its versions to constraints.txt
 #   bash run.sh demo [args]   — a random SO(3)×R³ trajectory, evaluated and plotted
 #   bash run.sh simulated [args] — the paper's simulated experiment (train.fit_simulated)
 #   bash run.sh bench [args]  — the speed benchmark (benchmarks/speed.py; --quick for < 1 min)
@@ -13,27 +15,65 @@
 #   bash run.sh convert [args] — write a recording (default: the BROAD excerpt) as EuRoC, TUM or a ROS bag (train.convert)
 #   bash run.sh docs [args]   — the documentation site: mkdocs build --strict into out/docs/site (mkdocs.yml, docs/)
 #   bash run.sh lint          — ruff (lint + format check), mypy, and the import-cycle check (scripts/check_imports.py)
+#
+# run.sh does not change directory: a relative path given to any entry (--data, --out, a test file)
+# means the same as it would to any other command run from where you are. Outputs default to
+# out/<job>/ under the current directory; the bundled data is found inside the clone. A job's
+# expected errors (a missing or broken file, a bad value) are one message and exit code 2; its
+# --debug option shows the traceback instead.
 set -euo pipefail
-cd "$(dirname "$0")"
-bash scripts/setup_env.sh
-PY="${TORCHSPLINE_VENV:-.venv}/bin/python"
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 cmd="${1:-}"
 shift || true
 case "$cmd" in
-    fit) exec "$PY" -m train.fit_imu "$@" ;;
-    demo) exec "$PY" -m torchspline.demo "$@" ;;
-    simulated) exec "$PY" -m train.fit_simulated "$@" ;;
-    test) exec "$PY" -m pytest "$@" ;;
-    bench) exec "$PY" -m benchmarks.speed "$@" ;;
-    learn) exec "$PY" -m train.learn_layer "$@" ;;
-    learn-ddp) exec "$(dirname "$PY")/torchrun" --nproc_per_node=2 -m train.learn_layer "$@" ;;
-    robot) exec "$PY" -m train.robot_reach "$@" ;;
-    sliding) exec "$PY" -m train.sliding_window "$@" ;;
-    camera) exec "$PY" -m train.fit_camera_imu "$@" ;;
-    convert) exec "$PY" -m train.convert "$@" ;;
-    docs) exec "$PY" -m mkdocs build --strict "$@" ;;
+    test-latest) exec bash "$ROOT/scripts/test_latest.sh" "$@" ;;
+    lock) exec bash "$ROOT/scripts/test_latest.sh" --lock "$@" ;;
+esac
+# TORCHSPLINE_NO_SETUP=1 uses the venv as it is (one you manage yourself: TORCHSPLINE_VENV=/path).
+[ -n "${TORCHSPLINE_NO_SETUP:-}" ] || bash "$ROOT/scripts/setup_env.sh"
+VENV="${TORCHSPLINE_VENV:-.venv}"
+[[ "$VENV" = /* ]] || VENV="$ROOT/$VENV"  # setup_env.sh reads a relative TORCHSPLINE_VENV inside the clone
+PY="$VENV/bin/python"
+# train/ and benchmarks/ are modules of the clone, not of the installed package.
+export PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}"
+
+# pytest collects its configured testpaths only when started in the clone; from anywhere else, and
+# whenever no argument names a test file or folder, the clone's tests/ is given explicitly.
+names_a_path() {
+    local arg
+    for arg in "$@"; do
+        [[ "$arg" != -* && -e "${arg%%::*}" ]] && return 0
+    done
+    return 1
+}
+
+# A job's usage line and error messages name the entry it was started by (TORCHSPLINE_PROG).
+job() {
+    local module="$1"
+    shift
+    TORCHSPLINE_PROG="run.sh $cmd" exec "$PY" -m "$module" "$@"
+}
+
+case "$cmd" in
+    fit) job train.fit_imu "$@" ;;
+    demo) job torchspline.demo "$@" ;;
+    simulated) job train.fit_simulated "$@" ;;
+    test)
+        names_a_path "$@" || set -- "$@" "$ROOT/tests"
+        exec "$PY" -m pytest --rootdir "$ROOT" -c "$ROOT/pyproject.toml" "$@" ;;
+    bench) job benchmarks.speed "$@" ;;
+    learn) job train.learn_layer "$@" ;;
+    learn-ddp) TORCHSPLINE_PROG="run.sh learn-ddp" exec "$VENV/bin/torchrun" --nproc_per_node=2 -m train.learn_layer "$@" ;;
+    robot) job train.robot_reach "$@" ;;
+    sliding) job train.sliding_window "$@" ;;
+    camera) job train.fit_camera_imu "$@" ;;
+    convert) job train.convert "$@" ;;
+    docs) exec "$PY" -m mkdocs build --strict -f "$ROOT/mkdocs.yml" "$@" ;;
     lint)
-        BIN="$(dirname "$PY")"
-        "$BIN/ruff" check . && "$BIN/ruff" format --check . && "$BIN/mypy" && "$PY" scripts/check_imports.py ;;
-    *) echo "usage: bash run.sh {fit|test|demo|simulated|bench|learn|learn-ddp|robot|sliding|camera|convert|docs|lint} [args...]" >&2; exit 2 ;;
+        # The checks are of the clone itself, so they run there.
+        cd "$ROOT"
+        "$VENV/bin/ruff" check . && "$VENV/bin/ruff" format --check . && "$VENV/bin/mypy" && "$PY" scripts/check_imports.py ;;
+    *)
+        echo "usage: bash run.sh {fit|test|test-latest|lock|demo|simulated|bench|learn|learn-ddp|robot|sliding|camera|convert|docs|lint} [args...]" >&2
+        exit 2 ;;
 esac

@@ -56,6 +56,7 @@ from benchmarks.machine import mem_available_bytes as _mem_available_bytes
 from benchmarks.machine import proc_status_bytes as _proc_status_bytes
 from benchmarks.machine import release_memory as _release_memory
 from benchmarks.machine import reset_hwm as _reset_hwm
+from torchspline import _cli as cli
 
 METHODS = ("analytic", "autograd")
 GROUPS = ("SO3", "SE3")
@@ -601,7 +602,7 @@ def write_outputs(result: dict, out: Path, text: str) -> list[Path]:
 
 
 def main(argv: list[str] | None = None) -> dict | None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = cli.parser("benchmarks.backward", __doc__.splitlines()[0])
     parser.add_argument(
         "--quick",
         action="store_true",
@@ -609,14 +610,21 @@ def main(argv: list[str] | None = None) -> dict | None:
     )
     parser.add_argument("--sizes", type=int, nargs="+", help="numbers of query times M (default full: 10³…10⁶)")
     parser.add_argument("--orders", type=int, nargs="+", help="spline orders (default full: 4 6)")
-    parser.add_argument("--groups", nargs="+", choices=GROUPS, default=list(GROUPS))
-    parser.add_argument("--dtypes", nargs="+", choices=sorted(DTYPES), default=["float32", "float64"])
+    parser.add_argument("--groups", nargs="+", choices=GROUPS, default=list(GROUPS), help="the spline kinds")
+    parser.add_argument(
+        "--dtypes", nargs="+", choices=sorted(DTYPES), default=["float32", "float64"], help="floating-point types"
+    )
     parser.add_argument("--repeats", type=int, help="round-robin rounds (default full 7, quick 5)")
     parser.add_argument("--large-repeats", type=int, help="rounds for M ≥ 10⁶ (default full 3)")
     parser.add_argument("--warmup", type=int, default=1, help="untimed steps per case before the rounds")
     parser.add_argument("--min-sample-s", type=float, help="inner-loop small M to this (default 0.05, quick 0.02)")
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--memory-mode", choices=("auto", "hwm", "subprocess"), default="auto")
+    parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
+    parser.add_argument(
+        "--memory-mode",
+        choices=("auto", "hwm", "subprocess"),
+        default="auto",
+        help="how peak memory is measured: the process's high-water mark (hwm), a subprocess per case, or whichever works here (auto)",
+    )
     parser.add_argument(
         "--mem-fraction",
         type=float,
@@ -626,9 +634,10 @@ def main(argv: list[str] | None = None) -> dict | None:
     parser.add_argument(
         "--max-step-s", type=float, default=600.0, help="skip a case whose extrapolated single step exceeds this many seconds"
     )
-    parser.add_argument("--out", type=Path, default=Path("out/benchmarks/backward"))
+    parser.add_argument("--out", type=Path, default=Path("out/benchmarks/backward"), help="output folder for the results")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     parser.add_argument("--_memory-child", dest="memory_child", help=argparse.SUPPRESS)
+    cli.add_debug(parser)
     args = parser.parse_args(argv)
     if args.memory_child:
         _memory_child(json.loads(args.memory_child))
@@ -671,4 +680,4 @@ def main(argv: list[str] | None = None) -> dict | None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli.run_job(main, "benchmarks.backward"))

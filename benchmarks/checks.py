@@ -13,13 +13,14 @@ the manifold).
 
 from __future__ import annotations
 
-import argparse
 import statistics
+import sys
 
 import torch
 
 import torchspline as ts
 from benchmarks.speed import _timed as _time_per_call
+from torchspline import _cli as cli
 
 KINDS = ts.splines.kind_names()
 
@@ -82,9 +83,10 @@ def table(rows: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = cli.parser("benchmarks.checks", __doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer, shorter rounds (~3 s)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1: a small call)")
+    cli.add_debug(parser)
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     print(
@@ -95,4 +97,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli.run_job(main, "benchmarks.checks"))

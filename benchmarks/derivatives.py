@@ -9,13 +9,14 @@ median ns/query of each method and their same-run ratio (product / recursive).
 
 from __future__ import annotations
 
-import argparse
 import statistics
+import sys
 import time
 
 import torch
 
 import torchspline as ts
+from torchspline import _cli as cli
 
 
 def _spline(group: str, order: int, num_knots: int, dtype: torch.dtype) -> ts.splines.UniformSpline:
@@ -66,11 +67,12 @@ def run(queries: int, repeats: int, orders: list[int], dtype: torch.dtype) -> li
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--queries", type=int, default=20_000)
-    parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--orders", type=int, nargs="+", default=[4, 5, 6])
-    parser.add_argument("--float32", action="store_true")
+    parser = cli.parser("benchmarks.derivatives", __doc__.splitlines()[0])
+    parser.add_argument("--queries", type=int, default=20_000, help="queries per timed call")
+    parser.add_argument("--repeats", type=int, default=7, help="timed rounds (median)")
+    parser.add_argument("--orders", type=int, nargs="+", default=[4, 5, 6], help="spline orders k")
+    parser.add_argument("--float32", action="store_true", help="time float32 instead of float64")
+    cli.add_debug(parser)
     args = parser.parse_args(argv)
     dtype = torch.float32 if args.float32 else torch.float64
     rows = run(args.queries, args.repeats, args.orders, dtype)
@@ -86,4 +88,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli.run_job(main, "benchmarks.derivatives"))

@@ -18,13 +18,14 @@ runs on the machine is not a measurement: run it alone.
 
 from __future__ import annotations
 
-import argparse
 import json
 import statistics
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from torchspline import _cli as cli
 
 DEFAULT_DURATIONS = (30.0, 180.0, 900.0, 3600.0)
 
@@ -128,13 +129,14 @@ def plot(rows: list[dict], path: Path) -> None:
 
 
 def main(argv=None) -> list[dict]:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = cli.parser("benchmarks.fit_scaling", __doc__.split("\n\n")[0])
     p.add_argument("--durations", type=float, nargs="*", default=list(DEFAULT_DURATIONS), help="simulated recordings [s]")
     p.add_argument("--trial", type=Path, nargs="*", default=[], help="real BROAD files to fit as well")
-    p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2, help="torch intra-op threads of each fit")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated recordings")
     p.add_argument("--plots", action="store_true", help="let fit_imu write its plots (part of the whole-run time)")
-    p.add_argument("--out", type=Path, default=Path("out/fit_scaling"))
+    p.add_argument("--out", type=Path, default=Path("out/fit_scaling"), help="output folder for the results and the plot")
+    cli.add_debug(p)
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -156,4 +158,4 @@ def main(argv=None) -> list[dict]:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli.run_job(main, "benchmarks.fit_scaling"))

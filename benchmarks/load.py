@@ -15,7 +15,6 @@ run) — and reports the median loaded / idle ratio for each backend. Ratios are
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import statistics
@@ -29,6 +28,7 @@ import torch
 
 import torchspline as ts
 from benchmarks.speed import make_spline, random_times
+from torchspline import _cli as cli
 
 COMPETITOR = "import time\nend = time.time() + {limit}\nwhile time.time() < end:\n    pass\n"
 
@@ -139,13 +139,16 @@ def markdown(rows: list[dict], fits: list[dict] | None = None) -> str:
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--queries", type=int, default=200_000)
-    parser.add_argument("--rounds", type=int, default=5)
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--backends", nargs="+", default=["native", "torch"] if ts.native_available() else ["torch"])
+    parser = cli.parser("benchmarks.load", __doc__.splitlines()[0])
+    parser.add_argument("--queries", type=int, default=200_000, help="queries per timed call")
+    parser.add_argument("--rounds", type=int, default=5, help="round-robin rounds (median)")
+    parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
+    parser.add_argument(
+        "--backends", nargs="+", default=["native", "torch"] if ts.native_available() else ["torch"], help="the kernels to time"
+    )
     parser.add_argument("--fit", type=int, default=0, metavar="RUNS", help="also time the real-data fit, RUNS idle and loaded")
-    parser.add_argument("--out", type=Path, default=Path("out/benchmarks/load"))
+    parser.add_argument("--out", type=Path, default=Path("out/benchmarks/load"), help="output folder for the results")
+    cli.add_debug(parser)
     args = parser.parse_args(argv)
     log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     rows = run(args.queries, args.rounds, args.backends, args.threads, log=log)
@@ -159,4 +162,4 @@ def main(argv: list[str] | None = None) -> list[dict]:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli.run_job(main, "benchmarks.load"))

@@ -37,6 +37,7 @@ import torch
 import torchspline as ts
 from benchmarks import derivatives
 from benchmarks.machine import hwm_reset_works, machine_info, proc_status_bytes, release_memory, reset_hwm
+from torchspline import _cli as cli
 
 NUM_KNOTS = 100
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
@@ -471,7 +472,7 @@ def run(quick: bool, compile_kernels: bool | None, threads: int, log=_log) -> di
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = cli.parser("benchmarks.speed", __doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="10⁵ queries, 3 rounds (~2 min)")
     parser.add_argument(
         "--compile",
@@ -480,8 +481,11 @@ def main(argv: list[str] | None = None) -> dict:
         default=None,
         help="also measure the compiled kernels (minutes of compilation per case)",
     )
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--out", type=Path, default=Path("out/benchmarks/speed"))
+    parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
+    parser.add_argument(
+        "--out", type=Path, default=Path("out/benchmarks/speed"), help="output folder for results.json and results.md"
+    )
+    cli.add_debug(parser)
     args = parser.parse_args(argv)
     result = run(args.quick, args.compile_kernels, args.threads)
     text = markdown(result)
@@ -495,4 +499,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli.run_job(main, "benchmarks.speed"))

@@ -1,4 +1,4 @@
-"""The main job for now: a random SO(3)×R³ trajectory, evaluated densely, summarized and plotted.
+"""A quick look at the library: a random SO(3)×R³ trajectory, evaluated densely, summarized and plotted.
 
     python -m torchspline.demo [--queries 100000] [--order 4] [--out out/demo]
 
@@ -10,14 +10,15 @@ sample against the product-rule baseline, prints a short summary and writes ``tr
 
 from __future__ import annotations
 
-import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
 import torch
 
 import torchspline as ts
+from torchspline import _cli
 
 
 def random_trajectory(num_knots: int, order: int, dt: float, seed: int) -> ts.SO3xR3Spline:
@@ -102,9 +103,22 @@ def _plot(t: torch.Tensor, result: ts.SplineEvaluation, path: Path) -> Path:
         for axis, color in zip(range(3), ("r", "g", "b")):
             d = R[n, :, axis] * scale
             ax.plot([p[n, 0], p[n, 0] + d[0]], [p[n, 1], p[n, 1] + d[1]], [p[n, 2], p[n, 2] + d[2]], color, lw=1)
-    ax.set_box_aspect(tuple(max(float(x), 1e-3) for x in p.max(0) - p.min(0)))  # equal scale on all axes
-    fig.colorbar(points, ax=ax, shrink=0.6, pad=0.12, label="speed [m/s]")
+    # Equal scale on all axes; an axis the path hardly extends along still gets at least 40 % of the
+    # longest one (its limits widened about the path's centre), so that its tick labels have room;
+    # the tick count follows each axis' length.
+    from matplotlib.ticker import MaxNLocator
+
+    lo, hi = p.min(0), p.max(0)
+    sides = [max(float(x), 0.4 * float(max(hi - lo)), 1e-3) for x in hi - lo]
+    limits = (ax.set_xlim, ax.set_ylim, ax.set_zlim)
+    for axis, set_limits, centre, side in zip((ax.xaxis, ax.yaxis, ax.zaxis), limits, 0.5 * (lo + hi), sides):
+        set_limits(float(centre) - side / 2, float(centre) + side / 2)
+        axis.set_major_locator(MaxNLocator(nbins=max(3, round(8 * side / max(sides))), steps=(1, 2, 2.5, 5, 10)))
+    ax.set_box_aspect(sides)
+    fig.colorbar(points, ax=ax, shrink=0.6, pad=0.2, label="speed [m/s]")  # clear of the z label
     ax.set(title="position (body axes: x red, y green, z blue)", xlabel="x [m]", ylabel="y [m]", zlabel="z [m]")
+    ax.tick_params(labelsize=8, pad=1)
+    ax.xaxis.labelpad = ax.yaxis.labelpad = ax.zaxis.labelpad = 6
 
     ax2 = fig.add_subplot(1, 2, 2)
     for axis, name in enumerate("xyz"):
@@ -119,13 +133,14 @@ def _plot(t: torch.Tensor, result: ts.SplineEvaluation, path: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = _cli.parser("torchspline.demo", __doc__.splitlines()[0])
     parser.add_argument("--queries", type=int, default=100_000, help="number of query times (default 1e5)")
     parser.add_argument("--order", type=int, default=4, help="spline order k (default 4, cubic)")
     parser.add_argument("--knots", type=int, default=60, help="number of knots (default 60)")
     parser.add_argument("--dt", type=float, default=0.25, help="knot spacing in seconds (default 0.25)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random trajectory")
     parser.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder (default out/demo)")
+    _cli.add_debug(parser)
     args = parser.parse_args(argv)
     if args.queries < 2:
         parser.error("--queries must be at least 2")
@@ -146,4 +161,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(_cli.run_job(main, "torchspline.demo"))

@@ -6,25 +6,28 @@
     python -m train.convert --to rosbag2 --out out/convert/broad10_bag --pose-type TransformStamped
     python -m train.convert --data MH_01_easy --to rosbag2 --out mh01_bag         # any readable format in
 
-The stamps are shifted by ``--epoch-ns`` (default 2023-11-14 22:13:20 UTC, 1.7e18 ns) so that the
-output looks like a real recording on a Unix clock; every reader here puts t = 0 at the first
-stamp, so a fit gives the same times — and the same estimates — through every format. Values
+The stamps stay on the recording's own clock (the BROAD excerpt's t_s column, 36.8 s at its first
+row), the clock ``train.fit_imu --export-tum`` writes too, so that a converted TUM file and an
+exported fit pair up in evo stamp for stamp. ``--epoch-ns N`` adds N ns to every stamp (e.g.
+``--epoch-ns 1700000000000000000`` for 2023-11-14 22:13:20 UTC: a recording that looks as if it
+came from a Unix clock); every reader here puts t = 0 at the first stamp, so a fit gives the same
+times — and the same estimates — through every format, shifted or not. Values
 are written with 17 significant digits (text) or as float64 (bags): nothing is lost.
 Rows where a stream has no value (mocap dropouts) are left out of that stream.
 """
 
 from __future__ import annotations
 
-import argparse
 import shutil
+import sys
 from dataclasses import replace
 from pathlib import Path
 
 import torchspline as ts
 
+from . import cli
 from .fit_imu import DEFAULT_DATA
 
-EPOCH_NS = 1_700_000_000 * 10**9
 TARGETS = ("euroc", "tum", "rosbag1", "rosbag2")
 
 
@@ -92,18 +95,35 @@ def _remove_earlier_output(out: Path, target: str) -> None:
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the recording to convert (any format ts.io.load reads)")
+    p = cli.parser("train.convert", __doc__.split("\n\n")[0])
+    p.add_argument(
+        "--data",
+        type=cli.existing_path,
+        default=DEFAULT_DATA,
+        metavar="PATH",
+        help=f"the recording to convert, any format ts.io.load reads (default: the bundled excerpt, data/broad/{DEFAULT_DATA.name})",
+    )
     p.add_argument("--format", default=None, help="the format of --data (default: detected)")
-    p.add_argument("--to", required=True, choices=TARGETS)
+    p.add_argument("--to", required=True, choices=TARGETS, help="the format to write")
     p.add_argument("--out", type=Path, required=True, help="the file (TUM, ROS 1 bag) or folder (EuRoC, ROS 2 bag) to write")
-    p.add_argument("--start", type=float, default=None, help="first sample to keep [s since the first stamp]")
-    p.add_argument("--duration", type=float, default=None, help="seconds to keep (default: all)")
-    p.add_argument("--epoch-ns", type=int, default=EPOCH_NS, help="added to the stamps of a BROAD or simulated input (0: none)")
-    p.add_argument("--pose-type", choices=("PoseStamped", "TransformStamped", "Odometry"), default="PoseStamped")
+    p.add_argument("--start", type=cli.nonnegative_float, default=None, help="first sample to keep [s since the first stamp]")
+    p.add_argument("--duration", type=cli.positive_float, default=None, help="seconds to keep (default: all)")
+    p.add_argument(
+        "--epoch-ns",
+        type=int,
+        default=0,
+        help="added to every stamp of a BROAD or simulated input, e.g. 1700000000000000000 for a Unix clock",
+    )
+    p.add_argument(
+        "--pose-type",
+        choices=("PoseStamped", "TransformStamped", "Odometry"),
+        default="PoseStamped",
+        help="the message type of the poses in a bag written",
+    )
     p.add_argument("--imu-topic", default="/imu0", help="the IMU topic of a bag written")
     p.add_argument("--pose-topic", default="/pose", help="the pose topic of a bag written")
     p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    cli.add_debug(p)
     return p.parse_args(argv)
 
 
@@ -119,4 +139,4 @@ def main(argv=None) -> Path:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli.run_job(main, "train.convert"))

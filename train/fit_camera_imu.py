@@ -27,7 +27,6 @@ DIR/reprojection.png (the reprojection errors before and after).
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -39,8 +38,8 @@ import torch
 import torchspline as ts
 import torchspline.estimation as est
 
-from . import camera_simulation
-from .cli import pyplot, save_figure
+from . import camera_simulation, cli
+from .cli import pyplot, remove_stale, save_figure
 from .fit_imu import (
     finite_or_none,
     gravity_from_accelerometer,
@@ -59,6 +58,7 @@ GOALS = {
     "time_offset_error_s": 2e-4,
     "line_delay_error_s": 1e-6,
 }
+PLOT_FILES = ("reprojection.png",)  # what plot() writes in --out (removed by a --no-plots run)
 
 
 def observations(rec: camera_simulation.CameraImuRecording) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -196,17 +196,24 @@ def plot(rec, before: torch.Tensor, after: torch.Tensor, inlier: torch.Tensor, s
     error vectors, and the RMS per frame over time."""
     plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.6))
-    bins = torch.logspace(-2, 2.5, 90).numpy()
+    # Log bins from the smallest to the largest error there is (both fits), so the axis ends where
+    # the data do; errors below 1e-4 px (if any) go into the first bin.
+    norms = torch.cat((before.norm(dim=-1), after.norm(dim=-1)))
+    norms = norms[torch.isfinite(norms)]
+    lo = max(float(norms.min()), 1e-4) if len(norms) else 1e-2
+    hi = max(float(norms.max()), 1.01 * lo) if len(norms) else 10.0
+    bins = torch.logspace(math.log10(lo), math.log10(hi), 90, dtype=F64).numpy()
+    bins[0], bins[-1] = bins[0] * (1 - 1e-9), bins[-1] * (1 + 1e-9)  # the extremes inside, despite rounding
     for r, label, color, digits in ((before, "initial", "C3", 2), (after, "fitted", "C0", 3)):
         axes[0].hist(
-            r.norm(dim=-1).clamp(1e-2).numpy(),
+            r.norm(dim=-1).clamp(lo).numpy(),
             bins=bins,
             histtype="step",
             color=color,
             label=f"{label}: RMS/axis {rms_per_axis(r[inlier]):.{digits}f} px",
         )
     axes[0].axvline(sigma * math.sqrt(2), color="0.4", ls="--", lw=1, label=f"noise σ√2 = {sigma * math.sqrt(2):.2f} px")
-    axes[0].set_xscale("log"), axes[0].set_yscale("log")
+    axes[0].set_xscale("log"), axes[0].set_yscale("log"), axes[0].set_xlim(bins[0] / 1.2, bins[-1] * 1.2)
     axes[0].set_xlabel("|reprojection error| [px]"), axes[0].set_ylabel("observations"), axes[0].legend(fontsize=8)
     axes[0].set_title("reprojection errors (inliers RMS in the legend)")
     a = after.numpy()
@@ -230,32 +237,39 @@ def plot(rec, before: torch.Tensor, after: torch.Tensor, inlier: torch.Tensor, s
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = cli.parser("train.fit_camera_imu", __doc__.split("\n\n")[0])
     p.add_argument(
         "--simulate", "--seed", dest="seed", type=int, default=0, metavar="SEED", help="the simulated recording's seed"
     )
     p.add_argument("--quick", action="store_true", help="12 s of data (under a minute)")
-    p.add_argument("--duration", type=float, default=None, help="seconds of data (default 60, --quick 12)")
-    p.add_argument("--out", type=Path, default=Path("out/fit_camera_imu"))
+    p.add_argument("--duration", type=cli.positive_float, default=None, help="seconds of data (default 60, --quick 12)")
+    p.add_argument("--out", type=Path, default=Path("out/fit_camera_imu"), help="output folder for summary.json and plots")
     p.add_argument("--order", type=int, default=5, help="spline order k")
-    p.add_argument("--dt", type=float, default=0.05, help="knot spacing [s]")
+    p.add_argument("--dt", type=cli.positive_float, default=0.05, help="knot spacing [s]")
     p.add_argument(
         "--intrinsics", action="store_true", help="also estimate the camera intrinsics (fx, fy, cx, cy, k1, k2, p1, p2)"
     )
     p.add_argument(
         "--global-shutter", action="store_true", help="simulate a global-shutter camera (d = 0) and fit it without a line delay"
     )
-    p.add_argument("--pixel-sigma", type=float, default=0.5, help="reprojection noise [px] (the simulation's)")
-    p.add_argument("--gyro-sigma", type=float, default=0.005, help="gyroscope noise [rad/s]")
-    p.add_argument("--accel-sigma", type=float, default=0.05, help="accelerometer noise [m/s²]")
+    p.add_argument("--pixel-sigma", type=cli.positive_float, default=0.5, help="reprojection noise [px] (the simulation's)")
+    p.add_argument("--gyro-sigma", type=cli.positive_float, default=0.005, help="gyroscope noise [rad/s]")
+    p.add_argument("--accel-sigma", type=cli.positive_float, default=0.05, help="accelerometer noise [m/s²]")
     p.add_argument(
         "--robust", choices=("none", "huber", "cauchy"), default="huber", help="robust loss on the reprojection residuals"
     )
-    p.add_argument("--robust-scale", type=float, default=3.0, help="whitened residual norm where the robust loss bends")
-    p.add_argument("--max-iterations", type=int, default=30)
-    p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)")
-    p.add_argument("--no-plots", action="store_true")
+    p.add_argument(
+        "--robust-scale", type=cli.positive_float, default=3.0, help="whitened residual norm where the robust loss bends"
+    )
+    p.add_argument("--max-iterations", type=cli.nonnegative_int, default=30, help="the most Levenberg–Marquardt iterations")
+    p.add_argument("--threads", type=cli.positive_int, default=None, help="torch intra-op threads (default: torch's choice)")
+    p.add_argument(
+        "--no-plots",
+        action="store_true",
+        help="write summary.json only (and remove this job's plots from an earlier run in --out)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    cli.add_debug(p)
     return p.parse_args(argv)
 
 
@@ -294,9 +308,13 @@ def main(argv=None) -> dict:
     errors = calibration_errors(problem, rec.truth)
     rms_after = rms_per_axis(after[inlier])
     goals = {name: {"error": errors[name], "goal": goal, "met": errors[name] <= goal} for name, goal in GOALS.items()}
+    # Not a limit but a consistency check: the fitted RMS per axis (inliers) should match the
+    # simulated pixel noise σ to within 10 %, neither above (a poor fit) nor below (overfitting).
     goals["reprojection_rms_within_10_percent"] = {
         "rms_px": rms_after,
         "noise_px": args.pixel_sigma,
+        "ratio": rms_after / args.pixel_sigma,
+        "range_px": [0.9 * args.pixel_sigma, 1.1 * args.pixel_sigma],
         "met": abs(rms_after / args.pixel_sigma - 1) <= 0.1,
     }
     std = result.std
@@ -332,12 +350,20 @@ def main(argv=None) -> dict:
     args.out.mkdir(parents=True, exist_ok=True)
     if not args.no_plots:
         summary["plots"] = [plot(rec, before, after, inlier, args.pixel_sigma, args.out)]
+    else:
+        remove_stale(args.out, PLOT_FILES)
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(f"{result.termination} after {result.num_iterations} iterations, {solve_s:.1f} s (initialization {init_s:.1f} s)")
     for name, goal in goals.items():
-        value = goal.get("error", goal.get("rms_px"))
-        limit = goal.get("goal", goal.get("noise_px"))
-        print(f"  {name:36s} {value:.3g} ({'met' if goal['met'] else 'MISSED'}; goal {limit:g})")
+        verdict = "met" if goal["met"] else "MISSED"
+        if "rms_px" in goal:
+            lo, hi = goal["range_px"]
+            print(
+                f"  {'reprojection RMS per axis':36s} {goal['rms_px']:.3g} px, {100 * (goal['ratio'] - 1):+.1f}% from the simulated "
+                f"noise σ = {goal['noise_px']:g} px (goal: within 10%, {lo:.3g}–{hi:.3g} px): {verdict}"
+            )
+        else:
+            print(f"  {name:36s} {goal['error']:.3g} (goal ≤ {goal['goal']:g}): {verdict}")
     for name in ("camera_time_offset", "line_delay", "camera_translation"):
         if name not in summary["estimates"]:
             continue
@@ -349,4 +375,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli.run_job(main, "train.fit_camera_imu"))

@@ -54,8 +54,8 @@ import torch
 import torchspline as ts
 import torchspline.estimation as est
 
-from . import imu_simulation
-from .cli import pyplot, save_figure
+from . import cli, imu_simulation
+from .cli import pyplot, remove_stale, save_figure
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1] / "data" / "broad" / "broad_10_slow_translation_A_30s.csv"
 PARAMETERS = (
@@ -352,6 +352,7 @@ def summarize(
         "num_knots": problem.spline.num_knots,
         "format": recording.format,
         "duration_s": float(recording.pose_times[-1] - recording.pose_times[0]),
+        "requested_duration_s": args.duration,  # --duration (None: all); duration_s is what the data had
         "imu_samples": len(recording.imu),
         "poses": len(recording.poses),
         # Rows with non-finite values the reader left out (in the whole file), and rows the blocks skipped.
@@ -414,18 +415,11 @@ def summarize(
 
 
 def progress_callback(total: int, enabled: bool, label: str = "analytic"):
-    """A tqdm bar over solver iterations (cost and damping in the postfix); a no-op when disabled."""
+    """Solver iterations on stderr (cost and damping with each): a tqdm bar on a terminal, a plain
+    line per iteration in a log (:func:`torchspline.progress.progress`); a no-op when disabled."""
     if not enabled:
         return None, lambda: None
-    try:
-        from tqdm import tqdm
-    except ImportError:  # the progress bar is optional
-
-        def show(log):
-            print(f"  iteration {log.iteration}: cost {log.cost:.6g}, damping {log.damping:.2e}", file=sys.stderr)
-
-        return show, lambda: None
-    bar = tqdm(total=total, desc=f"Levenberg–Marquardt ({label})", unit="it", file=sys.stderr)
+    bar = cli.progress(total, f"Levenberg–Marquardt ({label})", unit="it", every=1)
 
     def update(log):
         bar.update(1)
@@ -511,16 +505,9 @@ def adam_fit(initial: est.Problem, args, progress: bool = False) -> dict:
     optimizer = torch.optim.Adam(
         [{"params": knot_params, "lr": args.adam_lr}] + [{"params": [h], "lr": rate(n)} for n, h in steps.items()]
     )
-    iterations = range(args.adam_steps)
-    if progress:
-        try:
-            from tqdm import tqdm
-
-            iterations = tqdm(iterations, desc="Adam", unit="step", file=sys.stderr)
-        except ImportError:
-            pass
+    bar = cli.progress(args.adam_steps, "Adam", unit="step", enabled=progress)
     costs, stopped, tic = [], "", time.perf_counter()
-    for step in iterations:
+    for step in range(args.adam_steps):
         optimizer.zero_grad()
         params = current()
         try:
@@ -531,8 +518,11 @@ def adam_fit(initial: est.Problem, args, progress: bool = False) -> dict:
         cost.backward()
         optimizer.step()
         costs.append(float(cost.detach()))
+        bar.update(1)
+        bar.set_postfix(cost=f"{costs[-1]:.6g}")
         if step % 50 == 49:
             spline.retract_()
+    bar.close()
     seconds = time.perf_counter() - tic
     with torch.no_grad():
         params = current()
@@ -565,10 +555,23 @@ def compare(initial: est.Problem, analytic: est.SolverResult, analytic_seconds: 
     }
 
 
+# Every file plot() may write in --out (accelerometer_lever_arm.png with a lever arm only); a run
+# without it removes those of an earlier run (--no-plots: all of them).
+PLOT_FILES = (
+    "trajectory.png",
+    "gyroscope.png",
+    "accelerometer.png",
+    "residual_histograms.png",
+    "accelerometer_lever_arm.png",
+    "convergence.png",
+)
+
+
 def plot(
     problem: est.Problem, recording: ts.io.Recording, result: est.SolverResult, out: Path, comparison: dict | None = None
 ) -> list[str]:
     plt = pyplot()
+    from matplotlib.ticker import MaxNLocator
 
     spline, params = problem.spline, problem.parameters
     t = recording.pose_times
@@ -588,25 +591,38 @@ def plot(
     files = []
     dense_rel = (dense_t - t[0]).numpy()
 
-    fig = plt.figure(figsize=(13, 5))
+    # The fit follows the mocap to a fraction of a line width, so the mocap samples are drawn as
+    # wide light-grey dots underneath and the spline as a thin line on top: the grey shows on both
+    # sides of every curve (the fit's RMS, too small to see here, is in the legend).
+    mocap_style = {"marker": "o", "ls": "none", "ms": 3.5, "mew": 0, "color": "0.72", "zorder": 1}
+    spline_lw = 0.8
+    position_rms_mm, orientation_rms_mrad = 1e3 * _rms(residuals["position"]), 1e3 * _rms(residuals["orientation"])
+    fig = plt.figure(figsize=(14, 5))
     ax = fig.add_subplot(1, 3, 1, projection="3d")
-    ax.plot(*position.T.numpy(), ".", ms=1, color="0.6", label="motion capture")
-    ax.plot(*dense[:, :3, 3].T.numpy(), lw=1.2, color="C3", label="spline")
-    ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
+    ax.plot(*position.T.numpy(), **{**mocap_style, "ms": 2.5}, label="motion capture (grey dots)")
+    ax.plot(*dense[:, :3, 3].T.numpy(), lw=spline_lw, color="C3", zorder=2, label="spline (thin red line)")
+    ax.set_xlabel("x [m]", labelpad=6), ax.set_ylabel("y [m]", labelpad=6), ax.set_zlabel("z [m]", labelpad=2)
+    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+        axis.set_major_locator(MaxNLocator(nbins=4))  # the 3-D axes are short: fewer labels, none overlapping
+    ax.tick_params(labelsize=8)
     ax.legend(loc="upper left", fontsize=8)
     ax.set_title("position (ENU)")
     ax = fig.add_subplot(1, 3, 2)
     for i, c in enumerate("xyz"):
-        ax.plot(rel, position[:, i].numpy(), ".", ms=1, color="0.6")
-        ax.plot(dense_rel, dense[:, i, 3].numpy(), lw=1, label=c)
-    ax.set_xlabel("t − t₀ [s]"), ax.set_ylabel("m"), ax.legend(), ax.set_title("position: mocap (grey) vs spline")
+        ax.plot(rel, position[:, i].numpy(), **mocap_style)
+        ax.plot(dense_rel, dense[:, i, 3].numpy(), lw=spline_lw, zorder=2, label=f"spline {c}")
+    ax.plot([], [], **mocap_style, label=f"motion capture\n(fit RMS {position_rms_mm:.2f} mm)")
+    ax.set_xlabel("t − t₀ [s]"), ax.set_ylabel("m"), ax.legend(fontsize=8)
+    ax.set_title("position: spline (lines) on mocap (grey)")
     ax = fig.add_subplot(1, 3, 3)
     mocap_rv = ts.so3.log(ts.so3.from_quaternion(quaternion / quaternion.norm(dim=-1, keepdim=True)))
     spline_rv = ts.so3.log(dense[:, :3, :3])
     for i, c in enumerate("xyz"):
-        ax.plot(rel, mocap_rv[:, i].numpy(), ".", ms=1, color="0.6")
-        ax.plot(dense_rel, spline_rv[:, i].numpy(), lw=1, label=f"log(R)_{c}")
-    ax.set_xlabel("t − t₀ [s]"), ax.set_ylabel("rad"), ax.legend(), ax.set_title("orientation (rotation vector)")
+        ax.plot(rel, mocap_rv[:, i].numpy(), **mocap_style)
+        ax.plot(dense_rel, spline_rv[:, i].numpy(), lw=spline_lw, zorder=2, label=f"spline log(R)_{c}")
+    ax.plot([], [], **mocap_style, label=f"motion capture\n(fit RMS {orientation_rms_mrad:.2f} mrad)")
+    ax.set_xlabel("t − t₀ [s]"), ax.set_ylabel("rad"), ax.legend(fontsize=8)
+    ax.set_title("orientation (rotation vector): spline on mocap")
     fig.tight_layout()
     files.append(save_figure(fig, out / "trajectory.png"))
 
@@ -629,17 +645,23 @@ def plot(
         files.append(save_figure(fig, out / f"{name}.png"))
 
     fig, axes = plt.subplots(1, 4, figsize=(15, 3.6))
-    units = {"gyroscope": "rad/s", "accelerometer": "m/s²", "orientation": "rad", "position": "m"}
+    # Small residuals in mrad and mm (in rad and m their tick labels, e.g. −0.0004, run into each
+    # other); at most 6 ticks a panel.
+    units = {"gyroscope": ("rad/s", 1), "accelerometer": ("m/s²", 1), "orientation": ("mrad", 1e3), "position": ("mm", 1e3)}
     for ax, name in zip(axes, ("gyroscope", "accelerometer", "orientation", "position")):
         r = residuals[name]
+        unit, scale = units[name]
         for i, c in enumerate("xyz"):
-            ax.hist(r[:, i].numpy(), bins=80, histtype="step", label=c)
-        ax.set_title(f"{name} residual"), ax.set_xlabel(units[name]), ax.legend(fontsize=8)
+            ax.hist(scale * r[:, i].numpy(), bins=80, histtype="step", label=c)
+        ax.xaxis.set_major_locator(MaxNLocator(nbins=5))
+        ax.set_title(f"{name} residual"), ax.set_xlabel(unit), ax.legend(fontsize=8)
     fig.tight_layout()
     files.append(save_figure(fig, out / "residual_histograms.png"))
 
     if "lever_arm" in params:
         files.append(plot_lever_arm(problem, float(t[0]), out))
+    else:
+        remove_stale(out, ["accelerometer_lever_arm.png"])  # of an earlier run with a lever arm
 
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.semilogy(
@@ -727,9 +749,46 @@ def plot_lever_arm(problem: est.Problem, t0: float, out: Path) -> str:
     return save_figure(fig, out / "accelerometer_lever_arm.png")
 
 
-def load_recording(args) -> ts.io.Recording:
+def check_window(recording: ts.io.Recording, start: float | None, duration: float | None) -> list[str]:
+    """Warnings about ``--start`` / ``--duration`` (seconds since the recording's first stamp)
+    against what the recording holds: a ``--duration`` longer than the poses after ``--start`` is
+    reported (the fit then uses what there is); a ``--start`` at or after the end, or after the last
+    pose (the fit spans the poses), raises ValueError."""
+    streams = [s for s in (recording.imu, recording.poses) if s is not None and len(s)]
+    if not streams or (start is None and duration is None):
+        return []
+    first = min(float(ts.seconds_since(s.stamps_ns[:1], recording.origin_ns)) for s in streams)
+    end = max(float(ts.seconds_since(s.stamps_ns[-1:], recording.origin_ns)) for s in streams)
+    clock = f"--start counts from the recording's first stamp, {recording.origin_ns / 1e9:.6g} s on its clock"
+    if start is not None and start >= end:
+        raise ValueError(
+            f"--start {start:g} s is {'after' if start > end else 'at'} the recording's end at {end:.1f} s ({clock})"
+        )
+    if recording.poses is None or len(recording.poses) == 0:
+        return []  # build_problem reports the missing poses
+    pose_times = recording.pose_times
+    pose_end = float(pose_times[-1])
+    if start is not None and start >= pose_end:
+        raise ValueError(
+            f"--start {start:g} s is after the recording's last pose at {pose_end:.1f} s: the fit spans the poses ({clock})"
+        )
+    lo = max(first if start is None else start, float(pose_times[0]))
+    available = pose_end - lo
+    # The last pose stands for one more sample interval: a 30 s file at 100 Hz spans 29.99 s of stamps.
+    step = float(pose_times.diff().median()) if len(pose_times) > 1 else 0.0
+    if duration is None or duration <= available + 1.5 * step:
+        return []
+    after = "its start" if start is None else f"--start {start:g} s"
+    return [
+        f"--duration {duration:g} s asked for, but the recording has only {available:.1f} s after {after}: "
+        f"using those {available:.1f} s"
+    ]
+
+
+def load_recording(args, warnings: list[str] | None = None) -> ts.io.Recording:
     """``--data`` in its format (``--format``, detected by default), with the poses of ``--poses``
-    instead of its own if given, cut to ``--start`` / ``--duration`` and to the span of the poses."""
+    instead of its own if given, cut to ``--start`` / ``--duration`` and to the span of the poses.
+    What :func:`check_window` reports about the window is printed and appended to ``warnings``."""
     recording = ts.io.load(
         args.data,
         None if args.format == "auto" else args.format,
@@ -751,6 +810,10 @@ def load_recording(args) -> ts.io.Recording:
                 )
         recording = recording.with_poses(reference.poses, f"{recording.source} + poses {args.poses}").with_origin()
     print(recording.describe())
+    for warning in check_window(recording, args.start, args.duration):
+        print(f"warning: {warning}")
+        if warnings is not None:
+            warnings.append(warning)
     loaded = recording.window(args.start, args.duration)
     recording = loaded.trim_to_poses()
     left_out = len(loaded.imu) - len(recording.imu) if loaded.imu is not None else 0
@@ -789,12 +852,14 @@ def export_tum(problem: est.Problem, recording: ts.io.Recording, path: Path, rat
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = cli.parser("train.fit_imu", __doc__.split("\n\n")[0])
     p.add_argument(
         "--data",
-        type=Path,
+        type=cli.existing_path,
         default=DEFAULT_DATA,
-        help="the recording: a BROAD trial CSV (or .csv.gz), a EuRoC / ASL folder, a ROS 1 bag (.bag) or a ROS 2 bag (folder)",
+        metavar="PATH",
+        help="the recording: a BROAD trial CSV (or .csv.gz), a EuRoC / ASL folder, a ROS 1 bag (.bag) or a ROS 2 bag (folder) "
+        f"(default: the bundled 30 s excerpt, data/broad/{DEFAULT_DATA.name})",
     )
     p.add_argument(
         "--format",
@@ -813,25 +878,35 @@ def parse_args(argv=None):
     )
     p.add_argument(
         "--poses",
-        type=Path,
+        type=cli.existing_path,
+        metavar="FILE",
         default=None,
         help="take the poses from this file (e.g. a TUM trajectory, stamped on the IMU's clock) instead of from --data",
     )
     p.add_argument("--export-tum", type=Path, default=None, metavar="FILE", help="write the fitted trajectory as a TUM file")
     p.add_argument(
-        "--export-rate", type=float, default=None, metavar="HZ", help="--export-tum at this rate instead of at the pose stamps"
+        "--export-rate",
+        type=cli.positive_float,
+        default=None,
+        metavar="HZ",
+        help="--export-tum at this rate instead of at the pose stamps",
     )
     p.add_argument("--out", type=Path, default=Path("out/fit_imu"), help="output folder for summary.json and plots")
     p.add_argument("--group", choices=("so3xr3", "se3"), default="so3xr3", help="split SO(3)×R³ or coupled SE(3) spline")
     p.add_argument("--order", type=int, default=5, help="spline order k")
-    p.add_argument("--dt", type=float, default=0.025, help="knot spacing [s] (adjusted so whole segments span the data)")
     p.add_argument(
-        "--start", type=float, default=None, help="first sample time to use [s since the recording's first stamp] (default: all)"
+        "--dt", type=cli.positive_float, default=0.025, help="knot spacing [s] (adjusted so whole segments span the data)"
     )
-    p.add_argument("--duration", type=float, default=None, help="seconds of data to use (default: all)")
+    p.add_argument(
+        "--start",
+        type=cli.nonnegative_float,
+        default=None,
+        help="first sample time to use [s since the recording's first stamp] (default: all)",
+    )
+    p.add_argument("--duration", type=cli.positive_float, default=None, help="seconds of data to use (default: all)")
     p.add_argument(
         "--max-time-offset",
-        type=float,
+        type=cli.nonnegative_float,
         default=0.01,
         help="the largest |τ| allowed [s]: IMU samples this close to either end are not used",
     )
@@ -841,7 +916,7 @@ def parse_args(argv=None):
         default="direction",
         help="gravity as a direction of fixed magnitude (2 DoF) or a free 3-vector (trades off against the accelerometer bias)",
     )
-    p.add_argument("--gravity-magnitude", type=float, default=9.81, help="|g| [m/s²] when --gravity direction")
+    p.add_argument("--gravity-magnitude", type=cli.positive_float, default=9.81, help="|g| [m/s²] when --gravity direction")
     p.add_argument(
         "--lever-arm",
         action=argparse.BooleanOptionalAction,
@@ -859,7 +934,7 @@ def parse_args(argv=None):
         action="store_true",
         help="estimate each block's σ from the data (variance-component estimation, several refits); the σ options start it",
     )
-    p.add_argument("--noise-rounds", type=int, default=6, help="the most refits of --estimate-noise")
+    p.add_argument("--noise-rounds", type=cli.positive_int, default=6, help="the most refits of --estimate-noise")
     p.add_argument(
         "--init",
         choices=("nearest", "poses"),
@@ -867,7 +942,7 @@ def parse_args(argv=None):
         help="start the knots at the nearest mocap samples, or first fit the spline to the motion capture alone "
         "(measured: no fewer full iterations on BROAD, see train/RESULTS.md)",
     )
-    p.add_argument("--init-iterations", type=int, default=10, help="the most LM iterations of --init poses")
+    p.add_argument("--init-iterations", type=cli.nonnegative_int, default=10, help="the most LM iterations of --init poses")
     p.add_argument(
         "--simulate",
         type=int,
@@ -878,26 +953,34 @@ def parse_args(argv=None):
     )
     p.add_argument(
         "--truth",
-        type=Path,
+        type=cli.existing_path,
+        metavar="FILE",
         default=None,
         help="the ground truth of a simulated --data file (train.simulate_imu writes FILE.truth.json): "
         "summary.json then has each parameter's error in std",
     )
-    p.add_argument("--simulate-rate", type=float, default=100.0, help="sample rate of --simulate [Hz]")
+    p.add_argument("--simulate-rate", type=cli.positive_float, default=100.0, help="sample rate of --simulate [Hz]")
     p.add_argument(
         "--simulate-motion",
         choices=("full", "translation"),
         default="full",
         help="--simulate with rotation (about 2 rad/s), or translation only (the lever arm is then unobservable)",
     )
-    p.add_argument("--orientation-sigma", type=float, default=0.005, help="mocap orientation noise [rad]")
-    p.add_argument("--position-sigma", type=float, default=0.001, help="mocap position noise [m]")
-    p.add_argument("--gyro-sigma", type=float, default=0.02, help="gyroscope noise [rad/s]")
-    p.add_argument("--accel-sigma", type=float, default=0.2, help="accelerometer noise [m/s²]")
+    p.add_argument("--orientation-sigma", type=cli.positive_float, default=0.005, help="mocap orientation noise [rad]")
+    p.add_argument("--position-sigma", type=cli.positive_float, default=0.001, help="mocap position noise [m]")
+    p.add_argument("--gyro-sigma", type=cli.positive_float, default=0.02, help="gyroscope noise [rad/s]")
+    p.add_argument("--accel-sigma", type=cli.positive_float, default=0.2, help="accelerometer noise [m/s²]")
     p.add_argument("--robust", choices=("none", "huber", "cauchy"), default="none", help="robust loss on the IMU residuals")
-    p.add_argument("--robust-scale", type=float, default=3.0, help="whitened residual norm where the robust loss bends")
-    p.add_argument("--max-iterations", type=int, default=30)
-    p.add_argument("--function-tolerance", type=float, default=1e-7, help="stop when the cost changes by less than this fraction")
+    p.add_argument(
+        "--robust-scale", type=cli.positive_float, default=3.0, help="whitened residual norm where the robust loss bends"
+    )
+    p.add_argument("--max-iterations", type=cli.nonnegative_int, default=30, help="the most Levenberg–Marquardt iterations")
+    p.add_argument(
+        "--function-tolerance",
+        type=cli.nonnegative_float,
+        default=1e-7,
+        help="stop when the cost changes by less than this fraction",
+    )
     p.add_argument(
         "--fix",
         nargs="*",
@@ -908,11 +991,16 @@ def parse_args(argv=None):
         f"rotation from the rotation rates, g from the first accelerometer samples): any of {PARAMETERS}",
     )
     p.add_argument("--compare", action="store_true", help="also run LM with autograd Jacobians and Adam (slow)")
-    p.add_argument("--adam-steps", type=int, default=1000)
-    p.add_argument("--adam-lr", type=float, default=1e-3)
-    p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)")
-    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--adam-steps", type=cli.positive_int, default=1000, help="Adam steps of --compare")
+    p.add_argument("--adam-lr", type=cli.positive_float, default=1e-3, help="Adam learning rate of --compare")
+    p.add_argument("--threads", type=cli.positive_int, default=None, help="torch intra-op threads (default: torch's choice)")
+    p.add_argument(
+        "--no-plots",
+        action="store_true",
+        help="write summary.json only (and remove this job's plots from an earlier run in --out)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    cli.add_debug(p)
     return p.parse_args(argv)
 
 
@@ -920,7 +1008,7 @@ def main(argv=None) -> dict:
     args = parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    truth, noise_truth = None, None
+    truth, noise_truth, warnings = None, None, []
     if args.simulate is not None:
         recording, truth, noise_truth = simulated_recording(args)
         args.data = f"simulated (seed {args.simulate}, {args.simulate_motion} motion)"
@@ -929,7 +1017,7 @@ def main(argv=None) -> dict:
             recorded = json.loads(args.truth.read_text())
             truth = {name: torch.tensor(value, dtype=torch.float64) for name, value in recorded["calibration"].items()}
             noise_truth = recorded["noise"]
-        recording = load_recording(args)
+        recording = load_recording(args, warnings)
     problem = build_problem(recording, args)
     initial = copy.deepcopy(problem) if args.compare else None
     span = float(recording.pose_times[-1] - recording.pose_times[0])
@@ -949,6 +1037,7 @@ def main(argv=None) -> dict:
     else:
         result, seconds = fit(problem, args, progress=not args.quiet)
     summary = summarize(problem, result, recording, args, seconds, noise)
+    summary["warnings"] = warnings  # about the data window (e.g. a --duration longer than the recording)
     summary["ape"] = trajectory_errors(problem, recording)
     if args.export_tum is not None:
         summary["export"] = export_tum(problem, recording, args.export_tum, args.export_rate)
@@ -966,6 +1055,10 @@ def main(argv=None) -> dict:
     args.out.mkdir(parents=True, exist_ok=True)
     if not args.no_plots:
         summary["plots"] = plot(problem, recording, result, args.out, summary.get("comparison"))
+    else:
+        removed = remove_stale(args.out, PLOT_FILES)
+        if removed:
+            print(f"--no-plots: removed {len(removed)} plots of an earlier run from {args.out}")
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(result.table())
     print(f"{result.termination} after {result.num_iterations} iterations, {seconds:.2f} s")
@@ -997,6 +1090,8 @@ def main(argv=None) -> dict:
         print("  estimated σ          " + ", ".join(f"{n} {v:.4g}" for n, v in summary["sigma"].items()))
     if summary.get("uncertainty_unavailable"):
         print(f"  warning: no standard deviations: {summary['uncertainty_unavailable']}")
+    for warning in summary["warnings"]:
+        print(f"  warning: {warning}")
     for warning in summary["poorly_determined"]:
         print(f"  warning: poorly determined by this data: {warning}")
     if truth is not None:
@@ -1012,4 +1107,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli.run_job(main, "train.fit_imu"))

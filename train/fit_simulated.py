@@ -53,10 +53,7 @@ import torch
 import torchspline as ts
 import torchspline.estimation as est
 
-try:
-    from tqdm import tqdm
-except ImportError:  # pragma: no cover - tqdm is optional
-    tqdm = None
+from . import cli
 
 GROUPS = ("SO3", "SE3")
 ORDERS = (4, 5, 6)
@@ -304,12 +301,7 @@ def environment(threads: int) -> dict:
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(
-        prog="python -m train.fit_simulated",
-        description=__doc__.splitlines()[0],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="\n".join(__doc__.splitlines()[2:7]),
-    )
+    p = cli.parser("train.fit_simulated", __doc__.splitlines()[0], epilog="\n".join(__doc__.splitlines()[2:7]))
     p.add_argument(
         "--quick",
         action="store_true",
@@ -317,7 +309,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         f"and {QUICK['derivative_measurements']} derivative measurements, 1 repeat, no warm-up "
         "(explicit options below still override)",
     )
-    p.add_argument("--groups", nargs="+", choices=GROUPS, default=list(GROUPS))
+    p.add_argument("--groups", nargs="+", choices=GROUPS, default=list(GROUPS), help="the spline kinds to fit")
     p.add_argument("--orders", nargs="+", type=int, default=None, help=f"spline orders k (default {list(ORDERS)})")
     p.add_argument(
         "--configs",
@@ -374,6 +366,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="output folder for table.md and results.json (default out/fit_simulated)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    cli.add_debug(p)
     args = p.parse_args(argv)
     base = QUICK if args.quick else FULL
     for name, value in base.items():
@@ -415,22 +408,15 @@ def _run(args: argparse.Namespace) -> dict:
     }
     env = environment(torch.get_num_threads())
     cases = [(g, k, c) for g in args.groups for k in args.orders for c in args.configs]
-    bar = None
-    if tqdm is not None and not args.no_progress:
-        bar = tqdm(total=len(cases), unit="case", file=sys.stderr, dynamic_ncols=True)
+    bar = cli.progress(len(cases), "cases", unit="case", enabled=not args.no_progress, every=1)
     started = time.perf_counter()
     warm_up(list(args.methods))
     rows = []
     for group, order, config in cases:
-        if bar is not None:
-            bar.set_description(f"{group} k={order} {config}")
-        elif not args.no_progress:
-            print(f"[{len(rows) + 1}/{len(cases)}] {group} k={order} {config}", file=sys.stderr, flush=True)
+        bar.set_description(f"{group} k={order} {config}")
         rows.append(run_case(group, order, config, settings, list(args.methods)))
-        if bar is not None:
-            bar.update()
-    if bar is not None:
-        bar.close()
+        bar.update()
+    bar.close()
     wall = time.perf_counter() - started
     env["loadavg_end"] = os.getloadavg() if hasattr(os, "getloadavg") else None
 
@@ -470,4 +456,4 @@ def _run(args: argparse.Namespace) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli.run_job(main, "train.fit_simulated"))

@@ -38,6 +38,7 @@ from torch.nn.parallel import DistributedDataParallel
 
 import torchspline as ts
 
+from . import cli
 from .broad import load_trial
 from .imu_windows import MotionWindows, broad_windows, predicted_motion, simulated_windows
 from .networks import ARCHITECTURES, KnotPredictor
@@ -48,45 +49,57 @@ DEFAULT_DATA = REPO / "data" / "broad" / "broad_10_slow_translation_A_30s.csv"
 GROUPS = tuple(name for name in ts.splines.kind_names() if ts.kind_by_name(name, 3).rotation_matrix_size == 3)
 # Error scales that make the loss terms dimensionless: an error of this size costs 1.
 SCALES = {"rotation": 0.02, "angular_velocity": 0.1, "position": 0.02, "velocity": 0.1}  # rad, rad/s, m, m/s
+PLOT_FILES = ("loss_curves.png", "prediction.png")  # the plots in --out (removed by a --no-plots run)
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(
-        prog="python -m train.learn_layer",
-        description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
+    p = cli.parser("train.learn_layer", __doc__.split("\n\n")[0])
     p.add_argument(
         "--dataset",
         choices=("simulated", "broad"),
         default="simulated",
         help="random ground-truth splines with simulated IMU, or windows of the BROAD trial",
     )
-    p.add_argument("--data", type=Path, default=DEFAULT_DATA, help="BROAD CSV for --dataset broad")
+    p.add_argument(
+        "--data",
+        type=cli.existing_path,
+        default=DEFAULT_DATA,
+        metavar="PATH",
+        help=f"BROAD CSV for --dataset broad (default: the bundled excerpt, data/broad/{DEFAULT_DATA.name})",
+    )
     p.add_argument("--model", choices=ARCHITECTURES, default="conv", help="the network over the IMU window")
     p.add_argument("--group", choices=GROUPS, default="so3xr3", help="the spline the network predicts")
     p.add_argument("--knots", type=int, default=8, help="N, knots per window")
     p.add_argument("--order", type=int, default=4, help="spline order k")
     p.add_argument("--hidden", type=int, default=128, help="hidden width of the network")
-    p.add_argument("--epochs", type=int, default=30)
+    p.add_argument("--epochs", type=int, default=30, help="passes over the training windows")
     p.add_argument("--batch-size", type=int, default=64, help="global batch (split across ranks)")
     p.add_argument("--lr", type=float, default=3e-3, help="Adam learning rate (cosine decay to 0)")
     p.add_argument("--train-windows", type=int, default=4096, help="simulated training windows")
     p.add_argument("--val-windows", type=int, default=512, help="simulated validation windows")
     p.add_argument("--val-fraction", type=float, default=0.2, help="BROAD: the last part of the trial kept for validation")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--dtype", choices=("float32", "float64"), default="float32")
+    p.add_argument("--seed", type=int, default=0, help="seed of the data, the initialization and the batches")
+    p.add_argument(
+        "--dtype", choices=("float32", "float64"), default="float32", help="floating-point type of the network and the spline"
+    )
     p.add_argument("--device", default="cpu", help="torch device (the gloo backend also runs CUDA tensors)")
     p.add_argument("--threads", type=int, default=1, help="torch threads per process")
     p.add_argument("--max-steps", type=int, default=None, help="stop after this many optimizer steps")
-    p.add_argument("--out", type=Path, default=REPO / "out" / "learn_layer")
+    p.add_argument(
+        "--out", type=Path, default=Path("out/learn_layer"), help="output folder for the checkpoint, summary.json and plots"
+    )
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     p.add_argument(
         "--save-replicas", action="store_true", help="each rank writes OUT/replica_rank<r>.pt (its parameters and step losses)"
     )
     p.add_argument("--quick", action="store_true", help="a small run (< 1 min): 1024 windows, 6 epochs")
-    p.add_argument("--no-plots", action="store_true")
+    p.add_argument(
+        "--no-plots",
+        action="store_true",
+        help="write summary.json only (and remove this job's plots from an earlier run in --out)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    cli.add_debug(p)
     args = p.parse_args(argv)
     if args.quick:
         args.train_windows, args.val_windows, args.epochs, args.batch_size = 1024, 128, 6, 32
@@ -341,7 +354,7 @@ def _train(args: argparse.Namespace, ranks: Ranks) -> dict:
             f"{args.knots} {args.group} knots (order {args.order}); {sum(p.numel() for p in module.parameters())} "
             f"parameters; {ranks.world_size} process(es); no-motion baseline loss {baseline:.3f}"
         )
-    progress = _progress(total_steps, step, ranks.main and not args.quiet)
+    progress = cli.progress(total_steps, "training", unit="step", enabled=ranks.main and not args.quiet, initial=step)
     local_share = slice(ranks.rank, None, ranks.world_size)
 
     def stopped() -> bool:
@@ -418,6 +431,8 @@ def _train(args: argparse.Namespace, ranks: Ranks) -> dict:
 
             learn_layer_plots.loss_curves(history, baseline, out / "loss_curves.png")
             learn_layer_plots.prediction(module, args.group, val_set, normalizer, out / "prediction.png")
+        else:
+            cli.remove_stale(out, PLOT_FILES)  # an earlier run's plots beside this summary would mislead
         (out / "summary.json").write_text(json.dumps(summary, indent=2))
         if not args.quiet:
             print(
@@ -441,11 +456,5 @@ class _NoMotion(nn.Module):
         return self.layer(tangents, times.clamp(0.0, self.layer.t_max), derivatives=1)
 
 
-def _progress(total: int, initial: int, enabled: bool):
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, initial=initial, disable=not enabled, unit="step", dynamic_ncols=True)
-
-
 if __name__ == "__main__":
-    main()
+    sys.exit(cli.run_job(main, "train.learn_layer"))

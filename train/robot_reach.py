@@ -39,7 +39,6 @@ than the training samples) and, last, ``final_loss=<number>``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -51,7 +50,8 @@ import torch
 import torchspline as ts
 from torchspline import kinematics
 
-from .cli import DefaultsHelpFormatter, pyplot, save_figure
+from . import cli
+from .cli import pyplot, save_figure
 
 # A comfortable home pose: shoulder tilted forward, elbow bent, tool pointing roughly down.
 HOME = (0.0, 0.3, 1.5, 1.2, 0.0, 0.0)
@@ -167,16 +167,6 @@ class ReachProblem:
         }
 
 
-def _progress(total: int, desc: str, enabled: bool):
-    if not enabled:
-        return None
-    try:
-        from tqdm import tqdm
-    except ImportError:  # the progress bar is optional
-        return None
-    return tqdm(total=total, desc=desc, unit="step", file=sys.stderr)
-
-
 def optimize(problem: ReachProblem, args) -> list[dict[str, float]]:
     """Adam, then L-BFGS; returns the loss terms after every Adam step and L-BFGS iteration."""
     params = [problem.spline.delta]
@@ -188,7 +178,7 @@ def optimize(problem: ReachProblem, args) -> list[dict[str, float]]:
     adam = torch.optim.Adam(params, lr=args.lr)
     # Decay to 1% of the initial rate: large early steps leave home quickly, small late ones settle.
     schedule = torch.optim.lr_scheduler.ExponentialLR(adam, gamma=0.01 ** (1 / max(args.steps, 1)))
-    bar = _progress(args.steps, "Adam", not args.quiet)
+    bar = cli.progress(args.steps, "Adam", unit="step", enabled=not args.quiet)
     for step in range(args.steps):
         adam.zero_grad()
         terms = problem.terms(orientation_weight=min(1.0, step / (0.5 * args.steps)))
@@ -197,11 +187,9 @@ def optimize(problem: ReachProblem, args) -> list[dict[str, float]]:
         adam.step()
         schedule.step()
         record(terms, total.detach(), "adam")
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(loss=f"{log[-1]['loss']:.4g}", target=f"{log[-1]['target']:.3g}")
-    if bar is not None:
-        bar.close()
+        bar.update(1)
+        bar.set_postfix(loss=f"{log[-1]['loss']:.4g}", target=f"{log[-1]['target']:.3g}")
+    bar.close()
 
     if args.lbfgs_steps > 0:
         # max_eval must be given: its default, max_iter·5/4 = 1, would leave the line search no
@@ -214,18 +202,19 @@ def optimize(problem: ReachProblem, args) -> list[dict[str, float]]:
             total.backward()
             return total
 
-        bar = _progress(args.lbfgs_steps, "L-BFGS", not args.quiet)
+        bar = cli.progress(args.lbfgs_steps, "L-BFGS", unit="it", enabled=not args.quiet)
         for _ in range(args.lbfgs_steps):
             lbfgs.step(closure)  # one iteration (with its line search) per call, so it can be logged
             with torch.no_grad():
                 terms = problem.terms()
             record(terms, sum(terms.values()), "lbfgs")
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(loss=f"{log[-1]['loss']:.4g}", target=f"{log[-1]['target']:.3g}")
-        if bar is not None:
-            bar.close()
+            bar.update(1)
+            bar.set_postfix(loss=f"{log[-1]['loss']:.4g}", target=f"{log[-1]['target']:.3g}")
+        bar.close()
     return log
+
+
+PLOT_FILES = ("robot_reach.png", "convergence.png")  # what plot() writes in --out (removed by a --no-plots run)
 
 
 def plot(problem: ReachProblem, log: list[dict], out: Path) -> list[str]:
@@ -306,7 +295,7 @@ def plot(problem: ReachProblem, log: list[dict], out: Path) -> list[str]:
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=DefaultsHelpFormatter)
+    p = cli.parser("train.robot_reach", __doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=Path("out/robot_reach"), help="output folder for summary.json and plots")
     p.add_argument("--quick", action="store_true", help="3 targets and fewer steps (seconds; for tests)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random target configurations")
@@ -329,8 +318,13 @@ def parse_args(argv=None):
     p.add_argument("--limit-weight", type=float, default=1e3, help="weight w_l of the limit penalties")
     p.add_argument("--acc-limit", type=float, default=4.0, help="joint acceleration limit [rad/s²], all joints")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (small ops: 1 is fastest)")
-    p.add_argument("--no-plots", action="store_true")
+    p.add_argument(
+        "--no-plots",
+        action="store_true",
+        help="write summary.json only (and remove this job's plots from an earlier run in --out)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    cli.add_debug(p)
     args = p.parse_args(argv)
     quick = args.quick
     defaults = {"targets": 3 if quick else 8, "steps": 150 if quick else 800, "lbfgs_steps": 30 if quick else 150}
@@ -395,6 +389,8 @@ def main(argv=None) -> dict:
     args.out.mkdir(parents=True, exist_ok=True)
     if not args.no_plots:
         summary["plots"] = plot(problem, log, args.out)
+    else:
+        cli.remove_stale(args.out, PLOT_FILES)  # an earlier run's plots beside this summary would mislead
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
 
     print(f"optimized in {seconds:.2f} s; loss {summary['initial_loss']:.6g} -> {summary['final_loss']:.6g}")
@@ -416,4 +412,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli.run_job(main, "train.robot_reach"))

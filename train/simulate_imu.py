@@ -16,14 +16,13 @@ and the settings).
 
 from __future__ import annotations
 
-import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
-from . import imu_simulation
+from . import cli, imu_simulation
 from .broad import write_trial
-from .cli import DefaultsHelpFormatter
 
 RATE = 285.714  # Hz, as BROAD
 
@@ -34,15 +33,16 @@ def truth_path(path: Path) -> Path:
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=DefaultsHelpFormatter)
-    p.add_argument("--duration", type=float, required=True, help="seconds of recording")
+    p = cli.parser("train.simulate_imu", __doc__.split("\n\n")[0])
+    p.add_argument("--duration", type=cli.positive_float, required=True, help="seconds of recording")
     p.add_argument("--out", type=Path, required=True, help="the CSV to write (.csv or .csv.gz)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--rate", type=float, default=RATE, help="sample rate [Hz]")
+    p.add_argument("--seed", type=int, default=0, help="seed of the trajectory, the calibration and the noise")
+    p.add_argument("--rate", type=cli.positive_float, default=RATE, help="sample rate [Hz]")
     p.add_argument("--gyro-walk", type=float, default=1e-4, help="gyroscope bias random walk [rad/s/√s]")
     p.add_argument("--accel-walk", type=float, default=1e-3, help="accelerometer bias random walk [m/s²/√s]")
     p.add_argument("--dropouts", type=float, default=0.005, help="fraction of rows without motion capture")
     p.add_argument("--full-calibration", action="store_true", help="also an IMU-to-body rotation and intrinsics")
+    cli.add_debug(p)
     args = p.parse_args(argv)
     if args.duration <= 0 or args.rate <= 0:
         p.error("--duration and --rate must be positive")
@@ -77,4 +77,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli.run_job(main, "train.simulate_imu"))

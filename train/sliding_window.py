@@ -70,7 +70,8 @@ from torch import Tensor
 import torchspline as ts
 import torchspline.estimation as est
 
-from .cli import DefaultsHelpFormatter, pyplot, save_figure
+from . import cli
+from .cli import pyplot, save_figure
 
 F64 = torch.float64
 GRAVITY = (0.0, 0.0, 9.81)  # world "up", as est.AccelerometerResidual expects
@@ -379,7 +380,7 @@ def run(args, progress: bool = True, source: Source | None = None) -> tuple[list
     t_pose, poses = measurements["pose"]
     estimator = SlidingWindowEstimator(poses[0], float(t_pose[0]), args, source.model)
     updates = list(stream(measurements, args.update, args.duration))
-    bar = _progress(len(updates), progress)
+    bar = cli.progress(len(updates), "sliding window", unit="update", enabled=progress)
     logs = []
     for t_now, batch in updates:
         tic = time.perf_counter()
@@ -449,25 +450,7 @@ def compare_with_batch(estimator: SlidingWindowEstimator, t_end: float, args) ->
     }
 
 
-class _NoBar:
-    def update(self, n):
-        pass
-
-    def set_postfix(self, **kwargs):
-        pass
-
-    def close(self):
-        pass
-
-
-def _progress(total: int, enabled: bool):
-    if not enabled:
-        return _NoBar()
-    try:
-        from tqdm import tqdm
-    except ImportError:  # the progress bar is optional
-        return _NoBar()
-    return tqdm(total=total, desc="sliding window", unit="update", file=sys.stderr, dynamic_ncols=True)
+PLOT_FILES = ("sliding_window.png",)  # what main() plots in --out (removed by a --no-plots run)
 
 
 def plot(logs: list[UpdateLog], args, path: Path) -> str:
@@ -506,29 +489,38 @@ def plot(logs: list[UpdateLog], args, path: Path) -> str:
 
 # ---- command line -----------------------------------------------------------------------------
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=DefaultsHelpFormatter)
+    p = cli.parser("train.sliding_window", __doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=Path("out/sliding_window"), help="output folder for summary.json and the plot")
     p.add_argument("--quick", action="store_true", help="4 s of data (a few seconds; for tests)")
-    p.add_argument("--duration", type=float, default=None, help="seconds of data (default: 20, quick 4)")
-    p.add_argument("--window", type=float, default=2.0, help="window length [s]")
-    p.add_argument("--update", type=float, default=0.25, help="seconds of new data per update")
-    p.add_argument("--iterations", type=int, default=5, help="the most Levenberg–Marquardt iterations per update")
+    p.add_argument("--duration", type=cli.positive_float, default=None, help="seconds of data (default: 20, quick 4)")
+    p.add_argument("--window", type=cli.positive_float, default=2.0, help="window length [s]")
+    p.add_argument("--update", type=cli.positive_float, default=0.25, help="seconds of new data per update")
+    p.add_argument("--iterations", type=cli.nonnegative_int, default=5, help="the most Levenberg–Marquardt iterations per update")
     p.add_argument(
         "--function-tolerance",
-        type=float,
+        type=cli.nonnegative_float,
         default=1e-6,
         help="stop an update's solve when a step lowers the cost by less than this fraction",
     )
     p.add_argument("--order", type=int, default=4, help="spline order k")
-    p.add_argument("--knot-dt", type=float, default=0.1, help="knot spacing [s]")
-    p.add_argument("--pose-rate", type=float, default=20.0, help="pose measurements per second")
-    p.add_argument("--imu-rate", type=float, default=200.0, help="gyroscope and accelerometer samples per second")
+    p.add_argument("--knot-dt", type=cli.positive_float, default=0.1, help="knot spacing [s]")
+    p.add_argument("--pose-rate", type=cli.positive_float, default=20.0, help="pose measurements per second")
+    p.add_argument("--imu-rate", type=cli.positive_float, default=200.0, help="gyroscope and accelerometer samples per second")
     p.add_argument(
-        "--orientation-sigma", type=float, default=None, help="pose orientation noise [deg] (default 0.5, --data 0.29)"
+        "--orientation-sigma",
+        type=cli.positive_float,
+        default=None,
+        help="pose orientation noise [deg] (default 0.5, --data 0.29)",
     )
-    p.add_argument("--position-sigma", type=float, default=None, help="pose position noise [m] (default 0.005, --data 0.001)")
-    p.add_argument("--gyro-sigma", type=float, default=None, help="gyroscope noise [rad/s] (default 0.005, --data 0.02)")
-    p.add_argument("--accel-sigma", type=float, default=None, help="accelerometer noise [m/s²] (default 0.05, --data 0.2)")
+    p.add_argument(
+        "--position-sigma", type=cli.positive_float, default=None, help="pose position noise [m] (default 0.005, --data 0.001)"
+    )
+    p.add_argument(
+        "--gyro-sigma", type=cli.positive_float, default=None, help="gyroscope noise [rad/s] (default 0.005, --data 0.02)"
+    )
+    p.add_argument(
+        "--accel-sigma", type=cli.positive_float, default=None, help="accelerometer noise [m/s²] (default 0.05, --data 0.2)"
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the measurement noise")
     p.add_argument(
         "--marginalize",
@@ -539,17 +531,29 @@ def parse_args(argv=None):
     p.add_argument(
         "--compare-batch", action="store_true", help="also solve all data at once and report the last window's difference"
     )
-    p.add_argument("--batch-iterations", type=int, default=30, help="the most LM iterations of --compare-batch")
+    p.add_argument("--batch-iterations", type=cli.nonnegative_int, default=30, help="the most LM iterations of --compare-batch")
     p.add_argument("--biases", action="store_true", help="simulate constant IMU biases and estimate them in the window")
     p.add_argument(
-        "--data", type=Path, default=None, help="run on a recording (BROAD CSV, EuRoC folder, ROS bag) instead of the simulation"
+        "--data",
+        type=cli.existing_path,
+        default=None,
+        metavar="PATH",
+        help="run on a recording (BROAD CSV, EuRoC folder, ROS bag) instead of the simulation",
     )
     p.add_argument(
-        "--start", type=float, default=None, help="with --data: the first sample time to use [s since its first stamp]"
+        "--start",
+        type=cli.nonnegative_float,
+        default=None,
+        help="with --data: the first sample time to use [s since its first stamp]",
     )
-    p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (small ops: 1 is fastest)")
-    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--threads", type=cli.positive_int, default=1, help="torch intra-op threads (small ops: 1 is fastest)")
+    p.add_argument(
+        "--no-plots",
+        action="store_true",
+        help="write summary.json only (and remove this job's plot from an earlier run in --out)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    cli.add_debug(p)
     args = p.parse_args(argv)
     if args.duration is None:
         args.duration = 4.0 if args.quick else 20.0
@@ -618,7 +622,9 @@ def main(argv=None) -> dict:
         summary["batch_comparison"] = compare_with_batch(estimator, last.time, args)
     args.out.mkdir(parents=True, exist_ok=True)
     if not args.no_plots:
-        summary["plot"] = plot(logs, args, args.out / "sliding_window.png")
+        summary["plot"] = plot(logs, args, args.out / PLOT_FILES[0])
+    else:
+        cli.remove_stale(args.out, PLOT_FILES)  # an earlier run's plot beside this summary would mislead
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
 
     print(
@@ -652,4 +658,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli.run_job(main, "train.sliding_window"))

@@ -17,7 +17,7 @@ def _run(tmp_path, *argv):
     return fit_camera_imu.main([*argv, "--out", str(tmp_path), "--quiet"])
 
 
-def test_quick_run_meets_the_goals(tmp_path):
+def test_quick_run_meets_the_goals(tmp_path, capsys):
     """--quick (12 s): extrinsic rotation ≤ 1 mrad, translation ≤ 2 mm, τ ≤ 0.2 ms, d ≤ 1 µs/row and
     the fitted reprojection RMS within 10 % of the 0.5 px noise (measured: 0.37 mrad, 1.6 mm,
     3 µs, 0.7 ns/row, 0.498 px)."""
@@ -33,6 +33,14 @@ def test_quick_run_meets_the_goals(tmp_path):
     assert summary["reprojection_rms_px"]["initial"] > 3 and summary["initial_extrinsic_rotation_error_rad"] > 0.01
     png = tmp_path / "reprojection.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    # The RMS is compared with the simulated noise (a ±10 % band), not with 0.5 px as a limit.
+    reprojection = summary["goals"]["reprojection_rms_within_10_percent"]
+    assert reprojection["range_px"] == pytest.approx([0.45, 0.55]) and reprojection["ratio"] == pytest.approx(
+        reprojection["rms_px"] / 0.5
+    )
+    line = next(line for line in capsys.readouterr().out.splitlines() if "reprojection RMS" in line)
+    assert "px" in line and "simulated noise σ = 0.5 px" in line and "within 10%" in line and line.endswith(": met")
+    assert "goal 0.5)" not in line
 
 
 @pytest.mark.parametrize("seed", [1, 2])

@@ -119,7 +119,7 @@ def test_loader_rejects_bad_files(tmp_path):
     unsorted = _window_csv(tmp_path, 0.5)
     lines = unsorted.read_text().splitlines()
     unsorted.write_text("\n".join([lines[0], lines[2], lines[1]] + lines[3:]) + "\n")
-    with pytest.raises(ValueError, match="times go back at data rows 0 and 1.*strictly increasing"):
+    with pytest.raises(ValueError, match=r"\.csv:3: times go back at lines 2 and 3 .*strictly increasing"):
         broad.load_trial(unsorted)
     with pytest.raises(ts.io.FormatError, match="times go back"):
         ts.io.load(unsorted)
@@ -207,3 +207,25 @@ def test_pose_prefit_and_the_progress_bar_split(tmp_path, capsys):
     assert summary["converged"] and summary["init"]["iterations"] >= 1 and summary["init"]["cost"] > 0
     err = capsys.readouterr().err
     assert "Levenberg–Marquardt (analytic)" in err and "solve=" in err and "linearize=" in err
+
+
+def test_duration_beyond_the_recording_is_reported_and_recorded(tmp_path, capsys):
+    """--duration longer than the data after --start (the bundled file ends at 30.0 s): a printed
+    warning, and summary.json has what was asked (requested_duration_s), what was used (duration_s)
+    and the warning; a duration the data hold gives none."""
+    summary = fit_imu.main(["--start", "29", "--duration", "100", "--out", str(tmp_path), "--quiet", "--no-plots"])
+    printed = capsys.readouterr().out
+    assert "warning: --duration 100 s asked for, but the recording has only 1.0 s after --start 29 s" in printed
+    written = json.loads((tmp_path / "summary.json").read_text())
+    assert written["requested_duration_s"] == 100 and written["duration_s"] == pytest.approx(1.0, abs=0.01)
+    assert written["warnings"] == summary["warnings"] and len(written["warnings"]) == 1
+    assert "only 1.0 s after --start 29 s" in written["warnings"][0]
+    recording = ts.io.load(fit_imu.DEFAULT_DATA)
+    assert fit_imu.check_window(recording, None, 30) == [] and fit_imu.check_window(recording, 10, 5) == []
+
+
+def test_start_after_the_end_is_a_clear_error(tmp_path):
+    """--start beyond the recording: a ValueError that names both times (the CLI prints it as a one-line error)."""
+    with pytest.raises(ValueError, match=r"--start 50 s is after the recording's end at 30\.0 s"):
+        fit_imu.main(["--start", "50", "--out", str(tmp_path), "--quiet", "--no-plots"])
+    assert not (tmp_path / "summary.json").exists()

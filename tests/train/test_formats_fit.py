@@ -13,12 +13,13 @@ import torchspline as ts
 from train import convert, fit_imu
 
 SECONDS = "2"
+UNIX_EPOCH_NS = 1_700_000_000 * 10**9  # 2023-11-14 22:13:20 UTC: stamps as large as a real recording's
 ESTIMATES = ("gyro_bias", "accel_bias", "gravity", "lever_arm_m", "time_offset_s")
 
 
 @pytest.fixture(scope="module")
 def converted(tmp_path_factory):
-    """The first 2 s of the excerpt in each format (stamps on a Unix clock, 1.7e18 ns)."""
+    """The first 2 s of the excerpt in each format (stamps moved to a Unix clock, 1.7e18 ns)."""
     root = tmp_path_factory.mktemp("formats")
     out = {
         "euroc": root / "euroc",
@@ -28,7 +29,7 @@ def converted(tmp_path_factory):
     }
     for target, path in out.items():
         extra = ["--pose-type", "TransformStamped"] if target == "rosbag2" else []
-        convert.main(["--to", target, "--out", str(path), "--duration", SECONDS, *extra])
+        convert.main(["--to", target, "--out", str(path), "--duration", SECONDS, "--epoch-ns", str(UNIX_EPOCH_NS), *extra])
     return out
 
 
@@ -60,7 +61,20 @@ def test_formats_of_the_converted_files(converted):
     topics = ts.io.bag_topics(converted["rosbag2"])
     assert topics == {"/imu0": "sensor_msgs/msg/Imu", "/pose": "geometry_msgs/msg/TransformStamped"}
     rec = ts.io.load(converted["rosbag1"])
-    assert int(rec.origin_ns) == convert.EPOCH_NS + 36_802_500_000  # the excerpt's first row, on the Unix clock
+    assert int(rec.origin_ns) == UNIX_EPOCH_NS + 36_802_500_000  # the excerpt's first row, on the Unix clock
+
+
+def test_a_converted_tum_file_and_an_exported_fit_share_their_stamps(csv_fit, tmp_path):
+    """By default convert keeps the recording's clock, the one --export-tum writes: the TUM file of
+    the recording and the exported fit of the same recording pair up stamp for stamp (as evo pairs
+    them), and their APE is the summary's."""
+    reference = convert.main(["--to", "tum", "--out", str(tmp_path / "poses.txt"), "--duration", SECONDS])
+    summary = _fit(tmp_path, "--duration", SECONDS, "--export-tum", str(tmp_path / "fit.txt"))
+    poses, fitted = ts.io.read_tum(reference).poses, ts.io.read_tum(tmp_path / "fit.txt").poses
+    assert int(poses.stamps_ns[0]) == 36_802_500_000  # the excerpt's first row, t_s = 36.8025 s
+    assert torch.equal(poses.stamps_ns, fitted.stamps_ns)
+    error = ts.metrics.ape(poses.matrices(), fitted.matrices())
+    assert error.rmse == pytest.approx(summary["ape"]["translation_m"]["rmse"], rel=1e-9)
 
 
 def test_export_tum_at_the_pose_stamps_and_at_a_rate(converted, tmp_path):

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..progress import progress
 from .recording import FormatError, ImuSamples, PoseSamples, Recording, check_quaternions, check_stamps, finite_rows
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
@@ -81,14 +82,15 @@ def _pick_topic(topics: dict[str, str], wanted: str | None, types: tuple[str, ..
 
 
 def _with_progress(messages, total: int, enabled: bool, label: str):
-    """``messages`` under a tqdm bar (stderr) when enabled and tqdm is installed (the ``plot`` extra)."""
-    if not enabled:
-        return messages
+    """``messages``, reported on stderr as they are decoded when enabled (:func:`torchspline.progress.progress`:
+    a tqdm bar on a terminal, a line per tenth in a log)."""
+    bar = progress(total, f"reading {label}", unit="msg", enabled=enabled, leave=False, unit_scale=True)
     try:
-        from tqdm import tqdm
-    except ImportError:
-        return messages
-    return tqdm(messages, total=total, desc=f"reading {label}", unit="msg", unit_scale=True, leave=False)
+        for message in messages:
+            yield message
+            bar.update(1)
+    finally:
+        bar.close()
 
 
 def read_bag(path: str | Path, imu_topic: str | None = None, pose_topic: str | None = None, progress: bool = False) -> Recording:
