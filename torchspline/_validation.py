@@ -14,6 +14,8 @@ from typing import SupportsIndex, cast
 import torch
 from torch import Tensor
 
+from ._tracing import functorch_wrapped
+
 SUPPORTED_DTYPES = (torch.float32, torch.float64)
 
 
@@ -118,8 +120,16 @@ def check_tensor(x: object, name: str) -> Tensor:
     return x
 
 
+def _checks_apply(x: Tensor) -> bool:
+    """Whether the value checks run on ``x``: they are on, and ``x`` holds values rather than being
+    traced. Under torch.compile or a torch.func transform (vmap, grad, jacrev, …) a check would be
+    data-dependent control flow, which those cannot trace; the values are checked where they are
+    real (e.g. outside the transform), as the query-time checks are."""
+    return _VALUE_CHECKS.get() and not torch.compiler.is_compiling() and not functorch_wrapped(x)
+
+
 def check_finite(x: Tensor, name: str) -> None:
-    if not _VALUE_CHECKS.get():
+    if not _checks_apply(x):
         return
     if not bool(torch.isfinite(x).all()):
         bad = (~torch.isfinite(x)).nonzero()[0].tolist()
@@ -138,7 +148,7 @@ def check_knot_shape(knots: Tensor, name: str, trailing: tuple[int, ...], order:
 
 def check_rotations(R: Tensor, name: str) -> None:
     """R (..., n, n) must be orthonormal with det +1 within :func:`manifold_tolerance`."""
-    if not _VALUE_CHECKS.get():
+    if not _checks_apply(R):
         return
     tol = manifold_tolerance(R.dtype)
     eye = torch.eye(R.shape[-1], dtype=R.dtype, device=R.device)
@@ -154,7 +164,7 @@ def check_rotations(R: Tensor, name: str) -> None:
 
 def check_transforms(T: Tensor, name: str) -> None:
     """T (..., n+1, n+1) must be [[R, p], [0, 1]] with R a rotation (SE(3): n = 3, SE(2): n = 2)."""
-    if not _VALUE_CHECKS.get():
+    if not _checks_apply(T):
         return
     tol = manifold_tolerance(T.dtype)
     n = T.shape[-1] - 1

@@ -14,13 +14,13 @@ cached per (k, kind, derivative order, dtype, device).
 
 from __future__ import annotations
 
-import functools
 from fractions import Fraction
 from math import comb, factorial
 
 import torch
 from torch import Tensor
 
+from ._tracing import constant_cache
 from ._validation import check_int, check_order
 
 
@@ -41,7 +41,7 @@ def blending_fractions(order: int, cumulative: bool = False, derivative: int = 0
     return _blending_fractions(check_order(order), _check_cumulative(cumulative), _check_derivative(derivative))
 
 
-@functools.cache
+@constant_cache
 def _blending_fractions(order: int, cumulative: bool, derivative: int) -> tuple[tuple[Fraction, ...], ...]:
     k = order
     m = [
@@ -60,7 +60,7 @@ def _blending_fractions(order: int, cumulative: bool, derivative: int) -> tuple[
     return tuple(tuple(row) for row in m)
 
 
-@functools.cache
+@constant_cache
 def _coefficient_stack(order: int, cumulative: bool, max_derivative: int, dtype: torch.dtype, device: torch.device) -> Tensor:
     rows = [_blending_fractions(order, cumulative, r) for r in range(max_derivative + 1)]
     values = [[[float(x) for x in row] for row in matrix] for matrix in rows]

@@ -612,7 +612,7 @@ def plot(
         ax.plot(rel, position[:, i].numpy(), **mocap_style)
         ax.plot(dense_rel, dense[:, i, 3].numpy(), lw=spline_lw, zorder=2, label=f"spline {c}")
     ax.plot([], [], **mocap_style, label=f"motion capture\n(fit RMS {position_rms_mm:.2f} mm)")
-    ax.set_xlabel("t − t₀ [s]"), ax.set_ylabel("m"), ax.legend(fontsize=8)
+    ax.set_xlabel("t − t₀ [s]"), ax.set_ylabel("position [m]"), ax.legend(fontsize=8)
     ax.set_title("position: spline (lines) on mocap (grey)")
     ax = fig.add_subplot(1, 3, 3)
     mocap_rv = ts.so3.log(ts.so3.from_quaternion(quaternion / quaternion.norm(dim=-1, keepdim=True)))
@@ -624,6 +624,7 @@ def plot(
     ax.set_xlabel("t − t₀ [s]"), ax.set_ylabel("rad"), ax.legend(fontsize=8)
     ax.set_title("orientation (rotation vector): spline on mocap")
     fig.tight_layout()
+    fig.subplots_adjust(wspace=0.3)  # tight_layout does not see the 3-D panel's z label: room beside it
     files.append(save_figure(fig, out / "trajectory.png"))
 
     for name, unit in (("gyroscope", "rad/s"), ("accelerometer", "m/s²")):

@@ -95,3 +95,39 @@ def test_out_of_range_times_raise_inside_transforms():
     bad = torch.stack([_times(spline, (4,), 13), torch.full((4,), spline.t_max + 5.0, dtype=F64)])
     with pytest.raises(ValueError, match="query times must lie in"):
         vmap(lambda tt: spline.evaluate(tt, 1).velocity)(bad)
+
+
+def _knots_from_tangents(kind, x):
+    """Knots made from unconstrained tangents x (N, D) through the group's exponential, the way a
+    network's output becomes knots (value checks on: the splines are built inside the transform)."""
+    import torchspline as ts
+
+    if kind == "rd":
+        return (x,)
+    if kind == "so3xr3":
+        return ts.so3.exp(x[..., 3:]), x[..., :3]
+    return ({"so3": ts.so3.exp, "se3": ts.se3.exp, "se2": ts.se2.exp}[kind](x),)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_per_sample_gradients_through_a_spline_built_in_the_function(kind):
+    """vmap(grad(f)) where f builds the spline from its input, as a per-sample-gradient loop is
+    written: the knots' value checks do not run on the vmapped tensors (they would be data-dependent
+    control flow); each sample's gradient is the product rule's through plain autograd."""
+    from tests.conftest import make_spline
+
+    width = {"rd": 3, "so3": 3, "se3": 6, "so3xr3": 6, "se2": 3}[kind]
+    g = torch.Generator().manual_seed(14)
+    tangents = 0.3 * torch.randn(4, 8, width, generator=g, dtype=F64)
+    t = torch.linspace(0.0, 0.9, 11, dtype=F64)
+
+    def loss(x, method="recursive"):
+        spline = make_spline(kind, *_knots_from_tangents(kind, x), order=4, dt=0.18)
+        out = spline.evaluate(t, 2, method=method)
+        return (out.velocity**2).sum() + (out.acceleration * out.velocity).sum()
+
+    per_sample = vmap(grad(loss))(tangents)
+    for i in range(tangents.shape[0]):
+        x = tangents[i].clone().requires_grad_(True)
+        (expected,) = torch.autograd.grad(loss(x, "product"), x)
+        torch.testing.assert_close(per_sample[i], expected, rtol=1e-9, atol=1e-9)

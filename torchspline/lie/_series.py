@@ -27,6 +27,8 @@ from collections.abc import Callable
 import torch
 from torch import Tensor
 
+from .._tracing import functorch_wrapped
+
 #: Taylor coefficients in powers of θ² (c0 + c1 θ² + … + c6 θ¹²), generated with sympy.
 SINC = (1.0, -1 / 6, 1 / 120, -1 / 5040, 1 / 362880, -1 / 39916800, 1 / 6227020800)  # sin θ / θ
 ONE_MINUS_COS = (1 / 2, -1 / 24, 1 / 720, -1 / 40320, 1 / 3628800, -1 / 479001600, 1 / 87178291200)  # (1 - cos θ)/θ²
@@ -75,7 +77,7 @@ def traced(*tensors: Tensor) -> bool:
     """Whether these tensors are being traced rather than computed: torch.compile, or a torch.func
     transform (vmap, jvp, jacfwd/jacrev wrap their inputs). Traced code must avoid data-dependent
     control flow and out= ops."""
-    return torch.compiler.is_compiling() or any(torch._C._functorch.is_functorch_wrapped_tensor(t) for t in tensors)
+    return torch.compiler.is_compiling() or functorch_wrapped(*tensors)
 
 
 def _small_count(theta2: Tensor, small: Tensor) -> int | None:

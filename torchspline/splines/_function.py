@@ -28,6 +28,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from .._tracing import functorch_wrapped
+
 FORWARD_MODE_MESSAGE = (
     "forward-mode AD (torch.func.jvp / jacfwd, torch.autograd.forward_ad) does not go through the analytic "
     "backward of spline.evaluate; evaluate with backward='autograd' (plain torch ops, forward mode works), or "
@@ -66,7 +68,7 @@ class SplineEvaluate(torch.autograd.Function):
         start, t, *knots = ctx.saved_tensors
         need_u, need_knots = ctx.needs_input_grad[6], tuple(ctx.needs_input_grad[7:])
         none = (None,) * 6
-        if _wrapped(*grads, t, *knots):
+        if functorch_wrapped(*grads, t, *knots):
             # Cotangents from a torch.func transform (vmap(grad(f)), jacrev): one batched reverse call.
             present = tuple(g is not None for g in grads)
             given = tuple(g for g in grads if g is not None)
@@ -135,10 +137,6 @@ class SplineVJP(torch.autograd.Function):
         grads = tuple(mapped.output(g, d, value_dims if r == 0 else 1) for g, d, r in zip(grads, grad_dims, outputs))
         results = SplineVJP.apply(kernel, grid, need_u, need_knots, present, trailing, start, t, *knots, *grads)
         return results, tuple(0 if x.numel() else None for x in results)
-
-
-def _wrapped(*tensors: Tensor | None) -> bool:
-    return any(x is not None and torch._C._functorch.is_functorch_wrapped_tensor(x) for x in tensors)
 
 
 def _reverse(kernel, grid, tables, start: Tensor, t: Tensor, grads, need_u: bool, need_knots: tuple[bool, ...]):

@@ -32,6 +32,7 @@ import torch
 from torch import Tensor
 
 from .. import basis
+from .._tracing import functorch_wrapped
 
 MAX_ORDER = 16  # orders the operators accept (kMaxOrder in csrc/lie_kernel.h)
 GROUP_IDS = {"SO3": 0, "SE3": 1, "SO2": 2, "SE2": 3}
@@ -54,10 +55,6 @@ HOW_TO_BUILD = (
 _EMPTY = torch.empty(0, dtype=torch.long)
 
 
-def _wrapped(*tensors: Tensor | None) -> bool:
-    return any(t is not None and torch._C._functorch.is_functorch_wrapped_tensor(t) for t in tensors)
-
-
 def native_ok(x: Tensor, order: int) -> bool:
     """Whether the operators can take knots ``x`` at ``order`` without autograd recording them."""
     return (
@@ -66,7 +63,7 @@ def native_ok(x: Tensor, order: int) -> bool:
         and x.dtype in (torch.float32, torch.float64)
         and order <= MAX_ORDER
         and not (torch.is_grad_enabled() and x.requires_grad)
-        and not _wrapped(x)
+        and not functorch_wrapped(x)
         and not torch.compiler.is_compiling()
     )
 
@@ -134,7 +131,7 @@ class _NativeKernel:
         """Torch tables, tensors wrapped by torch.func or traced, or autograd recording through the kernel."""
         return (
             not _is_native(tables)
-            or _wrapped(*tensors)
+            or functorch_wrapped(*tensors)
             or torch.compiler.is_compiling()
             or (torch.is_grad_enabled() and any(x is not None and x.requires_grad for x in tensors))
         )

@@ -17,6 +17,7 @@ import torch
 from torch import Tensor
 
 from .. import _validation as V
+from .._tracing import functorch_wrapped
 
 
 class TimeGrid:
@@ -105,7 +106,7 @@ class TimeGrid:
             raise ValueError("query times t must have shape (M,) or (*B, M), got a 0-d tensor; use t.reshape(1)")
         if t.ndim > 1:
             V.broadcast_batch(batch_shape, tuple(t.shape[:-1]), "query times")
-        if not torch._C._functorch.is_functorch_wrapped_tensor(t):  # else: inside the transform (SplineEvaluate)
+        if not functorch_wrapped(t):  # else: inside the transform (SplineEvaluate)
             self.check_time_values(t)
         return t
 

@@ -24,7 +24,6 @@ The environment variable ``TORCHSPLINE_KERNELS`` sets the backend at import.
 
 from __future__ import annotations
 
-import functools
 import os
 import warnings
 from collections.abc import Sequence
@@ -32,6 +31,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 from torch import Tensor
 
+from .._tracing import constant_cache
 from . import _native
 
 if TYPE_CHECKING:
@@ -122,7 +122,7 @@ def torch_kernel(kind: SplineKind, order: int) -> SplineKernel:
     return _cached_kernel(kind, order, "torch")
 
 
-@functools.cache
+@constant_cache
 def _cached_kernel(kind: SplineKind, order: int, backend: str) -> SplineKernel:
     return kind.make_kernel(order, backend)
 

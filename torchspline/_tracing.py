@@ -1,0 +1,43 @@
+"""Small helpers for code that torch.compile (dynamo) and torch.func transforms trace.
+
+- :func:`functorch_wrapped` asks whether tensors are torch.func wrappers without calling the
+  pybind builtin under dynamo, which cannot trace it (and warns about it): there the answer is no.
+- :func:`constant_cache` is ``functools.cache`` for pure functions of hashable constants (an
+  order, a dtype, a kernel name). Dynamo ignores an lru_cache wrapper and traces the wrapped
+  function anyway, warning that this may be silently wrong; under dynamo this calls the plain
+  function directly, which is what dynamo would do, without the warning — and right, since the
+  result depends only on the constant arguments.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from typing import TypeVar
+
+import torch
+from torch import Tensor
+
+F = TypeVar("F", bound=Callable)
+
+
+def functorch_wrapped(*tensors: Tensor | None) -> bool:
+    """Whether any of ``tensors`` is wrapped by a torch.func transform (vmap, grad, jvp, …)."""
+    if torch.compiler.is_compiling():
+        return False
+    return any(t is not None and torch._C._functorch.is_functorch_wrapped_tensor(t) for t in tensors)
+
+
+def constant_cache(fn: F) -> F:
+    """``functools.cache(fn)``, bypassed while torch.compile traces (see the module docstring)."""
+    cached = functools.cache(fn)
+
+    @functools.wraps(fn)
+    def lookup(*args, **kwargs):
+        if torch.compiler.is_compiling():
+            return fn(*args, **kwargs)
+        return cached(*args, **kwargs)
+
+    lookup.cache_clear = cached.cache_clear  # type: ignore[attr-defined]
+    lookup.cache_info = cached.cache_info  # type: ignore[attr-defined]
+    return lookup  # type: ignore[return-value]
