@@ -160,3 +160,14 @@ INTERNAL = re.compile(r"DESIGN\.md|design note|\bpaper 00\d|\b00\d_[0-9a-f]{8}|\
 def test_pages_do_not_refer_to_internal_notes(page: Path):
     found = INTERNAL.findall(page.read_text(encoding="utf-8"))
     assert not found, f"{page.name} refers to internal notes: {found}"
+
+
+SPEED_FIGURE = re.compile(r"\d[\d.,–]*\s?(?:ns/query|ns per query|µs)")
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda page: page.relative_to(ROOT).as_posix())
+def test_speed_figures_are_stated_only_in_the_results(page: Path):
+    """Speed figures live in benchmarks/RESULTS.md (the one source, with command and date); a page
+    that copied one would drift from it (the small call once read 282 µs here and 2140 µs there)."""
+    found = SPEED_FIGURE.findall(page.read_text(encoding="utf-8"))
+    assert not found, f"{page.name} states speed figures {found}: link benchmarks/RESULTS.md instead"
