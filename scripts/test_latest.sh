@@ -24,16 +24,9 @@ TORCHSPLINE_VENV="$VENV" TORCHSPLINE_CONSTRAINTS="" bash "$ROOT/scripts/setup_en
 echo "test-latest: versions that differ from constraints.txt (< locked, > newest):" >&2
 diff <(grep -v '^#' "$ROOT/constraints.txt" | LC_ALL=C sort -f) "$VENV/freeze.txt" | grep '^[<>]' >&2 || echo "  none" >&2
 
-names_a_path() {
-    local arg
-    for arg in "$@"; do
-        [[ "$arg" != -* && -e "${arg%%::*}" ]] && return 0
-    done
-    return 1
-}
-names_a_path "$@" || set -- "$@" "$ROOT/tests"
 status=0
-PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}" "$VENV/bin/python" -m pytest --rootdir "$ROOT" -c "$ROOT/pyproject.toml" "$@" || status=$?
+# The suite as `bash run.sh test` runs it, in this venv as it is.
+TORCHSPLINE_VENV="$VENV" TORCHSPLINE_NO_SETUP=1 bash "$ROOT/run.sh" test "$@" || status=$?
 if [ "$lock" = 1 ]; then
     if [ "$status" != 0 ]; then
         echo "lock: the suite failed on the newest releases (exit $status); constraints.txt is unchanged" >&2
