@@ -15,8 +15,15 @@
 // and sums into a private window of the band covering the knots its share touches; the windows are
 // added to the band afterwards in thread order, so results are the same from run to run for a
 // given thread count.
+//
+// Bad input raises a RuntimeError naming the argument before anything is read or written: dtypes,
+// devices, shapes (k ≥ 1, D ≥ 1, k·D without overflow), every start in 0 … N − k (tested as
+// s ≤ N − k, which cannot overflow), the given columns, and no output overlapping another output
+// or an input (tests/reliability/test_native_bounds.py).
+#include <ATen/MemoryOverlap.h>
 #include <ATen/core/Tensor.h>
 #include <ATen/ops/zeros.h>
+#include <c10/util/safe_numerics.h>
 #include <torch/library.h>
 
 #include <algorithm>
@@ -38,6 +45,33 @@ void check_f64(const Tensor& x, int64_t dim, const char* name) {
   TORCH_CHECK(x.is_contiguous(), "torchspline normal_add: ", name, " must be contiguous");
 }
 
+void check_long_vector(const Tensor& x, const char* name) {
+  TORCH_CHECK(x.device().is_cpu() && x.scalar_type() == at::kLong && x.dim() == 1 && x.is_contiguous(), "torchspline normal_add: ", name,
+              " must be a contiguous CPU long vector, got ", x.scalar_type(), " ", x.sizes(), " on ", x.device());
+}
+
+// a · b of sizes (never negative here), or a RuntimeError naming the product.
+int64_t checked_mul(int64_t a, int64_t b, const char* what) {
+  int64_t out = 0;
+  TORCH_CHECK(!c10::mul_overflows(a, b, &out), "torchspline normal_add: ", what, " = ", a, " · ", b, " overflows int64");
+  return out;
+}
+
+// The outputs are written in place while the inputs are read: no output may share memory with
+// another output (the sums would be added twice, or into each other) or with an input (read after
+// it is written). Exact for contiguous tensors (ATen's overlap test of their storage ranges).
+void check_no_overlap(const Tensor* const* outputs, const char* const* output_names, int n_out, const Tensor* const* inputs,
+                      const char* const* input_names, int n_in) {
+  for (int i = 0; i < n_out; ++i) {
+    for (int j = i + 1; j < n_out; ++j)
+      TORCH_CHECK(at::get_overlap_status(*outputs[i], *outputs[j]) == at::MemOverlapStatus::No, "torchspline normal_add: the outputs ",
+                  output_names[i], " and ", output_names[j], " overlap in memory (each output must be a tensor of its own: clone() one)");
+    for (int j = 0; j < n_in; ++j)
+      TORCH_CHECK(at::get_overlap_status(*outputs[i], *inputs[j]) == at::MemOverlapStatus::No, "torchspline normal_add: the output ",
+                  output_names[i], " and the input ", input_names[j], " overlap in memory (clone() the input)");
+  }
+}
+
 // One participant's sums: a window of the band (and of B and g_knots) from knot `first`, and its
 // own C and g_extra.
 struct Window {
@@ -55,25 +89,55 @@ void normal_add(Tensor band, Tensor B, Tensor C, Tensor g_knots, Tensor g_extra,
   check_f64(J, 4, "J");
   check_f64(r, 2, "r");
   check_f64(W, 3, "W");
-  TORCH_CHECK(start.scalar_type() == at::kLong && start.dim() == 1 && start.is_contiguous(), "torchspline normal_add: start must be a contiguous long vector");
-  TORCH_CHECK(columns.scalar_type() == at::kLong && columns.dim() == 1 && columns.is_contiguous(), "torchspline normal_add: columns must be a contiguous long vector");
-  const int64_t M = J.size(0), k = J.size(1), m = J.size(2), D = J.size(3), kD = k * D;
+  check_long_vector(start, "start");
+  check_long_vector(columns, "columns");
+  const int64_t M = J.size(0), k = J.size(1), m = J.size(2), D = J.size(3);
+  TORCH_CHECK(k >= 1 && D >= 1, "torchspline normal_add: J must be (M, k, m, D) with the order k ≥ 1 and the tangent size D ≥ 1, got k = ", k,
+              ", D = ", D);
+  const int64_t kD = checked_mul(k, D, "J (M, k, m, D): k·D");
   const int64_t n = band.size(1), E = C.size(0);
-  TORCH_CHECK(band.size(0) == kD && n % D == 0, "torchspline normal_add: band must be (k·D, N·D) = (", kD, ", N·", D, ")");
+  TORCH_CHECK(band.size(0) == kD && n % D == 0, "torchspline normal_add: band must be (k·D, N·D) = (", kD, ", N·", D, "), got ", band.sizes());
   TORCH_CHECK(B.size(0) == n && B.size(1) == E && C.size(1) == E && g_knots.size(0) == n && g_extra.size(0) == E,
-              "torchspline normal_add: B, C, g_knots, g_extra do not match the band and E = ", E);
-  TORCH_CHECK(start.size(0) == M && r.size(0) == M && r.size(1) == m, "torchspline normal_add: start (M,) and r (M, m) must match J (M, k, m, D)");
-  TORCH_CHECK((W.size(0) == 1 || W.size(0) == M) && W.size(1) == m && W.size(2) == m, "torchspline normal_add: W must be (1 or M, m, m)");
+              "torchspline normal_add: B (N·D, E), C (E, E), g_knots (N·D,), g_extra (E,) must match the band's N·D = ", n, " and E = C.size(0) = ",
+              E, ", got B ", B.sizes(), ", C ", C.sizes(), ", g_knots ", g_knots.sizes(), ", g_extra ", g_extra.sizes());
+  TORCH_CHECK(start.size(0) == M && r.size(0) == M && r.size(1) == m, "torchspline normal_add: start (M,) and r (M, m) must match J (M, k, m, D) = ",
+              J.sizes(), ", got start ", start.sizes(), ", r ", r.sizes());
+  TORCH_CHECK((W.size(0) == 1 || W.size(0) == M) && W.size(1) == m && W.size(2) == m, "torchspline normal_add: W must be (1 or M, m, m) with M = ", M,
+              ", m = ", m, ", got ", W.sizes());
   const bool extra = E > 0 && Je.numel() > 0;
   if (extra) {
     check_f64(Je, 3, "Je");
-    TORCH_CHECK(Je.size(0) == M && Je.size(1) == m && Je.size(2) == E, "torchspline normal_add: Je must be (M, m, E)");
+    TORCH_CHECK(Je.size(0) == M && Je.size(1) == m && Je.size(2) == E, "torchspline normal_add: Je must be (M, m, E) = (", M, ", ", m, ", ", E,
+                "), got ", Je.sizes());
   }
+  {
+    const Tensor* outputs[] = {&band, &B, &C, &g_knots, &g_extra};
+    const char* output_names[] = {"band", "B", "C", "g_knots", "g_extra"};
+    const Tensor* inputs[] = {&start, &J, &r, &W, &columns, &Je};  // Je last: read only with extra parameters
+    const char* input_names[] = {"start", "J", "r", "W", "columns", "Je"};
+    check_no_overlap(outputs, output_names, 5, inputs, input_names, extra ? 6 : 5);
+  }
+  const int64_t N = n / D;
+  const int64_t* s = start.data_ptr<int64_t>();
+  // Overflow-safe: N - k (not s + k, which wraps for a start near INT64_MAX), after N ≥ k.
+  TORCH_CHECK(M == 0 || N >= k, "torchspline normal_add: the band has N = ", N, " knots, fewer than the order k = ", k,
+              ": no residual fits");
+  for (int64_t i = 0; i < M; ++i)
+    TORCH_CHECK(s[i] >= 0 && s[i] <= N - k, "torchspline normal_add: residual ", i, " starts at knot ", s[i], ", outside 0 … ", N - k);
+  const int64_t* given = columns.data_ptr<int64_t>();
+  for (int64_t a = 0; a < columns.size(0); ++a)
+    TORCH_CHECK(given[a] >= 0 && given[a] < kD && (a == 0 || given[a] > given[a - 1]),
+                "torchspline normal_add: columns must be increasing in [0, k·D) = [0, ", kD, "), entry ", a, " is ", given[a]);
+  if (M == 0 || m == 0) return;  // nothing to add (and no J entries to scan)
+  // Every size product below is at most one of the tensors' sizes (validated above, M ≥ 1): the
+  // local nc·m ≤ k·D·m ≤ J.numel(), nc·nc ≤ kD·kD ≤ band.numel() (N·D ≥ k·D), nc·E ≤ B.numel(),
+  // and the windows' kD·(knots·D) ≤ band.numel(), (knots·D)·E ≤ B.numel(), as a window's knots ≤ N
+  // once the starts are in range.
+
   // The active columns: given, or (columns empty) those with a nonzero entry in some residual —
   // a scan that stops at the first nonzero, so it reads the structurally zero columns only.
   std::vector<int64_t> active;
   if (columns.numel()) {
-    const int64_t* given = columns.data_ptr<int64_t>();
     active.assign(given, given + columns.size(0));
   } else {
     const double* Jq = J.data_ptr<double>();
@@ -87,13 +151,7 @@ void normal_add(Tensor band, Tensor B, Tensor C, Tensor g_knots, Tensor g_extra,
   }
   const int64_t nc = static_cast<int64_t>(active.size());
   const int64_t* col = active.data();
-  for (int64_t a = 0; a < nc; ++a)
-    TORCH_CHECK(col[a] >= 0 && col[a] < kD && (a == 0 || col[a] > col[a - 1]), "torchspline normal_add: columns must be increasing in [0, k·D)");
-  const int64_t N = n / D;
-  const int64_t* s = start.data_ptr<int64_t>();
-  for (int64_t i = 0; i < M; ++i)
-    TORCH_CHECK(s[i] >= 0 && s[i] + k <= N, "torchspline normal_add: residual ", i, " starts at knot ", s[i], ", outside 0 … ", N - k);
-  if (M == 0 || nc == 0) return;
+  if (nc == 0) return;
 
   const double* Jp = J.data_ptr<double>();
   const double* Jep = extra ? Je.data_ptr<double>() : nullptr;

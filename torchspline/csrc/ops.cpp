@@ -12,16 +12,29 @@
 // The exception is a backward whose queries of one trajectory are spread over the threads: there
 // each thread sums a fixed share into its own accumulator, so that results are bit-identical from
 // run to run. Small calls (below one block) run on the calling thread with no region at all.
+//
+// Bad input raises a RuntimeError naming the argument, before any query runs: devices, dtypes and
+// shapes of every tensor (the pullback's (Bk, N-1, D, D) included), `batch` tied to the tensors
+// (check_queries), batch · M · per checked for overflow, segment indices in range. A raw call that
+// autograd would record is refused (refuse_recorded_calls). The fake (Meta) kernels in
+// splines/_native.py check devices and dtypes the same way. Regressions:
+// tests/reliability/test_native_bounds.py.
 #include <ATen/Parallel.h>
 #include <ATen/core/Tensor.h>
+#include <ATen/core/dispatch/Dispatcher.h>
+#include <ATen/core/stack.h>
 #include <ATen/ops/empty.h>
 #include <ATen/ops/zeros.h>
 #include <Python.h>
+#include <c10/core/DispatchKeySet.h>
+#include <c10/core/GradMode.h>
+#include <c10/util/safe_numerics.h>
 #include <torch/library.h>
 
 #include <algorithm>
 #include <atomic>
 #include <optional>
+#include <string>
 #include <vector>
 
 #include "groups.h"
@@ -38,6 +51,13 @@ constexpr int64_t kBlock = 256;  // queries per block of work
 
 enum GroupId : int64_t { kSO3 = 0, kSE3 = 1, kSO2 = 2, kSE2 = 3 };
 
+// a · b, or a RuntimeError naming the product (sizes of the arguments, so never negative here).
+int64_t checked_mul(int64_t a, int64_t b, const char* what) {
+  int64_t out = 0;
+  TORCH_CHECK(!c10::mul_overflows(a, b, &out), "torchspline native kernels: ", what, " = ", a, " · ", b, " overflows int64");
+  return out;
+}
+
 // Which knot / time batch entry output batch entry b uses.
 struct BatchMap {
   const int64_t* map = nullptr;
@@ -46,24 +66,28 @@ struct BatchMap {
   bool identity(int64_t batch) const { return map == nullptr && size == batch; }
 };
 
-BatchMap batch_map(const Tensor& map, int64_t size, int64_t batch, const char* what) {
+// `name`: the map argument (knot_batch, time_batch); `side`: where its batch size comes from.
+BatchMap batch_map(const Tensor& map, int64_t size, int64_t batch, const char* name, const char* what, const char* side) {
   BatchMap m;
   m.size = size;
   if (map.numel()) {
-    TORCH_CHECK(map.scalar_type() == at::kLong && map.dim() == 1 && map.size(0) == batch && map.is_contiguous(),
-                "torchspline: ", what, " map must be a contiguous long tensor of length ", batch);
+    TORCH_CHECK(map.device().is_cpu() && map.scalar_type() == at::kLong && map.dim() == 1 && map.size(0) == batch && map.is_contiguous(),
+                "torchspline native kernels: the ", name, " map must be a contiguous CPU long tensor of length batch = ", batch,
+                ", got ", map.scalar_type(), " ", map.sizes(), " on ", map.device());
     m.map = map.data_ptr<int64_t>();
     for (int64_t b = 0; b < batch; ++b)
-      TORCH_CHECK(m.map[b] >= 0 && m.map[b] < size, "torchspline: ", what, " map entry out of range");
+      TORCH_CHECK(m.map[b] >= 0 && m.map[b] < size, "torchspline native kernels: ", name, " map entry out of range: entry ", b,
+                  " is ", m.map[b], ", outside [0, ", size, ") (", side, ")");
   } else {
-    TORCH_CHECK(size == 1 || size == batch, "torchspline: ", what, " batch ", size, " does not match the output batch ", batch);
+    TORCH_CHECK(size == 1 || size == batch, "torchspline native kernels: ", what, " batch ", size, " (", side,
+                ") does not match the output batch ", batch, " (without a ", name, " map it must be 1 or batch)");
   }
   return m;
 }
 
 struct Queries {
   const int64_t* start;
-  int64_t M, batch;
+  int64_t M, batch, total;  // total = batch · M queries
   BatchMap knots, times;
 };
 
@@ -72,18 +96,30 @@ void check_cpu_float(const Tensor& x, at::ScalarType dtype, const char* name) {
   TORCH_CHECK(x.scalar_type() == dtype, "torchspline native kernels: ", name, " must be ", dtype, ", got ", x.scalar_type());
 }
 
+// batch is tied to the tensors: with a map, the map's length; without maps, the knot batch or the
+// time batch (each 1 or batch, so the larger of the two but for an empty batch); and batch · M
+// fits in int64. An unbacked batch would otherwise run batch · M queries over one knot and time
+// entry (a hang), or wrap the cotangent size checks around.
 Queries check_queries(const Tensor& start, const Tensor& u, int64_t knot_batch, int64_t batch, const Tensor& knot_map,
-                      const Tensor& time_map) {
+                      const Tensor& time_map, const char* knots_name) {
   TORCH_CHECK(start.dim() == 2 && start.scalar_type() == at::kLong && start.is_contiguous() && start.device().is_cpu(),
-              "torchspline native kernels: start must be a contiguous CPU long tensor (Bq, M)");
-  TORCH_CHECK(u.sizes() == start.sizes() && u.is_contiguous(), "torchspline native kernels: u must be contiguous, shaped like start");
-  TORCH_CHECK(batch >= 0, "torchspline native kernels: negative batch");
+              "torchspline native kernels: start must be a contiguous CPU long tensor (Bq, M), got ", start.scalar_type(), " ",
+              start.sizes(), " on ", start.device());
+  TORCH_CHECK(u.sizes() == start.sizes() && u.is_contiguous(), "torchspline native kernels: u must be contiguous, shaped like start ",
+              start.sizes(), ", got ", u.sizes());
+  TORCH_CHECK(batch >= 0, "torchspline native kernels: negative batch ", batch);
+  const std::string knot_side = std::string(knots_name) + ".size(0)";
   Queries q;
   q.start = start.data_ptr<int64_t>();
   q.M = start.size(1);
   q.batch = batch;
-  q.knots = batch_map(knot_map, knot_batch, batch, "knot batch");
-  q.times = batch_map(time_map, start.size(0), batch, "time batch");
+  q.knots = batch_map(knot_map, knot_batch, batch, "knot_batch", "knot", knot_side.c_str());
+  q.times = batch_map(time_map, start.size(0), batch, "time_batch", "time", "start.size(0)");
+  if (!knot_map.numel() && !time_map.numel())
+    TORCH_CHECK(batch == knot_batch || batch == start.size(0), "torchspline native kernels: batch ", batch, " is neither the knot batch ",
+                knot_batch, " (", knot_side, ") nor the time batch ", start.size(0),
+                " (start.size(0)); without knot_batch / time_batch maps batch must be the larger of the two");
+  q.total = checked_mul(batch, q.M, "batch · M");
   return q;
 }
 
@@ -108,12 +144,16 @@ struct CallShape {
 };
 
 CallShape check_call(int64_t knot_batch, int64_t N, const Tensor& start, const Tensor& u, const Tensor& coefficients,
-                     int64_t rows, at::ScalarType dtype, int64_t batch, const Tensor& knot_map, const Tensor& time_map) {
+                     int64_t rows, at::ScalarType dtype, int64_t batch, const Tensor& knot_map, const Tensor& time_map,
+                     const char* knots_name) {
   check_cpu_float(u, dtype, "u");
   const int k = check_order(coefficients, rows, dtype);
   TORCH_CHECK(N >= k, "torchspline native kernels: ", N, " knots, order ", k);
-  return {k, check_queries(start, u, knot_batch, batch, knot_map, time_map), N - k};
+  return {k, check_queries(start, u, knot_batch, batch, knot_map, time_map, knots_name), N - k};
 }
+
+// The number of entries a cotangent of `per` entries per query must have: batch · M · per.
+int64_t cotangent_numel(const Queries& q, int64_t per) { return checked_mul(q.total, per, "batch · M · (entries per query)"); }
 
 // The segment index of query (b, m), or -1 (counted in `bad`) outside [0, N - k].
 inline int64_t segment(const Queries& q, int64_t b, int64_t m, int64_t last, std::atomic<int64_t>& bad) {
@@ -127,6 +167,24 @@ inline int64_t segment(const Queries& q, int64_t b, int64_t m, int64_t last, std
 
 void check_segments(const std::atomic<int64_t>& bad, int64_t last) {
   TORCH_CHECK(bad.load() == 0, "torchspline native kernels: ", bad.load(), " segment indices outside [0, ", last, "]");
+}
+
+// For calls whose queries have no output entries (points (Bk, N, 0)): the segment indices of the
+// time rows that some output batch entry reads, checked once each — start.numel() entries at most,
+// never batch · M queries (an R^0 knot batch takes no memory, so batch can be any size).
+void check_segments_only(const Queries& q, int64_t rows, int64_t last) {
+  if (q.M == 0) return;  // (then rows ≤ start.numel())
+  std::vector<char> used(static_cast<size_t>(rows), q.batch > 0 && q.times.map == nullptr);
+  if (q.times.map)
+    for (int64_t b = 0; b < q.batch; ++b) used[q.times.map[b]] = 1;
+  int64_t bad = 0;
+  for (int64_t row = 0; row < rows; ++row)
+    if (used[row])
+      for (int64_t m = 0; m < q.M; ++m) {
+        const int64_t s = q.start[row * q.M + m];
+        bad += s < 0 || s > last;
+      }
+  TORCH_CHECK(bad == 0, "torchspline native kernels: ", bad, " segment indices outside [0, ", last, "]");
 }
 
 Tensor optional_contiguous(const std::optional<Tensor>& g, at::ScalarType dtype, const char* name) {
@@ -146,11 +204,13 @@ LieInputs check_lie(const Tensor& knots, const Tensor& differences, at::ScalarTy
   check_cpu_float(knots, dtype, "knots");
   check_cpu_float(differences, dtype, "differences");
   TORCH_CHECK(knots.dim() == 4 && knots.size(2) == G::N && knots.size(3) == G::N && knots.is_contiguous(),
-              "torchspline native kernels: knots must be contiguous (Bk, N, ", G::N, ", ", G::N, ")");
+              "torchspline native kernels: knots must be contiguous (Bk, N, ", G::N, ", ", G::N, "), got ", knots.sizes(),
+              knots.is_contiguous() ? "" : " (not contiguous)");
   const int64_t Bk = knots.size(0), N = knots.size(1);
   TORCH_CHECK(differences.dim() == 3 && differences.size(0) == Bk && differences.size(1) == N - 1 && differences.size(2) == G::D &&
                   differences.is_contiguous(),
-              "torchspline native kernels: differences must be contiguous (Bk, N-1, ", G::D, ")");
+              "torchspline native kernels: differences must be contiguous (Bk, N-1, ", G::D, ") = (", Bk, ", ", N - 1, ", ", G::D,
+              "), got ", differences.sizes(), differences.is_contiguous() ? "" : " (not contiguous)");
   return {knots, differences, Bk, N};
 }
 
@@ -185,7 +245,7 @@ std::vector<Tensor> lie_forward_impl(const Tensor& knots, const Tensor& differen
   const auto dtype = knots.scalar_type();
   auto in = check_lie<G>(knots, differences, dtype);
   TORCH_CHECK(R >= 0 && R <= 3, "torchspline native kernels: derivatives must be 0..3");
-  const auto [k, q, last] = check_call(in.knot_batch, in.N, start, u, coefficients, R + 1, dtype, batch, knot_map, time_map);
+  const auto [k, q, last] = check_call(in.knot_batch, in.N, start, u, coefficients, R + 1, dtype, batch, knot_map, time_map, "knots");
   const int64_t M = q.M;
   std::vector<Tensor> outputs;
   outputs.push_back(at::empty({batch, M, n, n}, knots.options()));
@@ -197,7 +257,7 @@ std::vector<Tensor> lie_forward_impl(const Tensor& knots, const Tensor& differen
   T* value = outputs[0].data_ptr<T>();
   T* deriv[4] = {nullptr, nullptr, nullptr, nullptr};
   for (int64_t r = 1; r <= R; ++r) deriv[r] = outputs[r].data_ptr<T>();
-  const int64_t total = batch * M, blocks = (total + kBlock - 1) / kBlock;
+  const int64_t total = q.total, blocks = (total + kBlock - 1) / kBlock;
   std::atomic<int64_t> bad{0};
   const LieWindows<G, T> windows{q, X, dd, uu, coef, k, in.N, last, bad};
   run_blocks(blocks, [&](int64_t, int64_t block) {
@@ -230,7 +290,7 @@ std::tuple<Tensor, Tensor> lie_backward_impl(const Tensor& knots, const Tensor& 
   const auto dtype = knots.scalar_type();
   auto in = check_lie<G>(knots, differences, dtype);
   TORCH_CHECK(top >= 0 && top <= 3, "torchspline native kernels: top must be 0..3");
-  const auto [k, q, last] = check_call(in.knot_batch, in.N, start, u, coefficients, top + 2, dtype, batch, knot_map, time_map);
+  const auto [k, q, last] = check_call(in.knot_batch, in.N, start, u, coefficients, top + 2, dtype, batch, knot_map, time_map, "knots");
   const int64_t M = q.M, N = in.N, Bk = in.knot_batch;
   Tensor g[4] = {optional_contiguous(grad_value, dtype, "grad_value"), optional_contiguous(grad_velocity, dtype, "grad_velocity"),
                  optional_contiguous(grad_acceleration, dtype, "grad_acceleration"), optional_contiguous(grad_jerk, dtype, "grad_jerk")};
@@ -240,9 +300,10 @@ std::tuple<Tensor, Tensor> lie_backward_impl(const Tensor& knots, const Tensor& 
     has[r] = g[r].defined() && r <= top;
     gp[r] = has[r] ? g[r].data_ptr<T>() : nullptr;
     if (has[r]) {
-      const int64_t per = r == 0 ? n * n : D;
-      TORCH_CHECK(g[r].numel() == batch * M * per, "torchspline native kernels: cotangent ", r, " has ", g[r].numel(),
-                  " entries, expected ", batch * M * per);
+      static const char* names[4] = {"grad_value", "grad_velocity", "grad_acceleration", "grad_jerk"};
+      const int64_t expected = cotangent_numel(q, r == 0 ? n * n : D);
+      TORCH_CHECK(g[r].numel() == expected, "torchspline native kernels: cotangent ", r, " (", names[r], ") has ", g[r].numel(),
+                  " entries, expected batch · M · ", (r == 0 ? n * n : D), " = ", expected);
     }
   }
   Tensor grad_u = need_u ? at::empty({batch, M}, knots.options()) : at::empty({0}, knots.options());
@@ -251,7 +312,7 @@ std::tuple<Tensor, Tensor> lie_backward_impl(const Tensor& knots, const Tensor& 
   const T* dd = differences.data_ptr<T>();
   const T* uu = u.data_ptr<T>();
   const T* coef = coefficients.data_ptr<T>();
-  const int64_t total = batch * M;
+  const int64_t total = q.total;
   const int64_t per_knot_batch = (N - 1) * D + N * D;  // accumulators: differences, then first knots
   // Whole trajectories per block when there are many (no two blocks share knots), else query blocks
   // with one accumulator per participant, summed afterwards.
@@ -350,10 +411,12 @@ std::vector<Tensor> lie_jacobians_impl(const Tensor& knots, const Tensor& differ
   auto in = check_lie<G>(knots, differences, dtype);
   check_cpu_float(pullback, dtype, "pullback");
   TORCH_CHECK(R >= 0 && R <= 3, "torchspline native kernels: derivatives must be 0..3");
-  const auto [k, q, last] = check_call(in.knot_batch, in.N, start, u, coefficients, R + 1, dtype, batch, knot_map, time_map);
+  const auto [k, q, last] = check_call(in.knot_batch, in.N, start, u, coefficients, R + 1, dtype, batch, knot_map, time_map, "knots");
   const int64_t N = in.N, M = q.M;
-  TORCH_CHECK(pullback.dim() == 4 && pullback.size(0) == in.knot_batch && pullback.size(1) == N - 1 && pullback.is_contiguous(),
-              "torchspline native kernels: pullback must be contiguous (Bk, N-1, D, D)");
+  TORCH_CHECK(pullback.dim() == 4 && pullback.size(0) == in.knot_batch && pullback.size(1) == N - 1 && pullback.size(2) == D &&
+                  pullback.size(3) == D && pullback.is_contiguous(),
+              "torchspline native kernels: pullback must be contiguous (Bk, N-1, D, D) = (", in.knot_batch, ", ", N - 1, ", ", D, ", ",
+              D, "), got ", pullback.sizes(), pullback.is_contiguous() ? "" : " (not contiguous)");
   std::vector<Tensor> blocks_out;
   std::vector<T*> out;
   for (int64_t r = 0; r <= R; ++r) {
@@ -365,7 +428,7 @@ std::vector<Tensor> lie_jacobians_impl(const Tensor& knots, const Tensor& differ
   const T* K = pullback.data_ptr<T>();
   const T* uu = u.data_ptr<T>();
   const T* coef = coefficients.data_ptr<T>();
-  const int64_t total = batch * M, nblocks = (total + kBlock - 1) / kBlock;
+  const int64_t total = q.total, nblocks = (total + kBlock - 1) / kBlock;
   std::atomic<int64_t> bad{0};
   const LieWindows<G, T> windows{q, X, dd, uu, coef, k, N, last, bad};
   run_blocks(nblocks, [&](int64_t, int64_t block) {
@@ -469,7 +532,7 @@ std::vector<Tensor> rd_forward_impl(const Tensor& points, const Tensor& start, c
   TORCH_CHECK(points.dim() == 3 && points.is_contiguous(), "torchspline native kernels: points must be contiguous (Bk, N, d)");
   TORCH_CHECK(R >= 0 && R <= 3, "torchspline native kernels: derivatives must be 0..3");
   const int64_t N = points.size(1), dim = points.size(2);
-  const auto [k, q, last] = check_call(points.size(0), N, start, u, coefficients, R + 1, dtype, batch, knot_map, time_map);
+  const auto [k, q, last] = check_call(points.size(0), N, start, u, coefficients, R + 1, dtype, batch, knot_map, time_map, "points");
   const int64_t M = q.M;
   std::vector<Tensor> outputs;
   std::vector<T*> out;
@@ -477,10 +540,14 @@ std::vector<Tensor> rd_forward_impl(const Tensor& points, const Tensor& start, c
     outputs.push_back(at::empty({batch, M, dim}, points.options()));
     out.push_back(outputs.back().template data_ptr<T>());
   }
+  if (dim == 0) {  // nothing to blend: check the segments only (see check_segments_only)
+    check_segments_only(q, start.size(0), last);
+    return outputs;
+  }
   const T* P = points.data_ptr<T>();
   const T* uu = u.data_ptr<T>();
   const T* coef = coefficients.data_ptr<T>();
-  const int64_t total = batch * M, blocks = (total + kBlock - 1) / kBlock;
+  const int64_t total = q.total, blocks = (total + kBlock - 1) / kBlock;
   std::atomic<int64_t> bad{0};
   run_blocks(blocks, [&](int64_t, int64_t block) {
     Weights<T> w;
@@ -514,22 +581,30 @@ std::tuple<Tensor, Tensor> rd_backward_impl(const Tensor& points, const Tensor& 
   TORCH_CHECK(top >= 0 && top <= 3 && static_cast<int64_t>(grads.size()) >= top + 1,
               "torchspline native kernels: top must be 0..3 with a cotangent slot for each output");
   const int64_t N = points.size(1), dim = points.size(2), Bk = points.size(0);
-  const auto [k, q, last] = check_call(Bk, N, start, u, coefficients, top + 2, dtype, batch, knot_map, time_map);
+  const auto [k, q, last] = check_call(Bk, N, start, u, coefficients, top + 2, dtype, batch, knot_map, time_map, "points");
   const int64_t M = q.M;
   std::vector<Tensor> g;
   std::vector<const T*> gp;
+  const int64_t expected = cotangent_numel(q, dim);
   for (int64_t r = 0; r <= top; ++r) {
-    g.push_back(optional_contiguous(grads[r], dtype, "grad"));
+    const std::string name = "grads[" + std::to_string(r) + "]";
+    g.push_back(optional_contiguous(grads[r], dtype, name.c_str()));
     if (g.back().defined())
-      TORCH_CHECK(g.back().numel() == batch * M * dim, "torchspline native kernels: cotangent ", r, " has the wrong size");
+      TORCH_CHECK(g.back().numel() == expected, "torchspline native kernels: cotangent ", r, " (", name, ") has ", g.back().numel(),
+                  " entries, expected batch · M · d = ", batch, " · ", M, " · ", dim, " = ", expected);
     gp.push_back(g.back().defined() ? g.back().template data_ptr<T>() : nullptr);
+  }
+  if (dim == 0) {  // no cotangent entries: zero gradients; check the segments only (see check_segments_only)
+    check_segments_only(q, start.size(0), last);
+    return {need_knots ? at::zeros({Bk, N, 0}, points.options()) : at::empty({0}, points.options()),
+            need_u ? at::zeros({batch, M}, points.options()) : at::empty({0}, points.options())};
   }
   Tensor grad_u = need_u ? at::empty({batch, M}, points.options()) : at::empty({0}, points.options());
   T* gu = need_u ? grad_u.data_ptr<T>() : nullptr;
   const T* P = points.data_ptr<T>();
   const T* uu = u.data_ptr<T>();
   const T* coef = coefficients.data_ptr<T>();
-  const int64_t total = batch * M;
+  const int64_t total = q.total;
   const bool by_trajectory = q.knots.identity(batch) && batch >= 8 * at::get_num_threads();
   const int64_t blocks = by_trajectory ? batch : (total + kBlock - 1) / kBlock;
   const int64_t copies = (!need_knots || by_trajectory) ? 1 : participants_for(blocks);
@@ -597,6 +672,29 @@ std::tuple<Tensor, Tensor> rd_backward(const Tensor& points, const Tensor& start
   return rd_backward_impl<float>(points, start, u, coefficients, top, grads, need_u, need_knots, batch, knot_map, time_map);
 }
 
+// The Autograd kernel of every torchspline operator: the operators have no derivative of their own
+// (the spline's autograd.Function differentiates them, calling them with grad mode off), so a call
+// that autograd would record — grad mode on and a tensor argument that requires grad — raises,
+// instead of returning outputs whose gradients come back as None with only a warning. Any other
+// call goes on to the CPU (or Meta) kernel, as torch's own not-implemented fallback would.
+void refuse_recorded_calls(const c10::OperatorHandle& op, c10::DispatchKeySet keys, torch::jit::Stack* stack) {
+  if (c10::GradMode::is_enabled()) {
+    const auto& arguments = op.schema().arguments();
+    const auto values = torch::jit::last(*stack, arguments.size());
+    auto requires_grad = [](const c10::IValue& v) { return v.isTensor() && v.toTensor().defined() && v.toTensor().requires_grad(); };
+    for (size_t i = 0; i < arguments.size(); ++i) {
+      bool any = requires_grad(values[i]);
+      if (values[i].isList())
+        for (const c10::IValue& entry : values[i].toListRef()) any = any || requires_grad(entry);
+      TORCH_CHECK(!any, op.schema().name(), ": ", arguments[i].name(),
+                  " requires grad, but the native operators have no derivative of their own (autograd would return None "
+                  "gradients): call them under torch.no_grad() or on detached tensors; the spline classes differentiate "
+                  "them (ts.set_kernels(\"native\"))");
+    }
+  }
+  op.redispatchBoxed(keys & c10::after_autograd_keyset, stack);
+}
+
 }  // namespace
 
 TORCH_LIBRARY(torchspline, m) {
@@ -624,6 +722,12 @@ TORCH_LIBRARY_IMPL(torchspline, CPU, m) {
   m.impl("lie_jacobians", &lie_jacobians);
   m.impl("rd_forward", &rd_forward);
   m.impl("rd_backward", &rd_backward);
+}
+
+// normal_add is defined in normal_equations.cpp; its Autograd kernel is registered here with the others.
+TORCH_LIBRARY_IMPL(torchspline, Autograd, m) {
+  for (const char* name : {"lie_forward", "lie_backward", "lie_jacobians", "rd_forward", "rd_backward", "normal_add"})
+    m.impl(name, torch::CppFunction::makeFromBoxedFunction<&refuse_recorded_calls>());
 }
 
 }  // namespace native

@@ -20,12 +20,27 @@ path forms each residual's dense kD × kD block and scatters it with ``index_add
 
 from __future__ import annotations
 
+import operator
+
 import numpy as np
 import scipy.linalg
 import torch
 from torch import Tensor
 
 from ..splines import _native, kernels
+
+
+def _size(value, name: str, minimum: int) -> int:
+    """A size argument as an int ≥ minimum (ValueError otherwise; TypeError for a non-integer)."""
+    if isinstance(value, bool):
+        raise TypeError(f"{name} must be an integer, got {value!r}")
+    try:
+        value = operator.index(value)
+    except TypeError:
+        raise TypeError(f"{name} must be an integer, got {value!r}") from None
+    if value < minimum:
+        raise ValueError(f"{name} must be at least {minimum}, got {value}")
+    return value
 
 
 class NotPositiveDefinite(RuntimeError):
@@ -36,10 +51,15 @@ class BandedNormalEquations:
     """Accumulates Jᵀ W J and Jᵀ W r from residual blocks, then solves (H + λ·diag) h = −g.
 
     Args:
-        num_knots: N. knot_dim: D (the knot tangent size). order: k. num_extra: E.
+        num_knots: N ≥ 1. knot_dim: D ≥ 1 (the knot tangent size). order: k ≥ 1. num_extra: E ≥ 0.
+        Other values raise ValueError (a non-integer: TypeError).
     """
 
     def __init__(self, num_knots: int, knot_dim: int, order: int, num_extra: int, dtype: torch.dtype = torch.float64) -> None:
+        num_knots, knot_dim, order = (
+            _size(v, name, 1) for v, name in ((num_knots, "num_knots"), (knot_dim, "knot_dim"), (order, "order"))
+        )
+        num_extra = _size(num_extra, "num_extra", 0)
         self.N, self.D, self.k, self.E = num_knots, knot_dim, order, num_extra
         n, w = num_knots * knot_dim, order * knot_dim
         self.band = torch.zeros(w, n, dtype=dtype)
@@ -62,12 +82,17 @@ class BandedNormalEquations:
         extra_jacobian: (M, m, E) or None.
         """
         dtype = self.band.dtype
+        if knot_jacobian.ndim != 4:
+            raise ValueError(f"knot_jacobian must be (M, k = {self.k}, m, D = {self.D}), got {tuple(knot_jacobian.shape)}")
         M, k, m, D = knot_jacobian.shape
         if M == 0:  # e.g. a block whose rows were all dropped as non-finite
             return
+        if (k, D) != (self.k, self.D):
+            raise ValueError(f"knot_jacobian must be (M, k = {self.k}, m, D = {self.D}), got {tuple(knot_jacobian.shape)}")
         if self._native(knot_jacobian):
             self._add_native(start, knot_jacobian, residual, weight, extra_jacobian)
             return
+        self._check_start(start)
         J = knot_jacobian.to(dtype).permute(0, 2, 1, 3).reshape(M, m, k * D)  # columns: knot-major
         Jt = J.transpose(1, 2).contiguous()  # batched matmul is ~50x slower on the transposed view
         W = weight.to(dtype)
@@ -84,6 +109,19 @@ class BandedNormalEquations:
             self.B.index_add_(0, cols, (WJ.transpose(1, 2) @ Je).reshape(-1, self.E))
             self.C += torch.einsum("mae,maf->ef", Je, W @ Je)
             self.g_extra += torch.einsum("mae,ma->e", Je, Wr)
+
+    def _check_start(self, start: Tensor) -> None:
+        """The torch path's bounds test (the native operator makes the same one, with the same
+        message): every residual's window of k knots inside 0 … N − 1."""
+        s = start.to(torch.long).reshape(-1)
+        last = self.N - self.k  # never s + k, which would wrap for a start near INT64_MAX
+        bad = (s < 0) | (s > last)
+        if bool(bad.any()):
+            i = int(bad.nonzero()[0, 0])
+            raise RuntimeError(
+                f"BandedNormalEquations.add: residual {i} starts at knot {int(s[i])}, outside 0 … {last} "
+                f"(N = {self.N} knots, order k = {self.k})"
+            )
 
     def _native(self, knot_jacobian: Tensor) -> bool:
         return (

@@ -15,6 +15,13 @@ these operators and keep the kind's torch kernel beside them for what the operat
   (``create_graph=True``), ``method="product"``/``backward="autograd"``, ``evaluate_segments``;
 - tensors wrapped by ``torch.func`` transforms inside the kernel (e.g. the cotangents of ``jacrev``).
 
+The operators themselves have no derivative: the spline's autograd.Function (``._function``)
+differentiates them, calling them with grad mode off. A raw call of ``torch.ops.torchspline.*``
+that autograd would record (grad mode on, a tensor argument that requires grad) raises a
+RuntimeError naming the argument (the operators' Autograd kernel, csrc/ops.cpp) rather than
+returning outputs whose gradients would silently be None; there are no Python wrappers of the raw
+operators besides the kernel classes here, which route such calls to the torch kernels.
+
 The per-knot tables (knot differences d_m = Log(X_m⁻¹ X_{m+1}) and, for the Jacobian blocks,
 K_m = J_r⁻¹(d_m) Adj_{X_{m+1}⁻¹}) are computed once per call with torch ops and reused while the
 knots are unchanged. Without a compiler the package imports fine and
@@ -258,16 +265,54 @@ class NativeRdKernel(_NativeKernel):
 
 
 # ---- fake (meta) implementations: shapes only, so torch.compile and FakeTensor tracing see the ops --
+# The dispatcher picks the Meta kernel (these functions) as soon as one tensor argument is a meta
+# tensor, so each one first checks what the real kernel requires of the tensors' devices and dtypes:
+# without that, a meta tensor mixed with CPU tensors would return ``knots.new_empty`` — CPU memory
+# never written — as a result.
+def _check_fake(op: str, reference: str, tensors: dict[str, Any], floats: tuple[str, ...], longs: tuple[str, ...]) -> None:
+    """Every tensor in ``tensors`` (None: an absent optional) on the device of ``tensors[reference]``;
+    ``floats`` in its dtype (float32 or float64), ``longs`` int64 (the maps only when not empty, as
+    the real kernels ignore an empty map)."""
+    ref = tensors[reference]
+    device, dtype = ref.device, ref.dtype
+    for name, x in tensors.items():
+        if x is not None and x.device != device:
+            raise RuntimeError(
+                f"torchspline::{op}: {name} is on {x.device}, but {reference} is on {device} "
+                "(every tensor argument must be on the device of the knots)"
+            )
+    if dtype not in (torch.float32, torch.float64):
+        raise RuntimeError(f"torchspline::{op}: {reference} must be float32 or float64, got {dtype}")
+    for name in floats:
+        x = tensors[name]
+        if x is not None and x.dtype != dtype:
+            raise RuntimeError(f"torchspline::{op}: {name} must be {dtype} like {reference}, got {x.dtype}")
+    for name in longs:
+        x = tensors[name]
+        if x.dtype != torch.long and (name == "start" or x.numel() != 0):
+            raise RuntimeError(f"torchspline::{op}: {name} must be a long (int64) tensor, got {x.dtype}")
+
+
+_MAPS = ("start", "knot_batch", "time_batch")
+
 if AVAILABLE:
 
     @torch.library.register_fake("torchspline::lie_forward")
     def _lie_forward_fake(group, knots, differences, start, u, coefficients, derivatives, batch, knot_batch, time_batch):
+        tensors = dict(knots=knots, differences=differences, start=start, u=u, coefficients=coefficients,
+                       knot_batch=knot_batch, time_batch=time_batch)  # fmt: skip
+        _check_fake("lie_forward", "knots", tensors, ("differences", "u", "coefficients"), _MAPS)
         n, D, M = knots.shape[-1], differences.shape[-1], start.shape[-1]
         return [knots.new_empty(batch, M, n, n)] + [knots.new_empty(batch, M, D) for _ in range(derivatives)]
 
     @torch.library.register_fake("torchspline::lie_backward")
     def _lie_backward_fake(group, knots, differences, start, u, coefficients, top, grad_value, grad_velocity,
                            grad_acceleration, grad_jerk, need_u, need_knots, batch, knot_batch, time_batch):  # fmt: skip
+        tensors = dict(knots=knots, differences=differences, start=start, u=u, coefficients=coefficients,
+                       grad_value=grad_value, grad_velocity=grad_velocity, grad_acceleration=grad_acceleration,
+                       grad_jerk=grad_jerk, knot_batch=knot_batch, time_batch=time_batch)  # fmt: skip
+        floats = ("differences", "u", "coefficients", "grad_value", "grad_velocity", "grad_acceleration", "grad_jerk")
+        _check_fake("lie_backward", "knots", tensors, floats, _MAPS)
         g_knots = knots.new_empty(knots.shape) if need_knots else knots.new_empty(0)
         return g_knots, (u.new_empty(batch, start.shape[-1]) if need_u else u.new_empty(0))
 
@@ -275,14 +320,23 @@ if AVAILABLE:
     def _lie_jacobians_fake(
         group, knots, differences, pullback, start, u, coefficients, derivatives, batch, knot_batch, time_batch
     ):
+        tensors = dict(knots=knots, differences=differences, pullback=pullback, start=start, u=u,
+                       coefficients=coefficients, knot_batch=knot_batch, time_batch=time_batch)  # fmt: skip
+        _check_fake("lie_jacobians", "knots", tensors, ("differences", "pullback", "u", "coefficients"), _MAPS)
         k, D, M = coefficients.shape[-1], differences.shape[-1], start.shape[-1]
         return [knots.new_empty(batch, M, k, D, D) for _ in range(derivatives + 1)]
 
     @torch.library.register_fake("torchspline::rd_forward")
     def _rd_forward_fake(points, start, u, coefficients, derivatives, batch, knot_batch, time_batch):
+        tensors = dict(points=points, start=start, u=u, coefficients=coefficients, knot_batch=knot_batch, time_batch=time_batch)
+        _check_fake("rd_forward", "points", tensors, ("u", "coefficients"), _MAPS)
         return [points.new_empty(batch, start.shape[-1], points.shape[-1]) for _ in range(derivatives + 1)]
 
     @torch.library.register_fake("torchspline::rd_backward")
     def _rd_backward_fake(points, start, u, coefficients, top, grads, need_u, need_knots, batch, knot_batch, time_batch):
+        cotangents = {f"grads[{r}]": g for r, g in enumerate(grads)}
+        tensors = dict(points=points, start=start, u=u, coefficients=coefficients, knot_batch=knot_batch,
+                       time_batch=time_batch, **cotangents)  # fmt: skip
+        _check_fake("rd_backward", "points", tensors, ("u", "coefficients", *cotangents), _MAPS)
         g_points = points.new_empty(points.shape) if need_knots else points.new_empty(0)
         return g_points, (u.new_empty(batch, start.shape[-1]) if need_u else u.new_empty(0))
