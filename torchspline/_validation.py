@@ -65,14 +65,29 @@ def manifold_tolerance(dtype: torch.dtype) -> float:
     return 1e-6 if dtype == torch.float64 else 1e-4
 
 
+# The largest spline order k accepted. The blending matrices (torchspline.basis) are computed exactly
+# in rational arithmetic, at a cost that grows like k⁴ or faster: up to k = 32 a spline's first
+# evaluation stays well under a second; beyond it the cost keeps growing (seconds from about
+# k = 150, hours at k = 1000). The native kernels take k ≤ 16 (torchspline.splines._native.MAX_ORDER);
+# orders 17..32 run on the torch kernels.
+MAX_SPLINE_ORDER = 32
+
+
 def check_order(order: object) -> int:
-    """k as a Python int (numpy integers accepted); bools, floats and k < 2 are rejected."""
+    """k as a Python int (numpy integers accepted) in 2..:data:`MAX_SPLINE_ORDER`; bools, floats,
+    k < 2 and k > 32 are rejected (see :data:`MAX_SPLINE_ORDER` for why there is an upper limit)."""
     try:
         k = operator.index(cast(SupportsIndex, order)) if not isinstance(order, bool) else None  # TypeError if not
     except TypeError:
         k = None
     if k is None or k < 2:
         raise ValueError(f"order must be an integer >= 2 (k = degree + 1), got {order!r}")
+    if k > MAX_SPLINE_ORDER:
+        raise ValueError(
+            f"order must be at most {MAX_SPLINE_ORDER} (k = degree + 1), got {k}: the blending matrices are "
+            "computed exactly in rational arithmetic at a cost that grows like k⁴ (hours at k = 1000); "
+            f"k ≤ {MAX_SPLINE_ORDER} keeps it well under a second"
+        )
     return k
 
 

@@ -9,7 +9,9 @@ For a segment with normalized time u ∈ [0, 1] and monomials 𝐮 = [1, u, …,
 
 Derivatives w.r.t. u act on the monomials only: d𝐮/du = D 𝐮 with D[n, n-1] = n, so the r-th
 derivative weights are (M D^r) 𝐮. The matrices are computed exactly in rational arithmetic and
-cached per (k, kind, derivative order, dtype, device).
+cached per (k, kind, derivative order, dtype, device). One matrix costs about k⁴ or more (big-integer
+sums of powers); the cumulative form and each further derivative are built from it in O(k²). That
+cost is why orders are limited to k ≤ 32 (:data:`torchspline._validation.MAX_SPLINE_ORDER`).
 """
 
 from __future__ import annotations
@@ -44,24 +46,34 @@ def blending_fractions(order: int, cumulative: bool = False, derivative: int = 0
 @constant_cache
 def _blending_fractions(order: int, cumulative: bool, derivative: int) -> tuple[tuple[Fraction, ...], ...]:
     k = order
-    m = [
-        [
+    if derivative >= k:  # D^r = 0 for r ≥ k: the weights are polynomials of degree k − 1
+        return tuple(tuple(Fraction(0) for _ in range(k)) for _ in range(k))
+    if derivative:
+        # (M D)[j, n] = M[j, n+1] · (n+1): differentiating u^{n+1} gives (n+1) u^n. Built from the
+        # cached r − 1 matrix, so a stack r = 0..R costs one matrix plus O(R k²).
+        previous = _blending_fractions(order, cumulative, derivative - 1)
+        return tuple(tuple(row[n + 1] * (n + 1) if n + 1 < k else Fraction(0) for n in range(k)) for row in previous)
+    if cumulative:  # m̃_j = Σ_{s ≥ j} m_s, as suffix sums of the rows (O(k²))
+        plain = _blending_fractions(order, False, 0)
+        rows: list[tuple[Fraction, ...]] = []
+        total = tuple(Fraction(0) for _ in range(k))
+        for row in reversed(plain):
+            total = tuple(a + b for a, b in zip(total, row))
+            rows.append(total)
+        return tuple(reversed(rows))
+    return tuple(
+        tuple(
             Fraction(comb(k - 1, n), factorial(k - 1))
             * sum((-1) ** (l - s) * comb(k, l - s) * (k - 1 - l) ** (k - 1 - n) for l in range(s, k))
             for n in range(k)
-        ]
+        )
         for s in range(k)
-    ]
-    if cumulative:
-        m = [[sum((m[s][n] for s in range(j, k)), Fraction(0)) for n in range(k)] for j in range(k)]
-    for _ in range(derivative):
-        # (M D)[j, n] = M[j, n+1] · (n+1): differentiating u^{n+1} gives (n+1) u^n.
-        m = [[m[j][n + 1] * (n + 1) if n + 1 < k else Fraction(0) for n in range(k)] for j in range(k)]
-    return tuple(tuple(row) for row in m)
+    )
 
 
 @constant_cache
 def _coefficient_stack(order: int, cumulative: bool, max_derivative: int, dtype: torch.dtype, device: torch.device) -> Tensor:
+    check_order(order)  # on a cache miss only: weights() takes the order unchecked
     rows = [_blending_fractions(order, cumulative, r) for r in range(max_derivative + 1)]
     values = [[[float(x) for x in row] for row in matrix] for matrix in rows]
     return torch.tensor(values, dtype=dtype, device=device)  # (R+1, k, k)
@@ -82,8 +94,9 @@ def blending_matrix(
 ) -> Tensor:
     """M^(k) D^r (or the cumulative M̃^(k) D^r) as a (k, k) tensor; cached, do not modify in place.
 
-    ``order`` (k ≥ 2) and ``derivative`` (r ≥ 0) must be integers (not bools or floats), ``dtype``
-    a floating-point torch.dtype (the entries are fractions), ``device`` a torch.device or string.
+    ``order`` (2 ≤ k ≤ 32, see :data:`torchspline._validation.MAX_SPLINE_ORDER`) and ``derivative``
+    (r ≥ 0; zero for r ≥ k) must be integers (not bools or floats), ``dtype`` a floating-point
+    torch.dtype (the entries are fractions), ``device`` a torch.device or string.
     """
     order = check_order(order)
     derivative = _check_derivative(derivative)
@@ -99,6 +112,8 @@ def blending_matrix(
             raise ValueError(f"device: invalid device string {device!r} ({error})") from None
     elif not isinstance(device, torch.device):
         raise TypeError(f"device must be a torch.device, a string or None, got {type(device).__name__} {device!r}")
+    if derivative >= order:  # the weights are polynomials of degree k − 1 (no stack of r + 1 matrices)
+        return torch.zeros(order, order, dtype=dtype, device=device)
     return _coefficient_stack(order, cumulative, derivative, dtype, device)[derivative]
 
 

@@ -34,8 +34,10 @@ def seconds_since(timestamps_ns, origin_ns: int, dtype: torch.dtype = torch.floa
         raise TypeError(f"origin_ns must be an int (nanoseconds), got {type(origin_ns).__name__}")
     if dtype not in (torch.float32, torch.float64):
         raise TypeError(f"dtype must be torch.float32 or torch.float64, got {dtype}")
-    offset = t.to(torch.int64) - origin_ns
-    if offset.numel() and int(offset.abs().max()) > 2**53:
+    t = t.to(torch.int64)
+    # The extremes as Python ints: an int64 difference of stamps far apart would wrap around.
+    if t.numel() and max(abs(int(x) - origin_ns) for x in torch.aminmax(t)) > 2**53:
         raise ValueError("timestamps lie more than 2^53 ns (104 days) from the origin: choose a nearer origin_ns")
+    offset = t - origin_ns
     # int64 → float64 is exact below 2^53; dividing by 1e9 rounds once.
     return (offset.to(torch.float64) / 1e9).to(dtype)

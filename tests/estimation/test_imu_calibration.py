@@ -2,6 +2,8 @@
 manifolds (sphere, rotation): values against independent oracles, Jacobians against finite
 differences, and the solver's analytic tangent Jacobians against forward-mode autograd."""
 
+import math
+
 import pytest
 import torch
 
@@ -182,6 +184,30 @@ def test_sphere_retraction_local_coordinates_and_tangent_jacobian(x):
     # The tangent Jacobian of r(x) = x (identity differential coordinates) is d retract / dh at 0.
     fd = torch.stack([(space.retract(x, e * 1e-6) - space.retract(x, -e * 1e-6)) / 2e-6 for e in torch.eye(2, dtype=F64)], -1)
     assert torch.allclose(space.tangent_jacobian(x, torch.eye(3, dtype=F64)), fd, atol=1e-9)
+
+
+def test_sphere_local_coordinates_of_opposite_and_nearly_opposite_vectors():
+    """local(v, r) is h with Exp(B(r) h) r = v and |h| = the angle between r and v (closed form
+    θ = atan2(|r × v|, r·v)): π for v = −c·r, where the axis is B(r)'s first; nearly opposite
+    vectors give |h| → π continuously, finite, with retract(r, h) = v."""
+    space = est.Sphere()
+    r = torch.tensor([0.3, -1.2, 9.7], dtype=F64)
+    B = est.parameters.tangent_basis(r)
+    for c in (1.0, 0.5, 3.0):
+        h = space.local(-c * r, r)
+        assert torch.allclose(h, torch.tensor([math.pi, 0.0], dtype=F64), atol=1e-15)
+        assert torch.allclose(space.retract(r, h), -r, atol=1e-13)
+    axis = B @ torch.tensor([0.6, 0.8], dtype=F64)  # a unit vector ⊥ r
+    for eps in (1e-3, 1e-6, 1e-9, 1e-11, 1e-12, 1e-13, 1e-15):
+        theta = math.pi - eps
+        v = ts.so3.exp(axis * theta) @ r
+        h = space.local(v, r)
+        assert bool(torch.isfinite(h).all())
+        assert float(h.norm()) == pytest.approx(theta, abs=2e-12)  # continuous in |h| up to the antipode
+        assert torch.allclose(space.retract(r, h), v, atol=1e-10)
+        if eps >= 1e-11:  # away from the cut locus the axis is the closed form's
+            assert torch.allclose(h, theta * torch.tensor([0.6, 0.8], dtype=F64), atol=1e-4)
+    assert bool(torch.isfinite(space.local_jacobian(-r, r)).all())  # finite (forward-mode AD) at the antipode
 
 
 def test_rotation_space_round_trip_and_checks():

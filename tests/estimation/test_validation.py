@@ -108,13 +108,97 @@ def test_solver_with_a_block_whose_rows_were_all_dropped():
     assert empty.residuals(truth, params).shape == (0, 3)
     assert empty.linearize(truth, params).knot_jacobian.shape == (0, 4, 3, 6)
     spline = perturbed_copy(truth, "so3xr3")
-    problem = est.Problem(
-        spline, imu_pose_residuals(data, "so3xr3") + [empty], parameters={k: v.clone() for k, v in INITIAL.items()}
-    )
+    with pytest.warns(est.EmptyResidualWarning, match=r"residuals\[3\] \(dead gyro\) has no usable measurements"):
+        problem = est.Problem(
+            spline, imu_pose_residuals(data, "so3xr3") + [empty], parameters={k: v.clone() for k, v in INITIAL.items()}
+        )
     assert problem.residual_costs()["dead gyro"] == 0.0
     result = est.solve(problem)
     assert result.converged
     assert max(knot_errors(spline, truth, "so3xr3")) < 1e-8
+
+
+def test_a_problem_whose_measurements_are_all_nan_warns_and_does_not_converge():
+    """Nothing to fit: the problem warns (per empty block, and that none has a row), and solve()
+    leaves the initial guess with converged = False instead of reporting a converged fit."""
+    spline = _spline("se3")
+    t = torch.linspace(0.3, 2.0, 5, dtype=F64)
+    nan = torch.full((5, 4, 4), math.nan, dtype=F64)
+    with pytest.warns(est.EmptyResidualWarning) as caught:
+        problem = est.Problem(spline, [est.PoseResidual(t, nan, name="mocap")])
+    messages = [str(w.message) for w in caught]
+    assert messages == [
+        "residuals[0] (mocap) has no usable measurements (all 5 of its measurements were dropped as non-finite): it "
+        "constrains nothing",
+        "no residual block has a usable measurement: solve() has nothing to fit and returns the initial guess (converged = False)",
+    ]
+    before = spline.knots.clone()
+    result = est.solve(problem)
+    assert not result.converged and result.termination.startswith("no measurements")
+    assert torch.equal(spline.knots, before) and result.iterations == []
+
+
+# ---- measured values: rotations, transforms ----------------------------------------------------------
+def test_measured_rotations_must_be_rotations():
+    """A pose or orientation measurement whose rotation is not one (scaled by 3, a reflection, a
+    wrong last row, a zero quaternion) is an error naming the measurement, as a knot would be."""
+    t = torch.linspace(0.3, 2.0, 5, dtype=F64)
+    se3 = _spline("se3")
+    T = se3.evaluate(t, 0).value.clone()
+    scaled = T.clone()
+    scaled[2, :3, :3] *= 3
+    with pytest.raises(
+        ValueError, match=r"^PoseResidual: the rotation block of measurement 2 is not a rotation: max \|RᵀR − I\| = 8 > 1e-06"
+    ):
+        est.PoseResidual(t, scaled)
+    scaled[0] = math.nan  # a dropped row does not shift the index named
+    with pytest.raises(ValueError, match="measurement 2 is not a rotation"):
+        est.PoseResidual(t, scaled)
+    flipped = T.clone()
+    flipped[4, :3, 0] *= -1
+    with pytest.raises(ValueError, match=r"the rotation block of measurement 4 is a reflection \(det = -1\)"):
+        est.PoseResidual(t, flipped)
+    bottom = T.clone()
+    bottom[1, 3, 0] = 0.2
+    with pytest.raises(
+        ValueError, match=r"measurement 1 is not a rigid transform: its last row differs from \[0, 0, 0, 1\] by 0.2"
+    ):
+        est.PoseResidual(t, bottom)
+    R = T[:, :3, :3].clone()
+    R[3] *= 3
+    with pytest.raises(ValueError, match=r"^attitude: measurement 3 is not a rotation"):
+        est.OrientationResidual(t, R, name="attitude")
+    q = ts.so3.to_quaternion(T[:, :3, :3])
+    q[1] = 0.0
+    with pytest.raises(ValueError, match="measurement 1 is the zero quaternion, not a rotation"):
+        est.OrientationResidual(t, q)
+    q[1] = math.nan  # a dropout
+    assert est.OrientationResidual(t, 2 * q).num_dropped == 1  # (unnormalized quaternions are normalized)
+    # A (3, 3) pose is an SO(3) rotation or an SE(2) transform: checked against the spline's kind.
+    so3, se2 = _spline("so3"), _spline("se2")
+    R = so3.evaluate(t, 0).value.clone()
+    R[0] *= 3
+    res = est.PoseResidual(t, R)
+    with pytest.raises(ValueError, match="PoseResidual: measurement 0 is not a rotation"):
+        est.Problem(so3, [res])
+    with pytest.raises(ValueError, match="PoseResidual: measurement 0 is not a rotation"):
+        res.residuals(so3, {})
+    P = se2.evaluate(t, 0).value.clone()
+    est.Problem(se2, [est.PoseResidual(t, P)])  # SE(2) values pass
+    P[3, 2, 2] = 2.0
+    with pytest.raises(ValueError, match=r"measurement 3 is not a rigid transform: its last row differs from \[0, 0, 1\]"):
+        est.PoseResidual(t, P).linearize(se2, {})
+
+
+def test_measurement_value_checks_follow_unchecked():
+    """Under ts.unchecked() the rotation checks are skipped (the shapes still are not)."""
+    t = torch.linspace(0.3, 2.0, 5, dtype=F64)
+    T = _spline("se3").evaluate(t, 0).value.clone()
+    T[2, :3, :3] *= 3
+    with ts.unchecked():
+        assert len(est.PoseResidual(t, T)) == 5
+        with pytest.raises(ValueError, match="pose measurements must be"):
+            est.PoseResidual(t, torch.zeros(5, dtype=F64))
 
 
 # ---- measurement shapes and types ------------------------------------------------------------------

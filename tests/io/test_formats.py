@@ -275,6 +275,14 @@ BROKEN_BROAD = [
         3,
         r"the quaternion is zero \(not a rotation\)",
     ),
+    # int64 nanoseconds end at ±9.2e9 s: 1e10 s would overflow to the stamp -9223372036854775808.
+    (
+        "a time beyond int64 ns",
+        [BROAD_HEADER, _broad_row(0.0), _broad_row(1e10)],
+        3,
+        r"the time t_s = 10000000000\.0 s is out of range: stamps are int64 nanoseconds, which hold \|t\| < 2\^63 ns",
+    ),
+    ("a time far below", [BROAD_HEADER, _broad_row(-1e300), _broad_row(0.0)], 2, r"the time t_s = -1e\+300 s is out of range"),
 ]
 
 
@@ -460,3 +468,128 @@ def test_window_and_trim(excerpt):
     poses = excerpt.poses.select(slice(10, -10))
     trimmed = excerpt.with_poses(poses).trim_to_poses()
     assert int(trimmed.imu.stamps_ns[0]) == int(poses.stamps_ns[0]) and int(trimmed.imu.stamps_ns[-1]) == int(poses.stamps_ns[-1])
+
+
+# ---- every malformed file is a FormatError -------------------------------------------------------
+def _euroc_imu(root, data: bytes):
+    imu = root / "mav0" / "imu0" / "data.csv"
+    imu.parent.mkdir(parents=True, exist_ok=True)
+    imu.write_bytes(data)
+    return imu
+
+
+def test_stamps_beyond_int64_name_the_line(tmp_path):
+    """EuRoC integer stamps and TUM decimal seconds that do not fit int64 nanoseconds."""
+    header = ts.io.euroc.IMU_HEADER + "\n"
+    for stamp, line in (("99999999999999999999", 3), ("-9223372036854775809", 3)):
+        imu = _euroc_imu(tmp_path / stamp, (header + f"1,0,0,0,0,0,9.8\n{stamp},0,0,0,0,0,9.8\n").encode())
+        with _raises_at(imu, line, rf"the timestamp {stamp} ns is out of range: stamps are int64 nanoseconds"):
+            ts.io.read_euroc(tmp_path / stamp)
+    edge = _euroc_imu(tmp_path / "edge", (header + "1,0,0,0,0,0,9.8\n9223372036854775807,0,0,0,0,0,9.8\n").encode())
+    assert int(ts.io.read_euroc(edge.parents[2]).imu.stamps_ns[-1]) == 2**63 - 1  # the largest int64 is fine
+    tum = tmp_path / "t.txt"
+    for stamp in ("1e10", "99999999999", "-99999999999.5", "1e300"):
+        tum.write_text(f"0 0 0 0 0 0 0 1\n{stamp} 0 0 0 0 0 0 1\n")
+        if stamp.startswith("-"):
+            tum.write_text(f"{stamp} 0 0 0 0 0 0 1\n0 0 0 0 0 0 0 1\n")
+        with _raises_at(tum, 1 if stamp.startswith("-") else 2, rf"the timestamp {re.escape(stamp)} s is out of range"):
+            ts.io.read_tum(tum)
+    with pytest.raises(ValueError, match=r"time 10000000000\.0 s \(index 1\) is out of range"):
+        ts.io.broad.seconds_to_ns([0.0, 1e10])
+
+
+def test_stamps_far_apart_do_not_wrap_around():
+    """Stamps 1.8e19 ns apart: increasing (no int64 overflow in the order check), and too far from
+    one origin for float seconds (refused, not wrapped to a small offset)."""
+    stamps = torch.tensor([-(2**63), 2**63 - 1])
+    imu = ts.io.ImuSamples(stamps, torch.zeros(2, 3), torch.zeros(2, 3))
+    with pytest.raises(ValueError, match="more than 2\\^53 ns"):
+        _ = ts.io.Recording.of(imu).imu_times
+
+
+def test_bytes_that_are_not_utf8_name_the_line(tmp_path):
+    rows = [BROAD_HEADER, _broad_row(0.0), _broad_row(0.0035)]
+    cases = {  # file bytes, the line, the column of the byte
+        "a data field": ("\n".join(rows).encode() + b"\n0.007,0,\xff,0\n", 4, 9),
+        "the header": (b"t_s,\xfe" + "\n".join(rows[1:]).encode() + b"\n", 1, 5),
+        "a comment": ("\n".join(rows).encode() + b"\n# \xe9t\xe9\n", 4, 3),
+    }
+    for data, line, column in cases.values():
+        path = tmp_path / "broad.csv"
+        path.write_bytes(data)
+        with _raises_at(path, line, rf"not UTF-8 text: byte 0x.. at column {column}"):
+            ts.io.read_broad(path)
+    imu = _euroc_imu(tmp_path, (ts.io.euroc.IMU_HEADER + "\n1,0,0,0,0,0,9.8\n").encode() + b"# \xff comment\n2,0,0,0,0,0,9.8\n")
+    with _raises_at(imu, 3, "not UTF-8 text: byte 0xff at column 3"):
+        ts.io.read_euroc(tmp_path)
+    tum = tmp_path / "t.txt"
+    tum.write_bytes(b"# caf\xe9: a comment is skipped\n1 0 0 0 0 0 0 1\n2 0 \xff 0 0 0 0 1\n")
+    with _raises_at(tum, 3, "not UTF-8 text: byte 0xff at column 5"):
+        ts.io.read_tum(tum)
+
+
+def _damaged_gzips(text: str) -> dict[str, bytes]:
+    whole = gzip.compress(text.encode())
+    return {"truncated": whole[: len(whole) // 2], "not gzip": text.encode(), "garbage": b"\x1f\x8b\x08junk"}
+
+
+def test_damaged_gzip_files(tmp_path):
+    broad = "\n".join([BROAD_HEADER] + [_broad_row(0.0035 * i) for i in range(400)]) + "\n"
+    tum = "".join(f"{i}.5 0 0 0 0 0 0 1\n" for i in range(400))
+    for name, text, read in (("data.csv.gz", broad, ts.io.read_broad), ("t.txt.gz", tum, ts.io.read_tum)):
+        for data in _damaged_gzips(text).values():
+            path = tmp_path / name
+            path.write_bytes(data)
+            with pytest.raises(ts.io.FormatError, match=rf"^{re.escape(str(path))}: a damaged gzip file"):
+                read(path)
+            with pytest.raises(ts.io.FormatError, match=rf"^{re.escape(str(path))}: a damaged gzip file"):
+                ts.io.load(path)  # (detect_format reads the first line; what it cannot read is the same error)
+
+
+def test_empty_files(tmp_path):
+    imu = _euroc_imu(tmp_path, b"")
+    with _raises_at(imu, 1, "the first line must be the EuRoC header"):
+        ts.io.read_euroc(tmp_path)
+    tum = tmp_path / "t.txt"
+    tum.write_bytes(b"")
+    with pytest.raises(ts.io.FormatError, match="no poses in the file"):
+        ts.io.read_tum(tum)
+
+
+def test_damaged_bags(excerpt, tmp_path):
+    """What the bag parser raises on a damaged bag (UnicodeDecodeError, its own errors) and a
+    header stamp with nanoseconds ≥ 10⁹ are FormatErrors naming the bag (and topic and message)."""
+    import shutil
+    import sqlite3
+
+    fake = tmp_path / "fake.bag"
+    fake.write_bytes(b"\xff\xfe not even text")
+    with pytest.raises(ts.io.FormatError, match=r"fake.bag: not a readable ROS bag \(UnicodeDecodeError"):
+        ts.io.read_bag(fake)
+    with pytest.raises(ts.io.FormatError, match="not a readable ROS bag"):
+        ts.io.bag_topics(fake)
+    few = ts.io.Recording.of(excerpt.imu.select(slice(0, 5)), None)
+    good = ts.io.write_bag(few, tmp_path / "good", version=2)
+    meta = tmp_path / "meta"
+    shutil.copytree(good, meta)
+    (meta / "metadata.yaml").write_bytes(b"\xff\xfe: [")
+    with pytest.raises(ts.io.FormatError, match=r"meta: not a readable ROS bag \(UnicodeDecodeError"):
+        ts.io.read_bag(meta)
+
+    def patched(name, edit):
+        bag = tmp_path / name
+        shutil.copytree(good, bag)
+        with sqlite3.connect(next(bag.glob("*.db3"))) as db:
+            (first, data), *_ = db.execute("select id, data from messages order by timestamp").fetchall()
+            db.execute("update messages set data = ? where id = ?", (edit(bytes(data)), first))
+        return bag
+
+    short = patched("short", lambda data: data[:10])
+    with pytest.raises(ts.io.FormatError, match=r"short topic /imu0 message 1: cannot be decoded \(AnyReaderError"):
+        ts.io.read_bag(short)
+    # CDR: 4 bytes of encapsulation, then header.stamp.sec (int32) and .nanosec (uint32).
+    nanosec = patched("nanosec", lambda data: data[:8] + (4_000_000_000).to_bytes(4, "little") + data[12:])
+    with pytest.raises(
+        ts.io.FormatError, match=r"nanosec topic /imu0 message 1: header.stamp.nanosec = 4000000000 is not in \[0, 10\^9\)"
+    ):
+        ts.io.read_bag(nanosec)

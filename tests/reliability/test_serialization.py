@@ -291,3 +291,125 @@ def test_pickled_size_includes_the_knot_caches():
     state = len(_saved(spline.state_dict()))
     print(f"\nSO3Spline (8, 9 knots): pickle {cold} B before evaluation, {warm} B after; state_dict {state} B")
     assert warm >= cold
+
+
+# ---- load_state_dict runs the constructor's checks ------------------------------------------------
+def _snapshot(spline):
+    """Everything a load could change: the state and the curve."""
+    with torch.no_grad():
+        value = spline.evaluate(_times(spline), 1).value.clone()
+    return {k: (v.clone() if isinstance(v, torch.Tensor) else copy.deepcopy(v)) for k, v in spline.state_dict().items()}, value
+
+
+def _assert_unchanged(spline, snapshot):
+    state, value = snapshot
+    now = spline.state_dict()
+    assert now.keys() == state.keys()
+    for k, v in state.items():
+        assert torch.equal(now[k], v) if isinstance(v, torch.Tensor) else now[k] == v, f"{k} changed by a refused load"
+    with torch.no_grad():
+        assert torch.equal(spline.evaluate(_times(spline), 1).value, value)
+
+
+def _bad_states(kind):
+    """(what, state, message) for a trainable spline of ``kind`` (9 knots, batch ())."""
+    spline = _make(kind, True, (), "fresh")
+    good = spline.state_dict()
+    knots = "rotation.base_knots" if kind == "so3xr3" else "base_knots"
+    delta = "rotation.delta" if kind == "so3xr3" else "delta"
+    out = []
+    nan = good[knots].clone()
+    nan[2].view(-1)[0] = float("nan")
+    out.append(("a NaN knot", {**good, knots: nan}, rf"state_dict\['{knots}'\] contains non-finite values"))
+    d = good[delta].clone()
+    d[1, 0] = float("nan")
+    out.append(("NaN in delta", {**good, delta: d}, rf"state_dict\['{delta}'\] contains non-finite values"))
+    if kind in ("so3", "se3", "so3xr3"):  # a 1e300 rad step: Exp gives NaN knots (a 1e300 m one, R^d or
+        d = good[delta].clone()  # an SO(2) angle give valid finite knots, which a constructor takes too)
+        d[1, 3 if kind == "se3" else 0] = 1e300
+        out.append(("1e300 in delta", {**good, delta: d}, r"the evaluated knots retract\(.*\) contains non-finite values"))
+    d = torch.cat((good[delta], good[delta]), -1)
+    width = d.shape[-1]
+    out.append(
+        ("delta of another shape", {**good, delta: d}, rf"state_dict\['{delta}'\] has shape \(9, {width}\), expected \(9, ")
+    )
+    short = good[knots][:7]
+    out.append(("8 knots, a grid of 9", {**good, knots: short}, rf"state_dict\['{knots}'\] has shape \(7, .*expected \(9, "))
+    grid = copy.deepcopy(good["_extra_state"])
+    grid["grid"]["order"] = 1000
+    out.append(("order 1000", {**good, "_extra_state": grid}, "order must be at most 32"))
+    if kind != "rd":
+        off = good[knots].clone()
+        off[..., :2, :2] *= 1.5  # the rotation block scaled: not a rotation
+        out.append(
+            (
+                "knots off the manifold",
+                {**good, knots: off},
+                rf"state_dict\['{knots}'\]( rotation blocks)? are not rotation matrices",
+            )
+        )
+    if kind == "so3xr3":  # 10 rotation and 12 position knots
+        other = _make(kind, True, (), "fresh")
+        other.extend_to(other.t_max + 2.5 * DT)
+        assert other.num_knots == 12
+        mixed = {**good, "position.base_knots": other.position.base_knots, "position.delta": other.position.delta.detach()}
+        out.append(
+            (
+                "9 rotation and 12 position knots",
+                mixed,
+                r"state_dict\['position.base_knots'\] has shape \(12, 3\), expected \(9, 3\)",
+            )
+        )
+        out.append(
+            (
+                "parts with different grids",
+                {**mixed, "position._extra_state": other.state_dict()["position._extra_state"]},
+                r"state_dict\['position._extra_state'\] holds the time grid .*num_knots=12.*the parts share one grid",
+            )
+        )
+    return out
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_load_state_dict_refuses_what_the_constructor_refuses(kind):
+    """A checkpoint with a NaN knot, knots off the manifold, a NaN or overflowing step δ, parts or
+    a grid that do not fit together loads nothing: ValueError, and the spline is as it was."""
+    for what, state, message in _bad_states(kind):
+        target = _make(kind, True, (), "pending")
+        before = _snapshot(target)
+        with pytest.raises(ValueError, match=rf"{type(target).__name__}.load_state_dict: .*{message}"):
+            target.load_state_dict(state)
+        _assert_unchanged(target, before)
+        assert what  # (named for the failure report)
+
+
+def test_a_byte_patched_checkpoint_is_refused(tmp_path):
+    """One float of a saved SO(3) knot overwritten in the file (|RᵀR − I| = 1e20): the load raises."""
+    import struct
+
+    spline = _make("so3", True, (), "fresh")
+    path = tmp_path / "ckpt.pt"
+    torch.save(spline.state_dict(), path)
+    raw = path.read_bytes()
+    entry = struct.pack("<d", float(spline.base_knots[3, 1, 1]))
+    assert raw.count(entry) == 1
+    path.write_bytes(raw.replace(entry, struct.pack("<d", 1e10)))
+    state = torch.load(path)
+    target = _make("so3", True, (), "pending")
+    before = _snapshot(target)
+    with pytest.raises(ValueError, match=r"state_dict\['base_knots'\] are not rotation matrices: max \|RᵀR - I\| = 1e\+20"):
+        target.load_state_dict(state)
+    _assert_unchanged(target, before)
+
+
+def test_load_state_dict_value_checks_follow_unchecked():
+    """ts.unchecked() skips the value checks of a load (as of the constructor), not the shapes."""
+    good = _make("so3", True, (), "fresh").state_dict()
+    nan = good["base_knots"].clone()
+    nan[0, 0, 0] = float("nan")
+    target = _make("so3", True, (), "fresh")
+    with ts.unchecked():
+        target.load_state_dict({**good, "base_knots": nan})
+        assert bool(target.base_knots.isnan().any())
+        with pytest.raises(ValueError, match="has shape"):
+            target.load_state_dict({**good, "base_knots": good["base_knots"][:7]})

@@ -57,6 +57,48 @@ def test_bad_order(order):
         ts.SO3Spline(rotations(), order=order)
 
 
+ORDER_LIMIT = r"order must be at most 32 \(k = degree \+ 1\), got {}: the blending matrices are computed exactly"
+
+
+@pytest.mark.parametrize(
+    "build",
+    [
+        lambda k: ts.RdSpline(torch.zeros(k, 2, dtype=F64), order=k),
+        lambda k: ts.SO3Spline(rotations(), order=k),  # refused before the knots are counted
+        lambda k: ts.SO3xR3Spline(rotations(), torch.zeros(6, 3, dtype=F64), order=k),
+        lambda k: ts.SplineLayer("so3", num_knots=k, order=k),
+        lambda k: ts.basis.blending_matrix(k),
+        lambda k: ts.basis.weights(torch.zeros(2, dtype=F64), k, 0, cumulative=True),
+        lambda k: ts.splines.TimeGrid(k, 0.1, 0.0, k),
+    ],
+    ids=["RdSpline", "SO3Spline", "SO3xR3Spline", "SplineLayer", "blending_matrix", "weights", "TimeGrid"],
+)
+@pytest.mark.parametrize("order", [33, 1000])
+def test_orders_above_32_are_refused(build, order):
+    """The exact-fraction blending matrices cost ~k⁴ (k = 1000: hours): orders stop at 32."""
+    with pytest.raises(ValueError, match=ORDER_LIMIT.format(order)):
+        build(order)
+
+
+def test_order_32_is_accepted_and_its_blending_is_cheap():
+    """The largest order: built in well under a second from a cold cache (measured ~0.05 s for
+    both stacks r = 0..3; the bound leaves room for slow machines), and a working spline."""
+    import time
+
+    assert ts._validation.MAX_SPLINE_ORDER == 32
+    ts.basis._blending_fractions.cache_clear()
+    start = time.perf_counter()
+    for cumulative in (False, True):
+        ts.basis.coefficient_stack(32, 3, cumulative=cumulative, dtype=F64, device="cpu")
+    assert time.perf_counter() - start < 2.0
+    spline = ts.RdSpline(torch.ones(33, 2, dtype=F64), order=32, dt=0.1, trainable=False)
+    out = spline.evaluate(torch.tensor([spline.t0, 0.05, spline.t_max], dtype=F64), 2)
+    assert torch.allclose(out.value, torch.ones(3, 2, dtype=F64), atol=1e-12)  # partition of unity
+    assert float(out.acceleration.abs().max()) < 1e-9
+    # Derivatives of order ≥ k vanish, and are not built as a stack of r + 1 matrices.
+    assert torch.equal(ts.basis.blending_matrix(4, derivative=10**9), torch.zeros(4, 4, dtype=F64))
+
+
 @pytest.mark.parametrize(
     "dt, exc, match",
     [

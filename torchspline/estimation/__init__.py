@@ -28,7 +28,7 @@ from .residuals import (
     triangular,
 )
 from .robust import CauchyLoss, HuberLoss, RobustLoss, TrivialLoss
-from .solver import IterationLog, ParameterUncertainty, Problem, SolverResult, parameter_uncertainty, solve
+from .solver import EmptyResidualWarning, IterationLog, ParameterUncertainty, Problem, SolverResult, parameter_uncertainty, solve
 
 __all__ = [
     "IDENTITY_INTRINSICS",
@@ -36,6 +36,7 @@ __all__ = [
     "AccelerometerResidual",
     "BandedNormalEquations",
     "CauchyLoss",
+    "EmptyResidualWarning",
     "GyroscopeResidual",
     "HuberLoss",
     "IterationLog",

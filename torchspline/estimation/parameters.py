@@ -23,6 +23,8 @@ those into Jacobians w.r.t. the solver's step (for the sphere ∂r/∂x · (−x
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 
@@ -149,15 +151,25 @@ class Sphere(ParameterSpace):
         return self if self.radius is not None else Sphere(float(value.norm()))
 
     def local(self, value, reference):
-        # The rotation about reference × value that takes reference to value, in reference's basis.
+        """h (2,) with Exp(B(reference) h) reference = value: the rotation about reference × value
+        that takes reference to value, |h| = the angle between them ∈ [0, π].
+
+        Opposite vectors (value = −c·reference, c > 0; within 1e-12 relative) have no such axis:
+        every half turn about a direction ⊥ reference takes one to the other. The choice is the
+        first axis of B(reference), h = [π, 0]; that is where the map is discontinuous (approaching
+        the antipode from different sides gives h of length → π in different directions)."""
         # Written without data-dependent branches (torch.where), so that local_jacobian can run
         # forward-mode autograd through it; at value ∥ reference angle/|axis| → 1/(|r||v|).
         axis = torch.linalg.cross(reference, value)
         n = axis.norm()
-        angle = torch.atan2(n, reference @ value)
-        small = n <= 1e-12 * reference.norm() * value.norm()
-        factor = torch.where(small, 1 / (reference.norm() * value.norm()), angle / torch.where(small, torch.ones_like(n), n))
-        return tangent_basis(reference).transpose(0, 1) @ (axis * factor)
+        scale = reference.norm() * value.norm()
+        cos = reference @ value
+        angle = torch.atan2(n, cos)
+        small = n <= 1e-12 * scale
+        factor = torch.where(small, 1 / scale, angle / torch.where(small, torch.ones_like(n), n))
+        h = tangent_basis(reference).transpose(0, 1) @ (axis * factor)
+        half_turn = torch.stack((torch.full_like(n, math.pi), torch.zeros_like(n)))  # (constant: finite tangents)
+        return torch.where(small & (cos < 0), half_turn, h)
 
     def tangent_jacobian(self, value, jacobian):
         # d/dh Exp(B h) x at h = 0 is (B h) × x = −x^ B h.

@@ -123,7 +123,11 @@ class Residual:
         name: a label for logs (default: the class name).
 
     Rows whose time or measurement is not finite (sensor dropouts) are dropped, not used;
-    ``num_dropped`` says how many.
+    ``num_dropped`` says how many. The rows kept are checked as the splines check knots: measured
+    rotations must be orthonormal with det +1 within :func:`~torchspline.manifold_tolerance`, and
+    rigid transforms must have the last row [0, …, 0, 1] (ValueError naming the measurement; skipped
+    under :func:`~torchspline.unchecked`). A :class:`~.solver.Problem` warns about a block left
+    without rows.
     """
 
     dim: int  # m
@@ -155,12 +159,17 @@ class Residual:
         keep = torch.isfinite(times) & torch.isfinite(measured.flatten(1)).all(1)
         self.num_dropped = int((~keep).sum())
         self.times, self.measured = times[keep], measured[keep]
+        self.name = name or type(self).__name__
+        # The index of each kept row among the given measurements (for error messages).
+        self._rows_given = torch.nonzero(keep).flatten()
+        self._values_checked: set[str] = set()  # the kinds the measurements were checked against
+        if V.checks_enabled():
+            self._check_measured()
         self.information = self._information(information, keep)
         self.loss = loss if loss is not None else TrivialLoss()
         if not isinstance(self.loss, RobustLoss):
             raise TypeError(f"loss must be a RobustLoss, got {type(self.loss).__name__}")
         self.time_offset = time_offset
-        self.name = name or type(self).__name__
 
     # ---- per type -------------------------------------------------------------------------------
     def _standardize(self, measured: Tensor) -> Tensor:
@@ -169,6 +178,18 @@ class Residual:
             expected = f"(M, {self.dim})" if self.dim > 0 else "(M, m)"
             raise ValueError(f"{type(self).__name__} measurements must have shape {expected}, got {tuple(measured.shape)}")
         return measured
+
+    def _check_measured(self) -> None:
+        """Value checks of the kept measurements that need no spline (e.g. rotations); run at
+        construction unless under ts.unchecked()."""
+
+    def _check_measured_for(self, kind: SplineKind) -> None:
+        """Value checks of the kept measurements that depend on the spline's kind, once per kind."""
+
+    def _check_values_once(self, kind: SplineKind) -> None:
+        if kind.name not in self._values_checked and V.checks_enabled():
+            self._check_measured_for(kind)
+            self._values_checked.add(kind.name)
 
     def predict(self, out: SplineEvaluation, kind: SplineKind, params: dict[str, Tensor]) -> Tensor:
         """The residuals (M, m) from the spline outputs at the (shifted) measurement times."""
@@ -279,6 +300,7 @@ class Residual:
         tensors): for linearizing a long block in chunks of bounded memory."""
         part = copy.copy(self)
         part.times, part.measured = self.times[index], self.measured[index]
+        part._rows_given = self._rows_given[index]
         if self.information.shape[0] > 1:
             part.information = self.information[index]
         return part
@@ -338,6 +360,46 @@ class Residual:
 
 
 # ---- pose, orientation, position ---------------------------------------------------------------
+def check_measured_values(values: Tensor, rotation_size: int | None, rows: Tensor, name: str) -> None:
+    """Raise ValueError unless every measured value (M, n, n) is a rotation (``rotation_size`` = n)
+    or a rigid transform [[R, p], [0, 1]] with R (rotation_size × rotation_size) a rotation, within
+    :func:`~torchspline.manifold_tolerance`; ``rotation_size`` None: no check (R^d). ``rows``: the
+    index of each value among the given measurements, for the message."""
+    if rotation_size is None or not len(values):
+        return
+    values = values.detach()
+    tol = V.manifold_tolerance(values.dtype)
+    n = values.shape[-1]
+    if n != rotation_size:  # a transform: the last row must be [0, …, 0, 1]
+        bottom = torch.zeros(n, dtype=values.dtype, device=values.device)
+        bottom[-1] = 1.0
+        err = (values[:, -1, :] - bottom).abs().amax(-1)
+        bad = torch.nonzero(~(err <= tol)).flatten()  # (NaN counts as bad)
+        if len(bad):
+            i = int(bad[0])
+            row = "[" + ", ".join(["0"] * (n - 1) + ["1"]) + "]"
+            raise ValueError(
+                f"{name}: measurement {int(rows[i])} is not a rigid transform: its last row differs from {row} "
+                f"by {float(err[i]):.3g} > {tol:g}"
+            )
+        values = values[:, :rotation_size, :rotation_size]
+    eye = torch.eye(rotation_size, dtype=values.dtype, device=values.device)
+    err = (values.transpose(-1, -2) @ values - eye).abs().amax((-2, -1))
+    bad = torch.nonzero(~(err <= tol)).flatten()
+    what = "measurement {}" if n == rotation_size else "the rotation block of measurement {}"
+    if len(bad):
+        i = int(bad[0])
+        raise ValueError(
+            f"{name}: {what.format(int(rows[i]))} is not a rotation: max |RᵀR − I| = {float(err[i]):.3g} > {tol:g} "
+            f"(ts.manifold_tolerance({values.dtype}); torchspline.so{rotation_size}.project cleans noisy rotations)"
+        )
+    det = torch.linalg.det(values)
+    bad = torch.nonzero(det < 0).flatten()
+    if len(bad):
+        i = int(bad[0])
+        raise ValueError(f"{name}: {what.format(int(rows[i]))} is a reflection (det = {float(det[i]):.3g}), not a rotation")
+
+
 def _as_rotations(measured: Tensor, what: str) -> Tensor:
     """(M, n, n) rotations, or (M, 4) quaternions (w, x, y, z) converted to (M, 3, 3)."""
     if measured.ndim == 2 and measured.shape[1] == 4:
@@ -362,10 +424,25 @@ class OrientationResidual(Residual):
     def __init__(self, times, measured, **kwargs) -> None:
         measured = _as_float_tensor(measured, "measured", times)
         self.dim = 1 if measured.ndim == 3 and tuple(measured.shape[1:]) == (2, 2) else 3
+        if V.checks_enabled() and measured.ndim == 2 and measured.shape[1] == 4:
+            # A zero quaternion is no rotation and no dropout (it would become NaN and be dropped).
+            zero = torch.isfinite(measured).all(1) & (measured.detach().norm(dim=1) < 1e-6)
+            t = _as_float_tensor(times, "times", measured)
+            if t.shape == zero.shape:
+                zero &= torch.isfinite(t)
+            if bool(zero.any()):
+                raise ValueError(
+                    f"{kwargs.get('name') or type(self).__name__}: measurement {int(torch.nonzero(zero)[0])} is the zero "
+                    "quaternion, not a rotation"
+                )
         super().__init__(times, measured, **kwargs)
 
     def _standardize(self, measured: Tensor) -> Tensor:
         return _as_rotations(measured, "orientation")
+
+    def _check_measured(self):
+        if self.measured.ndim == 3:  # (quaternions were normalized into rotations)
+            check_measured_values(self.measured, self.measured.shape[-1], self._rows_given, self.name)
 
     @classmethod
     def supports(cls, kind):
@@ -454,12 +531,23 @@ class PoseResidual(Residual):
             raise ValueError(f"pose measurements must be (M, n, n) matrices or (M, d) vectors, got {tuple(measured.shape)}")
         return measured
 
+    def _check_measured(self):
+        # (4, 4): [[R, p], [0, 1]] for SE(3) and SO(3)×R³; (2, 2): an SO(2) rotation. A (3, 3)
+        # value is an SO(3) rotation or an SE(2) transform: checked against the spline's kind.
+        size = {(4, 4): 3, (2, 2): 2}.get(tuple(self.measured.shape[1:]))
+        if size is not None:
+            check_measured_values(self.measured, size, self._rows_given, self.name)
+
+    def _check_measured_for(self, kind):
+        check_measured_values(self.measured, kind.rotation_matrix_size, self._rows_given, self.name)
+
     def check_kind(self, kind):
         super().check_kind(kind)
         if tuple(self.measured.shape[1:]) != kind.value_shape:
             raise ValueError(
                 f"pose measurements for a {kind.name} spline must be {kind.describe_value()}, got {tuple(self.measured.shape)}"
             )
+        self._check_values_once(kind)
 
     def predict(self, out, kind, params):
         return kind.error(out.value, self.measured.to(out.value.dtype))

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
@@ -42,6 +43,11 @@ JACOBIANS = ("analytic", "autograd")
 METHODS = ("levenberg-marquardt", "gauss-newton")
 
 
+class EmptyResidualWarning(UserWarning):
+    """A residual block of a :class:`Problem` has no usable rows (every measurement was dropped as
+    non-finite, or none was given): it constrains nothing."""
+
+
 class Problem:
     """A spline least-squares problem: minimize ½ Σ ρ(rᵀ W r) over the knots and the free parameters.
 
@@ -56,6 +62,11 @@ class Problem:
             :class:`~.parameters.Euclidean` vector (the default), a :class:`~.parameters.Sphere`
             (a direction of fixed length, 2 tangent variables) or a :class:`~.parameters.Rotation`
             ((3, 3), 3 tangent variables); also by name ("euclidean", "sphere", "rotation").
+
+    A residual block without usable rows (all its measurements non-finite: a sensor that dropped
+    out for the whole window) is kept but constrains nothing; the problem warns about each such
+    block with an :class:`EmptyResidualWarning`, and when no block has a row at all, :func:`solve`
+    returns the initial guess with ``converged = False``.
     """
 
     def __init__(
@@ -84,6 +95,25 @@ class Problem:
         for i, res in enumerate(self.residuals):
             if not isinstance(res, Residual):
                 raise TypeError(f"residuals[{i}] must be a Residual block, got {type(res).__name__}")
+        for i, res in enumerate(self.residuals):
+            if len(res) == 0:
+                why = (
+                    f"all {res.num_dropped} of its measurements were dropped as non-finite" if res.num_dropped else "it has none"
+                )
+                warnings.warn(
+                    EmptyResidualWarning(
+                        f"residuals[{i}] ({res.name}) has no usable measurements ({why}): it constrains nothing"
+                    ),
+                    stacklevel=2,
+                )
+        if all(len(res) == 0 for res in self.residuals):
+            warnings.warn(
+                EmptyResidualWarning(
+                    "no residual block has a usable measurement: solve() has nothing to fit and returns the initial guess "
+                    "(converged = False)"
+                ),
+                stacklevel=2,
+            )
         if parameters is None:
             parameters = {}
         if not isinstance(parameters, dict):
@@ -415,6 +445,9 @@ def solve(
             solution (one more factorization; ``result.uncertainty``, ``result.std``).
 
     Stops on the first criterion met, or after ``max_iterations`` (``converged`` is then False).
+    A problem none of whose residual blocks has a usable row (all measurements non-finite) is not
+    solved: the initial guess stays, ``converged`` is False and ``termination`` says why (the
+    :class:`Problem` warned about it with an :class:`EmptyResidualWarning`).
     Raises :class:`~.normal_equations.NotPositiveDefinite` if Gauss–Newton meets a singular system.
     """
     if not isinstance(problem, Problem):
@@ -442,6 +475,10 @@ def solve(
             "(e.g. times outside the spline, or camera points behind the camera)"
         )
     result = SolverResult(initial_cost=cost, cost=cost)
+    if all(len(res) == 0 for res in problem.residuals):
+        result.termination = "no measurements: every residual block is empty (all rows non-finite)"
+        result.seconds = time.perf_counter() - started
+        return result
     damping, nu = (initial_damping if lm else 0.0), 2.0
     if verbose:
         print(f"initial cost {cost:.8g}, {problem.num_variables} variables")

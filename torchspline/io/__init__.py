@@ -19,17 +19,17 @@ from pathlib import Path
 
 from .broad import read_broad
 from .euroc import read_euroc, write_euroc
-from .recording import FormatError, ImuSamples, PoseSamples, Recording, open_text
+from .recording import FormatError, ImuSamples, PoseSamples, Recording, damaged_gzip, open_text
 from .rosbag import bag_topics, read_bag, write_bag
 from .tum import read_tum, write_tum
 
 FORMATS = ("broad", "euroc", "tum", "rosbag1", "rosbag2")
 
 
-def _first_line(path: Path) -> str:
-    with open_text(path) as f:
+def _first_line(path: Path, skip_comments: bool = False) -> str:
+    with damaged_gzip(path), open_text(path) as f:
         for line in f:
-            if line.strip():
+            if line.strip() and not (skip_comments and line.startswith("#")):
                 return line.strip()
     return ""
 
@@ -58,8 +58,7 @@ def detect_format(path: str | Path) -> str:
         raise FormatError(f"{path} is one EuRoC sensor file: pass the sequence folder (the one holding mav0/)")
     body = first
     if first.startswith("#"):
-        with open_text(path) as f:
-            body = next((line for line in f if line.strip() and not line.startswith("#")), "")
+        body = _first_line(path, skip_comments=True)
     fields = body.replace(",", " ").split()
     try:
         if len(fields) == 8:

@@ -18,16 +18,19 @@ import numpy as np
 import torch
 
 from .recording import (
+    NS_RANGE_TEXT,
     FormatError,
     ImuSamples,
     PoseSamples,
     Recording,
     check_quaternions,
+    damaged_gzip,
     data_line_numbers,
     data_lines,
     finite_rows,
     is_number,
     open_text,
+    undecodable_line,
 )
 
 COLUMNS = {
@@ -39,10 +42,23 @@ COLUMNS = {
 }
 
 
+def _ns_out_of_range(t: np.ndarray) -> np.ndarray:
+    """(M,) bool: the finite times (s) whose nanoseconds do not fit an int64 (and non-finite ones)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        ns = np.rint(t * 1e9)
+    return ~((ns >= -(2.0**63)) & (ns < 2.0**63))  # 2^63 is a float64; NaN compares False
+
+
 def seconds_to_ns(t) -> torch.Tensor:
     """Float seconds → int64 nanoseconds, rounded to the nearest ns (exact for the decimal stamps
-    a CSV holds, up to 9 digits after the point and spans far below 2⁵³ ns)."""
-    return torch.as_tensor(np.rint(np.asarray(t, dtype=np.float64) * 1e9).astype(np.int64))
+    a CSV holds, up to 9 digits after the point and spans far below 2⁵³ ns). ValueError for a
+    non-finite time or one beyond ±9.2e9 s (int64 nanoseconds would overflow)."""
+    t = np.asarray(t, dtype=np.float64)
+    bad = _ns_out_of_range(t)
+    if bad.any():
+        i = int(np.flatnonzero(bad.ravel())[0])
+        raise ValueError(f"time {float(t.ravel()[i])!r} s (index {i}) is out of range: {NS_RANGE_TEXT}")
+    return torch.as_tensor(np.rint(t * 1e9).astype(np.int64))
 
 
 def _broken_line(path: Path, header: list[str], error: Exception | None) -> FormatError:
@@ -50,6 +66,8 @@ def _broken_line(path: Path, header: list[str], error: Exception | None) -> Form
     the header's, a field that is not a number), found by reading the text again; numpy's own
     message (``error``) where no line is at fault."""
     for number, text in data_lines(path, skip=1):
+        if "\ufffd" in text and (bad := undecodable_line(path)):  # (a U+FFFD written as UTF-8 is no fault)
+            return bad
         fields = text.split(",")
         if len(fields) != len(header):
             return FormatError(
@@ -64,6 +82,8 @@ def _broken_line(path: Path, header: list[str], error: Exception | None) -> Form
                 pass
         column, name, field = next((j, name, f) for j, (name, f) in enumerate(zip(header, fields), 1) if not is_number(f))
         return FormatError(f"{path}:{number}: column {column} ({name}) is not a number: {field.strip()[:40]!r}")
+    if isinstance(error, UnicodeDecodeError):  # in a line that is not a data row (a comment)
+        return undecodable_line(path) or FormatError(f"{path}: not UTF-8 text ({error})")
     return FormatError(f"{path}: {error or 'no data rows'}")
 
 
@@ -72,12 +92,21 @@ def read_broad_table(path: str | Path, required: tuple[str, ...] = ()) -> tuple[
 
     Raises FileNotFoundError, or :class:`FormatError` naming the file line (``PATH:LINE: ...``,
     the header is line 1) for an empty file, missing columns, no data rows, a row without the
-    header's number of fields, a field that is not a number, non-finite or non-increasing times."""
+    header's number of fields, a field that is not a number, bytes that are not UTF-8 text,
+    non-finite or non-increasing times, times beyond ±9.2e9 s (int64 nanoseconds), or a damaged
+    ``.gz``."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no such data file: {path}")
+    with damaged_gzip(path):
+        return _read_broad_table(path, required)
+
+
+def _read_broad_table(path: Path, required: tuple[str, ...]) -> tuple[dict[str, int], np.ndarray]:
     with open_text(path) as f:
         first = f.readline()
+    if "\ufffd" in first and (bad := undecodable_line(path)):
+        raise bad
     header = [c.strip() for c in first.strip().split(",")]
     needed = [c for cols in COLUMNS.values() for c in cols] + list(required)
     if not first.strip():
@@ -105,6 +134,10 @@ def read_broad_table(path: str | Path, required: tuple[str, ...] = ()) -> tuple[
     if not finite.all():
         i = int(np.flatnonzero(~finite)[0])
         raise FormatError(f"{path}:{lines()[i]}: the time t_s is {float(time[i])!r}; times must be finite")
+    out = _ns_out_of_range(time)
+    if out.any():
+        i = int(np.flatnonzero(out)[0])
+        raise FormatError(f"{path}:{lines()[i]}: the time t_s = {float(time[i])!r} s is out of range: {NS_RANGE_TEXT}")
     step = np.diff(time)
     if (step <= 0).any():
         i = int(np.flatnonzero(step <= 0)[0])

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from .recording import (
+    NS_RANGE_TEXT,
     FormatError,
     ImuSamples,
     PoseSamples,
@@ -32,8 +33,10 @@ from .recording import (
     data_line_numbers,
     data_lines,
     finite_rows,
+    integer_out_of_range,
     is_number,
     open_text,
+    undecodable_line,
 )
 
 IMU_COLUMNS = ("w_RS_S_x", "w_RS_S_y", "w_RS_S_z", "a_RS_S_x", "a_RS_S_y", "a_RS_S_z")
@@ -55,12 +58,16 @@ def _broken_line(path: Path, names: list[str], usecols: list[int], error: Except
     is not an integer, a value that is not a number), found by reading the text again; numpy's
     own message where no line is at fault."""
     for number, text in data_lines(path, comments="#"):
+        if "\ufffd" in text and (bad := undecodable_line(path)):  # (a U+FFFD written as UTF-8 is no fault)
+            return bad
         fields = text.split(",")
         if len(fields) <= max(usecols):
             return FormatError(
                 f"{path}:{number}: expected {len(names)} comma-separated fields (the header's), "
                 f"found {len(fields)}: {text.strip()[:80]!r}"
             )
+        if integer_out_of_range(fields[0]):
+            return FormatError(f"{path}:{number}: the timestamp {fields[0].strip()[:40]} ns is out of range: {NS_RANGE_TEXT}")
         if not is_number(fields[0], integer=True):
             return FormatError(
                 f"{path}:{number}: the timestamp {fields[0].strip()[:40]!r} is not an integer; "
@@ -71,6 +78,8 @@ def _broken_line(path: Path, names: list[str], usecols: list[int], error: Except
                 return FormatError(
                     f"{path}:{number}: column {column + 1} ({names[column]}) is not a number: {fields[column].strip()[:40]!r}"
                 )
+    if isinstance(error, UnicodeDecodeError):  # in a line that is not a data row (a comment)
+        return undecodable_line(path) or FormatError(f"{path}: not UTF-8 text ({error})")
     return FormatError(f"{path}: {error}")
 
 
@@ -78,12 +87,14 @@ def read_sensor_csv(path: Path, columns: tuple[str, ...]) -> tuple[torch.Tensor,
     """Stamps (M,) int64 [ns], the named float64 columns (M, C) and the number of rows dropped for
     a non-finite value, of one EuRoC sensor file. Raises :class:`FormatError` naming the file line
     (``PATH:LINE: ...``, the header is line 1) for a missing column, a row with too few fields, a
-    value that is not a number, stamps that are not integers or not strictly increasing, a zero
-    quaternion."""
+    value that is not a number, stamps that are not integers, beyond the int64 range or not
+    strictly increasing, bytes that are not UTF-8 text, a zero quaternion."""
     if not path.exists():
         raise FileNotFoundError(f"no such EuRoC sensor file: {path}")
     with open_text(path) as f:
         header = f.readline()
+    if "\ufffd" in header and (bad := undecodable_line(path)):
+        raise bad
     names = _column_names(header)
     if not header.startswith("#") or names[0] != "timestamp":
         raise FormatError(f"{path}:1: the first line must be the EuRoC header '#timestamp [ns],...', got {header.strip()[:80]!r}")
@@ -97,7 +108,7 @@ def read_sensor_csv(path: Path, columns: tuple[str, ...]) -> tuple[torch.Tensor,
             # Stamps as int64 (a float64 holds 1.4e18 ns only to 256 ns), values as float64.
             stamps = np.loadtxt(path, delimiter=",", comments="#", usecols=0, dtype=np.int64, ndmin=1)
             values = np.loadtxt(path, delimiter=",", comments="#", usecols=usecols, dtype=np.float64, ndmin=2)
-    except ValueError as error:  # a UnicodeDecodeError too; only then is the text read again
+    except (ValueError, OverflowError) as error:  # a UnicodeDecodeError too; only then is the text read again
         raise _broken_line(path, names, usecols, error) from None
     if len(stamps) == 0:
         raise FormatError(f"{path}:1: only a header, no data rows")

@@ -16,13 +16,18 @@ from the file.
 Errors name where the problem is, by one rule: a text file's reader says ``PATH:LINE: message``
 with LINE the 1-based line of the file as an editor shows it (the header is line 1; comment and
 blank lines count), a bag's reader says ``message N`` (1-based) of the topic, and a stream built
-in memory says ``row i`` (0-based, an index into its tensors).
+in memory says ``row i`` (0-based, an index into its tensors). Every malformed file is a
+:class:`FormatError` — bytes that are not UTF-8 text, a damaged ``.gz``, an empty file, stamps
+outside the int64 nanoseconds (|t| < 2⁶³ ns ≈ 9.2·10⁹ s, 292 years) — never a parser's own
+exception.
 """
 
 from __future__ import annotations
 
+import contextlib
 import gzip
 import re
+import zlib
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -38,6 +43,16 @@ from ..times import seconds_since
 
 class FormatError(ValueError):
     """A file that does not follow its format: missing columns, stamps out of order, unknown types."""
+
+
+# int64 nanoseconds: the stamps a recording can hold.
+NS_MIN, NS_MAX = -(2**63), 2**63 - 1
+NS_RANGE_TEXT = "stamps are int64 nanoseconds, which hold |t| < 2^63 ns = 9.2e9 s (292 years)"
+
+
+def stamp_in_range(ns: int) -> bool:
+    """Whether an integer stamp (ns) fits in an int64."""
+    return NS_MIN <= ns <= NS_MAX
 
 
 # The 1-based file line of each row of a stream, or a function that gives them (called only when
@@ -69,8 +84,8 @@ def check_stamps(stamps_ns: Tensor, where: str, lines: LineNumbers | None = None
         )
     if len(stamps_ns) < 2:
         return
-    step = stamps_ns.diff()
-    bad = torch.nonzero(step <= 0).flatten()
+    # A comparison, not diff(): the difference of two stamps far apart overflows int64.
+    bad = torch.nonzero(stamps_ns[1:] <= stamps_ns[:-1]).flatten()
     if len(bad):
         i = int(bad[0])
         a, b = int(stamps_ns[i]), int(stamps_ns[i + 1])
@@ -102,6 +117,34 @@ def open_text(path: str | Path) -> IO[str]:
     if path.suffix == ".gz":
         return gzip.open(path, "rt", errors="replace")
     return open(path, errors="replace")
+
+
+@contextlib.contextmanager
+def damaged_gzip(path: str | Path) -> Iterator[None]:
+    """Turn the errors of reading a damaged gzip file (truncated, not gzip at all) into a
+    :class:`FormatError` naming the file."""
+    try:
+        yield
+    except (EOFError, gzip.BadGzipFile, zlib.error) as error:
+        raise FormatError(f"{path}: a damaged gzip file ({error})") from None
+
+
+def undecodable_line(path: str | Path, start: int = 1) -> FormatError | None:
+    """The error for the first line (from line ``start`` on) of a file that is not UTF-8 text
+    (read again as bytes), or None if every such line decodes."""
+    path = Path(path)
+    opener = gzip.open if path.suffix == ".gz" else open
+    with damaged_gzip(path), opener(path, "rb") as f:
+        for number, raw in enumerate(f, 1):
+            if number < start:
+                continue
+            try:
+                raw.decode("utf-8")
+            except UnicodeDecodeError as bad:
+                return FormatError(
+                    f"{path}:{number}: not UTF-8 text: byte {raw[bad.start]:#04x} at column {bad.start + 1} ({bad.reason})"
+                )
+    return None
 
 
 def data_lines(path: str | Path, skip: int = 0, comments: str | None = "#") -> Iterator[tuple[int, str]]:
@@ -139,6 +182,11 @@ def is_number(text: str, integer: bool = False) -> bool:
     except ValueError:
         return False
     return True
+
+
+def integer_out_of_range(text: str) -> bool:
+    """Whether ``text`` is an integer (as :func:`is_number` takes one) beyond the int64 range."""
+    return bool(_INTEGER.fullmatch(text)) and not stamp_in_range(int(text))
 
 
 def finite_rows(*columns: np.ndarray | Tensor) -> np.ndarray:

@@ -38,7 +38,11 @@ def _rosbags():
 
 
 def _stamp_ns(header) -> int:
-    return int(header.stamp.sec) * 10**9 + int(header.stamp.nanosec)
+    """header.stamp as integer ns; ValueError for nanoseconds that are not in [0, 10⁹)."""
+    nanosec = int(header.stamp.nanosec)
+    if not 0 <= nanosec < 10**9:
+        raise ValueError(f"header.stamp.nanosec = {nanosec} is not in [0, 10^9)")
+    return int(header.stamp.sec) * 10**9 + nanosec
 
 
 def _pose_of(msg, msgtype: str) -> tuple[list[float], list[float]]:
@@ -52,13 +56,31 @@ def _pose_of(msg, msgtype: str) -> tuple[list[float], list[float]]:
     return [t.x, t.y, t.z], [q.w, q.x, q.y, q.z]
 
 
-def bag_topics(path: str | Path) -> dict[str, str]:
-    """topic → message type of every topic in a ROS 1 (.bag) or ROS 2 (folder) bag."""
+def _open_bag(path: Path):
+    """An open rosbags AnyReader; FileNotFoundError, or FormatError for a bag it cannot open."""
     _rosbags()
     from rosbags.highlevel import AnyReader
 
-    with AnyReader([Path(path)], default_typestore=_typestore(2)) as reader:
+    if not path.exists():
+        raise FileNotFoundError(f"no such bag: {path}")
+    try:
+        reader = AnyReader([path], default_typestore=_typestore(2))
+        reader.open()
+    except MemoryError:
+        raise
+    except Exception as error:  # AnyReaderError, and on damaged bytes UnicodeDecodeError, KeyError, OSError, …
+        raise FormatError(f"{path}: not a readable ROS bag ({type(error).__name__}: {error})") from error
+    return reader
+
+
+def bag_topics(path: str | Path) -> dict[str, str]:
+    """topic → message type of every topic in a ROS 1 (.bag) or ROS 2 (folder) bag
+    (FormatError for a bag that cannot be opened)."""
+    reader = _open_bag(Path(path))
+    try:
         return {c.topic: c.msgtype for c in reader.connections}
+    finally:
+        reader.close()
 
 
 def _pick_topic(topics: dict[str, str], wanted: str | None, types: tuple[str, ...], role: str, path) -> str | None:
@@ -104,46 +126,65 @@ def read_bag(path: str | Path, imu_topic: str | None = None, pose_topic: str | N
         progress: a progress bar over the messages (about 15 µs each: a minute for 4 million).
     Raises:
         FormatError for an unknown topic, a topic of an unsupported message type, a bag with
-        several candidate topics and none named, no topic at all, or stamps out of order.
+        several candidate topics and none named, no topic at all, stamps out of order or with
+        nanoseconds outside [0, 10⁹), and for a damaged bag: whatever the bag parser (rosbags)
+        raises on it — an unreadable index or metadata, a message that does not deserialize —
+        becomes a FormatError that names the bag (and the topic and message), with the parser's
+        message and its exception as the cause.
     """
-    _rosbags()
-    from rosbags.highlevel import AnyReader, AnyReaderError
-
     path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"no such bag: {path}")
+    reader = _open_bag(path)
     try:
-        reader = AnyReader([path], default_typestore=_typestore(2))
-        reader.open()
-    except AnyReaderError as error:
-        raise FormatError(f"{path}: not a readable ROS bag ({error})") from None
-    try:
-        topics = {c.topic: c.msgtype for c in reader.connections}
-        imu_name = _pick_topic(topics, imu_topic, (IMU_TYPE,), "IMU", path)
-        pose_name = _pick_topic(topics, pose_topic, POSE_TYPES, "pose", path)
-        if imu_name is None and pose_name is None:
-            listing = ", ".join(f"{t} ({m})" for t, m in sorted(topics.items())) or "none"
-            raise FormatError(
-                f"{path}: no topic of a supported type ({IMU_TYPE}, {', '.join(POSE_TYPES)}); the bag has: {listing}"
-            )
-        stamps: dict[str, list[int]] = {"imu": [], "pose": []}
-        values: dict[str, list[list[float]]] = {"imu": [], "pose": []}
-        frames = ["", ""]
-        wanted = [c for c in reader.connections if c.topic in (imu_name, pose_name)]
-        total = sum(c.msgcount for c in wanted)
-        for connection, _, raw in _with_progress(reader.messages(connections=wanted), total, progress, path.name):
-            msg: Any = reader.deserialize(raw, connection.msgtype)
-            if connection.topic == imu_name:
-                w, a = msg.angular_velocity, msg.linear_acceleration
-                stamps["imu"].append(_stamp_ns(msg.header))
-                values["imu"].append([w.x, w.y, w.z, a.x, a.y, a.z])
-            else:
-                p, q = _pose_of(msg, connection.msgtype)
-                stamps["pose"].append(_stamp_ns(msg.header))
-                values["pose"].append(p + q)
-                frames = [msg.header.frame_id, getattr(msg, "child_frame_id", "")]
+        return _read_messages(reader, path, imu_topic, pose_topic, progress)
     finally:
         reader.close()
+
+
+def _read_messages(reader, path: Path, imu_topic: str | None, pose_topic: str | None, progress: bool) -> Recording:
+    """The body of :func:`read_bag`, with the bag open."""
+    topics = {c.topic: c.msgtype for c in reader.connections}
+    imu_name = _pick_topic(topics, imu_topic, (IMU_TYPE,), "IMU", path)
+    pose_name = _pick_topic(topics, pose_topic, POSE_TYPES, "pose", path)
+    if imu_name is None and pose_name is None:
+        listing = ", ".join(f"{t} ({m})" for t, m in sorted(topics.items())) or "none"
+        raise FormatError(f"{path}: no topic of a supported type ({IMU_TYPE}, {', '.join(POSE_TYPES)}); the bag has: {listing}")
+    stamps: dict[str, list[int]] = {"imu": [], "pose": []}
+    values: dict[str, list[list[float]]] = {"imu": [], "pose": []}
+    frames = ["", ""]
+    wanted = [c for c in reader.connections if c.topic in (imu_name, pose_name)]
+    total = sum(c.msgcount for c in wanted)
+    messages = iter(_with_progress(reader.messages(connections=wanted), total, progress, path.name))
+    while True:
+        try:
+            item = next(messages, None)
+        except MemoryError:
+            raise
+        except Exception as error:  # a damaged chunk or index: rosbags' ReaderError, KeyError, OSError, …
+            raise FormatError(f"{path}: a damaged bag: reading its messages failed ({type(error).__name__}: {error})") from error
+        if item is None:
+            break
+        connection, _, raw = item
+        role = "imu" if connection.topic == imu_name else "pose"
+        where = f"{path} topic {connection.topic} message {len(stamps[role]) + 1}"  # (numbered as check_stamps does)
+        try:
+            msg: Any = reader.deserialize(raw, connection.msgtype)
+            header = msg.header
+            if role == "imu":
+                w, a = msg.angular_velocity, msg.linear_acceleration
+                row = [float(x) for x in (w.x, w.y, w.z, a.x, a.y, a.z)]
+            else:
+                p, q = _pose_of(msg, connection.msgtype)
+                row = [float(x) for x in p + q]
+                frames = [header.frame_id, getattr(msg, "child_frame_id", "")]
+        except MemoryError:
+            raise
+        except Exception as error:  # AnyReaderError (bytes that do not deserialize), UnicodeDecodeError, …
+            raise FormatError(f"{where}: cannot be decoded ({type(error).__name__}: {error})") from error
+        try:
+            stamps[role].append(_stamp_ns(header))
+        except ValueError as error:
+            raise FormatError(f"{where}: {error}") from None
+        values[role].append(row)
 
     def stream(role: str, topic: str | None, width: int):
         if topic is None:
@@ -152,7 +193,7 @@ def read_bag(path: str | Path, imu_topic: str | None = None, pose_topic: str | N
         # Messages come in receive-time order; header stamps must still increase. Errors count the
         # topic's messages from 1.
         check_stamps(s, f"{path} topic {topic} (header.stamp)", item="message", first=1)
-        v = np.array(values[role], dtype=np.float64).reshape(-1, width)
+        v = np.array(values[role], dtype=np.float64).reshape(len(values[role]), width)  # (also for no messages)
         if role == "pose":
             check_quaternions(v[:, 3:], f"{path} topic {topic}", item="message", first=1)
         keep = torch.as_tensor(finite_rows(v))

@@ -18,7 +18,20 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .recording import FormatError, PoseSamples, Recording, check_quaternions, check_stamps, finite_rows, is_number, open_text
+from .recording import (
+    NS_RANGE_TEXT,
+    FormatError,
+    PoseSamples,
+    Recording,
+    check_quaternions,
+    check_stamps,
+    damaged_gzip,
+    finite_rows,
+    is_number,
+    open_text,
+    stamp_in_range,
+    undecodable_line,
+)
 
 FIELDS = ("timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
 
@@ -35,7 +48,8 @@ def decimal_seconds_to_ns(text: str) -> int:
     value = float(s)
     if not math.isfinite(value):
         raise ValueError(f"non-finite timestamp {text!r}")
-    return round(value * 1e9)
+    scaled = value * 1e9
+    return round(scaled) if math.isfinite(scaled) else int(value) * 10**9  # (beyond any int64 either way)
 
 
 def ns_to_decimal_seconds(ns: int) -> str:
@@ -48,26 +62,38 @@ def ns_to_decimal_seconds(ns: int) -> str:
 def read_tum(path: str | Path, origin_ns: int | None = None) -> Recording:
     """A TUM trajectory file as a :class:`Recording` with poses only (origin: the first stamp,
     unless given). Raises :class:`FormatError` naming the file line (``PATH:LINE: ...``) for a
-    line without 8 numbers, stamps out of order or a zero quaternion."""
+    line without 8 numbers, bytes that are not UTF-8 text (outside comments), stamps beyond
+    ±9.2e9 s (int64 nanoseconds) or out of order, a zero quaternion, a file without poses, or a
+    damaged ``.gz``."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no such TUM file: {path}")
+    with damaged_gzip(path):
+        return _read_tum(path, origin_ns)
+
+
+def _read_tum(path: Path, origin_ns: int | None) -> Recording:
     stamps, rows, lines = [], [], []
     with open_text(path) as f:
         for number, line in enumerate(f, 1):
             fields = line.replace(",", " ").split()
             if not fields or fields[0].startswith("#"):
                 continue
+            if "\ufffd" in line and (bad := undecodable_line(path, start=number)):  # (a U+FFFD written as UTF-8 is no fault)
+                raise bad
             if len(fields) != 8:
                 raise FormatError(
                     f"{path}:{number}: a TUM line has 8 fields 'timestamp tx ty tz qx qy qz qw', this one {len(fields)}: {line.strip()[:80]!r}"
                 )
             try:
-                stamps.append(decimal_seconds_to_ns(fields[0]))
+                stamp = decimal_seconds_to_ns(fields[0])
             except ValueError:
                 raise FormatError(
                     f"{path}:{number}: the timestamp {fields[0][:40]!r} is not a finite number of seconds"
                 ) from None
+            if not stamp_in_range(stamp):
+                raise FormatError(f"{path}:{number}: the timestamp {fields[0][:40]} s is out of range: {NS_RANGE_TEXT}")
+            stamps.append(stamp)
             try:
                 rows.append([float(v) for v in fields[1:]])
             except ValueError:
@@ -78,7 +104,7 @@ def read_tum(path: str | Path, origin_ns: int | None = None) -> Recording:
             lines.append(number)
     stamps_t = torch.tensor(stamps, dtype=torch.int64)
     check_stamps(stamps_t, str(path), lines=lines)
-    values = np.array(rows, dtype=np.float64).reshape(-1, 7)
+    values = np.array(rows, dtype=np.float64).reshape(len(rows), 7)
     check_quaternions(values[:, [6, 3, 4, 5]], str(path), lines=lines)
     keep = torch.as_tensor(finite_rows(values))
     values_t = torch.as_tensor(values)[keep]

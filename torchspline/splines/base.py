@@ -345,11 +345,39 @@ class UniformSpline(OnTimeGrid, nn.Module):
     def _load_from_state_dict(
         self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
     ) -> None:
+        # load_state_dict runs the constructor's checks on what it would load (shapes always; finite
+        # values and knots on the manifold unless ts.unchecked()), before anything changes: a refused
+        # state raises ValueError and leaves the spline as it was.
         extra = prefix + "_extra_state"
         if extra not in state_dict:  # saved before the grid was part of the state: keep this grid
-            state_dict = {**state_dict, extra: self.get_extra_state()}
+            grid = self.grid.state()
+            saved = self._saved_num_knots(state_dict, prefix)
+            if saved is not None:  # …with the number of knots saved (the storage is resized to it)
+                grid["num_knots"] = saved
+            state_dict = {**state_dict, extra: {"grid": grid}}
+        self._check_state(state_dict, prefix)
         self._resize_for_state(state_dict, prefix)
         super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs)
+
+    def _saved_grid(self, state_dict: dict, prefix: str, where: str) -> TimeGrid:
+        """The time grid a state would load (validated, not applied)."""
+        key = prefix + "_extra_state"
+        state = state_dict[key]
+        if not isinstance(state, dict) or "grid" not in state:
+            raise ValueError(f"{where}: state_dict[{key!r}] is not a saved spline state: {state!r}")
+        try:
+            return TimeGrid.from_state(state["grid"])
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"{where}: state_dict[{key!r}]: {error}") from None
+
+    def _check_state(self, state_dict: dict, prefix: str) -> None:
+        """Raise ValueError unless ``state_dict`` (what :meth:`_load_from_state_dict` gets) holds a
+        valid spline: checked as the constructor checks its arguments, nothing changed."""
+        raise NotImplementedError
+
+    def _saved_num_knots(self, state_dict: dict, prefix: str) -> int | None:
+        """N of the knots in a state (None if it holds none of the expected rank)."""
+        raise NotImplementedError
 
     def _resize_for_state(self, state_dict: dict, prefix: str) -> None:
         """Give the storage the saved number of knots, so that loading copies into the right shapes."""
@@ -688,6 +716,70 @@ class KnotTensorSpline(UniformSpline):
         self.grid.num_knots = base.shape[self._knot_dim()]
         self._knots_cache = VersionedCache()
         self._tables_cache = VersionedCache()
+
+    def _saved_num_knots(self, state_dict: dict, prefix: str) -> int | None:
+        saved = state_dict.get(prefix + "base_knots")
+        if not isinstance(saved, Tensor) or saved.ndim != self.base_knots.ndim:
+            return None
+        return saved.shape[self._knot_dim()]
+
+    def _check_state(self, state_dict: dict, prefix: str) -> None:
+        where = f"{type(self).__name__}.load_state_dict"
+        self._check_saved_knots(state_dict, prefix, self._saved_grid(state_dict, prefix, where), where)
+
+    def _saved_tensor(self, state_dict: dict, key: str, current: Tensor, where: str) -> Tensor:
+        """state_dict[key] as it would be copied into ``current`` (its dtype and device)."""
+        saved = state_dict[key]
+        if not isinstance(saved, Tensor):
+            raise ValueError(f"{where}: state_dict[{key!r}] must be a tensor, got {type(saved).__name__}")
+        if not saved.is_floating_point():
+            raise ValueError(f"{where}: state_dict[{key!r}] must be a floating-point tensor, got {saved.dtype}")
+        V.reject_meta(saved, f"{where}: state_dict[{key!r}]")
+        return saved.detach().to(dtype=current.dtype, device=current.device)
+
+    def _check_saved_knots(self, state_dict: dict, prefix: str, grid: TimeGrid, where: str) -> None:
+        """The constructor's checks on the knots and step a state would load, for the saved ``grid``:
+        shapes (always), then finite values, base knots on the manifold, and the knots that would be
+        evaluated (Exp(δ)·X̄, R^d: X̄ + δ) finite and on the manifold (not under ts.unchecked())."""
+        trailing = self.kind.value_shape
+        batch, n = self.batch_shape, grid.num_knots
+        expected = (*batch, n, *trailing)
+        key = prefix + "base_knots"
+        if key in state_dict:
+            base = self._saved_tensor(state_dict, key, self.base_knots, where)
+        else:  # a partial state (strict=False): the stored knots stay
+            base = self.base_knots.detach()
+        if tuple(base.shape) != expected or (self.base_knots.requires_grad and expected != tuple(self.base_knots.shape)):
+            raise ValueError(
+                f"{where}: state_dict[{key!r}] has shape {tuple(base.shape)}, expected {expected}: the batch shape "
+                f"{batch}, the N = {n} knots of the saved time grid and the knot shape {trailing}"
+                + (" (knots that require grad cannot be resized)" if self.base_knots.requires_grad else "")
+            )
+        delta = None
+        key_delta = prefix + "delta"
+        if self.delta is not None:
+            expected_delta = (*batch, n, self.kind.tangent_dim)
+            if key_delta in state_dict:
+                delta = self._saved_tensor(state_dict, key_delta, self.delta, where)
+            elif tuple(self.delta.shape) == expected_delta:
+                delta = self.delta.detach()
+            else:  # resized without a saved step: δ = 0
+                delta = None
+            if delta is not None and tuple(delta.shape) != expected_delta:
+                raise ValueError(
+                    f"{where}: state_dict[{key_delta!r}] has shape {tuple(delta.shape)}, expected {expected_delta} "
+                    f"(one {self.kind.tangent_dim}-vector per knot of state_dict[{key!r}] {tuple(base.shape)})"
+                )
+        if not V.checks_enabled():
+            return
+        V.check_finite(base, f"{where}: state_dict[{key!r}]")
+        self.kind.check_values(base, f"{where}: state_dict[{key!r}]")
+        if delta is not None:
+            V.check_finite(delta, f"{where}: state_dict[{key_delta!r}]")
+            knots = self.kind.retract(base, delta)
+            name = f"{where}: the evaluated knots retract(state_dict[{key!r}], state_dict[{key_delta!r}])"
+            V.check_finite(knots, name)
+            self.kind.check_values(knots, name)
 
     def _resize_for_state(self, state_dict: dict, prefix: str) -> None:
         saved = state_dict.get(prefix + "base_knots")

@@ -169,6 +169,13 @@ class TimeGrid:
         self._order, self._dt, self._origin, self._dropped = order, dt, origin, dropped
         self.num_knots = V.check_int(state["num_knots"], "num_knots", order)
 
+    @classmethod
+    def from_state(cls, state: dict) -> TimeGrid:
+        """A new grid from :meth:`state`, validated as :meth:`load_state` does."""
+        grid = cls.__new__(cls)
+        grid.load_state(state)
+        return grid
+
     def __repr__(self) -> str:
         return f"TimeGrid(order={self._order}, dt={self._dt:g}, t0={self.t0:g}, num_knots={self._num_knots})"
 

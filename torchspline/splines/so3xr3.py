@@ -248,6 +248,25 @@ class SO3xR3Spline(UniformSpline):
     def _parts(self) -> tuple[SO3Spline, RdSpline]:
         return self.rotation, self.position
 
+    # ---- saved state: both parts checked before either loads --------------------------------------
+    def _saved_num_knots(self, state_dict: dict, prefix: str) -> int | None:
+        return self.rotation._saved_num_knots(state_dict, prefix + "rotation.")
+
+    def _check_state(self, state_dict: dict, prefix: str) -> None:
+        where = f"{type(self).__name__}.load_state_dict"
+        grid = self._saved_grid(state_dict, prefix, where)
+        for name, part in (("rotation", self.rotation), ("position", self.position)):
+            part_prefix = f"{prefix}{name}."
+            key = part_prefix + "_extra_state"
+            if key in state_dict:  # the parts share this spline's grid: their saved copies must agree
+                part_grid = part._saved_grid(state_dict, part_prefix, where)
+                if part_grid.state() != grid.state():
+                    raise ValueError(
+                        f"{where}: state_dict[{key!r}] holds the time grid {part_grid}, but "
+                        f"state_dict[{prefix + '_extra_state'!r}] holds {grid}: the parts share one grid"
+                    )
+            part._check_saved_knots(state_dict, part_prefix, grid, where)
+
     @torch.no_grad()
     def retract_(self) -> SO3xR3Spline:
         """Fold the pending steps of both parts into their knots (see :meth:`KnotTensorSpline.retract_`)."""
