@@ -7,6 +7,7 @@
 #   bash run.sh demo [args]   — a random SO(3)×R³ trajectory, evaluated and plotted
 #   bash run.sh simulated [args] — the paper's simulated experiment (train.fit_simulated)
 #   bash run.sh bench [args]  — the speed benchmark (benchmarks/speed.py; --quick for < 1 min)
+#   bash run.sh bench-learning [args] — a training step through SplineLayer, and its PyPose counterpart (benchmarks/learning_step.py; --quick)
 #   bash run.sh learn [args]  — a network predicting spline knots from IMU windows (train.learn_layer)
 #   bash run.sh learn-ddp [args] — the same under torchrun, 2 processes, DDP on gloo
 #   bash run.sh robot [args]  — joint-space trajectory optimization through end-effector targets (train.robot_reach)
@@ -62,6 +63,7 @@ case "$cmd" in
         names_a_path "$@" || set -- "$@" "$ROOT/tests"
         exec "$PY" -m pytest --rootdir "$ROOT" -c "$ROOT/pyproject.toml" "$@" ;;
     bench) job benchmarks.speed "$@" ;;
+    bench-learning) job benchmarks.learning_step "$@" ;;
     learn) job train.learn_layer "$@" ;;
     learn-ddp) TORCHSPLINE_PROG="run.sh learn-ddp" exec "$VENV/bin/torchrun" --nproc_per_node=2 -m train.learn_layer "$@" ;;
     robot) job train.robot_reach "$@" ;;
@@ -74,6 +76,6 @@ case "$cmd" in
         cd "$ROOT"
         "$VENV/bin/ruff" check . && "$VENV/bin/ruff" format --check . && "$VENV/bin/mypy" && "$PY" scripts/check_imports.py ;;
     *)
-        echo "usage: bash run.sh {fit|test|test-latest|lock|demo|simulated|bench|learn|learn-ddp|robot|sliding|camera|convert|docs|lint} [args...]" >&2
+        echo "usage: bash run.sh {fit|test|test-latest|lock|demo|simulated|bench|bench-learning|learn|learn-ddp|robot|sliding|camera|convert|docs|lint} [args...]" >&2
         exit 2 ;;
 esac

@@ -52,3 +52,39 @@ def test_fit_scaling_benchmark_smoke(tmp_path):
     assert row["wall_s"] >= row["fit_s"] > 0 and row["peak_memory_mb"] > 50
     assert row["max_abs_z"] < 5
     assert "| sim_4s_seed0.csv | 4 s |" in (tmp_path / "table.md").read_text()
+
+
+def test_learning_step_benchmark_quick(tmp_path):
+    """--quick through main: every group × batch case (network alone, whole step, spline share, the
+    native operators' time where they run), the PyPose comparison or its skip note, the profile, and
+    both output files. Timings are not asserted."""
+    import json
+
+    import pytest
+
+    import torchspline as ts
+    from benchmarks import learning_step
+
+    threads = torch.get_num_threads()
+    result = learning_step.main(["--quick", "--profile", "--out", str(tmp_path)])
+    assert torch.get_num_threads() == threads  # the benchmark's thread count is restored
+    assert [(r["group"], r["batch"]) for r in result["rows"]] == [
+        (g, b) for g in learning_step.GROUPS for b in learning_step.QUICK_BATCHES
+    ]
+    assert all(r["network_s"] > 0 and r["whole_s"] > 0 for r in result["rows"])
+    native = ts.native_available() and ts.get_kernels() == "native"
+    for r in result["rows"]:
+        calls = 4 if r["group"] == "so3xr3" else 2  # forward + backward (so3xr3: its SO(3) and R³ parts)
+        assert (r["operators_s"] is not None and r["operators_s"] > 0 and r["operator_calls"] == calls) == native
+    assert "Self CPU time total" in result["profile"]["table"]  # (the operators may rank below its top 15 at batch 4)
+    assert learning_step.pypose_times().shape == (205,) and float(learning_step.pypose_times()[-1]) == pytest.approx(1.7)
+    pp = result["pypose"]
+    if "skipped" in pp:
+        assert learning_step.pypose_skipped() is not None
+    else:
+        assert [r["batch"] for r in pp["rows"]] == list(learning_step.QUICK_BATCHES)
+        assert all(r["ratio_step"] > 0 for r in pp["rows"]) and pp["poses"] == 205
+        assert pp["max_abs_difference"] < 1e-9  # pp.bspline and our se3 layer give the same curve
+    text = (tmp_path / "results.md").read_text()
+    assert "| se3 | 1 |" in text and "| so3 | 4 |" in text and "### Profile of one whole step" in text
+    assert json.loads((tmp_path / "results.json").read_text())["config"]["dtype"] == "float64"

@@ -32,6 +32,7 @@ JOBS = [
     "train.simulate_imu",
     "train.sliding_window",
     "benchmarks.speed",
+    "benchmarks.learning_step",
     "benchmarks.fit_scaling",
     "benchmarks.backward",
     "benchmarks.load",
