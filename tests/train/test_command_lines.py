@@ -80,34 +80,39 @@ def test_the_demo_describes_itself():
     assert not ts.demo.__doc__.lower().startswith("the main job")
 
 
-def _run(module_name: str, *argv: str, cwd: Path) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run(
-        [sys.executable, "-m", module_name, *argv], cwd=cwd, env=env, capture_output=True, text=True, timeout=300
-    )
+def _run_fit(argv: list[str], cwd: Path, monkeypatch, capsys) -> tuple[int, str, str]:
+    """fit_imu as its command line runs it (run_job, argparse's exits), in this process, from ``cwd``:
+    (exit code, stdout, stderr)."""
+    monkeypatch.chdir(cwd)
+    try:
+        code = _cli.run_job(fit_imu.main, "train.fit_imu", argv)
+    except SystemExit as exit:  # argparse refuses an option before the job starts
+        code = exit.code
+    out = capsys.readouterr()
+    return code, out.out, out.err
 
 
-def test_a_missing_file_is_one_line_naming_where_it_looked(tmp_path):
-    done = _run("train.fit_imu", "--data", "mine/run.bag", cwd=tmp_path)
-    assert done.returncode == 2 and "Traceback" not in done.stderr
-    assert f"no such file or folder: mine/run.bag (looked in {tmp_path})" in done.stderr.splitlines()[-1]
+def test_a_missing_file_is_one_line_naming_where_it_looked(tmp_path, monkeypatch, capsys):
+    code, _, err = _run_fit(["--data", "mine/run.bag"], tmp_path, monkeypatch, capsys)
+    assert code == 2 and "Traceback" not in err
+    assert f"no such file or folder: mine/run.bag (looked in {tmp_path})" in err.splitlines()[-1]
 
 
-def test_a_broken_file_is_one_line_and_debug_shows_the_traceback(tmp_path):
+def test_a_broken_file_is_one_line_and_debug_shows_the_traceback(tmp_path, monkeypatch, capsys):
     (tmp_path / "broken.csv").write_text("t_s,gyr_x_rad_s\n0.0,1.0\n")
-    done = _run("train.fit_imu", "--data", "broken.csv", "--no-plots", cwd=tmp_path)
-    assert done.returncode == 2 and "Traceback" not in done.stderr
-    last = done.stderr.strip().splitlines()[-1]
+    code, _, err = _run_fit(["--data", "broken.csv", "--no-plots"], tmp_path, monkeypatch, capsys)
+    assert code == 2 and "Traceback" not in err
+    last = err.strip().splitlines()[-1]
     assert last.startswith("python -m train.fit_imu: error: broken.csv:1:"), last
-    debug = _run("train.fit_imu", "--data", "broken.csv", "--no-plots", "--debug", cwd=tmp_path)
-    assert debug.returncode == 1 and "Traceback" in debug.stderr and "FormatError" in debug.stderr
+    with pytest.raises(ts.io.FormatError, match="broken.csv:1:"):  # --debug: the exception itself, traceback and all
+        _cli.run_job(fit_imu.main, "train.fit_imu", ["--data", "broken.csv", "--no-plots", "--debug"])
 
 
-def test_bad_values_are_refused_before_any_work(tmp_path):
+def test_bad_values_are_refused_before_any_work(tmp_path, monkeypatch, capsys):
     for option, value, message in (("--dt", "0", "must be positive, got 0"), ("--export-rate", "x", "'x' is not a number")):
-        done = _run("train.fit_imu", option, value, cwd=tmp_path)
-        assert done.returncode == 2 and f"argument {option}: {message}" in done.stderr
-        assert "IMU samples" not in done.stdout  # nothing was loaded or fitted
+        code, out, err = _run_fit([option, value], tmp_path, monkeypatch, capsys)
+        assert code == 2 and f"argument {option}: {message}" in err
+        assert "IMU samples" not in out  # nothing was loaded or fitted
 
 
 def test_run_job_turns_expected_errors_into_exit_code_2(capsys):
