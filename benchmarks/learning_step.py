@@ -50,6 +50,7 @@ from torch import nn
 
 import torchspline as ts
 from benchmarks.machine import machine_info
+from benchmarks.speed import _timed
 from torchspline import _cli as cli
 
 GROUPS = ("se3", "so3xr3", "so3")
@@ -176,17 +177,6 @@ def pypose_agreement(seed: int = 3) -> float:
     if theirs.shape != ours.shape:
         raise RuntimeError(f"pp.bspline gave {tuple(theirs.shape)}, our layer {tuple(ours.shape)}")
     return float((theirs - ours).abs().max())
-
-
-def _timed(fn: Callable[[], None], min_sample_s: float) -> float:
-    """Seconds per call of fn, repeating it until one sample lasts min_sample_s."""
-    calls, start = 0, time.perf_counter()
-    while True:
-        fn()
-        calls += 1
-        elapsed = time.perf_counter() - start
-        if elapsed >= min_sample_s:
-            return elapsed / calls
 
 
 def _profiler():
