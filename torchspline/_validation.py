@@ -161,19 +161,33 @@ def check_knot_shape(knots: Tensor, name: str, trailing: tuple[int, ...], order:
         raise ValueError(f"{name}: a spline of order {order} needs at least {order} knots, got N = {n}")
 
 
+def _determinants(R: Tensor) -> Tensor:
+    """det R (...,) of (..., n, n): the closed forms for n = 2 and 3 (elementwise, far cheaper than
+    the LU factorization of torch.linalg.det on many small matrices), linalg.det otherwise."""
+    n = R.shape[-1]
+    if n == 3:
+        return (torch.linalg.cross(R[..., 0, :], R[..., 1, :], dim=-1) * R[..., 2, :]).sum(-1)
+    if n == 2:
+        return R[..., 0, 0] * R[..., 1, 1] - R[..., 0, 1] * R[..., 1, 0]
+    return torch.linalg.det(R)
+
+
 def check_rotations(R: Tensor, name: str) -> None:
     """R (..., n, n) must be orthonormal with det +1 within :func:`manifold_tolerance`."""
-    if not _checks_apply(R):
+    if not _checks_apply(R) or not R.numel():
         return
     tol = manifold_tolerance(R.dtype)
     eye = torch.eye(R.shape[-1], dtype=R.dtype, device=R.device)
-    ortho = (R.transpose(-1, -2) @ R - eye).abs().amax() if R.numel() else torch.tensor(0.0)
-    if not float(ortho) <= tol:  # also catches NaN
+    ortho = (R.transpose(-1, -2) @ R - eye).abs().amax()
+    # One host sync for both tests. An orthonormal R has det ±1, so a negative smallest
+    # determinant means a reflection; NaN fails the first test (amax propagates it).
+    ortho_error, smallest_det = torch.stack((ortho, _determinants(R).amin())).tolist()
+    if not ortho_error <= tol:
         raise ValueError(
-            f"{name} are not rotation matrices: max |RᵀR - I| = {float(ortho):.3g} > {tol:g} "
+            f"{name} are not rotation matrices: max |RᵀR - I| = {ortho_error:.3g} > {tol:g} "
             f"(use torchspline.so{R.shape[-1]}.project to clean noisy rotations)"
         )
-    if R.numel() and bool((torch.linalg.det(R) < 0).any()):
+    if smallest_det < 0:
         raise ValueError(f"{name} contain reflections (det = -1), not rotations")
 
 
