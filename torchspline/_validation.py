@@ -172,16 +172,22 @@ def _determinants(R: Tensor) -> Tensor:
     return torch.linalg.det(R)
 
 
+def rotation_errors(R: Tensor) -> tuple[Tensor, Tensor]:
+    """Per matrix of R (..., n, n): max |RᵀR − I| and det R, both (...,). An orthonormal R has det
+    ±1, so a negative determinant of a matrix that passes the first test is a reflection; NaN
+    entries give a NaN error."""
+    eye = torch.eye(R.shape[-1], dtype=R.dtype, device=R.device)
+    return (R.transpose(-1, -2) @ R - eye).abs().amax((-2, -1)), _determinants(R)
+
+
 def check_rotations(R: Tensor, name: str) -> None:
     """R (..., n, n) must be orthonormal with det +1 within :func:`manifold_tolerance`."""
     if not _checks_apply(R) or not R.numel():
         return
     tol = manifold_tolerance(R.dtype)
-    eye = torch.eye(R.shape[-1], dtype=R.dtype, device=R.device)
-    ortho = (R.transpose(-1, -2) @ R - eye).abs().amax()
-    # One host sync for both tests. An orthonormal R has det ±1, so a negative smallest
-    # determinant means a reflection; NaN fails the first test (amax propagates it).
-    ortho_error, smallest_det = torch.stack((ortho, _determinants(R).amin())).tolist()
+    ortho, det = rotation_errors(R)
+    # One host sync for both tests (amax propagates NaN, which fails the first).
+    ortho_error, smallest_det = torch.stack((ortho.amax(), det.amin())).tolist()
     if not ortho_error <= tol:
         raise ValueError(
             f"{name} are not rotation matrices: max |RᵀR - I| = {ortho_error:.3g} > {tol:g} "

@@ -20,27 +20,13 @@ path forms each residual's dense kD × kD block and scatters it with ``index_add
 
 from __future__ import annotations
 
-import operator
-
 import numpy as np
 import scipy.linalg
 import torch
 from torch import Tensor
 
+from .._validation import check_int
 from ..splines import _native, kernels
-
-
-def _size(value, name: str, minimum: int) -> int:
-    """A size argument as an int ≥ minimum (ValueError otherwise; TypeError for a non-integer)."""
-    if isinstance(value, bool):
-        raise TypeError(f"{name} must be an integer, got {value!r}")
-    try:
-        value = operator.index(value)
-    except TypeError:
-        raise TypeError(f"{name} must be an integer, got {value!r}") from None
-    if value < minimum:
-        raise ValueError(f"{name} must be at least {minimum}, got {value}")
-    return value
 
 
 class NotPositiveDefinite(RuntimeError):
@@ -57,9 +43,9 @@ class BandedNormalEquations:
 
     def __init__(self, num_knots: int, knot_dim: int, order: int, num_extra: int, dtype: torch.dtype = torch.float64) -> None:
         num_knots, knot_dim, order = (
-            _size(v, name, 1) for v, name in ((num_knots, "num_knots"), (knot_dim, "knot_dim"), (order, "order"))
+            check_int(v, name, 1) for v, name in ((num_knots, "num_knots"), (knot_dim, "knot_dim"), (order, "order"))
         )
-        num_extra = _size(num_extra, "num_extra", 0)
+        num_extra = check_int(num_extra, "num_extra", 0)
         self.N, self.D, self.k, self.E = num_knots, knot_dim, order, num_extra
         n, w = num_knots * knot_dim, order * knot_dim
         self.band = torch.zeros(w, n, dtype=dtype)

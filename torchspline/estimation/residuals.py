@@ -383,8 +383,7 @@ def check_measured_values(values: Tensor, rotation_size: int | None, rows: Tenso
                 f"by {float(err[i]):.3g} > {tol:g}"
             )
         values = values[:, :rotation_size, :rotation_size]
-    eye = torch.eye(rotation_size, dtype=values.dtype, device=values.device)
-    err = (values.transpose(-1, -2) @ values - eye).abs().amax((-2, -1))
+    err, det = V.rotation_errors(values)
     bad = torch.nonzero(~(err <= tol)).flatten()
     what = "measurement {}" if n == rotation_size else "the rotation block of measurement {}"
     if len(bad):
@@ -393,7 +392,6 @@ def check_measured_values(values: Tensor, rotation_size: int | None, rows: Tenso
             f"{name}: {what.format(int(rows[i]))} is not a rotation: max |RᵀR − I| = {float(err[i]):.3g} > {tol:g} "
             f"(ts.manifold_tolerance({values.dtype}); torchspline.so{rotation_size}.project cleans noisy rotations)"
         )
-    det = torch.linalg.det(values)
     bad = torch.nonzero(det < 0).flatten()
     if len(bad):
         i = int(bad[0])

@@ -23,12 +23,11 @@ from .recording import (
     ImuSamples,
     PoseSamples,
     Recording,
+    broken_line,
     check_quaternions,
     damaged_gzip,
     data_line_numbers,
-    data_lines,
     finite_rows,
-    is_number,
     open_text,
     undecodable_line,
 )
@@ -59,32 +58,6 @@ def seconds_to_ns(t) -> torch.Tensor:
         i = int(np.flatnonzero(bad.ravel())[0])
         raise ValueError(f"time {float(t.ravel()[i])!r} s (index {i}) is out of range: {NS_RANGE_TEXT}")
     return torch.as_tensor(np.rint(t * 1e9).astype(np.int64))
-
-
-def _broken_line(path: Path, header: list[str], error: Exception | None) -> FormatError:
-    """The error for the first data line that np.loadtxt cannot take (a field count other than
-    the header's, a field that is not a number), found by reading the text again; numpy's own
-    message (``error``) where no line is at fault."""
-    for number, text in data_lines(path, skip=1):
-        if "\ufffd" in text and (bad := undecodable_line(path)):  # (a U+FFFD written as UTF-8 is no fault)
-            return bad
-        fields = text.split(",")
-        if len(fields) != len(header):
-            return FormatError(
-                f"{path}:{number}: expected {len(header)} comma-separated fields (the header's), "
-                f"found {len(fields)}: {text.strip()[:80]!r}"
-            )
-        if "_" not in text:  # (float() takes 1_000, np.loadtxt does not)
-            try:
-                list(map(float, fields))  # the whole line at once, the fields one by one only at fault
-                continue
-            except ValueError:
-                pass
-        column, name, field = next((j, name, f) for j, (name, f) in enumerate(zip(header, fields), 1) if not is_number(f))
-        return FormatError(f"{path}:{number}: column {column} ({name}) is not a number: {field.strip()[:40]!r}")
-    if isinstance(error, UnicodeDecodeError):  # in a line that is not a data row (a comment)
-        return undecodable_line(path) or FormatError(f"{path}: not UTF-8 text ({error})")
-    return FormatError(f"{path}: {error or 'no data rows'}")
 
 
 def read_broad_table(path: str | Path, required: tuple[str, ...] = ()) -> tuple[dict[str, int], np.ndarray]:
@@ -122,11 +95,11 @@ def _read_broad_table(path: Path, required: tuple[str, ...]) -> tuple[dict[str, 
             warnings.simplefilter("ignore", UserWarning)  # "loadtxt: input contained no data": raised below
             table = np.loadtxt(path, delimiter=",", skiprows=1, dtype=np.float64, ndmin=2)
     except ValueError as error:  # a UnicodeDecodeError too
-        raise _broken_line(path, header, error) from None
+        raise broken_line(path, header, error, skip=1) from None
     if len(table) == 0:
         raise FormatError(f"{path}:1: only a header, no data rows")
     if table.shape[1] != len(header):  # every row has the same count, another than the header's
-        raise _broken_line(path, header, None)
+        raise broken_line(path, header, None, skip=1)
     index = {name: i for i, name in enumerate(header)}
     time = table[:, index["t_s"]]
     lines = lambda: data_line_numbers(path, skip=1)  # noqa: E731 (the file line of each row, on an error only)

@@ -23,18 +23,15 @@ import numpy as np
 import torch
 
 from .recording import (
-    NS_RANGE_TEXT,
     FormatError,
     ImuSamples,
     PoseSamples,
     Recording,
+    broken_line,
     check_quaternions,
     check_stamps,
     data_line_numbers,
-    data_lines,
     finite_rows,
-    integer_out_of_range,
-    is_number,
     open_text,
     undecodable_line,
 )
@@ -51,36 +48,6 @@ POSE_HEADER = "#timestamp [ns],p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m],q_RS_w [],
 def _column_names(header: str) -> list[str]:
     """'#timestamp [ns], p_RS_R_x [m], ...' → ['timestamp', 'p_RS_R_x', ...]."""
     return [c.strip().lstrip("#").split("[")[0].strip() for c in header.strip().split(",")]
-
-
-def _broken_line(path: Path, names: list[str], usecols: list[int], error: Exception) -> FormatError:
-    """The error for the first data line that np.loadtxt cannot take (too few fields, a stamp that
-    is not an integer, a value that is not a number), found by reading the text again; numpy's
-    own message where no line is at fault."""
-    for number, text in data_lines(path, comments="#"):
-        if "\ufffd" in text and (bad := undecodable_line(path)):  # (a U+FFFD written as UTF-8 is no fault)
-            return bad
-        fields = text.split(",")
-        if len(fields) <= max(usecols):
-            return FormatError(
-                f"{path}:{number}: expected {len(names)} comma-separated fields (the header's), "
-                f"found {len(fields)}: {text.strip()[:80]!r}"
-            )
-        if integer_out_of_range(fields[0]):
-            return FormatError(f"{path}:{number}: the timestamp {fields[0].strip()[:40]} ns is out of range: {NS_RANGE_TEXT}")
-        if not is_number(fields[0], integer=True):
-            return FormatError(
-                f"{path}:{number}: the timestamp {fields[0].strip()[:40]!r} is not an integer; "
-                "EuRoC stamps are integer nanoseconds"
-            )
-        for column in usecols:
-            if not is_number(fields[column]):
-                return FormatError(
-                    f"{path}:{number}: column {column + 1} ({names[column]}) is not a number: {fields[column].strip()[:40]!r}"
-                )
-    if isinstance(error, UnicodeDecodeError):  # in a line that is not a data row (a comment)
-        return undecodable_line(path) or FormatError(f"{path}: not UTF-8 text ({error})")
-    return FormatError(f"{path}: {error}")
 
 
 def read_sensor_csv(path: Path, columns: tuple[str, ...]) -> tuple[torch.Tensor, torch.Tensor, int]:
@@ -109,7 +76,7 @@ def read_sensor_csv(path: Path, columns: tuple[str, ...]) -> tuple[torch.Tensor,
             stamps = np.loadtxt(path, delimiter=",", comments="#", usecols=0, dtype=np.int64, ndmin=1)
             values = np.loadtxt(path, delimiter=",", comments="#", usecols=usecols, dtype=np.float64, ndmin=2)
     except (ValueError, OverflowError) as error:  # a UnicodeDecodeError too; only then is the text read again
-        raise _broken_line(path, names, usecols, error) from None
+        raise broken_line(path, names, error, columns=usecols, stamp_first=True) from None
     if len(stamps) == 0:
         raise FormatError(f"{path}:1: only a header, no data rows")
     lines = lambda: data_line_numbers(path, comments="#")  # noqa: E731 (the file line of each row, on an error only)

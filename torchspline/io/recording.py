@@ -174,7 +174,7 @@ def is_number(text: str, integer: bool = False) -> bool:
     """Whether np.loadtxt reads ``text`` as a float64 (or, ``integer``, an int64): a decimal or
     exponent notation, ``nan``, ``inf``, spaces around it."""
     if integer:
-        return bool(_INTEGER.fullmatch(text)) and -(2**63) <= int(text) < 2**63
+        return bool(_INTEGER.fullmatch(text)) and stamp_in_range(int(text))
     if "_" in text:  # float() takes 1_000, np.loadtxt does not
         return False
     try:
@@ -187,6 +187,55 @@ def is_number(text: str, integer: bool = False) -> bool:
 def integer_out_of_range(text: str) -> bool:
     """Whether ``text`` is an integer (as :func:`is_number` takes one) beyond the int64 range."""
     return bool(_INTEGER.fullmatch(text)) and not stamp_in_range(int(text))
+
+
+def broken_line(
+    path: Path,
+    names: Sequence[str],
+    error: Exception | None,
+    *,
+    skip: int = 0,
+    columns: Sequence[int] | None = None,
+    stamp_first: bool = False,
+) -> FormatError:
+    """The error for the first data line of a comma-separated table that np.loadtxt cannot take,
+    found by reading the text again (a reader calls it only when loadtxt failed): bytes that are
+    not UTF-8, a field count other than the header's (``names``; with ``columns``, too few fields
+    for them), an integer-nanosecond stamp in the first field that is out of range or not an
+    integer (``stamp_first``), a field of ``columns`` (default: all) that is not a number.
+    numpy's own message (``error``) where no line is at fault."""
+    exact = columns is None
+    columns = range(len(names)) if columns is None else columns
+    for number, text in data_lines(path, skip=skip):
+        if "\ufffd" in text and (bad := undecodable_line(path)):  # (a U+FFFD written as UTF-8 is no fault)
+            return bad
+        fields = text.split(",")
+        if (len(fields) != len(names)) if exact else (len(fields) <= max(columns)):
+            return FormatError(
+                f"{path}:{number}: expected {len(names)} comma-separated fields (the header's), "
+                f"found {len(fields)}: {text.strip()[:80]!r}"
+            )
+        if stamp_first:
+            if integer_out_of_range(fields[0]):
+                return FormatError(f"{path}:{number}: the timestamp {fields[0].strip()[:40]} ns is out of range: {NS_RANGE_TEXT}")
+            if not is_number(fields[0], integer=True):
+                return FormatError(
+                    f"{path}:{number}: the timestamp {fields[0].strip()[:40]!r} is not an integer; "
+                    "EuRoC stamps are integer nanoseconds"
+                )
+        if "_" not in text:  # (float() takes 1_000, np.loadtxt does not)
+            try:
+                [float(fields[c]) for c in columns]  # the whole line at once, the fields one by one only at fault
+                continue
+            except ValueError:
+                pass
+        column = next(c for c in columns if not is_number(fields[c]))
+        return FormatError(
+            f"{path}:{number}: column {column + 1} ({names[column]}) is not a number: {fields[column].strip()[:40]!r}"
+        )
+    if isinstance(error, UnicodeDecodeError):  # in a line that is not a data row (a comment)
+        return undecodable_line(path) or FormatError(f"{path}: not UTF-8 text ({error})")
+    return FormatError(f"{path}: {error or 'no data rows'}")
 
 
 def finite_rows(*columns: np.ndarray | Tensor) -> np.ndarray:
