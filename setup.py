@@ -14,7 +14,7 @@ import sys
 
 from setuptools import setup
 
-SOURCES = ["torchspline/csrc/ops.cpp", "torchspline/csrc/normal_equations.cpp"]
+SOURCES = ["torchspline/csrc/ops.cpp", "torchspline/csrc/knot_ops.cpp", "torchspline/csrc/normal_equations.cpp"]
 # -O3 for the per-query loops; -fno-math-errno lets sqrt compile to an instruction and sin/cos to one
 # sincos call; -fopenmp because at::parallel_for is a header template over torch's OpenMP pool (without
 # it the loops run on one thread); -march=native since the build is always on the machine that runs it
@@ -56,7 +56,12 @@ def _extensions():
         SOURCES,
         extra_compile_args=compile_flags,
         extra_link_args=link_flags,
-        depends=["torchspline/csrc/groups.h", "torchspline/csrc/lie_kernel.h", "torchspline/csrc/parallel.h"],
+        depends=[
+            "torchspline/csrc/common.h",
+            "torchspline/csrc/groups.h",
+            "torchspline/csrc/lie_kernel.h",
+            "torchspline/csrc/parallel.h",
+        ],
     )
     return [ext], {"build_ext": OptionalBuild}
 

@@ -2,6 +2,7 @@
 
     python -m benchmarks.learning_step --quick     # seconds: batches 1 and 4, 2 rounds (the smoke test's run)
     python -m benchmarks.learning_step --profile   # full (~3 min on 2 cores): batches 1, 32, 256, and a profile of one batch-32 se3 step
+    python -m benchmarks.learning_step --compile   # also the batch-32 se3 / so3xr3 steps through torch.compile (inductor)
     bash run.sh bench-learning [--quick]           # the same through the project's entry point
 
 The step (the library's first use, a differentiable layer in training): a feature vector per sample
@@ -18,7 +19,8 @@ Per case the table gives (medians over interleaved rounds, after warm-up steps):
 - whole step: the step above; spline share = whole − network (the layer, its loss terms and their
   backward);
 - operators: the self CPU time of the torchspline native operators (``torch.ops.torchspline.*``:
-  ``lie_forward``, ``lie_backward``, ``rd_forward``, ``rd_backward``) per step, from torch.profiler
+  ``lie_forward``, ``lie_backward``, ``rd_forward``, ``rd_backward``, ``locate``, ``lie_retract``,
+  ``lie_retract_backward``, ``lie_differences``, ``lie_check``) per step, from torch.profiler
   (record_shapes off) over separate profiled steps; "outside the operators" = spline share − operators,
   the time the layer spends around its kernels.
 
@@ -29,6 +31,10 @@ B-spline's poses at 12 points per segment plus the end pose, 17·12 + 1 = 205 po
 7-vectors (translation, quaternion) against fixed targets. Ours is timed beside it with a value-only
 loss at the same 205 times (``derivatives=0``, 4×4 matrices); both curves are the same cumulative
 cubic B-spline on the same knots, which the run checks (largest difference of the poses).
+
+``--compile [GROUP …]``: the batch-32 step of those groups (default se3 and so3xr3) once more with
+its loss function — layer, evaluation and loss terms — through ``torch.compile(fullgraph=True)``
+(inductor), timed beside the eager step; its warm-up time includes the compilation.
 
 Outputs in ``--out`` (default out/benchmarks/learning_step): ``results.json`` and ``results.md``.
 """
@@ -102,6 +108,12 @@ class Step:
                 out = self.layer(true_tangents, self.t, derivatives=2)
             self.target = (out.value, out.velocity, out.acceleration)
             self.loss = self._spline_loss
+        elif what == "compiled":  # the whole step's loss through torch.compile(fullgraph=True), inductor
+            self.t = query_times(self.layer)
+            with torch.no_grad():
+                out = self.layer(true_tangents, self.t, derivatives=2)
+            self.target = (out.value, out.velocity, out.acceleration)
+            self.loss = torch.compile(self._spline_loss, fullgraph=True)
         elif what == "value":  # ours beside pypose: value only, at pypose's times
             self.t = pypose_times()
             with torch.no_grad():
@@ -227,6 +239,7 @@ def run(
     threads: int = 2,
     with_pypose: bool | None = None,
     with_profile: bool = False,
+    compile_groups: tuple[str, ...] = (),
     log: Callable[[str], None] = _log,
 ) -> dict:
     """Every case's step timed round-robin, then the operators' time in ``profile_rounds`` (default:
@@ -241,6 +254,11 @@ def run(
             for batch in batches:
                 for what in ("network", "whole"):
                     cases.append({"group": group, "batch": batch, "what": what, "step": Step(group, batch, what)})
+        compile_batch = 32 if 32 in batches else max(batches)
+        for group in compile_groups:  # the first (warm-up) step includes the compilation
+            cases.append(
+                {"group": group, "batch": compile_batch, "what": "compiled", "step": Step(group, compile_batch, "compiled")}
+            )
         if with_pypose and "se3" in groups:
             for batch in batches:
                 for what in ("value", "pypose"):
@@ -295,6 +313,7 @@ def run(
             ],
         }
         result["rows"] = _rows(result["cases"])
+        result["compiled_rows"] = _compiled_rows(result["cases"])
         if not with_pypose:
             result["pypose"] = {"skipped": skipped or "not asked for"}
         else:
@@ -348,6 +367,22 @@ def _rows(cases: list[dict]) -> list[dict]:
             }
         )
     return rows
+
+
+def _compiled_rows(cases: list[dict]) -> list[dict]:
+    by = {(c["group"], c["batch"], c["what"]): c for c in cases}
+    return [
+        {
+            "group": group,
+            "batch": batch,
+            "first_step_s": c["warmup_s"],
+            "eager_s": by[(group, batch, "whole")]["step_s"],
+            "compiled_s": c["step_s"],
+            "ratio": c["step_s"] / by[(group, batch, "whole")]["step_s"],
+        }
+        for (group, batch, what), c in by.items()
+        if what == "compiled" and (group, batch, "whole") in by
+    ]
 
 
 def _pypose_rows(cases: list[dict]) -> list[dict]:
@@ -421,6 +456,19 @@ def markdown(result: dict) -> str:
                 f"| {r['batch']} | {_ms(r['network_s'])} | {_ms(r['ours_s'])} | {_ms(r['ours_operators_s'])} | "
                 f"{_ms(r['pypose_s'])} | {r['ratio_step']:.2f}× | {spline} |"
             )
+    if result.get("compiled_rows"):
+        lines += [
+            "",
+            "### torch.compile(fullgraph=True) of the whole step's loss (inductor)",
+            "",
+            "| group | batch | warm-up steps s (incl. compilation) | eager step ms | compiled step ms | compiled / eager |",
+            "|---|---:|---:|---:|---:|---:|",
+        ]
+        for r in result["compiled_rows"]:
+            lines.append(
+                f"| {r['group']} | {r['batch']} | {r['first_step_s']:.1f} | {_ms(r['eager_s'])} | {_ms(r['compiled_s'])} | "
+                f"{r['ratio']:.2f} |"
+            )
     if "profile" in result:
         p = result["profile"]
         lines += [
@@ -450,13 +498,25 @@ def main(argv: list[str] | None = None) -> dict:
         default=Path("out/benchmarks/learning_step"),
         help="output folder for results.json and results.md",
     )
+    parser.add_argument(
+        "--compile",
+        nargs="*",
+        default=None,
+        metavar="GROUP",
+        help="also time the batch-32 step with its loss through torch.compile(fullgraph=True) (inductor; "
+        "tens of seconds of compilation each) for these groups (default with no names: se3 so3xr3)",
+    )
     cli.add_debug(parser)
     args = parser.parse_args(argv)
+    compile_groups = () if args.compile is None else tuple(args.compile or ("se3", "so3xr3"))
+    for group in compile_groups:
+        if group not in GROUPS:
+            parser.error(f"argument --compile: unknown group {group!r} (choose from {', '.join(GROUPS)})")
     if args.quick:
         options = {"batches": QUICK_BATCHES, "rounds": args.rounds or 2, "warmup": 1, "min_sample_s": 0.0, "profile_rounds": 1}
     else:
         options = {"batches": BATCHES, "rounds": args.rounds or 15}
-    result = run(threads=args.threads, with_profile=args.profile, **options)
+    result = run(threads=args.threads, with_profile=args.profile, compile_groups=compile_groups, **options)
     text = markdown(result)
     print(text)
     args.out.mkdir(parents=True, exist_ok=True)

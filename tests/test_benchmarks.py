@@ -74,7 +74,9 @@ def test_learning_step_benchmark_quick(tmp_path):
     assert all(r["network_s"] > 0 and r["whole_s"] > 0 for r in result["rows"])
     native = ts.native_available() and ts.get_kernels() == "native"
     for r in result["rows"]:
-        calls = 4 if r["group"] == "so3xr3" else 2  # forward + backward (so3xr3: its SO(3) and R³ parts)
+        # Exp of the tangents, the knot check, the differences, locate, forward, backward, Exp's backward;
+        # so3xr3: its R³ part's forward and backward too, and the rotations checked by it and its SO(3) part.
+        calls = 10 if r["group"] == "so3xr3" else 7
         assert (r["operators_s"] is not None and r["operators_s"] > 0 and r["operator_calls"] == calls) == native
     assert "Self CPU time total" in result["profile"]["table"]  # (the operators may rank below its top 15 at batch 4)
     assert learning_step.pypose_times().shape == (205,) and float(learning_step.pypose_times()[-1]) == pytest.approx(1.7)

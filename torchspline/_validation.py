@@ -27,8 +27,11 @@ _VALUE_CHECKS = contextvars.ContextVar("torchspline_value_checks", default=True)
 
 
 def checks_enabled() -> bool:
-    """Whether the value checks (finite, on the manifold, times in range) run; see :func:`unchecked`."""
-    return _VALUE_CHECKS.get()
+    """Whether the value checks (finite, on the manifold, times in range) run; see :func:`unchecked`.
+
+    Never while torch.compile traces: a check is data-dependent control flow (and dynamo cannot
+    trace the context variable), so compiled code runs without them, as under :func:`unchecked`."""
+    return not torch.compiler.is_compiling() and _VALUE_CHECKS.get()
 
 
 def set_checks(enabled: bool) -> None:
@@ -135,16 +138,16 @@ def check_tensor(x: object, name: str) -> Tensor:
     return x
 
 
-def _checks_apply(x: Tensor) -> bool:
+def checks_apply(x: Tensor) -> bool:
     """Whether the value checks run on ``x``: they are on, and ``x`` holds values rather than being
     traced. Under torch.compile or a torch.func transform (vmap, grad, jacrev, …) a check would be
     data-dependent control flow, which those cannot trace; the values are checked where they are
     real (e.g. outside the transform), as the query-time checks are."""
-    return _VALUE_CHECKS.get() and not torch.compiler.is_compiling() and not functorch_wrapped(x)
+    return checks_enabled() and not functorch_wrapped(x)
 
 
 def check_finite(x: Tensor, name: str) -> None:
-    if not _checks_apply(x):
+    if not checks_apply(x):
         return
     if not bool(torch.isfinite(x).all()):
         bad = (~torch.isfinite(x)).nonzero()[0].tolist()
@@ -182,7 +185,7 @@ def rotation_errors(R: Tensor) -> tuple[Tensor, Tensor]:
 
 def check_rotations(R: Tensor, name: str) -> None:
     """R (..., n, n) must be orthonormal with det +1 within :func:`manifold_tolerance`."""
-    if not _checks_apply(R) or not R.numel():
+    if not checks_apply(R) or not R.numel():
         return
     tol = manifold_tolerance(R.dtype)
     ortho, det = rotation_errors(R)
@@ -199,7 +202,7 @@ def check_rotations(R: Tensor, name: str) -> None:
 
 def check_transforms(T: Tensor, name: str) -> None:
     """T (..., n+1, n+1) must be [[R, p], [0, 1]] with R a rotation (SE(3): n = 3, SE(2): n = 2)."""
-    if not _checks_apply(T):
+    if not checks_apply(T):
         return
     tol = manifold_tolerance(T.dtype)
     n = T.shape[-1] - 1

@@ -4,8 +4,8 @@ A network outputs one tangent vector per knot; :class:`SplineLayer` maps them on
 (Exp on SO(3)/SE(3), the rotation part of SO(3)×R³; identity on R^d) and evaluates the spline at
 arbitrary query times. The spline is built with ``trainable=False`` around the mapped knots, so the
 layer holds no parameters of its own, and gradients flow from the evaluated poses and velocities
-through the spline's analytic backward (one ``SplineEvaluate`` node) and through Exp back to the
-network.
+through the spline's analytic backward (one ``SplineEvaluate`` node) and through Exp (one native
+node on CPU, :meth:`~torchspline.splines.SplineKind.spline_from_tangents`) back to the network.
 
     layer = ts.SplineLayer("so3xr3", num_knots=8, order=4, dt=0.2)
     tangents = net(x).view(B, 8, layer.tangent_dim)      # (B, N, D)
@@ -80,7 +80,7 @@ class SplineLayer(OnTimeGrid, nn.Module):
                 f"with num_knots={self.num_knots}, got {tuple(tangents.shape)}"
             )
         V.check_finite(tangents.detach(), "tangents")
-        return self.kind.make_spline(self.kind.from_tangents(tangents), order=self.order, dt=self.dt, t0=self.t0, trainable=False)
+        return self.kind.spline_from_tangents(tangents, self.order, self.dt, self.t0)
 
     def forward(self, tangents: Tensor, t: Tensor, derivatives: int = 1) -> SplineEvaluation:
         """Evaluate at times t: (M,) shared, or (*B, M) per trajectory; see ``UniformSpline.evaluate``."""

@@ -361,6 +361,85 @@ def normal_add_output_aliases_an_input():
     ops().normal_add(*args)
 
 
+# ---- the per-call operators of knot_ops.cpp ------------------------------------------------------
+@case(RuntimeError, "base", "does not match")
+def lie_retract_base_of_other_knots():
+    return ops().lie_retract(0, torch.zeros(1, 6, 3, dtype=F64), torch.eye(3, dtype=F64).expand(1, 5, 3, 3).contiguous())
+
+
+@case(RuntimeError, "delta", "(Bk, N, 3)")
+def lie_retract_wrong_tangent_size():
+    return ops().lie_retract(0, torch.zeros(1, 6, 6, dtype=F64), None)
+
+
+@case(RuntimeError, "base", "must be Double")
+def lie_retract_base_of_another_dtype():
+    return ops().lie_retract(0, torch.zeros(1, 6, 3, dtype=F64), torch.eye(3, dtype=F32).expand(1, 6, 3, 3).contiguous())
+
+
+@case(RuntimeError, "grad", "shaped like knots")
+def lie_retract_backward_grad_of_another_shape():
+    X = torch.eye(4, dtype=F64).expand(2, 6, 4, 4).contiguous()
+    return ops().lie_retract_backward(1, torch.zeros(2, 6, 6, dtype=F64), X, torch.zeros(2, 5, 4, 4, dtype=F64))
+
+
+@case(RuntimeError, "delta", "(Bk, N, D) = (2, 6, 6)")
+def lie_retract_backward_delta_of_other_knots():
+    X = torch.eye(4, dtype=F64).expand(2, 6, 4, 4).contiguous()
+    return ops().lie_retract_backward(1, torch.zeros(1, 6, 6, dtype=F64), X, torch.zeros(2, 6, 4, 4, dtype=F64))
+
+
+@case(RuntimeError, "knots", "contiguous (Bk, N, 3, 3)")
+def lie_differences_knots_of_another_group():
+    return ops().lie_differences(0, torch.eye(4, dtype=F64).expand(1, 6, 4, 4).contiguous())
+
+
+@case(RuntimeError, "no knots")
+def lie_differences_without_knots():
+    return ops().lie_differences(0, torch.zeros(1, 0, 3, 3, dtype=F64))
+
+
+@case(RuntimeError, "knots", "not contiguous")
+def lie_check_non_contiguous_knots():
+    return ops().lie_check(0, torch.eye(3, dtype=F64).expand(1, 6, 3, 3))
+
+
+@case(RuntimeError, "unknown group id")
+def lie_check_unknown_group():
+    return ops().lie_check(7, torch.eye(3, dtype=F64).expand(1, 6, 3, 3).contiguous())
+
+
+@case(RuntimeError, "3 knots, order 4")
+def locate_fewer_knots_than_the_order():
+    return ops().locate(torch.zeros(5, dtype=F64), 0.0, 0.1, 3, 4, 0.0, 0.0, True)
+
+
+@case(RuntimeError, "float32 or float64")
+def locate_integer_times():
+    return ops().locate(torch.zeros(5, dtype=LONG), 0.0, 0.1, 8, 4, 0.5, 0.0, True)
+
+
+@case(RuntimeError, "dt must be positive")
+def locate_zero_spacing():
+    return ops().locate(torch.zeros(5, dtype=F64), 0.0, 0.0, 8, 4, 0.5, 0.0, True)
+
+
+@case(ValueError, "non-finite")
+def locate_nan_times_even_unchecked():
+    return ops().locate(torch.tensor([0.1, float("nan")], dtype=F64), 0.0, 0.1, 8, 4, 0.5, 0.0, False)
+
+
+@case(None)
+def locate_huge_times_unchecked_are_clamped():
+    start, u = ops().locate(torch.tensor([-1e300, 1e300], dtype=F64), 0.0, 0.1, 8, 4, 0.5, 0.0, False)
+    assert start.tolist() == [0, 4] and u.tolist() == [0.0, 1.0], (start, u)
+
+
+@case(RuntimeError, "base", "meta")
+def lie_retract_meta_base():
+    return ops().lie_retract(0, torch.zeros(1, 6, 3, dtype=F64), _meta(torch.eye(3, dtype=F64).expand(1, 6, 3, 3)))
+
+
 def run(names: list[str]) -> None:
     torch.set_num_threads(1)
     for name in names:

@@ -115,7 +115,7 @@ class _Recording:
 
     def __getattr__(self, name):
         attr = getattr(self._kernel, name)
-        if name in ("prepare", "forward", "backward", "jacobians", "differentiable"):
+        if name in ("prepare", "forward", "backward", "jacobians", "differentiable", "forward_per_second", "backward_per_second"):
 
             def recorded(*args, **kwargs):
                 self._calls.append(name)
@@ -135,7 +135,11 @@ def test_evaluation_backward_and_jacobians_go_through_the_kernel_interface(kind,
     t = torch.linspace(spline.t0, spline.t_max, 11, dtype=F64).requires_grad_()
     out = spline.evaluate(t, 2)
     (out.velocity.sum() + out.acceleration.square().sum()).backward()
-    assert calls == ["prepare", "forward", "backward"] and t.grad is not None
+    # The native kernels (and the split kernel over them) have per-second entry points; the torch
+    # kernels are called in u and the chain rule is applied around them (kernels.forward_per_second).
+    per_second = hasattr(real(spline.kind, spline.order), "forward_per_second")
+    expected = ["prepare", "forward_per_second", "backward_per_second"] if per_second else ["prepare", "forward", "backward"]
+    assert calls == expected and t.grad is not None
     calls.clear()
     spline.jacobians(t.detach(), 2)
     assert calls == ["prepare", "jacobians"]

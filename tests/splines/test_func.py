@@ -10,6 +10,7 @@ import pytest
 import torch
 from torch.func import functional_call, grad, jacrev, vmap
 
+import torchspline as ts
 from tests.conftest import random_spline
 
 F64 = torch.float64
@@ -131,3 +132,51 @@ def test_per_sample_gradients_through_a_spline_built_in_the_function(kind):
         x = tangents[i].clone().requires_grad_(True)
         (expected,) = torch.autograd.grad(loss(x, "product"), x)
         torch.testing.assert_close(per_sample[i], expected, rtol=1e-9, atol=1e-9)
+
+
+LAYER_KINDS = KINDS + ("so2",)
+
+
+def _layer_and_oracle(kind):
+    """A SplineLayer and the same curve from plain autograd ops (Exp, then the product rule)."""
+    layer = ts.SplineLayer(kind, num_knots=8, order=4, dt=0.18, t0=-0.05, dim=3)
+    t = torch.linspace(layer.t0, layer.t_max, 11, dtype=F64)
+
+    def oracle(x):
+        spline = layer.kind.make_spline(layer.kind.from_tangents(x), order=4, dt=layer.dt, t0=layer.t0, trainable=False)
+        return spline.evaluate(t, 2, method="product")
+
+    return layer, t, oracle
+
+
+def _layer_loss(out):
+    return (out.velocity**2).sum() + (out.acceleration * out.velocity).sum() + out.value.sum()
+
+
+@pytest.mark.parametrize("kind", LAYER_KINDS)
+def test_grad_vjp_jacrev_and_vmap_through_a_spline_layer(kind):
+    """The transforms through SplineLayer (Exp of the tangents, then the analytic Function), for
+    every kind, against plain autograd through Exp and the product rule."""
+    from torch.func import vjp
+
+    layer, t, oracle = _layer_and_oracle(kind)
+    g = torch.Generator().manual_seed(21)
+    x = 0.3 * torch.randn(3, 8, layer.tangent_dim, generator=g, dtype=F64)
+    leaf = x.clone().requires_grad_(True)
+    (expected,) = torch.autograd.grad(_layer_loss(oracle(leaf)), leaf)
+    torch.testing.assert_close(grad(lambda y: _layer_loss(layer(y, t, 2)))(x), expected, rtol=1e-9, atol=1e-9)
+
+    cotangent = torch.randn(3, t.shape[0], layer.tangent_dim, generator=g, dtype=F64)
+    _, pullback = vjp(lambda y: layer(y, t, 2).acceleration, x)
+    (expected,) = torch.autograd.grad(oracle(leaf).acceleration, leaf, cotangent)
+    torch.testing.assert_close(pullback(cotangent)[0], expected, rtol=1e-9, atol=1e-9)
+
+    jacobian = jacrev(lambda y: layer(y, t, 1).velocity)(x[:1])
+    expected = torch.autograd.functional.jacobian(lambda y: oracle(y).velocity, x[:1])
+    torch.testing.assert_close(jacobian, expected, rtol=1e-9, atol=1e-9)
+
+    per_sample = vmap(grad(lambda y: _layer_loss(layer(y[None], t, 2))))(x)
+    for i in range(x.shape[0]):
+        sample = x[i : i + 1].clone().requires_grad_(True)
+        (expected,) = torch.autograd.grad(_layer_loss(oracle(sample)), sample)
+        torch.testing.assert_close(per_sample[i], expected[0], rtol=1e-9, atol=1e-9)

@@ -26,10 +26,14 @@ constexpr double kSe3Q2[7] = {1.0 / 24,           -1.0 / 720,           1.0 / 40
 constexpr double kSe3Q3[7] = {1.0 / 120,           -1.0 / 2520,            1.0 / 120960,         -1.0 / 9979200,
                               1.0 / 1245404160,    -1.0 / 217945728000,    1.0 / 50812489728000};
 
-template <typename T>
-TS_INLINE T horner(T x, const double (&c)[7]) {
-  T r = T(c[6]);
-  for (int i = 5; i >= 0; --i) r = r * x + T(c[i]);
+constexpr double kJrInv[7] = {1.0 / 12,       1.0 / 720,          1.0 / 30240,         1.0 / 1209600,
+                              1.0 / 47900160, 691.0 / 1307674368000, 1.0 / 74724249600};  // 1/t^2 - cot(t/2)/(2t)
+constexpr double kAtan[5] = {1.0, -1.0 / 3, 1.0 / 5, -1.0 / 7, 1.0 / 9};              // atan(x)/x in x^2
+
+template <typename T, int n>
+TS_INLINE T horner(T x, const double (&c)[n]) {
+  T r = T(c[n - 1]);
+  for (int i = n - 2; i >= 0; --i) r = r * x + T(c[i]);
   return r;
 }
 
@@ -70,6 +74,15 @@ TS_INLINE void se3_q_coefficients(T theta2, T& c2, T& c3) {
   const T s = std::sin(T(0.5) * t);
   c2 = (theta2 - T(4) * s * s) / (T(2) * theta2 * theta2);
   c3 = (T(2) * t - T(3) * std::sin(t) + t * std::cos(t)) / (T(2) * theta2 * theta2 * t);
+}
+
+// 1/t^2 - cot(t/2)/(2t) as a function of t^2: the phi^2 coefficient of J_l^-1(phi) (regular on (0, 2 pi)).
+template <typename T>
+TS_INLINE T jr_inv_coefficient(T theta2) {
+  const T ts = small_angle<T>();
+  if (theta2 < ts * ts) return horner(theta2, kJrInv);
+  const T t = std::sqrt(theta2), half = T(0.5) * t;
+  return T(1) / theta2 - std::cos(half) / (T(2) * t * std::sin(half));
 }
 
 template <typename T>
@@ -152,6 +165,50 @@ TS_INLINE void hat_times(const T* w, const T* R, T* out) {
   }
 }
 
+// Log of a 3x3 rotation block (row stride s), angle in [0, pi]: through the unit quaternion, as
+// torchspline/lie/so3.py does (Shepperd's choice of the best-conditioned of four extractions, then
+// phi = 2 atan2(|v|, w) v / |v| with w >= 0), which keeps full precision near 0 and near pi.
+template <typename T, int s>
+TS_INLINE void so3_log(const T* R, T* phi) {
+  const T r00 = R[0], r01 = R[1], r02 = R[2], r10 = R[s], r11 = R[s + 1], r12 = R[s + 2];
+  const T r20 = R[2 * s], r21 = R[2 * s + 1], r22 = R[2 * s + 2];
+  const T args[4] = {T(1) + r00 + r11 + r22, T(1) + r00 - r11 - r22, T(1) - r00 + r11 - r22, T(1) - r00 - r11 + r22};
+  int best = 0;
+  for (int i = 1; i < 4; ++i)
+    if (args[i] > args[best]) best = i;  // the first of equal maxima, as torch.argmax
+  const T root = std::sqrt(args[best]) * T(0.5), inv4 = T(0.25) / root;
+  const T sx = r21 - r12, sy = r02 - r20, sz = r10 - r01, axy = r01 + r10, axz = r02 + r20, ayz = r12 + r21;
+  T q[4];
+  switch (best) {
+    case 0: q[0] = root, q[1] = sx * inv4, q[2] = sy * inv4, q[3] = sz * inv4; break;
+    case 1: q[0] = sx * inv4, q[1] = root, q[2] = axy * inv4, q[3] = axz * inv4; break;
+    case 2: q[0] = sy * inv4, q[1] = axy * inv4, q[2] = root, q[3] = ayz * inv4; break;
+    default: q[0] = sz * inv4, q[1] = axz * inv4, q[2] = ayz * inv4, q[3] = root; break;
+  }
+  const T sign = q[0] < T(0) ? T(-1) : T(1);  // q and -q are the same rotation: w >= 0
+  const T norm = std::sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+  const T w = sign * q[0] / norm;
+  const T v[3] = {sign * q[1] / norm, sign * q[2] / norm, sign * q[3] / norm};
+  const T n2 = dot3(v, v);
+  // atan2(|v|, w)/|v| is accurate for |v| > 0; |v| -> 0 (0/0) takes the series 2 atan(x)/(x w), x = |v|/w.
+  T factor;
+  if (n2 < T(1e-6)) {
+    factor = T(2) / w * horner(n2 / (w * w), kAtan);
+  } else {
+    const T n = std::sqrt(n2);
+    factor = T(2) * std::atan2(n, w) / n;
+  }
+  for (int i = 0; i < 3; ++i) phi[i] = factor * v[i];
+}
+
+// The angle of a 2x2 rotation [[r00, r01], [r10, r11]] in (-pi, pi]: atan2 of both columns (the
+// nearest rotation's angle, as torchspline/lie/so2.py), with -pi moved to +pi.
+template <typename T>
+TS_INLINE void so2_angle(T r00, T r01, T r10, T r11, T& theta) {
+  theta = std::atan2(r10 - r01, r00 + r11);
+  if (theta <= T(-M_PI)) theta += T(2 * M_PI);
+}
+
 // The angle coefficients of one Exp, kept by the forward recursion so that the reverse one applies
 // J_r(phi)^T at the same phi without another sqrt and sin/cos.
 template <typename T>
@@ -197,6 +254,7 @@ struct SO3 {
     const T w[3] = {T(0.5) * g[0], T(0.5) * g[1], T(0.5) * g[2]};
     hat_times<T, 3, 3>(w, X, G);
   }
+  static TS_INLINE void log(const T* X, T* phi) { so3_log<T, 3>(X, phi); }
   static TS_INLINE void write_matrix(const T* X, T* out) {
     for (int i = 0; i < 9; ++i) out[i] = X[i];
   }
@@ -336,6 +394,17 @@ struct SE3 {
     for (int i = 0; i < 3; ++i) G[4 * i + 3] = g[i];
     for (int j = 0; j < 4; ++j) G[12 + j] = T(0);
   }
+  // [v; w] with w = Log(R) and v = J_l^-1(w) p = p - 1/2 w x p + c w x (w x p)
+  static TS_INLINE void log(const T* X, T* xi) {
+    T* w = xi + 3;
+    so3_log<T, 4>(X, w);
+    const T c = jr_inv_coefficient(dot3(w, w));
+    const T p[3] = {X[3], X[7], X[11]};
+    T wp[3], wwp[3];
+    cross3(w, p, wp);
+    cross3(w, wp, wwp);
+    for (int i = 0; i < 3; ++i) xi[i] = p[i] - T(0.5) * wp[i] + c * wwp[i];
+  }
   static TS_INLINE void write_matrix(const T* X, T* out) {
     for (int i = 0; i < 12; ++i) out[i] = X[i];
     out[12] = out[13] = out[14] = T(0), out[15] = T(1);
@@ -376,6 +445,7 @@ struct SO2 {
     const T a = T(0.5) * g[0];
     G[0] = -a * R[2], G[1] = -a * R[3], G[2] = a * R[0], G[3] = a * R[1];
   }
+  static TS_INLINE void log(const T* X, T* theta) { so2_angle(X[0], X[1], X[2], X[3], theta[0]); }
   static TS_INLINE void write_matrix(const T* X, T* out) {
     for (int i = 0; i < 4; ++i) out[i] = X[i];
   }
@@ -470,6 +540,15 @@ struct SE2 {
     G[0] = -a * X[3], G[1] = -a * X[4], G[2] = g[0];
     G[3] = a * X[0], G[4] = a * X[1], G[5] = g[1];
     G[6] = G[7] = G[8] = T(0);
+  }
+  // [v; w] with w = Log(R) and v = V(w)^-1 p = [alpha px + w/2 py, alpha py - w/2 px], alpha = 1 - c w^2
+  static TS_INLINE void log(const T* X, T* xi) {
+    T w;
+    so2_angle(X[0], X[1], X[3], X[4], w);
+    const T alpha = T(1) - jr_inv_coefficient(w * w) * (w * w), half = T(0.5) * w;
+    xi[0] = alpha * X[2] + half * X[5];
+    xi[1] = alpha * X[5] - half * X[2];
+    xi[2] = w;
   }
   static TS_INLINE void write_matrix(const T* X, T* out) {
     for (int i = 0; i < 6; ++i) out[i] = X[i];

@@ -37,6 +37,7 @@
 #include <string>
 #include <vector>
 
+#include "common.h"
 #include "groups.h"
 #include "lie_kernel.h"
 #include "parallel.h"
@@ -48,15 +49,6 @@ namespace {
 using at::Tensor;
 
 constexpr int64_t kBlock = 256;  // queries per block of work
-
-enum GroupId : int64_t { kSO3 = 0, kSE3 = 1, kSO2 = 2, kSE2 = 3 };
-
-// a · b, or a RuntimeError naming the product (sizes of the arguments, so never negative here).
-int64_t checked_mul(int64_t a, int64_t b, const char* what) {
-  int64_t out = 0;
-  TORCH_CHECK(!c10::mul_overflows(a, b, &out), "torchspline native kernels: ", what, " = ", a, " · ", b, " overflows int64");
-  return out;
-}
 
 // Which knot / time batch entry output batch entry b uses.
 struct BatchMap {
@@ -90,11 +82,6 @@ struct Queries {
   int64_t M, batch, total;  // total = batch · M queries
   BatchMap knots, times;
 };
-
-void check_cpu_float(const Tensor& x, at::ScalarType dtype, const char* name) {
-  TORCH_CHECK(x.device().is_cpu(), "torchspline native kernels: ", name, " must be on the CPU (other devices use the torch kernels)");
-  TORCH_CHECK(x.scalar_type() == dtype, "torchspline native kernels: ", name, " must be ", dtype, ", got ", x.scalar_type());
-}
 
 // batch is tied to the tensors: with a map, the map's length; without maps, the knot batch or the
 // time batch (each 1 or batch, so the larger of the two but for an empty batch); and batch · M
@@ -476,24 +463,6 @@ std::vector<Tensor> lie_jacobians_impl(const Tensor& knots, const Tensor& differ
   return blocks_out;
 }
 
-template <template <typename> class Op>
-auto dispatch_group(int64_t group, at::ScalarType dtype) {
-  TORCH_CHECK(dtype == at::kDouble || dtype == at::kFloat, "torchspline native kernels: float32 or float64 only, got ", dtype);
-  const bool f64 = dtype == at::kDouble;
-  switch (group) {
-    case kSO3: return f64 ? Op<SO3<double>>::fn : Op<SO3<float>>::fn;
-    case kSE3: return f64 ? Op<SE3<double>>::fn : Op<SE3<float>>::fn;
-    case kSO2: return f64 ? Op<SO2<double>>::fn : Op<SO2<float>>::fn;
-    case kSE2: return f64 ? Op<SE2<double>>::fn : Op<SE2<float>>::fn;
-    default: break;
-  }
-  TORCH_CHECK(false, "torchspline native kernels: unknown group id ", group);
-  return Op<SO3<double>>::fn;  // not reached
-}
-
-template <class G> struct ScalarOf;
-template <template <typename> class GT, typename T> struct ScalarOf<GT<T>> { using type = T; };
-
 template <class G> struct ForwardOp { static constexpr auto fn = &lie_forward_impl<G, typename ScalarOf<G>::type>; };
 template <class G> struct BackwardOp { static constexpr auto fn = &lie_backward_impl<G, typename ScalarOf<G>::type>; };
 template <class G> struct JacobiansOp { static constexpr auto fn = &lie_jacobians_impl<G, typename ScalarOf<G>::type>; };
@@ -714,6 +683,12 @@ TORCH_LIBRARY(torchspline, m) {
   m.def(
       "rd_backward(Tensor points, Tensor start, Tensor u, Tensor coefficients, int top, Tensor?[] grads, bool need_u, "
       "bool need_knots, int batch, Tensor knot_batch, Tensor time_batch) -> (Tensor, Tensor)");
+  // knot_ops.cpp
+  m.def("locate(Tensor t, float t0, float dt, int num_knots, int order, float t_max, float slack, bool check) -> (Tensor, Tensor)");
+  m.def("lie_retract(int group, Tensor delta, Tensor? base) -> Tensor");
+  m.def("lie_retract_backward(int group, Tensor delta, Tensor knots, Tensor grad) -> Tensor");
+  m.def("lie_differences(int group, Tensor knots) -> Tensor");
+  m.def("lie_check(int group, Tensor knots) -> Tensor");
 }
 
 TORCH_LIBRARY_IMPL(torchspline, CPU, m) {
@@ -724,9 +699,11 @@ TORCH_LIBRARY_IMPL(torchspline, CPU, m) {
   m.impl("rd_backward", &rd_backward);
 }
 
-// normal_add is defined in normal_equations.cpp; its Autograd kernel is registered here with the others.
+// normal_add (normal_equations.cpp) and the knot operators (knot_ops.cpp) have their CPU kernels
+// there; their Autograd kernels are registered here with the others.
 TORCH_LIBRARY_IMPL(torchspline, Autograd, m) {
-  for (const char* name : {"lie_forward", "lie_backward", "lie_jacobians", "rd_forward", "rd_backward", "normal_add"})
+  for (const char* name : {"lie_forward", "lie_backward", "lie_jacobians", "rd_forward", "rd_backward", "normal_add", "locate",
+                           "lie_retract", "lie_retract_backward", "lie_differences", "lie_check"})
     m.impl(name, torch::CppFunction::makeFromBoxedFunction<&refuse_recorded_calls>());
 }
 

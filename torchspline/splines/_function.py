@@ -29,6 +29,7 @@ import torch
 from torch import Tensor
 
 from .._tracing import functorch_wrapped
+from .kernels import backward_per_second, forward_per_second
 
 FORWARD_MODE_MESSAGE = (
     "forward-mode AD (torch.func.jvp / jacfwd, torch.autograd.forward_ad) does not go through the analytic "
@@ -42,44 +43,48 @@ class SplineEvaluate(torch.autograd.Function):
 
     Inputs: the kernel, the time grid, the kernel's per-knot tables of the knots (computed without
     grad; None: compute them here), R, ``trailing`` (per knot tensor, how many dims follow its batch
-    dims), the segment indices ``start`` (long, from validated t), the query times ``t`` and the
-    knot tensors.
+    dims), the segment indices ``start`` and unit times ``u`` (no graph; None: computed here) of
+    the validated query times ``t``, and the knot tensors.
     """
 
     @staticmethod
-    def forward(kernel, grid, tables: Any, derivatives: int, trailing: tuple[int, ...], start: Tensor, t: Tensor, *knots: Tensor):
+    def forward(
+        kernel, grid, tables: Any, derivatives: int, trailing: tuple[int, ...], start: Tensor, u, t: Tensor, *knots: Tensor
+    ):
         if tables is None:  # under a torch.func transform: these are the unwrapped tensors
             grid.check_time_values(t)
             tables = kernel.prepare(knots)
-        u = grid.normalized_time(t, start)
-        outputs, _ = kernel.forward(tables, start, u, derivatives, False)
-        return tuple(grid.per_second(outputs))
+        if u is None:
+            u = grid.normalized_time(t, start)
+        return tuple(forward_per_second(kernel, tables, start, u, derivatives, grid.dt))
 
     @staticmethod
     def setup_context(ctx, inputs, output):
-        kernel, grid, tables, derivatives, trailing, start, t, *knots = inputs
+        kernel, grid, tables, derivatives, trailing, start, u, t, *knots = inputs
         ctx.kernel, ctx.grid, ctx.tables, ctx.trailing = kernel, grid, tables, trailing
-        ctx.save_for_backward(start, t, *knots)
+        ctx.save_for_backward(start, u, t, *knots)
         ctx.set_materialize_grads(False)
 
     @staticmethod
     def backward(ctx, *grads):
         kernel, grid = ctx.kernel, ctx.grid
-        start, t, *knots = ctx.saved_tensors
-        need_u, need_knots = ctx.needs_input_grad[6], tuple(ctx.needs_input_grad[7:])
-        none = (None,) * 6
+        start, u, t, *knots = ctx.saved_tensors
+        need_t, need_knots = ctx.needs_input_grad[7], tuple(ctx.needs_input_grad[8:])
+        none = (None,) * 7
         if functorch_wrapped(*grads, t, *knots):
             # Cotangents from a torch.func transform (vmap(grad(f)), jacrev): one batched reverse call.
             present = tuple(g is not None for g in grads)
             given = tuple(g for g in grads if g is not None)
-            results = SplineVJP.apply(kernel, grid, need_u, need_knots, present, ctx.trailing, start, t, *knots, *given)
+            results = SplineVJP.apply(kernel, grid, need_t, need_knots, present, ctx.trailing, start, t, *knots, *given)
             grad_t, *knot_grads = (x if x.numel() else None for x in results)
-            return (*none, grad_t if need_u else None, *knot_grads)
-        # create_graph=True (grad mode on): rebuild the tables differentiably; under torch.func: from the saved knots.
+            return (*none, grad_t if need_t else None, *knot_grads)
+        # create_graph=True (grad mode on): rebuild the tables and u differentiably; under torch.func: from the saved knots.
         tables = ctx.tables
         if tables is None or torch.is_grad_enabled():
             tables = kernel.prepare(tuple(knots))
-        grad_t, knot_grads = _reverse(kernel, grid, tables, start, t, grads, need_u, need_knots)
+        if u is None or torch.is_grad_enabled():
+            u = grid.normalized_time(t, start)
+        knot_grads, grad_t = backward_per_second(kernel, tables, start, u, grads, need_t, need_knots, grid.dt)
         return (*none, grad_t, *knot_grads)
 
     @staticmethod
@@ -87,16 +92,28 @@ class SplineEvaluate(torch.autograd.Function):
         raise NotImplementedError(FORWARD_MODE_MESSAGE)
 
     @staticmethod
-    def vmap(info, in_dims, kernel, grid, tables, derivatives, trailing, start, t, *knots):
+    def vmap(info, in_dims, kernel, grid, tables, derivatives, trailing, start, u, t, *knots):
         """One batched call: the mapped dim of each input becomes a new leading batch dim.
 
         Inputs that are not mapped keep their shape and broadcast (batch dims align on the right).
+        u is recomputed from the mapped times inside the call.
         """
-        mapped = _Mapped(info.batch_size, trailing, knots, in_dims[7:], t, in_dims[6])
-        knots = mapped.knots(knots, in_dims[7:], expand=False)
-        t, start = mapped.times(t, in_dims[6], start, in_dims[5])
-        outputs = SplineEvaluate.apply(kernel, grid, None, derivatives, trailing, start, t, *knots)
+        mapped = _Mapped(info.batch_size, trailing, knots, in_dims[8:], t, in_dims[7])
+        knots = mapped.knots(knots, in_dims[8:], expand=False)
+        t, start = mapped.times(t, in_dims[7], start, in_dims[5])
+        outputs = SplineEvaluate.apply(kernel, grid, None, derivatives, trailing, start, None, t, *knots)
         return outputs, tuple(0 for _ in outputs)
+
+
+class TracedSplineEvaluate(torch.autograd.Function):
+    """:class:`SplineEvaluate` as torch.compile traces it: the same forward and backward, without
+    the ``jvp`` and ``vmap`` rules (dynamo refuses a Function that defines a custom ``jvp``). The
+    per-knot tables are computed inside ``forward`` (``tables=None``) from the traced knots, and
+    the native operators enter the graph through their fake implementations."""
+
+    forward = staticmethod(SplineEvaluate.forward)
+    setup_context = staticmethod(SplineEvaluate.setup_context)
+    backward = staticmethod(SplineEvaluate.backward)
 
 
 class SplineVJP(torch.autograd.Function):
@@ -113,7 +130,8 @@ class SplineVJP(torch.autograd.Function):
         grads = [next(given) if p else None for p in present]
         grid.check_time_values(t)
         tables = kernel.prepare(tuple(knots))
-        grad_t, knot_grads = _reverse(kernel, grid, tables, start, t, grads, need_u, need_knots)
+        u = grid.normalized_time(t, start)
+        knot_grads, grad_t = backward_per_second(kernel, tables, start, u, grads, need_u, need_knots, grid.dt)
         empty = t.new_empty(0)
         return (empty if grad_t is None else grad_t, *(empty if g is None else g for g in knot_grads))
 
@@ -137,15 +155,6 @@ class SplineVJP(torch.autograd.Function):
         grads = tuple(mapped.output(g, d, value_dims if r == 0 else 1) for g, d, r in zip(grads, grad_dims, outputs))
         results = SplineVJP.apply(kernel, grid, need_u, need_knots, present, trailing, start, t, *knots, *grads)
         return results, tuple(0 if x.numel() else None for x in results)
-
-
-def _reverse(kernel, grid, tables, start: Tensor, t: Tensor, grads, need_u: bool, need_knots: tuple[bool, ...]):
-    """(∂L/∂t, [∂L/∂knots]) from the cotangents of the per-second outputs (the analytic backward)."""
-    # Cotangents of per-second outputs -> cotangents of the u-derivatives (d/dt^r = d/du^r / dt^r).
-    grads = [g if g is None or r == 0 else g / grid.dt**r for r, g in enumerate(grads)]
-    u = grid.normalized_time(t, start)
-    knot_grads, grad_u = kernel.backward(tables, start, u, None, grads, need_u, need_knots)
-    return (grad_u / grid.dt if need_u and grad_u is not None else None), knot_grads
 
 
 def _sample_shape(x: Tensor, dim: int | None) -> tuple[int, ...]:

@@ -87,10 +87,13 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from .. import _validation as V
 from .. import basis
+from .._tracing import apply_function
 from . import _compiled, _native
 from ._native import highest_present
 from .base import KnotTensorSpline, gather_windows, sum_to_batch
+from .kernels import native_active
 from .kind import SplineKind, apply
 
 Op = Callable[..., Tensor]
@@ -497,6 +500,9 @@ class LieGroupKernel:
         machine delays its own chunk only (many small parallel regions, each waiting for every thread,
         are what made the eager kernels collapse under load). The ops release the GIL while they
         compute, so the threads overlap."""
+        if torch.compiler.is_compiling():  # traced by torch.compile: one graph, no Python threads
+            yield from map(run, chunks)
+            return
         threads = torch.get_num_threads()
         if len(chunks) == 1 or threads == 1 or torch.is_grad_enabled() or _compiled.active(self.compiled):
             yield from map(run, chunks)
@@ -729,6 +735,11 @@ def _single_threaded_ops():
         torch.set_num_threads(threads)
 
 
+def _exp_of_tangents(group: MatrixLieGroup):
+    """Exp(δ) as :class:`~._native.NativeRetract` calls its torch twin, (base None, δ) -> Exp(δ)."""
+    return lambda base, delta: group.exp(delta)
+
+
 def knot_differences(group: MatrixLieGroup, X: Tensor) -> Tensor:
     """d = Log(X_{n-1}⁻¹ X_n) for n = 1 … N-1: (*B, N-1, D). Depends on the knots only."""
     return group.log(group.inverse(X[..., :-1, :, :]) @ X[..., 1:, :, :])
@@ -764,6 +775,32 @@ class LieGroupKind(SplineKind):
 
     def retract(self, knots: Tensor, delta: Tensor) -> Tensor:
         return self.group.exp(delta) @ knots
+
+    def retract_knots(self, knots, delta):
+        if native_active() and _native.retract_applies(delta, knots):
+            return apply_function(_native.NativeRetract, self.group.name, delta, knots, self.retract)
+        return self.retract(knots, delta)
+
+    def knots_from_tangents(self, tangents: Tensor) -> Tensor:
+        """:meth:`from_tangents` (Exp) with one native call forward and one backward where the
+        operators take the tangents."""
+        if native_active() and _native.retract_applies(tangents, None):
+            return apply_function(_native.NativeRetract, self.group.name, tangents, None, _exp_of_tangents(self.group))
+        return self.from_tangents(tangents)
+
+    def spline_from_tangents(self, tangents, order, dt, t0):
+        return self.make_spline(self.knots_from_tangents(tangents), order=order, dt=dt, t0=t0, trainable=False)
+
+    def check_knots(self, values, name):
+        if not V.checks_apply(values):
+            return
+        errors = _native.knot_errors(self.group.name, values) if native_active() and values.numel() else None
+        if errors is not None:
+            nonfinite, ortho, smallest_det, last_row = errors
+            tol = V.manifold_tolerance(values.dtype)
+            if not nonfinite and ortho <= tol and smallest_det >= 0 and last_row <= tol:
+                return  # else the torch checks below raise, with their messages
+        super().check_knots(values, name)
 
     def extrapolate(self, previous: Tensor, last: Tensor, steps: Tensor) -> Tensor:
         # X_{N-1+j} = X_{N-1} Exp(j d), d = Log(X_{N-2}⁻¹ X_{N-1}): the last relative motion repeated

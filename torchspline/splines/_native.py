@@ -22,10 +22,15 @@ RuntimeError naming the argument (the operators' Autograd kernel, csrc/ops.cpp) 
 returning outputs whose gradients would silently be None; there are no Python wrappers of the raw
 operators besides the kernel classes here, which route such calls to the torch kernels.
 
-The per-knot tables (knot differences d_m = Log(X_m⁻¹ X_{m+1}) and, for the Jacobian blocks,
-K_m = J_r⁻¹(d_m) Adj_{X_{m+1}⁻¹}) are computed once per call with torch ops and reused while the
-knots are unchanged. Without a compiler the package imports fine and
-:data:`AVAILABLE` is False (the reason in :data:`UNAVAILABLE_REASON`).
+Around them, the per-call work is native too (``csrc/knot_ops.cpp``): :func:`locate` (segment
+indices, unit times and the time checks of a whole call in one pass), the knot differences
+d_m = Log(X_m⁻¹ X_{m+1}) (``lie_differences``), the retraction Exp(δ)·X̄ of a trainable spline's
+knots and of a layer's tangents with its backward (:class:`NativeRetract`), and the knot value
+checks (:func:`knot_errors`). Derivatives come out per second: the kernels blend with the
+coefficient stack scaled row by row by dt⁻ʳ (:meth:`_NativeKernel.per_second_coefficients`), so
+the recursions differentiate in t directly and the backward returns ∂L/∂t. The Jacobian blocks'
+K_m = J_r⁻¹(d_m) Adj_{X_{m+1}⁻¹} are computed with torch ops on first use. Without a compiler the
+package imports fine and :data:`AVAILABLE` is False (the reason in :data:`UNAVAILABLE_REASON`).
 """
 
 from __future__ import annotations
@@ -43,6 +48,8 @@ from .._tracing import functorch_wrapped
 
 MAX_ORDER = 16  # orders the operators accept (kMaxOrder in csrc/lie_kernel.h)
 GROUP_IDS = {"SO3": 0, "SE3": 1, "SO2": 2, "SE2": 3}
+MATRIX_SIZES = {0: 3, 1: 4, 2: 2, 3: 3}  # n of the (n, n) knots, per group id
+TANGENT_DIMS = {0: 3, 1: 6, 2: 1, 3: 3}  # D, per group id
 
 
 def _load() -> tuple[bool, str]:
@@ -71,7 +78,6 @@ def native_ok(x: Tensor, order: int) -> bool:
         and order <= MAX_ORDER
         and not (torch.is_grad_enabled() and x.requires_grad)
         and not functorch_wrapped(x)
-        and not torch.compiler.is_compiling()
     )
 
 
@@ -106,6 +112,83 @@ class _Batch:
         return x.view(*self.shape, *x.shape[1:])
 
 
+def native_times(t: Tensor) -> bool:
+    """Whether :func:`locate` can take the query times t (a CPU float tensor with values)."""
+    return AVAILABLE and t.device.type == "cpu" and t.dtype in (torch.float32, torch.float64) and not functorch_wrapped(t)
+
+
+def locate(grid, t: Tensor, check: bool) -> tuple[Tensor, Tensor]:
+    """(start, u) of validated-shape times t on ``grid`` in one native pass; with ``check``, the
+    value checks of :meth:`~.grid.TimeGrid.check_time_values` in the same pass, whose messages a
+    failure re-raises (the native error only says that some time failed)."""
+    try:
+        return torch.ops.torchspline.locate(
+            t.detach(), grid.t0, grid.dt, grid.num_knots, grid.order, grid.t_max, grid.time_slack(t.dtype), check
+        )
+    except ValueError:
+        grid.check_time_values(t)  # raises with the full message
+        raise
+
+
+def knot_errors(group: str, X: Tensor) -> list[float] | None:
+    """[non-finite entries, max |RᵀR − I|, min det R, max |last row − [0 … 0 1]|] of knots
+    (*B, N, n, n) in one native pass, or None where the operator does not take them."""
+    if not (AVAILABLE and X.device.type == "cpu" and X.dtype in (torch.float32, torch.float64)) or functorch_wrapped(X):
+        return None
+    n = X.shape[-1]
+    return torch.ops.torchspline.lie_check(GROUP_IDS[group], X.detach().reshape(-1, X.shape[-3], n, n).contiguous()).tolist()
+
+
+class NativeRetract(torch.autograd.Function):
+    """X = Exp(δ)·X̄ (X̄ None: Exp(δ)) for δ (*B, N, D) and X̄ (*B, N, n, n) that the operators take;
+    one native call forward and one backward (δ's cotangent J_l(δ)ᵀ l from the left cotangent l of
+    X). X̄ is a constant (the stored knots): its gradient is not computed. Under
+    ``create_graph=True`` the backward is the torch retraction's, differentiable again."""
+
+    @staticmethod
+    def forward(group: str, delta: Tensor, base: Tensor | None, torch_retract) -> Tensor:
+        D = delta.shape[-1]
+        flat = delta.reshape(-1, delta.shape[-2], D).contiguous()
+        flat_base = None if base is None else base.reshape(flat.shape[0], flat.shape[1], *base.shape[-2:]).contiguous()
+        X = torch.ops.torchspline.lie_retract(GROUP_IDS[group], flat, flat_base)
+        return X.view(*delta.shape[:-1], *X.shape[-2:])
+
+    @staticmethod
+    def setup_context(ctx, inputs, output):
+        group, delta, base, torch_retract = inputs
+        ctx.group, ctx.torch_retract = group, torch_retract
+        ctx.save_for_backward(delta, base, output)
+
+    @staticmethod
+    def backward(ctx, grad):
+        delta, base, X = ctx.saved_tensors
+        if grad is None:
+            return None, None, None, None
+        if torch.is_grad_enabled():  # create_graph=True: the torch ops' backward, recorded
+            with torch.enable_grad():
+                (g,) = torch.autograd.grad(ctx.torch_retract(base, delta), delta, grad, create_graph=True)
+            return None, g, None, None
+        D, n = delta.shape[-1], X.shape[-1]
+        rows = delta.shape[-2]
+        g = torch.ops.torchspline.lie_retract_backward(
+            GROUP_IDS[ctx.group], delta.reshape(-1, rows, D).contiguous(), X.reshape(-1, rows, n, n), grad.reshape(-1, rows, n, n)
+        )
+        return None, g.view(delta.shape), None, None
+
+
+def retract_applies(delta: Tensor, base: Tensor | None) -> bool:
+    """Whether :class:`NativeRetract` takes δ and X̄ (CPU float, X̄ constant, no torch.func transform:
+    under one, the torch retraction's plain ops are what the transforms differentiate and map)."""
+    return (
+        AVAILABLE
+        and not torch._C._are_functorch_transforms_active()
+        and delta.device.type == "cpu"
+        and delta.dtype in (torch.float32, torch.float64)
+        and not functorch_wrapped(delta, base)
+        and (base is None or (not base.requires_grad and base.dtype == delta.dtype and base.device == delta.device))
+    )
+
+
 def highest_present(values) -> int:
     """The largest index r with values[r] not None, or -1 (also used by the torch kernels; a loop,
     since max(..., default=) breaks torch.compile graphs)."""
@@ -123,6 +206,7 @@ class _NativeKernel:
     def __init__(self, torch_kernel: Any) -> None:
         self.torch = torch_kernel
         self.order = torch_kernel.order
+        self._scaled: dict[tuple, Tensor] = {}
 
     def _torch_tables(self, tables):
         """The torch kernel's tables: ``tables`` themselves, or made from the knots on first use."""
@@ -139,12 +223,47 @@ class _NativeKernel:
         return (
             not _is_native(tables)
             or functorch_wrapped(*tensors)
-            or torch.compiler.is_compiling()
             or (torch.is_grad_enabled() and any(x is not None and x.requires_grad for x in tensors))
         )
 
     def differentiable(self, knots, start, u, derivatives, method):
         return self.torch.differentiable(knots, start, u, derivatives, method)
+
+    cumulative = True
+
+    def per_second_coefficients(self, rows: int, dtype: torch.dtype, dt: float) -> Tensor:
+        """The blending stack (rows, k, k) with row r scaled by dt⁻ʳ: weights differentiated in t,
+        so that the recursions give per-second derivatives (cached per rows, dtype and dt)."""
+        key = (rows, dtype, dt)
+        stack = self._scaled.get(key)
+        if stack is None:
+            base = basis.coefficient_stack(
+                self.order, rows - 1, cumulative=self.cumulative, dtype=torch.float64, device=torch.device("cpu")
+            )
+            scale = torch.tensor([dt**-r for r in range(rows)], dtype=torch.float64).view(rows, 1, 1)
+            stack = (base * scale).to(dtype).contiguous()
+            if torch.compiler.is_compiling():  # traced code may not write to the cache (a side effect)
+                return stack
+            if len(self._scaled) > 64:  # many grids (e.g. a dt search): keep the cache small
+                self._scaled.clear()
+            self._scaled[key] = stack
+        return stack
+
+    def forward_per_second(self, tables, start, u, derivatives, dt):
+        """Value and per-second derivatives, or None where the torch kernel serves the call."""
+        if self._use_torch(tables, start, u):
+            return None
+        return self._forward(tables, start, u, derivatives, self.per_second_coefficients(derivatives + 1, u.dtype, dt))
+
+    def backward_per_second(self, tables, start, u, grads, need_t, need_knots, dt):
+        """(knot cotangents, ∂L/∂t) from the cotangents of per-second outputs, or None where the
+        torch kernel serves the call."""
+        if self._use_torch(tables, start, u, *grads):
+            return None
+        top = highest_present(grads)
+        if top < 0:
+            return [None] * len(need_knots), None
+        return self._backward(tables, start, u, grads, need_t, need_knots, self.per_second_coefficients(top + 2, u.dtype, dt))
 
 
 def _is_native(tables) -> bool:
@@ -165,9 +284,9 @@ class NativeLieKernel(_NativeKernel):
         (X,) = knots
         if not native_ok(X, self.order):
             return self.torch.prepare(knots)
-        n, D = self.group.matrix_size, self.group.tangent_dim
+        n = self.group.matrix_size
         flat = X.reshape(-1, X.shape[-3], n, n).contiguous()
-        d = self.torch.differences(X).reshape(-1, X.shape[-3] - 1, D).contiguous()
+        d = torch.ops.torchspline.lie_differences(self.group_id, flat)
         return {"native": True, "knots": knots, "X": X, "flat": flat, "d": d}
 
     def _pullback(self, tables: dict) -> Tensor:
@@ -184,14 +303,17 @@ class NativeLieKernel(_NativeKernel):
     def forward(self, tables, start, u, derivatives, keep_state):
         if self._use_torch(tables, start, u):
             return self.torch.forward(self._torch_tables(tables), start, u, derivatives, keep_state)
+        coefficients = basis.coefficient_stack(self.order, derivatives, cumulative=True, dtype=u.dtype, device=u.device)
+        return self._forward(tables, start, u, derivatives, coefficients), ({} if keep_state else None)
+
+    def _forward(self, tables, start, u, derivatives, coefficients):
         X = tables["X"]
         batch = _Batch(tuple(X.shape[:-3]), start, u)
-        coefficients = basis.coefficient_stack(self.order, derivatives, cumulative=True, dtype=u.dtype, device=u.device)
         outputs = torch.ops.torchspline.lie_forward(
             self.group_id, tables["flat"], tables["d"], batch.start, batch.u, coefficients, derivatives,
             batch.size, batch.knot_map, batch.time_map,
         )  # fmt: skip
-        return [batch.view(x) for x in outputs], ({} if keep_state else None)
+        return [batch.view(x) for x in outputs]
 
     def backward(self, tables, start, u, state, grads, need_u, need_knots):
         if self._use_torch(tables, start, u, *grads):
@@ -199,9 +321,13 @@ class NativeLieKernel(_NativeKernel):
         top = highest_present(grads)
         if top < 0:
             return [None], None
+        coefficients = basis.coefficient_stack(self.order, top + 1, cumulative=True, dtype=u.dtype, device=u.device)
+        return self._backward(tables, start, u, grads, need_u, need_knots, coefficients)
+
+    def _backward(self, tables, start, u, grads, need_u, need_knots, coefficients):
+        top = highest_present(grads)
         X = tables["X"]
         batch = _Batch(tuple(X.shape[:-3]), start, u)
-        coefficients = basis.coefficient_stack(self.order, top + 1, cumulative=True, dtype=u.dtype, device=u.device)
         grads = list(grads) + [None] * (4 - len(grads))
         g_knots, grad_u = torch.ops.torchspline.lie_backward(
             self.group_id, tables["flat"], tables["d"], batch.start, batch.u, coefficients, top, *grads,
@@ -234,16 +360,21 @@ class NativeRdKernel(_NativeKernel):
         # The torch kernel's table is the points tensor itself.
         return {"native": True, "knots": knots, "P": P, "torch": P, "flat": P.reshape(-1, *P.shape[-2:]).contiguous()}
 
+    cumulative = False
+
     def forward(self, tables, start, u, derivatives, keep_state):
         if self._use_torch(tables, start, u):
             return self.torch.forward(self._torch_tables(tables), start, u, derivatives, keep_state)
+        coefficients = basis.coefficient_stack(self.order, derivatives, cumulative=False, dtype=u.dtype, device=u.device)
+        return self._forward(tables, start, u, derivatives, coefficients), ({} if keep_state else None)
+
+    def _forward(self, tables, start, u, derivatives, coefficients):
         P = tables["P"]
         batch = _Batch(tuple(P.shape[:-2]), start, u)
-        coefficients = basis.coefficient_stack(self.order, derivatives, cumulative=False, dtype=u.dtype, device=u.device)
         outputs = torch.ops.torchspline.rd_forward(
             tables["flat"], batch.start, batch.u, coefficients, derivatives, batch.size, batch.knot_map, batch.time_map
         )
-        return [batch.view(x) for x in outputs], ({} if keep_state else None)
+        return [batch.view(x) for x in outputs]
 
     def backward(self, tables, start, u, state, grads, need_u, need_knots):
         if self._use_torch(tables, start, u, *grads):
@@ -251,9 +382,13 @@ class NativeRdKernel(_NativeKernel):
         top = highest_present(grads)
         if top < 0:
             return [None], None
+        coefficients = basis.coefficient_stack(self.order, top + 1, cumulative=False, dtype=u.dtype, device=u.device)
+        return self._backward(tables, start, u, grads, need_u, need_knots, coefficients)
+
+    def _backward(self, tables, start, u, grads, need_u, need_knots, coefficients):
+        top = highest_present(grads)
         P = tables["P"]
         batch = _Batch(tuple(P.shape[:-2]), start, u)
-        coefficients = basis.coefficient_stack(self.order, top + 1, cumulative=False, dtype=u.dtype, device=u.device)
         g_points, grad_u = torch.ops.torchspline.rd_backward(
             tables["flat"], batch.start, batch.u, coefficients, top, list(grads[: top + 1]), need_u, need_knots[0],
             batch.size, batch.knot_map, batch.time_map,
@@ -325,6 +460,33 @@ if AVAILABLE:
         _check_fake("lie_jacobians", "knots", tensors, ("differences", "pullback", "u", "coefficients"), _MAPS)
         k, D, M = coefficients.shape[-1], differences.shape[-1], start.shape[-1]
         return [knots.new_empty(batch, M, k, D, D) for _ in range(derivatives + 1)]
+
+    @torch.library.register_fake("torchspline::locate")
+    def _locate_fake(t, t0, dt, num_knots, order, t_max, slack, check):
+        if t.dtype not in (torch.float32, torch.float64):
+            raise RuntimeError(f"torchspline::locate: t must be float32 or float64, got {t.dtype}")
+        return t.new_empty(t.shape, dtype=torch.long), t.new_empty(t.shape)
+
+    @torch.library.register_fake("torchspline::lie_retract")
+    def _lie_retract_fake(group, delta, base):
+        _check_fake("lie_retract", "delta", dict(delta=delta, base=base), ("base",), ())
+        n = MATRIX_SIZES[group]
+        return delta.new_empty(*delta.shape[:-1], n, n)
+
+    @torch.library.register_fake("torchspline::lie_retract_backward")
+    def _lie_retract_backward_fake(group, delta, knots, grad):
+        _check_fake("lie_retract_backward", "delta", dict(delta=delta, knots=knots, grad=grad), ("knots", "grad"), ())
+        return delta.new_empty(delta.shape)
+
+    @torch.library.register_fake("torchspline::lie_differences")
+    def _lie_differences_fake(group, knots):
+        _check_fake("lie_differences", "knots", dict(knots=knots), (), ())
+        return knots.new_empty(knots.shape[0], knots.shape[1] - 1, TANGENT_DIMS[group])
+
+    @torch.library.register_fake("torchspline::lie_check")
+    def _lie_check_fake(group, knots):
+        _check_fake("lie_check", "knots", dict(knots=knots), (), ())
+        return knots.new_empty(4, dtype=torch.float64)
 
     @torch.library.register_fake("torchspline::rd_forward")
     def _rd_forward_fake(points, start, u, coefficients, derivatives, batch, knot_batch, time_batch):

@@ -24,9 +24,10 @@ import torch
 from torch import Tensor, nn
 
 from .. import _validation as V
-from ._function import SplineEvaluate
+from .._tracing import apply_function
+from ._function import SplineEvaluate, TracedSplineEvaluate
 from .grid import OnTimeGrid, TimeGrid
-from .kernels import SplineKernel, kernel_for, torch_kernel
+from .kernels import SplineKernel, forward_per_second, kernel_for, torch_kernel
 from .kind import SplineKind
 
 METHODS = ("recursive", "product")
@@ -216,10 +217,11 @@ class UniformSpline(OnTimeGrid, nn.Module):
         )
 
     # ---- query location ---------------------------------------------------------------------
-    def _query(self, t: object) -> tuple[Tensor, Tensor]:
-        """Validated times and their segment indices."""
-        t = self.grid.check_times(t, self.dtype, self.device, self.batch_shape)
-        return t, self.grid.segment_start(t)
+    def _query(self, t: object) -> tuple[Tensor, Tensor, Tensor]:
+        """Validated times, their segment indices and unit times u (without a graph)."""
+        t = self.grid.check_times(t, self.dtype, self.device, self.batch_shape, values=False)
+        start, u = self.grid.locate(t)
+        return t, start, u
 
     def segment_start(self, t: Tensor) -> Tensor:
         """Index of the first active knot (long, same shape as t) for validated times t."""
@@ -237,8 +239,8 @@ class UniformSpline(OnTimeGrid, nn.Module):
         ``u`` in [0, 1]. Raises for non-finite t, t outside [t0, t_max] (beyond a few ulps of
         rounding), and for a dtype or device that differs from the knots'.
         """
-        t, start = self._query(t)
-        return start, self.grid.normalized_time(t, start)
+        t, start, _ = self._query(t)
+        return start, self.grid.normalized_time(t, start)  # differentiable in t
 
     # ---- evaluation -------------------------------------------------------------------------
     def knot_tables(self, knots: tuple[Tensor, ...] | None = None) -> Any:
@@ -277,20 +279,21 @@ class UniformSpline(OnTimeGrid, nn.Module):
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         if backward not in BACKWARDS:
             raise ValueError(f"backward must be one of {BACKWARDS}, got {backward!r}")
-        t, start = self._query(t)
+        t, start, u = self._query(t)
         knots = self.knot_tensors()
         if method == "recursive" and backward == "analytic":
             needs_grad = torch.is_grad_enabled() and (t.requires_grad or any(k.requires_grad for k in knots))
-            transformed = torch._C._are_functorch_transforms_active()  # torch.func: the Function's own rules
-            if needs_grad or transformed:
-                tables = None if transformed else self.knot_tables(knots)
-                trailing = tuple(k.ndim - len(self.batch_shape) for k in knots)
-                outputs = list(SplineEvaluate.apply(self.kernel, self.grid, tables, derivatives, trailing, start, t, *knots))
+            trailing = tuple(k.ndim - len(self.batch_shape) for k in knots)
+            kernel, grid = self.kernel, self.grid
+            if torch.compiler.is_compiling():  # traced: tables from the traced knots, no cache
+                outputs = list(TracedSplineEvaluate.apply(kernel, grid, None, derivatives, trailing, start, u, t, *knots))
+            elif torch._C._are_functorch_transforms_active():  # torch.func: the Function's own rules
+                outputs = list(SplineEvaluate.apply(kernel, grid, None, derivatives, trailing, start, None, t, *knots))
+            elif needs_grad:
+                tables = self.knot_tables(knots)
+                outputs = list(apply_function(SplineEvaluate, kernel, grid, tables, derivatives, trailing, start, u, t, *knots))
             else:
-                raw, _ = self.kernel.forward(
-                    self.knot_tables(knots), start, self.grid.normalized_time(t, start), derivatives, False
-                )
-                outputs = self.grid.per_second(raw)
+                outputs = forward_per_second(kernel, self.knot_tables(knots), start, u, derivatives, grid.dt)
             return SplineEvaluation(*(outputs + [None] * (4 - len(outputs))))
         return self.evaluate_segments(knots, start, self.grid.normalized_time(t, start), derivatives, method)
 
@@ -321,10 +324,9 @@ class UniformSpline(OnTimeGrid, nn.Module):
         a pending step δ ≠ 0 that is not d/dδ (they differ by J_l(δ)): call :meth:`retract_` first.
         """
         V.check_derivatives(derivatives, 2)
-        t, start = self._query(t)
+        t, start, u = self._query(t)
         with torch.no_grad():
             tables = self.knot_tables()
-            u = self.grid.normalized_time(t.detach(), start)
             blocks = self.kernel.jacobians(tables, start, u, derivatives)
         # The kernels' outputs are fresh tensors: scale them in place where they own their memory.
         blocks = [b if r == 0 else (b.div_(self.dt**r) if b.is_contiguous() else b / self.dt**r) for r, b in enumerate(blocks)]
@@ -563,8 +565,7 @@ class KnotTensorSpline(UniformSpline):
         knots = V.check_tensor(knots, "knots")
         trailing = kind.value_shape
         V.check_knot_shape(knots, "knots", trailing, order)
-        V.check_finite(knots.detach(), "knots")
-        kind.check_values(knots.detach(), "knots")
+        kind.check_knots(knots.detach(), "knots")
         n = knots.shape[knots.ndim - 1 - len(trailing)]
         if grid is None:
             grid = TimeGrid(order, dt, t0, n)
@@ -609,7 +610,7 @@ class KnotTensorSpline(UniformSpline):
         """
         if self.delta is None:
             return self.base_knots
-        retract = self.kind.retract
+        retract = self.kind.retract_knots
         if torch.is_grad_enabled() and self.delta.requires_grad:  # recorded for autograd: always fresh
             return retract(self.base_knots, self.delta)
         # Evaluation without grad: the same tensor while nothing changed, so that per-knot tables
@@ -666,8 +667,7 @@ class KnotTensorSpline(UniformSpline):
         V.check_placement(knots, name, self.dtype, self.device, "the spline's knots")
         if knots.requires_grad:
             raise ValueError(f"{name} to append must not require grad (the spline stores a copy); pass {name}.detach()")
-        V.check_finite(knots, name)
-        self.kind.check_values(knots, name)
+        self.kind.check_knots(knots, name)
         return knots
 
     def _fold_step(self) -> None:

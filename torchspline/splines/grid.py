@@ -18,6 +18,8 @@ from torch import Tensor
 
 from .. import _validation as V
 from .._tracing import functorch_wrapped
+from . import _native
+from .kernels import native_active
 
 
 class TimeGrid:
@@ -90,12 +92,15 @@ class TimeGrid:
         return max(0, math.ceil(excess / self._dt))
 
     # ---- queries ----------------------------------------------------------------------------
-    def check_times(self, t: object, dtype: torch.dtype, device: torch.device, batch_shape: tuple[int, ...]) -> Tensor:
+    def check_times(
+        self, t: object, dtype: torch.dtype, device: torch.device, batch_shape: tuple[int, ...], values: bool = True
+    ) -> Tensor:
         """Validated query times (M,) or (*Bt, M) with *Bt broadcastable against ``batch_shape``.
 
         Raises TypeError for non-floating times, ValueError for a 0-d tensor, a dtype or device other
-        than the knots', non-finite times, times outside [t0, t_max] beyond :meth:`time_slack`, and
-        float32 times too coarse to resolve a segment.
+        than the knots', and, with ``values`` (else :meth:`locate` checks them), non-finite times,
+        times outside [t0, t_max] beyond :meth:`time_slack`, and float32 times too coarse to resolve
+        a segment.
         """
         if not isinstance(t, Tensor):
             t = torch.as_tensor(t, dtype=dtype, device=device)
@@ -106,9 +111,38 @@ class TimeGrid:
             raise ValueError("query times t must have shape (M,) or (*B, M), got a 0-d tensor; use t.reshape(1)")
         if t.ndim > 1:
             V.broadcast_batch(batch_shape, tuple(t.shape[:-1]), "query times")
-        if not functorch_wrapped(t):  # else: inside the transform (SplineEvaluate)
+        if values and not functorch_wrapped(t):  # else: inside the transform (SplineEvaluate)
             self.check_time_values(t)
         return t
+
+    def locate(self, t: Tensor) -> tuple[Tensor, Tensor]:
+        """Segment indices (long) and unit times u (no graph) of shape-checked times t, with the value
+        checks of :meth:`check_time_values` (skipped for torch.func-wrapped times, which are checked
+        inside the transform, and while torch.compile traces).
+
+        On the native backend, CPU times take one native pass (:func:`._native.locate`) that also
+        checks them; compiled code keeps that check at run time (it is part of the operator), so a
+        time outside [t0, t_max] raises there too, with or without ``ts.unchecked()``.
+        """
+        if native_active() and _native.native_times(t):
+            compiling = torch.compiler.is_compiling()
+            check = compiling or V.checks_enabled()
+            if check and not compiling:
+                self._check_resolution(t.dtype)
+            return _native.locate(self, t, check)
+        if not functorch_wrapped(t):
+            self.check_time_values(t)
+        start = self.segment_start(t)
+        return start, self.normalized_time(t.detach(), start)
+
+    def _check_resolution(self, dtype: torch.dtype) -> None:
+        slack = self.time_slack(dtype)
+        if slack > 0.1 * self._dt:  # 8 ulps of |t| exceed a tenth of a segment: u is meaningless
+            raise ValueError(
+                f"{dtype} times cannot resolve the segment position: |t| up to "
+                f"{max(abs(self.t0), abs(self.t_max)):g} s with dt = {self._dt:g} s; use float64 "
+                "or times relative to a nearby t0"
+            )
 
     def check_time_values(self, t: Tensor) -> None:
         """The value checks of :meth:`check_times` (finite, in range, resolvable), with one host sync."""
@@ -117,13 +151,8 @@ class TimeGrid:
             t_min, t_max = torch.stack(torch.aminmax(t.detach())).tolist()
             if not (math.isfinite(t_min) and math.isfinite(t_max)):
                 V.check_finite(t.detach(), "query times t")
+            self._check_resolution(t.dtype)
             slack = self.time_slack(t.dtype)
-            if slack > 0.1 * self._dt:  # 8 ulps of |t| exceed a tenth of a segment: u is meaningless
-                raise ValueError(
-                    f"{t.dtype} times cannot resolve the segment position: |t| up to "
-                    f"{max(abs(self.t0), abs(self.t_max)):g} s with dt = {self._dt:g} s; use float64 "
-                    "or times relative to a nearby t0"
-                )
             if t_min < self.t0 - slack or t_max > self.t_max + slack:
                 raise ValueError(
                     f"query times must lie in [t0, t_max] = [{self.t0!r}, {self.t_max!r}], got values in [{t_min!r}, {t_max!r}]"

@@ -91,6 +91,44 @@ class SplineKernel(Protocol):
         record them): ``method="recursive"`` or the classic ``"product"`` rule."""
         ...
 
+    # Optional (the native kernels have them): ``forward_per_second(tables, start, u, derivatives, dt)``
+    # and ``backward_per_second(tables, start, u, grads, need_t, need_knots, dt)``, the forward and
+    # backward in seconds rather than u, returning None for a call they hand to a torch kernel. The
+    # spline calls them through :func:`forward_per_second` / :func:`backward_per_second` below.
+
+
+def forward_per_second(kernel: SplineKernel, tables: Any, start: Tensor, u: Tensor, derivatives: int, dt: float) -> list[Tensor]:
+    """[value, d/dt, …, d^R/dt^R]: the kernel's own per-second forward where it has one (the native
+    kernels blend with dt-scaled coefficients), else its u-derivatives divided by dt^r."""
+    fast = getattr(kernel, "forward_per_second", None)
+    outputs = fast(tables, start, u, derivatives, dt) if fast is not None else None
+    if outputs is None:
+        raw, _ = kernel.forward(tables, start, u, derivatives, False)
+        outputs = [raw[0]] + [x / dt**r for r, x in enumerate(raw[1:], start=1)]
+    return outputs
+
+
+def backward_per_second(
+    kernel: SplineKernel,
+    tables: Any,
+    start: Tensor,
+    u: Tensor,
+    grads: Sequence[Tensor | None],
+    need_t: bool,
+    need_knots: Sequence[bool],
+    dt: float,
+) -> tuple[list[Tensor | None], Tensor | None]:
+    """(knot cotangents, ∂L/∂t) from the cotangents of the per-second outputs: the kernel's own
+    per-second backward where it has one, else the chain rule through u = (t − t0)/dt around
+    :meth:`SplineKernel.backward`."""
+    fast = getattr(kernel, "backward_per_second", None)
+    result = fast(tables, start, u, grads, need_t, need_knots, dt) if fast is not None else None
+    if result is not None:
+        return result
+    grads = [g if g is None or r == 0 else g / dt**r for r, g in enumerate(grads)]
+    knot_grads, grad_u = kernel.backward(tables, start, u, None, grads, need_t, need_knots)
+    return knot_grads, (grad_u / dt if need_t and grad_u is not None else None)
+
 
 def set_kernels(name: str) -> None:
     """Choose the kernel backend for the whole process: ``"native"`` (the default where built),
@@ -100,6 +138,12 @@ def set_kernels(name: str) -> None:
     if name == "native" and not _native.AVAILABLE:
         raise RuntimeError(f"the native kernels are not available: {_native.UNAVAILABLE_REASON}; {_native.HOW_TO_BUILD}")
     _active["name"] = name
+
+
+def native_active() -> bool:
+    """Whether the native backend is the active one (the per-call native operators — time location,
+    knot retraction and checks — follow the kernels' backend, so that "torch" is pure torch)."""
+    return _active["name"] == "native"
 
 
 def native_available() -> bool:

@@ -24,6 +24,8 @@ from typing import TYPE_CHECKING
 import torch
 from torch import Tensor
 
+from .. import _validation as V
+
 if TYPE_CHECKING:  # annotations only: the spline modules import this one
     from .base import SplineEvaluation, SplineJacobians, UniformSpline
     from .kernels import SplineKernel
@@ -114,6 +116,17 @@ class SplineKind:
         """The knots after the left step Exp(δ)·X for tangent steps δ (*B, N, D) (R^d: X + δ)."""
         raise NotImplementedError
 
+    def retract_knots(self, knots: Tensor, delta: Tensor) -> Tensor:
+        """:meth:`retract` as a trainable spline evaluates it (the Lie groups: one native call
+        forward and one backward where the operators take the tensors)."""
+        return self.retract(knots, delta)
+
+    def spline_from_tangents(self, tangents: Tensor, order: int, dt: float, t0: float) -> UniformSpline:
+        """``make_spline(from_tangents(tangents), trainable=False)``, as :class:`~torchspline.SplineLayer`
+        builds it in every call (the Lie groups map the tangents with one native call forward and
+        one backward where the operators take them; SO(3)×R³ builds its two parts directly)."""
+        return self.make_spline(self.from_tangents(tangents), order=order, dt=dt, t0=t0, trainable=False)
+
     def extrapolate(self, previous: Tensor, last: Tensor, steps: Tensor) -> Tensor:
         """Knots X_{N-1+j} for j in ``steps``, continuing the last relative motion from X_{N-2} to X_{N-1}."""
         raise NotImplementedError
@@ -124,6 +137,12 @@ class SplineKind:
 
     def check_values(self, values: Tensor, name: str) -> None:
         """Raise unless values (..., *value_shape) lie on the manifold (R^d: always fine)."""
+
+    def check_knots(self, values: Tensor, name: str) -> None:
+        """Raise unless values (..., *value_shape) are finite and on the manifold (the value checks
+        of knots; skipped under ``ts.unchecked()``, torch.compile and torch.func transforms)."""
+        V.check_finite(values, name)
+        self.check_values(values, name)
 
     def project(self, values: Tensor) -> Tensor:
         """The nearest element of the manifold (removes rounding drift; R^d: identity)."""

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import functools
-
 import torch
 from torch import Tensor
 
@@ -75,16 +73,19 @@ class RdKind(SplineKind):
         return f"RdKind(dim={self.tangent_dim})"
 
 
-@functools.cache
-def _rd_kind(dim: int) -> RdKind:
-    return RdKind(dim)
+# One kind object per d (kernels are cached per kind); a plain dict rather than functools.cache,
+# which torch.compile would trace through with a warning.
+_RD_KINDS: dict[int, RdKind] = {}
 
 
 def rd_kind(dim: object) -> RdKind:
     """The R^d kind (one object per d); ValueError unless d is an int ≥ 1."""
     if isinstance(dim, bool) or not isinstance(dim, int) or dim < 1:
         raise ValueError(f"an R^d spline needs dim = d ≥ 1, got {dim!r}")
-    return _rd_kind(dim)
+    kind = _RD_KINDS.get(dim)
+    if kind is None:
+        kind = _RD_KINDS[dim] = RdKind(dim)
+    return kind
 
 
 register_kind("rd", rd_kind)

@@ -15,7 +15,7 @@ from ..lie import se3, so3
 from ._lie_group import _add
 from .base import UniformSpline
 from .grid import TimeGrid
-from .kernels import SplineKernel
+from .kernels import SplineKernel, backward_per_second, forward_per_second
 from .kind import SplineKind, apply, eye_like, register_kind
 from .rd import RdSpline, rd_kind
 from .so3 import SO3, SO3Spline
@@ -45,6 +45,10 @@ class SO3xR3Kind(SplineKind):
 
     def from_tangents(self, tangents):
         return se3.from_rotation_translation(so3.exp(tangents[..., 3:]), tangents[..., :3])
+
+    def spline_from_tangents(self, tangents, order, dt, t0):
+        # The parts from the tangents directly, not through (and back out of) 4×4 matrices.
+        return SO3xR3Spline(SO3.knots_from_tangents(tangents[..., 3:]), tangents[..., :3], order, dt, t0, trainable=False)
 
     def make_kernel(self, order, backend):
         return SplitKernel(SO3.make_kernel(order, backend), rd_kind(3).make_kernel(order, backend))
@@ -139,13 +143,29 @@ class SplitKernel:
 
     def backward(self, tables, start, u, state, grads, need_u, need_knots):
         rot_state, pos_state = state if state else (None, None)
+        rot_grads, pos_grads = self._split_grads(grads)
+        (g_R,), u_rot = self.rotation.backward(tables[0], start, u, rot_state, rot_grads, need_u, need_knots[:1])
+        (g_p,), u_pos = self.position.backward(tables[1], start, u, pos_state, pos_grads, need_u, need_knots[1:])
+        return [g_R, g_p], (_add(u_rot, u_pos) if u_pos is not None else u_rot)
+
+    @staticmethod
+    def _split_grads(grads):
         g_value = grads[0]
         rot_grads = [None if g_value is None else g_value[..., :3, :3]] + [None if g is None else g[..., 3:] for g in grads[1:]]
         pos_grads = [None if g_value is None else g_value[..., :3, 3]] + [None if g is None else g[..., :3] for g in grads[1:]]
-        (g_R,), u_rot = self.rotation.backward(tables[0], start, u, rot_state, rot_grads, need_u, need_knots[:1])
-        (g_p,), u_pos = self.position.backward(tables[1], start, u, pos_state, pos_grads, need_u, need_knots[1:])
-        grad_u = _add(u_rot, u_pos) if u_pos is not None else u_rot
-        return [g_R, g_p], grad_u
+        return rot_grads, pos_grads
+
+    # Per second: each part through its own kernel's per-second path (native or torch).
+    def forward_per_second(self, tables, start, u, derivatives, dt):
+        rot = forward_per_second(self.rotation, tables[0], start, u, derivatives, dt)
+        pos = forward_per_second(self.position, tables[1], start, u, derivatives, dt)
+        return self._combine(rot, pos)
+
+    def backward_per_second(self, tables, start, u, grads, need_t, need_knots, dt):
+        rot_grads, pos_grads = self._split_grads(grads)
+        (g_R,), t_rot = backward_per_second(self.rotation, tables[0], start, u, rot_grads, need_t, need_knots[:1], dt)
+        (g_p,), t_pos = backward_per_second(self.position, tables[1], start, u, pos_grads, need_t, need_knots[1:], dt)
+        return [g_R, g_p], (_add(t_rot, t_pos) if t_pos is not None else t_rot)
 
     def jacobians(self, tables, start, u, derivatives):
         rot = self.rotation.jacobians(tables[0], start, u, derivatives)
@@ -214,9 +234,8 @@ class SO3xR3Spline(UniformSpline):
             )
         V.check_placement(positions, "positions", rotations.dtype, rotations.device, "rotations")
         # Checked here too so that errors name the argument (the parts call everything "knots").
-        V.check_finite(rotations.detach(), "rotations")
+        SO3.check_knots(rotations.detach(), "rotations")
         V.check_finite(positions.detach(), "positions")
-        V.check_rotations(rotations.detach(), "rotations")
         super().__init__(SO3XR3, TimeGrid(order, dt, t0, rotations.shape[-3]))
         self.rotation = SO3Spline(rotations, order, dt, t0, trainable, grid=self.grid)
         self.position = RdSpline(positions, order, dt, t0, trainable, grid=self.grid)
