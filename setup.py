@@ -20,7 +20,25 @@ SOURCES = ["torchspline/csrc/ops.cpp", "torchspline/csrc/knot_ops.cpp", "torchsp
 # it the loops run on one thread); -march=native since the build is always on the machine that runs it
 # (TORCHSPLINE_PORTABLE=1 leaves it out). No -ffast-math: NaN and infinity propagate as in the torch kernels.
 FLAGS = ["-O3", "-fno-math-errno", "-fopenmp"] + ([] if os.environ.get("TORCHSPLINE_PORTABLE") else ["-march=native"])
-SANITIZE = os.environ.get("TORCHSPLINE_SANITIZE")  # e.g. "address,undefined": an instrumented build for tests
+SANITIZE = os.environ.get("TORCHSPLINE_SANITIZE")
+
+
+def _libmvec() -> bool:
+    """Whether to link glibc's vector math library (sin/cos of 8 query lanes per call, lanes.h): with
+    -march=native on Linux, where the linker finds libmvec.so (glibc's development files)."""
+    if os.environ.get("TORCHSPLINE_PORTABLE") or not sys.platform.startswith("linux"):
+        return False
+    import shutil
+    import subprocess
+
+    compiler = shutil.which(os.environ.get("CXX", "c++")) or shutil.which("g++")
+    if compiler is None:
+        return False
+    try:
+        found = subprocess.run([compiler, "-print-file-name=libmvec.so"], capture_output=True, text=True, timeout=30).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return False
+    return os.path.isabs(found) and os.path.exists(found)  # e.g. "address,undefined": an instrumented build for tests
 
 
 def _extensions():
@@ -48,6 +66,9 @@ def _extensions():
                 self.extensions = []  # nothing for the (editable) wheel to collect
 
     compile_flags, link_flags = list(FLAGS), ["-fopenmp"]
+    if _libmvec():
+        compile_flags.append("-DTORCHSPLINE_LIBMVEC")
+        link_flags.append("-lmvec")
     if SANITIZE:
         compile_flags = ["-O1", "-g", "-fopenmp", "-fno-omit-frame-pointer", f"-fsanitize={SANITIZE}"]
         link_flags = ["-fopenmp", f"-fsanitize={SANITIZE}"]

@@ -9,6 +9,8 @@
 
 #include <cmath>
 
+#include "lanes.h"
+
 // The per-element helpers are small and called in the innermost loops: always inline them.
 #define TS_INLINE inline __attribute__((always_inline))
 
@@ -39,41 +41,66 @@ TS_INLINE T horner(T x, const double (&c)[n]) {
 
 // Below this angle the Taylor branch is used (0.3 in float64, 0.6 in float32, as in _series.py).
 template <typename T>
-constexpr T small_angle() {
-  return sizeof(T) == 8 ? T(0.3) : T(0.6);
+constexpr typename ScalarType<T>::type small_angle() {
+  using S = typename ScalarType<T>::type;
+  return sizeof(S) == 8 ? S(0.3) : S(0.6);
+}
+
+// where(theta2 < ts^2, taylor(theta2), closed(theta2)) for a scalar or for Lanes (lane by lane, the
+// closed form on a safe 1 in the Taylor lanes; a branch that no lane takes is not computed).
+template <int n, typename T, class Taylor, class Closed>
+TS_INLINE void guarded(T theta2, T (&out)[n], Taylor&& taylor, Closed&& closed) {
+  const auto limit = small_angle<T>() * small_angle<T>();
+  if constexpr (IsLanes<T>::value) {
+    const int small = count_below(theta2, limit);
+    if (small == T::width) return taylor(theta2, out);
+    closed(choose_below(theta2, limit, T(1), theta2), out);
+    if (small == 0) return;
+    T series[n];
+    taylor(theta2, series);
+    for (int i = 0; i < n; ++i) out[i] = choose_below(theta2, limit, series[i], out[i]);
+  } else {
+    if (theta2 < limit) return taylor(theta2, out);
+    closed(theta2, out);
+  }
 }
 
 // (sin t / t, (1 - cos t) / t^2, (t - sin t) / t^3) as functions of t^2.
 template <typename T>
 TS_INLINE void rotation_coefficients(T theta2, T& sinc, T& one_minus_cos, T& theta_minus_sin) {
-  const T ts = small_angle<T>();
-  if (theta2 < ts * ts) {
-    sinc = horner(theta2, kSinc);
-    one_minus_cos = horner(theta2, kOneMinusCos);
-    theta_minus_sin = horner(theta2, kThetaMinusSin);
-    return;
-  }
-  const T t = std::sqrt(theta2);
-  const T inv = T(1) / t;  // one division for the three (they are latency-bound in the kernels)
-  const T s = std::sin(T(0.5) * t), c = std::cos(T(0.5) * t);
-  const T sin = T(2) * s * c;
-  sinc = sin * inv;
-  one_minus_cos = T(2) * (s * inv) * (s * inv);
-  theta_minus_sin = (t - sin) * (inv * inv * inv);
+  T out[3];
+  guarded(
+      theta2, out,
+      [](T x, T (&o)[3]) { o[0] = horner(x, kSinc), o[1] = horner(x, kOneMinusCos), o[2] = horner(x, kThetaMinusSin); },
+      [](T x, T (&o)[3]) {
+        using std::cos, std::sin, std::sqrt;
+        const T t = sqrt(x);
+        const T inv = T(1) / t;  // one division for the three (they are latency-bound in the kernels)
+        const T s = sin(T(0.5) * t), c = cos(T(0.5) * t);
+        const T sine = T(2) * s * c;
+        o[0] = sine * inv;
+        o[1] = T(2) * (s * inv) * (s * inv);
+        o[2] = (t - sine) * (inv * inv * inv);
+      });
+  sinc = out[0], one_minus_cos = out[1], theta_minus_sin = out[2];
 }
 
+// The SE(3) Q-matrix coefficients c2 = (t^2 + 2 cos t - 2)/(2 t^4), c3 = (2t - 3 sin t + t cos t)/(2 t^5)
+// from the rotation's (1 - cos t)/t^2 and (t - sin t)/t^3 at the same angle, without another sqrt
+// and sin/cos: t^2 + 2 cos t - 2 = t^2 (1 - 2 omc) and 2t - 3 sin t + t cos t = t^3 (3 tms - omc).
+// Their cancellation just above the Taylor threshold (~30 eps / t^2 relative, plus that of tms) is
+// below that of the direct forms (~250 eps / t^4, component_major/se3.py).
 template <typename T>
-TS_INLINE void se3_q_coefficients(T theta2, T& c2, T& c3) {
-  const T ts = small_angle<T>();
-  if (theta2 < ts * ts) {
-    c2 = horner(theta2, kSe3Q2);
-    c3 = horner(theta2, kSe3Q3);
-    return;
-  }
-  const T t = std::sqrt(theta2);
-  const T s = std::sin(T(0.5) * t);
-  c2 = (theta2 - T(4) * s * s) / (T(2) * theta2 * theta2);
-  c3 = (T(2) * t - T(3) * std::sin(t) + t * std::cos(t)) / (T(2) * theta2 * theta2 * t);
+TS_INLINE void se3_q_coefficients(T theta2, T one_minus_cos, T theta_minus_sin, T& c2, T& c3) {
+  T out[2];
+  guarded(
+      theta2, out, [](T x, T (&o)[2]) { o[0] = horner(x, kSe3Q2), o[1] = horner(x, kSe3Q3); },
+      [&](T x, T (&o)[2]) {
+        const T half_inv = T(0.5) / x;
+        o[0] = (T(1) - T(2) * one_minus_cos) * half_inv;
+        o[1] = (T(3) * theta_minus_sin - one_minus_cos) * half_inv;
+      });
+  c2 = out[0], c3 = out[1];
 }
 
 // 1/t^2 - cot(t/2)/(2t) as a function of t^2: the phi^2 coefficient of J_l^-1(phi) (regular on (0, 2 pi)).
@@ -353,7 +380,7 @@ struct SE3 {
     const T theta2 = dot3(w, w);
     const T omc = k.one_minus_cos, c1 = k.theta_minus_sin;
     T c2, c3;
-    se3_q_coefficients(theta2, c2, c3);
+    se3_q_coefficients(theta2, omc, c1, c2, c3);
     const T* yv = y;
     T vy[3], wy[3], wvy[3], vwy[3], wwy[3], wvwy[3], t1[3], t2[3], t3[3], t4[3];
     cross3(v, yv, vy);
@@ -420,7 +447,8 @@ struct SO2 {
   static TS_INLINE void right_jacobian_transpose_apply(const T*, const T* y, T* out, const Coefficients&) { out[0] = y[0]; }
 
   static TS_INLINE void exp(const T* theta, T* X) {
-    const T c = std::cos(theta[0]), s = std::sin(theta[0]);
+    using std::cos, std::sin;
+    const T c = cos(theta[0]), s = sin(theta[0]);
     X[0] = c, X[1] = -s, X[2] = s, X[3] = c;
   }
   static TS_INLINE void compose(const T* A, const T* B, T* out) {
@@ -467,7 +495,8 @@ struct SE2 {
     rotation_coefficients(w * w, k.sinc, k.one_minus_cos, k.theta_minus_sin);
     const T sinc = k.sinc;
     const T b = w * k.one_minus_cos;  // V(w) = sinc I + b J
-    const T c = std::cos(w), s = std::sin(w);
+    using std::cos, std::sin;
+    const T c = cos(w), s = sin(w);
     X[0] = c, X[1] = -s, X[2] = sinc * vx - b * vy;
     X[3] = s, X[4] = c, X[5] = sinc * vy + b * vx;
   }

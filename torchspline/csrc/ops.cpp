@@ -224,6 +224,57 @@ struct LieWindows {
   }
 };
 
+// The group G's operations on Lanes of its scalar (SO3<double> -> SO3<Lanes<double, W>>).
+template <class G, typename L>
+struct Rebind;
+template <template <typename> class GT, typename T, typename L>
+struct Rebind<GT<T>, L> {
+  using type = GT<L>;
+};
+
+// Queries run kLanes at a time through the recursions (lanes.h): 8 float64 or float32 lanes, one
+// AVX-512 register of doubles.
+constexpr int kLanes = 8;
+
+// Up to kLanes consecutive queries o, o+1, … loaded side by side: each lane's first knot, knot
+// differences and weights, and which lanes hold a query (a lane past `end` or with a segment index
+// out of range holds the inputs of the previous one and is not written back).
+template <class G, typename T>
+struct LaneBlock {
+  using L = Lanes<T, kLanes>;
+  static constexpr int D = G::D, C = G::C;
+  L X0[C], d[(kMaxOrder - 1) * D];
+  Weights<L> w;
+  bool ok[kLanes];
+  int64_t s[kLanes], kb[kLanes];
+  const T* first[kLanes];
+
+  LaneBlock() {
+    for (auto& x : X0) x = L(T(0));
+    for (auto& x : d) x = L(T(0));
+    for (auto& row : w.lam)
+      for (auto& x : row) x = L(T(0));
+  }
+
+  // Returns the number of lanes that hold a query.
+  int load(const LieWindows<G, T>& windows, int64_t o, int64_t end, int rows) {
+    Weights<T> ws;
+    const T* dp;
+    int count = 0;
+    const int k = windows.k;
+    for (int l = 0; l < kLanes; ++l) {
+      ok[l] = o + l < end && windows.load(o + l, rows, ws, s[l], kb[l], first[l], dp);
+      if (!ok[l]) continue;
+      ++count;
+      for (int c = 0; c < C; ++c) X0[c].set(l, first[l][c]);
+      for (int i = 0; i < (k - 1) * D; ++i) d[i].set(l, dp[i]);
+      for (int r = 0; r < rows; ++r)
+        for (int j = 0; j < k - 1; ++j) w.lam[r][j].set(l, ws.lam[r][j]);
+    }
+    return count;
+  }
+};
+
 template <class G, typename T>
 std::vector<Tensor> lie_forward_impl(const Tensor& knots, const Tensor& differences, const Tensor& start, const Tensor& u,
                                      const Tensor& coefficients, int64_t R, int64_t batch, const Tensor& knot_map,
@@ -247,17 +298,22 @@ std::vector<Tensor> lie_forward_impl(const Tensor& knots, const Tensor& differen
   const int64_t total = q.total, blocks = (total + kBlock - 1) / kBlock;
   std::atomic<int64_t> bad{0};
   const LieWindows<G, T> windows{q, X, dd, uu, coef, k, in.N, last, bad};
+  using L = Lanes<T, kLanes>;
+  using GL = typename Rebind<G, L>::type;
   run_blocks(blocks, [&](int64_t, int64_t block) {
-    LieState<G, T> st;
-    Weights<T> w;
-    int64_t s, kb;
-    const T *X0, *d;
-    for (int64_t o = block * kBlock, end = std::min(total, o + kBlock); o < end; ++o) {
-      if (!windows.load(o, static_cast<int>(R) + 1, w, s, kb, X0, d)) continue;
-      lie_forward_query<G, T, false>(k, static_cast<int>(R), X0, d, w, st);
-      G::write_matrix(st.value, value + o * n * n);
-      for (int64_t r = 1; r <= R; ++r)
-        for (int i = 0; i < D; ++i) deriv[r][o * D + i] = st.out[r][i];
+    LieState<GL, L> st;
+    LaneBlock<G, T> lanes;
+    for (int64_t o = block * kBlock, end = std::min(total, o + kBlock); o < end; o += kLanes) {
+      if (!lanes.load(windows, o, end, static_cast<int>(R) + 1)) continue;
+      lie_forward_query<GL, L, false>(k, static_cast<int>(R), lanes.X0, lanes.d, lanes.w, st);
+      for (int l = 0; l < kLanes; ++l) {
+        if (!lanes.ok[l]) continue;
+        T v[G::C];
+        for (int c = 0; c < G::C; ++c) v[c] = st.value[c][l];
+        G::write_matrix(v, value + (o + l) * n * n);
+        for (int64_t r = 1; r <= R; ++r)
+          for (int i = 0; i < D; ++i) deriv[r][(o + l) * D + i] = st.out[r][i][l];
+      }
     }
   });
   check_segments(bad, last);
@@ -310,39 +366,51 @@ std::tuple<Tensor, Tensor> lie_backward_impl(const Tensor& knots, const Tensor& 
   T* acc_base = need_knots ? acc.data_ptr<T>() : nullptr;
   std::atomic<int64_t> bad{0};
   const LieWindows<G, T> windows{q, X, dd, uu, coef, k, N, last, bad};
-  auto query = [&](int64_t p, int64_t o, LieState<G, T>& st, Weights<T>& w) {
-    int64_t s, kb;
-    const T *X0, *d;
-    if (!windows.load(o, static_cast<int>(top) + 2, w, s, kb, X0, d)) return;
-    lie_forward_query<G, T>(k, static_cast<int>(top), X0, d, w, st);
-    T cot[4][D] = {};
-    if (has[0]) G::right_tangent_gradient(st.value, gp[0] + o * n * n, cot[0]);
-    for (int r = 1; r <= top; ++r)
-      if (has[r])
-        for (int i = 0; i < D; ++i) cot[r][i] = gp[r][o * D + i];
-    T g_d[kMaxOrder * D], g_eta[D];
-    const T du = lie_backward_query<G, T>(k, static_cast<int>(top), d, w, st, cot, has, need_u, g_d, g_eta);
-    if (need_u) gu[o] = du;
-    if (!need_knots) return;
-    T* a = acc_base + (p * Bk + kb) * per_knot_batch;
-    T* a_diff = a + s * D;
-    for (int i = 0; i < (k - 1) * D; ++i) a_diff[i] += g_d[i];
-    if (has[0]) {
-      T first[D];
-      G::inverse_adjoint_transpose_apply(X0, g_eta, first);
-      T* a_first = a + (N - 1) * D + s * D;
-      for (int i = 0; i < D; ++i) a_first[i] += first[i];
+  using L = Lanes<T, kLanes>;
+  using GL = typename Rebind<G, L>::type;
+  // Queries o … o + kLanes - 1 (those before `end`) side by side; each lane's cotangents go to the
+  // accumulators in query order, as a query-by-query loop would add them.
+  auto lane_queries = [&](int64_t p, int64_t o, int64_t end, LieState<GL, L>& st, LaneBlock<G, T>& lanes) {
+    if (!lanes.load(windows, o, end, static_cast<int>(top) + 2)) return;
+    lie_forward_query<GL, L>(k, static_cast<int>(top), lanes.X0, lanes.d, lanes.w, st);
+    L cot[4][D] = {};
+    for (int l = 0; l < kLanes; ++l) {
+      if (!lanes.ok[l]) continue;
+      if (has[0]) {
+        T value[G::C], c0[D];
+        for (int c = 0; c < G::C; ++c) value[c] = st.value[c][l];
+        G::right_tangent_gradient(value, gp[0] + (o + l) * n * n, c0);
+        for (int i = 0; i < D; ++i) cot[0][i].set(l, c0[i]);
+      }
+      for (int r = 1; r <= top; ++r)
+        if (has[r])
+          for (int i = 0; i < D; ++i) cot[r][i].set(l, gp[r][(o + l) * D + i]);
+    }
+    L g_d[kMaxOrder * D], g_eta[D], first[D];
+    const L du = lie_backward_query<GL, L>(k, static_cast<int>(top), lanes.d, lanes.w, st, cot, has, need_u, g_d, g_eta);
+    if (has[0] && need_knots) GL::inverse_adjoint_transpose_apply(lanes.X0, g_eta, first);
+    for (int l = 0; l < kLanes; ++l) {
+      if (!lanes.ok[l]) continue;
+      if (need_u) gu[o + l] = du[l];
+      if (!need_knots) continue;
+      T* a = acc_base + (p * Bk + lanes.kb[l]) * per_knot_batch;
+      T* a_diff = a + lanes.s[l] * D;
+      for (int i = 0; i < (k - 1) * D; ++i) a_diff[i] += g_d[i][l];
+      if (has[0]) {
+        T* a_first = a + (N - 1) * D + lanes.s[l] * D;
+        for (int i = 0; i < D; ++i) a_first[i] += first[i][l];
+      }
     }
   };
   // Per trajectory: one thread sums each trajectory's queries in order, so the blocks may be taken
   // dynamically; per query block: fixed shares, so each accumulator sums in a fixed order.
   auto each_block = [&](int64_t p, int64_t block) {
-    LieState<G, T> st;
-    Weights<T> w;
+    LieState<GL, L> st;
+    LaneBlock<G, T> lanes;
     if (by_trajectory) {
-      for (int64_t o = block * M, end = o + M; o < end; ++o) query(0, o, st, w);
+      for (int64_t o = block * M, end = o + M; o < end; o += kLanes) lane_queries(0, o, end, st, lanes);
     } else {
-      for (int64_t o = block * kBlock, end = std::min(total, o + kBlock); o < end; ++o) query(p, o, st, w);
+      for (int64_t o = block * kBlock, end = std::min(total, o + kBlock); o < end; o += kLanes) lane_queries(p, o, end, st, lanes);
     }
   };
   if (by_trajectory || !need_knots)
