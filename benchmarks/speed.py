@@ -42,10 +42,11 @@ from torchspline import _cli as cli
 NUM_KNOTS = 100
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
 GOAL_CASES = (("SO3", 4), ("SO3", 6), ("SE3", 4), ("RD3", 4))
-GOALS_NS = {"fwd": 100.0, "fwd+bwd": 300.0}  # SO(3) k = 4 float64 (the project's goal)
+GOALS_NS = {"fwd": 80.0, "fwd+bwd": 250.0}  # SO(3) k = 4 float64 (the project's goal)
+SE3_GOAL_NS = {"fwd+bwd": 400.0}  # SE(3) k = 4 float64
 MOONSHOT_NS = {"fwd": 50.0, "fwd+bwd": 150.0}
 BASALT_NS = {("SO3", 4): {"fwd": 894.0, "fwd+bwd": 1664.0}, ("SO3", 6): {"fwd": 1486.0, "fwd+bwd": 2817.0}}
-SMALL_CALL_GOAL_US = {"fwd": 30.0, "fwd+bwd": 80.0}
+SMALL_CALL_GOAL_US = {"fwd": 30.0, "fwd+bwd": 80.0, "fwd+bwd built": 100.0, "build": 40.0}
 THREAD_SCALING_GOAL = 1.7  # 2 threads / 1 thread throughput at M queries
 # Paper Table 1 (speedup of the recursion over the product rule, optimization time), k = 4, 5, 6.
 PAPER_TABLE1 = {
@@ -160,16 +161,31 @@ def goals(M: int, rounds: int, backends: list[str], dtypes: list[str], log=_log)
     return rows
 
 
+SMALL_CALLS = ("fwd", "fwd+bwd", "fwd+bwd built", "build")
+
+
 def small_call(rounds: int, backends: list[str]) -> list[dict]:
-    """µs per call for 1 trajectory × 100 queries: forward (no grad) and forward + backward."""
+    """µs per call for 1 trajectory × 100 queries, SO(3) k = 4 float64: forward (no grad) and forward +
+    backward of a trainable module; forward + backward of a spline built in the call from a knot
+    tensor that requires grad (a model's forward); and building a spline from 20 knots, checks on."""
     spline = make_spline("SO3", 4, torch.float64)
     t = random_times(spline, 100)
     weights = [torch.randn(shape, dtype=torch.float64) for shape in ((100, 3, 3), (100, 3), (100, 3))]
-    cases = [
-        {"backend": b, "what": w, "run": _with_backend(b, fn), "samples": []}
-        for b in backends
-        for w, fn in (("fwd", lambda: _forward(spline, t)), ("fwd+bwd", lambda: _forward_backward(spline, t, weights)))
-    ]
+    upstream = spline.knots.detach().clone().requires_grad_(True)  # e.g. a network's output
+    twenty = spline.knots.detach()[:20].clone()
+
+    def built():
+        upstream.grad = None
+        out = ts.SO3Spline(upstream, order=4, dt=spline.dt, trainable=False).evaluate(t, 2)
+        sum((w * x).sum() for w, x in zip(weights, (out.value, out.velocity, out.acceleration))).backward()
+
+    calls = {
+        "fwd": lambda: _forward(spline, t),
+        "fwd+bwd": lambda: _forward_backward(spline, t, weights),
+        "fwd+bwd built": built,
+        "build": lambda: ts.SO3Spline(twenty, order=4, dt=spline.dt, trainable=False),
+    }
+    cases = [{"backend": b, "what": w, "run": _with_backend(b, calls[w]), "samples": []} for b in backends for w in SMALL_CALLS]
     for case in cases:
         case["run"]()
     for r in range(rounds):
@@ -317,6 +333,12 @@ def markdown(result: dict) -> str:
             r = by_key.get(("SO3", 4, "float64", backend, what))
             cells.append("–" if r is None else f"{r['ns_per_query']:.0f} ns ({_verdict(r['ns_per_query'], target)})")
         lines.append(f"| {what} | ≤ {target:.0f} ns | " + " | ".join(cells) + " |")
+    for what, target in SE3_GOAL_NS.items():
+        cells = []
+        for backend in sorted({r["backend"] for r in goal_rows}):
+            r = by_key.get(("SE3", 4, "float64", backend, what))
+            cells.append("–" if r is None else f"{r['ns_per_query']:.0f} ns ({_verdict(r['ns_per_query'], target)})")
+        lines.append(f"| SE3 k=4 {what} | ≤ {target:.0f} ns | " + " | ".join(cells) + " |")
     for backend in sorted({r["backend"] for r in goal_rows}):
         ratios = []
         for group, order in GOAL_CASES:
@@ -355,7 +377,7 @@ def markdown(result: dict) -> str:
                 f"| {r['what']} | {r['M']:,} | {r['one_thread_ns']:.0f} | {r['two_threads_ns']:.0f} | {r['speedup']:.2f}× | {verdict} |"
             )
     if result.get("small"):
-        lines += ["", "Small call (1 trajectory, 100 queries, SO3 k=4 float64)", ""]
+        lines += ["", "Small call (1 trajectory, 100 queries, SO3 k=4 float64; build: 20 knots, checks on)", ""]
         lines += ["| kernels | call | µs per call | goal |", "|---|---|---|---|"]
         for r in result["small"]:
             goal = SMALL_CALL_GOAL_US[r["what"]]

@@ -23,7 +23,7 @@ def test_speed_benchmark_sections_and_report(tmp_path):
     assert len(cases) == len(speed.GOAL_CASES) * 2 * 2 * len(KERNEL_BACKENDS) and all(
         r["ns_per_query"] > 0 for r in result["goals"]
     )
-    assert [(r["backend"], r["what"]) for r in result["small"]] == [(b, w) for b in KERNEL_BACKENDS for w in ("fwd", "fwd+bwd")]
+    assert [(r["backend"], r["what"]) for r in result["small"]] == [(b, w) for b in KERNEL_BACKENDS for w in speed.SMALL_CALLS]
     native = "native" in KERNEL_BACKENDS  # thread scaling measures the native kernels (empty without them)
     assert [r["what"] for r in result["threads"]] == (["fwd", "fwd+bwd"] if native else [])
     assert all(r["speedup"] > 0 for r in result["threads"])

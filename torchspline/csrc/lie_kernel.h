@@ -2,7 +2,9 @@
 //
 // A line-by-line port of recursive_forward / recursive_backward in torchspline/splines/_lie_group.py
 // (whose module docstring derives them: Sommer et al., CVPR 2020, Theorems 5.2-5.6, plus the jerk
-// recursion), on one query at a time with everything on the stack: no heap allocation per query.
+// recursion), with everything on the stack: no heap allocation per query. The scalar type T is a
+// float / double (one query) or Lanes<float|double, 8> (lanes.h: 8 queries side by side, which is
+// how the forward and backward operators run them; the Jacobian blocks run one query at a time).
 // Absent cotangents are zeros here, which gives the same values as the torch code's None branches.
 #pragma once
 

@@ -12,6 +12,7 @@
 // The exception is a backward whose queries of one trajectory are spread over the threads: there
 // each thread sums a fixed share into its own accumulator, so that results are bit-identical from
 // run to run. Small calls (below one block) run on the calling thread with no region at all.
+// Within a block, the forward and backward take the queries kLanes at a time (LaneBlock, lanes.h).
 //
 // Bad input raises a RuntimeError naming the argument, before any query runs: devices, dtypes and
 // shapes of every tensor (the pullback's (Bk, N-1, D, D) included), `batch` tied to the tensors
