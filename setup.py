@@ -35,7 +35,9 @@ def _libmvec() -> bool:
     if compiler is None:
         return False
     try:
-        found = subprocess.run([compiler, "-print-file-name=libmvec.so"], capture_output=True, text=True, timeout=30).stdout.strip()
+        found = subprocess.run(
+            [compiler, "-print-file-name=libmvec.so"], capture_output=True, text=True, timeout=30
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return False
     return os.path.isabs(found) and os.path.exists(found)  # e.g. "address,undefined": an instrumented build for tests
