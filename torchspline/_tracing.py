@@ -24,8 +24,11 @@ F = TypeVar("F", bound=Callable)
 
 
 def functorch_wrapped(*tensors: Tensor | None) -> bool:
-    """Whether any of ``tensors`` is wrapped by a torch.func transform (vmap, grad, jvp, …)."""
-    if torch.compiler.is_compiling():
+    """Whether any of ``tensors`` is wrapped by a torch.func transform (vmap, grad, jvp, …).
+
+    Outside every transform no live tensor is (``Function.apply`` unwraps wrappers that outlived
+    their transform), which one cheap global test answers before any per-tensor check."""
+    if torch.compiler.is_compiling() or not torch._C._are_functorch_transforms_active():
         return False
     return any(t is not None and torch._C._functorch.is_functorch_wrapped_tensor(t) for t in tensors)
 
