@@ -26,17 +26,18 @@ struct Weights {
   T lam[kMaxRows][kMaxOrder];
 };
 
-// lam[r][j - first] = sum_i coefficients[r, j, i] u^i for j = first..k-1, r < rows.
-template <typename T>
-inline void blend_weights(const T* coefficients, int k, int rows, int first, T u, Weights<T>& w) {
+// lam[r][j - first] = sum_i coefficients[r, j, i] u^i for j = first..k-1, r < rows (T: a scalar, or
+// Lanes of the coefficients' scalar type S, each lane with its own u).
+template <typename T, typename S>
+inline void blend_weights(const S* coefficients, int k, int rows, int first, T u, Weights<T>& w) {
   T powers[kMaxOrder];
   powers[0] = T(1);
   for (int i = 1; i < k; ++i) powers[i] = powers[i - 1] * u;
   for (int r = 0; r < rows; ++r)
     for (int j = first; j < k; ++j) {
-      const T* c = coefficients + (static_cast<int64_t>(r) * k + j) * k;
+      const S* c = coefficients + (static_cast<int64_t>(r) * k + j) * k;
       T s = T(0);
-      for (int i = 0; i < k; ++i) s += c[i] * powers[i];
+      for (int i = 0; i < k; ++i) s += T(c[i]) * powers[i];
       w.lam[r][j - first] = s;
     }
 }

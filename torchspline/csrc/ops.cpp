@@ -213,14 +213,22 @@ struct LieWindows {
   int64_t N, last;
   std::atomic<int64_t>& bad;
 
-  bool load(int64_t o, int rows, Weights<T>& w, int64_t& s, int64_t& kb, const T*& X0, const T*& d) const {
+  // The window of query o and its unit time; false for a segment index out of range.
+  bool locate(int64_t o, int64_t& s, int64_t& kb, const T*& X0, const T*& d, T& uu) const {
     const int64_t b = o / q.M, m = o - b * q.M;
     s = segment(q, b, m, last, bad);
     if (s < 0) return false;
     kb = q.knots(b);
-    blend_weights(coefficients, k, rows, 1, u[q.times(b) * q.M + m], w);
+    uu = u[q.times(b) * q.M + m];
     X0 = X + (kb * N + s) * G::N * G::N;
     d = differences + (kb * (N - 1) + s) * G::D;
+    return true;
+  }
+
+  bool load(int64_t o, int rows, Weights<T>& w, int64_t& s, int64_t& kb, const T*& X0, const T*& d) const {
+    T uu;
+    if (!locate(o, s, kb, X0, d, uu)) return false;
+    blend_weights(coefficients, k, rows, 1, uu, w);
     return true;
   }
 };
@@ -257,21 +265,22 @@ struct LaneBlock {
       for (auto& x : row) x = L(T(0));
   }
 
-  // Returns the number of lanes that hold a query.
+  // Returns the number of lanes that hold a query; the weights are blended in lanes.
   int load(const LieWindows<G, T>& windows, int64_t o, int64_t end, int rows) {
-    Weights<T> ws;
     const T* dp;
+    L u(T(0));
     int count = 0;
     const int k = windows.k;
     for (int l = 0; l < kLanes; ++l) {
-      ok[l] = o + l < end && windows.load(o + l, rows, ws, s[l], kb[l], first[l], dp);
+      T ul;
+      ok[l] = o + l < end && windows.locate(o + l, s[l], kb[l], first[l], dp, ul);
       if (!ok[l]) continue;
       ++count;
+      u.set(l, ul);
       for (int c = 0; c < C; ++c) X0[c].set(l, first[l][c]);
       for (int i = 0; i < (k - 1) * D; ++i) d[i].set(l, dp[i]);
-      for (int r = 0; r < rows; ++r)
-        for (int j = 0; j < k - 1; ++j) w.lam[r][j].set(l, ws.lam[r][j]);
     }
+    if (count) blend_weights(windows.coefficients, k, rows, 1, u, w);
     return count;
   }
 };
