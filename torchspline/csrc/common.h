@@ -5,6 +5,9 @@
 #include <ATen/core/Tensor.h>
 #include <c10/util/safe_numerics.h>
 
+#include <optional>
+#include <tuple>
+
 #include "groups.h"
 
 namespace torchspline {
@@ -43,6 +46,14 @@ auto dispatch_group(int64_t group, at::ScalarType dtype) {
 
 template <class G> struct ScalarOf;
 template <template <typename> class GT, typename T> struct ScalarOf<GT<T>> { using type = T; };
+
+// The operators of knot_ops.cpp, for the Python module's direct bindings in ops.cpp.
+std::tuple<Tensor, Tensor> locate(const Tensor& t, double t0, double dt, int64_t num_knots, int64_t order, double t_max, double slack,
+                                  bool check);
+Tensor lie_retract(int64_t group, const Tensor& delta, const std::optional<Tensor>& base);
+Tensor lie_retract_backward(int64_t group, const Tensor& delta, const Tensor& knots, const Tensor& grad);
+Tensor lie_differences(int64_t group, const Tensor& knots);
+Tensor lie_check(int64_t group, const Tensor& knots);
 
 }  // namespace native
 }  // namespace torchspline

@@ -90,6 +90,8 @@ std::tuple<Tensor, Tensor> locate_impl(const Tensor& times, double t0, double dt
   return {start, u};
 }
 
+}  // namespace
+
 std::tuple<Tensor, Tensor> locate(const Tensor& t, double t0, double dt, int64_t num_knots, int64_t order, double t_max, double slack,
                                   bool check) {
   TORCH_CHECK(t.device().is_cpu() && (t.scalar_type() == at::kDouble || t.scalar_type() == at::kFloat),
@@ -100,6 +102,8 @@ std::tuple<Tensor, Tensor> locate(const Tensor& t, double t0, double dt, int64_t
   if (t.scalar_type() == at::kDouble) return locate_impl<double>(t, t0, dt, num_knots - order, low, high, check);
   return locate_impl<float>(t, t0, dt, num_knots - order, low, high, check);
 }
+
+namespace {
 
 // ---- per-knot group operations -------------------------------------------------------------------
 template <class G, typename T>
@@ -226,6 +230,8 @@ template <class G> struct RetractBackwardOp { static constexpr auto fn = &retrac
 template <class G> struct DifferencesOp { static constexpr auto fn = &differences_impl<G, typename ScalarOf<G>::type>; };
 template <class G> struct CheckOp { static constexpr auto fn = &check_impl<G, typename ScalarOf<G>::type>; };
 
+}  // namespace
+
 Tensor lie_retract(int64_t group, const Tensor& delta, const std::optional<Tensor>& base) {
   return dispatch_group<RetractOp>(group, delta.scalar_type())(delta, base);
 }
@@ -239,8 +245,6 @@ Tensor lie_differences(int64_t group, const Tensor& knots) {
 }
 
 Tensor lie_check(int64_t group, const Tensor& knots) { return dispatch_group<CheckOp>(group, knots.scalar_type())(knots); }
-
-}  // namespace
 
 TORCH_LIBRARY_IMPL(torchspline, CPU, m) {
   m.impl("locate", &locate);

@@ -26,7 +26,7 @@
 #include <ATen/core/stack.h>
 #include <ATen/ops/empty.h>
 #include <ATen/ops/zeros.h>
-#include <Python.h>
+#include <torch/extension.h>
 #include <c10/core/DispatchKeySet.h>
 #include <c10/core/GradMode.h>
 #include <c10/util/safe_numerics.h>
@@ -788,9 +788,36 @@ TORCH_LIBRARY_IMPL(torchspline, Autograd, m) {
 }  // namespace native
 }  // namespace torchspline
 
-// A Python module with no functions: importing it loads the library, which registers the operators.
-extern "C" PyObject* PyInit__native_ops(void) {
-  static PyModuleDef module = {PyModuleDef_HEAD_INIT, "_native_ops", "torchspline native CPU kernels (torch.ops.torchspline)", -1,
-                               nullptr};
-  return PyModule_Create(&module);
+// The Python module: importing it loads the library, which registers the operators above. Its
+// functions are the same CPU kernels bound directly (no dispatcher): the eager native path calls
+// them (torchspline/splines/_native.py), since a call through torch.ops costs ~5 µs of argument
+// parsing and boxed dispatch, which small calls feel; traced code (torch.compile) and every other
+// caller use torch.ops.torchspline, with its Autograd refusal and fake kernels. The direct
+// functions record nothing for autograd: the library calls them only where autograd is not
+// recording through them (inside its Functions, under no_grad, on detached tensors).
+namespace {
+// The direct binding of an operator's CPU kernel `fn`, recorded by torch.profiler under the
+// operator's name as a call through the dispatcher is (the learning-step benchmark counts them).
+template <typename R, typename... A>
+void bind(pybind11::module_& m, const char* name, R (*fn)(A...)) {
+  const std::string recorded = std::string("torchspline::") + name;
+  m.def(name, [fn, recorded](A... args) -> R {
+    RECORD_FUNCTION(recorded, std::vector<c10::IValue>());
+    return fn(args...);
+  });
+}
+}  // namespace
+
+PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
+  using namespace torchspline::native;
+  m.doc() = "torchspline native CPU kernels (torch.ops.torchspline), and the same kernels bound directly";
+  bind(m, "lie_forward", &lie_forward);
+  bind(m, "lie_backward", &lie_backward);
+  bind(m, "rd_forward", &rd_forward);
+  bind(m, "rd_backward", &rd_backward);
+  bind(m, "locate", &locate);
+  bind(m, "lie_retract", &lie_retract);
+  bind(m, "lie_retract_backward", &lie_retract_backward);
+  bind(m, "lie_differences", &lie_differences);
+  bind(m, "lie_check", &lie_check);
 }

@@ -63,6 +63,21 @@ def _load() -> tuple[bool, str]:
 
 
 AVAILABLE, UNAVAILABLE_REASON = _load()
+_DIRECT: Any = importlib.import_module("torchspline._native_ops") if AVAILABLE else None
+
+
+def _ops():
+    """The operators as the native path calls them: bound directly (the extension module's functions,
+    ~1 µs per call) in eager code; ``torch.ops.torchspline`` (the dispatcher: fake kernels for
+    torch.compile, and the torch.func layers, under which even a plain tensor's ``detach()`` comes
+    back wrapped) while torch.compile traces or a torch.func transform is active. The direct
+    functions record nothing for autograd; every caller here runs them where autograd is not
+    recording through them."""
+    if torch.compiler.is_compiling() or torch._C._are_functorch_transforms_active():
+        return torch.ops.torchspline
+    return _DIRECT
+
+
 HOW_TO_BUILD = (
     "build it with `pip install --no-build-isolation -e .` (or `bash scripts/setup_env.sh`) on a machine with a C++ compiler"
 )
@@ -122,7 +137,7 @@ def locate(grid, t: Tensor, check: bool) -> tuple[Tensor, Tensor]:
     value checks of :meth:`~.grid.TimeGrid.check_time_values` in the same pass, whose messages a
     failure re-raises (the native error only says that some time failed)."""
     try:
-        return torch.ops.torchspline.locate(
+        return _ops().locate(
             t.detach(), grid.t0, grid.dt, grid.num_knots, grid.order, grid.t_max, grid.time_slack(t.dtype), check
         )
     except ValueError:
@@ -136,7 +151,7 @@ def knot_errors(group: str, X: Tensor) -> list[float] | None:
     if not (AVAILABLE and X.device.type == "cpu" and X.dtype in (torch.float32, torch.float64)) or functorch_wrapped(X):
         return None
     n = X.shape[-1]
-    return torch.ops.torchspline.lie_check(GROUP_IDS[group], X.detach().reshape(-1, X.shape[-3], n, n).contiguous()).tolist()
+    return _ops().lie_check(GROUP_IDS[group], X.detach().reshape(-1, X.shape[-3], n, n).contiguous()).tolist()
 
 
 class NativeRetract(torch.autograd.Function):
@@ -150,7 +165,7 @@ class NativeRetract(torch.autograd.Function):
         D = delta.shape[-1]
         flat = delta.reshape(-1, delta.shape[-2], D).contiguous()
         flat_base = None if base is None else base.reshape(flat.shape[0], flat.shape[1], *base.shape[-2:]).contiguous()
-        X = torch.ops.torchspline.lie_retract(GROUP_IDS[group], flat, flat_base)
+        X = _ops().lie_retract(GROUP_IDS[group], flat, flat_base)
         return X.view(*delta.shape[:-1], *X.shape[-2:])
 
     @staticmethod
@@ -170,7 +185,7 @@ class NativeRetract(torch.autograd.Function):
             return None, g, None, None
         D, n = delta.shape[-1], X.shape[-1]
         rows = delta.shape[-2]
-        g = torch.ops.torchspline.lie_retract_backward(
+        g = _ops().lie_retract_backward(
             GROUP_IDS[ctx.group], delta.reshape(-1, rows, D).contiguous(), X.reshape(-1, rows, n, n), grad.reshape(-1, rows, n, n)
         )
         return None, g.view(delta.shape), None, None
@@ -286,7 +301,7 @@ class NativeLieKernel(_NativeKernel):
             return self.torch.prepare(knots)
         n = self.group.matrix_size
         flat = X.reshape(-1, X.shape[-3], n, n).contiguous()
-        d = torch.ops.torchspline.lie_differences(self.group_id, flat)
+        d = _ops().lie_differences(self.group_id, flat)
         return {"native": True, "knots": knots, "X": X, "flat": flat, "d": d}
 
     def _pullback(self, tables: dict) -> Tensor:
@@ -309,7 +324,7 @@ class NativeLieKernel(_NativeKernel):
     def _forward(self, tables, start, u, derivatives, coefficients):
         X = tables["X"]
         batch = _Batch(tuple(X.shape[:-3]), start, u)
-        outputs = torch.ops.torchspline.lie_forward(
+        outputs = _ops().lie_forward(
             self.group_id, tables["flat"], tables["d"], batch.start, batch.u, coefficients, derivatives,
             batch.size, batch.knot_map, batch.time_map,
         )  # fmt: skip
@@ -329,7 +344,7 @@ class NativeLieKernel(_NativeKernel):
         X = tables["X"]
         batch = _Batch(tuple(X.shape[:-3]), start, u)
         grads = list(grads) + [None] * (4 - len(grads))
-        g_knots, grad_u = torch.ops.torchspline.lie_backward(
+        g_knots, grad_u = _ops().lie_backward(
             self.group_id, tables["flat"], tables["d"], batch.start, batch.u, coefficients, top, *grads,
             need_u, need_knots[0], batch.size, batch.knot_map, batch.time_map,
         )  # fmt: skip
@@ -371,7 +386,7 @@ class NativeRdKernel(_NativeKernel):
     def _forward(self, tables, start, u, derivatives, coefficients):
         P = tables["P"]
         batch = _Batch(tuple(P.shape[:-2]), start, u)
-        outputs = torch.ops.torchspline.rd_forward(
+        outputs = _ops().rd_forward(
             tables["flat"], batch.start, batch.u, coefficients, derivatives, batch.size, batch.knot_map, batch.time_map
         )
         return [batch.view(x) for x in outputs]
@@ -389,7 +404,7 @@ class NativeRdKernel(_NativeKernel):
         top = highest_present(grads)
         P = tables["P"]
         batch = _Batch(tuple(P.shape[:-2]), start, u)
-        g_points, grad_u = torch.ops.torchspline.rd_backward(
+        g_points, grad_u = _ops().rd_backward(
             tables["flat"], batch.start, batch.u, coefficients, top, list(grads[: top + 1]), need_u, need_knots[0],
             batch.size, batch.knot_map, batch.time_map,
         )  # fmt: skip
