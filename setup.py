@@ -14,7 +14,12 @@ import sys
 
 from setuptools import setup
 
-SOURCES = ["torchspline/csrc/ops.cpp", "torchspline/csrc/knot_ops.cpp", "torchspline/csrc/normal_equations.cpp"]
+SOURCES = [
+    "torchspline/csrc/ops.cpp",
+    "torchspline/csrc/knot_ops.cpp",
+    "torchspline/csrc/normal_equations.cpp",
+    "torchspline/csrc/bindings.cpp",
+]
 # -O3 for the per-query loops; -fno-math-errno lets sqrt compile to an instruction and sin/cos to one
 # sincos call; -fopenmp because at::parallel_for is a header template over torch's OpenMP pool (without
 # it the loops run on one thread); -march=native since the build is always on the machine that runs it

@@ -327,18 +327,14 @@ def markdown(result: dict) -> str:
         "| goal (SO3 k=4 float64) | target | " + " | ".join(sorted({r["backend"] for r in goal_rows})) + " |",
         "|---|---|" + "---|" * len({r["backend"] for r in goal_rows}),
     ]
-    for what, target in GOALS_NS.items():
-        cells = []
-        for backend in sorted({r["backend"] for r in goal_rows}):
-            r = by_key.get(("SO3", 4, "float64", backend, what))
-            cells.append("–" if r is None else f"{r['ns_per_query']:.0f} ns ({_verdict(r['ns_per_query'], target)})")
-        lines.append(f"| {what} | ≤ {target:.0f} ns | " + " | ".join(cells) + " |")
-    for what, target in SE3_GOAL_NS.items():
-        cells = []
-        for backend in sorted({r["backend"] for r in goal_rows}):
-            r = by_key.get(("SE3", 4, "float64", backend, what))
-            cells.append("–" if r is None else f"{r['ns_per_query']:.0f} ns ({_verdict(r['ns_per_query'], target)})")
-        lines.append(f"| SE3 k=4 {what} | ≤ {target:.0f} ns | " + " | ".join(cells) + " |")
+    goal_tables = [("SO3", "", GOALS_NS), ("SE3", "SE3 k=4 ", SE3_GOAL_NS)]
+    for group, label, goals_ns in goal_tables:
+        for what, target in goals_ns.items():
+            cells = []
+            for backend in sorted({r["backend"] for r in goal_rows}):
+                r = by_key.get((group, 4, "float64", backend, what))
+                cells.append("–" if r is None else f"{r['ns_per_query']:.0f} ns ({_verdict(r['ns_per_query'], target)})")
+            lines.append(f"| {label}{what} | ≤ {target:.0f} ns | " + " | ".join(cells) + " |")
     for backend in sorted({r["backend"] for r in goal_rows}):
         ratios = []
         for group, order in GOAL_CASES:

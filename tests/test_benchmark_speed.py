@@ -38,7 +38,7 @@ def test_speed_benchmark_sections_and_report(tmp_path):
         ("trajectories", 2, 100),
     ]
     text = speed.markdown(result)
-    assert "| fwd | ≤ 100 ns |" in text and "| SE3 | 6 | vel. + acc. |" in text
+    assert "| fwd | ≤ 80 ns |" in text and "| SE3 k=4 fwd+bwd | ≤ 400 ns |" in text and "| SE3 | 6 | vel. + acc. |" in text
     assert f"| RD3 | 4 | float32 | {KERNEL_BACKENDS[0]} |" in text and f"| {KERNEL_BACKENDS[0]} | fwd+bwd |" in text
     assert ("Thread scaling" in text) == native
     if result["memory"]:  # Linux with a resettable VmHWM

@@ -7,6 +7,7 @@
 
 #include <optional>
 #include <tuple>
+#include <vector>
 
 #include "groups.h"
 
@@ -47,7 +48,21 @@ auto dispatch_group(int64_t group, at::ScalarType dtype) {
 template <class G> struct ScalarOf;
 template <template <typename> class GT, typename T> struct ScalarOf<GT<T>> { using type = T; };
 
-// The operators of knot_ops.cpp, for the Python module's direct bindings in ops.cpp.
+// The operators' CPU kernels, for the Python module's direct bindings (bindings.cpp): ops.cpp …
+std::vector<Tensor> lie_forward(int64_t group, const Tensor& knots, const Tensor& differences, const Tensor& start, const Tensor& u,
+                                const Tensor& coefficients, int64_t derivatives, int64_t batch, const Tensor& knot_map,
+                                const Tensor& time_map);
+std::tuple<Tensor, Tensor> lie_backward(int64_t group, const Tensor& knots, const Tensor& differences, const Tensor& start,
+                                        const Tensor& u, const Tensor& coefficients, int64_t top,
+                                        const std::optional<Tensor>& grad_value, const std::optional<Tensor>& grad_velocity,
+                                        const std::optional<Tensor>& grad_acceleration, const std::optional<Tensor>& grad_jerk,
+                                        bool need_u, bool need_knots, int64_t batch, const Tensor& knot_map, const Tensor& time_map);
+std::vector<Tensor> rd_forward(const Tensor& points, const Tensor& start, const Tensor& u, const Tensor& coefficients,
+                               int64_t derivatives, int64_t batch, const Tensor& knot_map, const Tensor& time_map);
+std::tuple<Tensor, Tensor> rd_backward(const Tensor& points, const Tensor& start, const Tensor& u, const Tensor& coefficients,
+                                       int64_t top, const std::vector<std::optional<Tensor>>& grads, bool need_u, bool need_knots,
+                                       int64_t batch, const Tensor& knot_map, const Tensor& time_map);
+// … and knot_ops.cpp.
 std::tuple<Tensor, Tensor> locate(const Tensor& t, double t0, double dt, int64_t num_knots, int64_t order, double t_max, double slack,
                                   bool check);
 Tensor lie_retract(int64_t group, const Tensor& delta, const std::optional<Tensor>& base);

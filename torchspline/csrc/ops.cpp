@@ -26,7 +26,6 @@
 #include <ATen/core/stack.h>
 #include <ATen/ops/empty.h>
 #include <ATen/ops/zeros.h>
-#include <torch/extension.h>
 #include <c10/core/DispatchKeySet.h>
 #include <c10/core/GradMode.h>
 #include <c10/util/safe_numerics.h>
@@ -545,6 +544,8 @@ template <class G> struct ForwardOp { static constexpr auto fn = &lie_forward_im
 template <class G> struct BackwardOp { static constexpr auto fn = &lie_backward_impl<G, typename ScalarOf<G>::type>; };
 template <class G> struct JacobiansOp { static constexpr auto fn = &lie_jacobians_impl<G, typename ScalarOf<G>::type>; };
 
+}  // namespace
+
 std::vector<Tensor> lie_forward(int64_t group, const Tensor& knots, const Tensor& differences, const Tensor& start, const Tensor& u,
                                 const Tensor& coefficients, int64_t derivatives, int64_t batch, const Tensor& knot_map,
                                 const Tensor& time_map) {
@@ -568,6 +569,8 @@ std::vector<Tensor> lie_jacobians(int64_t group, const Tensor& knots, const Tens
   return dispatch_group<JacobiansOp>(group, knots.scalar_type())(knots, differences, pullback, start, u, coefficients, derivatives,
                                                                   batch, knot_map, time_map);
 }
+
+namespace {
 
 // ---- R^d ----------------------------------------------------------------------------------------
 // p^(r)(u) = sum_j w_j^(r)(u) p_{i+j}; the backward is the transposed blend.
@@ -700,6 +703,8 @@ std::tuple<Tensor, Tensor> rd_backward_impl(const Tensor& points, const Tensor& 
   return {acc.sum(0), grad_u};
 }
 
+}  // namespace
+
 std::vector<Tensor> rd_forward(const Tensor& points, const Tensor& start, const Tensor& u, const Tensor& coefficients,
                                int64_t derivatives, int64_t batch, const Tensor& knot_map, const Tensor& time_map) {
   TORCH_CHECK(points.scalar_type() == at::kDouble || points.scalar_type() == at::kFloat,
@@ -718,6 +723,8 @@ std::tuple<Tensor, Tensor> rd_backward(const Tensor& points, const Tensor& start
     return rd_backward_impl<double>(points, start, u, coefficients, top, grads, need_u, need_knots, batch, knot_map, time_map);
   return rd_backward_impl<float>(points, start, u, coefficients, top, grads, need_u, need_knots, batch, knot_map, time_map);
 }
+
+namespace {
 
 // The Autograd kernel of every torchspline operator: the operators have no derivative of their own
 // (the spline's autograd.Function differentiates them, calling them with grad mode off), so a call
@@ -787,37 +794,3 @@ TORCH_LIBRARY_IMPL(torchspline, Autograd, m) {
 
 }  // namespace native
 }  // namespace torchspline
-
-// The Python module: importing it loads the library, which registers the operators above. Its
-// functions are the same CPU kernels bound directly (no dispatcher): the eager native path calls
-// them (torchspline/splines/_native.py), since a call through torch.ops costs ~5 µs of argument
-// parsing and boxed dispatch, which small calls feel; traced code (torch.compile) and every other
-// caller use torch.ops.torchspline, with its Autograd refusal and fake kernels. The direct
-// functions record nothing for autograd: the library calls them only where autograd is not
-// recording through them (inside its Functions, under no_grad, on detached tensors).
-namespace {
-// The direct binding of an operator's CPU kernel `fn`, recorded by torch.profiler under the
-// operator's name as a call through the dispatcher is (the learning-step benchmark counts them).
-template <typename R, typename... A>
-void bind(pybind11::module_& m, const char* name, R (*fn)(A...)) {
-  const std::string recorded = std::string("torchspline::") + name;
-  m.def(name, [fn, recorded](A... args) -> R {
-    RECORD_FUNCTION(recorded, std::vector<c10::IValue>());
-    return fn(args...);
-  });
-}
-}  // namespace
-
-PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
-  using namespace torchspline::native;
-  m.doc() = "torchspline native CPU kernels (torch.ops.torchspline), and the same kernels bound directly";
-  bind(m, "lie_forward", &lie_forward);
-  bind(m, "lie_backward", &lie_backward);
-  bind(m, "rd_forward", &rd_forward);
-  bind(m, "rd_backward", &rd_backward);
-  bind(m, "locate", &locate);
-  bind(m, "lie_retract", &lie_retract);
-  bind(m, "lie_retract_backward", &lie_retract_backward);
-  bind(m, "lie_differences", &lie_differences);
-  bind(m, "lie_check", &lie_check);
-}

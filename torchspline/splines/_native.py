@@ -3,9 +3,11 @@
 The extension ``torchspline._native_ops`` is compiled by the package build (``setup.py``, torch's
 ``cpp_extension``; ``bash run.sh`` does it in its set-up) and registers the operators
 ``torch.ops.torchspline.lie_forward`` / ``lie_backward`` / ``lie_jacobians`` / ``rd_forward`` /
-``rd_backward``. Each one runs a whole call — every query of every trajectory — in C++ with the
-per-query state on the stack, over blocks of queries that torch's intra-op threads take from a
-shared counter (a few parallel regions per call, robust to a busy machine).
+``rd_backward`` (and the per-call operators below). Each one runs a whole call — every query of
+every trajectory — in C++ with the per-query state on the stack, eight queries side by side in
+vector registers (``csrc/lanes.h``), over blocks of queries that torch's intra-op threads take from
+a shared counter (a few parallel regions per call, robust to a busy machine). The extension module
+also binds the same CPU kernels directly, which the eager path here calls (:func:`_ops`).
 
 :class:`NativeLieKernel` and :class:`NativeRdKernel` implement :class:`~.kernels.SplineKernel` on
 these operators and keep the kind's torch kernel beside them for what the operators do not cover:
@@ -20,7 +22,8 @@ differentiates them, calling them with grad mode off. A raw call of ``torch.ops.
 that autograd would record (grad mode on, a tensor argument that requires grad) raises a
 RuntimeError naming the argument (the operators' Autograd kernel, csrc/ops.cpp) rather than
 returning outputs whose gradients would silently be None; there are no Python wrappers of the raw
-operators besides the kernel classes here, which route such calls to the torch kernels.
+operators besides the kernel classes here, which route such calls to the torch kernels (and call
+the direct bindings only where autograd is not recording through them).
 
 Around them, the per-call work is native too (``csrc/knot_ops.cpp``): :func:`locate` (segment
 indices, unit times and the time checks of a whole call in one pass), the knot differences
@@ -70,10 +73,11 @@ def _ops():
     """The operators as the native path calls them: bound directly (the extension module's functions,
     ~1 µs per call) in eager code; ``torch.ops.torchspline`` (the dispatcher: fake kernels for
     torch.compile, and the torch.func layers, under which even a plain tensor's ``detach()`` comes
-    back wrapped) while torch.compile traces or a torch.func transform is active. The direct
-    functions record nothing for autograd; every caller here runs them where autograd is not
-    recording through them."""
-    if torch.compiler.is_compiling() or torch._C._are_functorch_transforms_active():
+    back wrapped) while torch.compile traces or a torch.func transform is active, and under
+    torch.jit.trace (which records dispatcher calls only: a direct call would be baked into the
+    trace as constants). The direct functions record nothing for autograd; every caller here runs
+    them where autograd is not recording through them."""
+    if torch.compiler.is_compiling() or torch._C._are_functorch_transforms_active() or torch.jit.is_tracing():
         return torch.ops.torchspline
     return _DIRECT
 
