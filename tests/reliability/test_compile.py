@@ -1,20 +1,20 @@
 """torch.compile and TorchScript (part 4 of the Reliability issue).
 
-- ``torch.compile`` of a user function around ``spline.evaluate`` works: dynamo breaks the graph at
-  the host-side checks (``Tensor.tolist()`` of the time range, ``is_inference()`` in the knot cache)
-  and compiles the pieces between them (6 graphs for SO3 k = 4, derivatives = 2; measured ~6–22 s for
-  the first call on this 2-core machine, ~2 ms afterwards). Results agree with eager to ~2e-16
-  (inductor reorders floating-point ops, so not bit for bit), and the input validation still runs.
+- ``torch.compile`` of a user function around ``spline.evaluate`` works (fullgraph models:
+  tests/splines/test_compile.py). Results agree with eager to ~2e-16 (inductor reorders
+  floating-point ops, so not bit for bit). The value checks are skipped while dynamo traces; on the
+  native backend the time range is still checked at run time, inside the locate operator.
   The supported fast path for the kernels themselves is ``ts.compile_kernels`` (docs/benchmarks.md
   "Performance"; tested in tests/splines/test_compiled.py). One compile here, skipped without
   inductor / a C++ compiler.
 - TorchScript is not supported: ``torch.jit.script`` of a spline fails at compile time
   (``UnsupportedNodeError``: lambdas, autograd.Function, dataclasses); ``torch.jit.trace`` of
-  ``evaluate`` fails too — depending on dt/t0 with a spurious ValueError from the range check
-  (under tracing the knot count is a traced 0-d tensor, so ``t_max`` becomes a float32 tensor) or
-  with a torch-internal RuntimeError (alias analysis has no schema for the ``scatter_`` in
-  ``so3.to_quaternion``). The tests pin that both fail loudly rather than produce a trace that
-  silently mis-evaluates other inputs.
+  ``evaluate`` fails too — on the native backend its sanity check (re-running the trace) fails
+  (``TracingCheckError``), on the torch backend a spurious ValueError from the range check or a
+  torch-internal RuntimeError (alias analysis has no schema for the ``scatter_`` in
+  ``so3.to_quaternion``). The tests pin that tracing fails loudly rather than produce a trace that
+  silently mis-evaluates other inputs (the native path calls the operators through torch.ops
+  under tracing, so that they are recorded).
 """
 
 from __future__ import annotations
@@ -64,8 +64,11 @@ def test_torch_compile_of_evaluate_matches_eager():
             second = compiled(t2)  # same shapes, new values: no recompilation needed, still right
             for got, t in ((first, t1), (second, t2)):
                 torch.testing.assert_close(got, spline.evaluate(t, 2).velocity, rtol=1e-12, atol=1e-12)
-            with pytest.raises(ValueError, match=r"\[t0, t_max\]"):
-                compiled(t1 + 100.0)  # the range check is not compiled away
+            if ts.get_kernels() == "native":
+                with pytest.raises(ValueError, match=r"\[t0, t_max\]"):
+                    compiled(t1 + 100.0)  # the range check is part of the locate operator, compiled too
+            else:  # the torch path skips it while dynamo traces (as under ts.unchecked()): clamped
+                torch.testing.assert_close(compiled(t1 + 100.0), compiled(torch.full_like(t1, spline.t_max)))
         print(
             f"\ntorch.compile(evaluate): first call {seconds:.1f} s; max |compiled - eager| "
             f"{float((first - spline.evaluate(t1, 2).velocity).abs().max()):.2g}"

@@ -107,6 +107,7 @@ def test_trainable_spline_modules_compile_with_fullgraph():
 
 
 @pytest.mark.one_backend
+@pytest.mark.skipif(not ts.native_available(), reason="the time check in compiled code is the native locate operator's")
 def test_compiled_code_still_rejects_times_outside_the_range():
     """The knot and tangent value checks are skipped while torch.compile traces (data-dependent
     control flow); the time check is part of the native locate operator, so it runs in compiled
