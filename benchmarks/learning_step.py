@@ -41,7 +41,6 @@ Outputs in ``--out`` (default out/benchmarks/learning_step): ``results.json`` an
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import statistics
@@ -55,7 +54,7 @@ import torch
 from torch import nn
 
 import torchspline as ts
-from benchmarks.machine import machine_info
+from benchmarks.machine import machine_info, torch_threads
 from benchmarks.speed import _timed
 from torchspline import _cli as cli
 
@@ -219,16 +218,6 @@ def profile_table(fn: Callable[[], None], rows: int = PROFILE_ROWS) -> str:
     return prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows)
 
 
-@contextlib.contextmanager
-def _threads(n: int):
-    before = torch.get_num_threads()
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
-
-
 def run(
     groups: tuple[str, ...] = GROUPS,
     batches: tuple[int, ...] = BATCHES,
@@ -246,7 +235,7 @@ def run(
     ``rounds``) round-robin rounds of one profiled step per case; on ``threads`` intra-op threads (the
     caller's count is restored afterwards)."""
     profile_rounds = rounds if profile_rounds is None else profile_rounds
-    with _threads(threads):
+    with torch_threads(threads):
         skipped = pypose_skipped() if "se3" in groups else "no se3 case"
         with_pypose = skipped is None if with_pypose is None else with_pypose and skipped is None
         cases = []

@@ -123,17 +123,21 @@ def normal_add_order_times_tangent_size_overflows():
     ops().normal_add(*args)
 
 
+def _add_one_block(normal, tangent_size: int) -> None:
+    """One residual (2 rows, order 4) at knot 0 whose knot Jacobian has ``tangent_size`` columns."""
+    normal.add(
+        torch.zeros(1, dtype=LONG),
+        torch.zeros(1, 4, 2, tangent_size, dtype=F64),
+        torch.zeros(1, 2, dtype=F64),
+        torch.eye(2, dtype=F64)[None],
+    )
+
+
 @case(ValueError, "knot_dim", "0")
 def public_normal_equations_knot_dim_0():
     import torchspline.estimation as est
 
-    normal = est.BandedNormalEquations(num_knots=10, knot_dim=0, order=4, num_extra=0)
-    normal.add(
-        torch.zeros(1, dtype=LONG),
-        torch.zeros(1, 4, 2, 0, dtype=F64),
-        torch.zeros(1, 2, dtype=F64),
-        torch.eye(2, dtype=F64)[None],
-    )
+    _add_one_block(est.BandedNormalEquations(num_knots=10, knot_dim=0, order=4, num_extra=0), tangent_size=0)
 
 
 @case(ValueError, "order", "0")
@@ -163,13 +167,7 @@ def public_add_wrong_tangent_size():
     import torchspline.estimation as est
 
     ts.set_kernels("native")
-    normal = est.BandedNormalEquations(num_knots=10, knot_dim=3, order=4, num_extra=0)
-    normal.add(
-        torch.zeros(1, dtype=LONG),
-        torch.zeros(1, 4, 2, 6, dtype=F64),
-        torch.zeros(1, 2, dtype=F64),
-        torch.eye(2, dtype=F64)[None],
-    )
+    _add_one_block(est.BandedNormalEquations(num_knots=10, knot_dim=3, order=4, num_extra=0), tangent_size=6)
 
 
 # ---- 3. normal_add: a start index near INT64_MAX (s + k overflowed past the bounds test) ----------

@@ -15,29 +15,18 @@ the same thread count must stay bit-identical regardless.
 
 from __future__ import annotations
 
-import contextlib
-
 import pytest
 import torch
 
 import torchspline as ts
 import torchspline.estimation as est
+from benchmarks.machine import torch_threads
 
 from ..conftest import KINDS, random_walk_knots
 from ..conftest import SPLINE_CLASSES as CLASSES
 
 F64 = torch.float64
 THREADS_RTOL = 1e-12
-
-
-@contextlib.contextmanager
-def threads(n):
-    before = torch.get_num_threads()
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
 
 
 def compare_runs(a: dict, b: dict, *, exact: bool, what: str) -> dict[str, float]:
@@ -94,11 +83,11 @@ def _evaluate_everything(kind, graph_knots=False) -> dict[str, torch.Tensor]:
 @pytest.mark.parametrize("graph_knots", [False, True], ids=["delta", "graph-knots"])
 @pytest.mark.parametrize("kind", KINDS)
 def test_evaluate_backward_jacobians(kind, graph_knots):
-    with threads(1):
+    with torch_threads(1):
         one = _evaluate_everything(kind, graph_knots)
         again = _evaluate_everything(kind, graph_knots)
     compare_runs(one, again, exact=True, what=f"{kind}, 1 thread, repeated")
-    with threads(2):
+    with torch_threads(2):
         two = _evaluate_everything(kind, graph_knots)
     diffs = compare_runs(one, two, exact=False, what=f"{kind}, 1 vs 2 threads")
     worst = max(diffs.values())
@@ -185,10 +174,10 @@ def _fit_once(kind) -> dict[str, torch.Tensor]:
 @pytest.mark.parametrize("target", ["solve", "fit-rd", "fit-so3xr3"])
 def test_solver_and_fit(target):
     run = _solve_once if target == "solve" else (lambda: _fit_once(target.split("-")[1]))
-    with threads(1):
+    with torch_threads(1):
         one, again = run(), run()
     compare_runs(one, again, exact=True, what=f"{target}, 1 thread, repeated")
-    with threads(2):
+    with torch_threads(2):
         two, two_again = run(), run()
     compare_runs(two, two_again, exact=True, what=f"{target}, 2 threads, repeated")
     diffs = compare_runs(one, two, exact=False, what=f"{target}, 1 vs 2 threads")

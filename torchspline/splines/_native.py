@@ -88,16 +88,15 @@ HOW_TO_BUILD = (
 _EMPTY = torch.empty(0, dtype=torch.long)
 
 
+def operators_take(x: Tensor) -> bool:
+    """The extension is built and ``x`` is a CPU float32/float64 tensor with values (no torch.func
+    wrapper): what every operator here requires of its tensors."""
+    return AVAILABLE and x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64) and not functorch_wrapped(x)
+
+
 def native_ok(x: Tensor, order: int) -> bool:
     """Whether the operators can take knots ``x`` at ``order`` without autograd recording them."""
-    return (
-        AVAILABLE
-        and x.device.type == "cpu"
-        and x.dtype in (torch.float32, torch.float64)
-        and order <= MAX_ORDER
-        and not (torch.is_grad_enabled() and x.requires_grad)
-        and not functorch_wrapped(x)
-    )
+    return operators_take(x) and order <= MAX_ORDER and not (torch.is_grad_enabled() and x.requires_grad)
 
 
 class _Batch:
@@ -131,11 +130,6 @@ class _Batch:
         return x.view(*self.shape, *x.shape[1:])
 
 
-def native_times(t: Tensor) -> bool:
-    """Whether :func:`locate` can take the query times t (a CPU float tensor with values)."""
-    return AVAILABLE and t.device.type == "cpu" and t.dtype in (torch.float32, torch.float64) and not functorch_wrapped(t)
-
-
 def locate(grid, t: Tensor, check: bool) -> tuple[Tensor, Tensor]:
     """(start, u) of validated-shape times t on ``grid`` in one native pass; with ``check``, the
     value checks of :meth:`~.grid.TimeGrid.check_time_values` in the same pass, whose messages a
@@ -152,7 +146,7 @@ def locate(grid, t: Tensor, check: bool) -> tuple[Tensor, Tensor]:
 def knot_errors(group: str, X: Tensor) -> list[float] | None:
     """[non-finite entries, max |RᵀR − I|, min det R, max |last row − [0 … 0 1]|] of knots
     (*B, N, n, n) in one native pass, or None where the operator does not take them."""
-    if not (AVAILABLE and X.device.type == "cpu" and X.dtype in (torch.float32, torch.float64)) or functorch_wrapped(X):
+    if not operators_take(X):
         return None
     n = X.shape[-1]
     return _ops().lie_check(GROUP_IDS[group], X.detach().reshape(-1, X.shape[-3], n, n).contiguous()).tolist()
@@ -199,11 +193,8 @@ def retract_applies(delta: Tensor, base: Tensor | None) -> bool:
     """Whether :class:`NativeRetract` takes δ and X̄ (CPU float, X̄ constant, no torch.func transform:
     under one, the torch retraction's plain ops are what the transforms differentiate and map)."""
     return (
-        AVAILABLE
-        and not torch._C._are_functorch_transforms_active()
-        and delta.device.type == "cpu"
-        and delta.dtype in (torch.float32, torch.float64)
-        and not functorch_wrapped(delta, base)
+        not torch._C._are_functorch_transforms_active()
+        and operators_take(delta)
         and (base is None or (not base.requires_grad and base.dtype == delta.dtype and base.device == delta.device))
     )
 

@@ -124,7 +124,7 @@ class TimeGrid:
         checks them; compiled code keeps that check at run time (it is part of the operator), so a
         time outside [t0, t_max] raises there too, with or without ``ts.unchecked()``.
         """
-        if native_active() and _native.native_times(t):
+        if native_active() and _native.operators_take(t):
             compiling = torch.compiler.is_compiling()
             check = compiling or V.checks_enabled()
             if check and not compiling:
