@@ -18,6 +18,7 @@ SOURCES = [
     "torchspline/csrc/ops.cpp",
     "torchspline/csrc/knot_ops.cpp",
     "torchspline/csrc/normal_equations.cpp",
+    "torchspline/csrc/residual_kernels.cpp",
     "torchspline/csrc/bindings.cpp",
 ]
 # -O3 for the per-query loops; -fno-math-errno lets sqrt compile to an instruction and sin/cos to one
@@ -87,7 +88,9 @@ def _extensions():
         depends=[
             "torchspline/csrc/common.h",
             "torchspline/csrc/groups.h",
+            "torchspline/csrc/lanes.h",
             "torchspline/csrc/lie_kernel.h",
+            "torchspline/csrc/normal_accumulate.h",
             "torchspline/csrc/parallel.h",
         ],
     )

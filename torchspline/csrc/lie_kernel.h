@@ -227,6 +227,49 @@ inline T lie_backward_query(int k, int top, const T* d, const Weights<T>& w, con
   return grad_u;
 }
 
+// Jacobian blocks of one query w.r.t. left perturbations of its k window knots, after
+// lie_forward_query (with Keep) up to R: for each r <= R with want[r], out[r] (k, D, D) holds block i
+// (output row a, knot-tangent column c) of the value's left error (r = 0) or of the r-th derivative.
+// One reverse pass per output component (probe e_a; the value's probes are the rows of Adj_X, as the
+// left error is Adj_X times the right one), mapped to the window knots with the pullback table Kw
+// (k-1 blocks K_m = J_r^-1(d_m) Adj_{X_{m+1}^-1}, D x D, of this window).
+template <class G, typename T>
+inline void lie_jacobian_query(int k, int R, const bool* want, const T* X0, const T* d, const T* Kw, const Weights<T>& w,
+                               const LieState<G, T>& st, T* const* out) {
+  constexpr int D = G::D;
+  for (int r = 0; r <= R; ++r) {
+    if (!want[r]) continue;
+    bool has[4] = {r == 0, r == 1, r == 2, r == 3};
+    for (int a = 0; a < D; ++a) {
+      T cot[4][D] = {};
+      T e[D] = {};
+      e[a] = T(1);
+      if (r == 0)
+        G::adjoint_transpose_apply(st.value, e, cot[0]);
+      else
+        cot[r][a] = T(1);
+      T g_d[kMaxOrder * D], g_eta[D], first[D] = {};
+      lie_backward_query<G, T>(k, r, d, w, st, cot, has, false, g_d, g_eta);
+      if (r == 0) G::inverse_adjoint_transpose_apply(X0, g_eta, first);
+      T* J = out[r];  // (k, D_out, D)
+      T zprev[D] = {};
+      for (int i = 0; i < k; ++i) {
+        T zi[D] = {};
+        if (i <= k - 2) {
+          const T* Km = Kw + i * D * D;
+          for (int c = 0; c < D; ++c) {
+            T acc = T(0);
+            for (int a2 = 0; a2 < D; ++a2) acc += Km[a2 * D + c] * g_d[i * D + a2];
+            zi[c] = acc;
+          }
+        }
+        for (int c = 0; c < D; ++c) J[(i * D + a) * D + c] = zprev[c] - zi[c] + (i == 0 ? first[c] : T(0));
+        for (int c = 0; c < D; ++c) zprev[c] = zi[c];
+      }
+    }
+  }
+}
+
 // x = J_r(phi)^-T g: J_r(phi)^T built column by column from right_jacobian_transpose_apply, then
 // Gaussian elimination with partial pivoting (D <= 6; J_r is invertible for rotation angles < 2 pi).
 template <class G, typename T>

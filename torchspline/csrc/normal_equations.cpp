@@ -8,13 +8,9 @@
 // not zero for every residual — e.g. a gyroscope on an SO(3)×R³ spline never touches the
 // translation tangents — so that only their products are formed; empty: found by a scan of J.
 //
-// The arithmetic is the block's own: per residual m × |columns| products for W J, |columns|²/2 · m
-// for Jᵀ W J, never a (M, kD, kD) intermediate. Residuals of one segment (same start: consecutive
-// when the measurements are sorted by time) are summed into a small local block first, and that is
-// added to the band once per segment. Threads: each takes a fixed contiguous share of the residuals
-// and sums into a private window of the band covering the knots its share touches; the windows are
-// added to the band afterwards in thread order, so results are the same from run to run for a
-// given thread count.
+// The arithmetic and the threads are those of normal_accumulate.h (shared with the fused residual
+// kernels): only the products of the active columns, residuals of one segment summed before they
+// touch the band, per-thread windows added in a fixed order (the same results from run to run).
 //
 // Bad input raises a RuntimeError naming the argument before anything is read or written: dtypes,
 // devices, shapes (k ≥ 1, D ≥ 1, k·D without overflow), every start in 0 … N − k (tested as
@@ -30,7 +26,7 @@
 #include <type_traits>
 #include <vector>
 
-#include "parallel.h"
+#include "normal_accumulate.h"
 
 namespace torchspline {
 namespace native {
@@ -71,13 +67,6 @@ void check_no_overlap(const Tensor* const* outputs, const char* const* output_na
                   output_names[i], " and the input ", input_names[j], " overlap in memory (clone() the input)");
   }
 }
-
-// One participant's sums: a window of the band (and of B and g_knots) from knot `first`, and its
-// own C and g_extra.
-struct Window {
-  int64_t first = 0, knots = 0;
-  std::vector<double> band, B, g, C, ge;
-};
 
 void normal_add(Tensor band, Tensor B, Tensor C, Tensor g_knots, Tensor g_extra, const Tensor& start, const Tensor& J,
                 const Tensor& Je, const Tensor& r, const Tensor& W, const Tensor& columns) {
@@ -151,144 +140,29 @@ void normal_add(Tensor band, Tensor B, Tensor C, Tensor g_knots, Tensor g_extra,
   }
   const int64_t nc = static_cast<int64_t>(active.size());
   const int64_t* col = active.data();
-  if (nc == 0) return;
 
   const double* Jp = J.data_ptr<double>();
   const double* Jep = extra ? Je.data_ptr<double>() : nullptr;
   const double* rp = r.data_ptr<double>();
   const double* Wp = W.data_ptr<double>();
   const bool shared_W = W.size(0) == 1;
-
-  const int64_t participants = participants_for(M / 2048 + 1);
-  std::vector<Window> windows(participants);
-  for (int64_t p = 0; p < participants; ++p) {
-    const int64_t lo = p * M / participants, hi = (p + 1) * M / participants;
-    const auto [mn, mx] = std::minmax_element(s + lo, s + hi);
-    Window& w = windows[p];
-    w.first = lo < hi ? *mn : 0;
-    w.knots = lo < hi ? *mx - *mn + k : 0;
-    w.band.assign(kD * w.knots * D, 0.0);
-    w.B.assign(w.knots * D * E, 0.0);
-    w.g.assign(w.knots * D, 0.0);
-    w.C.assign(E * E, 0.0);
-    w.ge.assign(E, 0.0);
-  }
-
-  auto accumulate = [&](auto fixed_m) {
-    constexpr int64_t Mc = decltype(fixed_m)::value;  // the residual size when known at compile time, else 0
-    const int64_t mm = Mc ? Mc : m;
-    run_blocks_static(participants, [&](int64_t, int64_t p) {
-      const int64_t lo = p * M / participants, hi = (p + 1) * M / participants;
-      Window& w = windows[p];
-      const int64_t width = w.knots * D;  // columns of the window
-      // Lt / WLt: the residual's active columns (rows) × its m components, so that every product
-      // below is a dot product of two contiguous m-vectors.
-      std::vector<double> Lt(nc * mm), WLt(nc * mm), wr(mm), WJe(extra ? mm * E : 0);
-      std::vector<double> H(nc * nc, 0.0), gk(nc, 0.0), Bk(extra ? nc * E : 0, 0.0);
-      int64_t current = -1;
-      auto flush = [&]() {
-        if (current < 0) return;
-        const int64_t base = (current - w.first) * D;  // the segment's first column in the window
-        for (int64_t b = 0; b < nc; ++b) {
-          for (int64_t a = b; a < nc; ++a) w.band[(col[a] - col[b]) * width + base + col[b]] += H[a * nc + b];
-          w.g[base + col[b]] += gk[b];
-          for (int64_t e = 0; e < (extra ? E : 0); ++e) w.B[(base + col[b]) * E + e] += Bk[b * E + e];
-        }
-        std::fill(H.begin(), H.end(), 0.0);
-        std::fill(gk.begin(), gk.end(), 0.0);
-        std::fill(Bk.begin(), Bk.end(), 0.0);
-      };
-      for (int64_t i = lo; i < hi; ++i) {
-        if (s[i] != current) {
-          flush();
-          current = s[i];
-        }
-        const double* Ji = Jp + i * kD * mm;  // (k, m, D)
-        const double* Wi = Wp + (shared_W ? 0 : i * mm * mm);
-        const double* ri = rp + i * mm;
-        for (int64_t a = 0; a < nc; ++a) {
-          const int64_t j = col[a] / D, d = col[a] % D;
-          for (int64_t c = 0; c < mm; ++c) Lt[a * mm + c] = Ji[(j * mm + c) * D + d];
-        }
-        for (int64_t c = 0; c < mm; ++c) {
-          double acc = 0.0;
-          for (int64_t e = 0; e < mm; ++e) acc += Wi[c * mm + e] * ri[e];
-          wr[c] = acc;
-        }
-        for (int64_t a = 0; a < nc; ++a)
-          for (int64_t c = 0; c < mm; ++c) {
-            double v = 0.0;
-            for (int64_t e = 0; e < mm; ++e) v += Wi[c * mm + e] * Lt[a * mm + e];
-            WLt[a * mm + c] = v;
-          }
-        for (int64_t a = 0; a < nc; ++a) {
-          const double* La = &Lt[a * mm];
-          double* Ha = &H[a * nc];
-          for (int64_t b = 0; b <= a; ++b) {
-            const double* Wb = &WLt[b * mm];
-            double v = 0.0;
-            for (int64_t c = 0; c < mm; ++c) v += La[c] * Wb[c];
-            Ha[b] += v;
-          }
-          double v = 0.0;
-          for (int64_t c = 0; c < mm; ++c) v += La[c] * wr[c];
-          gk[a] += v;
-        }
-        if (extra) {
-          const double* Jei = Jep + i * mm * E;
-          for (int64_t c = 0; c < mm; ++c)
-            for (int64_t e = 0; e < E; ++e) {
-              double v = 0.0;
-              for (int64_t f = 0; f < mm; ++f) v += Wi[c * mm + f] * Jei[f * E + e];
-              WJe[c * E + e] = v;
-            }
-          for (int64_t a = 0; a < nc; ++a)
-            for (int64_t e = 0; e < E; ++e) {
-              double v = 0.0;
-              for (int64_t c = 0; c < mm; ++c) v += WLt[a * mm + c] * Jei[c * E + e];
-              Bk[a * E + e] += v;
-            }
-          for (int64_t e = 0; e < E; ++e) {
-            for (int64_t f = 0; f < E; ++f) {
-              double v = 0.0;
-              for (int64_t c = 0; c < mm; ++c) v += Jei[c * E + e] * WJe[c * E + f];
-              w.C[e * E + f] += v;
-            }
-            double v = 0.0;
-            for (int64_t c = 0; c < mm; ++c) v += Jei[c * E + e] * wr[c];
-            w.ge[e] += v;
-          }
-        }
-      }
-      flush();
-    });
-  };
-  switch (m) {  // the common residual sizes, unrolled by the compiler
-    case 1: accumulate(std::integral_constant<int64_t, 1>{}); break;
-    case 3: accumulate(std::integral_constant<int64_t, 3>{}); break;
-    case 6: accumulate(std::integral_constant<int64_t, 6>{}); break;
-    default: accumulate(std::integral_constant<int64_t, 0>{}); break;
-  }
-
-  double* bp = band.data_ptr<double>();
-  double* Bp = B.data_ptr<double>();
-  double* Cp = C.data_ptr<double>();
-  double* gp = g_knots.data_ptr<double>();
-  double* gep = g_extra.data_ptr<double>();
-  for (const Window& w : windows) {
-    const int64_t width = w.knots * D, base = w.first * D;
-    for (int64_t o = 0; o < kD; ++o) {
-      // Offset o of window column c is A[base + c + o, base + c]; entries past the matrix are zero.
-      const int64_t count = std::min(width, n - base);
-      for (int64_t c = 0; c < count; ++c) bp[o * n + base + c] += w.band[o * width + c];
-    }
-    for (int64_t c = 0; c < width; ++c) {
-      gp[base + c] += w.g[c];
-      for (int64_t e = 0; e < E; ++e) Bp[(base + c) * E + e] += w.B[c * E + e];
-    }
-    for (int64_t e = 0; e < E * E; ++e) Cp[e] += w.C[e];
-    for (int64_t e = 0; e < E; ++e) gep[e] += w.ge[e];
-  }
+  std::vector<int64_t> extras;
+  for (int64_t e = 0; e < (extra ? E : 0); ++e) extras.push_back(e);
+  const NormalOutputs out{band.data_ptr<double>(), B.data_ptr<double>(), C.data_ptr<double>(), g_knots.data_ptr<double>(),
+                          g_extra.data_ptr<double>(), n, E};
+  const int64_t participants = participants_for(M / kResidualsPerParticipant + 1);
+  accumulate_normal_any(out, s, M, k, D, m, active, extras, participants,
+                        [&](int64_t, int64_t i, double* L, double* Jei, double* ri, double* Wi) {
+                          const double* Ji = Jp + i * kD * m;  // (k, m, D)
+                          for (int64_t a = 0; a < nc; ++a) {
+                            const int64_t j = col[a] / D, d = col[a] % D;
+                            for (int64_t c = 0; c < m; ++c) L[c * nc + a] = Ji[(j * m + c) * D + d];
+                          }
+                          std::copy(rp + i * m, rp + (i + 1) * m, ri);
+                          const double* Wsrc = Wp + (shared_W ? 0 : i * m * m);
+                          std::copy(Wsrc, Wsrc + m * m, Wi);
+                          if (extra) std::copy(Jep + i * m * E, Jep + (i + 1) * m * E, Jei);
+                        });
 }
 
 }  // namespace

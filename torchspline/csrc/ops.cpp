@@ -504,36 +504,10 @@ std::vector<Tensor> lie_jacobians_impl(const Tensor& knots, const Tensor& differ
       if (!windows.load(o, static_cast<int>(R) + 1, w, s, kb, X0, d)) continue;
       lie_forward_query<G, T>(k, static_cast<int>(R), X0, d, w, st);
       const T* Kw = K + (kb * (N - 1) + s) * D * D;
-      for (int64_t r = 0; r <= R; ++r) {
-        bool has[4] = {r == 0, r == 1, r == 2, r == 3};
-        for (int a = 0; a < D; ++a) {
-          T cot[4][D] = {};
-          T e[D] = {};
-          e[a] = T(1);
-          if (r == 0)
-            G::adjoint_transpose_apply(st.value, e, cot[0]);
-          else
-            cot[r][a] = T(1);
-          T g_d[kMaxOrder * D], g_eta[D], first[D] = {};
-          lie_backward_query<G, T>(k, static_cast<int>(r), d, w, st, cot, has, false, g_d, g_eta);
-          if (r == 0) G::inverse_adjoint_transpose_apply(X0, g_eta, first);
-          T* J = out[r] + o * k * D * D;  // (k, D_out, D)
-          T zprev[D] = {};
-          for (int i = 0; i < k; ++i) {
-            T zi[D] = {};
-            if (i <= k - 2) {
-              const T* Km = Kw + i * D * D;
-              for (int c = 0; c < D; ++c) {
-                T acc = T(0);
-                for (int a2 = 0; a2 < D; ++a2) acc += Km[a2 * D + c] * g_d[i * D + a2];
-                zi[c] = acc;
-              }
-            }
-            for (int c = 0; c < D; ++c) J[(i * D + a) * D + c] = zprev[c] - zi[c] + (i == 0 ? first[c] : T(0));
-            for (int c = 0; c < D; ++c) zprev[c] = zi[c];
-          }
-        }
-      }
+      const bool want[4] = {true, true, true, true};
+      T* blocks[4];
+      for (int64_t r = 0; r <= R; ++r) blocks[r] = out[r] + o * k * D * D;
+      lie_jacobian_query<G, T>(static_cast<int>(k), static_cast<int>(R), want, X0, d, Kw, w, st, blocks);
     }
   });
   check_segments(bad, last);
@@ -784,11 +758,12 @@ TORCH_LIBRARY_IMPL(torchspline, CPU, m) {
   m.impl("rd_backward", &rd_backward);
 }
 
-// normal_add (normal_equations.cpp) and the knot operators (knot_ops.cpp) have their CPU kernels
-// there; their Autograd kernels are registered here with the others.
+// normal_add (normal_equations.cpp), rigid_residual_add (residual_kernels.cpp) and the knot operators
+// (knot_ops.cpp) have their CPU kernels there; their Autograd kernels are registered here with the others.
 TORCH_LIBRARY_IMPL(torchspline, Autograd, m) {
   for (const char* name : {"lie_forward", "lie_backward", "lie_jacobians", "rd_forward", "rd_backward", "normal_add", "locate",
-                           "lie_retract", "lie_retract_backward", "lie_differences", "lie_check"})
+                           "lie_retract", "lie_retract_backward", "lie_differences", "lie_check",
+                           "rigid_residual_add"})
     m.impl(name, torch::CppFunction::makeFromBoxedFunction<&refuse_recorded_calls>());
 }
 

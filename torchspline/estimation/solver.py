@@ -34,7 +34,7 @@ from torch import Tensor
 
 from .. import _validation as V
 from ..splines import UniformSpline, check_spline
-from . import autodiff
+from . import autodiff, fused
 from .normal_equations import BandedNormalEquations, NotPositiveDefinite
 from .parameters import SPACES, Euclidean, ParameterSpace
 from .residuals import Linearization, Residual, TimeOutOfRange
@@ -212,10 +212,17 @@ class Problem:
         total = 0.0
         try:
             for res in self.residuals:
-                total += float(res.cost(res.residuals(self.spline, self.parameters, method)))
+                if method == "recursive" and self._fused(res):
+                    total += fused.add_block(self, res)
+                else:
+                    total += float(res.cost(res.residuals(self.spline, self.parameters, method)))
         except TimeOutOfRange:
             return math.inf
         return total
+
+    def _fused(self, res: Residual) -> bool:
+        """Whether the native operator evaluates and linearizes this block (:mod:`.fused`)."""
+        return fused.applies(self, res) and fused.native_tables_ready(self.spline)
 
     def residual_costs(self, method: str = "recursive") -> dict[str, float]:
         """The cost of each residual block by name (blocks with the same name are summed)."""
@@ -226,23 +233,27 @@ class Problem:
         return costs
 
     @torch.no_grad()
-    def block_linearizations(self, jacobians: str = "analytic", method: str = "recursive", chunk: int | None = None):
+    def block_linearizations(
+        self, jacobians: str = "analytic", method: str = "recursive", chunk: int | None = None, residuals=None
+    ):
         """Yield (residual, linearization, extra Jacobian (M, m, E) or None, effective weight
         (M or 1, m, m)) per residual block at the current estimate; the parameter Jacobians are
         w.r.t. the tangent steps and the weight includes the robust loss's reweighting.
 
         chunk: split blocks into parts of at most this many measurements (each part is yielded on
         its own), so that the Jacobians held at once are bounded by the chunk, not the block.
+        residuals: the blocks to linearize (default: all of the problem's).
         """
         if jacobians not in JACOBIANS:
             raise ValueError(f"jacobians must be one of {JACOBIANS}, got {jacobians!r}")
         if jacobians == "analytic" and method != "recursive":
             raise ValueError("analytic Jacobians are the recursive ones; use jacobians='autograd' with method='product'")
         s = self.spline
+        blocks = self.residuals if residuals is None else residuals
         parts = (
-            (res.rows(slice(i, i + chunk)) for res in self.residuals for i in range(0, max(len(res), 1), chunk))
+            (res.rows(slice(i, i + chunk)) for res in blocks for i in range(0, max(len(res), 1), chunk))
             if chunk
-            else iter(self.residuals)
+            else iter(blocks)
         )
         for res in parts:
             if jacobians == "analytic" or not res.autograd_jacobians:
@@ -266,9 +277,20 @@ class Problem:
 
     @torch.no_grad()
     def linearize(self, jacobians: str = "analytic", method: str = "recursive") -> tuple[float, BandedNormalEquations]:
-        """The cost and the (robustly reweighted) normal equations at the current estimate, from
-        chunks of at most :attr:`LINEARIZE_CHUNK` measurements (bounded memory; the same sums)."""
-        return self.assemble(self.block_linearizations(jacobians, method, chunk=self.LINEARIZE_CHUNK))
+        """The cost and the (robustly reweighted) normal equations at the current estimate.
+
+        Blocks the native operator handles (:mod:`.fused`: analytic recursive Jacobians of the
+        rigid-body residuals) are evaluated and added in one call each; the others through
+        :meth:`block_linearizations` in chunks of at most :attr:`LINEARIZE_CHUNK` measurements
+        (bounded memory; the same sums)."""
+        if jacobians not in JACOBIANS:
+            raise ValueError(f"jacobians must be one of {JACOBIANS}, got {jacobians!r}")
+        native = [res for res in self.residuals if jacobians == "analytic" and method == "recursive" and self._fused(res)]
+        rest = [res for res in self.residuals if not any(res is n for n in native)]
+        cost, normal = self.assemble(self.block_linearizations(jacobians, method, chunk=self.LINEARIZE_CHUNK, residuals=rest))
+        for res in native:
+            cost += fused.add_block(self, res, normal)
+        return cost, normal
 
     @torch.no_grad()
     def assemble(self, blocks) -> tuple[float, BandedNormalEquations]:

@@ -1,0 +1,190 @@
+// The accumulation of residuals into block-banded normal equations, shared by normal_add (residual
+// blocks given as tensors, normal_equations.cpp) and the fused residual kernels (each residual
+// computed on the fly, residual_kernels.cpp).
+//
+// Outputs (float64, contiguous, in place): band (kD, N·D) in LAPACK's lower band layout
+// (band[i − j, j] = A[i, j]), B (N·D, E), C (E, E), g_knots (N·D), g_extra (E). A residual i of size m
+// starts at knot s[i] and is described by `fill`: its Jacobian w.r.t. the active local columns
+// (L: m × |cols|, column cols[a] = j·D + d of knot s[i] + j), w.r.t. the active extra
+// columns (Je: m × |extras|), its value r (m) and its weight W (m × m, symmetric). Only those
+// products are formed: per residual m·|cols| for W J, |cols|²/2·m for Jᵀ W J, m·|cols|·|extras| for
+// B, m·|extras|² for C — never a (M, kD, kD) intermediate. Residuals of one segment (same start:
+// consecutive when the measurements are sorted by time) are summed into a small local block
+// first, which is added to the band once per segment.
+//
+// Threads: each participant takes a fixed contiguous share of the residuals and sums into a
+// private window of the band covering the knots its share touches; the windows are added to the
+// outputs afterwards in participant order, so results are the same from run to run for a given
+// thread count. The callers check every size and start first (s[i] in 0 … N − k).
+#pragma once
+
+#include <algorithm>
+#include <cstdint>
+#include <type_traits>
+#include <vector>
+
+#include "parallel.h"
+
+namespace torchspline {
+namespace native {
+
+struct NormalOutputs {
+  double *band, *B, *C, *g_knots, *g_extra;
+  int64_t n, E;  // N·D, extra variables
+};
+
+// One participant's sums: a window of the band (and of B and g_knots) from knot `first`, and its
+// own C and g_extra.
+struct NormalWindow {
+  int64_t first = 0, knots = 0;
+  std::vector<double> band, B, g, C, ge;
+};
+
+// Residuals per participant before a second one is worth its window (allocation and final sum).
+constexpr int64_t kResidualsPerParticipant = 2048;
+
+// fill(participant, i, L, Je, r, W) writes residual i's data: L (m × |cols|, row c the Jacobian of
+// component c over the active columns), Je (m × |extras|), r (m), W (m × m); none is cleared
+// between residuals. Mc: m when known at
+// compile time (unrolled loops), else 0.
+template <int64_t Mc, class Fill>
+void accumulate_normal(const NormalOutputs& out, const int64_t* s, int64_t M, int64_t k, int64_t D, int64_t m,
+                       const std::vector<int64_t>& cols, const std::vector<int64_t>& extras, int64_t participants, Fill&& fill) {
+  const int64_t kD = k * D, nc = static_cast<int64_t>(cols.size()), ne = static_cast<int64_t>(extras.size());
+  const int64_t E = out.E, n = out.n;
+  const int64_t mm = Mc ? Mc : m;
+  if (M == 0 || mm == 0 || (nc == 0 && ne == 0)) {
+    return;
+  }
+  const int64_t* col = cols.data();
+  const int64_t* ecol = extras.data();
+  std::vector<NormalWindow> windows(participants);
+  for (int64_t p = 0; p < participants; ++p) {
+    const int64_t lo = p * M / participants, hi = (p + 1) * M / participants;
+    const auto [mn, mx] = std::minmax_element(s + lo, s + hi);
+    NormalWindow& w = windows[p];
+    w.first = lo < hi ? *mn : 0;
+    w.knots = lo < hi ? *mx - *mn + k : 0;
+    w.band.assign(kD * w.knots * D, 0.0);
+    w.B.assign(w.knots * D * E, 0.0);
+    w.g.assign(w.knots * D, 0.0);
+    w.C.assign(E * E, 0.0);
+    w.ge.assign(E, 0.0);
+  }
+  run_blocks_static(participants, [&](int64_t, int64_t p) {
+    const int64_t lo = p * M / participants, hi = (p + 1) * M / participants;
+    NormalWindow& w = windows[p];
+    const int64_t width = w.knots * D;  // columns of the window
+    // L / WL: the residual's m components (rows) × its active columns, so that the inner loops run
+    // along contiguous rows of columns (vectorized).
+    std::vector<double> L(mm * nc, 0.0), WL(mm * nc), r(mm, 0.0), W(mm * mm, 0.0), wr(mm), Je(mm * ne, 0.0), WJe(mm * ne);
+    std::vector<double> H(nc * nc, 0.0), gk(nc, 0.0), Bk(nc * ne, 0.0);
+    int64_t current = -1;
+    auto flush = [&]() {
+      if (current < 0) return;
+      const int64_t base = (current - w.first) * D;  // the segment's first column in the window
+      for (int64_t b = 0; b < nc; ++b) {
+        for (int64_t a = b; a < nc; ++a) w.band[(col[a] - col[b]) * width + base + col[b]] += H[a * nc + b];
+        w.g[base + col[b]] += gk[b];
+        for (int64_t e = 0; e < ne; ++e) w.B[(base + col[b]) * E + ecol[e]] += Bk[b * ne + e];
+      }
+      std::fill(H.begin(), H.end(), 0.0);
+      std::fill(gk.begin(), gk.end(), 0.0);
+      std::fill(Bk.begin(), Bk.end(), 0.0);
+    };
+    for (int64_t i = lo; i < hi; ++i) {
+      if (s[i] != current) {
+        flush();
+        current = s[i];
+      }
+      fill(p, i, L.data(), Je.data(), r.data(), W.data());
+      const double* Wi = W.data();
+      for (int64_t c = 0; c < mm; ++c) {
+        double acc = 0.0;
+        for (int64_t e = 0; e < mm; ++e) acc += Wi[c * mm + e] * r[e];
+        wr[c] = acc;
+      }
+      for (int64_t c = 0; c < mm; ++c) {
+        double* WLc = &WL[c * nc];
+        for (int64_t b = 0; b < nc; ++b) WLc[b] = 0.0;
+        for (int64_t e = 0; e < mm; ++e) {
+          const double we = Wi[c * mm + e];
+          if (we == 0.0) continue;  // a diagonal weight: one row instead of m
+          const double* Le = &L[e * nc];
+          for (int64_t b = 0; b < nc; ++b) WLc[b] += we * Le[b];
+        }
+      }
+      // H[a][b] += Σ_c L[c][a] WL[c][b] for b ≤ a (the lower triangle), g[a] += Σ_c L[c][a] wr[c].
+      for (int64_t c = 0; c < mm; ++c) {
+        const double* Lc = &L[c * nc];
+        const double* WLc = &WL[c * nc];
+        for (int64_t a = 0; a < nc; ++a) {
+          const double la = Lc[a];
+          if (la == 0.0) continue;  // structurally sparse rows (e.g. a position's translation block)
+          double* Ha = &H[a * nc];
+          for (int64_t b = 0; b <= a; ++b) Ha[b] += la * WLc[b];
+          gk[a] += la * wr[c];
+        }
+      }
+      if (ne) {
+        for (int64_t c = 0; c < mm; ++c)
+          for (int64_t e = 0; e < ne; ++e) {
+            double v = 0.0;
+            for (int64_t f = 0; f < mm; ++f) v += Wi[c * mm + f] * Je[f * ne + e];
+            WJe[c * ne + e] = v;
+          }
+        // B[a][e] += Σ_c WL[c][a] Je[c][e], C[e][f] += Σ_c Je[c][e] WJe[c][f], g_e += Σ_c Je[c][e] wr[c].
+        for (int64_t c = 0; c < mm; ++c) {
+          const double* WLc = &WL[c * nc];
+          const double* Jc = &Je[c * ne];
+          for (int64_t a = 0; a < nc; ++a) {
+            const double v = WLc[a];
+            if (v == 0.0) continue;
+            double* Ba = &Bk[a * ne];
+            for (int64_t e = 0; e < ne; ++e) Ba[e] += v * Jc[e];
+          }
+        }
+        for (int64_t e = 0; e < ne; ++e) {
+          for (int64_t f = 0; f < ne; ++f) {
+            double v = 0.0;
+            for (int64_t c = 0; c < mm; ++c) v += Je[c * ne + e] * WJe[c * ne + f];
+            w.C[ecol[e] * E + ecol[f]] += v;
+          }
+          double v = 0.0;
+          for (int64_t c = 0; c < mm; ++c) v += Je[c * ne + e] * wr[c];
+          w.ge[ecol[e]] += v;
+        }
+      }
+    }
+    flush();
+  });
+  for (const NormalWindow& w : windows) {
+    const int64_t width = w.knots * D, base = w.first * D;
+    for (int64_t o = 0; o < kD; ++o) {
+      // Offset o of window column c is A[base + c + o, base + c]; entries past the matrix are zero.
+      const int64_t count = std::min(width, n - base);
+      for (int64_t c = 0; c < count; ++c) out.band[o * n + base + c] += w.band[o * width + c];
+    }
+    for (int64_t c = 0; c < width; ++c) {
+      out.g_knots[base + c] += w.g[c];
+      for (int64_t e = 0; e < E; ++e) out.B[(base + c) * E + e] += w.B[c * E + e];
+    }
+    for (int64_t e = 0; e < E * E; ++e) out.C[e] += w.C[e];
+    for (int64_t e = 0; e < E; ++e) out.g_extra[e] += w.ge[e];
+  }
+}
+
+// accumulate_normal with m unrolled for the common residual sizes.
+template <class Fill>
+void accumulate_normal_any(const NormalOutputs& out, const int64_t* s, int64_t M, int64_t k, int64_t D, int64_t m,
+                           const std::vector<int64_t>& cols, const std::vector<int64_t>& extras, int64_t participants, Fill&& fill) {
+  switch (m) {
+    case 1: accumulate_normal<1>(out, s, M, k, D, m, cols, extras, participants, fill); break;
+    case 3: accumulate_normal<3>(out, s, M, k, D, m, cols, extras, participants, fill); break;
+    case 6: accumulate_normal<6>(out, s, M, k, D, m, cols, extras, participants, fill); break;
+    default: accumulate_normal<0>(out, s, M, k, D, m, cols, extras, participants, fill); break;
+  }
+}
+
+}  // namespace native
+}  // namespace torchspline

@@ -1,0 +1,714 @@
+// torch custom operator torchspline::rigid_residual_add: one residual block of a rigid-body
+// trajectory problem — orientation, position, pose, gyroscope or accelerometer measurements on an
+// SO(3)×R³ or SE(3) spline — evaluated and linearized per measurement and added straight into the
+// block-banded normal equations (normal_accumulate.h), with its cost ½ Σ ρ(rᵀ W r) returned.
+// With linearize = false only the cost is computed (the solver's trial steps).
+//
+// It is the fused form of torchspline/estimation/residuals.py (whose docstrings derive every
+// formula; the torch path stays as fallback and test oracle): per measurement the spline's value
+// and derivatives come from the recursions of lie_kernel.h, the Jacobian blocks w.r.t. the k window
+// knots from its reverse passes (lie_jacobian_query), the position of an SO(3)×R³ spline from its
+// B-spline weights, and the residual's Jacobians are formed on the stack — no tensor per
+// intermediate. Conventions are those of the torch code: knot tangents [translation, rotation]
+// (SO(3)×R³; SE(3) [v, ω]), left perturbations, derivatives per second (the caller passes blending
+// stacks whose row r is scaled by dt⁻ʳ), gravity "up", sensor model s = T Qᵀ v + b.
+//
+// Arguments. kind: 0 SO(3)×R³, 1 SE(3). residual: 0 orientation, 1 position, 2 pose, 3 gyroscope,
+// 4 accelerometer. knots: rotation knots (N, 3, 3) (SO(3)×R³) or transforms (N, 4, 4) (SE(3));
+// differences (N-1, Dg) and pullback (N-1, Dg, Dg) of those knots (the tables of the native Lie
+// kernel); points (N, 3) the positions of an SO(3)×R³ spline (empty for SE(3)); coefficients:
+// cumulative blending stack (rows, k, k); point_coefficients: the non-cumulative one (SO(3)×R³);
+// start, u (M,) each measurement's segment and unit time (torchspline::locate, at the shifted
+// times); measured: (M, 3, 3) rotations, (M, 3) positions or IMU readings, (M, 4, 4) poses; W
+// (1 or M, m, m) the information; params (24,): bias (3), gravity (3), lever arm (3), Q (3×3, row
+// major), intrinsics (6, lower triangle row by row); slots (6, 2): per parameter role (bias,
+// gravity, lever arm, rotation, intrinsics, time offset) its first extra column and tangent size
+// (column −1: used but held fixed, −2: not used); maps (6, 6, 6): per role the (ambient × tangent)
+// Jacobian of the parameter w.r.t. its tangent step (identity for vectors, the sphere's basis
+// for a gravity direction); loss 0 none, 1 Huber, 2 Cauchy, with its scale.
+//
+// Bad input raises a RuntimeError naming the argument before anything is written: devices,
+// dtypes, contiguity, every shape against N, k, M and m, the slot columns inside E, starts in
+// 0 … N − k (tests/estimation/test_native_residuals.py).
+#include <ATen/core/Tensor.h>
+#include <torch/library.h>
+
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+#include "common.h"
+#include "lie_kernel.h"
+#include "normal_accumulate.h"
+
+namespace torchspline {
+namespace native {
+namespace {
+
+enum Kind : int64_t { kSO3xR3 = 0, kRigidSE3 = 1 };
+enum Residual : int64_t { kOrientation = 0, kPosition = 1, kPose = 2, kGyroscope = 3, kAccelerometer = 4 };
+enum Role : int { kBias = 0, kGravity = 1, kLever = 2, kRotation = 3, kIntrinsics = 4, kTime = 5, kRoles = 6 };
+constexpr int kAmbient[kRoles] = {3, 3, 3, 3, 6, 1};  // each role's differential coordinates
+constexpr int kMaxCols = kMaxOrder * 6;
+
+const char* kOp = "torchspline rigid_residual_add: ";
+
+void check_tensor(const Tensor& x, at::ScalarType dtype, int64_t dim, const char* name) {
+  TORCH_CHECK(x.device().is_cpu(), kOp, name, " must be on the CPU");
+  TORCH_CHECK(x.scalar_type() == dtype, kOp, name, " must be ", dtype, ", got ", x.scalar_type());
+  TORCH_CHECK(dim < 0 || x.dim() == dim, kOp, name, " must have ", dim, " dimensions, got ", x.dim(), " (", x.sizes(), ")");
+  TORCH_CHECK(x.is_contiguous(), kOp, name, " must be contiguous");
+}
+
+// 3 × 3 helpers on row-major arrays.
+inline void hat(const double* w, double* H) {
+  H[0] = 0, H[1] = -w[2], H[2] = w[1];
+  H[3] = w[2], H[4] = 0, H[5] = -w[0];
+  H[6] = -w[1], H[7] = w[0], H[8] = 0;
+}
+inline void matmul3(const double* A, const double* B, double* out) {
+  double t[9];
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) t[i * 3 + j] = A[i * 3] * B[j] + A[i * 3 + 1] * B[3 + j] + A[i * 3 + 2] * B[6 + j];
+  std::copy(t, t + 9, out);
+}
+inline void transpose3(const double* A, double* out) {
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) out[j * 3 + i] = A[i * 3 + j];
+}
+// J_l⁻¹(φ) = I − ½ φ^ + c(θ²) φ^² (the SO(3) left Jacobian's inverse).
+inline void so3_left_jacobian_inv(const double* phi, double* J) {
+  double H[9], H2[9];
+  hat(phi, H);
+  matmul3(H, H, H2);
+  const double c = jr_inv_coefficient(dot3(phi, phi));
+  for (int i = 0; i < 9; ++i) J[i] = (i % 4 == 0 ? 1.0 : 0.0) - 0.5 * H[i] + c * H2[i];
+}
+
+// The spline at one measurement: rotation, position, body angular rates, body (SE(3)) or world
+// (SO(3)×R³) linear derivatives, and the Jacobian rows (3 × k·D over the window's columns) of the
+// rotation's left error, ω, ω̇, the position (left error of the value: for SE(3) [I, −p^] J0) and
+// the body linear velocity and acceleration (SE(3): v, v̇).
+struct RigidState {
+  double R[9], p[3], w[3], wd[3], wdd[3], lin[4][3];  // lin[r]: p^(r) (SO(3)×R³) or v^(r−1) (SE(3), r ≥ 1)
+  double JR[3][kMaxCols], Jw[3][kMaxCols], Jwd[3][kMaxCols], Jp[3][kMaxCols], Jv[3][kMaxCols], Jvd[3][kMaxCols];
+  double value_block[6][kMaxCols];  // SE(3): the 6 rows of the value's left error
+  double pw[kMaxRows][kMaxOrder];   // SO(3)×R³: the position weights b_j^(r)
+};
+
+struct Inputs {
+  int64_t kind, residual, k, N, M, m, D;
+  const double *X, *d, *K, *P, *coef, *pcoef, *u, *measured, *W, *params, *maps;
+  const int64_t* s;
+  int64_t slot[kRoles], tdim[kRoles];
+  bool shared_W;
+  int64_t loss;
+  double loss_scale;
+  int rows;  // derivative rows the residual reads (value = 0)
+  bool need_jacobians;
+};
+
+// Highest spline derivative a residual's prediction reads, without and with a free time offset.
+int derivatives_of(int64_t residual) {
+  switch (residual) {
+    case kGyroscope: return 1;
+    case kAccelerometer: return 2;
+    default: return 0;
+  }
+}
+
+// Evaluates the spline (and, with jacobians, its Jacobian rows up to `top`) at measurement i.
+void evaluate(const Inputs& in, int64_t i, int top, bool jacobians, LieState<SE3<double>, double>* se3,
+              LieState<SO3<double>, double>* so3, RigidState& st) {
+  const int k = static_cast<int>(in.k);
+  const int64_t s = in.s[i];
+  const int kD = k * 6;
+  const double uu = in.u[i];
+  const bool rotation_needed = !(in.kind == kSO3xR3 && in.residual == kPosition);
+  if (in.kind == kSO3xR3) {
+    if (rotation_needed) {
+      Weights<double> w;
+      blend_weights(in.coef, k, top + 1, 1, uu, w);
+      const double* X0 = in.X + s * 9;
+      const double* d = in.d + s * 3;
+      lie_forward_query<SO3<double>, double>(k, top, X0, d, w, *so3);
+      std::copy(so3->value, so3->value + 9, st.R);
+      for (int c = 0; c < 3; ++c) st.w[c] = so3->out[1][c], st.wd[c] = so3->out[2][c], st.wdd[c] = so3->out[3][c];
+      if (jacobians) {
+        double blocks[4][kMaxOrder * 9];
+        double* out[4] = {blocks[0], blocks[1], blocks[2], blocks[3]};
+        const bool want[4] = {true, true, true, false};
+        const int R = std::min(top, in.residual == kAccelerometer ? 2 : (in.residual == kGyroscope ? 1 : 0));
+        lie_jacobian_query<SO3<double>, double>(k, R, want, X0, d, in.K + s * 9, w, *so3, out);
+        double(*rows[3])[kMaxCols] = {st.JR, st.Jw, st.Jwd};
+        for (int r = 0; r <= R; ++r)
+          for (int a = 0; a < 3; ++a) {
+            std::fill(rows[r][a], rows[r][a] + kD, 0.0);
+            for (int j = 0; j < k; ++j)
+              for (int c = 0; c < 3; ++c) rows[r][a][j * 6 + 3 + c] = blocks[r][(j * 3 + a) * 3 + c];
+          }
+      }
+    }
+    Weights<double> pw;
+    blend_weights(in.pcoef, k, top + 1, 0, uu, pw);
+    for (int r = 0; r <= top; ++r) {
+      double acc[3] = {0, 0, 0};
+      for (int j = 0; j < k; ++j)
+        for (int c = 0; c < 3; ++c) acc[c] += pw.lam[r][j] * in.P[(s + j) * 3 + c];
+      for (int c = 0; c < 3; ++c) st.lin[r][c] = acc[c];
+      for (int j = 0; j < k; ++j) st.pw[r][j] = pw.lam[r][j];
+    }
+    std::copy(st.lin[0], st.lin[0] + 3, st.p);
+    return;
+  }
+  // SE(3)
+  Weights<double> w;
+  blend_weights(in.coef, k, top + 1, 1, uu, w);
+  const double* X0 = in.X + s * 16;
+  const double* d = in.d + s * 6;
+  lie_forward_query<SE3<double>, double>(k, top, X0, d, w, *se3);
+  const double* T = se3->value;  // [R | p] 3 × 4
+  for (int a = 0; a < 3; ++a) {
+    for (int c = 0; c < 3; ++c) st.R[a * 3 + c] = T[a * 4 + c];
+    st.p[a] = T[a * 4 + 3];
+  }
+  for (int c = 0; c < 3; ++c) {
+    st.lin[1][c] = se3->out[1][c], st.w[c] = se3->out[1][3 + c];
+    st.lin[2][c] = se3->out[2][c], st.wd[c] = se3->out[2][3 + c];
+    st.lin[3][c] = se3->out[3][c], st.wdd[c] = se3->out[3][3 + c];
+  }
+  if (!jacobians) return;
+  double blocks[4][kMaxOrder * 36];
+  double* out[4] = {blocks[0], blocks[1], blocks[2], blocks[3]};
+  const bool want[4] = {true, true, true, false};
+  const int R = std::min(top, in.residual == kAccelerometer ? 2 : (in.residual == kGyroscope ? 1 : 0));
+  lie_jacobian_query<SE3<double>, double>(k, R, want, X0, d, in.K + s * 36, w, *se3, out);
+  auto row = [&](int r, int a, double* dst) {
+    for (int j = 0; j < k; ++j)
+      for (int c = 0; c < 6; ++c) dst[j * 6 + c] = blocks[r][(j * 6 + a) * 6 + c];
+  };
+  for (int a = 0; a < 6; ++a) row(0, a, st.value_block[a]);
+  for (int a = 0; a < 3; ++a) {
+    std::copy(st.value_block[3 + a], st.value_block[3 + a] + kD, st.JR[a]);
+    // position: ∂p/∂ε = [I, −p^] (a left step moves p by ε_v + ε_ω × p)
+    double Hp[9];
+    hat(st.p, Hp);
+    for (int col = 0; col < kD; ++col) {
+      double v = st.value_block[a][col];
+      for (int b = 0; b < 3; ++b) v -= Hp[a * 3 + b] * st.value_block[3 + b][col];
+      st.Jp[a][col] = v;
+    }
+    if (R >= 1) row(1, a, st.Jv[a]), row(1, 3 + a, st.Jw[a]);
+    if (R >= 2) row(2, a, st.Jvd[a]), row(2, 3 + a, st.Jwd[a]);
+  }
+}
+
+// The sensor matrix A = T Qᵀ (identity when neither is used), and x = Qᵀ v.
+struct Sensor {
+  double A[9], Qt[9], T[9];
+  bool rotation, intrinsics;
+};
+
+Sensor sensor_of(const Inputs& in) {
+  Sensor out{};
+  out.rotation = in.slot[kRotation] != -2;
+  out.intrinsics = in.slot[kIntrinsics] != -2;
+  const double* p = in.params;
+  for (int i = 0; i < 9; ++i) out.Qt[i] = out.T[i] = out.A[i] = (i % 4 == 0) ? 1.0 : 0.0;
+  if (out.rotation) transpose3(p + 9, out.Qt);
+  if (out.intrinsics) {
+    const double* e = p + 18;
+    const double T[9] = {e[0], 0, 0, e[1], e[2], 0, e[3], e[4], e[5]};
+    std::copy(T, T + 9, out.T);
+  }
+  matmul3(out.T, out.Qt, out.A);
+  return out;
+}
+
+// Per residual: r (m), its Jacobian rows over the window (m × k·D) and per role the Jacobian in
+// the role's differential coordinates (m × ambient).
+struct Linear {
+  double r[6], J[6][kMaxCols], P[kRoles][6][6];
+};
+
+inline void apply3(const double* A, const double* v, double* out) { matvec3<double, 3>(A, v, out); }
+
+// A applied to 3 Jacobian rows (3 × n) in place.
+inline void left3(const double* A, double (*rows)[kMaxCols], int n) {
+  for (int c = 0; c < n; ++c) {
+    const double x[3] = {rows[0][c], rows[1][c], rows[2][c]};
+    double y[3];
+    apply3(A, x, y);
+    for (int a = 0; a < 3; ++a) rows[a][c] = y[a];
+  }
+}
+
+// out (3 × n) += M (3 × 3) · rows (3 × n).
+inline void add_product(const double* M, const double (*rows)[kMaxCols], double (*out)[kMaxCols], int n) {
+  for (int c = 0; c < n; ++c)
+    for (int a = 0; a < 3; ++a) out[a][c] += M[a * 3] * rows[0][c] + M[a * 3 + 1] * rows[1][c] + M[a * 3 + 2] * rows[2][c];
+}
+
+// ∂r/∂(bias, rotation, intrinsics) of a sensor reading at the body quantity v (3).
+void sensor_jacobians(const Inputs& in, const Sensor& S, const double* v, Linear& L) {
+  if (in.slot[kBias] >= 0)
+    for (int a = 0; a < 3; ++a)
+      for (int b = 0; b < 3; ++b) L.P[kBias][a][b] = a == b ? 1.0 : 0.0;
+  double x[3];
+  apply3(S.Qt, v, x);
+  if (in.slot[kRotation] >= 0) {  // T Qᵀ v^
+    double H[9], M[9];
+    hat(v, H);
+    matmul3(S.Qt, H, M);
+    matmul3(S.T, M, M);
+    for (int a = 0; a < 3; ++a)
+      for (int b = 0; b < 3; ++b) L.P[kRotation][a][b] = M[a * 3 + b];
+  }
+  if (in.slot[kIntrinsics] >= 0) {  // ∂(T x)/∂ entries: entry (i, j) contributes x_j to row i
+    static constexpr int rows[6] = {0, 1, 1, 2, 2, 2}, cols[6] = {0, 0, 1, 0, 1, 2};
+    for (int a = 0; a < 3; ++a)
+      for (int e = 0; e < 6; ++e) L.P[kIntrinsics][a][e] = rows[e] == a ? x[cols[e]] : 0.0;
+  }
+}
+
+// Residual and (with jacobians) its Jacobians at one measurement.
+void linearize_one(const Inputs& in, int64_t i, const RigidState& st, bool jacobians, Linear& L) {
+  const int kD = static_cast<int>(in.k) * 6;
+  const double* meas = in.measured;
+  const bool time_free = in.slot[kTime] >= 0;
+  double rate[6] = {0, 0, 0, 0, 0, 0};
+  if (jacobians)
+    for (int a = 0; a < static_cast<int>(in.m); ++a) std::fill(L.J[a], L.J[a] + kD, 0.0);
+  switch (in.residual) {
+    case kOrientation:
+    case kPose: {
+      const bool pose = in.residual == kPose;
+      if (pose && in.kind == kRigidSE3) {
+        // r = Log(T T̃⁻¹), ∂r/∂δ = J_l⁻¹(r) J0, dr/dt = J_l⁻¹(r) Adj_T ξ.
+        const double* Tm = meas + i * 16;
+        double Tv[12], Tinv[12], E[12];
+        for (int a = 0; a < 3; ++a) {
+          for (int c = 0; c < 3; ++c) Tv[a * 4 + c] = st.R[a * 3 + c];
+          Tv[a * 4 + 3] = st.p[a];
+        }
+        double Tm12[12];
+        for (int a = 0; a < 12; ++a) Tm12[a] = Tm[a];
+        SE3<double>::inverse(Tm12, Tinv);
+        SE3<double>::compose(Tv, Tinv, E);
+        SE3<double>::log(E, L.r);
+        if (!jacobians) return;
+        // Rows of J_l⁻¹(r) = J_r(−r)⁻¹: row c is J_r(−r)⁻ᵀ e_c.
+        double Jinv[6][6], neg[6];
+        for (int a = 0; a < 6; ++a) neg[a] = -L.r[a];
+        for (int c = 0; c < 6; ++c) {
+          double e[6] = {0, 0, 0, 0, 0, 0};
+          e[c] = 1.0;
+          right_jacobian_inverse_transpose_apply<SE3<double>, double>(neg, e, Jinv[c]);
+        }
+        for (int a = 0; a < 6; ++a)
+          for (int col = 0; col < kD; ++col) {
+            double v = 0;
+            for (int b = 0; b < 6; ++b) v += Jinv[a][b] * st.value_block[b][col];
+            L.J[a][col] = v;
+          }
+        if (time_free) {
+          double Rw[3], Rv[3], pRw[3], left[6];
+          apply3(st.R, st.w, Rw);
+          apply3(st.R, st.lin[1], Rv);
+          cross3(st.p, Rw, pRw);
+          for (int a = 0; a < 3; ++a) left[a] = Rv[a] + pRw[a], left[3 + a] = Rw[a];
+          for (int a = 0; a < 6; ++a) {
+            rate[a] = 0;
+            for (int b = 0; b < 6; ++b) rate[a] += Jinv[a][b] * left[b];
+          }
+        }
+        break;
+      }
+      // Orientation (both kinds) and the SO(3)×R³ pose [p − p̃, Log(R R̃ᵀ)].
+      const int o = pose ? 3 : 0;  // where the rotation rows start
+      const double* Rm = pose ? nullptr : meas + i * 9;
+      double Rmt[9], E[9];
+      if (pose) {
+        const double* Tm = meas + i * 16;
+        for (int a = 0; a < 3; ++a)
+          for (int c = 0; c < 3; ++c) Rmt[c * 3 + a] = Tm[a * 4 + c];
+        for (int a = 0; a < 3; ++a) L.r[a] = st.p[a] - Tm[a * 4 + 3];
+      } else {
+        transpose3(Rm, Rmt);
+      }
+      matmul3(st.R, Rmt, E);
+      so3_log<double, 3>(E, L.r + o);
+      if (!jacobians) return;
+      double Ji[9];
+      so3_left_jacobian_inv(L.r + o, Ji);
+      add_product(Ji, st.JR, L.J + o, kD);
+      if (pose)
+        for (int a = 0; a < 3; ++a)
+          for (int j = 0; j < static_cast<int>(in.k); ++j) L.J[a][j * 6 + a] = st.pw[0][j];
+      if (time_free) {
+        double Rw[3];
+        apply3(st.R, st.w, Rw);
+        apply3(Ji, Rw, rate + o);
+        if (pose)
+          for (int a = 0; a < 3; ++a) rate[a] = st.lin[1][a];
+      }
+      break;
+    }
+    case kPosition: {
+      const double* pm = meas + i * 3;
+      for (int a = 0; a < 3; ++a) L.r[a] = st.p[a] - pm[a];
+      if (!jacobians) return;
+      if (in.kind == kSO3xR3) {
+        for (int a = 0; a < 3; ++a)
+          for (int j = 0; j < static_cast<int>(in.k); ++j) L.J[a][j * 6 + a] = st.pw[0][j];
+        if (time_free)
+          for (int a = 0; a < 3; ++a) rate[a] = st.lin[1][a];
+      } else {
+        for (int a = 0; a < 3; ++a) std::copy(st.Jp[a], st.Jp[a] + kD, L.J[a]);
+        if (time_free) apply3(st.R, st.lin[1], rate);
+      }
+      break;
+    }
+    case kGyroscope: {
+      const Sensor S = sensor_of(in);
+      const double* gm = meas + i * 3;
+      double sw[3];
+      apply3(S.A, st.w, sw);
+      for (int a = 0; a < 3; ++a) L.r[a] = sw[a] - gm[a] + (in.slot[kBias] != -2 ? in.params[a] : 0.0);
+      if (!jacobians) return;
+      add_product(S.A, st.Jw, L.J, kD);
+      sensor_jacobians(in, S, st.w, L);
+      if (time_free) apply3(S.A, st.wd, rate);
+      break;
+    }
+    case kAccelerometer: {
+      const Sensor S = sensor_of(in);
+      const double* g = in.params + 3;
+      const bool lever = in.slot[kLever] != -2;
+      const double* l = in.params + 6;
+      double Rt[9], alin[3], bg[3], f[3];
+      transpose3(st.R, Rt);
+      if (in.kind == kSO3xR3) {
+        apply3(Rt, st.lin[2], alin);  // Rᵀ p̈
+      } else {
+        cross3(st.w, st.lin[1], alin);  // ω × v + v̇
+        for (int a = 0; a < 3; ++a) alin[a] += st.lin[2][a];
+      }
+      apply3(Rt, g, bg);
+      for (int a = 0; a < 3; ++a) f[a] = alin[a] + bg[a];
+      double wl[3] = {0, 0, 0}, wwl[3] = {0, 0, 0}, wdl[3] = {0, 0, 0};
+      if (lever) {
+        cross3(st.w, l, wl);
+        cross3(st.w, wl, wwl);
+        cross3(st.wd, l, wdl);
+        for (int a = 0; a < 3; ++a) f[a] += wdl[a] + wwl[a];
+      }
+      double sf[3];
+      apply3(S.A, f, sf);
+      const double* am = meas + i * 3;
+      for (int a = 0; a < 3; ++a) L.r[a] = sf[a] - am[a] + (in.slot[kBias] != -2 ? in.params[a] : 0.0);
+      if (!jacobians) return;
+      // ∂f/∂δ = ∂a_lin/∂δ + Rᵀ g^ J_R − r^ ∂ω̇/∂δ + (ω rᵀ + (ω·r) I − 2 r ωᵀ) ∂ω/∂δ
+      double J3[3][kMaxCols];
+      for (int a = 0; a < 3; ++a) std::fill(J3[a], J3[a] + kD, 0.0);
+      double Hg[9], M[9];
+      hat(g, Hg);
+      matmul3(Rt, Hg, M);
+      add_product(M, st.JR, J3, kD);
+      if (in.kind == kSO3xR3) {
+        // Rᵀ J2_p + Rᵀ p̈^ J0_R
+        for (int j = 0; j < static_cast<int>(in.k); ++j)
+          for (int a = 0; a < 3; ++a)
+            for (int c = 0; c < 3; ++c) J3[a][j * 6 + c] += Rt[a * 3 + c] * st.pw[2][j];
+        double Hp[9];
+        hat(st.lin[2], Hp);
+        matmul3(Rt, Hp, M);
+        add_product(M, st.JR, J3, kD);
+      } else {
+        // ω^ J1_v − v^ J1_ω + J2_v
+        double Hw[9], Hv[9];
+        hat(st.w, Hw);
+        hat(st.lin[1], Hv);
+        add_product(Hw, st.Jv, J3, kD);
+        for (int a = 0; a < 9; ++a) Hv[a] = -Hv[a];
+        add_product(Hv, st.Jw, J3, kD);
+        for (int a = 0; a < 3; ++a)
+          for (int c = 0; c < kD; ++c) J3[a][c] += st.Jvd[a][c];
+      }
+      if (lever) {
+        double Hl[9], dw[9];
+        hat(l, Hl);
+        for (int a = 0; a < 9; ++a) Hl[a] = -Hl[a];
+        add_product(Hl, st.Jwd, J3, kD);
+        const double wl_dot = dot3(st.w, l);
+        for (int a = 0; a < 3; ++a)
+          for (int b = 0; b < 3; ++b) dw[a * 3 + b] = st.w[a] * l[b] + (a == b ? wl_dot : 0.0) - 2.0 * l[a] * st.w[b];
+        add_product(dw, st.Jw, J3, kD);
+      }
+      add_product(S.A, J3, L.J, kD);
+      sensor_jacobians(in, S, f, L);
+      if (in.slot[kGravity] >= 0) {  // A Rᵀ
+        matmul3(S.A, Rt, M);
+        for (int a = 0; a < 3; ++a)
+          for (int b = 0; b < 3; ++b) L.P[kGravity][a][b] = M[a * 3 + b];
+      }
+      if (in.slot[kLever] >= 0) {  // A (ω̇^ + ω^ ω^)
+        double Hw[9], Hwd[9], H2[9];
+        hat(st.w, Hw);
+        hat(st.wd, Hwd);
+        matmul3(Hw, Hw, H2);
+        for (int a = 0; a < 9; ++a) H2[a] += Hwd[a];
+        matmul3(S.A, H2, M);
+        for (int a = 0; a < 3; ++a)
+          for (int b = 0; b < 3; ++b) L.P[kLever][a][b] = M[a * 3 + b];
+      }
+      if (time_free) {
+        // d a_lin/dt − ω × (Rᵀ g) + ω̈ × r + ω̇ × (ω × r) + ω × (ω̇ × r)
+        double da[3], t1[3], t2[3];
+        if (in.kind == kSO3xR3) {  // −ω × (Rᵀ p̈) + Rᵀ p⃛
+          double Rj[3];
+          cross3(st.w, alin, t1);
+          apply3(Rt, st.lin[3], Rj);
+          for (int a = 0; a < 3; ++a) da[a] = Rj[a] - t1[a];
+        } else {  // ω̇ × v + ω × v̇ + v̈
+          cross3(st.wd, st.lin[1], t1);
+          cross3(st.w, st.lin[2], t2);
+          for (int a = 0; a < 3; ++a) da[a] = t1[a] + t2[a] + st.lin[3][a];
+        }
+        cross3(st.w, bg, t1);
+        for (int a = 0; a < 3; ++a) da[a] -= t1[a];
+        if (lever) {
+          double a1[3], a2[3], a3[3];
+          cross3(st.wdd, l, a1);
+          cross3(st.wd, wl, a2);
+          cross3(st.w, wdl, a3);
+          for (int a = 0; a < 3; ++a) da[a] += a1[a] + a2[a] + a3[a];
+        }
+        apply3(S.A, da, rate);
+      }
+      break;
+    }
+    default: break;
+  }
+  if (time_free)
+    for (int a = 0; a < static_cast<int>(in.m); ++a) L.P[kTime][a][0] = rate[a];
+}
+
+double robust_rho(int64_t loss, double c, double s) {
+  switch (loss) {
+    case 1: return s <= c * c ? s : 2 * c * std::sqrt(s) - c * c;
+    case 2: return c * c * std::log1p(s / (c * c));
+    default: return s;
+  }
+}
+
+double robust_weight(int64_t loss, double c, double s) {
+  switch (loss) {
+    case 1: return std::min(1.0, c / std::sqrt(std::max(s, c * c)));
+    case 2: return 1.0 / (1.0 + s / (c * c));
+    default: return 1.0;
+  }
+}
+
+// The local columns a residual can touch (the others are structurally zero): an SO(3)×R³ gyroscope
+// or orientation only the rotation tangents, a position only the translation ones.
+std::vector<int64_t> active_columns(const Inputs& in) {
+  std::vector<int64_t> cols;
+  for (int64_t j = 0; j < in.k; ++j)
+    for (int64_t c = 0; c < 6; ++c) {
+      bool used = true;
+      if (in.kind == kSO3xR3) {
+        if (in.residual == kGyroscope || in.residual == kOrientation) used = c >= 3;
+        if (in.residual == kPosition) used = c < 3;
+      }
+      if (used) cols.push_back(j * 6 + c);
+    }
+  return cols;
+}
+
+double rigid_residual_add(Tensor band, Tensor B, Tensor C, Tensor g_knots, Tensor g_extra, int64_t kind, int64_t residual,
+                          const Tensor& knots, const Tensor& differences, const Tensor& pullback, const Tensor& points,
+                          const Tensor& coefficients, const Tensor& point_coefficients, const Tensor& start, const Tensor& u,
+                          const Tensor& measured, const Tensor& W, const Tensor& params, const Tensor& slots, const Tensor& maps,
+                          int64_t loss, double loss_scale, bool linearize) {
+  TORCH_CHECK(kind == kSO3xR3 || kind == kRigidSE3, kOp, "kind must be 0 (so3xr3) or 1 (se3), got ", kind);
+  TORCH_CHECK(residual >= kOrientation && residual <= kAccelerometer, kOp, "residual must be 0 … 4, got ", residual);
+  TORCH_CHECK(loss >= 0 && loss <= 2, kOp, "loss must be 0 (none), 1 (Huber) or 2 (Cauchy), got ", loss);
+  TORCH_CHECK(loss == 0 || (std::isfinite(loss_scale) && loss_scale > 0), kOp, "loss_scale must be positive, got ", loss_scale);
+  const auto f64 = at::kDouble;
+  const bool se3 = kind == kRigidSE3;
+  const int64_t Dg = se3 ? 6 : 3, n_mat = se3 ? 4 : 3;
+  check_tensor(knots, f64, 3, "knots");
+  const int64_t N = knots.size(0);
+  TORCH_CHECK(knots.size(1) == n_mat && knots.size(2) == n_mat, kOp, "knots must be (N, ", n_mat, ", ", n_mat, "), got ", knots.sizes());
+  check_tensor(differences, f64, 2, "differences");
+  check_tensor(pullback, f64, 3, "pullback");
+  TORCH_CHECK(N >= 2 && differences.size(0) == N - 1 && differences.size(1) == Dg, kOp, "differences must be (N − 1, ", Dg,
+              ") with N = ", N, " ≥ 2, got ", differences.sizes());
+  TORCH_CHECK(pullback.size(0) == N - 1 && pullback.size(1) == Dg && pullback.size(2) == Dg, kOp, "pullback must be (N − 1, ", Dg, ", ",
+              Dg, "), got ", pullback.sizes());
+  check_tensor(coefficients, f64, 3, "coefficients");
+  const int64_t k = coefficients.size(2);
+  TORCH_CHECK(k >= 2 && k <= kMaxOrder && coefficients.size(1) == k && N >= k, kOp, "coefficients must be (rows, k, k) with 2 ≤ k ≤ ",
+              kMaxOrder, " and k ≤ N = ", N, ", got ", coefficients.sizes());
+  if (!se3) {
+    check_tensor(points, f64, 2, "points");
+    TORCH_CHECK(points.size(0) == N && points.size(1) == 3, kOp, "points must be (N, 3) = (", N, ", 3), got ", points.sizes());
+    check_tensor(point_coefficients, f64, 3, "point_coefficients");
+    TORCH_CHECK(point_coefficients.size(1) == k && point_coefficients.size(2) == k, kOp, "point_coefficients must be (rows, ", k, ", ",
+                k, "), got ", point_coefficients.sizes());
+  }
+  check_tensor(start, at::kLong, 1, "start");
+  check_tensor(u, f64, 1, "u");
+  const int64_t M = start.size(0);
+  TORCH_CHECK(u.size(0) == M, kOp, "u must be (M,) = (", M, ",), got ", u.sizes());
+  const int64_t m = (residual == kPose) ? 6 : 3;
+  check_tensor(measured, f64, -1, "measured");
+  {
+    std::vector<int64_t> want;
+    if (residual == kOrientation) want = {M, 3, 3};
+    else if (residual == kPose) want = {M, 4, 4};
+    else want = {M, 3};
+    TORCH_CHECK(measured.sizes().vec() == want, kOp, "measured must be ", c10::IntArrayRef(want), ", got ", measured.sizes());
+  }
+  check_tensor(W, f64, 3, "W");
+  TORCH_CHECK((W.size(0) == 1 || W.size(0) == M) && W.size(1) == m && W.size(2) == m, kOp, "W must be (1 or M, ", m, ", ", m, "), got ",
+              W.sizes());
+  check_tensor(params, f64, 1, "params");
+  TORCH_CHECK(params.size(0) == 24, kOp, "params must be (24,), got ", params.sizes());
+  check_tensor(slots, at::kLong, 2, "slots");
+  TORCH_CHECK(slots.size(0) == kRoles && slots.size(1) == 2, kOp, "slots must be (6, 2), got ", slots.sizes());
+  check_tensor(maps, f64, 3, "maps");
+  TORCH_CHECK(maps.size(0) == kRoles && maps.size(1) == 6 && maps.size(2) == 6, kOp, "maps must be (6, 6, 6), got ", maps.sizes());
+  const int64_t D = 6, kD = checked_mul(k, D, "k·D");
+  const int64_t n = checked_mul(N, D, "N·D");
+  if (linearize) {
+    check_tensor(band, f64, -1, "band");
+    check_tensor(B, f64, -1, "B");
+    check_tensor(C, f64, -1, "C");
+    check_tensor(g_knots, f64, -1, "g_knots");
+    check_tensor(g_extra, f64, -1, "g_extra");
+    TORCH_CHECK(band.dim() == 2 && band.size(0) == kD && band.size(1) == n, kOp, "band must be (k·D, N·D) = (", kD, ", ", n, "), got ",
+                band.sizes());
+    TORCH_CHECK(C.dim() == 2 && C.size(0) == C.size(1), kOp, "C must be (E, E), got ", C.sizes());
+    const int64_t E = C.size(0);
+    TORCH_CHECK(B.dim() == 2 && B.size(0) == n && B.size(1) == E && g_knots.dim() == 1 && g_knots.size(0) == n && g_extra.dim() == 1 &&
+                    g_extra.size(0) == E,
+                kOp, "B (N·D, E), g_knots (N·D,), g_extra (E,) must match N·D = ", n, " and E = ", E, ", got B ", B.sizes(), ", g_knots ",
+                g_knots.sizes(), ", g_extra ", g_extra.sizes());
+  }
+  const int64_t E = linearize ? C.size(0) : 0;
+  Inputs in{};
+  in.kind = kind, in.residual = residual, in.k = k, in.N = N, in.M = M, in.m = m, in.D = D;
+  const int64_t* sl = slots.data_ptr<int64_t>();
+  const int R = derivatives_of(residual);
+  for (int r = 0; r < kRoles; ++r) {
+    in.slot[r] = sl[2 * r], in.tdim[r] = sl[2 * r + 1];
+    TORCH_CHECK(in.slot[r] >= -2, kOp, "slots[", r, "] column must be ≥ −2, got ", in.slot[r]);
+    if (in.slot[r] >= 0 && linearize)
+      TORCH_CHECK(in.tdim[r] >= 1 && in.tdim[r] <= 6 && in.slot[r] <= E - in.tdim[r], kOp, "slots[", r, "] = (", in.slot[r], ", ",
+                  in.tdim[r], ") must lie inside the E = ", E, " extra columns");
+  }
+  const bool time_free = in.slot[kTime] >= 0 && linearize;
+  const int top = R + (time_free ? 1 : 0);
+  TORCH_CHECK(coefficients.size(0) >= top + 1, kOp, "coefficients must have ", top + 1, " rows, got ", coefficients.size(0));
+  if (!se3)
+    TORCH_CHECK(point_coefficients.size(0) >= top + 1, kOp, "point_coefficients must have ", top + 1, " rows, got ",
+                point_coefficients.size(0));
+  const int64_t* s = start.data_ptr<int64_t>();
+  for (int64_t i = 0; i < M; ++i)
+    TORCH_CHECK(s[i] >= 0 && s[i] <= N - k, kOp, "measurement ", i, " starts at knot ", s[i], ", outside 0 … ", N - k);
+  in.X = knots.data_ptr<double>(), in.d = differences.data_ptr<double>(), in.K = pullback.data_ptr<double>();
+  in.P = se3 ? nullptr : points.data_ptr<double>();
+  in.coef = coefficients.data_ptr<double>(), in.pcoef = se3 ? nullptr : point_coefficients.data_ptr<double>();
+  in.u = u.data_ptr<double>(), in.measured = measured.data_ptr<double>(), in.W = W.data_ptr<double>();
+  in.params = params.data_ptr<double>(), in.maps = maps.data_ptr<double>(), in.s = s;
+  in.shared_W = W.size(0) == 1, in.loss = loss, in.loss_scale = loss_scale;
+  if (!linearize) in.slot[kTime] = std::min<int64_t>(in.slot[kTime], -1);
+
+  const int64_t participants = participants_for(M / kResidualsPerParticipant + 1);
+  std::vector<double> costs(participants, 0.0);
+  struct Scratch {
+    LieState<SE3<double>, double> se3;
+    LieState<SO3<double>, double> so3;
+    RigidState st;
+    Linear lin;
+  };
+  std::vector<Scratch> scratch(participants);
+  // The weighted squared norm s = rᵀ W r of a residual, with the weight of measurement i.
+  auto squared = [&](int64_t i, const double* r) {
+    const double* Wi = in.W + (in.shared_W ? 0 : i * m * m);
+    double v = 0;
+    for (int64_t a = 0; a < m; ++a)
+      for (int64_t b = 0; b < m; ++b) v += r[a] * Wi[a * m + b] * r[b];
+    return v;
+  };
+  if (!linearize) {
+    run_blocks_static(participants, [&](int64_t, int64_t p) {
+      Scratch& w = scratch[p];
+      for (int64_t i = p * M / participants, hi = (p + 1) * M / participants; i < hi; ++i) {
+        evaluate(in, i, R, false, &w.se3, &w.so3, w.st);
+        linearize_one(in, i, w.st, false, w.lin);
+        costs[p] += 0.5 * robust_rho(loss, loss_scale, squared(i, w.lin.r));
+      }
+    });
+  } else {
+    // The extra columns this block touches: every free role's tangent columns.
+    std::vector<int64_t> extras;
+    std::vector<int> role_of, index_in_role;
+    for (int r = 0; r < kRoles; ++r) {
+      if (in.slot[r] < 0) continue;
+      const bool used = r == kTime || r == kBias || r == kRotation || r == kIntrinsics
+                            ? (r == kTime || residual == kGyroscope || residual == kAccelerometer)
+                            : residual == kAccelerometer;
+      if (!used) continue;
+      for (int64_t t = 0; t < in.tdim[r]; ++t) extras.push_back(in.slot[r] + t), role_of.push_back(r), index_in_role.push_back(static_cast<int>(t));
+    }
+    const std::vector<int64_t> cols = active_columns(in);
+    const NormalOutputs out{band.data_ptr<double>(), B.data_ptr<double>(), C.data_ptr<double>(), g_knots.data_ptr<double>(),
+                            g_extra.data_ptr<double>(), n, E};
+    const int64_t nc = static_cast<int64_t>(cols.size()), ne = static_cast<int64_t>(extras.size());
+    accumulate_normal_any(out, s, M, k, D, m, cols, extras, participants,
+                          [&](int64_t p, int64_t i, double* Lr, double* Je, double* r, double* Wi) {
+                            Scratch& w = scratch[p];
+                            evaluate(in, i, top, true, &w.se3, &w.so3, w.st);
+                            linearize_one(in, i, w.st, true, w.lin);
+                            const Linear& L = w.lin;
+                            std::copy(L.r, L.r + m, r);
+                            const double sq = squared(i, L.r);
+                            costs[p] += 0.5 * robust_rho(loss, loss_scale, sq);
+                            const double weight = robust_weight(loss, loss_scale, sq);
+                            const double* Wsrc = in.W + (in.shared_W ? 0 : i * m * m);
+                            for (int64_t a = 0; a < m * m; ++a) Wi[a] = weight * Wsrc[a];
+                            for (int64_t c = 0; c < m; ++c)
+                              for (int64_t a = 0; a < nc; ++a) Lr[c * nc + a] = L.J[c][cols[a]];
+                            for (int64_t e = 0; e < ne; ++e) {
+                              const int role = role_of[e], t = index_in_role[e];
+                              const double* map = in.maps + role * 36;  // (ambient 6 × tangent 6)
+                              for (int64_t c = 0; c < m; ++c) {
+                                double v = 0;
+                                for (int a = 0; a < kAmbient[role]; ++a) v += L.P[role][c][a] * map[a * 6 + t];
+                                Je[c * ne + e] = v;
+                              }
+                            }
+                          });
+  }
+  double cost = 0;
+  for (double c : costs) cost += c;
+  return cost;
+}
+
+}  // namespace
+
+TORCH_LIBRARY_FRAGMENT(torchspline, m) {
+  m.def(
+      "rigid_residual_add(Tensor(a!) band, Tensor(b!) B, Tensor(c!) C, Tensor(d!) g_knots, Tensor(e!) g_extra, int kind, "
+      "int residual, Tensor knots, Tensor differences, Tensor pullback, Tensor points, Tensor coefficients, "
+      "Tensor point_coefficients, Tensor start, Tensor u, Tensor measured, Tensor W, Tensor params, Tensor slots, Tensor maps, "
+      "int loss, float loss_scale, bool linearize) -> float");
+}
+
+TORCH_LIBRARY_IMPL(torchspline, CPU, m) { m.impl("rigid_residual_add", &rigid_residual_add); }
+
+}  // namespace native
+}  // namespace torchspline
