@@ -165,6 +165,99 @@ def test_suggest_dt_by_spectrum_follows_the_bandwidth():
         fitting.suggest_dt(t, y, "rd", method="magic")
 
 
+def test_spline_error_fraction_is_what_a_least_squares_fit_misses():
+    """The closed-form error kernel against real fits of a sinusoid (interior samples, away from the ends)."""
+    t = torch.linspace(0, 20, 8001, dtype=torch.float64)
+    for order, nu in ((3, 0.25), (4, 0.35), (5, 0.45)):
+        y = torch.sin(2 * torch.pi * nu / 0.1 * t + 0.3)[:, None]
+        spline = fitting.fit(t, y, "rd", order=order, dt=0.1).spline
+        with torch.no_grad():
+            missed = (spline.evaluate(t[1000:-1000], 0).value - y[1000:-1000]).square().mean() / 0.5
+        assert float(missed) == pytest.approx(float(fitting.spline_error_fraction(order, nu)), rel=0.02)
+    assert fitting.spline_error_fraction(5, 0.3) < fitting.spline_error_fraction(3, 0.3)  # higher order, sharper
+
+
+def _imu_signal(f_max, seconds=30.0, rate=200.0, noise=0.01, seed=0):
+    """Times (M,) and (M, 3) sums of unit sinusoids at 1, 2, …, f_max Hz (random phases) plus white noise."""
+    g = torch.Generator().manual_seed(seed)
+    t = torch.arange(0, seconds, 1 / rate, dtype=torch.float64)
+    x = torch.zeros(len(t), 3, dtype=torch.float64)
+    for f in range(1, f_max + 1):
+        x += torch.sin(2 * torch.pi * f * t[:, None] + 6.3 * torch.rand(3, generator=g, dtype=torch.float64))
+    return t, x + noise * torch.randn(x.shape, generator=g, dtype=torch.float64)
+
+
+def test_suggest_imu_dt_follows_the_bandwidth():
+    t, slow = _imu_signal(3)
+    _, fast = _imu_signal(8, seed=1)
+    a = fitting.suggest_imu_dt(t, slow, max_dt=1.0)  # 3 Hz needs about 0.12 s, beyond the default 0.1 s
+    b = fitting.suggest_imu_dt(t, fast)
+    assert a.method == "imu" and 2.8 < a.cutoff_hz < 3.3 and 7.6 < b.cutoff_hz < 8.5
+    assert b.dt < a.dt
+    # dt = nu / f_c with nu where the order-4 rate spline (k = 5) misses the tolerance of a sinusoid's power.
+    assert fitting.spline_error_fraction(4, a.dt * a.cutoff_hz) == pytest.approx(fitting.IMU_DT_TOLERANCE, rel=1e-3)
+    assert "gyroscope 3" in a.reason and f"dt = {a.dt:.4g} s" in a.reason and "clamped" not in a.reason
+    assert fitting.suggest_imu_dt(t, slow).dt == fitting.IMU_MAX_DT
+    # The accelerometer (an order k − 2 spline) with the wider band sets dt, and says so.
+    both = fitting.suggest_imu_dt(t, slow, fast)
+    assert both.dt == pytest.approx(both.sensors["accelerometer"]["dt"]) and "from the accelerometer" in both.reason
+    assert both.dt < b.dt  # the same bandwidth needs finer knots in the second derivative
+    # A higher order follows the same band with coarser knots; the clamps hold and are reported.
+    assert fitting.suggest_imu_dt(t, fast, order=7).dt > b.dt
+    clamped = fitting.suggest_imu_dt(t, fast, max_dt=0.01)
+    assert clamped.dt == 0.01 and "clamped" in clamped.reason
+    assert fitting.suggest_imu_dt(t, fast, min_dt=0.2, max_dt=0.3).dt == 0.2
+
+
+def test_suggest_imu_dt_with_gaps_jitter_and_no_motion():
+    t, x = _imu_signal(5)
+    reference = fitting.suggest_imu_dt(t, x)
+    keep = (t < 9.0) | (t > 14.0)  # a 5 s dropout
+    assert fitting.suggest_imu_dt(t[keep], x[keep]).cutoff_hz == pytest.approx(reference.cutoff_hz, rel=0.05)
+    jitter = t + 0.0005 * torch.rand(len(t), generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    assert fitting.suggest_imu_dt(jitter, x).cutoff_hz == pytest.approx(reference.cutoff_hz, rel=0.05)
+    # White noise alone and a sensor at rest (a bias, gravity) do not move: the coarsest spacing, with a reason.
+    g = torch.Generator().manual_seed(3)
+    noise = 0.01 * torch.randn(len(t), 3, generator=g, dtype=torch.float64)
+    still = fitting.suggest_imu_dt(t, noise, noise.flip(0) + torch.tensor([0.0, 0.0, 9.81], dtype=torch.float64))
+    assert still.dt == fitting.IMU_MAX_DT and still.cutoff_hz is None and "no motion" in still.reason
+    assert not still.sensors["gyroscope"]["moving"] and not still.sensors["accelerometer"]["moving"]
+    assert fitting.suggest_imu_dt(t, torch.zeros_like(x), max_dt=0.05).dt == 0.05
+    # Only the moving sensor counts.
+    one = fitting.suggest_imu_dt(t, x, noise)
+    assert one.dt == pytest.approx(reference.dt) and "accelerometer not moving" in one.reason
+
+
+def test_suggest_imu_dt_rejects_bad_input():
+    t, x = _imu_signal(3, seconds=2.0)
+    cases = [
+        ((t[:40], x[:40]), {}, ValueError, "at least 64 samples"),
+        ((t.flip(0), x), {}, ValueError, "strictly increasing"),
+        ((t + (torch.arange(len(t)) // 50).double(), x), {}, ValueError, "without gaps"),  # a 1 s gap every 50 samples
+        (
+            (torch.tensor([0.006, 0.006, 0.004], dtype=torch.float64).repeat(len(t) // 3 + 1)[: len(t)].cumsum(0), x),
+            {},
+            ValueError,
+            "too irregular",
+        ),
+        ((t, x[:, :2]), {}, ValueError, "gyro must have shape"),
+        ((t, x, x[:-1]), {}, ValueError, "accel must have shape"),
+        ((t, x.numpy()), {}, TypeError, "gyro must be a torch.Tensor"),
+        ((t, x, x), {"order": 2}, ValueError, "order must be ≥ 3"),
+        ((t, x), {"energy": 1.5}, ValueError, "energy must be in"),
+        ((t, x), {"tolerance": "small"}, TypeError, "tolerance must be a number"),
+        ((t, x), {"max_dt": -1.0}, ValueError, "max_dt must be"),
+        ((t, x), {"min_dt": 0.5, "max_dt": 0.1}, ValueError, "must not exceed max_dt"),
+    ]
+    for args, kwargs, error, message in cases:
+        with pytest.raises(error, match=message):
+            fitting.suggest_imu_dt(*args, **kwargs)
+    bad = x.clone()
+    bad[5, 1] = float("nan")
+    with pytest.raises(ValueError, match="non-finite"):
+        fitting.suggest_imu_dt(t, bad)
+
+
 def test_resampled_motion_capture_matches_the_gyroscope():
     """Real data: angular velocity from a fit of 5 s of BROAD mocap poses against the IMU's gyroscope
     (an independent sensor; its stamps are 3.8 ms late, see train/RESULTS.md)."""

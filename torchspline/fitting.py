@@ -251,9 +251,14 @@ def _fit_lie(times, values, w, kind, order, dt, t0, num_knots, smoothness, smoot
 class DtSuggestion:
     """A suggested knot spacing and the evidence for it.
 
-    dt: the suggestion (s). method: ``"spectrum"`` or ``"validation"``.
+    dt: the suggestion (s). method: ``"spectrum"``, ``"validation"`` or ``"imu"``.
     spectrum: cutoff_hz (the frequency below which ``energy`` of the velocity spectrum lies).
     validation: candidates (s) and their held-out RMS errors (``errors``), in the fit's units.
+    imu (:func:`suggest_imu_dt`): cutoff_hz of the sensor that sets dt (None when nothing moves),
+    and ``sensors``: per sensor (``"gyroscope"``, ``"accelerometer"``) its ``cutoff_hz``,
+    ``floor`` (noise power density, units²/Hz summed over the axes), ``signal_power`` and
+    ``noise_power`` (units²), ``moving`` and the ``dt`` it alone would need.
+    reason: one line saying how dt was chosen, for logs and summaries.
     """
 
     dt: float
@@ -261,6 +266,8 @@ class DtSuggestion:
     cutoff_hz: float | None = None
     candidates: list[float] = field(default_factory=list)
     errors: list[float] = field(default_factory=list)
+    reason: str = ""
+    sensors: dict[str, dict] = field(default_factory=dict)
 
 
 def _velocity_signal(times: Tensor, values: Tensor, kind: SplineKind) -> tuple[Tensor, Tensor]:
@@ -323,7 +330,9 @@ def suggest_dt(
         cutoff = float(freqs[np.searchsorted(cumulative, energy * cumulative[-1])])
         cutoff = max(cutoff, float(freqs[1]))
         # Never finer than 2 sample spacings: below that the fit is under-determined anyway.
-        return DtSuggestion(max(1.0 / (4.0 * cutoff), 2 * float(h.mean())), method, cutoff_hz=cutoff)
+        dt = max(1.0 / (4.0 * cutoff), 2 * float(h.mean()))
+        reason = f"velocity bandwidth {cutoff:.3g} Hz ({100 * energy:g}% of the power): dt = {dt:.4g} s"
+        return DtSuggestion(dt, method, cutoff_hz=cutoff, reason=reason)
     if method != "validation":
         raise ValueError(f"method must be 'spectrum' or 'validation', got {method!r}")
     # Validate up front: the loop below reads a ValueError from fit as "under-determined at this dt".
@@ -365,7 +374,8 @@ def suggest_dt(
     # level, where relative differences are noise) from preferring the finest grid.
     threshold = (1 + tolerance) * min(finite) + 1e-6 * max(finite)
     chosen = max(dt for dt, e in zip(candidates, errors) if e <= threshold)
-    return DtSuggestion(chosen, method, candidates=candidates, errors=errors)
+    reason = f"the largest of {len(candidates)} candidates with a held-out error within {100 * tolerance:g}% of the best: dt = {chosen:.4g} s"
+    return DtSuggestion(chosen, method, candidates=candidates, errors=errors, reason=reason)
 
 
 def _sample_rms(spline: UniformSpline, times: Tensor, values: Tensor, kind: SplineKind) -> float:
@@ -373,3 +383,208 @@ def _sample_rms(spline: UniformSpline, times: Tensor, values: Tensor, kind: Spli
     with torch.no_grad():
         e = kind.error(spline.evaluate(times, 0).value, values)
     return float(e.norm(dim=-1).square().mean().sqrt())
+
+
+# ---- choosing dt from IMU samples -------------------------------------------------------------
+IMU_DT_TOLERANCE = 0.006
+"""The default ``tolerance`` of :func:`suggest_imu_dt` (calibrated on BROAD, see there)."""
+
+IMU_MAX_DT = 0.1
+"""The default ``max_dt`` of :func:`suggest_imu_dt` (s), also its answer for a still recording."""
+
+_MIN_IMU_SAMPLES = 64
+
+
+def spline_error_fraction(order: int, nu) -> np.ndarray:
+    """The fraction of a sinusoid's power that the best (least-squares) spline of ``order`` with
+    knot spacing dt misses, at ``nu`` = frequency · dt (cycles per knot interval; any shape).
+
+    The shift-averaged error of the orthogonal projection onto the cardinal B-splines (Blu and
+    Unser, *Quantitative Fourier Analysis of Approximation Techniques*, IEEE Trans. Signal
+    Processing 1999): E(ω) = 1 − |φ̂(ω)|² / Σₙ |φ̂(ω + 2πn)|², with φ̂(ω) = sinc(ω / 2π)^order
+    and ω = 2π·nu. It rises from 0 (slow motion) to about ½ at the knot grid's Nyquist rate
+    (nu = ½), the steeper the higher the order; 40 aliases each side are exact to 1e-12.
+    """
+    nu = np.asarray(nu, dtype=np.float64)
+    shifts = nu[..., None] + np.arange(-40, 41)
+    power = np.sinc(shifts) ** (2 * order)
+    return 1.0 - power[..., 40] / power.sum(-1)
+
+
+def _nu_for(order: int, tolerance: float) -> float:
+    """The largest nu ≤ ½ with spline_error_fraction(order, nu) ≤ tolerance (bisection: the
+    fraction increases with nu on [0, ½])."""
+    low, high = 0.0, 0.5
+    if spline_error_fraction(order, high) <= tolerance:
+        return high
+    for _ in range(60):
+        mid = 0.5 * (low + high)
+        low, high = (mid, high) if spline_error_fraction(order, mid) <= tolerance else (low, mid)
+    return low
+
+
+def _uniform_runs(t: np.ndarray) -> tuple[float, list[tuple[float, int]]]:
+    """The median sample spacing h and the gap-free runs of samples as (start time, count); a gap
+    is a spacing over 1.5 h (a dropout)."""
+    h = np.diff(t)
+    spacing = float(np.median(h))
+    # Jitter is resampled away below; stamps where many intervals are much shorter than the
+    # median are not one sampling rate (merged streams, bursts), and a spectrum would be meaningless.
+    if float(np.mean(h < 0.75 * spacing)) > 0.05:
+        raise ValueError(
+            "times are too irregular for a spectrum: over 5% of the sample intervals are shorter than "
+            f"3/4 of the median spacing {spacing:.4g} s (resample the IMU samples to one rate first)"
+        )
+    breaks = np.flatnonzero(h > 1.5 * spacing) + 1
+    starts, ends = np.r_[0, breaks], np.r_[breaks, len(t)]
+    return spacing, [(int(a), int(b)) for a, b in zip(starts, ends)]
+
+
+def _welch_power(t: np.ndarray, x: np.ndarray, spacing: float, runs, segment: int) -> np.ndarray:
+    """(segment // 2 + 1,) the one-sided power spectral density of x (M, D), summed over the D
+    axes (units²/Hz): Welch's average of Hann-windowed periodograms over half-overlapping
+    segments of every gap-free run long enough, each run resampled linearly onto a uniform grid
+    of the median spacing (so that mild stamp jitter does not matter)."""
+    window = np.hanning(segment)
+    scale = 2.0 * spacing / float(np.sum(window**2))  # one-sided density; DC and Nyquist doubled too (harmless here)
+    total, count = np.zeros(segment // 2 + 1), 0
+    for a, b in runs:
+        n = int(np.floor((t[b - 1] - t[a]) / spacing + 1e-9)) + 1
+        if n < segment:
+            continue
+        grid = t[a] + spacing * np.arange(n)
+        y = np.stack([np.interp(grid, t[a:b], x[a:b, d]) for d in range(x.shape[1])], -1)
+        for s0 in range(0, n - segment + 1, segment // 2):
+            piece = y[s0 : s0 + segment]
+            spectrum = np.fft.rfft((piece - piece.mean(0)) * window[:, None], axis=0)
+            total += scale * (np.abs(spectrum) ** 2).sum(1)
+            count += 1
+    return total / count
+
+
+def suggest_imu_dt(
+    times: Tensor,
+    gyro: Tensor,
+    accel: Tensor | None = None,
+    order: int = 5,
+    *,
+    energy: float = 0.99,
+    tolerance: float = IMU_DT_TOLERANCE,
+    min_dt: float | None = None,
+    max_dt: float = IMU_MAX_DT,
+) -> DtSuggestion:
+    """Suggest the knot spacing of a spline fitted to IMU samples, from the motion's bandwidth.
+
+    times (M,) s, increasing; gyro (M, 3) rad/s; accel (M, 3) m/s² or None. Returns a
+    :class:`DtSuggestion` with method ``"imu"``: ``dt``, ``cutoff_hz`` of the sensor that sets it,
+    a ``reason`` line and the per-sensor figures in ``sensors``.
+
+    For each sensor:
+
+    1. The power spectral density, summed over the axes: Welch's average of Hann-windowed
+       periodograms of about 4 s (at least 64 samples, at most the longest gap-free run),
+       half-overlapping. Gaps (spacings over 1.5 × the median, e.g. dropouts) split the samples
+       into runs, each resampled onto a uniform grid of the median spacing; runs shorter than one
+       segment are left out. Stamps where over 5% of the intervals are shorter than ¾ of the
+       median are refused (ValueError).
+    2. The noise floor: the median density over the top 40% of the band (f ≥ 0.6 × Nyquist),
+       where a moving body has little power left; the noise power is floor × Nyquist.
+    3. The power above the floor, max(P − floor, 0). A sensor whose above-floor power is below its
+       noise power does not count as moving (white noise alone reaches about a tenth of it).
+    4. The bandwidth f_c: the frequency below which ``energy`` (99%) of the above-floor power
+       lies (linear between frequency bins).
+    5. The spacing: the residuals compare the sensor with a derivative of the spline — the
+       angular rate is (close to) an order k − 1 spline, the acceleration an order k − 2 one — so
+       dt = nu / f_c, with nu the largest frequency · spacing at which that spline misses at most
+       ``tolerance`` of a sinusoid's power (:func:`spline_error_fraction`).
+
+    dt is the smallest of the moving sensors' spacings, clamped to [``min_dt``, ``max_dt``]
+    (``min_dt`` default: 2 sample spacings, below which knots outnumber the samples that place
+    them; ``max_dt`` default 0.1 s). When no sensor moves the answer is ``max_dt``, with a reason
+    saying so.
+
+    The tolerance (0.006: for k = 5 the accelerometer's nu is 0.30, i.e. dt = 1 / (3.3 f_c)) is
+    calibrated on BROAD (285.7 Hz IMU, k = 5, the motion-capture + IMU fit of ``train.fit_imu``):
+    the fast rotation trial 09 has an accelerometer bandwidth of 17–20 Hz over 60 s windows and
+    needs dt ≤ 16.5 ms for an accelerometer residual RMS ≤ 0.5 m/s² (0.63 m/s² at 25 ms,
+    0.51 at 17.5 ms, 0.42 at 12.5 ms on its hardest window); the slow translation trial 10
+    (13–15 Hz) gets about 20 ms. A larger tolerance gives coarser knots (faster fits, stiffer
+    splines); the bandwidth grows with ``energy``.
+    """
+    times, gyro = V.check_tensor(times, "times"), V.check_tensor(gyro, "gyro")
+    if times.ndim != 1:
+        raise ValueError(f"times must have shape (M,), got {tuple(times.shape)}")
+    sensors = {"gyroscope": ("gyro", gyro)}
+    if accel is not None:
+        sensors["accelerometer"] = ("accel", V.check_tensor(accel, "accel"))
+    for name, x in sensors.values():
+        if x.ndim != 2 or x.shape[1] != 3 or x.shape[0] != times.shape[0]:
+            raise ValueError(f"{name} must have shape (M, 3) with M = {times.shape[0]} (as times), got {tuple(x.shape)}")
+        V.check_finite(x, name)
+    V.check_finite(times, "times")
+    order = V.check_order(order)
+    if accel is not None and order < 3:
+        raise ValueError(f"order must be ≥ 3 with accel (its accelerations are order k − 2 splines), got {order}")
+    for value, name in ((energy, "energy"), (tolerance, "tolerance")):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise TypeError(f"{name} must be a number in (0, 1), got {value!r}")
+        if not 0 < value < 1:
+            raise ValueError(f"{name} must be in (0, 1), got {value}")
+    max_dt = V.check_positive_real(max_dt, "max_dt")
+    if len(times) < _MIN_IMU_SAMPLES:
+        raise ValueError(f"suggest_imu_dt needs at least {_MIN_IMU_SAMPLES} samples, got {len(times)}")
+    t = times.detach().cpu().double().numpy()
+    if not bool(np.all(np.diff(t) > 0)):
+        raise ValueError("times must be strictly increasing")
+    spacing, runs = _uniform_runs(t)
+    longest = max(int(np.floor((t[b - 1] - t[a]) / spacing + 1e-9)) + 1 for a, b in runs)
+    if longest < _MIN_IMU_SAMPLES:
+        raise ValueError(
+            f"suggest_imu_dt needs a run of at least {_MIN_IMU_SAMPLES} samples without gaps, the longest has {longest}"
+        )
+    min_dt = 2 * spacing if min_dt is None else V.check_positive_real(min_dt, "min_dt")
+    if min_dt > max_dt:
+        raise ValueError(f"min_dt ({min_dt:.4g} s) must not exceed max_dt ({max_dt:.4g} s)")
+    # About 4 s per segment: 0.25 Hz resolution, fine against bandwidths of a few Hz and more.
+    segment = int(min(longest, max(_MIN_IMU_SAMPLES, 2 ** round(math.log2(4.0 / spacing)))))
+    segment -= segment % 2
+    freqs = np.fft.rfftfreq(segment, d=spacing)
+    bin_width = float(freqs[1])
+    nyquist = float(freqs[-1])
+    report: dict[str, dict] = {}
+    for sensor, (_, x) in sensors.items():
+        power = _welch_power(t, x.detach().cpu().double().numpy(), spacing, runs, segment)
+        floor = float(np.median(power[freqs >= 0.6 * nyquist]))
+        above = np.clip(power - floor, 0.0, None)
+        above[0] = 0.0  # the mean (a bias, gravity) is no motion
+        signal, noise = float(above.sum() * bin_width), floor * nyquist
+        entry = {"floor": floor, "signal_power": signal, "noise_power": noise, "moving": signal > noise and signal > 0}
+        if entry["moving"]:
+            cumulative = np.cumsum(above) / above.sum()
+            i = int(np.searchsorted(cumulative, energy))
+            below = cumulative[i - 1] if i > 0 else 0.0
+            cutoff = float(freqs[i - 1] + (energy - below) / (cumulative[i] - below) * bin_width) if i > 0 else bin_width
+            cutoff = max(cutoff, bin_width)
+            derivative = 1 if sensor == "gyroscope" else 2
+            entry.update(cutoff_hz=cutoff, dt=_nu_for(order - derivative, tolerance) / cutoff)
+        else:
+            entry.update(cutoff_hz=None, dt=None)
+        report[sensor] = entry
+    moving = {name: e for name, e in report.items() if e["moving"]}
+    if not moving:
+        figures = ", ".join(f"{name} {e['signal_power']:.3g} vs {e['noise_power']:.3g}" for name, e in report.items())
+        reason = f"no motion above the noise floor (power above it vs the noise power: {figures}): dt = max_dt = {max_dt:.4g} s"
+        return DtSuggestion(max_dt, "imu", reason=reason, sensors=report)
+    limiting = min(moving, key=lambda name: moving[name]["dt"])
+    wanted = moving[limiting]["dt"]
+    dt = min(max(wanted, min_dt), max_dt)
+    bands = ", ".join(f"{name} {e['cutoff_hz']:.3g} Hz" for name, e in moving.items())
+    still = [name for name in report if name not in moving]
+    reason = (
+        f"bandwidth {bands} ({100 * energy:g}% of the power above the noise floor"
+        + (f"; {', '.join(still)} not moving" if still else "")
+        + f"): dt = {dt:.4g} s from the {limiting} (order {order}, tolerance {tolerance:g})"
+    )
+    if dt != wanted:
+        reason += f", clamped from {wanted:.4g} s to [{min_dt:.4g}, {max_dt:.4g}] s"
+    return DtSuggestion(dt, "imu", cutoff_hz=moving[limiting]["cutoff_hz"], reason=reason, sensors=report)
