@@ -88,6 +88,20 @@ positive_int = _number(int, lambda x: x > 0, "positive")
 nonnegative_int = _number(int, lambda x: x >= 0, "zero or more")
 
 
+def auto_or_positive_float(value: str) -> str | float:
+    """argparse ``type=`` for a value the job can choose itself: ``"auto"``, or a number > 0 (a knot
+    spacing given explicitly)."""
+    if value.strip().lower() == "auto":
+        return "auto"
+    try:
+        return positive_float(value)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"must be 'auto' or a positive number, got {value!r}") from None
+
+
+auto_or_positive_float.__name__ = "'auto' or positive float"
+
+
 def error_message(error: BaseException) -> str:
     """One line for an expected error: its message (an OSError's file name included)."""
     if isinstance(error, OSError) and error.filename is not None and str(error.filename) not in str(error):

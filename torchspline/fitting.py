@@ -440,11 +440,11 @@ def _uniform_runs(t: np.ndarray) -> tuple[float, list[tuple[float, int]]]:
     return spacing, [(int(a), int(b)) for a, b in zip(starts, ends)]
 
 
-def _welch_power(t: np.ndarray, x: np.ndarray, spacing: float, runs, segment: int) -> np.ndarray:
+def _welch_power(t: np.ndarray, x: np.ndarray, spacing: float, runs, segment: int) -> tuple[np.ndarray, int]:
     """(segment // 2 + 1,) the one-sided power spectral density of x (M, D), summed over the D
     axes (units²/Hz): Welch's average of Hann-windowed periodograms over half-overlapping
     segments of every gap-free run long enough, each run resampled linearly onto a uniform grid
-    of the median spacing (so that mild stamp jitter does not matter)."""
+    of the median spacing (so that mild stamp jitter does not matter); and the number of segments."""
     window = np.hanning(segment)
     scale = 2.0 * spacing / float(np.sum(window**2))  # one-sided density; DC and Nyquist doubled too (harmless here)
     total, count = np.zeros(segment // 2 + 1), 0
@@ -459,7 +459,7 @@ def _welch_power(t: np.ndarray, x: np.ndarray, spacing: float, runs, segment: in
             spectrum = np.fft.rfft((piece - piece.mean(0)) * window[:, None], axis=0)
             total += scale * (np.abs(spectrum) ** 2).sum(1)
             count += 1
-    return total / count
+    return total / count, count
 
 
 def suggest_imu_dt(
@@ -489,10 +489,13 @@ def suggest_imu_dt(
        median are refused (ValueError).
     2. The noise floor: the median density over the top 40% of the band (f ≥ 0.6 × Nyquist),
        where a moving body has little power left; the noise power is floor × Nyquist.
-    3. The power above the floor, max(P − floor, 0). A sensor whose above-floor power is below its
-       noise power does not count as moving (white noise alone reaches about a tenth of it).
+    3. The power above the floor: P − floor in the bins 3 standard deviations of the noise above
+       it (fewer averaged segments scatter more). A sensor whose above-floor power is below its
+       noise power does not count as moving.
     4. The bandwidth f_c: the frequency below which ``energy`` (99%) of the above-floor power
-       lies (linear between frequency bins).
+       lies (linear between frequency bins) — or, for a sensor that barely moves, below which all
+       but the noise power lies, when that is more (motion beyond f_c weaker than the noise adds
+       no more to the residuals than the noise does).
     5. The spacing: the residuals compare the sensor with a derivative of the spline — the
        angular rate is (close to) an order k − 1 spline, the acceleration an order k − 2 one — so
        dt = nu / f_c, with nu the largest frequency · spacing at which that spline misses at most
@@ -545,25 +548,35 @@ def suggest_imu_dt(
     min_dt = 2 * spacing if min_dt is None else V.check_positive_real(min_dt, "min_dt")
     if min_dt > max_dt:
         raise ValueError(f"min_dt ({min_dt:.4g} s) must not exceed max_dt ({max_dt:.4g} s)")
-    # About 4 s per segment: 0.25 Hz resolution, fine against bandwidths of a few Hz and more.
-    segment = int(min(longest, max(_MIN_IMU_SAMPLES, 2 ** round(math.log2(4.0 / spacing)))))
+    # About 4 s per segment: 0.25 Hz resolution, fine against bandwidths of a few Hz and more; in
+    # short recordings at most half the longest run, so that at least 3 segments are averaged.
+    segment = int(min(max(longest // 2, _MIN_IMU_SAMPLES), max(_MIN_IMU_SAMPLES, 2 ** round(math.log2(4.0 / spacing)))))
     segment -= segment % 2
     freqs = np.fft.rfftfreq(segment, d=spacing)
     bin_width = float(freqs[1])
     nyquist = float(freqs[-1])
     report: dict[str, dict] = {}
     for sensor, (_, x) in sensors.items():
-        power = _welch_power(t, x.detach().cpu().double().numpy(), spacing, runs, segment)
+        power, count = _welch_power(t, x.detach().cpu().double().numpy(), spacing, runs, segment)
         floor = float(np.median(power[freqs >= 0.6 * nyquist]))
-        above = np.clip(power - floor, 0.0, None)
+        # Noise alone scatters about the floor (a χ² of 2 degrees of freedom per axis and segment):
+        # only bins 3 standard deviations above it count as motion, else a few-segment spectrum's
+        # scatter spreads "signal" over the whole band and drags the bandwidth up.
+        significant = power > floor * (1 + 3 * math.sqrt(1 / (3 * count)))
+        above = np.where(significant, power - floor, 0.0)
         above[0] = 0.0  # the mean (a bias, gravity) is no motion
         signal, noise = float(above.sum() * bin_width), floor * nyquist
         entry = {"floor": floor, "signal_power": signal, "noise_power": noise, "moving": signal > noise and signal > 0}
         if entry["moving"]:
+            # The motion left beyond f_c: (1 − energy) of it, or up to the noise power where that is
+            # more (a barely moving sensor): what carries less power than the noise only adds to
+            # the residuals what the noise does anyway, and following it would take knots for nothing.
+            share = min(energy, 1.0 - noise / signal)
+            entry["noise_limited"] = share < energy
             cumulative = np.cumsum(above) / above.sum()
-            i = int(np.searchsorted(cumulative, energy))
+            i = int(np.searchsorted(cumulative, share))
             below = cumulative[i - 1] if i > 0 else 0.0
-            cutoff = float(freqs[i - 1] + (energy - below) / (cumulative[i] - below) * bin_width) if i > 0 else bin_width
+            cutoff = float(freqs[i - 1] + (share - below) / (cumulative[i] - below) * bin_width) if i > 0 else bin_width
             cutoff = max(cutoff, bin_width)
             derivative = 1 if sensor == "gyroscope" else 2
             entry.update(cutoff_hz=cutoff, dt=_nu_for(order - derivative, tolerance) / cutoff)
@@ -578,7 +591,10 @@ def suggest_imu_dt(
     limiting = min(moving, key=lambda name: moving[name]["dt"])
     wanted = moving[limiting]["dt"]
     dt = min(max(wanted, min_dt), max_dt)
-    bands = ", ".join(f"{name} {e['cutoff_hz']:.3g} Hz" for name, e in moving.items())
+    bands = ", ".join(
+        f"{name} {e['cutoff_hz']:.3g} Hz" + (" (all but the noise power above it)" if e["noise_limited"] else "")
+        for name, e in moving.items()
+    )
     still = [name for name in report if name not in moving]
     reason = (
         f"bandwidth {bands} ({100 * energy:g}% of the power above the noise floor"

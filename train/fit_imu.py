@@ -208,10 +208,38 @@ def initial_parameters(recording: ts.io.Recording, args) -> tuple[dict[str, torc
     return params, spaces
 
 
-def build_problem(recording: ts.io.Recording, args) -> est.Problem:
-    """The spline (initialized from the poses), the four residual blocks and the parameters."""
+def _require_imu(recording: ts.io.Recording) -> None:
     if recording.imu is None or len(recording.imu) == 0:
         raise ValueError(f"{recording.source}: no IMU samples to fit (for a bag, name the topic with --imu-topic)")
+
+
+def knot_spacing(recording: ts.io.Recording, args) -> tuple[float, str]:
+    """The knot spacing (s, before build_problem's whole-segment adjustment) and a line saying why.
+
+    ``--dt auto`` (the default): :func:`torchspline.fitting.suggest_imu_dt` on the gyroscope and
+    accelerometer samples the fit uses (the window, less the --max-time-offset margins); a number:
+    that spacing as given."""
+    if args.dt != "auto":
+        return float(args.dt), f"--dt {args.dt:g}"
+    _require_imu(recording)
+    t, margin = recording.imu_times, args.max_time_offset
+    if recording.poses is not None and len(recording.poses) >= 2:
+        t_pose = recording.pose_times
+        used = (t >= float(t_pose[0]) + margin) & (t <= float(t_pose[-1]) - margin)
+    else:
+        used = torch.ones_like(t, dtype=torch.bool)  # build_problem reports the missing poses
+    try:
+        s = ts.fitting.suggest_imu_dt(t[used], recording.imu.gyro[used], recording.imu.accel[used], order=args.order)
+    except ValueError as error:
+        raise ValueError(f"--dt auto: {error}; give the knot spacing with --dt S") from None
+    return s.dt, s.reason
+
+
+def build_problem(recording: ts.io.Recording, args, dt: float | None = None) -> est.Problem:
+    """The spline (initialized from the poses), the four residual blocks and the parameters.
+
+    dt: the knot spacing before the whole-segment adjustment (default: :func:`knot_spacing`)."""
+    _require_imu(recording)
     if recording.poses is None or len(recording.poses) < 2:
         raise ValueError(f"{recording.source}: fewer than two poses to fit (for a bag, --pose-topic; for EuRoC, --pose-sensor)")
     if not recording.poses.has_orientation:
@@ -225,7 +253,9 @@ def build_problem(recording: ts.io.Recording, args) -> est.Problem:
     # The spline spans exactly the poses: its end knots are weakly observed already (their largest
     # weight is 1/(k-1)! at the very end), and knots beyond the data would not be observed at all.
     # dt is adjusted slightly so that a whole number of segments fits.
-    segments = max(1, round((t_last - t_first) / args.dt))
+    if dt is None:
+        dt = knot_spacing(recording, args)[0]
+    segments = max(1, round((t_last - t_first) / dt))
     t0, dt = t_first, (t_last - t_first) / segments
     num_knots = segments + k - 1
     rotations, positions = initial_knots(recording, knot_times(t0, dt, num_knots, k))
@@ -896,7 +926,12 @@ def parse_args(argv=None):
     p.add_argument("--group", choices=("so3xr3", "se3"), default="so3xr3", help="split SO(3)×R³ or coupled SE(3) spline")
     p.add_argument("--order", type=int, default=5, help="spline order k")
     p.add_argument(
-        "--dt", type=cli.positive_float, default=0.025, help="knot spacing [s] (adjusted so whole segments span the data)"
+        "--dt",
+        type=cli.auto_or_positive_float,
+        default="auto",
+        metavar="auto|S",
+        help="knot spacing [s] (adjusted so whole segments span the data); auto: from the IMU's bandwidth "
+        "(torchspline.fitting.suggest_imu_dt; the choice and its reason are printed and in summary.json)",
     )
     p.add_argument(
         "--start",
@@ -1019,12 +1054,14 @@ def main(argv=None) -> dict:
             truth = {name: torch.tensor(value, dtype=torch.float64) for name, value in recorded["calibration"].items()}
             noise_truth = recorded["noise"]
         recording = load_recording(args, warnings)
-    problem = build_problem(recording, args)
+    dt, dt_reason = knot_spacing(recording, args)
+    problem = build_problem(recording, args, dt)
     initial = copy.deepcopy(problem) if args.compare else None
     span = float(recording.pose_times[-1] - recording.pose_times[0])
     print(
         f"{len(recording.imu)} IMU samples, {len(recording.poses)} poses, {span:.2f} s; "
-        f"{args.group} spline k={args.order}, dt={args.dt} s, {problem.spline.num_knots} knots, {problem.num_variables} variables"
+        f"{args.group} spline k={args.order}, dt={problem.spline.dt:.5g} s, {problem.spline.num_knots} knots, "
+        f"{problem.num_variables} variables\n  knot spacing: {dt_reason}"
     )
     noise, init = None, None
     if args.init == "poses":
@@ -1038,6 +1075,8 @@ def main(argv=None) -> dict:
     else:
         result, seconds = fit(problem, args, progress=not args.quiet)
     summary = summarize(problem, result, recording, args, seconds, noise)
+    summary["dt_requested"] = args.dt  # "auto" or the spacing given; "dt" is the one used
+    summary["dt_reason"] = dt_reason
     summary["warnings"] = warnings  # about the data window (e.g. a --duration longer than the recording)
     summary["ape"] = trajectory_errors(problem, recording)
     if args.export_tum is not None:

@@ -109,10 +109,20 @@ def test_a_broken_file_is_one_line_and_debug_shows_the_traceback(tmp_path, monke
 
 
 def test_bad_values_are_refused_before_any_work(tmp_path, monkeypatch, capsys):
-    for option, value, message in (("--dt", "0", "must be positive, got 0"), ("--export-rate", "x", "'x' is not a number")):
+    for option, value, message in (
+        ("--dt", "0", "must be 'auto' or a positive number, got '0'"),
+        ("--dt", "abc", "must be 'auto' or a positive number, got 'abc'"),
+        ("--export-rate", "x", "'x' is not a number"),
+    ):
         code, out, err = _run_fit([option, value], tmp_path, monkeypatch, capsys)
         assert code == 2 and f"argument {option}: {message}" in err
         assert "IMU samples" not in out  # nothing was loaded or fitted
+
+
+def test_dt_is_auto_by_default_or_a_positive_number():
+    assert fit_imu.parse_args([]).dt == "auto"
+    assert fit_imu.parse_args(["--dt", "AUTO"]).dt == "auto"
+    assert fit_imu.parse_args(["--dt", "0.02"]).dt == 0.02
 
 
 def test_run_job_turns_expected_errors_into_exit_code_2(capsys):

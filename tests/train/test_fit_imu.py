@@ -45,7 +45,9 @@ def _window_csv(tmp_path, seconds: float, nan_rows=(), imu_nan_rows=()):
 
 def test_fit_writes_summary_and_plots(tmp_path):
     out = tmp_path / "out"
-    summary = fit_imu.main(["--duration", "6", "--out", str(out), "--quiet"])
+    # At the 25 ms the figures below were measured at: on these 6 s of slow motion --dt auto takes
+    # 26.5 ms, and the time offset, weakly determined here, moves to -2.0 ms.
+    summary = fit_imu.main(["--duration", "6", "--dt", "0.025", "--out", str(out), "--quiet"])
     written = json.loads((out / "summary.json").read_text())
     for key in KEYS:
         assert key in written
@@ -81,6 +83,27 @@ def test_nan_rows_are_skipped(tmp_path):
     assert summary["rows_skipped"] == {"orientation": 0, "position": 0, "gyroscope": 0, "accelerometer": 0}
     assert all(math.isfinite(summary[k]) for k in ("gyro_rms", "accel_rms", "orientation_rms_rad", "position_rms_m"))
     assert summary["converged"]
+
+
+def test_knot_spacing_is_chosen_from_the_imu_or_given(tmp_path, capsys):
+    """--dt auto (the default) takes the spacing from the window's IMU spectrum and says why; --dt S keeps S."""
+    common = ["--start", "2", "--duration", "3", "--max-iterations", "1", "--quiet", "--no-plots"]
+    auto = fit_imu.main(common + ["--out", str(tmp_path / "auto")])
+    log = capsys.readouterr().out
+    written = json.loads((tmp_path / "auto" / "summary.json").read_text())
+    assert written["dt_requested"] == "auto" and written["dt"] == auto["dt"]
+    recording = fit_imu.load_recording(fit_imu.parse_args(common), [])
+    t, margin = recording.imu_times, fit_imu.parse_args(common).max_time_offset  # margins the fit leaves out
+    t_pose = recording.pose_times
+    used = (t >= float(t_pose[0]) + margin) & (t <= float(t_pose[-1]) - margin)
+    expected = ts.fitting.suggest_imu_dt(t[used], recording.imu.gyro[used], recording.imu.accel[used], order=5)
+    assert expected.sensors["accelerometer"]["moving"] and 0.0125 < expected.dt < 0.04  # slow translation: tens of ms
+    assert written["dt_reason"] == expected.reason and "bandwidth" in expected.reason
+    assert auto["dt"] == pytest.approx(expected.dt, rel=0.02)  # whole segments over the 3 s
+    assert f"knot spacing: {expected.reason}" in log
+    fixed = fit_imu.main(common + ["--dt", "0.04", "--out", str(tmp_path / "fixed")])
+    assert fixed["dt_requested"] == 0.04 and fixed["dt_reason"] == "--dt 0.04"
+    assert fixed["dt"] == pytest.approx(0.04, rel=0.02) and fixed["num_knots"] < auto["num_knots"]
 
 
 def test_se3_group_runs(tmp_path):
@@ -136,7 +159,8 @@ def test_loaded_columns_match_the_file():
 
 def test_compare_runs_the_three_optimizers_on_the_same_cost(tmp_path):
     summary = fit_imu.main(
-        ["--duration", "1", "--compare", "--adam-steps", "30", "--out", str(tmp_path), "--quiet", "--no-plots"]
+        # 25 ms: on this 1 s of near rest --dt auto takes 13 ms, where Adam's 30 steps at the default rate climb.
+        ["--duration", "1", "--dt", "0.025", "--compare", "--adam-steps", "30", "--out", str(tmp_path), "--quiet", "--no-plots"]
     )
     c = summary["comparison"]
     assert set(c) == {"lm_analytic", "lm_autograd", "adam"}
