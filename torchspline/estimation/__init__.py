@@ -28,7 +28,18 @@ from .residuals import (
     triangular,
 )
 from .robust import CauchyLoss, HuberLoss, RobustLoss, TrivialLoss
-from .solver import EmptyResidualWarning, IterationLog, ParameterUncertainty, Problem, SolverResult, parameter_uncertainty, solve
+from .solver import (
+    EmptyResidualWarning,
+    IterationLog,
+    MisfitCovariance,
+    ParameterUncertainty,
+    Problem,
+    SolverResult,
+    indexed_block_linearizations,
+    misfit_uncertainty,
+    parameter_uncertainty,
+    solve,
+)
 
 __all__ = [
     "IDENTITY_INTRINSICS",
@@ -59,6 +70,9 @@ __all__ = [
     "Sphere",
     "ParameterUncertainty",
     "parameter_uncertainty",
+    "MisfitCovariance",
+    "misfit_uncertainty",
+    "indexed_block_linearizations",
     "NoiseEstimate",
     "MarginalPrior",
     "marginalize",

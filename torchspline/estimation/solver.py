@@ -23,6 +23,7 @@ non-linear least squares problems", 2004, §3.2) with Marquardt's diagonal scali
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 import warnings
@@ -337,6 +338,27 @@ class IterationLog:
 
 
 @dataclass
+class MisfitCovariance:
+    """The misfit-aware ("sandwich") covariance of the free extra parameters over time segments
+    (see :func:`misfit_uncertainty`).
+
+    covariance: (E, E) S⁻¹ (Σ_b s_b s_bᵀ) S⁻¹ · n/(n − 1), or None when it is unavailable; rows
+        of variables the data cannot determine are inf.
+    segments: n, the number of clusters that had rows (time segments, plus one per prior block).
+    segment_seconds: the segment length used.
+    unavailable: why there is no covariance ("" when there is one).
+    kept: (E,) the fraction of each variable's white-noise variance the plain sandwich sees (what
+        the fit leaves in the residuals; the covariance is already divided by it), or None.
+    """
+
+    covariance: Tensor | None
+    segments: int
+    segment_seconds: float
+    unavailable: str = ""
+    kept: Tensor | None = None
+
+
+@dataclass
 class ParameterUncertainty:
     """How well the free extra parameters are determined at the solution (tangent coordinates).
 
@@ -345,12 +367,17 @@ class ParameterUncertainty:
     variance_factor: σ̂₀² = 2·cost / (observations − variables), the a-posteriori variance of unit
         weight (1 means the information matrices match the actual residual scatter).
     slices: name → its variables among the E.
+    misfit: the misfit-aware covariance over time segments (:class:`MisfitCovariance`), or None
+        when it was not computed. The formal covariance assumes white residuals with the right
+        weights; the misfit one assumes only that segments are independent, so it also covers
+        time-correlated noise and model errors that vary from segment to segment.
     """
 
     covariance: Tensor
     variance_factor: float
     slices: dict[str, slice]
     observable: Tensor
+    misfit: MisfitCovariance | None = None
 
     @property
     def std(self) -> dict[str, Tensor]:
@@ -361,13 +388,37 @@ class ParameterUncertainty:
     @property
     def correlation(self) -> Tensor:
         """(E, E) correlation matrix (NaN in the rows of undetermined variables)."""
-        sd = self.covariance.diagonal().clamp_min(0).sqrt()
-        with torch.no_grad():
-            return self.covariance / (sd[:, None] * sd[None, :])
+        return _correlation(self.covariance)
+
+    @property
+    def misfit_covariance(self) -> Tensor | None:
+        """(E, E) the misfit-aware covariance, or None (``misfit.unavailable`` says why)."""
+        return self.misfit.covariance if self.misfit is not None else None
+
+    @property
+    def misfit_std(self) -> dict[str, Tensor]:
+        """name → misfit-aware standard deviations of its tangent variables ({} when unavailable)."""
+        cov = self.misfit_covariance
+        if cov is None:
+            return {}
+        sd = cov.diagonal().clamp_min(0).sqrt()
+        return {name: sd[sl] for name, sl in self.slices.items()}
+
+    @property
+    def misfit_correlation(self) -> Tensor | None:
+        """(E, E) correlation matrix of the misfit-aware covariance, or None."""
+        cov = self.misfit_covariance
+        return _correlation(cov) if cov is not None else None
 
     def unobservable(self) -> list[str]:
         """Names of the parameters that have an undetermined variable."""
         return [name for name, sl in self.slices.items() if not bool(self.observable[sl].all())]
+
+
+def _correlation(covariance: Tensor) -> Tensor:
+    sd = covariance.diagonal().clamp_min(0).sqrt()
+    with torch.no_grad():
+        return covariance / (sd[:, None] * sd[None, :])
 
 
 @dataclass
@@ -392,6 +443,11 @@ class SolverResult:
     @property
     def correlation(self) -> Tensor | None:
         return self.uncertainty.correlation if self.uncertainty is not None else None
+
+    @property
+    def misfit_std(self) -> dict[str, Tensor]:
+        """name → misfit-aware standard deviations (:meth:`ParameterUncertainty.misfit_std`; {} without)."""
+        return self.uncertainty.misfit_std if self.uncertainty is not None else {}
 
     @property
     def num_iterations(self) -> int:
@@ -442,7 +498,9 @@ def solve(
         callback: called with each :class:`IterationLog` (e.g. to drive a progress bar).
         verbose: print one line per iteration.
         covariance: also compute the extra parameters' :class:`ParameterUncertainty` at the
-            solution (one more factorization; ``result.uncertainty``, ``result.std``).
+            solution (``result.uncertainty``, ``result.std``): the formal covariance (one more
+            factorization) and the misfit-aware one over time segments (:func:`misfit_uncertainty`,
+            ``result.misfit_std``: one more linearization pass).
 
     Stops on the first criterion met, or after ``max_iterations`` (``converged`` is then False).
     A problem none of whose residual blocks has a usable row (all measurements non-finite) is not
@@ -562,12 +620,236 @@ def solve(
     return result
 
 
-def parameter_uncertainty(problem: Problem, normal: BandedNormalEquations, cost: float) -> ParameterUncertainty:
+def parameter_uncertainty(
+    problem: Problem, normal: BandedNormalEquations, cost: float, *, misfit: bool = True, segment: float | None = None
+) -> ParameterUncertainty:
     """The :class:`ParameterUncertainty` of the problem's free extra parameters from the normal
     equations at the solution. Raises :class:`NotPositiveDefinite` if the knots themselves are not
-    all determined (their block of JᵀWJ is singular: knots without measurements)."""
+    all determined (their block of JᵀWJ is singular: knots without measurements).
+
+    misfit: also compute the misfit-aware covariance (:func:`misfit_uncertainty`, one more
+    linearization pass over the residuals, in chunks); segment: its segment length in seconds
+    (None: the default there).
+    """
     cov, observable = normal.extra_covariance()
     redundancy = problem.num_observations - problem.num_variables
     factor = 2 * cost / redundancy if redundancy > 0 else math.nan
     scaled = cov * factor if math.isfinite(factor) else cov
-    return ParameterUncertainty(scaled, factor, problem.parameter_slices(), observable)
+    sandwich = misfit_uncertainty(problem, normal, segment, extra_covariance=(cov, observable)) if misfit else None
+    return ParameterUncertainty(scaled, factor, problem.parameter_slices(), observable, sandwich)
+
+
+def indexed_block_linearizations(
+    problem: Problem, jacobians: str = "analytic", method: str = "recursive", chunk: int | None = None
+):
+    """:meth:`Problem.block_linearizations` with the index of the residual block each part comes
+    from: yields (index, part, linearization, extra Jacobian, effective weight), the parts of one
+    block in order. For per-block sums over a linearization in chunks (bounded memory)."""
+    view = copy.copy(problem)  # shares the spline, parameters and spaces; only the block list differs
+    for index, res in enumerate(problem.residuals):
+        view.residuals = [res]
+        for part, lin, extra, weight in view.block_linearizations(jacobians, method, chunk=chunk):
+            yield index, part, lin, extra, weight
+
+
+# Misfit-aware covariance: the default segment length, and the fewest segments it is given for. A
+# second is longer than the correlation time of what a spline with knots of a few tens of
+# milliseconds leaves in IMU and motion-capture residuals (vibration, the knot spacing), and short
+# enough that a minute of data has 60 segments; on recordings shorter than MISFIT_SEGMENTS_WANTED
+# seconds the default shrinks so that there are still that many.
+MISFIT_SEGMENT_SECONDS = 1.0
+MISFIT_SEGMENTS_WANTED = 20
+MISFIT_MIN_SEGMENTS = 10
+# White-noise probes that calibrate the sandwich for what the fit absorbs (the relative error of
+# that calibration is about √(2 / (probes · segments)): 8% at 16 probes and 20 segments).
+MISFIT_PROBES = 16
+
+
+def _segment_index(times: Tensor, t_first: float, segment: float, count: int) -> Tensor:
+    return ((times.to(torch.float64) - t_first) / segment).floor().to(torch.long).clamp_(0, count - 1)
+
+
+def _white_weighted_noise(weight: Tensor, M: int, probes: int, generator: torch.Generator) -> Tensor:
+    """u = W e for probes e ~ N(0, W⁻¹), drawn as u = V Λ^½ z (W = V Λ Vᵀ, z standard normal) so
+    that a singular (semi-definite) information needs no inverse: (M, m, probes)."""
+    lam, V = torch.linalg.eigh(weight.to(torch.float64))
+    root = V * lam.clamp_min(0).sqrt().unsqueeze(-2)  # (M or 1, m, m)
+    z = torch.randn(M, weight.shape[-1], probes, generator=generator, dtype=torch.float64)
+    return root @ z
+
+
+@torch.no_grad()
+def misfit_uncertainty(
+    problem: Problem,
+    normal: BandedNormalEquations | None = None,
+    segment: float | None = None,
+    *,
+    chunk: int | None = None,
+    probes: int = MISFIT_PROBES,
+    seed: int = 0,
+    extra_covariance: tuple[Tensor, Tensor] | None = None,
+    min_segments: int = MISFIT_MIN_SEGMENTS,
+) -> MisfitCovariance:
+    """The misfit-aware ("cluster-robust" or sandwich) covariance of the free extra parameters.
+
+    With the knots eliminated, residual i's reduced Jacobian w.r.t. the E extras is
+
+        J̃_i = J_θ,i − J_knot,i K,   K = A⁻¹ B   (N·D, E),
+
+    A the banded knot block of JᵀWJ and B the knot–extra border, so that Σ_i J̃_iᵀ W_i J̃_i = S, the
+    Schur complement C − Bᵀ A⁻¹ B. Each time segment b (``segment`` seconds of measurement
+    stamps, every residual block together, so that the gyroscope, accelerometer and motion capture
+    of one instant share a segment) has the reduced score s_b = Σ_{i∈b} J̃_iᵀ W_i r_i (E,), W_i the
+    effective (robustly reweighted) weight, and the sandwich is
+
+        V = S⁻¹ (Σ_b s_b s_bᵀ) S⁻¹ · n / (n − 1)
+
+    over the n segments with rows. A block whose information is not a sensor's (a prior:
+    ``fixed_weight``, e.g. a :class:`~.marginalization.MarginalPrior`) has no times; each such block
+    is a cluster of its own.
+
+    Calibration for what the fit absorbs: the scores use the residuals r, not the unknown errors,
+    and the knots near a segment fit part of that segment's error away (with 1 s segments the
+    knots' support crosses a segment boundary on every segment), so even for white noise with the
+    right weights E[V] is below S⁻¹ — by half in the tests' SO(3) gyroscope problem. ``probes``
+    simulated white-noise errors (u = W e, e ~ N(0, W⁻¹) with the effective weights) are put
+    through the same fit (r* = e − J H⁻¹ Jᵀ W e) and the same sandwich; their mean V* estimates E[V]
+    under white noise, and each variable's c_j = V*_jj / (S⁻¹)_jj (``kept``) is the fraction of its
+    white-noise variance the sandwich sees. The result is V scaled to D^-½ V D^-½, D = diag(c): equal
+    to S⁻¹ in expectation for white noise (the formal covariance without the variance factor),
+    larger where the residuals are correlated in time or the model is wrong in a way that differs
+    from segment to segment. (Like the bias-reduced sandwich of Bell & McCaffrey, "Bias reduction
+    in standard errors for linear regression with multi-stage samples", Survey Methodology 2002,
+    which makes it unbiased under a white working model, but one factor per variable instead of a
+    per-cluster correction, which would need blocks of H⁻¹ around every segment.)
+
+    What it assumes: the residuals of different segments are independent (segments longer than
+    the residuals' correlation time) and many segments (the meat Σ s sᵀ is estimated from n of
+    them: the std have a relative sampling error of about 1/√(2n), and the E × E matrix has rank at
+    most n − 1). What it cannot see: an error common to every segment (e.g. a wrong constant
+    scale the fit absorbs into a parameter) shifts the estimate without scattering the scores.
+
+    Args:
+        problem: at the solution (the sandwich is the covariance of the estimator where the
+            reduced gradient Σ_b s_b vanishes).
+        normal: its normal equations there (None: linearized here, one more pass).
+        segment: seconds per segment, > 0; None: ``MISFIT_SEGMENT_SECONDS``, or the span /
+            ``MISFIT_SEGMENTS_WANTED`` where that is shorter.
+        chunk: measurements per linearization chunk (None: ``Problem.LINEARIZE_CHUNK``); the
+            memory held is the chunk's Jacobians, K and the probes' (N·D + E, probes) solutions,
+            never the whole recording's Jacobians.
+        probes: white-noise probes of the calibration (0: none, c = 1, the plain sandwich). With
+            probes, two linearization passes; without, one.
+        seed: of the probes (the result is deterministic for a given seed and chunk).
+        extra_covariance: (S⁻¹, observable) as :meth:`~.normal_equations.BandedNormalEquations.
+            extra_covariance` returns them, when already computed.
+        min_segments: with fewer segments the covariance is not given (``unavailable`` says why).
+
+    Returns a :class:`MisfitCovariance`. Raises ValueError for a segment that is not a positive
+    finite number or makes more segments than observations, :class:`NotPositiveDefinite` if the
+    knot block is singular.
+    """
+    if not isinstance(problem, Problem):
+        raise TypeError(f"misfit_uncertainty needs a Problem, got {type(problem).__name__}")
+    if segment is not None:
+        segment = V.check_positive_real(segment, "segment")
+    min_segments = V.check_int(min_segments, "min_segments", low=2)
+    probes = V.check_int(probes, "probes", low=0)
+    seed = V.check_int(seed, "seed")
+    chunk = problem.LINEARIZE_CHUNK if chunk is None else V.check_int(chunk, "chunk", low=1)
+    if normal is None:
+        _, normal = problem.linearize()
+    E, D = problem.num_extra, problem.knot_dim
+    f64 = torch.float64
+    stamped = [res.times for res in problem.residuals if not res.fixed_weight and len(res)]
+    if not stamped:
+        return MisfitCovariance(None, 0, math.nan, "no residual block has timed measurements")
+    t_first = min(float(t.min()) for t in stamped)
+    span = max(float(t.max()) for t in stamped) - t_first
+    if segment is None:
+        segment = min(MISFIT_SEGMENT_SECONDS, span / MISFIT_SEGMENTS_WANTED)
+    if E == 0:
+        return MisfitCovariance(torch.zeros(0, 0, dtype=f64), 0, segment, kept=torch.zeros(0, dtype=f64))
+    if segment <= 0:  # every measurement at one instant
+        return MisfitCovariance(None, 1, segment, "all measurements are at one time: no segments to compare")
+    # Segments [t_first + b·segment, t_first + (b + 1)·segment); the last one also takes the last
+    # stamp (a span of exactly 20 segments makes 20, not 21 with one row in the last).
+    count = max(1, math.ceil(span / segment * (1 - 1e-12)))
+    if count > max(problem.num_observations, 1):
+        raise ValueError(f"segment = {segment:g} s makes {count} segments, more than the {problem.num_observations} observations")
+    if extra_covariance is None:
+        extra_covariance = normal.extra_covariance()
+    cov, observable = extra_covariance
+    # K = A⁻¹ B: how the knots' optimum moves with each extra variable.
+    solve_knots = normal._knot_solver(normal.band.numpy())
+    K = torch.from_numpy(solve_knots(normal.B.numpy()))  # (N·D, E)
+    both = observable[:, None] & observable[None, :]
+    # The pseudo-inverse S⁺ on the determined directions (the undetermined ones are inf in cov and
+    # stay so): the sandwich has the same null space as the formal covariance.
+    bread = torch.where(both, cov, torch.zeros((), dtype=cov.dtype)).to(f64)
+    n_knot = problem.spline.num_knots * D
+
+    def probe_generator(part_number: int) -> torch.Generator:
+        return torch.Generator().manual_seed(seed * 1_000_003 + part_number)  # the same u in both passes
+
+    solved = None
+    if probes:  # pass 1: g* = Jᵀ u of every probe, then h* = H⁻¹ g*
+        g = torch.zeros(n_knot + E, probes, dtype=f64)
+        for number, (_, _, lin, extra, weight) in enumerate(indexed_block_linearizations(problem, chunk=chunk)):
+            M = len(lin.residual)
+            if M == 0:
+                continue
+            _, k, m, _ = lin.knot_jacobian.shape
+            u = _white_weighted_noise(weight, M, probes, probe_generator(number))
+            J = lin.knot_jacobian.to(f64).permute(0, 2, 1, 3).reshape(M, m, k * D)
+            columns = lin.start_index.to(torch.long)[:, None] * D + torch.arange(k * D)
+            g.index_add_(0, columns.reshape(-1), (J.transpose(1, 2) @ u).reshape(-1, probes))
+            g[n_knot:] += torch.einsum("mae,mas->es", extra.to(f64), u)
+        # h* = H⁻¹ g* by the same elimination, with S⁺ (an undetermined extra gets no step).
+        steps = bread @ (g[n_knot:] - K.T @ g[:n_knot])
+        solved = torch.cat((torch.from_numpy(solve_knots(g[:n_knot].numpy())) - K @ steps, steps))  # (N·D + E, probes)
+
+    # Pass 2: the scores of the residuals (and of the probes' residuals r* = e − J h*) per segment.
+    scores = torch.zeros(count, E, 1 + probes, dtype=f64)
+    rows = torch.zeros(count, dtype=torch.long)
+    priors: list[Tensor] = []
+    for number, (_, part, lin, extra, weight) in enumerate(indexed_block_linearizations(problem, chunk=chunk)):
+        M = len(lin.residual)
+        if M == 0:
+            continue
+        _, k, m, _ = lin.knot_jacobian.shape
+        J = lin.knot_jacobian.to(f64).permute(0, 2, 1, 3).reshape(M, m, k * D)  # columns: knot-major
+        columns = lin.start_index.to(torch.long)[:, None] * D + torch.arange(k * D)  # (M, kD)
+        reduced = extra.to(f64) - J @ K[columns]  # J̃ (M, m, E)
+        W = weight.to(f64)
+        weighted = W @ lin.residual.to(f64).unsqueeze(-1)  # W r (M, m, 1)
+        if probes:
+            u = _white_weighted_noise(weight, M, probes, probe_generator(number))
+            weighted = torch.cat((weighted, u - W @ problem.jacobian_times(lin, extra, solved)), dim=-1)
+        score = reduced.transpose(1, 2) @ weighted  # (M, E, 1 + probes)
+        if part.fixed_weight:
+            priors.append(score.sum(0))
+            continue
+        which = _segment_index(part.times, t_first, segment, count)
+        scores.index_add_(0, which, score)
+        rows += torch.bincount(which, minlength=count)
+    clusters = scores[rows > 0]
+    if priors:
+        clusters = torch.cat((clusters, torch.stack(priors)))
+    n = len(clusters)
+    if n < min_segments:
+        return MisfitCovariance(
+            None, n, segment, f"only {n} segments of {segment:.3g} s (at least {min_segments} are needed; pass a shorter segment)"
+        )
+    spread = bread @ clusters.permute(2, 1, 0)  # (1 + probes, E, n): S⁻¹ s_b per segment
+    sandwich = spread[0] @ spread[0].T * (n / (n - 1))
+    kept = torch.ones(E, dtype=f64)
+    if probes:
+        white = torch.einsum("pen,pen->e", spread[1:], spread[1:]) / probes * (n / (n - 1))
+        kept = torch.where(observable, white / bread.diagonal().where(observable, torch.ones((), dtype=f64)), kept)
+        scale = kept.clamp_min(1e-12).rsqrt()
+        sandwich = scale[:, None] * sandwich * scale[None, :]
+    sandwich = 0.5 * (sandwich + sandwich.T)
+    sandwich[~observable, :] = math.inf
+    sandwich[:, ~observable] = math.inf
+    return MisfitCovariance(sandwich, n, segment, kept=kept)
