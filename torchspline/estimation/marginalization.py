@@ -35,6 +35,7 @@ import torch
 from torch import Tensor
 
 from ..splines import SplineKind, UniformSpline
+from .normal_equations import BandedNormalEquations
 from .parameters import ParameterSpace
 from .residuals import Linearization, Residual
 from .robust import TrivialLoss
@@ -142,7 +143,7 @@ class MarginalPrior(Residual):
         return Linearization(r, start, blocks, jac, self.information.to(r.dtype), parameter_jacobians_in_tangent=True)
 
 
-def marginalize(problem: Problem, count: int, rcond: float = 1e-12) -> MarginalPrior:
+def marginalize(problem: Problem, count: int, rcond: float = 1e-12, chunk: int | None = None) -> MarginalPrior:
     """The prior that keeps what ``problem``'s residuals say once knots 0 … count − 1 are dropped.
 
     ``problem`` holds the spline (before :meth:`~torchspline.UniformSpline.pop_front`) and exactly
@@ -150,6 +151,11 @@ def marginalize(problem: Problem, count: int, rcond: float = 1e-12) -> MarginalP
     the previous prior); none may reach beyond knot count + k − 2. The prior constrains knots
     count … count + k − 2 — knots 0 … k − 2 once the spline has popped ``count`` — and the free
     extra parameters. Raises ValueError for a residual that reaches too far.
+
+    The residuals are linearized in chunks of at most ``chunk`` measurements (None: the problem's
+    ``LINEARIZE_CHUNK``)
+    and only the rows of H the elimination needs (knots 0 … count + k − 2 and the extras) are
+    made dense, so memory is the band and one chunk's Jacobians, not the recording's.
     """
     s = problem.spline
     k, D, E = s.order, problem.knot_dim, problem.num_extra
@@ -157,17 +163,20 @@ def marginalize(problem: Problem, count: int, rcond: float = 1e-12) -> MarginalP
         raise ValueError(f"can marginalize 1 … {s.num_knots - k} knots of this spline (it must keep k), got {count}")
     kept = k - 1
     reach = count + kept  # knots 0 … reach − 1 are involved
-    blocks = list(problem.block_linearizations())
-    for res, lin, _, _ in blocks:
-        last = int(lin.start_index.max()) + lin.knot_jacobian.shape[1] - 1 if len(lin.start_index) else -1
-        if not isinstance(res, MarginalPrior) and last >= reach:
-            raise ValueError(f"{res.name} reaches knot {last}; the residuals to marginalize must end by knot {reach - 1}")
-    _, normal = problem.assemble(blocks)
-    H = normal.dense().numpy()
-    g = normal.gradient.numpy()
-    n_knots = s.num_knots * D
+
+    def checked(blocks):
+        for res, lin, extra, weight in blocks:
+            last = int(lin.start_index.max()) + lin.knot_jacobian.shape[1] - 1 if len(lin.start_index) else -1
+            if not isinstance(res, MarginalPrior) and last >= reach:
+                raise ValueError(f"{res.name} reaches knot {last}; the residuals to marginalize must end by knot {reach - 1}")
+            yield res, lin, extra, weight
+
+    chunk = problem.LINEARIZE_CHUNK if chunk is None else chunk
+    _, normal = problem.assemble(checked(problem.block_linearizations(chunk=chunk)))
+    H = _leading_block(normal, reach * D).numpy()  # variables: knots 0 … reach − 1, then the extras
+    g = torch.cat((normal.g_knots[: reach * D], normal.g_extra)).numpy()
     dropped = np.arange(count * D)
-    kept_index = np.concatenate((np.arange(count * D, reach * D), n_knots + np.arange(E)))
+    kept_index = np.arange(count * D, reach * D + E)
     H_mm = H[np.ix_(dropped, dropped)]
     H_rm = H[np.ix_(kept_index, dropped)]
     # H_mm⁻¹ through its eigen-decomposition: dropped knots the residuals did not determine fully
@@ -191,3 +200,18 @@ def marginalize(problem: Problem, count: int, rcond: float = 1e-12) -> MarginalP
         jacobian=torch.from_numpy(J).to(dtype),
         residual=torch.from_numpy(r0).to(dtype),
     )
+
+
+def _leading_block(normal: BandedNormalEquations, n: int) -> Tensor:
+    """H restricted to the first n knot variables and the extras, dense ((n + E)²), from the band
+    (``band[i − j, j] = A[i, j]``) — never the whole (N·D + E)² matrix."""
+    E, width = normal.E, normal.band.shape[0]
+    H = normal.band.new_zeros(n + E, n + E)
+    for offset in range(min(width, n)):
+        j = torch.arange(n - offset)
+        H[j + offset, j] = normal.band[offset, : n - offset]
+    H[:n, :n] = H[:n, :n] + torch.tril(H[:n, :n], -1).T
+    H[:n, n:] = normal.B[:n]
+    H[n:, :n] = normal.B[:n].T
+    H[n:, n:] = normal.C
+    return H

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from .solver import Problem, SolverResult, solve
+from .solver import Problem, SolverResult, indexed_block_linearizations, solve
 
 
 @dataclass
@@ -50,24 +50,32 @@ class NoiseEstimate:
     converged: bool = False
 
 
-def block_redundancies(problem: Problem, probes: int = 32, seed: int = 0) -> tuple[dict[int, float], dict[int, float]]:
+def block_redundancies(
+    problem: Problem, probes: int = 32, seed: int = 0, chunk: int | None = None
+) -> tuple[dict[int, float], dict[int, float]]:
     """Per residual block (by index): ρ_b = n_b − tr(H⁻¹ H_b) and r_bᵀ W_b r_b at the current estimate.
+
+    Two passes over the residuals in chunks of at most ``chunk`` measurements (None: the
+    problem's ``LINEARIZE_CHUNK``; a chunk longer than every block: whole blocks): one assembles H, the second re-linearizes chunk by chunk for the traces and the
+    weighted squares, which are sums over rows. Memory is the band, the probes' (variables,
+    probes) Z and H⁻¹ Z and one chunk's Jacobians, whatever the length of the recording.
 
     Raises :class:`~.normal_equations.NotPositiveDefinite` if H is singular.
     """
-    blocks = list(problem.block_linearizations())
-    _, normal = problem.assemble(blocks)
+    chunk = problem.LINEARIZE_CHUNK if chunk is None else chunk
+    _, normal = problem.assemble(problem.block_linearizations(chunk=chunk))
     g = torch.Generator().manual_seed(seed)
     Z = torch.randint(0, 2, (problem.num_variables, probes), generator=g).to(torch.float64) * 2 - 1
     U = normal.inverse_times(Z)
-    redundancy, weighted = {}, {}
-    for i, (res, lin, extra, weight) in enumerate(blocks):
+    trace = [0.0] * len(problem.residuals)
+    weighted = [0.0] * len(problem.residuals)
+    for i, _, lin, extra, weight in indexed_block_linearizations(problem, chunk=chunk):
         JZ = problem.jacobian_times(lin, extra, Z)  # (M, m, s)
         JU = problem.jacobian_times(lin, extra, U)
-        trace = float(torch.einsum("mas,mab,mbs->", JU, weight.to(JZ.dtype).expand(len(JZ), -1, -1), JZ)) / probes
-        redundancy[i] = len(lin.residual) * res.dim - trace
-        weighted[i] = float((weight.to(lin.residual.dtype) @ lin.residual.unsqueeze(-1)).squeeze(-1).mul(lin.residual).sum())
-    return redundancy, weighted
+        trace[i] += float(torch.einsum("mas,mab,mbs->", JU, weight.to(JZ.dtype).expand(len(JZ), -1, -1), JZ)) / probes
+        weighted[i] += float((weight.to(lin.residual.dtype) @ lin.residual.unsqueeze(-1)).squeeze(-1).mul(lin.residual).sum())
+    redundancy = {i: len(res) * res.dim - trace[i] for i, res in enumerate(problem.residuals)}
+    return redundancy, dict(enumerate(weighted))
 
 
 def estimate_noise(
