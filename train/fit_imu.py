@@ -308,12 +308,15 @@ def finite_or_none(x: float) -> float | None:
 def uncertainty_summary(problem: est.Problem, result: est.SolverResult) -> dict:
     """std per parameter (tangent coordinates: vectors in their units, gravity direction and IMU
     rotation in rad), the correlation matrix with its variable labels, the variance factor, and
-    the parameters whose std exceeds POORLY_DETERMINED."""
+    the parameters whose std exceeds POORLY_DETERMINED; std_misfit in the same layout, the
+    misfit-aware std over time segments (est.misfit_uncertainty), with what it is."""
     u = result.uncertainty
     if u is None:
         unavailable = result.uncertainty_unavailable or "no free extra parameters"
         return {
             "std": {},
+            "std_misfit": {},
+            "std_misfit_about": unavailable,
             "correlation": None,
             "variance_factor": None,
             "poorly_determined": [],
@@ -328,8 +331,20 @@ def uncertainty_summary(problem: est.Problem, result: est.SolverResult) -> dict:
                 f"{name}: std {float(sd.max()):.3g} (above {limit:g})" if limit else f"{name}: not determined by the data"
             )
     correlation = [[finite_or_none(float(v)) for v in row] for row in u.correlation]
+    std_misfit = {name: [finite_or_none(float(v)) for v in sd] for name, sd in u.misfit_std.items()}
+    m = u.misfit
+    if m is None or m.covariance is None:
+        about = f"unavailable: {m.unavailable if m is not None else 'not computed'}"
+    else:
+        about = (
+            f"sandwich over {m.segments} segments of {m.segment_seconds:.3g} s (knots eliminated, calibrated for what "
+            "the fit absorbs): covers residuals correlated within a segment and model errors that vary between "
+            "segments, not an error common to all of them; the formal std assume white noise"
+        )
     return {
         "std": std,
+        "std_misfit": std_misfit,
+        "std_misfit_about": about,
         "correlation": {"variables": _variable_labels(problem), "matrix": correlation},
         "variance_factor": u.variance_factor,
         "poorly_determined": poorly,
@@ -1087,6 +1102,10 @@ def main(argv=None) -> dict:
     )
     for name, sd in summary["std"].items():
         print(f"  std {name:16s} {[None if v is None else float(f'{v:.3g}') for v in sd]}")
+    for name, sd in summary["std_misfit"].items():
+        print(f"  std_misfit {name:9s} {[None if v is None else float(f'{v:.3g}') for v in sd]}")
+    if summary["std"]:
+        print(f"  std_misfit: {summary['std_misfit_about']}")
     if "sigma" in summary:
         print("  estimated σ          " + ", ".join(f"{n} {v:.4g}" for n, v in summary["sigma"].items()))
     if summary.get("uncertainty_unavailable"):
