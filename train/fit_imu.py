@@ -55,7 +55,7 @@ import torchspline as ts
 import torchspline.estimation as est
 
 from . import cli, imu_simulation
-from .cli import pyplot, remove_stale, save_figure
+from .cli import envelope, pyplot, remove_stale, save_figure, thin
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1] / "data" / "broad" / "broad_10_slow_translation_A_30s.csv"
 PARAMETERS = (
@@ -644,7 +644,7 @@ def plot(
     position_rms_mm, orientation_rms_mrad = 1e3 * _rms(residuals["position"]), 1e3 * _rms(residuals["orientation"])
     fig = plt.figure(figsize=(14, 5))
     ax = fig.add_subplot(1, 3, 1, projection="3d")
-    ax.plot(*position.T.numpy(), **{**mocap_style, "ms": 2.5}, label="motion capture (grey dots)")
+    ax.plot(*thin(*position.T.numpy()), **{**mocap_style, "ms": 2.5}, label="motion capture (grey dots)")
     ax.plot(*dense[:, :3, 3].T.numpy(), lw=spline_lw, color="C3", zorder=2, label="spline (thin red line)")
     ax.set_xlabel("x [m]", labelpad=6), ax.set_ylabel("y [m]", labelpad=6), ax.set_zlabel("z [m]", labelpad=2)
     for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
@@ -654,7 +654,7 @@ def plot(
     ax.set_title("position (ENU)")
     ax = fig.add_subplot(1, 3, 2)
     for i, c in enumerate("xyz"):
-        ax.plot(rel, position[:, i].numpy(), **mocap_style)
+        ax.plot(*thin(rel, position[:, i].numpy()), **mocap_style)
         ax.plot(dense_rel, dense[:, i, 3].numpy(), lw=spline_lw, zorder=2, label=f"spline {c}")
     ax.plot([], [], **mocap_style, label=f"motion capture\n(fit RMS {position_rms_mm:.2f} mm)")
     ax.set_xlabel("t − t₀ [s]"), ax.set_ylabel("position [m]"), ax.legend(fontsize=8)
@@ -663,7 +663,7 @@ def plot(
     mocap_rv = ts.so3.log(ts.so3.from_quaternion(quaternion / quaternion.norm(dim=-1, keepdim=True)))
     spline_rv = ts.so3.log(dense[:, :3, :3])
     for i, c in enumerate("xyz"):
-        ax.plot(rel, mocap_rv[:, i].numpy(), **mocap_style)
+        ax.plot(*thin(rel, mocap_rv[:, i].numpy()), **mocap_style)
         ax.plot(dense_rel, spline_rv[:, i].numpy(), lw=spline_lw, zorder=2, label=f"spline log(R)_{c}")
     ax.plot([], [], **mocap_style, label=f"motion capture\n(fit RMS {orientation_rms_mrad:.2f} mrad)")
     ax.set_xlabel("t − t₀ [s]"), ax.set_ylabel("rad"), ax.legend(fontsize=8)
@@ -680,8 +680,10 @@ def plot(
         zoom = (times >= middle - 1) & (times <= middle + 1)
         for i, c in enumerate("xyz"):
             for ax, rows in ((axes[i, 0], slice(None)), (axes[i, 1], zoom)):
-                ax.plot(times[rows], measured[rows, i].numpy(), lw=0.6, color="0.5", label="measured")
-                ax.plot(times[rows], predicted[rows, i].numpy(), lw=1.0, color="C0", label="predicted (spline + bias)")
+                ax.plot(*envelope(times[rows], measured[rows, i].numpy()), lw=0.6, color="0.5", label="measured")
+                ax.plot(
+                    *envelope(times[rows], predicted[rows, i].numpy()), lw=1.0, color="C0", label="predicted (spline + bias)"
+                )
             axes[i, 0].set_ylabel(f"{c} [{unit}]")
         axes[0, 1].legend(loc="upper right", fontsize=8)
         axes[0, 0].set_title(f"{name}: measured vs predicted (τ = {1e3 * tau:.2f} ms)")
@@ -785,7 +787,7 @@ def plot_lever_arm(problem: est.Problem, t0: float, out: Path) -> str:
         (with_arm, f"with lever arm r = {lever_mm} mm", "C0"),
     ):
         norm = r.norm(dim=-1).numpy()
-        axes[0].plot(t, norm, lw=0.5, color=color, alpha=0.8, label=f"{label}: RMS {_rms(r):.3f} m/s²")
+        axes[0].plot(*envelope(t, norm), lw=0.5, color=color, alpha=0.8, label=f"{label}: RMS {_rms(r):.3f} m/s²")
         axes[1].hist(norm, bins=100, histtype="step", color=color, label=label)
     axes[0].set_xlabel("t − t₀ [s]"), axes[0].set_ylabel("|accelerometer residual| [m/s²]")
     axes[0].legend(loc="upper right", fontsize=8)
