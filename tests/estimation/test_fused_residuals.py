@@ -27,15 +27,19 @@ KINDS = ("so3xr3", "se3")
 LOSSES = {"none": None, "huber": est.HuberLoss(1.5), "cauchy": est.CauchyLoss(2.0)}
 
 
-def _problem(kind, *, order=5, loss=None, per_row_information=False, full_model=True, fixed=(), gravity="sphere", seed=0):
+def _problem(
+    kind, *, order=5, loss=None, per_row_information=False, full_model=True, fixed=(), gravity="sphere", seed=0, count=40,
+    shuffled=True,
+):  # fmt: skip
     """A problem with one block of each fused residual type on a random spline, measurements offset
-    from the truth (large residuals) and every parameter away from its neutral value."""
+    from the truth (large residuals) and every parameter away from its neutral value; ``count``
+    measurements per block, in random order or (``shuffled=False``) sorted in time."""
     g = torch.Generator().manual_seed(seed)
     spline = make_spline(kind, random_knots(kind, 14, seed=seed), order=order, dt=0.2, t0=0.1)
-    count = 40
 
     def times():
-        return interior_times(spline, count, g, margin=0.1)
+        t = interior_times(spline, count, g, margin=0.1)
+        return t if shuffled else t.sort().values
 
     def information(m):
         if not per_row_information:
@@ -139,6 +143,18 @@ def test_fixed_parameters_and_the_plain_model(kind):
     # sensor is the body frame.
     _assert_same(_problem(kind, fixed=("tau", "b_a", "gravity", "Q"), seed=5))
     _assert_same(_problem(kind, full_model=False, seed=6))
+
+
+@pytest.mark.parametrize("shuffled", [False, True])
+def test_two_threads_sorted_and_unsorted_measurements(shuffled):
+    # Blocks of 5000 measurements are split between two threads (each with its own share of knots
+    # and a private window for the knots the shares have in common).
+    previous = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        _assert_same(_problem("so3xr3", count=5000, shuffled=shuffled, seed=8))
+    finally:
+        torch.set_num_threads(previous)
 
 
 def test_the_solver_reaches_the_same_estimate_on_both_paths():

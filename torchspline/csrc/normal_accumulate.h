@@ -12,10 +12,12 @@
 // consecutive when the measurements are sorted by time) are summed into a small local block
 // first, which is added to the band once per segment.
 //
-// Threads: each participant takes a fixed contiguous share of the residuals and sums into a
-// private window of the band covering the knots its share touches; the windows are added to the
-// outputs afterwards in participant order, so results are the same from run to run for a given
-// thread count. The callers check every size and start first (s[i] in 0 … N − k).
+// Threads: each participant takes a fixed contiguous share of the residuals (in order of their
+// first knot) and adds into the outputs directly, except for the ≤ k − 1 knots its share has in
+// common with the share before, which it sums into a small private window added afterwards in
+// participant order — so results are the same from run to run for a given thread count, and no
+// participant allocates more than a few knots' worth of memory. The callers check every size and
+// start first (s[i] in 0 … N − k).
 #pragma once
 
 #include <algorithm>
@@ -33,8 +35,8 @@ struct NormalOutputs {
   int64_t n, E;  // N·D, extra variables
 };
 
-// One participant's sums: a window of the band (and of B and g_knots) from knot `first`, and its
-// own C and g_extra.
+// One participant's private sums: a window of the band (and of B and g_knots) of `knots` knots
+// from knot `first`, and its own C and g_extra.
 struct NormalWindow {
   int64_t first = 0, knots = 0;
   std::vector<double> band, B, g, C, ge;
@@ -58,13 +60,26 @@ void accumulate_normal(const NormalOutputs& out, const int64_t* s, int64_t M, in
   }
   const int64_t* col = cols.data();
   const int64_t* ecol = extras.data();
+  // The residuals in order of their first knot (they usually are already: measurements sorted in
+  // time), so that each participant's contiguous share touches a contiguous range of knots.
+  std::vector<int64_t> order(M);
+  for (int64_t i = 0; i < M; ++i) order[i] = i;
+  if (!std::is_sorted(s, s + M)) std::stable_sort(order.begin(), order.end(), [&](int64_t x, int64_t y) { return s[x] < s[y]; });
+  // Participant p adds straight into the outputs, except for the knots it shares with the shares
+  // before it (at most k − 1 of them: from its first start to the previous share's last start +
+  // k − 1), which it sums into a private window added afterwards — so no two participants write
+  // the same memory at the same time, and the sums do not depend on the scheduling.
   std::vector<NormalWindow> windows(participants);
+  int64_t previous_last = -1;  // the last start of the shares before p (−1: none)
   for (int64_t p = 0; p < participants; ++p) {
     const int64_t lo = p * M / participants, hi = (p + 1) * M / participants;
-    const auto [mn, mx] = std::minmax_element(s + lo, s + hi);
     NormalWindow& w = windows[p];
-    w.first = lo < hi ? *mn : 0;
-    w.knots = lo < hi ? *mx - *mn + k : 0;
+    if (lo < hi) {
+      const int64_t first = s[order[lo]], last = s[order[hi - 1]];
+      w.first = first;
+      w.knots = previous_last < 0 ? 0 : std::max<int64_t>(0, std::min(previous_last, last) + k - first);
+      previous_last = last;
+    }
     w.band.assign(kD * w.knots * D, 0.0);
     w.B.assign(w.knots * D * E, 0.0);
     w.g.assign(w.knots * D, 0.0);
@@ -82,17 +97,26 @@ void accumulate_normal(const NormalOutputs& out, const int64_t* s, int64_t M, in
     int64_t current = -1;
     auto flush = [&]() {
       if (current < 0) return;
-      const int64_t base = (current - w.first) * D;  // the segment's first column in the window
       for (int64_t b = 0; b < nc; ++b) {
-        for (int64_t a = b; a < nc; ++a) w.band[(col[a] - col[b]) * width + base + col[b]] += H[a * nc + b];
-        w.g[base + col[b]] += gk[b];
-        for (int64_t e = 0; e < ne; ++e) w.B[(base + col[b]) * E + ecol[e]] += Bk[b * ne + e];
+        // Column j of the band (and row j of B, entry j of g) goes to the window when its knot is
+        // one the share before may touch, else straight to the outputs.
+        const int64_t knot = current + col[b] / D;
+        const bool private_column = knot < w.first + w.knots;
+        double* band = private_column ? w.band.data() : out.band;
+        double* Bp = private_column ? w.B.data() : out.B;
+        double* g = private_column ? w.g.data() : out.g_knots;
+        const int64_t stride = private_column ? width : n;
+        const int64_t j = (current - (private_column ? w.first : 0)) * D + col[b];
+        for (int64_t a = b; a < nc; ++a) band[(col[a] - col[b]) * stride + j] += H[a * nc + b];
+        g[j] += gk[b];
+        for (int64_t e = 0; e < ne; ++e) Bp[j * E + ecol[e]] += Bk[b * ne + e];
       }
       std::fill(H.begin(), H.end(), 0.0);
       std::fill(gk.begin(), gk.end(), 0.0);
       std::fill(Bk.begin(), Bk.end(), 0.0);
     };
-    for (int64_t i = lo; i < hi; ++i) {
+    for (int64_t position = lo; position < hi; ++position) {
+      const int64_t i = order[position];
       if (s[i] != current) {
         flush();
         current = s[i];
