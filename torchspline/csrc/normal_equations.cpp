@@ -23,6 +23,8 @@
 #include <torch/library.h>
 
 #include <algorithm>
+#include <cmath>
+#include <tuple>
 #include <type_traits>
 #include <vector>
 
@@ -34,11 +36,11 @@ namespace {
 
 using at::Tensor;
 
-void check_f64(const Tensor& x, int64_t dim, const char* name) {
-  TORCH_CHECK(x.device().is_cpu(), "torchspline normal_add: ", name, " must be on the CPU");
-  TORCH_CHECK(x.scalar_type() == at::kDouble, "torchspline normal_add: ", name, " must be float64, got ", x.scalar_type());
-  TORCH_CHECK(x.dim() == dim, "torchspline normal_add: ", name, " must have ", dim, " dimensions, got ", x.dim());
-  TORCH_CHECK(x.is_contiguous(), "torchspline normal_add: ", name, " must be contiguous");
+void check_f64(const Tensor& x, int64_t dim, const char* name, const char* op = "normal_add") {
+  TORCH_CHECK(x.device().is_cpu(), "torchspline ", op, ": ", name, " must be on the CPU");
+  TORCH_CHECK(x.scalar_type() == at::kDouble, "torchspline ", op, ": ", name, " must be float64, got ", x.scalar_type());
+  TORCH_CHECK(x.dim() == dim, "torchspline ", op, ": ", name, " must have ", dim, " dimensions, got ", x.dim());
+  TORCH_CHECK(x.is_contiguous(), "torchspline ", op, ": ", name, " must be contiguous");
 }
 
 void check_long_vector(const Tensor& x, const char* name) {
@@ -165,15 +167,102 @@ void normal_add(Tensor band, Tensor B, Tensor C, Tensor g_knots, Tensor g_extra,
                         });
 }
 
+// ---- the banded Cholesky factorization and solve of the knot block ------------------------------
+// The knot block A (n × n, lower bandwidth kd) of BandedNormalEquations, given in LAPACK's lower
+// band layout band (kd + 1, n) (band[o, j] = A[j + o, j]), is factorized as A = L Lᵀ into the
+// column layout factor (n, kd + 1) (factor[j, o] = L[j + o, j]), in which both the factorization's
+// update and the substitutions run along contiguous rows — vectorized, unlike LAPACK's pbtrf/pbtrs
+// on this narrow band (measured on 74,000 unknowns of bandwidth 29: factorization 55 → ~10 ms, 15
+// right-hand sides 80 → ~15 ms). Returns (factor, info): info −1 on success, else the first column
+// j whose pivot was not positive (A is not positive definite; factor is then incomplete).
+std::tuple<Tensor, int64_t> band_cholesky(const Tensor& band) {
+  check_f64(band, 2, "band", "band_cholesky");
+  const int64_t w = band.size(0), n = band.size(1);
+  TORCH_CHECK(w >= 1, "torchspline band_cholesky: band must have at least one row (the diagonal)");
+  const int64_t kd = w - 1;
+  Tensor factor = at::zeros({n, w}, band.options());
+  const double* b = band.data_ptr<double>();
+  double* f = factor.data_ptr<double>();
+  for (int64_t o = 0; o < w; ++o)
+    for (int64_t j = 0; j + o < n; ++j) f[j * w + o] = b[o * n + j];
+  std::vector<double> l(w);  // column j of L (a copy: the updates below then cannot alias it)
+  for (int64_t j = 0; j < n; ++j) {
+    double* col = f + j * w;
+    const double d = col[0];
+    if (!(d > 0.0) || !std::isfinite(d)) return {factor, j};
+    const double root = std::sqrt(d), inv = 1.0 / root;
+    col[0] = root;
+    const int64_t reach = std::min(kd, n - 1 - j);
+    for (int64_t o = 1; o <= reach; ++o) l[o] = col[o] *= inv;
+    // A[j + q, j + p] −= L[j + q, j] L[j + p, j] for 1 ≤ p ≤ q ≤ reach: row p of the trailing block.
+    const double* __restrict__ lc = l.data();
+    for (int64_t p = 1; p <= reach; ++p) {
+      double* __restrict__ next = f + (j + p) * w - p;  // next[q] is A[j + q, j + p]
+      const double lp = lc[p];
+      for (int64_t q = p; q <= reach; ++q) next[q] -= lc[q] * lp;
+    }
+  }
+  return {factor, -1};
+}
+
+// X = A⁻¹ Y for the factor of band_cholesky and Y (n, P): L Z = Y forward, then Lᵀ X = Z backward;
+// `passes` 1: the forward substitution only (Z = L⁻¹ Y), 2: the backward one only (X = L⁻ᵀ Y), 3: both.
+Tensor band_cholesky_solve(const Tensor& factor, const Tensor& rhs, int64_t passes) {
+  check_f64(factor, 2, "factor", "band_cholesky_solve");
+  check_f64(rhs, 2, "rhs", "band_cholesky_solve");
+  const int64_t n = factor.size(0), w = factor.size(1), P = rhs.size(1);
+  TORCH_CHECK(w >= 1 && rhs.size(0) == n, "torchspline band_cholesky_solve: rhs must be (n, P) with n = ", n, " (the factor's rows), got ",
+              rhs.sizes());
+  TORCH_CHECK(passes >= 1 && passes <= 3, "torchspline band_cholesky_solve: passes must be 1, 2 or 3, got ", passes);
+  const int64_t kd = w - 1;
+  Tensor x = rhs.clone();
+  const double* f = factor.data_ptr<double>();
+  double* X = x.data_ptr<double>();
+  std::vector<double> buffer(P);
+  double* __restrict__ t = buffer.data();
+  for (int64_t j = 0; j < ((passes & 1) ? n : 0); ++j) {  // forward: z_j = (y_j − Σ_{i<j} L[j, i] z_i) / L[j, j], pushed to the rows below
+    const double* col = f + j * w;
+    double* xj = X + j * P;
+    const double inv = 1.0 / col[0];
+    for (int64_t c = 0; c < P; ++c) t[c] = xj[c] *= inv;
+    const int64_t reach = std::min(kd, n - 1 - j);
+    for (int64_t o = 1; o <= reach; ++o) {
+      double* __restrict__ xi = X + (j + o) * P;
+      const double l = col[o];
+      for (int64_t c = 0; c < P; ++c) xi[c] -= l * t[c];
+    }
+  }
+  for (int64_t j = (passes & 2) ? n - 1 : -1; j >= 0; --j) {  // backward: x_j = (z_j − Σ_{i>j} L[i, j] x_i) / L[j, j]
+    const double* col = f + j * w;
+    double* xj = X + j * P;
+    for (int64_t c = 0; c < P; ++c) t[c] = xj[c];
+    const int64_t reach = std::min(kd, n - 1 - j);
+    for (int64_t o = 1; o <= reach; ++o) {
+      const double* __restrict__ xi = X + (j + o) * P;
+      const double l = col[o];
+      for (int64_t c = 0; c < P; ++c) t[c] -= l * xi[c];
+    }
+    const double inv = 1.0 / col[0];
+    for (int64_t c = 0; c < P; ++c) xj[c] = t[c] * inv;
+  }
+  return x;
+}
+
 }  // namespace
 
 TORCH_LIBRARY_FRAGMENT(torchspline, m) {
   m.def(
       "normal_add(Tensor(a!) band, Tensor(b!) B, Tensor(c!) C, Tensor(d!) g_knots, Tensor(e!) g_extra, Tensor start, "
       "Tensor J, Tensor Je, Tensor r, Tensor W, Tensor columns) -> ()");
+  m.def("band_cholesky(Tensor band) -> (Tensor, int)");
+  m.def("band_cholesky_solve(Tensor factor, Tensor rhs, int passes=3) -> Tensor");
 }
 
-TORCH_LIBRARY_IMPL(torchspline, CPU, m) { m.impl("normal_add", &normal_add); }
+TORCH_LIBRARY_IMPL(torchspline, CPU, m) {
+  m.impl("normal_add", &normal_add);
+  m.impl("band_cholesky", &band_cholesky);
+  m.impl("band_cholesky_solve", &band_cholesky_solve);
+}
 
 }  // namespace native
 }  // namespace torchspline

@@ -763,7 +763,7 @@ TORCH_LIBRARY_IMPL(torchspline, CPU, m) {
 TORCH_LIBRARY_IMPL(torchspline, Autograd, m) {
   for (const char* name : {"lie_forward", "lie_backward", "lie_jacobians", "rd_forward", "rd_backward", "normal_add", "locate",
                            "lie_retract", "lie_retract_backward", "lie_differences", "lie_check",
-                           "rigid_residual_add"})
+                           "rigid_residual_add", "band_cholesky", "band_cholesky_solve"})
     m.impl(name, torch::CppFunction::makeFromBoxedFunction<&refuse_recorded_calls>());
 }
 

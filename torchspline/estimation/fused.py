@@ -156,6 +156,8 @@ def add_block(problem, res, normal=None) -> float:
     measured = res.measured.to(torch.float64).contiguous()
     W = res.information.to(torch.float64).contiguous()
     empty = torch.empty(0, 0, dtype=torch.float64)
+    if normal is not None:
+        normal.changed()
     out = (normal.band, normal.B, normal.C, normal.g_knots, normal.g_extra) if normal is not None else (empty,) * 5
     return torch.ops.torchspline.rigid_residual_add(
         *out, KINDS[kind.name], RESIDUALS[type(res)], knots, d, K, points, coefficients, point_coefficients,

@@ -33,6 +33,44 @@ class NotPositiveDefinite(RuntimeError):
     """The (damped) normal equations could not be factorized: the problem is not observable enough."""
 
 
+class _KnotSolver:
+    """A factorized knot block A = L Lᵀ: ``solver(Y)`` = A⁻¹ Y, ``forward(Y)`` = L⁻¹ Y and
+    ``backward(Y)`` = L⁻ᵀ Y for Y (N·D, s) numpy arrays; the factor is the native operator's
+    (``native``, a tensor) or LAPACK's band (``lapack``, a numpy array)."""
+
+    def __init__(self, native: Tensor | None = None, lapack: np.ndarray | None = None) -> None:
+        self.native, self.lapack = native, lapack
+
+    def _native_solve(self, Y: np.ndarray, passes: int) -> np.ndarray:
+        rhs = torch.from_numpy(np.ascontiguousarray(Y, dtype=np.float64))
+        return torch.ops.torchspline.band_cholesky_solve(self.native, rhs, passes).numpy()
+
+    def __call__(self, Y: np.ndarray) -> np.ndarray:
+        if self.native is not None:
+            return self._native_solve(Y, 3)
+        return scipy.linalg.cho_solve_banded((self.lapack, True), Y, check_finite=False)
+
+    def forward(self, Y: np.ndarray) -> np.ndarray:
+        if self.native is not None:
+            return self._native_solve(Y, 1)
+        # solve_banded's layout ab[u + i − j, j] = L[i, j] with u = 0 is LAPACK's lower band layout.
+        return scipy.linalg.solve_banded((self.lapack.shape[0] - 1, 0), self.lapack, Y, check_finite=False)
+
+    def backward(self, Y: np.ndarray) -> np.ndarray:
+        if self.native is not None:
+            return self._native_solve(Y, 2)
+        return scipy.linalg.solve_banded((0, self.lapack.shape[0] - 1), self._upper(), Y, check_finite=False)
+
+    def _upper(self) -> np.ndarray:
+        """Lᵀ in solve_banded's layout (l = 0, u = kd): ab[kd + i − j, j] = Lᵀ[i, j] = L[j, i]."""
+        L = self.lapack
+        kd, n = L.shape[0] - 1, L.shape[1]
+        U = np.zeros_like(L)
+        for o in range(kd + 1):  # L[j + o, j] = L[o, j] sits at Lᵀ[j, j + o]: row kd − o, column j + o
+            U[kd - o, o:] = L[o, : n - o]
+        return U
+
+
 class BandedNormalEquations:
     """Accumulates Jᵀ W J and Jᵀ W r from residual blocks, then solves (H + λ·diag) h = −g.
 
@@ -56,6 +94,7 @@ class BandedNormalEquations:
         # Lower-triangle entries (a ≥ b) of one residual's (kD × kD) local block, as band positions.
         a, b = torch.tril_indices(w, w)
         self._local = a * w + b  # index into the flattened local block
+        self._undamped = None  # the undamped knot block's solver, once factorized (undamped_knot_solver)
         self._band_offset = (a - b) * n + b  # position in band.view(-1) for a window starting at 0
 
     def add(
@@ -67,6 +106,7 @@ class BandedNormalEquations:
         weight: (M or 1, m, m) the effective information (robust weights applied).
         extra_jacobian: (M, m, E) or None.
         """
+        self.changed()
         dtype = self.band.dtype
         if knot_jacobian.ndim != 4:
             raise ValueError(f"knot_jacobian must be (M, k = {self.k}, m, D = {self.D}), got {tuple(knot_jacobian.shape)}")
@@ -163,32 +203,56 @@ class BandedNormalEquations:
 
         Raises :class:`NotPositiveDefinite` if H is singular.
         """
-        return torch.from_numpy(self._solve_system(self.band.numpy(), self.C.numpy(), rhs.to(self.band.dtype).numpy()))
+        return torch.from_numpy(self._solve_system(None, self.C.numpy(), rhs.to(self.band.dtype).numpy()))
 
-    def _knot_solver(self, band: np.ndarray):
-        """Y ↦ A⁻¹ Y for the knot block in band form (factorized once)."""
+    def _knot_solver(self, band: np.ndarray) -> _KnotSolver:
+        """The knot block in band form, factorized once (:class:`_KnotSolver`): by the native
+        banded Cholesky (torchspline::band_cholesky, vectorized along the band) where the kernels
+        are built and selected, else by LAPACK's through scipy."""
+        if _native.AVAILABLE and kernels.get_kernels() == "native":
+            factor, failed = torch.ops.torchspline.band_cholesky(torch.from_numpy(np.ascontiguousarray(band)))
+            if failed >= 0:
+                raise NotPositiveDefinite(
+                    f"knot block of the normal equations is not positive definite (the leading minor of order {failed + 1} "
+                    "is not positive)"
+                )
+            return _KnotSolver(native=factor)
         try:
             factor = scipy.linalg.cholesky_banded(band, lower=True, check_finite=False)
         except np.linalg.LinAlgError as error:
             raise NotPositiveDefinite(f"knot block of the normal equations is not positive definite ({error})") from None
-        return lambda Y: scipy.linalg.cho_solve_banded((factor, True), Y, check_finite=False)
+        return _KnotSolver(lapack=factor)
 
-    def _solve_system(self, band: np.ndarray, C: np.ndarray, X: np.ndarray) -> np.ndarray:
-        """[[A, B], [Bᵀ, C]]⁻¹ X (X: (N·D + E, s)) with A given by ``band``: the Schur complement
-        S = C − Bᵀ A⁻¹ B eliminates the extra parameters."""
+    def changed(self) -> None:
+        """Forget the factorization of the sums: called by whatever adds to them."""
+        self._undamped = None
+
+    def undamped_knot_solver(self) -> _KnotSolver:
+        """:meth:`_knot_solver` of the accumulated knot block itself (no damping), factorized on
+        first use and kept (the covariance and the misfit-aware covariance share it)."""
+        if self._undamped is None:
+            self._undamped = self._knot_solver(self.band.numpy())
+        return self._undamped
+
+    def _solve_system(self, band: np.ndarray | None, C: np.ndarray, X: np.ndarray) -> np.ndarray:
+        """[[A, B], [Bᵀ, C]]⁻¹ X (X: (N·D + E, s)) with A given by ``band`` (None: the accumulated,
+        undamped one): the Schur complement S = C − Bᵀ A⁻¹ B eliminates the extra parameters.
+
+        With A = L Lᵀ and W = L⁻¹ B: S = C − Wᵀ W, y = S⁻¹ (X_e − Wᵀ L⁻¹ X_k) and
+        x = L⁻ᵀ (L⁻¹ X_k − W y) — the E columns of B take the forward substitution only."""
         n = self.N * self.D
-        solve_A = self._knot_solver(band)
+        solver = self.undamped_knot_solver() if band is None else self._knot_solver(band)
         if self.E == 0:
-            return solve_A(X)
+            return solver(X)
         B = self.B.numpy()
-        solved = solve_A(np.concatenate((X[:n], B), axis=1))  # one banded solve for both
-        Ainv_X, Ainv_B = solved[:, : X.shape[1]], solved[:, X.shape[1] :]
-        S = C - B.T @ Ainv_B
+        forward = solver.forward(np.concatenate((X[:n], B), axis=1))  # one pass for both
+        Z, W = forward[:, : X.shape[1]], forward[:, X.shape[1] :]
+        S = C - W.T @ W
         try:
-            y = scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, lower=True), X[n:] - B.T @ Ainv_X)
+            y = scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, lower=True), X[n:] - W.T @ Z)
         except np.linalg.LinAlgError as error:
             raise NotPositiveDefinite(f"parameter block (Schur complement) is not positive definite ({error})") from None
-        return np.concatenate((Ainv_X - Ainv_B @ y, y))
+        return np.concatenate((solver.backward(Z - W @ y), y))
 
     def extra_covariance(self, rcond: float = 1e-10) -> tuple[Tensor, Tensor]:
         """The extra-parameter block of H⁻¹ (E × E), S⁻¹ with S = C − Bᵀ A⁻¹ B, undamped.
@@ -203,7 +267,8 @@ class BandedNormalEquations:
         if E == 0:
             return torch.zeros(0, 0, dtype=self.band.dtype), torch.zeros(0, dtype=torch.bool)
         B = self.B.numpy()
-        S = self.C.numpy() - B.T @ self._knot_solver(self.band.numpy())(B)
+        W = self.undamped_knot_solver().forward(B)  # L⁻¹ B: S = C − Bᵀ A⁻¹ B = C − Wᵀ W
+        S = self.C.numpy() - W.T @ W
         S = 0.5 * (S + S.T)
         d = np.sqrt(np.clip(np.diag(S), 0.0, None))
         scaled = np.divide(S, np.outer(d, d), out=np.zeros_like(S), where=np.outer(d, d) > 0)

@@ -803,7 +803,7 @@ def misfit_uncertainty(
         extra_covariance = normal.extra_covariance()
     cov, observable = extra_covariance
     # K = A⁻¹ B: how the knots' optimum moves with each extra variable.
-    solve_knots = normal._knot_solver(normal.band.numpy())
+    solve_knots = normal.undamped_knot_solver()
     K = torch.from_numpy(solve_knots(normal.B.numpy()))  # (N·D, E)
     both = observable[:, None] & observable[None, :]
     # The pseudo-inverse S⁺ on the determined directions (the undetermined ones are inf in cov and
