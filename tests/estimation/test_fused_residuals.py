@@ -233,3 +233,21 @@ def test_the_operator_rejects_bad_arguments_before_writing(change, message):
     with pytest.raises(RuntimeError, match=message):
         torch.ops.torchspline.rigid_residual_add(**args)
     assert torch.equal(args["band"], before)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("loss", ["none", "huber"])
+def test_the_misfit_aware_covariance_matches_the_torch_path(kind, loss):
+    # Both passes (the probes' gradient, the segment scores) natively, chunk by chunk with the same
+    # probes as the torch path: the same covariance and calibration.
+    from torchspline.estimation.solver import misfit_uncertainty
+
+    problem = _problem(kind, count=300, loss=LOSSES[loss], seed=4)
+    est.solve(problem, max_iterations=3, covariance=False)
+    native = misfit_uncertainty(problem, problem.linearize()[1], chunk=100)
+    problem._fused = lambda res: False
+    reference = misfit_uncertainty(problem, problem.linearize()[1], chunk=100)
+    del problem._fused
+    assert native.segments == reference.segments == 20
+    torch.testing.assert_close(native.covariance, reference.covariance, rtol=1e-9, atol=0)
+    torch.testing.assert_close(native.kept, reference.kept, rtol=1e-9, atol=0)

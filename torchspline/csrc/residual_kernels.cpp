@@ -104,8 +104,8 @@ struct Inputs {
   bool shared_W;
   int64_t loss;
   double loss_scale;
-  int rows;  // derivative rows the residual reads (value = 0)
-  bool need_jacobians;
+  int R, top;                 // the highest derivative the prediction reads; with a free time offset, one more
+  int64_t n, kD, E;           // N·D, k·D, the extra columns
 };
 
 // Highest spline derivative a residual's prediction reads, without and with a free time offset.
@@ -526,11 +526,12 @@ std::vector<int64_t> active_columns(const Inputs& in) {
   return cols;
 }
 
-double rigid_residual_add(Tensor band, Tensor B, Tensor C, Tensor g_knots, Tensor g_extra, int64_t kind, int64_t residual,
-                          const Tensor& knots, const Tensor& differences, const Tensor& pullback, const Tensor& points,
-                          const Tensor& coefficients, const Tensor& point_coefficients, const Tensor& start, const Tensor& u,
-                          const Tensor& measured, const Tensor& W, const Tensor& params, const Tensor& slots, const Tensor& maps,
-                          int64_t loss, double loss_scale, bool linearize) {
+// The checks of every argument that describes the spline, the measurements and the parameters,
+// and the Inputs they make; E: the extra columns the outputs have (0: none, only a cost).
+Inputs make_inputs(int64_t kind, int64_t residual, const Tensor& knots, const Tensor& differences, const Tensor& pullback,
+                   const Tensor& points, const Tensor& coefficients, const Tensor& point_coefficients, const Tensor& start,
+                   const Tensor& u, const Tensor& measured, const Tensor& W, const Tensor& params, const Tensor& slots,
+                   const Tensor& maps, int64_t loss, double loss_scale, int64_t E, bool jacobians) {
   TORCH_CHECK(kind == kSO3xR3 || kind == kRigidSE3, kOp, "kind must be 0 (so3xr3) or 1 (se3), got ", kind);
   TORCH_CHECK(residual >= kOrientation && residual <= kAccelerometer, kOp, "residual must be 0 … 4, got ", residual);
   TORCH_CHECK(loss >= 0 && loss <= 2, kOp, "loss must be 0 (none), 1 (Huber) or 2 (Cauchy), got ", loss);
@@ -582,22 +583,6 @@ double rigid_residual_add(Tensor band, Tensor B, Tensor C, Tensor g_knots, Tenso
   TORCH_CHECK(maps.size(0) == kRoles && maps.size(1) == 6 && maps.size(2) == 6, kOp, "maps must be (6, 6, 6), got ", maps.sizes());
   const int64_t D = 6, kD = checked_mul(k, D, "k·D");
   const int64_t n = checked_mul(N, D, "N·D");
-  if (linearize) {
-    check_tensor(band, f64, -1, "band");
-    check_tensor(B, f64, -1, "B");
-    check_tensor(C, f64, -1, "C");
-    check_tensor(g_knots, f64, -1, "g_knots");
-    check_tensor(g_extra, f64, -1, "g_extra");
-    TORCH_CHECK(band.dim() == 2 && band.size(0) == kD && band.size(1) == n, kOp, "band must be (k·D, N·D) = (", kD, ", ", n, "), got ",
-                band.sizes());
-    TORCH_CHECK(C.dim() == 2 && C.size(0) == C.size(1), kOp, "C must be (E, E), got ", C.sizes());
-    const int64_t E = C.size(0);
-    TORCH_CHECK(B.dim() == 2 && B.size(0) == n && B.size(1) == E && g_knots.dim() == 1 && g_knots.size(0) == n && g_extra.dim() == 1 &&
-                    g_extra.size(0) == E,
-                kOp, "B (N·D, E), g_knots (N·D,), g_extra (E,) must match N·D = ", n, " and E = ", E, ", got B ", B.sizes(), ", g_knots ",
-                g_knots.sizes(), ", g_extra ", g_extra.sizes());
-  }
-  const int64_t E = linearize ? C.size(0) : 0;
   Inputs in{};
   in.kind = kind, in.residual = residual, in.k = k, in.N = N, in.M = M, in.m = m, in.D = D;
   const int64_t* sl = slots.data_ptr<int64_t>();
@@ -605,11 +590,11 @@ double rigid_residual_add(Tensor band, Tensor B, Tensor C, Tensor g_knots, Tenso
   for (int r = 0; r < kRoles; ++r) {
     in.slot[r] = sl[2 * r], in.tdim[r] = sl[2 * r + 1];
     TORCH_CHECK(in.slot[r] >= -2, kOp, "slots[", r, "] column must be ≥ −2, got ", in.slot[r]);
-    if (in.slot[r] >= 0 && linearize)
+    if (in.slot[r] >= 0 && jacobians)
       TORCH_CHECK(in.tdim[r] >= 1 && in.tdim[r] <= 6 && in.slot[r] <= E - in.tdim[r], kOp, "slots[", r, "] = (", in.slot[r], ", ",
                   in.tdim[r], ") must lie inside the E = ", E, " extra columns");
   }
-  const bool time_free = in.slot[kTime] >= 0 && linearize;
+  const bool time_free = in.slot[kTime] >= 0 && jacobians;
   const int top = R + (time_free ? 1 : 0);
   TORCH_CHECK(coefficients.size(0) >= top + 1, kOp, "coefficients must have ", top + 1, " rows, got ", coefficients.size(0));
   if (!se3)
@@ -624,78 +609,279 @@ double rigid_residual_add(Tensor band, Tensor B, Tensor C, Tensor g_knots, Tenso
   in.u = u.data_ptr<double>(), in.measured = measured.data_ptr<double>(), in.W = W.data_ptr<double>();
   in.params = params.data_ptr<double>(), in.maps = maps.data_ptr<double>(), in.s = s;
   in.shared_W = W.size(0) == 1, in.loss = loss, in.loss_scale = loss_scale;
-  if (!linearize) in.slot[kTime] = std::min<int64_t>(in.slot[kTime], -1);
+  if (!jacobians) in.slot[kTime] = std::min<int64_t>(in.slot[kTime], -1);
+  in.R = R, in.top = top, in.n = n, in.kD = kD, in.E = E;
+  return in;
 
+}
+
+// The extra columns a block touches (every free role's tangent columns) and, per column, its role
+// and its index in the role's tangent.
+struct ExtraColumns {
+  std::vector<int64_t> columns;
+  std::vector<int> role, index;
+};
+
+ExtraColumns extra_columns(const Inputs& in) {
+  ExtraColumns out;
+  for (int r = 0; r < kRoles; ++r) {
+    if (in.slot[r] < 0) continue;
+    const bool sensor = in.residual == kGyroscope || in.residual == kAccelerometer;
+    const bool used = r == kTime || ((r == kBias || r == kRotation || r == kIntrinsics) ? sensor : in.residual == kAccelerometer);
+    if (!used) continue;
+    for (int64_t t = 0; t < in.tdim[r]; ++t)
+      out.columns.push_back(in.slot[r] + t), out.role.push_back(r), out.index.push_back(static_cast<int>(t));
+  }
+  return out;
+}
+
+// Je (m × |columns|) of one residual: each role's Jacobian in its differential coordinates times
+// the role's map to its tangent step.
+void extra_jacobian(const Inputs& in, const ExtraColumns& x, const Linear& L, double* Je) {
+  const int64_t ne = static_cast<int64_t>(x.columns.size());
+  for (int64_t e = 0; e < ne; ++e) {
+    const int role = x.role[e], t = x.index[e];
+    const double* map = in.maps + role * 36;  // (ambient 6 × tangent 6)
+    for (int64_t c = 0; c < in.m; ++c) {
+      double v = 0;
+      for (int a = 0; a < kAmbient[role]; ++a) v += L.P[role][c][a] * map[a * 6 + t];
+      Je[c * ne + e] = v;
+    }
+  }
+}
+
+// The weighted squared norm s = rᵀ W r of residual i.
+double squared_norm(const Inputs& in, int64_t i, const double* r) {
+  const int64_t m = in.m;
+  const double* Wi = in.W + (in.shared_W ? 0 : i * m * m);
+  double v = 0;
+  for (int64_t a = 0; a < m; ++a)
+    for (int64_t b = 0; b < m; ++b) v += r[a] * Wi[a * m + b] * r[b];
+  return v;
+}
+
+// Per-thread scratch of the per-measurement code.
+struct Scratch {
+  LieState<SE3<double>, double> se3;
+  LieState<SO3<double>, double> so3;
+  RigidState st;
+  Linear lin;
+};
+
+double rigid_residual_add(Tensor band, Tensor B, Tensor C, Tensor g_knots, Tensor g_extra, int64_t kind, int64_t residual,
+                          const Tensor& knots, const Tensor& differences, const Tensor& pullback, const Tensor& points,
+                          const Tensor& coefficients, const Tensor& point_coefficients, const Tensor& start, const Tensor& u,
+                          const Tensor& measured, const Tensor& W, const Tensor& params, const Tensor& slots, const Tensor& maps,
+                          int64_t loss, double loss_scale, bool linearize) {
+  const auto f64 = at::kDouble;
+  int64_t E = 0;
+  if (linearize) {
+    check_tensor(C, f64, 2, "C");
+    TORCH_CHECK(C.size(0) == C.size(1), kOp, "C must be (E, E), got ", C.sizes());
+    E = C.size(0);
+  }
+  const Inputs in = make_inputs(kind, residual, knots, differences, pullback, points, coefficients, point_coefficients, start, u,
+                                measured, W, params, slots, maps, loss, loss_scale, E, linearize);
+  const int64_t M = in.M, m = in.m, k = in.k, D = in.D, n = in.n, kD = in.kD;
+  if (linearize) {
+    check_tensor(band, f64, -1, "band");
+    check_tensor(B, f64, -1, "B");
+    check_tensor(g_knots, f64, -1, "g_knots");
+    check_tensor(g_extra, f64, -1, "g_extra");
+    TORCH_CHECK(band.dim() == 2 && band.size(0) == kD && band.size(1) == n, kOp, "band must be (k·D, N·D) = (", kD, ", ", n, "), got ",
+                band.sizes());
+    TORCH_CHECK(B.dim() == 2 && B.size(0) == n && B.size(1) == E && g_knots.dim() == 1 && g_knots.size(0) == n && g_extra.dim() == 1 &&
+                    g_extra.size(0) == E,
+                kOp, "B (N·D, E), g_knots (N·D,), g_extra (E,) must match N·D = ", n, " and E = ", E, ", got B ", B.sizes(), ", g_knots ",
+                g_knots.sizes(), ", g_extra ", g_extra.sizes());
+  }
   const int64_t participants = participants_for(M / kResidualsPerParticipant + 1);
   std::vector<double> costs(participants, 0.0);
-  struct Scratch {
-    LieState<SE3<double>, double> se3;
-    LieState<SO3<double>, double> so3;
-    RigidState st;
-    Linear lin;
-  };
   std::vector<Scratch> scratch(participants);
-  // The weighted squared norm s = rᵀ W r of a residual, with the weight of measurement i.
-  auto squared = [&](int64_t i, const double* r) {
-    const double* Wi = in.W + (in.shared_W ? 0 : i * m * m);
-    double v = 0;
-    for (int64_t a = 0; a < m; ++a)
-      for (int64_t b = 0; b < m; ++b) v += r[a] * Wi[a * m + b] * r[b];
-    return v;
-  };
   if (!linearize) {
     run_blocks_static(participants, [&](int64_t, int64_t p) {
       Scratch& w = scratch[p];
       for (int64_t i = p * M / participants, hi = (p + 1) * M / participants; i < hi; ++i) {
-        evaluate(in, i, R, false, &w.se3, &w.so3, w.st);
+        evaluate(in, i, in.R, false, &w.se3, &w.so3, w.st);
         linearize_one(in, i, w.st, false, w.lin);
-        costs[p] += 0.5 * robust_rho(loss, loss_scale, squared(i, w.lin.r));
+        costs[p] += 0.5 * robust_rho(in.loss, in.loss_scale, squared_norm(in, i, w.lin.r));
       }
     });
   } else {
-    // The extra columns this block touches: every free role's tangent columns.
-    std::vector<int64_t> extras;
-    std::vector<int> role_of, index_in_role;
-    for (int r = 0; r < kRoles; ++r) {
-      if (in.slot[r] < 0) continue;
-      const bool used = r == kTime || r == kBias || r == kRotation || r == kIntrinsics
-                            ? (r == kTime || residual == kGyroscope || residual == kAccelerometer)
-                            : residual == kAccelerometer;
-      if (!used) continue;
-      for (int64_t t = 0; t < in.tdim[r]; ++t) extras.push_back(in.slot[r] + t), role_of.push_back(r), index_in_role.push_back(static_cast<int>(t));
-    }
+    const ExtraColumns extras = extra_columns(in);
     const std::vector<int64_t> cols = active_columns(in);
     const NormalOutputs out{band.data_ptr<double>(), B.data_ptr<double>(), C.data_ptr<double>(), g_knots.data_ptr<double>(),
                             g_extra.data_ptr<double>(), n, E};
-    const int64_t nc = static_cast<int64_t>(cols.size()), ne = static_cast<int64_t>(extras.size());
-    accumulate_normal_any(out, s, M, k, D, m, cols, extras, participants,
+    const int64_t nc = static_cast<int64_t>(cols.size());
+    accumulate_normal_any(out, in.s, M, k, D, m, cols, extras.columns, participants,
                           [&](int64_t p, int64_t i, double* Lr, double* Je, double* r, double* Wi) {
                             Scratch& w = scratch[p];
-                            evaluate(in, i, top, true, &w.se3, &w.so3, w.st);
+                            evaluate(in, i, in.top, true, &w.se3, &w.so3, w.st);
                             linearize_one(in, i, w.st, true, w.lin);
                             const Linear& L = w.lin;
                             std::copy(L.r, L.r + m, r);
-                            const double sq = squared(i, L.r);
-                            costs[p] += 0.5 * robust_rho(loss, loss_scale, sq);
-                            const double weight = robust_weight(loss, loss_scale, sq);
+                            const double sq = squared_norm(in, i, L.r);
+                            costs[p] += 0.5 * robust_rho(in.loss, in.loss_scale, sq);
+                            const double weight = robust_weight(in.loss, in.loss_scale, sq);
                             const double* Wsrc = in.W + (in.shared_W ? 0 : i * m * m);
                             for (int64_t a = 0; a < m * m; ++a) Wi[a] = weight * Wsrc[a];
                             for (int64_t c = 0; c < m; ++c)
                               for (int64_t a = 0; a < nc; ++a) Lr[c * nc + a] = L.J[c][cols[a]];
-                            for (int64_t e = 0; e < ne; ++e) {
-                              const int role = role_of[e], t = index_in_role[e];
-                              const double* map = in.maps + role * 36;  // (ambient 6 × tangent 6)
-                              for (int64_t c = 0; c < m; ++c) {
-                                double v = 0;
-                                for (int a = 0; a < kAmbient[role]; ++a) v += L.P[role][c][a] * map[a * 6 + t];
-                                Je[c * ne + e] = v;
-                              }
-                            }
+                            extra_jacobian(in, extras, L, Je);
                           });
   }
   double cost = 0;
   for (double c : costs) cost += c;
   return cost;
+}
+
+// The two passes of the misfit-aware covariance (torchspline/estimation/solver.py,
+// misfit_uncertainty) over one block, with the same per-measurement linearization:
+//
+// - K empty: out (N·D + E, P) += Jᵀ u_i, the probes' gradient, for u_i = √ω_i noise_i (noise
+//   (M, m, P): W^½ z of the information W, ω_i the robust weight: u_i = (ω_i W)^½ z);
+// - else: out (S, E, 1 + P) += J̃_iᵀ [ω_i W r_i, u_i − ω_i W J_i h] in the row segment[i], with
+//   J̃_i = J_θ,i − J_knot,i K (the reduced Jacobian, K = A⁻¹ B (N·D, E)) and h = steps (N·D + E, P)
+//   (P may be 0: noise and steps empty).
+//
+// Threads: each sums into its own copy of `out` (a few MB at most), added in thread order.
+void rigid_residual_misfit(Tensor out, int64_t kind, int64_t residual, const Tensor& knots, const Tensor& differences,
+                           const Tensor& pullback, const Tensor& points, const Tensor& coefficients, const Tensor& point_coefficients,
+                           const Tensor& start, const Tensor& u, const Tensor& measured, const Tensor& W, const Tensor& params,
+                           const Tensor& slots, const Tensor& maps, int64_t loss, double loss_scale, int64_t E, const Tensor& noise,
+                           const Tensor& K, const Tensor& steps, const Tensor& segment) {
+  const auto f64 = at::kDouble;
+  TORCH_CHECK(E >= 0, kOp, "E must be ≥ 0, got ", E);
+  const Inputs in = make_inputs(kind, residual, knots, differences, pullback, points, coefficients, point_coefficients, start, u,
+                                measured, W, params, slots, maps, loss, loss_scale, E, true);
+  const int64_t M = in.M, m = in.m, D = in.D, n = in.n, kD = in.kD;
+  const bool scores = K.numel() > 0 || (E == 0 && segment.numel() > 0);
+  int64_t P = 0;
+  if (noise.numel()) {
+    check_tensor(noise, f64, 3, "noise");
+    TORCH_CHECK(noise.size(0) == M && noise.size(1) == m, kOp, "noise must be (M, m, P) = (", M, ", ", m, ", P), got ", noise.sizes());
+    P = noise.size(2);
+  }
+  check_tensor(out, f64, -1, "out");
+  int64_t S = 0;
+  if (scores) {
+    check_tensor(K, f64, 2, "K");
+    TORCH_CHECK(K.size(0) == n && K.size(1) == E, kOp, "K must be (N·D, E) = (", n, ", ", E, "), got ", K.sizes());
+    if (P) {
+      check_tensor(steps, f64, 2, "steps");
+      TORCH_CHECK(steps.size(0) == n + E && steps.size(1) == P, kOp, "steps must be (N·D + E, P) = (", n + E, ", ", P, "), got ",
+                  steps.sizes());
+    }
+    check_tensor(segment, at::kLong, 1, "segment");
+    TORCH_CHECK(segment.size(0) == M, kOp, "segment must be (M,) = (", M, ",), got ", segment.sizes());
+    TORCH_CHECK(out.dim() == 3 && out.size(1) == E && out.size(2) == 1 + P, kOp, "out must be (S, E, 1 + P) = (S, ", E, ", ", 1 + P,
+                "), got ", out.sizes());
+    S = out.size(0);
+    const int64_t* seg = segment.data_ptr<int64_t>();
+    for (int64_t i = 0; i < M; ++i)
+      TORCH_CHECK(seg[i] >= 0 && seg[i] < S, kOp, "segment[", i, "] = ", seg[i], " is outside 0 … ", S - 1);
+  } else {
+    TORCH_CHECK(P > 0, kOp, "the probes' gradient needs noise (M, m, P) with P ≥ 1");
+    TORCH_CHECK(out.dim() == 2 && out.size(0) == n + E && out.size(1) == P, kOp, "out must be (N·D + E, P) = (", n + E, ", ", P, "), got ",
+                out.sizes());
+  }
+  const ExtraColumns extras = extra_columns(in);
+  const int64_t ne = static_cast<int64_t>(extras.columns.size());
+  const int64_t participants = participants_for(M / kResidualsPerParticipant + 1);
+  const int64_t size = out.numel();
+  std::vector<std::vector<double>> sums(participants, std::vector<double>(size, 0.0));
+  std::vector<Scratch> scratch(participants);
+  const double* noise_p = P ? noise.data_ptr<double>() : nullptr;
+  const double* Kp = scores ? K.data_ptr<double>() : nullptr;
+  const double* hp = (scores && P) ? steps.data_ptr<double>() : nullptr;
+  const int64_t* seg = scores ? segment.data_ptr<int64_t>() : nullptr;
+  run_blocks_static(participants, [&](int64_t, int64_t p) {
+    Scratch& w = scratch[p];
+    double* acc = sums[p].data();
+    std::vector<double> Je(m * std::max<int64_t>(ne, 1)), reduced(m * std::max<int64_t>(E, 1)), u_i(m * std::max<int64_t>(P, 1));
+    std::vector<double> weighted(m * (1 + P));
+    for (int64_t i = p * M / participants, hi = (p + 1) * M / participants; i < hi; ++i) {
+      evaluate(in, i, in.top, true, &w.se3, &w.so3, w.st);
+      linearize_one(in, i, w.st, true, w.lin);
+      const Linear& L = w.lin;
+      extra_jacobian(in, extras, L, Je.data());
+      const double sq = squared_norm(in, i, L.r);
+      const double weight = robust_weight(in.loss, in.loss_scale, sq), root = std::sqrt(weight);
+      const double* Wi = in.W + (in.shared_W ? 0 : i * m * m);
+      const int64_t s0 = in.s[i] * D;  // the window's first knot column
+      for (int64_t c = 0; c < m; ++c)
+        for (int64_t q = 0; q < P; ++q) u_i[c * P + q] = root * noise_p[(i * m + c) * P + q];
+      if (!scores) {  // g += Jᵀ u
+        for (int64_t col = 0; col < kD; ++col) {
+          double* g = acc + (s0 + col) * P;
+          for (int64_t c = 0; c < m; ++c) {
+            const double j = L.J[c][col];
+            if (j == 0.0) continue;
+            for (int64_t q = 0; q < P; ++q) g[q] += j * u_i[c * P + q];
+          }
+        }
+        for (int64_t e = 0; e < ne; ++e) {
+          double* g = acc + (n + extras.columns[e]) * P;
+          for (int64_t c = 0; c < m; ++c)
+            for (int64_t q = 0; q < P; ++q) g[q] += Je[c * ne + e] * u_i[c * P + q];
+        }
+        continue;
+      }
+      // J̃ = J_θ − J_knot K over all E columns.
+      for (int64_t c = 0; c < m; ++c) {
+        double* row = &reduced[c * E];
+        for (int64_t e = 0; e < E; ++e) row[e] = 0.0;
+        for (int64_t e = 0; e < ne; ++e) row[extras.columns[e]] += Je[c * ne + e];
+        for (int64_t col = 0; col < kD; ++col) {
+          const double j = L.J[c][col];
+          if (j == 0.0) continue;
+          const double* Krow = Kp + (s0 + col) * E;
+          for (int64_t e = 0; e < E; ++e) row[e] -= j * Krow[e];
+        }
+      }
+      // weighted[:, 0] = ω W r, weighted[:, 1 + q] = u_q − ω W (J h_q).
+      std::vector<double>& v = weighted;
+      std::fill(v.begin(), v.end(), 0.0);
+      double Jh[6 * 64];
+      const bool small = P <= 64;
+      TORCH_CHECK(small, kOp, "at most 64 probes, got ", P);
+      for (int64_t c = 0; c < m; ++c) {
+        for (int64_t q = 0; q < P; ++q) Jh[c * P + q] = 0.0;
+        for (int64_t col = 0; col < kD; ++col) {
+          const double j = L.J[c][col];
+          if (j == 0.0) continue;
+          const double* h = hp + (s0 + col) * P;
+          for (int64_t q = 0; q < P; ++q) Jh[c * P + q] += j * h[q];
+        }
+        for (int64_t e = 0; e < ne; ++e) {
+          const double* h = hp + (n + extras.columns[e]) * P;
+          for (int64_t q = 0; q < P; ++q) Jh[c * P + q] += Je[c * ne + e] * h[q];
+        }
+      }
+      for (int64_t c = 0; c < m; ++c) {
+        double wr = 0;
+        for (int64_t b = 0; b < m; ++b) wr += Wi[c * m + b] * L.r[b];
+        v[c * (1 + P)] = weight * wr;
+        for (int64_t q = 0; q < P; ++q) {
+          double wjh = 0;
+          for (int64_t b = 0; b < m; ++b) wjh += Wi[c * m + b] * Jh[b * P + q];
+          v[c * (1 + P) + 1 + q] = u_i[c * P + q] - weight * wjh;
+        }
+      }
+      double* out_row = acc + seg[i] * E * (1 + P);
+      for (int64_t c = 0; c < m; ++c)
+        for (int64_t e = 0; e < E; ++e) {
+          const double x = reduced[c * E + e];
+          if (x == 0.0) continue;
+          double* o = out_row + e * (1 + P);
+          const double* vc = &v[c * (1 + P)];
+          for (int64_t q = 0; q <= P; ++q) o[q] += x * vc[q];
+        }
+    }
+  });
+  double* o = out.data_ptr<double>();
+  for (const auto& part : sums)
+    for (int64_t e = 0; e < size; ++e) o[e] += part[e];
 }
 
 }  // namespace
@@ -706,9 +892,17 @@ TORCH_LIBRARY_FRAGMENT(torchspline, m) {
       "int residual, Tensor knots, Tensor differences, Tensor pullback, Tensor points, Tensor coefficients, "
       "Tensor point_coefficients, Tensor start, Tensor u, Tensor measured, Tensor W, Tensor params, Tensor slots, Tensor maps, "
       "int loss, float loss_scale, bool linearize) -> float");
+  m.def(
+      "rigid_residual_misfit(Tensor(a!) out, int kind, int residual, Tensor knots, Tensor differences, Tensor pullback, "
+      "Tensor points, Tensor coefficients, Tensor point_coefficients, Tensor start, Tensor u, Tensor measured, Tensor W, "
+      "Tensor params, Tensor slots, Tensor maps, int loss, float loss_scale, int E, Tensor noise, Tensor K, Tensor steps, "
+      "Tensor segment) -> ()");
 }
 
-TORCH_LIBRARY_IMPL(torchspline, CPU, m) { m.impl("rigid_residual_add", &rigid_residual_add); }
+TORCH_LIBRARY_IMPL(torchspline, CPU, m) {
+  m.impl("rigid_residual_add", &rigid_residual_add);
+  m.impl("rigid_residual_misfit", &rigid_residual_misfit);
+}
 
 }  // namespace native
 }  // namespace torchspline

@@ -141,11 +141,9 @@ def native_tables_ready(spline) -> bool:
     return isinstance(first, dict) and first.get("native", False)
 
 
-@torch.no_grad()
-def add_block(problem, res, normal=None) -> float:
-    """The block's cost ½ Σ ρ(rᵀ W r) at the current estimate; with ``normal`` (a
-    :class:`~.normal_equations.BandedNormalEquations`) its linearization is added to it.
-    Raises :class:`~.residuals.TimeOutOfRange` like the torch path."""
+def _operator_inputs(problem, res) -> tuple:
+    """The arguments the operators share after their outputs: kind, residual, spline tables,
+    segment and unit times, measurements, information, parameters, loss."""
     spline, params = problem.spline, problem.parameters
     kind = res.check(spline, params)
     t = res.spline_times(spline, params)
@@ -155,11 +153,35 @@ def add_block(problem, res, normal=None) -> float:
     loss, scale = _loss_code(res.loss)
     measured = res.measured.to(torch.float64).contiguous()
     W = res.information.to(torch.float64).contiguous()
+    return (
+        KINDS[kind.name], RESIDUALS[type(res)], knots, d, K, points, coefficients, point_coefficients, start.contiguous(),
+        u.to(torch.float64).contiguous(), measured, W, values, slots, maps, loss, scale,
+    )  # fmt: skip
+
+
+@torch.no_grad()
+def misfit_pass(problem, res, out: Tensor, noise: Tensor | None, *, K: Tensor | None = None, steps=None, segment=None) -> None:
+    """One pass of :func:`~.solver.misfit_uncertainty` over ``res`` natively: without ``K`` the
+    probes' gradient out (N·D + E, P) += Jᵀ u; with K = A⁻¹ B (N·D, E) the segment scores out
+    (S, E, 1 + P) += J̃ᵀ [W r, u − W J h] in the rows ``segment`` (M,), h = ``steps``. ``noise``
+    (M, m, P): the probes' W^½ z for the information W (the robust weight is applied inside)."""
+    empty = torch.empty(0, dtype=torch.float64)
+    torch.ops.torchspline.rigid_residual_misfit(
+        out, *_operator_inputs(problem, res), problem.num_extra,
+        empty if noise is None else noise.to(torch.float64).contiguous(),
+        empty.view(0, 0) if K is None else K.to(torch.float64).contiguous(),
+        empty.view(0, 0) if steps is None else steps.to(torch.float64).contiguous(),
+        torch.empty(0, dtype=torch.long) if segment is None else segment.to(torch.long).contiguous(),
+    )  # fmt: skip
+
+
+@torch.no_grad()
+def add_block(problem, res, normal=None) -> float:
+    """The block's cost ½ Σ ρ(rᵀ W r) at the current estimate; with ``normal`` (a
+    :class:`~.normal_equations.BandedNormalEquations`) its linearization is added to it.
+    Raises :class:`~.residuals.TimeOutOfRange` like the torch path."""
     empty = torch.empty(0, 0, dtype=torch.float64)
     if normal is not None:
         normal.changed()
     out = (normal.band, normal.B, normal.C, normal.g_knots, normal.g_extra) if normal is not None else (empty,) * 5
-    return torch.ops.torchspline.rigid_residual_add(
-        *out, KINDS[kind.name], RESIDUALS[type(res)], knots, d, K, points, coefficients, point_coefficients,
-        start.contiguous(), u.to(torch.float64).contiguous(), measured, W, values, slots, maps, loss, scale, normal is not None,
-    )  # fmt: skip
+    return torch.ops.torchspline.rigid_residual_add(*out, *_operator_inputs(problem, res), normal is not None)

@@ -687,6 +687,21 @@ MISFIT_MIN_SEGMENTS = 10
 MISFIT_PROBES = 16
 
 
+def _misfit_parts(problem: Problem, chunk: int):
+    """(number, part, native) over the problem's blocks in chunks of at most ``chunk`` rows, in
+    the order (and with the numbering) of the chunked linearization; ``native``: the part is
+    linearized by the fused native kernels (:mod:`.fused`), else by the residual classes. Empty
+    blocks are left out."""
+    number = 0
+    for res in problem.residuals:
+        native = problem._fused(res)
+        for i in range(0, max(len(res), 1), chunk):
+            part = res.rows(slice(i, i + chunk))
+            if len(part):
+                yield number, part, native
+            number += 1
+
+
 def _segment_index(times: Tensor, t_first: float, segment: float, count: int) -> Tensor:
     return ((times.to(torch.float64) - t_first) / segment).floor().to(torch.long).clamp_(0, count - 1)
 
@@ -817,16 +832,19 @@ def misfit_uncertainty(
     solved = None
     if probes:  # pass 1: g* = Jᵀ u of every probe, then h* = H⁻¹ g*
         g = torch.zeros(n_knot + E, probes, dtype=f64)
-        for number, (_, _, lin, extra, weight) in enumerate(indexed_block_linearizations(problem, chunk=chunk)):
-            M = len(lin.residual)
-            if M == 0:
+        for number, part, native in _misfit_parts(problem, chunk):
+            if native:
+                noise = _white_weighted_noise(part.information, len(part), probes, probe_generator(number))
+                fused.misfit_pass(problem, part, g, noise)
                 continue
-            _, k, m, _ = lin.knot_jacobian.shape
-            u = _white_weighted_noise(weight, M, probes, probe_generator(number))
-            J = lin.knot_jacobian.to(f64).permute(0, 2, 1, 3).reshape(M, m, k * D)
-            columns = lin.start_index.to(torch.long)[:, None] * D + torch.arange(k * D)
-            g.index_add_(0, columns.reshape(-1), (J.transpose(1, 2) @ u).reshape(-1, probes))
-            g[n_knot:] += torch.einsum("mae,mas->es", extra.to(f64), u)
+            for _, lin, extra, weight in problem.block_linearizations(residuals=[part]):
+                M = len(lin.residual)
+                _, k, m, _ = lin.knot_jacobian.shape
+                u = _white_weighted_noise(weight, M, probes, probe_generator(number))
+                J = lin.knot_jacobian.to(f64).permute(0, 2, 1, 3).reshape(M, m, k * D)
+                columns = lin.start_index.to(torch.long)[:, None] * D + torch.arange(k * D)
+                g.index_add_(0, columns.reshape(-1), (J.transpose(1, 2) @ u).reshape(-1, probes))
+                g[n_knot:] += torch.einsum("mae,mas->es", extra.to(f64), u)
         # h* = H⁻¹ g* by the same elimination, with S⁺ (an undetermined extra gets no step).
         steps = bread @ (g[n_knot:] - K.T @ g[:n_knot])
         solved = torch.cat((torch.from_numpy(solve_knots(g[:n_knot].numpy())) - K @ steps, steps))  # (N·D + E, probes)
@@ -835,26 +853,31 @@ def misfit_uncertainty(
     scores = torch.zeros(count, E, 1 + probes, dtype=f64)
     rows = torch.zeros(count, dtype=torch.long)
     priors: list[Tensor] = []
-    for number, (_, part, lin, extra, weight) in enumerate(indexed_block_linearizations(problem, chunk=chunk)):
-        M = len(lin.residual)
-        if M == 0:
+    for number, part, native in _misfit_parts(problem, chunk):
+        if native:
+            which = _segment_index(part.times, t_first, segment, count)
+            noise = _white_weighted_noise(part.information, len(part), probes, probe_generator(number)) if probes else None
+            fused.misfit_pass(problem, part, scores, noise, K=K, steps=solved, segment=which)
+            rows += torch.bincount(which, minlength=count)
             continue
-        _, k, m, _ = lin.knot_jacobian.shape
-        J = lin.knot_jacobian.to(f64).permute(0, 2, 1, 3).reshape(M, m, k * D)  # columns: knot-major
-        columns = lin.start_index.to(torch.long)[:, None] * D + torch.arange(k * D)  # (M, kD)
-        reduced = extra.to(f64) - J @ K[columns]  # J̃ (M, m, E)
-        W = weight.to(f64)
-        weighted = W @ lin.residual.to(f64).unsqueeze(-1)  # W r (M, m, 1)
-        if probes:
-            u = _white_weighted_noise(weight, M, probes, probe_generator(number))
-            weighted = torch.cat((weighted, u - W @ problem.jacobian_times(lin, extra, solved)), dim=-1)
-        score = reduced.transpose(1, 2) @ weighted  # (M, E, 1 + probes)
-        if part.fixed_weight:
-            priors.append(score.sum(0))
-            continue
-        which = _segment_index(part.times, t_first, segment, count)
-        scores.index_add_(0, which, score)
-        rows += torch.bincount(which, minlength=count)
+        for _, lin, extra, weight in problem.block_linearizations(residuals=[part]):
+            M = len(lin.residual)
+            _, k, m, _ = lin.knot_jacobian.shape
+            J = lin.knot_jacobian.to(f64).permute(0, 2, 1, 3).reshape(M, m, k * D)  # columns: knot-major
+            columns = lin.start_index.to(torch.long)[:, None] * D + torch.arange(k * D)  # (M, kD)
+            reduced = extra.to(f64) - J @ K[columns]  # J̃ (M, m, E)
+            W = weight.to(f64)
+            weighted = W @ lin.residual.to(f64).unsqueeze(-1)  # W r (M, m, 1)
+            if probes:
+                u = _white_weighted_noise(weight, M, probes, probe_generator(number))
+                weighted = torch.cat((weighted, u - W @ problem.jacobian_times(lin, extra, solved)), dim=-1)
+            score = reduced.transpose(1, 2) @ weighted  # (M, E, 1 + probes)
+            if part.fixed_weight:
+                priors.append(score.sum(0))
+                continue
+            which = _segment_index(part.times, t_first, segment, count)
+            scores.index_add_(0, which, score)
+            rows += torch.bincount(which, minlength=count)
     clusters = scores[rows > 0]
     if priors:
         clusters = torch.cat((clusters, torch.stack(priors)))
