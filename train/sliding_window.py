@@ -14,7 +14,7 @@ g = 9.81 e_z (up). Measurements: poses at ``--pose-rate`` Hz (orientation Exp(n_
 σ_R² I); position p + n_p), gyroscope and accelerometer at ``--imu-rate`` Hz with white noise. The
 IMU is calibrated (no biases unless ``--biases``), gravity known and held fixed.
 
-Estimator. The spline (order ``--order``, knots every ``--knot-dt`` s) starts with k knots at the
+Estimator. The spline (order ``--order``, knots every ``--dt`` s) starts with k knots at the
 first pose. Every ``--update`` seconds the measurements of that interval arrive, and
 
 1. ``spline.extend_to(t_newest, fill="extrapolate")`` adds the knots the new data needs, initialized
@@ -29,6 +29,16 @@ first pose. Every ``--update`` seconds the measurements of that interval arrive,
 
 The problem is rebuilt each update because its variables (the knots) change size; the spline here is
 not trainable, so no optimizer has to be re-created.
+
+Knot spacing. ``--dt auto`` (the default) takes it from the IMU's bandwidth
+(:func:`torchspline.fitting.suggest_imu_dt`) on the gyroscope and accelerometer samples of the
+first ``max(--window, 10 s)`` of the stream only (all of it when the stream is shorter), never on
+later data: a spline's knot grid is fixed when it starts, so an online estimator has to choose it
+from what it has seen by then — live, that is a start-up period buffered before the first solve
+(this replay then processes the stream from its start with that spacing). Motion that changes
+character later is not followed; ``--dt S`` fixes the spacing instead. The choice and its reason
+are printed and written to ``summary.json`` (``dt``, ``dt_requested``, ``dt_reason``). The window
+must span at least k knot spacings (k·dt ≤ ``--window``), checked once dt is known.
 
 Marginalization (on by default; ``--no-marginalize`` drops popped knots and their measurements
 outright). Before knots are popped, the measurements of their segments and the previous prior are
@@ -79,6 +89,10 @@ GRAVITY = (0.0, 0.0, 9.81)  # world "up", as est.AccelerometerResidual expects
 ROTATION_WAVES = ((0.6, 1.3, 0.0), (0.4, 2.1, 0.5), (1.0, 0.7, 1.0))  # rad
 POSITION_WAVES = ((1.0, 0.9, 0.0), (0.8, 1.4, 1.0), (0.3, 2.9, 0.3))  # m
 SENSORS = ("pose", "gyroscope", "accelerometer")
+# --dt auto looks at the first max(--window, DT_PROBE_SECONDS) of the stream: one window alone is
+# short for a spectrum (on 2 s of BROAD trial 10 the accelerometer's band is noise-limited and the
+# choice 9 ms, on 10 s 19 ms), and waiting longer delays a live estimator's start for little gain.
+DT_PROBE_SECONDS = 10.0
 TRUE_BIASES = {"gyroscope": (0.01, -0.02, 0.015), "accelerometer": (0.1, -0.05, 0.08)}  # with --biases
 # The σ defaults of the simulation, and of real data (--data; those of train.fit_imu).
 SIGMA_DEFAULTS = {
@@ -204,18 +218,19 @@ class SensorModel:
 
 
 class SlidingWindowEstimator:
-    """An SO(3)×R³ spline over the last ``window`` seconds of pose + IMU data (see the module docstring).
+    """An SO(3)×R³ spline over the last ``window`` seconds of pose + IMU data (see the module docstring),
+    with knots every ``dt`` seconds (:func:`knot_spacing`).
 
     With ``args.marginalize`` the knots and measurements that leave the window become a
     :class:`~torchspline.estimation.MarginalPrior` on the knots that stay and on the extra
     parameters (:func:`~torchspline.estimation.marginalize`).
     """
 
-    def __init__(self, first_pose: Tensor, t_first: float, args, model: SensorModel) -> None:
+    def __init__(self, first_pose: Tensor, t_first: float, args, model: SensorModel, dt: float) -> None:
         k = args.order
         R = first_pose[:3, :3].expand(k, 3, 3)
         p = first_pose[:3, 3].expand(k, 3)
-        self.spline = ts.SO3xR3Spline(R, p, order=k, dt=args.knot_dt, t0=t_first, trainable=False)
+        self.spline = ts.SO3xR3Spline(R, p, order=k, dt=dt, t0=t_first, trainable=False)
         self.t_first = t_first
         self.args, self.model = args, model
         self.parameters = {n: v.clone() for n, v in model.parameters.items()}
@@ -374,11 +389,56 @@ def broad_source(args) -> Source:
     return Source(measurements, model, lambda times: initial_knots(recording, times), str(args.data))
 
 
-def run(args, progress: bool = True, source: Source | None = None) -> tuple[list[UpdateLog], SlidingWindowEstimator]:
+def window_too_short(window: float, order: int, dt: float) -> str | None:
+    """Why a window cannot hold the spline (it must span k knot spacings), or None when it can."""
+    if window < order * dt - 1e-12:  # the tolerance: a window of exactly k·dt, as given, is fine
+        return (
+            f"--window {window:g} s is shorter than the k = {order} knot spacings it must span: "
+            f"k·dt = {order} × {dt:.4g} s = {order * dt:.4g} s (lengthen --window, or give a smaller --dt)"
+        )
+    return None
+
+
+def knot_spacing(measurements: dict[str, tuple[Tensor, Tensor]], args) -> tuple[float, str]:
+    """The knot spacing (s) and a line saying why.
+
+    ``--dt auto``: :func:`torchspline.fitting.suggest_imu_dt` on the gyroscope and accelerometer
+    samples of the first ``max(--window, DT_PROBE_SECONDS)`` seconds of the stream — what an online
+    estimator has seen when it starts, not the future (see the module docstring); a number: that
+    spacing as given. Raises ValueError when the window is shorter than k spacings."""
+    if args.dt != "auto":
+        dt, reason = float(args.dt), f"--dt {args.dt:g}"
+    else:
+        t, gyro = measurements["gyroscope"]
+        t_accel, accel = measurements["accelerometer"]
+        if len(t) == 0:
+            raise ValueError("--dt auto: no IMU samples to choose the knot spacing from; give it with --dt S")
+        used = t <= float(t[0]) + max(args.window, DT_PROBE_SECONDS) + 1e-9
+        # Both sensors of one IMU share their stamps here; should they not, the gyroscope decides alone.
+        same = torch.equal(t, t_accel)
+        try:
+            s = ts.fitting.suggest_imu_dt(t[used], gyro[used], accel[used] if same else None, order=args.order)
+        except ValueError as error:
+            raise ValueError(f"--dt auto: {error}; give the knot spacing with --dt S") from None
+        seen = float(t[used][-1] - t[0])
+        dt, reason = s.dt, f"{s.reason}; from the first {seen:.3g} s of the stream"
+    problem = window_too_short(args.window, args.order, dt)
+    if problem is not None:
+        raise ValueError(problem if args.dt != "auto" else f"{problem}; --dt auto chose {dt:.4g} s: {reason}")
+    return dt, reason
+
+
+def run(
+    args, progress: bool = True, source: Source | None = None, spacing: tuple[float, str] | None = None
+) -> tuple[list[UpdateLog], SlidingWindowEstimator]:
+    """Stream the measurements of ``source`` (default: the simulation, or ``--data``) through the
+    estimator, one update per ``--update`` seconds; spacing: (dt, reason) as :func:`knot_spacing`
+    returns it (default: chosen here). The estimator keeps ``source``, ``dt`` and ``dt_reason``."""
     source = source or (broad_source(args) if args.data else simulated_source(args))
     measurements = source.measurements
+    dt, dt_reason = spacing or knot_spacing(measurements, args)
     t_pose, poses = measurements["pose"]
-    estimator = SlidingWindowEstimator(poses[0], float(t_pose[0]), args, source.model)
+    estimator = SlidingWindowEstimator(poses[0], float(t_pose[0]), args, source.model, dt)
     updates = list(stream(measurements, args.update, args.duration))
     bar = cli.progress(len(updates), "sliding window", unit="update", enabled=progress)
     logs = []
@@ -416,6 +476,7 @@ def run(args, progress: bool = True, source: Source | None = None) -> tuple[list
         )
     bar.close()
     estimator.source = source
+    estimator.dt, estimator.dt_reason = dt, dt_reason
     return logs, estimator
 
 
@@ -453,7 +514,8 @@ def compare_with_batch(estimator: SlidingWindowEstimator, t_end: float, args) ->
 PLOT_FILES = ("sliding_window.png",)  # what main() plots in --out (removed by a --no-plots run)
 
 
-def plot(logs: list[UpdateLog], args, path: Path) -> str:
+def plot(logs: list[UpdateLog], args, dt: float, path: Path) -> str:
+    """The errors of the newest pose and over the window after every update, and the time per update."""
     plt = pyplot()
 
     t = [log.time for log in logs]
@@ -481,7 +543,7 @@ def plot(logs: list[UpdateLog], args, path: Path) -> str:
     axes[2].grid(alpha=0.3)
     fig.suptitle(
         f"sliding window {args.window:g} s, update every {args.update:g} s, k = {args.order}, "
-        f"knots every {args.knot_dt:g} s, ≤ {args.iterations} LM iterations"
+        f"knots every {dt:.4g} s, ≤ {args.iterations} LM iterations"
     )
     fig.tight_layout()
     return save_figure(fig, path)
@@ -503,7 +565,17 @@ def parse_args(argv=None):
         help="stop an update's solve when a step lowers the cost by less than this fraction",
     )
     p.add_argument("--order", type=int, default=4, help="spline order k")
-    p.add_argument("--knot-dt", type=cli.positive_float, default=0.1, help="knot spacing [s]")
+    p.add_argument(
+        "--dt",
+        "--knot-dt",
+        dest="dt",
+        type=cli.auto_or_positive_float,
+        default="auto",
+        metavar="auto|S",
+        help="knot spacing [s]; auto: from the IMU's bandwidth (torchspline.fitting.suggest_imu_dt) on the first "
+        f"max(--window, {DT_PROBE_SECONDS:g} s) of the stream only, as an online estimator has to choose it "
+        "(printed and in summary.json)",
+    )
     p.add_argument("--pose-rate", type=cli.positive_float, default=20.0, help="pose measurements per second")
     p.add_argument("--imu-rate", type=cli.positive_float, default=200.0, help="gyroscope and accelerometer samples per second")
     p.add_argument(
@@ -560,10 +632,11 @@ def parse_args(argv=None):
     for name, value in SIGMA_DEFAULTS["data" if args.data else "simulated"].items():
         if getattr(args, name) is None:
             setattr(args, name, value)
-    if args.knot_dt <= 0 or args.update <= 0 or args.duration <= 0:
-        p.error("--knot-dt, --update and --duration must be positive")
-    if args.window < args.order * args.knot_dt:
-        p.error(f"--window must span at least k knots ({args.order * args.knot_dt:g} s)")
+    # A spacing given explicitly is checked against the window here, before any work; an automatic
+    # one once it is chosen (knot_spacing).
+    problem = None if args.dt == "auto" else window_too_short(args.window, args.order, args.dt)
+    if problem is not None:
+        p.error(problem)
     if args.iterations < 1:
         p.error("--iterations must be at least 1")
     return args
@@ -572,13 +645,15 @@ def parse_args(argv=None):
 def main(argv=None) -> dict:
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
+    tic = time.perf_counter()
+    source = broad_source(args) if args.data else simulated_source(args)
+    dt, dt_reason = knot_spacing(source.measurements, args)
     print(
         f"sliding window: {args.duration:g} s of data (poses {args.pose_rate:g} Hz, IMU {args.imu_rate:g} Hz), "
         f"window {args.window:g} s, update every {args.update:g} s, SO(3)×R³ spline k={args.order}, "
-        f"knots every {args.knot_dt:g} s, ≤ {args.iterations} LM iterations"
+        f"knots every {dt:.4g} s, ≤ {args.iterations} LM iterations\n  knot spacing: {dt_reason}"
     )
-    tic = time.perf_counter()
-    logs, estimator = run(args, progress=not args.quiet)
+    logs, estimator = run(args, progress=not args.quiet, source=source, spacing=(dt, dt_reason))
     seconds = time.perf_counter() - tic
     update_ms = [1e3 * log.update_seconds for log in logs]
     last = logs[-1]
@@ -587,7 +662,10 @@ def main(argv=None) -> dict:
         "window": args.window,
         "update": args.update,
         "order": args.order,
-        "knot_dt": args.knot_dt,
+        "dt": dt,  # the knot spacing used
+        "dt_requested": args.dt,  # "auto" or the spacing given
+        "dt_reason": dt_reason,
+        "knot_dt": dt,  # the name earlier summaries gave the spacing
         "iterations_max": args.iterations,
         "rates": {"pose_hz": args.pose_rate, "imu_hz": args.imu_rate},
         "sigmas": {
@@ -622,7 +700,7 @@ def main(argv=None) -> dict:
         summary["batch_comparison"] = compare_with_batch(estimator, last.time, args)
     args.out.mkdir(parents=True, exist_ok=True)
     if not args.no_plots:
-        summary["plot"] = plot(logs, args, args.out / PLOT_FILES[0])
+        summary["plot"] = plot(logs, args, dt, args.out / PLOT_FILES[0])
     else:
         cli.remove_stale(args.out, PLOT_FILES)  # an earlier run's plot beside this summary would mislead
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
