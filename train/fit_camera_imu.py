@@ -19,6 +19,12 @@ noise, 1 % outliers). The fit starts far from the answer, from the images and th
    knots and R_BC, p_BC, the camera time offset τ, the line delay d, the IMU biases and gravity (a
    direction of 9.81 m/s²) — and the intrinsics with ``--intrinsics``.
 
+The knot spacing: ``--dt auto`` (the default) takes it from the IMU's bandwidth
+(:func:`torchspline.fitting.suggest_imu_dt`) on the gyroscope and accelerometer samples of the
+whole recording (the simulated IMU here; a calibration is offline, so all of it may be looked at);
+``--dt S`` fixes it. Either is adjusted so that whole segments span the IMU samples, and printed,
+with ``dt``, ``dt_requested`` and ``dt_reason`` in summary.json.
+
 Writes DIR/summary.json (every estimate with its std and its error against the truth, among them
 ``extrinsic_rotation_error_rad``, ``extrinsic_translation_error_m``, ``time_offset_error_s``,
 ``line_delay_error_s``; the reprojection RMS before and after; the goals met or missed) and
@@ -81,8 +87,24 @@ def frame_poses(rec, intrinsics: torch.Tensor) -> tuple[torch.Tensor, torch.Tens
     return ts.se3.inverse(poses.pose), kept
 
 
-def initial_state(rec, args, intrinsics: torch.Tensor) -> dict:
-    """The start of the fit from the images and the IMU alone (steps 1–3 of the module docstring)."""
+def knot_spacing(rec: camera_simulation.CameraImuRecording, args) -> tuple[float, str]:
+    """The knot spacing (s, before initial_state's whole-segment adjustment) and a line saying why.
+
+    ``--dt auto``: :func:`torchspline.fitting.suggest_imu_dt` on all the recording's gyroscope and
+    accelerometer samples (those the fit uses); a number: that spacing as given."""
+    if args.dt != "auto":
+        return float(args.dt), f"--dt {args.dt:g}"
+    try:
+        s = ts.fitting.suggest_imu_dt(rec.imu_times, rec.gyro, rec.accel, order=args.order)
+    except ValueError as error:
+        raise ValueError(f"--dt auto: {error}; give the knot spacing with --dt S") from None
+    return s.dt, s.reason
+
+
+def initial_state(rec, args, intrinsics: torch.Tensor, dt: float | None = None) -> dict:
+    """The start of the fit from the images and the IMU alone (steps 1–3 of the module docstring).
+
+    dt: the knot spacing before the whole-segment adjustment (default: :func:`knot_spacing`)."""
     T_wc, kept = frame_poses(rec, intrinsics)
     frame_times = rec.frame_times[kept]
     # The gyroscope's ω_B = R_BC ω_C: the rotation from the camera's rates to the gyroscope's is R_BCᵀ.
@@ -92,7 +114,9 @@ def initial_state(rec, args, intrinsics: torch.Tensor) -> dict:
     stamps = torch.round(frame_times * 1e9).to(torch.int64)
     poses = ts.io.Recording.of(None, ts.io.PoseSamples.from_matrices(stamps, T_wb), origin_ns=0)
     k, t_end = args.order, float(rec.imu_times[-1])
-    segments = max(1, round(t_end / args.dt))
+    if dt is None:
+        dt = knot_spacing(rec, args)[0]
+    segments = max(1, round(t_end / dt))
     dt = t_end / segments
     rotations, positions = initial_knots(poses, knot_times(0.0, dt, segments + k - 1, k))
     spline = ts.SO3xR3Spline(rotations, positions, order=k, dt=dt, t0=0.0, trainable=False)
@@ -245,7 +269,14 @@ def parse_args(argv=None):
     p.add_argument("--duration", type=cli.positive_float, default=None, help="seconds of data (default 60, --quick 12)")
     p.add_argument("--out", type=Path, default=Path("out/fit_camera_imu"), help="output folder for summary.json and plots")
     p.add_argument("--order", type=int, default=5, help="spline order k")
-    p.add_argument("--dt", type=cli.positive_float, default=0.05, help="knot spacing [s]")
+    p.add_argument(
+        "--dt",
+        type=cli.auto_or_positive_float,
+        default="auto",
+        metavar="auto|S",
+        help="knot spacing [s] (adjusted so whole segments span the data); auto: from the IMU's bandwidth over the "
+        "whole recording (torchspline.fitting.suggest_imu_dt; the choice and its reason are printed and in summary.json)",
+    )
     p.add_argument(
         "--intrinsics", action="store_true", help="also estimate the camera intrinsics (fx, fy, cx, cy, k1, k2, p1, p2)"
     )
@@ -288,8 +319,12 @@ def main(argv=None) -> dict:
     )
     intrinsics = initial_intrinsics(rec.truth.intrinsics) if args.intrinsics else rec.truth.intrinsics
     tic = time.perf_counter()
-    start = initial_state(rec, args, intrinsics)
+    dt, dt_reason = knot_spacing(rec, args)
+    start = initial_state(rec, args, intrinsics, dt)
     init_s = time.perf_counter() - tic
+    spline = start["spline"]
+    # On stdout, where the results go: what the spacing was and why belongs with them.
+    print(f"knot spacing: dt = {spline.dt:.5g} s, {spline.num_knots} knots; {dt_reason}")
     problem = build_problem(rec, start, args, intrinsics)
     initial_rotation_error = float(ts.so3.log(start["rotation"] @ rec.truth.rotation.T).norm())
     say(
@@ -326,6 +361,9 @@ def main(argv=None) -> dict:
         "observations": rec.observations,
         "outliers": int(rec.outlier.sum()),
         "knots": problem.spline.num_knots,
+        "dt": problem.spline.dt,  # the spacing used, after the whole-segment adjustment
+        "dt_requested": args.dt,  # "auto" or the spacing given
+        "dt_reason": dt_reason,
         "estimate_intrinsics": args.intrinsics,
         "global_shutter": args.global_shutter,
         "estimates": {name: value.tolist() for name, value in problem.parameters.items()},

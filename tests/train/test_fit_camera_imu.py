@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import json
 import math
+from types import SimpleNamespace
 
 import pytest
 import torch
 
+import torchspline as ts
 from train import camera_simulation, fit_camera_imu
 
 FREE = ("camera_rotation", "camera_translation", "camera_time_offset", "line_delay", "gyro_bias", "accel_bias", "gravity")
@@ -19,14 +21,30 @@ def _run(tmp_path, *argv):
 
 def test_quick_run_meets_the_goals(tmp_path, capsys):
     """--quick (12 s): extrinsic rotation ≤ 1 mrad, translation ≤ 2 mm, τ ≤ 0.2 ms, d ≤ 1 µs/row and
-    the fitted reprojection RMS within 10 % of the 0.5 px noise (measured: 0.37 mrad, 1.6 mm,
-    3 µs, 0.7 ns/row, 0.498 px)."""
+    the fitted reprojection RMS within 10 % of the 0.5 px noise (measured at the automatic 0.1 s:
+    0.37 mrad, 1.6 mm, 0.8 µs, 1.1 ns/row, 0.499 px; at the fixed 0.05 s used before, with twice
+    the knots: 0.37 mrad, 1.6 mm, 3 µs, 0.7 ns/row, 0.498 px)."""
     summary = _run(tmp_path, "--quick")
     assert summary["converged"]
+    # --dt auto (the default): the simulated sway (bandwidth about 0.7 Hz) asks for more than the
+    # 0.1 s upper bound, and gets it; 12 s in whole segments of it.
+    rec = camera_simulation.simulate(0, 12.0)
+    expected = ts.fitting.suggest_imu_dt(rec.imu_times, rec.gyro, rec.accel, order=5)
+    assert expected.dt == 0.1 and "clamped" in expected.reason
+    assert summary["dt_requested"] == "auto" and summary["dt_reason"] == expected.reason
+    assert summary["dt"] == pytest.approx(0.1) and summary["knots"] == 120 + 5 - 1
     failed = {name: goal for name, goal in summary["goals"].items() if not goal["met"]}
     assert not failed, failed
     written = json.loads((tmp_path / "summary.json").read_text())
-    for key in ("extrinsic_rotation_error_rad", "extrinsic_translation_error_m", "time_offset_error_s", "line_delay_error_s"):
+    for key in (
+        "extrinsic_rotation_error_rad",
+        "extrinsic_translation_error_m",
+        "time_offset_error_s",
+        "line_delay_error_s",
+        "dt",
+        "dt_requested",
+        "dt_reason",
+    ):
         assert key in written and written[key] == summary[key]
     assert set(written["std"]) == set(FREE)
     # The start is far from the answer: pixels off by several px RMS, R_BC by about a degree.
@@ -38,7 +56,9 @@ def test_quick_run_meets_the_goals(tmp_path, capsys):
     assert reprojection["range_px"] == pytest.approx([0.45, 0.55]) and reprojection["ratio"] == pytest.approx(
         reprojection["rms_px"] / 0.5
     )
-    line = next(line for line in capsys.readouterr().out.splitlines() if "reprojection RMS" in line)
+    out = capsys.readouterr().out
+    assert f"knot spacing: dt = 0.1 s, 124 knots; {expected.reason}" in out
+    line = next(line for line in out.splitlines() if "reprojection RMS" in line)
     assert "px" in line and "simulated noise σ = 0.5 px" in line and "within 10%" in line and line.endswith(": met")
     assert "goal 0.5)" not in line
 
@@ -67,3 +87,35 @@ def test_global_shutter_and_intrinsics(tmp_path):
     assert bool(((estimate - truth).abs() < 4 * std).all()), ((estimate - truth) / std).tolist()
     assert abs(estimate[0] / truth[0] - 1) < 2e-3  # fx from 1 % off to within 0.2 %
     assert full["extrinsic_rotation_error_rad"] < math.radians(0.2)
+
+
+def test_dt_is_auto_by_default_a_positive_number_or_refused(capsys):
+    assert fit_camera_imu.parse_args([]).dt == "auto"
+    assert fit_camera_imu.parse_args(["--dt", "AUTO"]).dt == "auto"
+    assert fit_camera_imu.parse_args(["--dt", "0.05"]).dt == 0.05
+    for garbage in ("fine", "0", "-1"):
+        with pytest.raises(SystemExit) as exit_info:
+            fit_camera_imu.parse_args(["--dt", garbage])
+        assert exit_info.value.code == 2
+        assert f"argument --dt: must be 'auto' or a positive number, got '{garbage}'" in capsys.readouterr().err
+
+
+def test_a_fixed_spacing_is_kept_and_written(tmp_path, capsys):
+    """--dt 0.03 over 2 s: whole segments of 0.03 s would not fit (66.7), so 67 of 29.85 ms."""
+    summary = _run(tmp_path, "--duration", "2", "--max-iterations", "1", "--dt", "0.03", "--no-plots")
+    written = json.loads((tmp_path / "summary.json").read_text())
+    assert written["dt_requested"] == 0.03 and written["dt_reason"] == "--dt 0.03"
+    assert written["dt"] == summary["dt"] == pytest.approx(2.0 / 67) and written["knots"] == 67 + 5 - 1
+    assert "knot spacing: dt = 0.029851 s, 71 knots; --dt 0.03" in capsys.readouterr().out
+
+
+def test_auto_spacing_says_what_it_needs():
+    """Too few IMU samples for a spectrum: one clear error that names the way out."""
+    t = torch.arange(40, dtype=torch.float64) / 200
+    rec = SimpleNamespace(
+        imu_times=t, gyro=torch.zeros(40, 3, dtype=torch.float64), accel=torch.zeros(40, 3, dtype=torch.float64)
+    )
+    args = fit_camera_imu.parse_args([])
+    with pytest.raises(ValueError, match=r"^--dt auto: suggest_imu_dt needs at least 64 samples, got 40; give the knot spacing"):
+        fit_camera_imu.knot_spacing(rec, args)
+    assert fit_camera_imu.knot_spacing(rec, fit_camera_imu.parse_args(["--dt", "0.05"])) == (0.05, "--dt 0.05")
