@@ -681,9 +681,7 @@ def plot(
         for i, c in enumerate("xyz"):
             for ax, rows in ((axes[i, 0], slice(None)), (axes[i, 1], zoom)):
                 ax.plot(*envelope(times[rows], measured[rows, i].numpy()), lw=0.6, color="0.5", label="measured")
-                ax.plot(
-                    *envelope(times[rows], predicted[rows, i].numpy()), lw=1.0, color="C0", label="predicted (spline + bias)"
-                )
+                ax.plot(*envelope(times[rows], predicted[rows, i].numpy()), lw=1.0, color="C0", label="predicted (spline + bias)")
             axes[i, 0].set_ylabel(f"{c} [{unit}]")
         axes[0, 1].legend(loc="upper right", fontsize=8)
         axes[0, 0].set_title(f"{name}: measured vs predicted (τ = {1e3 * tau:.2f} ms)")
