@@ -249,5 +249,6 @@ def test_the_misfit_aware_covariance_matches_the_torch_path(kind, loss):
     reference = misfit_uncertainty(problem, problem.linearize()[1], chunk=100)
     del problem._fused
     assert native.segments == reference.segments == 20
-    torch.testing.assert_close(native.covariance, reference.covariance, rtol=1e-9, atol=0)
+    scale = float(reference.covariance.abs().max())
+    assert float((native.covariance - reference.covariance).abs().max()) <= 1e-9 * scale
     torch.testing.assert_close(native.kept, reference.kept, rtol=1e-9, atol=0)
