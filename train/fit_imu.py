@@ -49,6 +49,8 @@ import sys
 import time
 from pathlib import Path
 
+_IMPORTED = time.perf_counter()  # before torch and torchspline: their import is the start-up's bulk
+
 import torch
 
 import torchspline as ts
@@ -1056,6 +1058,8 @@ def parse_args(argv=None):
 
 
 def main(argv=None) -> dict:
+    started = time.perf_counter()
+    timing = {"imports": started - _IMPORTED}  # seconds per stage, in summary.json
     args = parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -1069,8 +1073,13 @@ def main(argv=None) -> dict:
             truth = {name: torch.tensor(value, dtype=torch.float64) for name, value in recorded["calibration"].items()}
             noise_truth = recorded["noise"]
         recording = load_recording(args, warnings)
+    timing["load"] = time.perf_counter() - started
+    tic = time.perf_counter()
     dt, dt_reason = knot_spacing(recording, args)
+    timing["knot_spacing"] = time.perf_counter() - tic
+    tic = time.perf_counter()
     problem = build_problem(recording, args, dt)
+    timing["build"] = time.perf_counter() - tic
     initial = copy.deepcopy(problem) if args.compare else None
     span = float(recording.pose_times[-1] - recording.pose_times[0])
     print(
@@ -1089,6 +1098,9 @@ def main(argv=None) -> dict:
         result = noise.result
     else:
         result, seconds = fit(problem, args, progress=not args.quiet)
+    timing["fit"] = seconds - result.uncertainty_seconds
+    timing["uncertainty"] = result.uncertainty_seconds
+    tic = time.perf_counter()
     summary = summarize(problem, result, recording, args, seconds, noise)
     summary["dt_requested"] = args.dt  # "auto" or the spacing given; "dt" is the one used
     summary["dt_reason"] = dt_reason
@@ -1108,15 +1120,21 @@ def main(argv=None) -> dict:
     if args.compare:
         summary["comparison"] = compare(initial, result, seconds, args)
     args.out.mkdir(parents=True, exist_ok=True)
+    timing["summary"] = time.perf_counter() - tic
+    tic = time.perf_counter()
     if not args.no_plots:
         summary["plots"] = plot(problem, recording, result, args.out, summary.get("comparison"))
     else:
         removed = remove_stale(args.out, PLOT_FILES)
         if removed:
             print(f"--no-plots: removed {len(removed)} plots of an earlier run from {args.out}")
+    timing["plots"] = time.perf_counter() - tic
+    timing["total"] = time.perf_counter() - _IMPORTED
+    summary["timing_s"] = timing  # imports, load, knot_spacing, build, fit, uncertainty, summary, plots, total
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(result.table())
     print(f"{result.termination} after {result.num_iterations} iterations, {seconds:.2f} s")
+    print("  time [s]             " + ", ".join(f"{name} {value:.2f}" for name, value in timing.items()))
     keys = (
         "gyro_rms",
         "accel_rms",

@@ -456,6 +456,7 @@ class SolverResult:
     seconds: float = 0.0
     uncertainty: ParameterUncertainty | None = None
     uncertainty_unavailable: str = ""  # why there is no uncertainty although it was asked for
+    uncertainty_seconds: float = 0.0  # of ``seconds``: the covariances at the solution
 
     @property
     def std(self) -> dict[str, Tensor]:
@@ -634,10 +635,12 @@ def solve(
         result.termination = f"reached max_iterations = {max_iterations}"
     result.cost = cost
     if covariance and problem.num_extra:
+        tic = time.perf_counter()
         try:
             result.uncertainty = parameter_uncertainty(problem, normal, cost)
         except NotPositiveDefinite as error:
             result.uncertainty_unavailable = f"the knots are not all determined by the measurements ({error})"
+        result.uncertainty_seconds = time.perf_counter() - tic
     result.seconds = time.perf_counter() - started
     return result
 
@@ -682,9 +685,18 @@ def indexed_block_linearizations(
 MISFIT_SEGMENT_SECONDS = 1.0
 MISFIT_SEGMENTS_WANTED = 20
 MISFIT_MIN_SEGMENTS = 10
-# White-noise probes that calibrate the sandwich for what the fit absorbs (the relative error of
-# that calibration is about √(2 / (probes · segments)): 8% at 16 probes and 20 segments).
-MISFIT_PROBES = 16
+# White-noise probes that calibrate the sandwich for what the fit absorbs: the relative error of
+# that calibration is about √(2 / (probes · segments)), so by default as many probes as keep it at
+# MISFIT_CALIBRATION_ERROR (16 for 20 segments: 8% there; 4 from 200 segments on, where the
+# probes' cost — two passes over every measurement each — would otherwise dominate).
+MISFIT_CALIBRATION_ERROR = 0.05
+MISFIT_PROBES = (4, 16)  # the fewest and the most
+
+
+def default_probes(segments: int) -> int:
+    """The probes of the misfit calibration for ``segments`` segments (see MISFIT_CALIBRATION_ERROR)."""
+    wanted = math.ceil(2 / (MISFIT_CALIBRATION_ERROR**2 * max(segments, 1)))
+    return max(MISFIT_PROBES[0], min(MISFIT_PROBES[1], wanted))
 
 
 def _misfit_parts(problem: Problem, chunk: int):
@@ -722,7 +734,7 @@ def misfit_uncertainty(
     segment: float | None = None,
     *,
     chunk: int | None = None,
-    probes: int = MISFIT_PROBES,
+    probes: int | None = None,
     seed: int = 0,
     extra_covariance: tuple[Tensor, Tensor] | None = None,
     min_segments: int = MISFIT_MIN_SEGMENTS,
@@ -775,8 +787,9 @@ def misfit_uncertainty(
         chunk: measurements per linearization chunk (None: ``Problem.LINEARIZE_CHUNK``); the
             memory held is the chunk's Jacobians, K and the probes' (N·D + E, probes) solutions,
             never the whole recording's Jacobians.
-        probes: white-noise probes of the calibration (0: none, c = 1, the plain sandwich). With
-            probes, two linearization passes; without, one.
+        probes: white-noise probes of the calibration (0: none, c = 1, the plain sandwich; None:
+            :func:`default_probes` of the segment count). With probes, two linearization passes;
+            without, one.
         seed: of the probes (the result is deterministic for a given seed and chunk).
         extra_covariance: (S⁻¹, observable) as :meth:`~.normal_equations.BandedNormalEquations.
             extra_covariance` returns them, when already computed.
@@ -791,7 +804,8 @@ def misfit_uncertainty(
     if segment is not None:
         segment = V.check_positive_real(segment, "segment")
     min_segments = V.check_int(min_segments, "min_segments", low=2)
-    probes = V.check_int(probes, "probes", low=0)
+    if probes is not None:
+        probes = V.check_int(probes, "probes", low=0)
     seed = V.check_int(seed, "seed")
     chunk = problem.LINEARIZE_CHUNK if chunk is None else V.check_int(chunk, "chunk", low=1)
     if normal is None:
@@ -814,6 +828,8 @@ def misfit_uncertainty(
     count = max(1, math.ceil(span / segment * (1 - 1e-12)))
     if count > max(problem.num_observations, 1):
         raise ValueError(f"segment = {segment:g} s makes {count} segments, more than the {problem.num_observations} observations")
+    if probes is None:
+        probes = default_probes(count)
     if extra_covariance is None:
         extra_covariance = normal.extra_covariance()
     cov, observable = extra_covariance
