@@ -208,14 +208,16 @@ def test_rows_outside_the_motion_capture_are_left_out(tmp_path):
 
 
 def test_fast_linearization_keeps_the_results_of_the_plain_path(tmp_path, monkeypatch):
-    """The native accumulation in chunks against whole blocks through the torch path (the
-    linearization before it): the same cost and estimates to 1e-9 relative on 3 s of the bundled fit."""
+    """The fused native residual kernels (and the native accumulation in chunks) against whole
+    blocks through the torch residual classes and accumulation: the same cost and estimates to
+    1e-9 relative on 3 s of the bundled fit."""
     import torchspline.estimation as est
 
     argv = ["--duration", "3", "--out", str(tmp_path), "--quiet", "--no-plots"]
     fast = fit_imu.main(argv)
     monkeypatch.setattr(est.Problem, "LINEARIZE_CHUNK", None)
     monkeypatch.setattr(est.BandedNormalEquations, "_native", lambda self, J: False)
+    monkeypatch.setattr(est.Problem, "_fused", lambda self, res: False)
     plain = fit_imu.main(argv)
     assert fast["iterations"] == plain["iterations"]
     assert fast["final_cost"] == pytest.approx(plain["final_cost"], rel=1e-9)

@@ -808,6 +808,8 @@ def misfit_uncertainty(
         probes = V.check_int(probes, "probes", low=0)
     seed = V.check_int(seed, "seed")
     chunk = problem.LINEARIZE_CHUNK if chunk is None else V.check_int(chunk, "chunk", low=1)
+    if chunk is None:  # a problem linearized in whole blocks
+        chunk = max([len(res) for res in problem.residuals] + [1])
     if normal is None:
         _, normal = problem.linearize()
     E, D = problem.num_extra, problem.knot_dim
