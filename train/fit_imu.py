@@ -319,8 +319,8 @@ def _rms(x: torch.Tensor) -> float:
 
 
 def residual_table(problem: est.Problem) -> dict[str, torch.Tensor]:
-    with torch.no_grad():
-        return {res.name: res.residuals(problem.spline, problem.parameters) for res in problem.residuals}
+    """Block name → its residuals (M, m) at the current estimate."""
+    return {res.name: problem.residual_values(res) for res in problem.residuals}
 
 
 def _variable_labels(problem: est.Problem) -> list[str]:
@@ -629,12 +629,11 @@ def plot(
         dense_t = torch.linspace(float(t[0]), float(t[-1]), 4000, dtype=t.dtype)
         dense = spline.evaluate(dense_t, derivatives=0).value
         blocks = {res.name: res for res in problem.residuals}
+        residuals = residual_table(problem)
         imu = {}  # name -> (times, measured, predicted measurement = measured + residual)
         for name in ("gyroscope", "accelerometer"):
             res = blocks[name]
-            r = res.residuals(spline, params)
-            imu[name] = ((res.times - t[0]).numpy(), res.measured, res.measured + r)
-        residuals = residual_table(problem)
+            imu[name] = ((res.times - t[0]).numpy(), res.measured, res.measured + residuals[name])
     files = []
     dense_rel = (dense_t - t[0]).numpy()
 
@@ -768,8 +767,8 @@ def lever_arm_residuals(problem: est.Problem) -> tuple[torch.Tensor, torch.Tenso
     (r = 0, everything else as fitted): what the centripetal and tangential terms explain."""
     accel = next(res for res in problem.residuals if res.name == "accelerometer")
     params = problem.parameters
-    with_arm = accel.residuals(problem.spline, params)
-    without = accel.residuals(problem.spline, {**params, "lever_arm": torch.zeros_like(params["lever_arm"])})
+    with_arm = problem.residual_values(accel)
+    without = problem.residual_values(accel, {**params, "lever_arm": torch.zeros_like(params["lever_arm"])})
     return with_arm, without
 
 

@@ -207,6 +207,7 @@ def _operator_arguments(problem, res):
         knots=knots, differences=d, pullback=K, points=points, coefficients=coefficients,
         point_coefficients=point_coefficients, start=start, u=u.contiguous(), measured=res.measured.contiguous(),
         W=res.information.contiguous(), params=values, slots=slots, maps=maps, loss=0, loss_scale=1.0, linearize=True,
+        residuals=torch.empty(0, 0, dtype=F64),
     )  # fmt: skip
 
 
@@ -223,6 +224,7 @@ def _operator_arguments(problem, res):
         (lambda a: a.update(residual=7), "residual must be"),
         (lambda a: a.update(params=a["params"].float()), "params must be"),
         (lambda a: a.update(loss=1, loss_scale=-1.0), "loss_scale"),
+        (lambda a: a.update(residuals=torch.zeros(5, 3, dtype=F64)), "residuals must be"),
     ],
 )
 def test_the_operator_rejects_bad_arguments_before_writing(change, message):
@@ -252,3 +254,18 @@ def test_the_misfit_aware_covariance_matches_the_torch_path(kind, loss):
     scale = float(reference.covariance.abs().max())
     assert float((native.covariance - reference.covariance).abs().max()) <= 1e-9 * scale
     torch.testing.assert_close(native.kept, reference.kept, rtol=1e-9, atol=0)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_residual_values_and_block_costs_match_the_residual_classes(kind):
+    problem = _problem(kind, loss=LOSSES["huber"], seed=9)
+    costs = problem.residual_costs()
+    for res in problem.residuals:
+        r = problem.residual_values(res)
+        torch.testing.assert_close(r, res.residuals(problem.spline, problem.parameters), rtol=0, atol=1e-12)
+        assert costs[res.name] == pytest.approx(float(res.cost(res.residuals(problem.spline, problem.parameters))), rel=1e-12)
+    accel = problem.residuals[-1]
+    zero_arm = {**problem.parameters, "lever": torch.zeros(3, dtype=F64)}  # other values than the problem's
+    torch.testing.assert_close(
+        problem.residual_values(accel, zero_arm), accel.residuals(problem.spline, zero_arm), rtol=0, atol=1e-12
+    )

@@ -2,7 +2,8 @@
 // trajectory problem — orientation, position, pose, gyroscope or accelerometer measurements on an
 // SO(3)×R³ or SE(3) spline — evaluated and linearized per measurement and added straight into the
 // block-banded normal equations (normal_accumulate.h), with its cost ½ Σ ρ(rᵀ W r) returned.
-// With linearize = false only the cost is computed (the solver's trial steps).
+// With linearize = false only the cost is computed (the solver's trial steps); a non-empty
+// `residuals` (M, m) receives the residuals themselves.
 //
 // It is the fused form of torchspline/estimation/residuals.py (whose docstrings derive every
 // formula; the torch path stays as fallback and test oracle): per measurement the spline's value
@@ -672,7 +673,7 @@ double rigid_residual_add(Tensor band, Tensor B, Tensor C, Tensor g_knots, Tenso
                           const Tensor& knots, const Tensor& differences, const Tensor& pullback, const Tensor& points,
                           const Tensor& coefficients, const Tensor& point_coefficients, const Tensor& start, const Tensor& u,
                           const Tensor& measured, const Tensor& W, const Tensor& params, const Tensor& slots, const Tensor& maps,
-                          int64_t loss, double loss_scale, bool linearize) {
+                          int64_t loss, double loss_scale, bool linearize, Tensor residuals) {
   const auto f64 = at::kDouble;
   int64_t E = 0;
   if (linearize) {
@@ -695,6 +696,13 @@ double rigid_residual_add(Tensor band, Tensor B, Tensor C, Tensor g_knots, Tenso
                 kOp, "B (N·D, E), g_knots (N·D,), g_extra (E,) must match N·D = ", n, " and E = ", E, ", got B ", B.sizes(), ", g_knots ",
                 g_knots.sizes(), ", g_extra ", g_extra.sizes());
   }
+  double* r_out = nullptr;
+  if (residuals.numel()) {
+    check_tensor(residuals, f64, 2, "residuals");
+    TORCH_CHECK(residuals.size(0) == M && residuals.size(1) == m, kOp, "residuals must be (M, m) = (", M, ", ", m, "), got ",
+                residuals.sizes());
+    r_out = residuals.data_ptr<double>();
+  }
   const int64_t participants = participants_for(M / kResidualsPerParticipant + 1);
   std::vector<double> costs(participants, 0.0);
   std::vector<Scratch> scratch(participants);
@@ -705,6 +713,7 @@ double rigid_residual_add(Tensor band, Tensor B, Tensor C, Tensor g_knots, Tenso
         evaluate(in, i, in.R, false, &w.se3, &w.so3, w.st);
         linearize_one(in, i, w.st, false, w.lin);
         costs[p] += 0.5 * robust_rho(in.loss, in.loss_scale, squared_norm(in, i, w.lin.r));
+        if (r_out) std::copy(w.lin.r, w.lin.r + m, r_out + i * m);
       }
     });
   } else {
@@ -720,6 +729,7 @@ double rigid_residual_add(Tensor band, Tensor B, Tensor C, Tensor g_knots, Tenso
                             linearize_one(in, i, w.st, true, w.lin);
                             const Linear& L = w.lin;
                             std::copy(L.r, L.r + m, r);
+                            if (r_out) std::copy(L.r, L.r + m, r_out + i * m);
                             const double sq = squared_norm(in, i, L.r);
                             costs[p] += 0.5 * robust_rho(in.loss, in.loss_scale, sq);
                             const double weight = robust_weight(in.loss, in.loss_scale, sq);
@@ -891,7 +901,7 @@ TORCH_LIBRARY_FRAGMENT(torchspline, m) {
       "rigid_residual_add(Tensor(a!) band, Tensor(b!) B, Tensor(c!) C, Tensor(d!) g_knots, Tensor(e!) g_extra, int kind, "
       "int residual, Tensor knots, Tensor differences, Tensor pullback, Tensor points, Tensor coefficients, "
       "Tensor point_coefficients, Tensor start, Tensor u, Tensor measured, Tensor W, Tensor params, Tensor slots, Tensor maps, "
-      "int loss, float loss_scale, bool linearize) -> float");
+      "int loss, float loss_scale, bool linearize, Tensor(f!) residuals) -> float");
   m.def(
       "rigid_residual_misfit(Tensor(a!) out, int kind, int residual, Tensor knots, Tensor differences, Tensor pullback, "
       "Tensor points, Tensor coefficients, Tensor point_coefficients, Tensor start, Tensor u, Tensor measured, Tensor W, "

@@ -84,9 +84,10 @@ def _role_names(res) -> dict[str, str | None]:
     }
 
 
-def _parameters(problem, res) -> tuple[Tensor, Tensor, Tensor]:
-    """The operator's params (24,), slots (6, 2) and maps (6, 6, 6) for ``res``."""
-    values, names = problem.parameters, _role_names(res)
+def _parameters(problem, res, values=None) -> tuple[Tensor, Tensor, Tensor]:
+    """The operator's params (24,), slots (6, 2) and maps (6, 6, 6) for ``res`` (parameter values
+    from ``values``, default the problem's)."""
+    values, names = problem.parameters if values is None else values, _role_names(res)
     params = torch.zeros(24, dtype=torch.float64)
     slots = torch.full((6, 2), -2, dtype=torch.long)
     maps = torch.zeros(6, 6, 6, dtype=torch.float64)
@@ -141,15 +142,16 @@ def native_tables_ready(spline) -> bool:
     return isinstance(first, dict) and first.get("native", False)
 
 
-def _operator_inputs(problem, res) -> tuple:
+def _operator_inputs(problem, res, params=None) -> tuple:
     """The arguments the operators share after their outputs: kind, residual, spline tables,
-    segment and unit times, measurements, information, parameters, loss."""
-    spline, params = problem.spline, problem.parameters
+    segment and unit times, measurements, information, parameters (``params``, default the
+    problem's), loss."""
+    spline, params = problem.spline, problem.parameters if params is None else params
     kind = res.check(spline, params)
     t = res.spline_times(spline, params)
     start, u = spline.grid.locate(t)
     knots, d, K, points, coefficients, point_coefficients = _spline_tables(spline)
-    values, slots, maps = _parameters(problem, res)
+    values, slots, maps = _parameters(problem, res, params)
     loss, scale = _loss_code(res.loss)
     measured = res.measured.to(torch.float64).contiguous()
     W = res.information.to(torch.float64).contiguous()
@@ -184,4 +186,14 @@ def add_block(problem, res, normal=None) -> float:
     if normal is not None:
         normal.changed()
     out = (normal.band, normal.B, normal.C, normal.g_knots, normal.g_extra) if normal is not None else (empty,) * 5
-    return torch.ops.torchspline.rigid_residual_add(*out, *_operator_inputs(problem, res), normal is not None)
+    return torch.ops.torchspline.rigid_residual_add(*out, *_operator_inputs(problem, res), normal is not None, empty)
+
+
+@torch.no_grad()
+def residual_values(problem, res, params=None) -> Tensor:
+    """r (M, m) of the block at the current estimate (with the parameter values ``params``,
+    default the problem's), as :meth:`~.residuals.Residual.residuals` computes them."""
+    empty = torch.empty(0, 0, dtype=torch.float64)
+    r = torch.empty(len(res), res.dim, dtype=torch.float64)
+    torch.ops.torchspline.rigid_residual_add(*(empty,) * 5, *_operator_inputs(problem, res, params), False, r)
+    return r

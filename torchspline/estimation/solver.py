@@ -230,8 +230,22 @@ class Problem:
         costs: dict[str, float] = {}
         with torch.no_grad():
             for res in self.residuals:
-                costs[res.name] = costs.get(res.name, 0.0) + float(res.cost(res.residuals(self.spline, self.parameters, method)))
+                if method == "recursive" and self._fused(res):
+                    cost = fused.add_block(self, res)
+                else:
+                    cost = float(res.cost(res.residuals(self.spline, self.parameters, method)))
+                costs[res.name] = costs.get(res.name, 0.0) + cost
         return costs
+
+    @torch.no_grad()
+    def residual_values(self, res: Residual, parameters: dict[str, Tensor] | None = None) -> Tensor:
+        """r (M, m) of one of the blocks at the current estimate (no graph), with ``parameters``
+        instead of the problem's where given (e.g. a lever arm set to zero): natively for the blocks
+        :mod:`.fused` takes, else through the residual class."""
+        params = self.parameters if parameters is None else parameters
+        if self._fused(res):
+            return fused.residual_values(self, res, params).to(self.spline.dtype)
+        return res.residuals(self.spline, params)
 
     @torch.no_grad()
     def block_linearizations(
