@@ -227,45 +227,58 @@ inline T lie_backward_query(int k, int top, const T* d, const Weights<T>& w, con
   return grad_u;
 }
 
-// Jacobian blocks of one query w.r.t. left perturbations of its k window knots, after
-// lie_forward_query (with Keep) up to R: for each r <= R with want[r], out[r] (k, D, D) holds block i
-// (output row a, knot-tangent column c) of the value's left error (r = 0) or of the r-th derivative.
-// One reverse pass per output component (probe e_a; the value's probes are the rows of Adj_X, as the
-// left error is Adj_X times the right one), mapped to the window knots with the pullback table Kw
-// (k-1 blocks K_m = J_r^-1(d_m) Adj_{X_{m+1}^-1}, D x D, of this window).
+// One row of the knot Jacobian of a linear functional of one query's outputs, after
+// lie_forward_query (with Keep) up to `top`: the functional is c[0]·ε (ε the value's left error)
+// + Σ_{r ≤ top} c[r]·(r-th derivative), has[r] saying which c[r] are present; row (k × D) gets block
+// i over knot i's left tangent. One reverse pass (the value's probe through Adj_X, as the left error
+// is Adj_X times the right one), mapped to the window knots with the pullback table Kw (k-1 blocks
+// K_m = J_r^-1(d_m) Adj_{X_{m+1}^-1}, D x D, of this window). A residual whose Jacobian combines
+// several outputs (an accelerometer: rotation, ω and ω̇) thus costs one pass per residual row.
+template <class G, typename T>
+inline void lie_jacobian_row(int k, int top, const T (*c)[G::D], const bool* has, const T* X0, const T* d, const T* Kw,
+                             const Weights<T>& w, const LieState<G, T>& st, T* row) {
+  constexpr int D = G::D;
+  T cot[4][D] = {};
+  if (has[0]) G::adjoint_transpose_apply(st.value, c[0], cot[0]);
+  for (int r = 1; r <= top; ++r)
+    if (has[r])
+      for (int a = 0; a < D; ++a) cot[r][a] = c[r][a];
+  T g_d[kMaxOrder * D], g_eta[D], first[D] = {};
+  lie_backward_query<G, T>(k, top, d, w, st, cot, has, false, g_d, g_eta);
+  if (has[0]) G::inverse_adjoint_transpose_apply(X0, g_eta, first);
+  T zprev[D] = {};
+  for (int i = 0; i < k; ++i) {
+    T zi[D] = {};
+    if (i <= k - 2) {
+      const T* Km = Kw + i * D * D;
+      for (int col = 0; col < D; ++col) {
+        T acc = T(0);
+        for (int a2 = 0; a2 < D; ++a2) acc += Km[a2 * D + col] * g_d[i * D + a2];
+        zi[col] = acc;
+      }
+    }
+    for (int col = 0; col < D; ++col) row[i * D + col] = zprev[col] - zi[col] + (i == 0 ? first[col] : T(0));
+    for (int col = 0; col < D; ++col) zprev[col] = zi[col];
+  }
+}
+
+// Jacobian blocks of one query w.r.t. left perturbations of its k window knots (lie_jacobian_row
+// with unit probes): for each r <= R with want[r], out[r] (k, D, D) holds block i (output row a,
+// knot-tangent column c) of the value's left error (r = 0) or of the r-th derivative.
 template <class G, typename T>
 inline void lie_jacobian_query(int k, int R, const bool* want, const T* X0, const T* d, const T* Kw, const Weights<T>& w,
                                const LieState<G, T>& st, T* const* out) {
   constexpr int D = G::D;
   for (int r = 0; r <= R; ++r) {
     if (!want[r]) continue;
-    bool has[4] = {r == 0, r == 1, r == 2, r == 3};
+    const bool has[4] = {r == 0, r == 1, r == 2, r == 3};
     for (int a = 0; a < D; ++a) {
-      T cot[4][D] = {};
-      T e[D] = {};
-      e[a] = T(1);
-      if (r == 0)
-        G::adjoint_transpose_apply(st.value, e, cot[0]);
-      else
-        cot[r][a] = T(1);
-      T g_d[kMaxOrder * D], g_eta[D], first[D] = {};
-      lie_backward_query<G, T>(k, r, d, w, st, cot, has, false, g_d, g_eta);
-      if (r == 0) G::inverse_adjoint_transpose_apply(X0, g_eta, first);
-      T* J = out[r];  // (k, D_out, D)
-      T zprev[D] = {};
-      for (int i = 0; i < k; ++i) {
-        T zi[D] = {};
-        if (i <= k - 2) {
-          const T* Km = Kw + i * D * D;
-          for (int c = 0; c < D; ++c) {
-            T acc = T(0);
-            for (int a2 = 0; a2 < D; ++a2) acc += Km[a2 * D + c] * g_d[i * D + a2];
-            zi[c] = acc;
-          }
-        }
-        for (int c = 0; c < D; ++c) J[(i * D + a) * D + c] = zprev[c] - zi[c] + (i == 0 ? first[c] : T(0));
-        for (int c = 0; c < D; ++c) zprev[c] = zi[c];
-      }
+      T c[4][D] = {};
+      c[r][a] = T(1);
+      T row[kMaxOrder * D];
+      lie_jacobian_row<G, T>(k, r, c, has, X0, d, Kw, w, st, row);
+      for (int i = 0; i < k; ++i)
+        for (int col = 0; col < D; ++col) out[r][(i * D + a) * D + col] = row[i * D + col];
     }
   }
 }

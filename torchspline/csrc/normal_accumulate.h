@@ -138,16 +138,31 @@ void accumulate_normal(const NormalOutputs& out, const int64_t* s, int64_t M, in
           for (int64_t b = 0; b < nc; ++b) WLc[b] += we * Le[b];
         }
       }
-      // H[a][b] += Σ_c L[c][a] WL[c][b] for b ≤ a (the lower triangle), g[a] += Σ_c L[c][a] wr[c].
-      for (int64_t c = 0; c < mm; ++c) {
-        const double* Lc = &L[c * nc];
-        const double* WLc = &WL[c * nc];
-        for (int64_t a = 0; a < nc; ++a) {
-          const double la = Lc[a];
-          if (la == 0.0) continue;  // structurally sparse rows (e.g. a position's translation block)
-          double* Ha = &H[a * nc];
-          for (int64_t b = 0; b <= a; ++b) Ha[b] += la * WLc[b];
-          gk[a] += la * wr[c];
+      // H[a][b] += Σ_c L[c][a] WL[c][b] for b ≤ a (the lower triangle), g[a] += Σ_c L[c][a] wr[c]:
+      // all m components in one read-modify-write of each entry, the b loop vectorized.
+      constexpr int64_t kMaxM = 8;
+      double la[kMaxM];
+      for (int64_t a = 0; a < nc; ++a) {
+        double g = 0.0;
+        bool any = false;
+        for (int64_t c = 0; c < mm; ++c) {
+          const double x = L[c * nc + a];
+          if (c < kMaxM) la[c] = x;
+          any |= x != 0.0;
+          g += x * wr[c];
+        }
+        if (!any) continue;  // structurally sparse columns (e.g. a position's translation block)
+        gk[a] += g;
+        double* Ha = &H[a * nc];
+        if (mm <= kMaxM) {
+          for (int64_t b = 0; b <= a; ++b) {
+            double v = 0.0;
+            for (int64_t c = 0; c < mm; ++c) v += la[c] * WL[c * nc + b];
+            Ha[b] += v;
+          }
+        } else {
+          for (int64_t c = 0; c < mm; ++c)
+            for (int64_t b = 0; b <= a; ++b) Ha[b] += L[c * nc + a] * WL[c * nc + b];
         }
       }
       if (ne) {
@@ -158,13 +173,12 @@ void accumulate_normal(const NormalOutputs& out, const int64_t* s, int64_t M, in
             WJe[c * ne + e] = v;
           }
         // B[a][e] += Σ_c WL[c][a] Je[c][e], C[e][f] += Σ_c Je[c][e] WJe[c][f], g_e += Σ_c Je[c][e] wr[c].
-        for (int64_t c = 0; c < mm; ++c) {
-          const double* WLc = &WL[c * nc];
-          const double* Jc = &Je[c * ne];
-          for (int64_t a = 0; a < nc; ++a) {
-            const double v = WLc[a];
+        for (int64_t a = 0; a < nc; ++a) {
+          double* Ba = &Bk[a * ne];
+          for (int64_t c = 0; c < mm; ++c) {
+            const double v = WL[c * nc + a];
             if (v == 0.0) continue;
-            double* Ba = &Bk[a * ne];
+            const double* Jc = &Je[c * ne];
             for (int64_t e = 0; e < ne; ++e) Ba[e] += v * Jc[e];
           }
         }

@@ -86,15 +86,15 @@ inline void so3_left_jacobian_inv(const double* phi, double* J) {
   for (int i = 0; i < 9; ++i) J[i] = (i % 4 == 0 ? 1.0 : 0.0) - 0.5 * H[i] + c * H2[i];
 }
 
-// The spline at one measurement: rotation, position, body angular rates, body (SE(3)) or world
-// (SO(3)×R³) linear derivatives, and the Jacobian rows (3 × k·D over the window's columns) of the
-// rotation's left error, ω, ω̇, the position (left error of the value: for SE(3) [I, −p^] J0) and
-// the body linear velocity and acceleration (SE(3): v, v̇).
+// The spline at one measurement: rotation, position, body angular rates, and the body (SE(3):
+// lin[r] = v^(r−1)) or world (SO(3)×R³: lin[r] = p^(r)) linear derivatives; the position weights
+// b_j^(r) (SO(3)×R³), and what the reverse passes of the Jacobian rows read (the window's first
+// knot, differences and pullback blocks, the Lie spline's blending weights).
 struct RigidState {
-  double R[9], p[3], w[3], wd[3], wdd[3], lin[4][3];  // lin[r]: p^(r) (SO(3)×R³) or v^(r−1) (SE(3), r ≥ 1)
-  double JR[3][kMaxCols], Jw[3][kMaxCols], Jwd[3][kMaxCols], Jp[3][kMaxCols], Jv[3][kMaxCols], Jvd[3][kMaxCols];
-  double value_block[6][kMaxCols];  // SE(3): the 6 rows of the value's left error
-  double pw[kMaxRows][kMaxOrder];   // SO(3)×R³: the position weights b_j^(r)
+  double R[9], p[3], w[3], wd[3], wdd[3], lin[4][3];
+  double pw[kMaxRows][kMaxOrder];
+  Weights<double> weights;
+  const double *X0, *d, *Kw;
 };
 
 struct Inputs {
@@ -118,37 +118,20 @@ int derivatives_of(int64_t residual) {
   }
 }
 
-// Evaluates the spline (and, with jacobians, its Jacobian rows up to `top`) at measurement i.
-void evaluate(const Inputs& in, int64_t i, int top, bool jacobians, LieState<SE3<double>, double>* se3,
-              LieState<SO3<double>, double>* so3, RigidState& st) {
+// Evaluates the spline at measurement i up to derivative `top` (keeping the recursion's
+// intermediates for the reverse passes of knot_rows).
+void evaluate(const Inputs& in, int64_t i, int top, LieState<SE3<double>, double>* se3, LieState<SO3<double>, double>* so3,
+              RigidState& st) {
   const int k = static_cast<int>(in.k);
   const int64_t s = in.s[i];
-  const int kD = k * 6;
   const double uu = in.u[i];
-  const bool rotation_needed = !(in.kind == kSO3xR3 && in.residual == kPosition);
   if (in.kind == kSO3xR3) {
-    if (rotation_needed) {
-      Weights<double> w;
-      blend_weights(in.coef, k, top + 1, 1, uu, w);
-      const double* X0 = in.X + s * 9;
-      const double* d = in.d + s * 3;
-      lie_forward_query<SO3<double>, double>(k, top, X0, d, w, *so3);
+    if (!(in.residual == kPosition)) {  // a position residual reads the position spline only
+      blend_weights(in.coef, k, top + 1, 1, uu, st.weights);
+      st.X0 = in.X + s * 9, st.d = in.d + s * 3, st.Kw = in.K + s * 9;
+      lie_forward_query<SO3<double>, double>(k, top, st.X0, st.d, st.weights, *so3);
       std::copy(so3->value, so3->value + 9, st.R);
       for (int c = 0; c < 3; ++c) st.w[c] = so3->out[1][c], st.wd[c] = so3->out[2][c], st.wdd[c] = so3->out[3][c];
-      if (jacobians) {
-        double blocks[4][kMaxOrder * 9];
-        double* out[4] = {blocks[0], blocks[1], blocks[2], blocks[3]};
-        const bool want[4] = {true, true, true, false};
-        const int R = std::min(top, in.residual == kAccelerometer ? 2 : (in.residual == kGyroscope ? 1 : 0));
-        lie_jacobian_query<SO3<double>, double>(k, R, want, X0, d, in.K + s * 9, w, *so3, out);
-        double(*rows[3])[kMaxCols] = {st.JR, st.Jw, st.Jwd};
-        for (int r = 0; r <= R; ++r)
-          for (int a = 0; a < 3; ++a) {
-            std::fill(rows[r][a], rows[r][a] + kD, 0.0);
-            for (int j = 0; j < k; ++j)
-              for (int c = 0; c < 3; ++c) rows[r][a][j * 6 + 3 + c] = blocks[r][(j * 3 + a) * 3 + c];
-          }
-      }
     }
     Weights<double> pw;
     blend_weights(in.pcoef, k, top + 1, 0, uu, pw);
@@ -162,12 +145,9 @@ void evaluate(const Inputs& in, int64_t i, int top, bool jacobians, LieState<SE3
     std::copy(st.lin[0], st.lin[0] + 3, st.p);
     return;
   }
-  // SE(3)
-  Weights<double> w;
-  blend_weights(in.coef, k, top + 1, 1, uu, w);
-  const double* X0 = in.X + s * 16;
-  const double* d = in.d + s * 6;
-  lie_forward_query<SE3<double>, double>(k, top, X0, d, w, *se3);
+  blend_weights(in.coef, k, top + 1, 1, uu, st.weights);
+  st.X0 = in.X + s * 16, st.d = in.d + s * 6, st.Kw = in.K + s * 36;
+  lie_forward_query<SE3<double>, double>(k, top, st.X0, st.d, st.weights, *se3);
   const double* T = se3->value;  // [R | p] 3 × 4
   for (int a = 0; a < 3; ++a) {
     for (int c = 0; c < 3; ++c) st.R[a * 3 + c] = T[a * 4 + c];
@@ -178,29 +158,40 @@ void evaluate(const Inputs& in, int64_t i, int top, bool jacobians, LieState<SE3
     st.lin[2][c] = se3->out[2][c], st.wd[c] = se3->out[2][3 + c];
     st.lin[3][c] = se3->out[3][c], st.wdd[c] = se3->out[3][3 + c];
   }
-  if (!jacobians) return;
-  double blocks[4][kMaxOrder * 36];
-  double* out[4] = {blocks[0], blocks[1], blocks[2], blocks[3]};
-  const bool want[4] = {true, true, true, false};
-  const int R = std::min(top, in.residual == kAccelerometer ? 2 : (in.residual == kGyroscope ? 1 : 0));
-  lie_jacobian_query<SE3<double>, double>(k, R, want, X0, d, in.K + s * 36, w, *se3, out);
-  auto row = [&](int r, int a, double* dst) {
-    for (int j = 0; j < k; ++j)
-      for (int c = 0; c < 6; ++c) dst[j * 6 + c] = blocks[r][(j * 6 + a) * 6 + c];
-  };
-  for (int a = 0; a < 6; ++a) row(0, a, st.value_block[a]);
-  for (int a = 0; a < 3; ++a) {
-    std::copy(st.value_block[3 + a], st.value_block[3 + a] + kD, st.JR[a]);
-    // position: ∂p/∂ε = [I, −p^] (a left step moves p by ε_v + ε_ω × p)
-    double Hp[9];
-    hat(st.p, Hp);
-    for (int col = 0; col < kD; ++col) {
-      double v = st.value_block[a][col];
-      for (int b = 0; b < 3; ++b) v -= Hp[a * 3 + b] * st.value_block[3 + b][col];
-      st.Jp[a][col] = v;
+}
+
+// Cotangents of the residual rows on the spline's Lie outputs: per row a, c[a][0] on the value's
+// left error, c[a][1] on the velocity, c[a][2] on the acceleration, in the Lie part's tangent
+// (SO(3)×R³: the rotation's 3 entries; SE(3): the 6 of the twist [v, ω]); has[r]: which are used.
+struct Cotangents {
+  double c[6][3][6] = {};
+  bool has[4] = {false, false, false, false};
+};
+
+// Adds to the Jacobian rows L.J[a] (over the window's k·D columns) the knot Jacobian of the
+// functionals `cot`: one reverse pass per residual row.
+void knot_rows(const Inputs& in, const RigidState& st, const LieState<SO3<double>, double>& so3,
+               const LieState<SE3<double>, double>& se3, int rows, const Cotangents& cot, double (*J)[kMaxCols]) {
+  const int k = static_cast<int>(in.k);
+  int top = 0;
+  for (int r = 0; r < 3; ++r)
+    if (cot.has[r]) top = r;
+  double row[kMaxOrder * 6];
+  for (int a = 0; a < rows; ++a) {
+    if (in.kind == kSO3xR3) {
+      double c[4][3] = {};
+      for (int r = 0; r < 3; ++r)
+        for (int e = 0; e < 3; ++e) c[r][e] = cot.c[a][r][e];
+      lie_jacobian_row<SO3<double>, double>(k, top, c, cot.has, st.X0, st.d, st.Kw, st.weights, so3, row);
+      for (int j = 0; j < k; ++j)
+        for (int e = 0; e < 3; ++e) J[a][j * 6 + 3 + e] += row[j * 3 + e];
+    } else {
+      double c[4][6] = {};
+      for (int r = 0; r < 3; ++r)
+        for (int e = 0; e < 6; ++e) c[r][e] = cot.c[a][r][e];
+      lie_jacobian_row<SE3<double>, double>(k, top, c, cot.has, st.X0, st.d, st.Kw, st.weights, se3, row);
+      for (int j = 0; j < k * 6; ++j) J[a][j] += row[j];
     }
-    if (R >= 1) row(1, a, st.Jv[a]), row(1, 3 + a, st.Jw[a]);
-    if (R >= 2) row(2, a, st.Jvd[a]), row(2, 3 + a, st.Jwd[a]);
   }
 }
 
@@ -234,22 +225,6 @@ struct Linear {
 
 inline void apply3(const double* A, const double* v, double* out) { matvec3<double, 3>(A, v, out); }
 
-// A applied to 3 Jacobian rows (3 × n) in place.
-inline void left3(const double* A, double (*rows)[kMaxCols], int n) {
-  for (int c = 0; c < n; ++c) {
-    const double x[3] = {rows[0][c], rows[1][c], rows[2][c]};
-    double y[3];
-    apply3(A, x, y);
-    for (int a = 0; a < 3; ++a) rows[a][c] = y[a];
-  }
-}
-
-// out (3 × n) += M (3 × 3) · rows (3 × n).
-inline void add_product(const double* M, const double (*rows)[kMaxCols], double (*out)[kMaxCols], int n) {
-  for (int c = 0; c < n; ++c)
-    for (int a = 0; a < 3; ++a) out[a][c] += M[a * 3] * rows[0][c] + M[a * 3 + 1] * rows[1][c] + M[a * 3 + 2] * rows[2][c];
-}
-
 // ∂r/∂(bias, rotation, intrinsics) of a sensor reading at the body quantity v (3).
 void sensor_jacobians(const Inputs& in, const Sensor& S, const double* v, Linear& L) {
   if (in.slot[kBias] >= 0)
@@ -272,28 +247,30 @@ void sensor_jacobians(const Inputs& in, const Sensor& S, const double* v, Linear
   }
 }
 
-// Residual and (with jacobians) its Jacobians at one measurement.
-void linearize_one(const Inputs& in, int64_t i, const RigidState& st, bool jacobians, Linear& L) {
-  const int kD = static_cast<int>(in.k) * 6;
+// Residual and (with jacobians) its Jacobians at one measurement (evaluate first).
+void linearize_one(const Inputs& in, int64_t i, const RigidState& st, const LieState<SO3<double>, double>& so3,
+                   const LieState<SE3<double>, double>& se3, bool jacobians, Linear& L) {
+  const int k = static_cast<int>(in.k), kD = k * 6, m = static_cast<int>(in.m);
+  const bool split = in.kind == kSO3xR3;
   const double* meas = in.measured;
   const bool time_free = in.slot[kTime] >= 0;
   double rate[6] = {0, 0, 0, 0, 0, 0};
+  Cotangents cot;
   if (jacobians)
-    for (int a = 0; a < static_cast<int>(in.m); ++a) std::fill(L.J[a], L.J[a] + kD, 0.0);
+    for (int a = 0; a < m; ++a) std::fill(L.J[a], L.J[a] + kD, 0.0);
   switch (in.residual) {
     case kOrientation:
     case kPose: {
       const bool pose = in.residual == kPose;
-      if (pose && in.kind == kRigidSE3) {
+      if (pose && !split) {
         // r = Log(T T̃⁻¹), ∂r/∂δ = J_l⁻¹(r) J0, dr/dt = J_l⁻¹(r) Adj_T ξ.
         const double* Tm = meas + i * 16;
-        double Tv[12], Tinv[12], E[12];
+        double Tv[12], Tm12[12], Tinv[12], E[12];
         for (int a = 0; a < 3; ++a) {
           for (int c = 0; c < 3; ++c) Tv[a * 4 + c] = st.R[a * 3 + c];
           Tv[a * 4 + 3] = st.p[a];
         }
-        double Tm12[12];
-        for (int a = 0; a < 12; ++a) Tm12[a] = Tm[a];
+        for (int a = 0; a < 12; ++a) Tm12[a] = Tm[a];  // the top 3 rows of the 4 × 4 matrix
         SE3<double>::inverse(Tm12, Tinv);
         SE3<double>::compose(Tv, Tinv, E);
         SE3<double>::log(E, L.r);
@@ -306,12 +283,10 @@ void linearize_one(const Inputs& in, int64_t i, const RigidState& st, bool jacob
           e[c] = 1.0;
           right_jacobian_inverse_transpose_apply<SE3<double>, double>(neg, e, Jinv[c]);
         }
+        cot.has[0] = true;
         for (int a = 0; a < 6; ++a)
-          for (int col = 0; col < kD; ++col) {
-            double v = 0;
-            for (int b = 0; b < 6; ++b) v += Jinv[a][b] * st.value_block[b][col];
-            L.J[a][col] = v;
-          }
+          for (int b = 0; b < 6; ++b) cot.c[a][0][b] = Jinv[a][b];
+        knot_rows(in, st, so3, se3, 6, cot, L.J);
         if (time_free) {
           double Rw[3], Rv[3], pRw[3], left[6];
           apply3(st.R, st.w, Rw);
@@ -327,7 +302,6 @@ void linearize_one(const Inputs& in, int64_t i, const RigidState& st, bool jacob
       }
       // Orientation (both kinds) and the SO(3)×R³ pose [p − p̃, Log(R R̃ᵀ)].
       const int o = pose ? 3 : 0;  // where the rotation rows start
-      const double* Rm = pose ? nullptr : meas + i * 9;
       double Rmt[9], E[9];
       if (pose) {
         const double* Tm = meas + i * 16;
@@ -335,17 +309,20 @@ void linearize_one(const Inputs& in, int64_t i, const RigidState& st, bool jacob
           for (int c = 0; c < 3; ++c) Rmt[c * 3 + a] = Tm[a * 4 + c];
         for (int a = 0; a < 3; ++a) L.r[a] = st.p[a] - Tm[a * 4 + 3];
       } else {
-        transpose3(Rm, Rmt);
+        transpose3(meas + i * 9, Rmt);
       }
       matmul3(st.R, Rmt, E);
       so3_log<double, 3>(E, L.r + o);
       if (!jacobians) return;
       double Ji[9];
-      so3_left_jacobian_inv(L.r + o, Ji);
-      add_product(Ji, st.JR, L.J + o, kD);
+      so3_left_jacobian_inv(L.r + o, Ji);  // ∂r/∂δ = J_l⁻¹(r) J0 (rotation rows)
+      cot.has[0] = true;
+      for (int a = 0; a < 3; ++a)
+        for (int b = 0; b < 3; ++b) cot.c[a][0][(split ? 0 : 3) + b] = Ji[a * 3 + b];
+      knot_rows(in, st, so3, se3, 3, cot, L.J + o);
       if (pose)
         for (int a = 0; a < 3; ++a)
-          for (int j = 0; j < static_cast<int>(in.k); ++j) L.J[a][j * 6 + a] = st.pw[0][j];
+          for (int j = 0; j < k; ++j) L.J[a][j * 6 + a] = st.pw[0][j];
       if (time_free) {
         double Rw[3];
         apply3(st.R, st.w, Rw);
@@ -359,13 +336,21 @@ void linearize_one(const Inputs& in, int64_t i, const RigidState& st, bool jacob
       const double* pm = meas + i * 3;
       for (int a = 0; a < 3; ++a) L.r[a] = st.p[a] - pm[a];
       if (!jacobians) return;
-      if (in.kind == kSO3xR3) {
+      if (split) {
         for (int a = 0; a < 3; ++a)
-          for (int j = 0; j < static_cast<int>(in.k); ++j) L.J[a][j * 6 + a] = st.pw[0][j];
+          for (int j = 0; j < k; ++j) L.J[a][j * 6 + a] = st.pw[0][j];
         if (time_free)
           for (int a = 0; a < 3; ++a) rate[a] = st.lin[1][a];
       } else {
-        for (int a = 0; a < 3; ++a) std::copy(st.Jp[a], st.Jp[a] + kD, L.J[a]);
+        // A left step Exp(ε) moves p by ε_v + ε_ω × p: ∂p/∂ε = [I, −p^].
+        double Hp[9];
+        hat(st.p, Hp);
+        cot.has[0] = true;
+        for (int a = 0; a < 3; ++a) {
+          cot.c[a][0][a] = 1.0;
+          for (int b = 0; b < 3; ++b) cot.c[a][0][3 + b] = -Hp[a * 3 + b];
+        }
+        knot_rows(in, st, so3, se3, 3, cot, L.J);
         if (time_free) apply3(st.R, st.lin[1], rate);
       }
       break;
@@ -377,7 +362,10 @@ void linearize_one(const Inputs& in, int64_t i, const RigidState& st, bool jacob
       apply3(S.A, st.w, sw);
       for (int a = 0; a < 3; ++a) L.r[a] = sw[a] - gm[a] + (in.slot[kBias] != -2 ? in.params[a] : 0.0);
       if (!jacobians) return;
-      add_product(S.A, st.Jw, L.J, kD);
+      cot.has[1] = true;  // ∂r/∂δ = A ∂ω/∂δ
+      for (int a = 0; a < 3; ++a)
+        for (int b = 0; b < 3; ++b) cot.c[a][1][(split ? 0 : 3) + b] = S.A[a * 3 + b];
+      knot_rows(in, st, so3, se3, 3, cot, L.J);
       sensor_jacobians(in, S, st.w, L);
       if (time_free) apply3(S.A, st.wd, rate);
       break;
@@ -389,7 +377,7 @@ void linearize_one(const Inputs& in, int64_t i, const RigidState& st, bool jacob
       const double* l = in.params + 6;
       double Rt[9], alin[3], bg[3], f[3];
       transpose3(st.R, Rt);
-      if (in.kind == kSO3xR3) {
+      if (split) {
         apply3(Rt, st.lin[2], alin);  // Rᵀ p̈
       } else {
         cross3(st.w, st.lin[1], alin);  // ω × v + v̇
@@ -409,44 +397,62 @@ void linearize_one(const Inputs& in, int64_t i, const RigidState& st, bool jacob
       const double* am = meas + i * 3;
       for (int a = 0; a < 3; ++a) L.r[a] = sf[a] - am[a] + (in.slot[kBias] != -2 ? in.params[a] : 0.0);
       if (!jacobians) return;
-      // ∂f/∂δ = ∂a_lin/∂δ + Rᵀ g^ J_R − r^ ∂ω̇/∂δ + (ω rᵀ + (ω·r) I − 2 r ωᵀ) ∂ω/∂δ
-      double J3[3][kMaxCols];
-      for (int a = 0; a < 3; ++a) std::fill(J3[a], J3[a] + kD, 0.0);
-      double Hg[9], M[9];
+      // ∂f/∂δ = ∂a_lin/∂δ + Rᵀ g^ J_R − r^ ∂ω̇/∂δ + (ω rᵀ + (ω·r) I − 2 r ωᵀ) ∂ω/∂δ, times A; as
+      // cotangents on the rotation's left error (value), the velocity and the acceleration:
+      //   SO(3)×R³: value A Rᵀ (g^ + p̈^), velocity A (…) of the lever terms, acceleration −A r^,
+      //             and the translation columns A Rᵀ b_j^(2) directly;
+      //   SE(3): value [0 | A Rᵀ g^], velocity [A ω^ | A (dw − v^)], acceleration [A | −A r^].
+      double Hg[9], M[9], CR[9], Cw[9] = {}, Cwd[9] = {};
       hat(g, Hg);
       matmul3(Rt, Hg, M);
-      add_product(M, st.JR, J3, kD);
-      if (in.kind == kSO3xR3) {
-        // Rᵀ J2_p + Rᵀ p̈^ J0_R
-        for (int j = 0; j < static_cast<int>(in.k); ++j)
-          for (int a = 0; a < 3; ++a)
-            for (int c = 0; c < 3; ++c) J3[a][j * 6 + c] += Rt[a * 3 + c] * st.pw[2][j];
-        double Hp[9];
+      if (split) {
+        double Hp[9], M2[9];
         hat(st.lin[2], Hp);
-        matmul3(Rt, Hp, M);
-        add_product(M, st.JR, J3, kD);
-      } else {
-        // ω^ J1_v − v^ J1_ω + J2_v
-        double Hw[9], Hv[9];
-        hat(st.w, Hw);
-        hat(st.lin[1], Hv);
-        add_product(Hw, st.Jv, J3, kD);
-        for (int a = 0; a < 9; ++a) Hv[a] = -Hv[a];
-        add_product(Hv, st.Jw, J3, kD);
-        for (int a = 0; a < 3; ++a)
-          for (int c = 0; c < kD; ++c) J3[a][c] += st.Jvd[a][c];
+        matmul3(Rt, Hp, M2);
+        for (int a = 0; a < 9; ++a) M[a] += M2[a];
       }
+      matmul3(S.A, M, CR);
       if (lever) {
         double Hl[9], dw[9];
         hat(l, Hl);
-        for (int a = 0; a < 9; ++a) Hl[a] = -Hl[a];
-        add_product(Hl, st.Jwd, J3, kD);
         const double wl_dot = dot3(st.w, l);
         for (int a = 0; a < 3; ++a)
           for (int b = 0; b < 3; ++b) dw[a * 3 + b] = st.w[a] * l[b] + (a == b ? wl_dot : 0.0) - 2.0 * l[a] * st.w[b];
-        add_product(dw, st.Jw, J3, kD);
+        matmul3(S.A, dw, Cw);
+        matmul3(S.A, Hl, Cwd);
+        for (int a = 0; a < 9; ++a) Cwd[a] = -Cwd[a];
       }
-      add_product(S.A, J3, L.J, kD);
+      cot.has[0] = true;
+      cot.has[1] = lever || !split;
+      cot.has[2] = lever || !split;
+      const int rot = split ? 0 : 3;  // where the rotation part of the Lie tangent starts
+      for (int a = 0; a < 3; ++a)
+        for (int b = 0; b < 3; ++b) {
+          cot.c[a][0][rot + b] = CR[a * 3 + b];
+          cot.c[a][1][rot + b] = Cw[a * 3 + b];
+          cot.c[a][2][rot + b] = Cwd[a * 3 + b];
+        }
+      if (!split) {
+        double Hw[9], Hv[9], Aw[9], Av[9];
+        hat(st.w, Hw);
+        hat(st.lin[1], Hv);
+        matmul3(S.A, Hw, Aw);
+        matmul3(S.A, Hv, Av);
+        for (int a = 0; a < 3; ++a)
+          for (int b = 0; b < 3; ++b) {
+            cot.c[a][1][b] = Aw[a * 3 + b];
+            cot.c[a][1][3 + b] -= Av[a * 3 + b];
+            cot.c[a][2][b] = S.A[a * 3 + b];
+          }
+      }
+      knot_rows(in, st, so3, se3, 3, cot, L.J);
+      if (split) {
+        double ARt[9];
+        matmul3(S.A, Rt, ARt);
+        for (int j = 0; j < k; ++j)
+          for (int a = 0; a < 3; ++a)
+            for (int c = 0; c < 3; ++c) L.J[a][j * 6 + c] += ARt[a * 3 + c] * st.pw[2][j];
+      }
       sensor_jacobians(in, S, f, L);
       if (in.slot[kGravity] >= 0) {  // A Rᵀ
         matmul3(S.A, Rt, M);
@@ -466,7 +472,7 @@ void linearize_one(const Inputs& in, int64_t i, const RigidState& st, bool jacob
       if (time_free) {
         // d a_lin/dt − ω × (Rᵀ g) + ω̈ × r + ω̇ × (ω × r) + ω × (ω̇ × r)
         double da[3], t1[3], t2[3];
-        if (in.kind == kSO3xR3) {  // −ω × (Rᵀ p̈) + Rᵀ p⃛
+        if (split) {  // −ω × (Rᵀ p̈) + Rᵀ p⃛
           double Rj[3];
           cross3(st.w, alin, t1);
           apply3(Rt, st.lin[3], Rj);
@@ -492,7 +498,7 @@ void linearize_one(const Inputs& in, int64_t i, const RigidState& st, bool jacob
     default: break;
   }
   if (time_free)
-    for (int a = 0; a < static_cast<int>(in.m); ++a) L.P[kTime][a][0] = rate[a];
+    for (int a = 0; a < m; ++a) L.P[kTime][a][0] = rate[a];
 }
 
 double robust_rho(int64_t loss, double c, double s) {
@@ -710,8 +716,8 @@ double rigid_residual_add(Tensor band, Tensor B, Tensor C, Tensor g_knots, Tenso
     run_blocks_static(participants, [&](int64_t, int64_t p) {
       Scratch& w = scratch[p];
       for (int64_t i = p * M / participants, hi = (p + 1) * M / participants; i < hi; ++i) {
-        evaluate(in, i, in.R, false, &w.se3, &w.so3, w.st);
-        linearize_one(in, i, w.st, false, w.lin);
+        evaluate(in, i, in.R, &w.se3, &w.so3, w.st);
+        linearize_one(in, i, w.st, w.so3, w.se3, false, w.lin);
         costs[p] += 0.5 * robust_rho(in.loss, in.loss_scale, squared_norm(in, i, w.lin.r));
         if (r_out) std::copy(w.lin.r, w.lin.r + m, r_out + i * m);
       }
@@ -725,8 +731,8 @@ double rigid_residual_add(Tensor band, Tensor B, Tensor C, Tensor g_knots, Tenso
     accumulate_normal_any(out, in.s, M, k, D, m, cols, extras.columns, participants,
                           [&](int64_t p, int64_t i, double* Lr, double* Je, double* r, double* Wi) {
                             Scratch& w = scratch[p];
-                            evaluate(in, i, in.top, true, &w.se3, &w.so3, w.st);
-                            linearize_one(in, i, w.st, true, w.lin);
+                            evaluate(in, i, in.top, &w.se3, &w.so3, w.st);
+                            linearize_one(in, i, w.st, w.so3, w.se3, true, w.lin);
                             const Linear& L = w.lin;
                             std::copy(L.r, L.r + m, r);
                             if (r_out) std::copy(L.r, L.r + m, r_out + i * m);
@@ -811,8 +817,8 @@ void rigid_residual_misfit(Tensor out, int64_t kind, int64_t residual, const Ten
     std::vector<double> Je(m * std::max<int64_t>(ne, 1)), reduced(m * std::max<int64_t>(E, 1)), u_i(m * std::max<int64_t>(P, 1));
     std::vector<double> weighted(m * (1 + P));
     for (int64_t i = p * M / participants, hi = (p + 1) * M / participants; i < hi; ++i) {
-      evaluate(in, i, in.top, true, &w.se3, &w.so3, w.st);
-      linearize_one(in, i, w.st, true, w.lin);
+      evaluate(in, i, in.top, &w.se3, &w.so3, w.st);
+      linearize_one(in, i, w.st, w.so3, w.se3, true, w.lin);
       const Linear& L = w.lin;
       extra_jacobian(in, extras, L, Je.data());
       const double sq = squared_norm(in, i, L.r);
