@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 import time as _time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -423,9 +424,9 @@ def _nu_for(order: int, tolerance: float) -> float:
     return low
 
 
-def _uniform_runs(t: np.ndarray) -> tuple[float, list[tuple[float, int]]]:
-    """The median sample spacing h and the gap-free runs of samples as (start time, count); a gap
-    is a spacing over 1.5 h (a dropout)."""
+def _uniform_runs(t: np.ndarray) -> tuple[float, list[tuple[int, int]]]:
+    """The median sample spacing h and the gap-free runs of samples as index ranges [start, end);
+    a gap is a spacing over 1.5 h (a dropout)."""
     h = np.diff(t)
     spacing = float(np.median(h))
     # Jitter is resampled away below; stamps where many intervals are much shorter than the
@@ -566,7 +567,12 @@ def suggest_imu_dt(
         above = np.where(significant, power - floor, 0.0)
         above[0] = 0.0  # the mean (a bias, gravity) is no motion
         signal, noise = float(above.sum() * bin_width), floor * nyquist
-        entry = {"floor": floor, "signal_power": signal, "noise_power": noise, "moving": signal > noise and signal > 0}
+        entry: dict[str, Any] = {
+            "floor": floor,
+            "signal_power": signal,
+            "noise_power": noise,
+            "moving": signal > noise and signal > 0,
+        }
         if entry["moving"]:
             # The motion left beyond f_c: (1 − energy) of it, or up to the noise power where that is
             # more (a barely moving sensor): what carries less power than the noise only adds to

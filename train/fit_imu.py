@@ -49,14 +49,12 @@ import sys
 import time
 from pathlib import Path
 
-_IMPORTED = time.perf_counter()  # before torch and torchspline: their import is the start-up's bulk
-
 import torch
 
 import torchspline as ts
 import torchspline.estimation as est
 
-from . import cli, imu_simulation
+from . import STARTED, cli, imu_simulation
 from .cli import envelope, pyplot, remove_stale, save_figure, thin
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1] / "data" / "broad" / "broad_10_slow_translation_A_30s.csv"
@@ -1058,7 +1056,7 @@ def parse_args(argv=None):
 
 def main(argv=None) -> dict:
     started = time.perf_counter()
-    timing = {"imports": started - _IMPORTED}  # seconds per stage, in summary.json
+    timing = {"imports": started - STARTED}  # seconds per stage, in summary.json
     args = parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -1128,7 +1126,7 @@ def main(argv=None) -> dict:
         if removed:
             print(f"--no-plots: removed {len(removed)} plots of an earlier run from {args.out}")
     timing["plots"] = time.perf_counter() - tic
-    timing["total"] = time.perf_counter() - _IMPORTED
+    timing["total"] = time.perf_counter() - STARTED
     summary["timing_s"] = timing  # imports, load, knot_spacing, build, fit, uncertainty, summary, plots, total
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(result.table())

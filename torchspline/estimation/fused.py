@@ -152,7 +152,10 @@ def _operator_inputs(problem, res, params=None) -> tuple:
     start, u = spline.grid.locate(t)
     knots, d, K, points, coefficients, point_coefficients = _spline_tables(spline)
     values, slots, maps = _parameters(problem, res, params)
-    loss, scale = _loss_code(res.loss)
+    code = _loss_code(res.loss)
+    if code is None:
+        raise TypeError(f"{res.name}: the fused kernels do not implement {type(res.loss).__name__} (check applies() first)")
+    loss, scale = code
     measured = res.measured.to(torch.float64).contiguous()
     W = res.information.to(torch.float64).contiguous()
     return (

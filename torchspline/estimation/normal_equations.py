@@ -36,34 +36,34 @@ class NotPositiveDefinite(RuntimeError):
 class _KnotSolver:
     """A factorized knot block A = L Lᵀ: ``solver(Y)`` = A⁻¹ Y, ``forward(Y)`` = L⁻¹ Y and
     ``backward(Y)`` = L⁻ᵀ Y for Y (N·D, s) numpy arrays; the factor is the native operator's
-    (``native``, a tensor) or LAPACK's band (``lapack``, a numpy array)."""
+    (``native`` True: a tensor in its column layout) or LAPACK's lower band (a numpy array)."""
 
-    def __init__(self, native: Tensor | None = None, lapack: np.ndarray | None = None) -> None:
-        self.native, self.lapack = native, lapack
+    def __init__(self, factor, native: bool) -> None:
+        self.factor, self.native = factor, native
 
     def _native_solve(self, Y: np.ndarray, passes: int) -> np.ndarray:
         rhs = torch.from_numpy(np.ascontiguousarray(Y, dtype=np.float64))
-        return torch.ops.torchspline.band_cholesky_solve(self.native, rhs, passes).numpy()
+        return torch.ops.torchspline.band_cholesky_solve(self.factor, rhs, passes).numpy()
 
     def __call__(self, Y: np.ndarray) -> np.ndarray:
-        if self.native is not None:
+        if self.native:
             return self._native_solve(Y, 3)
-        return scipy.linalg.cho_solve_banded((self.lapack, True), Y, check_finite=False)
+        return scipy.linalg.cho_solve_banded((self.factor, True), Y, check_finite=False)
 
     def forward(self, Y: np.ndarray) -> np.ndarray:
-        if self.native is not None:
+        if self.native:
             return self._native_solve(Y, 1)
         # solve_banded's layout ab[u + i − j, j] = L[i, j] with u = 0 is LAPACK's lower band layout.
-        return scipy.linalg.solve_banded((self.lapack.shape[0] - 1, 0), self.lapack, Y, check_finite=False)
+        return scipy.linalg.solve_banded((self.factor.shape[0] - 1, 0), self.factor, Y, check_finite=False)
 
     def backward(self, Y: np.ndarray) -> np.ndarray:
-        if self.native is not None:
+        if self.native:
             return self._native_solve(Y, 2)
-        return scipy.linalg.solve_banded((0, self.lapack.shape[0] - 1), self._upper(), Y, check_finite=False)
+        return scipy.linalg.solve_banded((0, self.factor.shape[0] - 1), self._upper(), Y, check_finite=False)
 
     def _upper(self) -> np.ndarray:
         """Lᵀ in solve_banded's layout (l = 0, u = kd): ab[kd + i − j, j] = Lᵀ[i, j] = L[j, i]."""
-        L = self.lapack
+        L = self.factor
         kd, n = L.shape[0] - 1, L.shape[1]
         U = np.zeros_like(L)
         for o in range(kd + 1):  # L[j + o, j] = L[o, j] sits at Lᵀ[j, j + o]: row kd − o, column j + o
@@ -94,7 +94,7 @@ class BandedNormalEquations:
         # Lower-triangle entries (a ≥ b) of one residual's (kD × kD) local block, as band positions.
         a, b = torch.tril_indices(w, w)
         self._local = a * w + b  # index into the flattened local block
-        self._undamped = None  # the undamped knot block's solver, once factorized (undamped_knot_solver)
+        self._undamped: _KnotSolver | None = None  # the undamped knot block's solver, once factorized
         self._band_offset = (a - b) * n + b  # position in band.view(-1) for a window starting at 0
 
     def add(
@@ -216,12 +216,12 @@ class BandedNormalEquations:
                     f"knot block of the normal equations is not positive definite (the leading minor of order {failed + 1} "
                     "is not positive)"
                 )
-            return _KnotSolver(native=factor)
+            return _KnotSolver(factor, native=True)
         try:
             factor = scipy.linalg.cholesky_banded(band, lower=True, check_finite=False)
         except np.linalg.LinAlgError as error:
             raise NotPositiveDefinite(f"knot block of the normal equations is not positive definite ({error})") from None
-        return _KnotSolver(lapack=factor)
+        return _KnotSolver(factor, native=False)
 
     def changed(self) -> None:
         """Forget the factorization of the sums: called by whatever adds to them."""
@@ -230,9 +230,10 @@ class BandedNormalEquations:
     def undamped_knot_solver(self) -> _KnotSolver:
         """:meth:`_knot_solver` of the accumulated knot block itself (no damping), factorized on
         first use and kept (the covariance and the misfit-aware covariance share it)."""
-        if self._undamped is None:
-            self._undamped = self._knot_solver(self.band.numpy())
-        return self._undamped
+        solver = self._undamped
+        if solver is None:
+            solver = self._undamped = self._knot_solver(self.band.numpy())
+        return solver
 
     def _solve_system(self, band: np.ndarray | None, C: np.ndarray, X: np.ndarray) -> np.ndarray:
         """[[A, B], [Bᵀ, C]]⁻¹ X (X: (N·D + E, s)) with A given by ``band`` (None: the accumulated,

@@ -888,8 +888,8 @@ def misfit_uncertainty(
     for number, part, native in _misfit_parts(problem, chunk):
         if native:
             which = _segment_index(part.times, t_first, segment, count)
-            noise = _white_weighted_noise(part.information, len(part), probes, probe_generator(number)) if probes else None
-            fused.misfit_pass(problem, part, scores, noise, K=K, steps=solved, segment=which)
+            probe_noise = _white_weighted_noise(part.information, len(part), probes, probe_generator(number)) if probes else None
+            fused.misfit_pass(problem, part, scores, probe_noise, K=K, steps=solved, segment=which)
             rows += torch.bincount(which, minlength=count)
             continue
         for _, lin, extra, weight in problem.block_linearizations(residuals=[part]):
@@ -900,7 +900,7 @@ def misfit_uncertainty(
             reduced = extra.to(f64) - J @ K[columns]  # J̃ (M, m, E)
             W = weight.to(f64)
             weighted = W @ lin.residual.to(f64).unsqueeze(-1)  # W r (M, m, 1)
-            if probes:
+            if solved is not None:  # with probes
                 u = _white_weighted_noise(weight, M, probes, probe_generator(number))
                 weighted = torch.cat((weighted, u - W @ problem.jacobian_times(lin, extra, solved)), dim=-1)
             score = reduced.transpose(1, 2) @ weighted  # (M, E, 1 + probes)
