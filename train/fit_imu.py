@@ -600,6 +600,10 @@ def compare(initial: est.Problem, analytic: est.SolverResult, analytic_seconds: 
     }
 
 
+# The figures' layout: matplotlib's constrained layout, computed once while drawing (tight_layout
+# measured every text a second time: ~1 s of the six plots of a 185 s trial).
+LAYOUT = "constrained"
+
 # Every file plot() may write in --out (accelerometer_lever_arm.png with a lever arm only); a run
 # without it removes those of an earlier run (--no-plots: all of them).
 PLOT_FILES = (
@@ -674,7 +678,7 @@ def plot(
     for name, unit in (("gyroscope", "rad/s"), ("accelerometer", "m/s²")):
         times, measured, predicted = imu[name]
         # Left: the whole window; right: 2 s from its middle, where the two curves can be told apart.
-        fig, axes = plt.subplots(3, 2, figsize=(14, 7), sharex="col", gridspec_kw={"width_ratios": (2, 1)})
+        fig, axes = plt.subplots(3, 2, layout=LAYOUT, figsize=(14, 7), sharex="col", gridspec_kw={"width_ratios": (2, 1)})
         middle = 0.5 * float(times[-1])
         zoom = (times >= middle - 1) & (times <= middle + 1)
         for i, c in enumerate("xyz"):
@@ -686,10 +690,9 @@ def plot(
         axes[0, 0].set_title(f"{name}: measured vs predicted (τ = {1e3 * tau:.2f} ms)")
         axes[0, 1].set_title("2 s zoom")
         axes[-1, 0].set_xlabel("t − t₀ [s]"), axes[-1, 1].set_xlabel("t − t₀ [s]")
-        fig.tight_layout()
         files.append(save_figure(fig, out / f"{name}.png"))
 
-    fig, axes = plt.subplots(1, 4, figsize=(15, 3.6))
+    fig, axes = plt.subplots(1, 4, layout=LAYOUT, figsize=(15, 3.6))
     # Small residuals in mrad and mm (in rad and m their tick labels, e.g. −0.0004, run into each
     # other); at most 6 ticks a panel.
     units = {"gyroscope": ("rad/s", 1), "accelerometer": ("m/s²", 1), "orientation": ("mrad", 1e3), "position": ("mm", 1e3)}
@@ -700,7 +703,6 @@ def plot(
             ax.hist(scale * r[:, i].numpy(), bins=80, histtype="step", label=c)
         ax.xaxis.set_major_locator(MaxNLocator(nbins=5))
         ax.set_title(f"{name} residual"), ax.set_xlabel(unit), ax.legend(fontsize=8)
-    fig.tight_layout()
     files.append(save_figure(fig, out / "residual_histograms.png"))
 
     if "lever_arm" in params:
@@ -708,7 +710,7 @@ def plot(
     else:
         remove_stale(out, ["accelerometer_lever_arm.png"])  # of an earlier run with a lever arm
 
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = plt.subplots(layout=LAYOUT, figsize=(7, 4))
     ax.semilogy(
         [0] + [it.iteration for it in result.iterations],
         [result.initial_cost] + [it.cost for it in result.iterations],
@@ -723,7 +725,6 @@ def plot(
         ax2.set_xlabel("Adam step")
         ax2.legend(loc="upper right")
     ax.legend(loc="center right")
-    fig.tight_layout()
     files.append(save_figure(fig, out / "convergence.png"))
     return files
 
@@ -778,7 +779,7 @@ def plot_lever_arm(problem: est.Problem, t0: float, out: Path) -> str:
     with_arm, without = lever_arm_residuals(problem)
     t = (accel.times - t0).numpy()
     lever_mm = [round(1e3 * float(v), 1) for v in params["lever_arm"]]
-    fig, axes = plt.subplots(2, 1, figsize=(12, 6), gridspec_kw={"height_ratios": (2, 1)})
+    fig, axes = plt.subplots(2, 1, layout=LAYOUT, figsize=(12, 6), gridspec_kw={"height_ratios": (2, 1)})
     for r, label, color in (
         (without, "without the lever-arm terms", "C3"),
         (with_arm, f"with lever arm r = {lever_mm} mm", "C0"),
@@ -790,7 +791,6 @@ def plot_lever_arm(problem: est.Problem, t0: float, out: Path) -> str:
     axes[0].legend(loc="upper right", fontsize=8)
     axes[0].set_title("accelerometer residual: what the IMU's lever arm (ω̇ × r + ω × (ω × r)) explains")
     axes[1].set_xlabel("|residual| [m/s²]"), axes[1].set_yscale("log"), axes[1].legend(fontsize=8)
-    fig.tight_layout()
     return save_figure(fig, out / "accelerometer_lever_arm.png")
 
 

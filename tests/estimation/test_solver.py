@@ -250,7 +250,7 @@ def test_iteration_log_and_callback():
     for it in result.iterations:  # the split is of the iteration's own time
         parts = (it.solve_seconds, it.cost_seconds, it.linearize_seconds)
         assert all(x >= 0 for x in parts) and sum(parts) <= it.seconds * (1 + 1e-9) + 1e-9
-        assert (it.linearize_seconds > 0) == it.accepted  # only an accepted step is linearized again
+        assert (it.linearize_seconds > 0) == it.accepted  # the normal equations at an accepted step
     assert table[1].split()[0] == "1" and table[1].split()[6] in ("y", "n")
 
 

@@ -223,6 +223,12 @@ class BandedNormalEquations:
             raise NotPositiveDefinite(f"knot block of the normal equations is not positive definite ({error})") from None
         return _KnotSolver(factor, native=False)
 
+    def zero_(self) -> None:
+        """Set every sum to zero in place (the buffers are reused for another linearization)."""
+        for x in (self.band, self.B, self.C, self.g_knots, self.g_extra):
+            x.zero_()
+        self.changed()
+
     def changed(self) -> None:
         """Forget the factorization of the sums: called by whatever adds to them."""
         self._undamped = None

@@ -291,8 +291,11 @@ class Problem:
             yield res, lin, extra, weight
 
     @torch.no_grad()
-    def linearize(self, jacobians: str = "analytic", method: str = "recursive") -> tuple[float, BandedNormalEquations]:
-        """The cost and the (robustly reweighted) normal equations at the current estimate.
+    def linearize(
+        self, jacobians: str = "analytic", method: str = "recursive", into: BandedNormalEquations | None = None
+    ) -> tuple[float, BandedNormalEquations]:
+        """The cost and the (robustly reweighted) normal equations at the current estimate
+        (``into``: normal equations of an earlier call, zeroed and refilled instead of allocated).
 
         Blocks the native operator handles (:mod:`.fused`: analytic recursive Jacobians of the
         rigid-body residuals) are evaluated and added in one call each; the others through
@@ -302,17 +305,23 @@ class Problem:
             raise ValueError(f"jacobians must be one of {JACOBIANS}, got {jacobians!r}")
         native = [res for res in self.residuals if jacobians == "analytic" and method == "recursive" and self._fused(res)]
         rest = [res for res in self.residuals if not any(res is n for n in native)]
-        cost, normal = self.assemble(self.block_linearizations(jacobians, method, chunk=self.LINEARIZE_CHUNK, residuals=rest))
+        blocks = self.block_linearizations(jacobians, method, chunk=self.LINEARIZE_CHUNK, residuals=rest)
+        cost, normal = self.assemble(blocks, into=into)
         for res in native:
             cost += fused.add_block(self, res, normal)
         return cost, normal
 
     @torch.no_grad()
-    def assemble(self, blocks) -> tuple[float, BandedNormalEquations]:
+    def assemble(self, blocks, into: BandedNormalEquations | None = None) -> tuple[float, BandedNormalEquations]:
         """The cost and the normal equations from :meth:`block_linearizations` (e.g. kept as a list
-        by a caller that needs the blocks too)."""
+        by a caller that needs the blocks too); ``into``: normal equations to zero and refill."""
         s = self.spline
-        normal = BandedNormalEquations(s.num_knots, self.knot_dim, s.order, self.num_extra)
+        shape = (s.num_knots, self.knot_dim, s.order, self.num_extra)
+        if into is not None and (into.N, into.D, into.k, into.E) == shape and into.band.dtype == torch.float64:
+            normal = into
+            normal.zero_()
+        else:
+            normal = BandedNormalEquations(*shape)
         cost = 0.0
         for res, lin, extra, weight in blocks:
             cost += 0.5 * float(res.loss.rho(res.squared_norms(lin.residual)).sum())
@@ -358,7 +367,9 @@ def _resolve_spaces(spaces, parameters: dict) -> dict[str, ParameterSpace]:
 class IterationLog:
     """One solver iteration: the cost after it, its change, the step, the damping used, wall time,
     and how that time split: the damped solve (factorization), the trial cost, the linearization
-    at the accepted step."""
+    at the accepted step. After an accepted step the next trial point is linearized at once (the
+    cost comes with the normal equations: one pass over the measurements per accepted step);
+    that pass counts as the linearization if the step is accepted, as its cost if not."""
 
     iteration: int
     cost: float
@@ -575,6 +586,7 @@ def solve(
         result.seconds = time.perf_counter() - started
         return result
     damping, nu = (initial_damping if lm else 0.0), 2.0
+    previous_accepted, spare = True, None  # the outcome of the last step; a BandedNormalEquations to refill
     if verbose:
         print(f"initial cost {cost:.8g}, {problem.num_variables} variables")
     for iteration in range(1, max_iterations + 1):
@@ -602,7 +614,18 @@ def solve(
             break
         saved = problem.state()
         problem.apply_step(h)
-        new_cost = problem.cost(derivatives)
+        # After an accepted step the next one is likely accepted too: linearize the trial point
+        # straight away (its cost comes with it, and no second pass over the measurements follows
+        # if it is kept); after a rejection, only its cost.
+        stepped = time.perf_counter()
+        trial, linearized_trial = None, previous_accepted
+        if linearized_trial:
+            try:
+                new_cost, trial = problem.linearize(jacobians, derivatives, into=spare)
+            except TimeOutOfRange:
+                new_cost = math.inf
+        else:
+            new_cost = problem.cost(derivatives)
         evaluated = time.perf_counter()
         predicted = 0.5 * float(h @ (damping * scale * h - g))  # L(0) − L(h) of the damped model
         gain = (cost - new_cost) / predicted if predicted > 0 else -1.0
@@ -612,14 +635,18 @@ def solve(
             if lm:
                 damping *= max(1 / 3, 1 - (2 * gain - 1) ** 3)
                 nu = 2.0
-            previous, cost = cost, new_cost
-            cost_check, normal = problem.linearize(jacobians, derivatives)
-            cost = cost_check
+            previous = cost
+            if trial is None:
+                new_cost, trial = problem.linearize(jacobians, derivatives, into=spare)
+            spare, normal, cost = normal, trial, new_cost  # the old sums' buffers serve the next trial
         else:
+            if trial is not None:
+                spare = trial
             problem.restore(saved)
             if not lm:
                 raise ValueError("Gauss–Newton step left the valid time range; use Levenberg–Marquardt")
             damping, nu = damping * nu, nu * 2
+        previous_accepted = accepted
         done = time.perf_counter()
         log = IterationLog(
             iteration,
@@ -631,8 +658,10 @@ def solve(
             accepted,
             done - tic,
             solved - tic,
-            evaluated - solved,
-            done - evaluated,
+            # cost: applying the step and its trial cost (a rejected trial linearization counts
+            # as that); linearize: the normal equations at an accepted step
+            stepped - solved + (0.0 if linearized_trial and accepted else evaluated - stepped),
+            (done - evaluated if accepted else 0.0) + (evaluated - stepped if linearized_trial and accepted else 0.0),
         )
         result.iterations.append(log)
         if callback:
