@@ -3,6 +3,7 @@
     python -m benchmarks.load            # ~2 min: SO(3) k = 4 float64, 2·10⁵ queries, 2 threads
     python -m benchmarks.load --rounds 9 --queries 1000000
     python -m benchmarks.load --fit 2    # also the real-data fit (train.fit_imu), 2 idle + 2 loaded runs
+    python -m benchmarks.load --fit 2 --fit-data ../shared/data/broad/broad_09_fast_rotation_with_breaks_B_full.csv.gz
 
 A machine is rarely idle: on 2 cores another process (a build, a test run, a data loader) takes one
 core for a while. Kernels made of thousands of small parallel regions then stall at every barrier
@@ -99,12 +100,15 @@ def run(queries: int, rounds: int, backends: list[str], threads: int, log=print,
     return rows
 
 
-def fit_under_load(rounds: int, threads: int, backend: str, log=print) -> dict:
-    """Wall time of the real-data fit (``python -m train.fit_imu``, a subprocess) idle and loaded."""
+def fit_under_load(rounds: int, threads: int, backend: str, log=print, data: Path | None = None) -> dict:
+    """Wall time of the real-data fit (``python -m train.fit_imu``, a subprocess, on ``data`` or its
+    default recording, with its plots) idle and loaded."""
     env = {**os.environ, "TORCHSPLINE_KERNELS": backend}
     times: dict[str, list[float]] = {"idle": [], "loaded": []}
     with tempfile.TemporaryDirectory() as out:
         command = [sys.executable, "-m", "train.fit_imu", "--out", out, "--threads", str(threads)]
+        if data is not None:
+            command += ["--data", str(data)]
         for r in range(rounds):
             for state in ("idle", "loaded"):
                 start = time.perf_counter()
@@ -116,7 +120,10 @@ def fit_under_load(rounds: int, threads: int, backend: str, log=print) -> dict:
                 times[state].append(time.perf_counter() - start)
                 log(f"  fit ({backend}) round {r + 1}/{rounds} {state}: {times[state][-1]:.1f} s")
     idle, loaded = statistics.median(times["idle"]), statistics.median(times["loaded"])
-    return {"backend": backend, "idle_s": idle, "loaded_s": loaded, "ratio": loaded / idle, "runs": rounds, "threads": threads}
+    return {
+        "backend": backend, "idle_s": idle, "loaded_s": loaded, "ratio": loaded / idle, "runs": rounds, "threads": threads,
+        "data": str(data) if data is not None else "the bundled 30 s excerpt",
+    }  # fmt: skip
 
 
 def markdown(rows: list[dict], fits: list[dict] | None = None) -> str:
@@ -131,7 +138,7 @@ def markdown(rows: list[dict], fits: list[dict] | None = None) -> str:
             f"| {r['backend']} | {r['what']} | {r['idle_ms']:.1f} | {r['loaded_ms']:.1f} | {r['ratio_median']:.2f}× | {r['ratio_max']:.2f}× |"
         )
     if fits:
-        lines += ["", "Real-data fit (`python -m train.fit_imu`, whole process, wall time, medians)", ""]
+        lines += ["", f"Real-data fit (`python -m train.fit_imu` on {fits[0]['data']}, whole process, wall time, medians)", ""]
         lines += ["| backend | threads | idle (s) | loaded (s) | loaded / idle |", "|---|---|---:|---:|---:|"]
         for f in fits:
             lines.append(f"| {f['backend']} | {f['threads']} | {f['idle_s']:.1f} | {f['loaded_s']:.1f} | {f['ratio']:.2f}× |")
@@ -147,12 +154,15 @@ def main(argv: list[str] | None = None) -> list[dict]:
         "--backends", nargs="+", default=["native", "torch"] if ts.native_available() else ["torch"], help="the kernels to time"
     )
     parser.add_argument("--fit", type=int, default=0, metavar="RUNS", help="also time the real-data fit, RUNS idle and loaded")
+    parser.add_argument(
+        "--fit-data", type=cli.existing_path, default=None, metavar="PATH", help="the recording of --fit (default: fit_imu's)"
+    )
     parser.add_argument("--out", type=Path, default=Path("out/benchmarks/load"), help="output folder for the results")
     cli.add_debug(parser)
     args = parser.parse_args(argv)
     log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     rows = run(args.queries, args.rounds, args.backends, args.threads, log=log)
-    fits = [fit_under_load(args.fit, args.threads, b, log) for b in args.backends] if args.fit else []
+    fits = [fit_under_load(args.fit, args.threads, b, log, args.fit_data) for b in args.backends] if args.fit else []
     text = markdown(rows, fits)
     print(text)
     args.out.mkdir(parents=True, exist_ok=True)
