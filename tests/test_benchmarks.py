@@ -46,7 +46,8 @@ def test_fit_scaling_benchmark_smoke(tmp_path):
 
     rows = fit_scaling.main(["--durations", "4", "--out", str(tmp_path)])
     (row,) = rows
-    assert row["converged"] and row["iterations"] >= 1 and row["knots"] > 100
+    # 4 s at the automatic spacing (at most 0.1 s: the simulation's slow sway) is at least 40 segments.
+    assert row["converged"] and row["iterations"] >= 1 and row["knots"] >= 40 + 4
     parts = (row["linearize_s"], row["solve_s"], row["cost_s"])  # medians over the iterations, each
     assert all(0 < x <= row["iteration_s"] * 1.01 for x in parts)
     assert row["wall_s"] >= row["fit_s"] > 0 and row["peak_memory_mb"] > 50

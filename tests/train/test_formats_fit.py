@@ -34,7 +34,10 @@ def converted(tmp_path_factory):
 
 
 def _fit(tmp_path, *argv):
-    return fit_imu.main([*argv, "--out", str(tmp_path), "--quiet", "--no-plots"])
+    # A fixed knot spacing: these tests compare fits through the formats, not the automatic choice
+    # (on this 2 s excerpt it picks 13.7 ms, and with the poses at half rate LM then needs more
+    # than its 30 iterations).
+    return fit_imu.main([*argv, "--dt", "0.025", "--out", str(tmp_path), "--quiet", "--no-plots"])
 
 
 @pytest.fixture(scope="module")

@@ -616,9 +616,11 @@ def solve(
         problem.apply_step(h)
         # After an accepted step the next one is likely accepted too: linearize the trial point
         # straight away (its cost comes with it, and no second pass over the measurements follows
-        # if it is kept); after a rejection, only its cost.
+        # if it is kept); after a rejection, only its cost. (With autograd Jacobians the trial
+        # cost stays the residual classes' own, so that the baselines take the decisions the
+        # analytic solver takes: their linearization's cost differs from it in the last bits.)
         stepped = time.perf_counter()
-        trial, linearized_trial = None, previous_accepted
+        trial, linearized_trial = None, previous_accepted and jacobians == "analytic"
         if linearized_trial:
             try:
                 new_cost, trial = problem.linearize(jacobians, derivatives, into=spare)
