@@ -269,3 +269,21 @@ def test_residual_values_and_block_costs_match_the_residual_classes(kind):
     torch.testing.assert_close(
         problem.residual_values(accel, zero_arm), accel.residuals(problem.spline, zero_arm), rtol=0, atol=1e-12
     )
+
+
+def test_the_misfit_passes_with_two_threads():
+    # Blocks of 5000 measurements: each thread sums its share's slice of the gradient and scores.
+    from torchspline.estimation.solver import misfit_uncertainty
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        problem = _problem("so3xr3", count=5000, shuffled=False, seed=10)
+        est.solve(problem, max_iterations=2, covariance=False)
+        native = misfit_uncertainty(problem, problem.linearize()[1], probes=4)
+        problem._fused = lambda res: False
+        reference = misfit_uncertainty(problem, problem.linearize()[1], probes=4)
+    finally:
+        torch.set_num_threads(previous)
+    scale = float(reference.covariance.abs().max())
+    assert float((native.covariance - reference.covariance).abs().max()) <= 1e-9 * scale

@@ -760,7 +760,7 @@ double rigid_residual_add(Tensor band, Tensor B, Tensor C, Tensor g_knots, Tenso
 //   J̃_i = J_θ,i − J_knot,i K (the reduced Jacobian, K = A⁻¹ B (N·D, E)) and h = steps (N·D + E, P)
 //   (P may be 0: noise and steps empty).
 //
-// Threads: each sums into its own copy of `out` (a few MB at most), added in thread order.
+// Threads: each sums into its own slice of `out` (the rows its share touches), added in thread order.
 void rigid_residual_misfit(Tensor out, int64_t kind, int64_t residual, const Tensor& knots, const Tensor& differences,
                            const Tensor& pullback, const Tensor& points, const Tensor& coefficients, const Tensor& point_coefficients,
                            const Tensor& start, const Tensor& u, const Tensor& measured, const Tensor& W, const Tensor& params,
@@ -804,8 +804,24 @@ void rigid_residual_misfit(Tensor out, int64_t kind, int64_t residual, const Ten
   const ExtraColumns extras = extra_columns(in);
   const int64_t ne = static_cast<int64_t>(extras.columns.size());
   const int64_t participants = participants_for(M / kResidualsPerParticipant + 1);
-  const int64_t size = out.numel();
-  std::vector<std::vector<double>> sums(participants, std::vector<double>(size, 0.0));
+  // Each participant sums into its own slice of `out`: the knot rows (gradient) or the segment
+  // rows (scores) its share of the measurements touches, from `base` (and the E extra rows of the
+  // gradient after them) — never a copy of the whole output per call.
+  std::vector<int64_t> base(participants, 0), length(participants, 0);
+  const int64_t* seg_p = scores ? segment.data_ptr<int64_t>() : nullptr;
+  for (int64_t p = 0; p < participants; ++p) {
+    const int64_t lo = p * M / participants, hi = (p + 1) * M / participants;
+    if (lo >= hi) continue;
+    const int64_t* key = scores ? seg_p : in.s;
+    const auto [mn, mx] = std::minmax_element(key + lo, key + hi);
+    if (scores) {
+      base[p] = *mn * E * (1 + P), length[p] = (*mx - *mn + 1) * E * (1 + P);
+    } else {
+      base[p] = *mn * D * P, length[p] = (*mx + in.k - *mn) * D * P;
+    }
+  }
+  std::vector<std::vector<double>> sums(participants);
+  for (int64_t p = 0; p < participants; ++p) sums[p].assign(length[p] + (scores ? 0 : E * P), 0.0);
   std::vector<Scratch> scratch(participants);
   const double* noise_p = P ? noise.data_ptr<double>() : nullptr;
   const double* Kp = scores ? K.data_ptr<double>() : nullptr;
@@ -813,7 +829,8 @@ void rigid_residual_misfit(Tensor out, int64_t kind, int64_t residual, const Ten
   const int64_t* seg = scores ? segment.data_ptr<int64_t>() : nullptr;
   run_blocks_static(participants, [&](int64_t, int64_t p) {
     Scratch& w = scratch[p];
-    double* acc = sums[p].data();
+    double* acc = sums[p].data() - base[p];  // acc[j] is out[j] for j in the slice
+    double* acc_extra = sums[p].data() + length[p];  // the gradient's E extra rows
     std::vector<double> Je(m * std::max<int64_t>(ne, 1)), reduced(m * std::max<int64_t>(E, 1)), u_i(m * std::max<int64_t>(P, 1));
     std::vector<double> weighted(m * (1 + P));
     for (int64_t i = p * M / participants, hi = (p + 1) * M / participants; i < hi; ++i) {
@@ -837,7 +854,7 @@ void rigid_residual_misfit(Tensor out, int64_t kind, int64_t residual, const Ten
           }
         }
         for (int64_t e = 0; e < ne; ++e) {
-          double* g = acc + (n + extras.columns[e]) * P;
+          double* g = acc_extra + extras.columns[e] * P;
           for (int64_t c = 0; c < m; ++c)
             for (int64_t q = 0; q < P; ++q) g[q] += Je[c * ne + e] * u_i[c * P + q];
         }
@@ -896,8 +913,12 @@ void rigid_residual_misfit(Tensor out, int64_t kind, int64_t residual, const Ten
     }
   });
   double* o = out.data_ptr<double>();
-  for (const auto& part : sums)
-    for (int64_t e = 0; e < size; ++e) o[e] += part[e];
+  for (int64_t p = 0; p < participants; ++p) {
+    const double* part = sums[p].data();
+    for (int64_t e = 0; e < length[p]; ++e) o[base[p] + e] += part[e];
+    if (!scores)
+      for (int64_t e = 0; e < E * P; ++e) o[n * P + e] += part[length[p] + e];
+  }
 }
 
 }  // namespace
