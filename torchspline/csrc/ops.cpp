@@ -758,12 +758,13 @@ TORCH_LIBRARY_IMPL(torchspline, CPU, m) {
   m.impl("rd_backward", &rd_backward);
 }
 
-// normal_add (normal_equations.cpp), rigid_residual_add (residual_kernels.cpp) and the knot operators
-// (knot_ops.cpp) have their CPU kernels there; their Autograd kernels are registered here with the others.
+// normal_add and the banded Cholesky (normal_equations.cpp), the residual kernels
+// (residual_kernels.cpp) and the knot operators (knot_ops.cpp) have their CPU kernels there; their
+// Autograd kernels are registered here with the others.
 TORCH_LIBRARY_IMPL(torchspline, Autograd, m) {
   for (const char* name : {"lie_forward", "lie_backward", "lie_jacobians", "rd_forward", "rd_backward", "normal_add", "locate",
                            "lie_retract", "lie_retract_backward", "lie_differences", "lie_check",
-                           "rigid_residual_add", "band_cholesky", "band_cholesky_solve"})
+                           "rigid_residual_add", "rigid_residual_misfit", "band_cholesky", "band_cholesky_solve"})
     m.impl(name, torch::CppFunction::makeFromBoxedFunction<&refuse_recorded_calls>());
 }
 
