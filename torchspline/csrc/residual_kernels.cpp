@@ -3,7 +3,8 @@
 // SO(3)×R³ or SE(3) spline — evaluated and linearized per measurement and added straight into the
 // block-banded normal equations (normal_accumulate.h), with its cost ½ Σ ρ(rᵀ W r) returned.
 // With linearize = false only the cost is computed (the solver's trial steps); a non-empty
-// `residuals` (M, m) receives the residuals themselves.
+// `residuals` (M, m) receives the residuals themselves. torchspline::rigid_residual_misfit runs
+// the same per-measurement code for the two passes of the misfit-aware covariance.
 //
 // It is the fused form of torchspline/estimation/residuals.py (whose docstrings derive every
 // formula; the torch path stays as fallback and test oracle): per measurement the spline's value
@@ -30,7 +31,7 @@
 //
 // Bad input raises a RuntimeError naming the argument before anything is written: devices,
 // dtypes, contiguity, every shape against N, k, M and m, the slot columns inside E, starts in
-// 0 … N − k (tests/estimation/test_native_residuals.py).
+// 0 … N − k (tests/estimation/test_fused_residuals.py).
 #include <ATen/core/Tensor.h>
 #include <torch/library.h>
 

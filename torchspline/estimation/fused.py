@@ -10,8 +10,8 @@ w.r.t. the knots and the free parameters (biases, gravity, lever arm, IMU rotati
 time offset, each mapped to its tangent step), the robust weight, and adds them straight into the
 :class:`~.normal_equations.BandedNormalEquations`; it returns the block's cost ½ Σ ρ(rᵀ W r). The
 same operator without the Jacobians gives the cost of a trial step. No tensor per intermediate
-is formed: on 185 s of BROAD (212,040 residuals) one linearization takes ~0.1 s instead of ~0.9 s
-through the torch Jacobians and ``normal_add``.
+is formed: on 185 s of BROAD at 25 ms knots (212,040 residuals) one linearization takes
+0.17–0.23 s instead of 0.74–1.10 s through the torch Jacobians and ``normal_add`` (2 threads).
 
 Everything else — other residual types, subclasses, other kinds, float32, other devices, the
 torch kernels, ``jacobians="autograd"``, the product-rule derivatives — takes the torch path
