@@ -38,6 +38,7 @@ __all__ = [
     "save_figure",
     "thin",
     "envelope",
+    "knot_spacing_option",
 ]
 
 # Samples drawn per curve: a line across a 14-inch figure at 110 dpi covers ~1500 pixel columns, so
@@ -54,6 +55,21 @@ def pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def knot_spacing_option(dt, times, gyro, accel, order: int) -> tuple[float, str]:
+    """A job's ``--dt`` as (spacing [s], why): a number as given, ``"auto"`` from the bandwidth of
+    the IMU samples the job passes (:func:`torchspline.fitting.suggest_imu_dt`; accel may be None),
+    with an error that says how to fix the spacing by hand when the samples do not allow a choice."""
+    if dt != "auto":
+        return float(dt), f"--dt {dt:g}"
+    import torchspline as ts
+
+    try:
+        s = ts.fitting.suggest_imu_dt(times, gyro, accel, order=order)
+    except ValueError as error:
+        raise ValueError(f"--dt auto: {error}; give the knot spacing with --dt S") from None
+    return s.dt, s.reason
 
 
 def envelope(t, y, points: int = PLOT_POINTS):

@@ -92,13 +92,7 @@ def knot_spacing(rec: camera_simulation.CameraImuRecording, args) -> tuple[float
 
     ``--dt auto``: :func:`torchspline.fitting.suggest_imu_dt` on all the recording's gyroscope and
     accelerometer samples (those the fit uses); a number: that spacing as given."""
-    if args.dt != "auto":
-        return float(args.dt), f"--dt {args.dt:g}"
-    try:
-        s = ts.fitting.suggest_imu_dt(rec.imu_times, rec.gyro, rec.accel, order=args.order)
-    except ValueError as error:
-        raise ValueError(f"--dt auto: {error}; give the knot spacing with --dt S") from None
-    return s.dt, s.reason
+    return cli.knot_spacing_option(args.dt, rec.imu_times, rec.gyro, rec.accel, args.order)
 
 
 def initial_state(rec, args, intrinsics: torch.Tensor, dt: float | None = None) -> dict:

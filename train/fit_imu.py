@@ -220,7 +220,7 @@ def knot_spacing(recording: ts.io.Recording, args) -> tuple[float, str]:
     accelerometer samples the fit uses (the window, less the --max-time-offset margins); a number:
     that spacing as given."""
     if args.dt != "auto":
-        return float(args.dt), f"--dt {args.dt:g}"
+        return cli.knot_spacing_option(args.dt, None, None, None, args.order)
     _require_imu(recording)
     t, margin = recording.imu_times, args.max_time_offset
     if recording.poses is not None and len(recording.poses) >= 2:
@@ -228,11 +228,7 @@ def knot_spacing(recording: ts.io.Recording, args) -> tuple[float, str]:
         used = (t >= float(t_pose[0]) + margin) & (t <= float(t_pose[-1]) - margin)
     else:
         used = torch.ones_like(t, dtype=torch.bool)  # build_problem reports the missing poses
-    try:
-        s = ts.fitting.suggest_imu_dt(t[used], recording.imu.gyro[used], recording.imu.accel[used], order=args.order)
-    except ValueError as error:
-        raise ValueError(f"--dt auto: {error}; give the knot spacing with --dt S") from None
-    return s.dt, s.reason
+    return cli.knot_spacing_option(args.dt, t[used], recording.imu.gyro[used], recording.imu.accel[used], args.order)
 
 
 def build_problem(recording: ts.io.Recording, args, dt: float | None = None) -> est.Problem:

@@ -407,7 +407,7 @@ def knot_spacing(measurements: dict[str, tuple[Tensor, Tensor]], args) -> tuple[
     estimator has seen when it starts, not the future (see the module docstring); a number: that
     spacing as given. Raises ValueError when the window is shorter than k spacings."""
     if args.dt != "auto":
-        dt, reason = float(args.dt), f"--dt {args.dt:g}"
+        dt, reason = cli.knot_spacing_option(args.dt, None, None, None, args.order)
     else:
         t, gyro = measurements["gyroscope"]
         t_accel, accel = measurements["accelerometer"]
@@ -416,12 +416,9 @@ def knot_spacing(measurements: dict[str, tuple[Tensor, Tensor]], args) -> tuple[
         used = t <= float(t[0]) + max(args.window, DT_PROBE_SECONDS) + 1e-9
         # Both sensors of one IMU share their stamps here; should they not, the gyroscope decides alone.
         same = torch.equal(t, t_accel)
-        try:
-            s = ts.fitting.suggest_imu_dt(t[used], gyro[used], accel[used] if same else None, order=args.order)
-        except ValueError as error:
-            raise ValueError(f"--dt auto: {error}; give the knot spacing with --dt S") from None
+        dt, why = cli.knot_spacing_option(args.dt, t[used], gyro[used], accel[used] if same else None, args.order)
         seen = float(t[used][-1] - t[0])
-        dt, reason = s.dt, f"{s.reason}; from the first {seen:.3g} s of the stream"
+        reason = f"{why}; from the first {seen:.3g} s of the stream"
     problem = window_too_short(args.window, args.order, dt)
     if problem is not None:
         raise ValueError(problem if args.dt != "auto" else f"{problem}; --dt auto chose {dt:.4g} s: {reason}")

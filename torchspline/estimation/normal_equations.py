@@ -95,6 +95,7 @@ class BandedNormalEquations:
         a, b = torch.tril_indices(w, w)
         self._local = a * w + b  # index into the flattened local block
         self._undamped: _KnotSolver | None = None  # the undamped knot block's solver, once factorized
+        self._border: np.ndarray | None = None  # L⁻¹ B of that factorization (border_forward)
         self._band_offset = (a - b) * n + b  # position in band.view(-1) for a window starting at 0
 
     def add(
@@ -232,6 +233,15 @@ class BandedNormalEquations:
     def changed(self) -> None:
         """Forget the factorization of the sums: called by whatever adds to them."""
         self._undamped = None
+        self._border = None
+
+    def border_forward(self) -> np.ndarray:
+        """W = L⁻¹ B (N·D, E) for the undamped factorization A = L Lᵀ, computed once and kept: the
+        Schur complement is C − Wᵀ W, and A⁻¹ B = L⁻ᵀ W (the misfit-aware covariance) takes only
+        the backward substitution from it."""
+        if self._border is None:
+            self._border = self.undamped_knot_solver().forward(self.B.numpy())
+        return self._border
 
     def undamped_knot_solver(self) -> _KnotSolver:
         """:meth:`_knot_solver` of the accumulated knot block itself (no damping), factorized on
@@ -273,8 +283,7 @@ class BandedNormalEquations:
         E = self.E
         if E == 0:
             return torch.zeros(0, 0, dtype=self.band.dtype), torch.zeros(0, dtype=torch.bool)
-        B = self.B.numpy()
-        W = self.undamped_knot_solver().forward(B)  # L⁻¹ B: S = C − Bᵀ A⁻¹ B = C − Wᵀ W
+        W = self.border_forward()  # L⁻¹ B: S = C − Bᵀ A⁻¹ B = C − Wᵀ W
         S = self.C.numpy() - W.T @ W
         S = 0.5 * (S + S.T)
         d = np.sqrt(np.clip(np.diag(S), 0.0, None))

@@ -23,7 +23,6 @@ non-linear least squares problems", 2004, §3.2) with Marquardt's diagonal scali
 
 from __future__ import annotations
 
-import copy
 import math
 import time
 import warnings
@@ -210,16 +209,16 @@ class Problem:
     @torch.no_grad()
     def cost(self, method: str = "recursive") -> float:
         """½ Σ ρ(rᵀ W r) over all residual blocks; inf if a time offset moved measurements out of range."""
-        total = 0.0
         try:
-            for res in self.residuals:
-                if method == "recursive" and self._fused(res):
-                    total += fused.add_block(self, res)
-                else:
-                    total += float(res.cost(res.residuals(self.spline, self.parameters, method)))
+            return sum((self._block_cost(res, method) for res in self.residuals), 0.0)
         except TimeOutOfRange:
             return math.inf
-        return total
+
+    def _block_cost(self, res: Residual, method: str) -> float:
+        """½ Σ ρ(rᵀ W r) of one block: natively where :mod:`.fused` takes it, else through its class."""
+        if method == "recursive" and self._fused(res):
+            return fused.add_block(self, res)
+        return float(res.cost(res.residuals(self.spline, self.parameters, method)))
 
     def _fused(self, res: Residual) -> bool:
         """Whether the native operator evaluates and linearizes this block (:mod:`.fused`)."""
@@ -230,11 +229,7 @@ class Problem:
         costs: dict[str, float] = {}
         with torch.no_grad():
             for res in self.residuals:
-                if method == "recursive" and self._fused(res):
-                    cost = fused.add_block(self, res)
-                else:
-                    cost = float(res.cost(res.residuals(self.spline, self.parameters, method)))
-                costs[res.name] = costs.get(res.name, 0.0) + cost
+                costs[res.name] = costs.get(res.name, 0.0) + self._block_cost(res, method)
         return costs
 
     @torch.no_grad()
@@ -303,8 +298,9 @@ class Problem:
         (bounded memory; the same sums)."""
         if jacobians not in JACOBIANS:
             raise ValueError(f"jacobians must be one of {JACOBIANS}, got {jacobians!r}")
-        native = [res for res in self.residuals if jacobians == "analytic" and method == "recursive" and self._fused(res)]
-        rest = [res for res in self.residuals if not any(res is n for n in native)]
+        analytic = jacobians == "analytic" and method == "recursive"
+        native = [res for res in self.residuals if analytic and self._fused(res)]
+        rest = [res for res in self.residuals if not (analytic and self._fused(res))]
         blocks = self.block_linearizations(jacobians, method, chunk=self.LINEARIZE_CHUNK, residuals=rest)
         cost, normal = self.assemble(blocks, into=into)
         for res in native:
@@ -715,10 +711,8 @@ def indexed_block_linearizations(
     """:meth:`Problem.block_linearizations` with the index of the residual block each part comes
     from: yields (index, part, linearization, extra Jacobian, effective weight), the parts of one
     block in order. For per-block sums over a linearization in chunks (bounded memory)."""
-    view = copy.copy(problem)  # shares the spline, parameters and spaces; only the block list differs
     for index, res in enumerate(problem.residuals):
-        view.residuals = [res]
-        for part, lin, extra, weight in view.block_linearizations(jacobians, method, chunk=chunk):
+        for part, lin, extra, weight in problem.block_linearizations(jacobians, method, chunk=chunk, residuals=[res]):
             yield index, part, lin, extra, weight
 
 
@@ -882,7 +876,7 @@ def misfit_uncertainty(
     cov, observable = extra_covariance
     # K = A⁻¹ B: how the knots' optimum moves with each extra variable.
     solve_knots = normal.undamped_knot_solver()
-    K = torch.from_numpy(solve_knots(normal.B.numpy()))  # (N·D, E)
+    K = torch.from_numpy(solve_knots.backward(normal.border_forward()))  # (N·D, E): L⁻ᵀ (L⁻¹ B)
     both = observable[:, None] & observable[None, :]
     # The pseudo-inverse S⁺ on the determined directions (the undetermined ones are inf in cov and
     # stay so): the sandwich has the same null space as the formal covariance.
