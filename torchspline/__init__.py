@@ -7,7 +7,7 @@
 Conventions (time, frames, tangent order, left perturbations) are documented in docs/conventions.md.
 """
 
-from . import basis, cameras, estimation, fitting, io, metrics, priors, splines, targets
+from . import basis, calibration, cameras, estimation, fitting, io, metrics, priors, splines, targets
 from ._validation import checks_enabled, manifold_tolerance, set_checks, unchecked
 from .layers import SplineLayer
 from .lie import se2, se3, so2, so3
@@ -59,6 +59,7 @@ __all__ = [
     "so2",
     "se2",
     "basis",
+    "calibration",
     "cameras",
     "targets",
     "estimation",

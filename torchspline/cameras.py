@@ -200,11 +200,12 @@ class Equidistant(CameraModel):
         return torch.where((target > 0).unsqueeze(-1), ray, torch.tensor([0.0, 0.0, 1.0], dtype=ray.dtype).expand_as(ray))
 
 
-MODELS: dict[str, CameraModel] = {"pinhole-radtan": PinholeRadtan(), "equidistant": Equidistant()}
+# "pinhole-equi" is Kalibr's name of the equidistant model.
+MODELS: dict[str, CameraModel] = {"pinhole-radtan": PinholeRadtan(), "equidistant": Equidistant(), "pinhole-equi": Equidistant()}
 
 
 def camera_model(name: str | CameraModel) -> CameraModel:
-    """The model called ``name`` ("pinhole-radtan", "equidistant"), or ``name`` itself if it is one."""
+    """The model called ``name`` ("pinhole-radtan", "equidistant" alias "pinhole-equi"), or ``name`` itself if it is one."""
     if isinstance(name, CameraModel):
         return name
     if name not in MODELS:

@@ -11,7 +11,7 @@ start of a camera–IMU fit far from the answer: no pose guess is needed.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 from torch import Tensor
@@ -63,6 +63,78 @@ class CalibrationTarget:
     def center(self) -> Tensor:
         """(3,) the middle of the target."""
         return 0.5 * (self.points.amin(0) + self.points.amax(0))
+
+
+@dataclass(frozen=True)
+class TargetObservations:
+    """A camera's detections of one target, frame by frame.
+
+    stamps_ns: (F,) int64 frame stamps (strictly increasing; the start of each frame's exposure or
+    readout, on the camera's clock). pixels: (F, N, 2) float64 (u, v) of the target's N corners
+    (:attr:`CalibrationTarget.points`, in that order), NaN where a corner was not detected.
+    images: the image each frame came from (a file name, or a bag topic and index), if known.
+    source: where the detections were read from (for messages).
+    """
+
+    target: CalibrationTarget
+    stamps_ns: Tensor
+    pixels: Tensor
+    images: tuple[str, ...] | None = None
+    source: str = ""
+
+    def __post_init__(self):
+        stamps = torch.as_tensor(self.stamps_ns)
+        if stamps.dtype != torch.int64 or stamps.ndim != 1:
+            raise ValueError(f"stamps_ns must be (F,) int64 nanoseconds, got {stamps.dtype} {tuple(stamps.shape)}")
+        F, N = len(stamps), len(self.target)
+        pixels = torch.as_tensor(self.pixels, dtype=torch.float64)
+        if pixels.shape != (F, N, 2):
+            raise ValueError(f"pixels must have shape (F, N, 2) = ({F}, {N}, 2) (frames, target corners), got {tuple(pixels.shape)}")
+        if F > 1 and not bool((stamps.diff() > 0).all()):
+            i = int(torch.nonzero(stamps.diff() <= 0)[0])
+            raise ValueError(f"{self.source or 'observations'}: frame stamps must increase, frame {i + 1} ({int(stamps[i + 1])} ns) follows {int(stamps[i])} ns")
+        if self.images is not None and len(self.images) != F:
+            raise ValueError(f"images must name each of the {F} frames, got {len(self.images)}")
+        object.__setattr__(self, "stamps_ns", stamps)
+        object.__setattr__(self, "pixels", pixels)
+        if self.images is not None:
+            object.__setattr__(self, "images", tuple(self.images))
+
+    def __len__(self) -> int:
+        return len(self.stamps_ns)
+
+    @property
+    def seen(self) -> Tensor:
+        """(F, N) bool: the corners detected in each frame."""
+        return torch.isfinite(self.pixels).all(-1)
+
+    @property
+    def num_corners(self) -> int:
+        """Detected corners over all frames."""
+        return int(self.seen.sum())
+
+    def times(self, origin_ns: int) -> Tensor:
+        """(F,) float64 seconds of the frames since ``origin_ns`` (exact from the int64 stamps)."""
+        from .times import seconds_since
+
+        return seconds_since(self.stamps_ns, origin_ns)
+
+    def select(self, keep: Tensor) -> TargetObservations:
+        """The frames where ``keep`` (F,) bool (or the indices it lists)."""
+        keep = torch.as_tensor(keep)
+        index = torch.nonzero(keep).flatten() if keep.dtype == torch.bool else keep
+        images = None if self.images is None else tuple(self.images[int(i)] for i in index)
+        return replace(self, stamps_ns=self.stamps_ns[index], pixels=self.pixels[index], images=images)
+
+    def with_at_least(self, corners: int) -> TargetObservations:
+        """The frames with at least ``corners`` detected corners."""
+        return self.select(self.seen.sum(-1) >= corners)
+
+    def flat(self, origin_ns: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """The detected corners one per row: frame time (M,) s since ``origin_ns``, pixel (M, 2),
+        the corner on the target (M, 3), and the frame index (M,)."""
+        frame, corner = torch.nonzero(self.seen, as_tuple=True)
+        return self.times(origin_ns)[frame], self.pixels[frame, corner], self.target.points[corner].to(torch.float64), frame
 
 
 def _check_grid(rows, cols, size, what):

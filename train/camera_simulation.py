@@ -29,7 +29,7 @@ from torch import Tensor
 
 import torchspline as ts
 
-from .fit_imu import knot_times
+from torchspline.calibration.initialization import knot_times
 
 F64 = torch.float64
 WIDTH, HEIGHT = 752, 480

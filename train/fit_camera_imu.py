@@ -46,15 +46,9 @@ import torchspline.estimation as est
 
 from . import camera_simulation, cli
 from .cli import pyplot, remove_stale, save_figure
-from .fit_imu import (
-    finite_or_none,
-    gravity_from_accelerometer,
-    initial_knots,
-    knot_times,
-    robust_loss,
-    rotation_from_rates,
-    simulation_errors,
-)
+from torchspline.calibration.initialization import gravity_from_accelerometer, initial_knots, knot_times, rotation_from_rates
+
+from .fit_imu import finite_or_none, robust_loss, simulation_errors
 
 F64 = torch.float64
 # Goals of the --quick run (the simulated pixel noise is 0.5 px per axis).

@@ -54,6 +54,14 @@ import torch
 import torchspline as ts
 import torchspline.estimation as est
 
+from torchspline.calibration.initialization import (
+    gravity_from_accelerometer,
+    initial_gravity,
+    initial_knots,
+    knot_times,
+    rotation_from_rates,
+)
+
 from . import STARTED, cli, imu_simulation
 from .cli import envelope, pyplot, remove_stale, save_figure, thin
 
@@ -77,7 +85,6 @@ SIGMA_ARGUMENTS = {
 }
 # A parameter whose std exceeds this is reported as poorly determined (its value is not to be trusted).
 POORLY_DETERMINED = {"lever_arm": 0.01, "time_offset": 0.002, "imu_rotation": 0.02, "gravity": 0.02}
-GRAVITY_INIT_SECONDS = 0.5  # the accelerometer samples that initialize the gravity direction
 
 
 def make_spline(group: str, rotations, positions, order: int, dt: float, t0: float, trainable: bool = False):
@@ -86,99 +93,9 @@ def make_spline(group: str, rotations, positions, order: int, dt: float, t0: flo
     return ts.kind_by_name(group).make_spline(poses, order=order, dt=dt, t0=t0, trainable=trainable)
 
 
-def knot_times(t0: float, dt: float, num_knots: int, order: int) -> torch.Tensor:
-    """(N,) the time near which each knot has its largest weight: t0 + (n + 1 − k/2)·dt, the
-    middle of its support (where a knot initialized from a sample at that time belongs)."""
-    return t0 + (torch.arange(num_knots, dtype=torch.float64) + 1 - order / 2) * dt
-
-
-def _nearest(t: torch.Tensor, times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """For sorted sample times t (S,) and query times (M,): the bracketing right index (M,) in
-    [1, S−1] and the index of the nearer sample (ties to the earlier one)."""
-    right = torch.searchsorted(t, times).clamp(1, len(t) - 1)
-    left_closer = (times - t[right - 1]).abs() <= (t[right] - times).abs()
-    return right, torch.where(left_closer, right - 1, right)
-
-
-def initial_knots(recording: ts.io.Recording, knot_times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Rotation (N, 3, 3) and position (N, 3) knots from the poses nearest the knot times.
-
-    A starting point for the solver, not an estimate: each knot takes the rotation of the pose
-    closest in time; positions are linearly interpolated between poses.
-    """
-    poses = recording.poses
-    if poses is None or len(poses) < 2:
-        raise ValueError("the recording has fewer than two poses")
-    t, q, p = recording.pose_times, poses.quaternion, poses.position
-    tk = knot_times.clamp(float(t[0]), float(t[-1]))
-    right, idx = _nearest(t, tk)
-    rotations = ts.so3.from_quaternion(q[idx] / q[idx].norm(dim=-1, keepdim=True))
-    w = ((tk - t[right - 1]) / (t[right] - t[right - 1])).unsqueeze(-1)
-    positions = (1 - w) * p[right - 1] + w * p[right]
-    return ts.so3.project(rotations), positions
-
-
-def nearest_pose_rows(recording: ts.io.Recording, times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """For each time (M,): the index of the nearest pose, and whether that pose lies within half
-    the median pose interval (a pose of "the same instant"; BROAD stamps the IMU and the mocap alike)."""
-    t = recording.pose_times
-    _, idx = _nearest(t, times)
-    tolerance = 0.5 * float(t.diff().median()) if len(t) > 1 else 0.0
-    return idx, (t[idx] - times).abs() <= tolerance
-
-
-def gravity_from_accelerometer(R: torch.Tensor, accel: torch.Tensor, magnitude: float) -> torch.Tensor:
-    """g (3,) "up" in the world from accelerometer samples (M, 3) and the body rotations (M, 3, 3)
-    at their times: near rest ã ≈ Rᵀ g, so g ≈ mean(R ã), scaled to ``magnitude``."""
-    g = (R @ accel.unsqueeze(-1)).squeeze(-1).mean(0)
-    return g * (magnitude / g.norm())
-
-
-def rotation_from_rates(imu_times, gyro, pose_times, rotations, spacing: float = 0.05) -> torch.Tensor:
-    """Q (3, 3) with ω_pose ≈ Q ω_gyro: the rotation from the gyroscope's axes to the pose body's.
-
-    ω_pose from pairs of poses about ``spacing`` seconds apart (Log(R_iᵀ R_j)/Δt, body frame; a
-    longer baseline than consecutive mocap samples, whose noise would dominate), ω_gyro the mean
-    of the gyroscope between them; Q minimizes Σ‖ω_pose − Q ω_gyro‖² (Kabsch, by SVD). Raises
-    ValueError when the rates do not determine it (fewer than two independent directions)."""
-    dt = pose_times.diff()
-    step = max(1, round(spacing / float(dt.median()))) if len(dt) else 1
-    i = torch.arange(0, len(pose_times) - step, step)
-    j = i + step
-    span = pose_times[j] - pose_times[i]
-    close = span < 1.5 * step * float(dt.median())  # no dropout between the pair
-    w_pose = ts.so3.log(rotations[i].transpose(-1, -2) @ rotations[j]) / span[:, None]
-    cumulative = torch.cat((torch.zeros(1, 3, dtype=gyro.dtype), gyro.cumsum(0)))
-    lo, hi = torch.searchsorted(imu_times, pose_times[i]), torch.searchsorted(imu_times, pose_times[j], right=True)
-    count = (hi - lo).clamp_min(1)
-    w_gyro = (cumulative[hi] - cumulative[lo]) / count[:, None]
-    ok = close & (hi > lo)
-    H = w_pose[ok].T @ w_gyro[ok]
-    U, sv, Vh = torch.linalg.svd(H)
-    if int(ok.sum()) < 2 or not float(sv[1]) > 1e-6 * float(sv[0]):
-        raise ValueError("the rotation rates do not determine the sensor rotation (too little rotation about two axes)")
-    S = torch.diag(torch.tensor([1.0, 1.0, float(torch.linalg.det(U @ Vh))], dtype=U.dtype))
-    return U @ S @ Vh
-
-
 def robust_loss(args) -> est.RobustLoss | None:
     """The ``--robust`` / ``--robust-scale`` options as a loss (None: least squares)."""
     return {"none": None, "huber": est.HuberLoss(args.robust_scale), "cauchy": est.CauchyLoss(args.robust_scale)}[args.robust]
-
-
-def initial_gravity(recording: ts.io.Recording, magnitude: float, seconds: float = GRAVITY_INIT_SECONDS) -> torch.Tensor:
-    """g (3,) "up" in the world frame from the first ``seconds`` of accelerometer samples: with the
-    IMU near rest ã ≈ Rᵀ g, so g ≈ mean(R ã) (R from the pose at the same instant), scaled to ``magnitude``."""
-    t_imu, imu = recording.imu_times, recording.imu
-    idx, matched = nearest_pose_rows(recording, t_imu)
-    rows = matched & (t_imu < float(recording.pose_times[0]) + seconds)
-    if int(rows.sum()) == 0:
-        rows = matched
-    if int(rows.sum()) == 0:
-        return torch.tensor([0.0, 0.0, magnitude], dtype=t_imu.dtype)
-    # Indexing the quaternions, not selecting poses: with poses slower than the IMU an index repeats.
-    R = ts.so3.from_quaternion(recording.poses.quaternion[idx[rows]])
-    return gravity_from_accelerometer(R, imu.accel[rows], magnitude)
 
 
 def initial_parameters(recording: ts.io.Recording, args) -> tuple[dict[str, torch.Tensor], dict[str, str]]:

@@ -367,7 +367,7 @@ def broad_source(args) -> Source:
     from its first stamp in the window, with the gyroscope and accelerometer biases and the gravity
     direction estimated in the window; errors against the poses (the nearest rotation and the
     interpolated position)."""
-    from .fit_imu import initial_gravity, initial_knots
+    from torchspline.calibration.initialization import initial_gravity, initial_knots
 
     recording = ts.io.load(args.data).window(args.start, args.duration).with_origin()
     imu = recording.imu

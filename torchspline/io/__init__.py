@@ -18,6 +18,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .broad import read_broad
+from .corners import read_corners, write_corners
 from .euroc import read_euroc, write_euroc
 from .recording import FormatError, ImuSamples, PoseSamples, Recording, damaged_gzip, open_text
 from .rosbag import bag_topics, read_bag, write_bag
@@ -114,8 +115,10 @@ __all__ = [
     "load",
     "read_bag",
     "read_broad",
+    "read_corners",
     "read_euroc",
     "read_tum",
+    "write_corners",
     "write_bag",
     "write_euroc",
     "write_tum",
