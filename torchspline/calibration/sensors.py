@@ -63,13 +63,16 @@ class ImuNoise:
 @dataclass(frozen=True)
 class Imu:
     """An IMU's samples: times (S,) float64 s on the session clock, gyro (S, 3) rad/s, accel (S, 3)
-    m/s² (specific force f = Rᵀ(p̈ + g), g pointing up), in the IMU frame; ``noise`` its model if known."""
+    m/s² (specific force f = Rᵀ(p̈ + g), g pointing up), in the IMU frame; ``noise`` its model if known.
+    ``origin_ns``: the int64 stamp that is t = 0 of ``times`` (where the other sensors' stamps are
+    put on the same clock)."""
 
     times: Tensor
     gyro: Tensor
     accel: Tensor
     noise: ImuNoise | None = None
     name: str = "imu0"
+    origin_ns: int = 0
 
     def __post_init__(self):
         times = torch.as_tensor(self.times, dtype=F64)
@@ -93,10 +96,10 @@ class Imu:
         """The IMU stream of a :class:`torchspline.io.Recording` (times since its origin)."""
         if recording.imu is None or len(recording.imu) == 0:
             raise ValueError(f"{recording.source or 'the recording'}: no IMU samples")
-        return Imu(recording.imu_times, recording.imu.gyro, recording.imu.accel, noise, name)
+        return Imu(recording.imu_times, recording.imu.gyro, recording.imu.accel, noise, name, recording.origin_ns)
 
     def select(self, keep: Tensor) -> Imu:
-        return Imu(self.times[keep], self.gyro[keep], self.accel[keep], self.noise, self.name)
+        return Imu(self.times[keep], self.gyro[keep], self.accel[keep], self.noise, self.name, self.origin_ns)
 
 
 @dataclass(frozen=True)
