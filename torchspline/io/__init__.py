@@ -19,12 +19,12 @@ from pathlib import Path
 
 from .broad import read_broad
 from .corners import read_corners, write_corners
-from .euroc import read_euroc, write_euroc
+from .euroc import read_euroc, read_euroc_imu, write_euroc
 from .recording import FormatError, ImuSamples, PoseSamples, Recording, damaged_gzip, open_text
 from .rosbag import bag_topics, read_bag, write_bag
 from .tum import read_tum, write_tum
 
-FORMATS = ("broad", "euroc", "tum", "rosbag1", "rosbag2")
+FORMATS = ("broad", "euroc", "euroc-imu", "tum", "rosbag1", "rosbag2")
 
 
 def _first_line(path: Path, skip_comments: bool = False) -> str:
@@ -38,7 +38,8 @@ def _first_line(path: Path, skip_comments: bool = False) -> str:
 def detect_format(path: str | Path) -> str:
     """The format of ``path``, one of :data:`FORMATS`, from what is there: a folder with ``mav0/``
     (EuRoC) or ``metadata.yaml`` (ROS 2 bag), a ``.bag`` file (ROS 1), a CSV whose header starts
-    with ``t_s`` (BROAD), a text file of 8-number lines (TUM)."""
+    with ``t_s`` (BROAD), one EuRoC IMU file (``#timestamp [ns],w_RS_S_x …``: euroc-imu), a text
+    file of 8-number lines (TUM)."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no such file or folder: {path}")
@@ -56,6 +57,8 @@ def detect_format(path: str | Path) -> str:
     if first.split(",")[0].strip() == "t_s":
         return "broad"
     if first.startswith("#timestamp") and "," in first:
+        if "w_RS_S_x" in first and "a_RS_S_x" in first:
+            return "euroc-imu"
         raise FormatError(f"{path} is one EuRoC sensor file: pass the sequence folder (the one holding mav0/)")
     body = first
     if first.startswith("#"):
@@ -94,6 +97,7 @@ def load(
     readers = {
         "broad": lambda: read_broad(path),
         "euroc": lambda: read_euroc(path, pose_sensor=pose_sensor),
+        "euroc-imu": lambda: read_euroc_imu(path),
         "tum": lambda: read_tum(path),
         "rosbag1": lambda: read_bag(path, imu_topic, pose_topic, progress),
         "rosbag2": lambda: read_bag(path, imu_topic, pose_topic, progress),
@@ -117,6 +121,7 @@ __all__ = [
     "read_broad",
     "read_corners",
     "read_euroc",
+    "read_euroc_imu",
     "read_tum",
     "write_corners",
     "write_bag",

@@ -137,6 +137,14 @@ def read_euroc(path: str | Path, pose_sensor: str | None = None, imu_sensor: str
     return Recording.of(imu, poses, source=str(path), format="euroc")
 
 
+def read_euroc_imu(path: str | Path) -> Recording:
+    """One EuRoC IMU file (``mav0/imu0/data.csv`` on its own, e.g. beside a calibration's corner
+    file): a :class:`Recording` of the IMU only, origin at its first stamp."""
+    path = Path(path)
+    stamps, values, dropped = read_sensor_csv(path, IMU_COLUMNS)
+    return Recording.of(ImuSamples(stamps, values[:, :3], values[:, 3:], dropped=dropped), None, source=str(path), format="euroc-imu")
+
+
 def _sensor_yaml(kind: str, rate_hz: float, comment: str) -> str:
     identity = ", ".join(["1.0" if i % 5 == 0 else "0.0" for i in range(16)])
     return (
