@@ -35,21 +35,33 @@ def _nearest(t: torch.Tensor, times: torch.Tensor) -> tuple[torch.Tensor, torch.
 
 
 def initial_knots(recording: io.Recording, knot_times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Rotation (N, 3, 3) and position (N, 3) knots from the poses nearest the knot times.
-
-    A starting point for the solver, not an estimate: each knot takes the rotation of the pose
-    closest in time; positions are linearly interpolated between poses.
-    """
+    """Rotation (N, 3, 3) and position (N, 3) knots from the recording's poses nearest the knot
+    times (:func:`initial_knots_from_poses`)."""
     poses = recording.poses
     if poses is None or len(poses) < 2:
         raise ValueError("the recording has fewer than two poses")
-    t, q, p = recording.pose_times, poses.quaternion, poses.position
+    q = poses.quaternion
+    return _knots_near(recording.pose_times, lambda idx: so3.from_quaternion(q[idx] / q[idx].norm(dim=-1, keepdim=True)), poses.position, knot_times)
+
+
+def initial_knots_from_poses(times: torch.Tensor, poses: torch.Tensor, knot_times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Rotation (N, 3, 3) and position (N, 3) knots from poses (P, 4, 4) T_WB at sorted times (P,).
+
+    A starting point for the solver, not an estimate: each knot takes the rotation of the pose
+    closest in time; positions are linearly interpolated between poses; knots beyond the first or
+    last pose take that pose.
+    """
+    if len(times) < 2:
+        raise ValueError("initial knots need at least two poses")
+    return _knots_near(times, lambda idx: poses[idx, :3, :3], poses[:, :3, 3], knot_times)
+
+
+def _knots_near(t: torch.Tensor, rotation_at, p: torch.Tensor, knot_times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     tk = knot_times.clamp(float(t[0]), float(t[-1]))
     right, idx = _nearest(t, tk)
-    rotations = so3.from_quaternion(q[idx] / q[idx].norm(dim=-1, keepdim=True))
     w = ((tk - t[right - 1]) / (t[right] - t[right - 1])).unsqueeze(-1)
     positions = (1 - w) * p[right - 1] + w * p[right]
-    return so3.project(rotations), positions
+    return so3.project(rotation_at(idx)), positions
 
 
 def nearest_pose_rows(recording: io.Recording, times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -1,0 +1,520 @@
+"""Camera–IMU calibration: one IMU and any number of cameras looking at a calibration target.
+
+    imu = Imu.from_recording(ts.io.load("imu0.csv"), noise)            # noise: ImuNoise or None
+    cameras = [camera.with_observations(ts.io.read_corners("cam1_corners.csv.gz", target))]
+    result = CameraImuCalibration(imu, cameras).run()
+    result.cameras[0].T_cam_imu, result.std["cam1"]["rotation_rad"]
+
+What is estimated: the IMU's trajectory T_WB(t) (an SO(3)×R³ spline; the world is the target's
+frame, the body frame is the IMU's), per camera its extrinsic (R_BC, p_BC: the camera's rotation
+into the IMU frame and its centre in the IMU frame; Kalibr's T_cam_imu is the inverse), its time
+offset τ (t_imu = t_cam + τ: Kalibr's ``timeshift_cam_imu``), its line delay for a rolling shutter
+and, optionally, its intrinsics; the gyroscope and accelerometer biases (constant over the
+recording) and gravity, a direction of fixed magnitude in the target frame.
+
+The start, from the images and the IMU alone (no motion capture, no extrinsic guess):
+
+1. each frame's camera pose T_WC = T_CT⁻¹ from its corners (:func:`torchspline.targets.target_pose`:
+   a homography, then Gauss–Newton), frames with fewer than ``min_corners`` corners or a pose fit
+   worse than ``max_pose_rms`` px per coordinate left out (and counted: a bad detection);
+2. the reference camera's (the one with the most frames) rotation R_BC from the rotation rates: the
+   gyroscope's ω_B against the camera's ω_C between frames (ω_B = R_BC ω_C, Kabsch), its centre at
+   the IMU's origin (unless the camera gives a T_cam_imu to start from);
+3. the body spline through those poses, on a grid that spans every frame of every camera plus
+   ``margin`` seconds at both ends (so that the solver may shift the frames by τ without leaving the
+   spline); the other cameras' extrinsics from their own poses against that spline;
+4. gravity "up" in the target frame from the whole accelerometer record: over a recording that
+   starts and ends near rest the mean of R·ã is g, since the mean of p̈ is the change of velocity
+   over the duration;
+5. Levenberg–Marquardt on the reprojection (Huber at ``robust_scale`` σ), gyroscope and
+   accelerometer residuals over all of it at once.
+
+The IMU noise: σ = density · √rate from the IMU's :class:`~.sensors.ImuNoise` (Kalibr's imu.yaml),
+else ``gyro_sigma`` / ``accel_sigma``. The reprojection noise: ``pixel_sigma`` per coordinate.
+Every reprojection RMS here is per coordinate, √(mean of Δu² and Δv²), comparable with that σ.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+
+import torch
+from torch import Tensor
+
+from .. import estimation as est
+from ..fitting import suggest_imu_dt
+from ..lie import se3, so3
+from ..splines import SO3xR3Spline
+from ..targets import target_pose
+from .initialization import gravity_from_accelerometer, initial_knots_from_poses, knot_times, rotation_from_rates
+from .sensors import Camera, Imu
+
+F64 = torch.float64
+DEFAULT_GYRO_SIGMA = 0.005  # rad/s, without an IMU noise model
+DEFAULT_ACCEL_SIGMA = 0.05  # m/s²
+
+
+@dataclass(frozen=True)
+class CameraImuOptions:
+    """What a :class:`CameraImuCalibration` estimates and how.
+
+    order: the spline order k. dt: the knot spacing [s], or "auto" (from the IMU's bandwidth,
+    :func:`torchspline.fitting.suggest_imu_dt`); adjusted so that whole segments span the grid.
+    margin: seconds of spline before the first and after the last frame (the largest |τ| the
+    solver can reach). estimate_intrinsics: the cameras' intrinsics too. estimate_time_offset: τ
+    per camera (else fixed at the camera's ``timeshift_cam_imu``). pixel_sigma [px per
+    coordinate], gyro_sigma [rad/s], accel_sigma [m/s²]: the noise, the IMU's unless its noise
+    model is given. robust / robust_scale: the loss on the reprojection residuals ("huber",
+    "cauchy", "none") and where it bends (whitened norm). min_corners: frames with fewer corners
+    are left out. max_pose_rms: frames whose single-frame pose fit is worse [px per coordinate] are
+    left out (a misdetection). gravity: its magnitude [m/s²]. max_iterations: of the solver.
+    """
+
+    order: int = 5
+    dt: float | str = "auto"
+    margin: float = 0.03
+    estimate_intrinsics: bool = False
+    estimate_time_offset: bool = True
+    pixel_sigma: float = 0.5
+    gyro_sigma: float | None = None
+    accel_sigma: float | None = None
+    robust: str = "huber"
+    robust_scale: float = 3.0
+    min_corners: int = 12
+    max_pose_rms: float = 2.0
+    gravity: float = 9.81
+    max_iterations: int = 30
+
+    def __post_init__(self):
+        if not (isinstance(self.order, int) and self.order >= 2):
+            raise ValueError(f"order must be an integer ≥ 2, got {self.order!r}")
+        if self.dt != "auto" and not (isinstance(self.dt, (int, float)) and math.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"dt must be 'auto' or a positive number of seconds, got {self.dt!r}")
+        for name in ("pixel_sigma", "robust_scale", "gravity", "max_pose_rms"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        for name in ("gyro_sigma", "accel_sigma"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number or None, got {value!r}")
+        if not (math.isfinite(self.margin) and self.margin >= 0):
+            raise ValueError(f"margin must be ≥ 0 seconds, got {self.margin!r}")
+        if self.robust not in ("huber", "cauchy", "none"):
+            raise ValueError(f"robust must be 'huber', 'cauchy' or 'none', got {self.robust!r}")
+        if self.min_corners < 4:
+            raise ValueError(f"min_corners must be ≥ 4 (a pose needs 4 corners), got {self.min_corners}")
+
+
+@dataclass
+class FramePoses:
+    """One camera's frames that enter the fit: their indices into its observations (F',), times
+    (F',) s on the IMU clock (before τ), camera poses T_WC (F', 4, 4) and single-frame pose RMS
+    [px per coordinate] (F',); ``skipped``: reason → frames left out."""
+
+    index: Tensor
+    times: Tensor
+    T_wc: Tensor
+    rms: Tensor
+    skipped: dict[str, int]
+
+
+def _robust_loss(options: CameraImuOptions):
+    return {"none": None, "huber": est.HuberLoss(options.robust_scale), "cauchy": est.CauchyLoss(options.robust_scale)}[options.robust]
+
+
+def frame_poses(camera: Camera, imu: Imu, options: CameraImuOptions) -> FramePoses:
+    """The camera poses T_WC of the frames a calibration can use (step 1 of the module docstring).
+
+    Frames with fewer than ``options.min_corners`` corners, outside the IMU's time span (by more
+    than the margin), or whose pose fit exceeds ``options.max_pose_rms`` are left out and counted.
+    Raises ValueError, naming the camera and the file, when fewer than 3 frames remain."""
+    obs = camera.observations
+    where = f"{camera.name} ({obs.source})" if obs is not None and obs.source else camera.name
+    if obs is None or len(obs) == 0:
+        raise ValueError(f"{where}: no target observations")
+    counts = obs.seen.sum(-1)
+    times = obs.times(imu.origin_ns) + camera.timeshift_cam_imu
+    t_lo, t_hi = float(imu.times[0]) - options.margin, float(imu.times[-1]) + options.margin
+    inside = (times >= t_lo) & (times <= t_hi)
+    if not bool(inside.any()):
+        raise ValueError(
+            f"{where}: the IMU and camera clocks do not overlap: the frames span {float(times[0]):.3f}–{float(times[-1]):.3f} s "
+            f"and the IMU {float(imu.times[0]):.3f}–{float(imu.times[-1]):.3f} s on the IMU's clock (since its first stamp "
+            f"{imu.origin_ns} ns); the stamps must be on one clock (or give timeshift_cam_imu)"
+        )
+    enough = counts >= options.min_corners
+    keep = enough & inside
+    skipped = {
+        f"fewer than {options.min_corners} corners": int((~enough).sum()),
+        "outside the IMU's time span": int((enough & ~inside).sum()),
+    }
+    index = torch.nonzero(keep).flatten()
+    if len(index) < 3:
+        raise ValueError(
+            f"{where}: only {len(index)} frames see at least {options.min_corners} corners of the target within the IMU's time "
+            f"span (of {len(obs)} frames): too few to calibrate (at least 3; a useful calibration has hundreds)"
+        )
+    pose = _target_poses(camera, obs.pixels[index])
+    T_wc = se3.inverse(pose.pose)
+    rms = pose.rms
+    good = torch.isfinite(rms) & (rms <= options.max_pose_rms)
+    skipped[f"single-frame pose fit worse than {options.max_pose_rms:g} px"] = int((~good).sum())
+    index, T_wc, rms = index[good], T_wc[good], rms[good]
+    if len(index) < 3:
+        raise ValueError(f"{where}: only {len(index)} frames have a pose fit within {options.max_pose_rms:g} px: too few to calibrate")
+    return FramePoses(index, times[index], T_wc, rms, skipped)
+
+
+def _target_poses(camera: Camera, pixels: Tensor):
+    """target_pose of all frames at once; where one degenerate view fails the batch, frame by
+    frame, a failed frame getting an infinite RMS (so that it is left out)."""
+    target = camera.observations.target
+    try:
+        return target_pose(target, pixels, camera.intrinsics, camera.model)
+    except ValueError:
+        poses, rms = [], []
+        for frame in pixels:
+            try:
+                p = target_pose(target, frame, camera.intrinsics, camera.model)
+                poses.append(p.pose), rms.append(p.rms)
+            except ValueError:
+                poses.append(torch.eye(4, dtype=F64)), rms.append(torch.tensor(float("inf"), dtype=F64))
+        from ..targets import TargetPose
+
+        return TargetPose(torch.stack(poses), torch.stack(rms), 0)
+
+
+def average_pose(T: Tensor) -> Tensor:
+    """The mean of poses (M, 4, 4): the rotation nearest the mean rotation matrix (by SVD), the
+    mean translation."""
+    R = so3.project(T[:, :3, :3].mean(0))
+    return se3.from_rotation_translation(R, T[:, :3, 3].mean(0))
+
+
+@dataclass
+class InitialState:
+    """The start of the fit: the body spline, per camera R_BC (3, 3), p_BC (3,) and its frames, gravity (3,)."""
+
+    spline: SO3xR3Spline
+    rotations: list[Tensor]
+    translations: list[Tensor]
+    frames: list[FramePoses]
+    gravity: Tensor
+    dt_reason: str
+    imu_rows: Tensor  # (S,) bool: the IMU samples inside the spline's time range
+
+
+class CameraImuCalibration:
+    """A camera–IMU calibration session (see the module docstring).
+
+    Args:
+        imu: the :class:`~.sensors.Imu` (its times define the session clock).
+        cameras: one or more :class:`~.sensors.Camera` with target observations; names must differ.
+        options: :class:`CameraImuOptions`.
+
+    :meth:`run` = :meth:`initialize`, :meth:`build_problem`, :meth:`solve`.
+    """
+
+    def __init__(self, imu: Imu, cameras: Sequence[Camera] | Camera, options: CameraImuOptions | None = None):
+        cameras = [cameras] if isinstance(cameras, Camera) else list(cameras)
+        if not cameras:
+            raise ValueError("a camera–IMU calibration needs at least one camera")
+        names = [c.name for c in cameras]
+        if len(set(names)) != len(names):
+            raise ValueError(f"camera names must differ, got {names}")
+        for c in cameras:
+            if c.observations is None:
+                raise ValueError(f"{c.name}: no target observations (Camera.with_observations, or read_corners)")
+        self.imu, self.cameras = imu, cameras
+        self.options = options or CameraImuOptions()
+        self.initial: InitialState | None = None
+        self.problem: est.Problem | None = None
+
+    # -- the sigmas ----------------------------------------------------------------------------
+    @property
+    def gyro_sigma(self) -> float:
+        o, noise = self.options, self.imu.noise
+        return o.gyro_sigma or (noise.gyroscope_sigma if noise else DEFAULT_GYRO_SIGMA)
+
+    @property
+    def accel_sigma(self) -> float:
+        o, noise = self.options, self.imu.noise
+        return o.accel_sigma or (noise.accelerometer_sigma if noise else DEFAULT_ACCEL_SIGMA)
+
+    # -- the start -----------------------------------------------------------------------------
+    def knot_spacing(self) -> tuple[float, str]:
+        """The requested knot spacing [s] and a line saying why (before the whole-segment adjustment)."""
+        if self.options.dt != "auto":
+            return float(self.options.dt), f"dt {self.options.dt:g} s as given"
+        s = suggest_imu_dt(self.imu.times, self.imu.gyro, self.imu.accel, order=self.options.order)
+        return s.dt, s.reason
+
+    def initialize(self, dt: float | None = None) -> InitialState:
+        """Steps 1–4 of the module docstring. dt: the knot spacing (default :meth:`knot_spacing`)."""
+        o, imu = self.options, self.imu
+        frames = [frame_poses(c, imu, o) for c in self.cameras]
+        reference = max(range(len(frames)), key=lambda i: len(frames[i].index))
+        ref_cam, ref = self.cameras[reference], frames[reference]
+        if ref_cam.T_cam_imu is not None:
+            T_bc = se3.inverse(ref_cam.T_cam_imu)
+        else:
+            # The gyroscope's ω_B = R_BC ω_C: rotation_from_rates gives Q with ω_C ≈ Q ω_B, Q = R_BCᵀ.
+            R_bc = rotation_from_rates(imu.times, imu.gyro, ref.times, ref.T_wc[:, :3, :3]).T
+            T_bc = se3.from_rotation_translation(R_bc, torch.zeros(3, dtype=F64))
+        T_wb = ref.T_wc @ se3.inverse(T_bc)
+        reason = ""
+        if dt is None:
+            dt, reason = self.knot_spacing()
+        t_begin = min(float(f.times[0]) for f in frames) - o.margin
+        t_end = max(float(f.times[-1]) for f in frames) + o.margin
+        segments = max(1, round((t_end - t_begin) / dt))
+        dt = (t_end - t_begin) / segments
+        k = o.order
+        rotations, positions = initial_knots_from_poses(ref.times, T_wb, knot_times(t_begin, dt, segments + k - 1, k))
+        spline = SO3xR3Spline(rotations, positions, order=k, dt=dt, t0=t_begin, trainable=False)
+        rows = (imu.times >= spline.t0) & (imu.times <= spline.t_max)
+        with torch.no_grad():
+            R = spline.evaluate(imu.times[rows], derivatives=0).value[:, :3, :3]
+        gravity = gravity_from_accelerometer(R, imu.accel[rows], o.gravity)
+        rots, trans = [], []
+        for i, (camera, f) in enumerate(zip(self.cameras, frames)):
+            if i == reference:
+                T = T_bc
+            elif camera.T_cam_imu is not None:
+                T = se3.inverse(camera.T_cam_imu)
+            else:
+                # T_BC = T_WB(t)⁻¹ T_WC(t) per frame against the reference camera's spline, averaged.
+                with torch.no_grad():
+                    T_wb_f = spline.evaluate(f.times.clamp(spline.t0, spline.t_max), derivatives=0).value
+                T = average_pose(se3.inverse(T_wb_f) @ f.T_wc)
+            rots.append(T[:3, :3].clone()), trans.append(T[:3, 3].clone())
+        self.initial = InitialState(spline, rots, trans, frames, gravity, reason, rows)
+        return self.initial
+
+    # -- the problem ---------------------------------------------------------------------------
+    def parameter_names(self, camera: Camera) -> dict[str, str]:
+        """The solver's names of one camera's parameters: rotation, translation, time_offset,
+        line_delay, intrinsics → "<camera name>_<role>"."""
+        return {role: f"{camera.name}_{role}" for role in ("rotation", "translation", "time_offset", "line_delay", "intrinsics")}
+
+    def build_problem(self, initial: InitialState | None = None) -> est.Problem:
+        """The estimation problem from a start (default: :meth:`initialize`'s)."""
+        o, imu = self.options, self.imu
+        initial = initial or self.initial or self.initialize()
+        loss = _robust_loss(o)
+        residuals, params = [], {}
+        spaces: dict = {"gravity": est.Sphere(o.gravity)}
+        for camera, f, R_bc, p_bc in zip(self.cameras, initial.frames, initial.rotations, initial.translations):
+            names = self.parameter_names(camera)
+            sub = camera.observations.select(f.index)
+            times, pixels, points, _ = sub.flat(imu.origin_ns)
+            if o.estimate_time_offset:
+                params[names["time_offset"]] = torch.tensor([camera.timeshift_cam_imu], dtype=F64)
+                time_offset = names["time_offset"]
+            else:
+                times = times + camera.timeshift_cam_imu
+                time_offset = None
+            params[names["rotation"]] = R_bc
+            params[names["translation"]] = p_bc
+            spaces[names["rotation"]] = "rotation"
+            if camera.rolling_shutter:
+                params[names["line_delay"]] = torch.tensor([float(camera.extra.get("line_delay", 0.0))], dtype=F64)
+            if o.estimate_intrinsics:
+                params[names["intrinsics"]] = camera.intrinsics.clone()
+            residuals.append(
+                est.ReprojectionResidual(
+                    times,
+                    pixels,
+                    points,
+                    camera=camera.model,
+                    intrinsics=names["intrinsics"] if o.estimate_intrinsics else camera.intrinsics,
+                    rotation=names["rotation"],
+                    translation=names["translation"],
+                    time_offset=time_offset,
+                    line_delay=names["line_delay"] if camera.rolling_shutter else None,
+                    information=o.pixel_sigma**-2,
+                    loss=loss,
+                    name=f"reprojection {camera.name}",
+                )
+            )
+        rows = initial.imu_rows
+        t, gyro, accel = imu.times[rows], imu.gyro[rows], imu.accel[rows]
+        residuals.append(est.GyroscopeResidual(t, gyro, bias="gyro_bias", information=self.gyro_sigma**-2, name="gyroscope"))
+        residuals.append(
+            est.AccelerometerResidual(
+                t, accel, bias="accel_bias", gravity="gravity", information=self.accel_sigma**-2, name="accelerometer"
+            )
+        )
+        params.update(
+            gyro_bias=torch.zeros(3, dtype=F64), accel_bias=torch.zeros(3, dtype=F64), gravity=initial.gravity.clone()
+        )
+        self.problem = est.Problem(initial.spline, residuals, params, spaces=spaces)
+        return self.problem
+
+    # -- the fit -------------------------------------------------------------------------------
+    def solve(self, callback: Callable | None = None, function_tolerance: float = 1e-10) -> CameraImuResult:
+        """Levenberg–Marquardt on :meth:`build_problem`'s problem (built first if needed)."""
+        problem = self.problem or self.build_problem()
+        before = {c.name: reprojection_rms(problem, c.name) for c in self.cameras}
+        tic = time.perf_counter()
+        solver = est.solve(problem, max_iterations=self.options.max_iterations, function_tolerance=function_tolerance, callback=callback)
+        return CameraImuResult(self, problem, solver, before, time.perf_counter() - tic)
+
+    def run(self, callback: Callable | None = None) -> CameraImuResult:
+        """Initialize, build and solve."""
+        self.initialize()
+        self.build_problem()
+        return self.solve(callback)
+
+
+@torch.no_grad()
+def reprojection_residuals(problem: est.Problem, camera_name: str) -> Tensor:
+    """(M, 2) reprojection residuals [px] of one camera's observations at the problem's estimate."""
+    block = next(res for res in problem.residuals if res.name == f"reprojection {camera_name}")
+    return block.residuals(problem.spline, problem.parameters).detach()
+
+
+def reprojection_rms(problem: est.Problem, camera_name: str) -> float:
+    """√(mean of Δu² and Δv²) [px per coordinate] over one camera's observations (all, outliers included)."""
+    r = reprojection_residuals(problem, camera_name)
+    return float(r.square().mean().sqrt())
+
+
+def _finite(values) -> list[float | None]:
+    return [float(v) if math.isfinite(float(v)) else None for v in torch.as_tensor(values).flatten()]
+
+
+@dataclass
+class CameraImuResult:
+    """The outcome of a :class:`CameraImuCalibration`.
+
+    ``cameras``: the calibrated :class:`~.sensors.Camera` objects (T_cam_imu, timeshift_cam_imu,
+    intrinsics, and ``extra["line_delay"]`` for a rolling shutter), ready for
+    :func:`torchspline.io.write_camchain`. ``std``: per camera and for the IMU, the formal std
+    (the solver's covariance scaled by the a-posteriori variance factor) of every estimate:
+    ``rotation_rad`` (3,) of R_BC about the IMU's axes (a left perturbation), ``translation_m``
+    (3,) of the camera centre in the IMU frame, ``timeshift_s``, ``line_delay_s``, ``intrinsics``
+    (8,); ``gyro_bias``, ``accel_bias``, ``gravity`` (the direction's two tangent angles, rad).
+    ``systematic``: how the extrinsic moves under other modelling choices (:meth:`systematic_range`).
+    """
+
+    session: CameraImuCalibration
+    problem: est.Problem
+    solver: est.SolverResult
+    initial_rms: dict[str, float]
+    seconds: float
+    systematic: dict = field(default_factory=dict)
+
+    @property
+    def parameters(self) -> dict[str, Tensor]:
+        return {k: v.detach() for k, v in self.problem.parameters.items()}
+
+    def T_bc(self, camera: Camera) -> Tensor:
+        """(4, 4) the camera's pose in the IMU frame (Kalibr's T_imu_cam)."""
+        names, p = self.session.parameter_names(camera), self.parameters
+        return se3.from_rotation_translation(p[names["rotation"]], p[names["translation"]])
+
+    @property
+    def cameras(self) -> list[Camera]:
+        out, p = [], self.parameters
+        for camera in self.session.cameras:
+            names = self.session.parameter_names(camera)
+            extra = dict(camera.extra)
+            if names["line_delay"] in p:
+                extra["line_delay"] = float(p[names["line_delay"]])
+            out.append(
+                replace(
+                    camera,
+                    T_cam_imu=se3.inverse(self.T_bc(camera)),
+                    timeshift_cam_imu=float(p[names["time_offset"]]) if names["time_offset"] in p else camera.timeshift_cam_imu,
+                    intrinsics=p.get(names["intrinsics"], camera.intrinsics).clone(),
+                    extra=extra,
+                )
+            )
+        return out
+
+    @property
+    def std(self) -> dict[str, dict[str, list | float | None]]:
+        sd = self.solver.std
+        out: dict = {}
+        for camera in self.session.cameras:
+            names = self.session.parameter_names(camera)
+            entry = {}
+            for role, key in (("rotation", "rotation_rad"), ("translation", "translation_m"), ("time_offset", "timeshift_s"),
+                              ("line_delay", "line_delay_s"), ("intrinsics", "intrinsics")):
+                if names[role] in sd:
+                    values = _finite(sd[names[role]])
+                    entry[key] = values[0] if role in ("time_offset", "line_delay") else values
+            out[camera.name] = entry
+        out["imu"] = {name: _finite(sd[name]) for name in ("gyro_bias", "accel_bias", "gravity") if name in sd}
+        return out
+
+    def reprojection_rms_px(self) -> dict[str, float]:
+        """Per camera, the fitted reprojection RMS [px per coordinate], all observations."""
+        return {c.name: reprojection_rms(self.problem, c.name) for c in self.session.cameras}
+
+    def residual_statistics(self) -> dict[str, dict[str, float]]:
+        """Per residual block: count, RMS per coordinate (its units), and the whitened RMS
+        √(mean rᵀWr / m) (1 when the residuals scatter as the σ the fit assumed)."""
+        stats = {}
+        for block in self.problem.residuals:
+            r = self.problem.residual_values(block).detach()
+            if not r.numel():
+                continue
+            whitened = float((block.squared_norms(r).mean() / r.shape[1]).sqrt())
+            stats[block.name] = {"count": len(r), "rms": float(r.square().mean().sqrt()), "whitened_rms": whitened}
+        return stats
+
+    def summary(self) -> dict:
+        """A JSON-ready dict: per camera T_cam_imu (4 × 4, p_cam = T_cam_imu · p_imu),
+        timeshift_cam_imu_s (t_imu = t_cam + shift), line_delay_s (0 for a global shutter),
+        intrinsics, reprojection_rms_px (per coordinate, before and after) and std; the biases,
+        gravity and their std; the solver's log; the systematic range when computed."""
+        p, std = self.parameters, self.std
+        cams = {}
+        rms = self.reprojection_rms_px()
+        for camera, calibrated, f in zip(self.session.cameras, self.cameras, self.session.initial.frames):
+            cams[camera.name] = {
+                "model": camera.model,
+                "resolution": list(camera.resolution),
+                "T_cam_imu": calibrated.T_cam_imu.tolist(),
+                "T_imu_cam": self.T_bc(camera).tolist(),
+                "timeshift_cam_imu_s": calibrated.timeshift_cam_imu,
+                "line_delay_s": float(calibrated.extra.get("line_delay", 0.0)),
+                "intrinsics": calibrated.intrinsics.tolist(),
+                "reprojection_rms_px": rms[camera.name],
+                "initial_reprojection_rms_px": self.initial_rms[camera.name],
+                "frames_used": len(f.index),
+                "frames_skipped": f.skipped,
+                "corners_used": int(camera.observations.select(f.index).num_corners),
+                "std": std[camera.name],
+            }
+        out = {
+            "cameras": cams,
+            "gyro_bias": p["gyro_bias"].tolist(),
+            "accel_bias": p["accel_bias"].tolist(),
+            "gravity": p["gravity"].tolist(),
+            "std": {"imu": std["imu"]},
+            "sigmas": {"pixel_px": self.session.options.pixel_sigma, "gyro_rad_s": self.session.gyro_sigma,
+                       "accel_m_s2": self.session.accel_sigma},
+            "variance_factor": self.solver.uncertainty.variance_factor if self.solver.uncertainty else None,
+            "uncertainty_unavailable": self.solver.uncertainty_unavailable or None,
+            "residuals": self.residual_statistics(),
+            "knots": self.problem.spline.num_knots,
+            "dt": self.problem.spline.dt,
+            "dt_reason": self.session.initial.dt_reason,
+            "spline_range_s": [self.problem.spline.t0, self.problem.spline.t_max],
+            "iterations": self.solver.num_iterations,
+            "termination": self.solver.termination,
+            "converged": self.solver.converged,
+            "initial_cost": self.solver.initial_cost,
+            "final_cost": self.solver.cost,
+            "solve_seconds": self.seconds,
+        }
+        if self.systematic:
+            out["systematic"] = self.systematic
+        return out
