@@ -359,7 +359,7 @@ class CameraImuCalibration:
     def solve(self, callback: Callable | None = None, function_tolerance: float = 1e-10) -> CameraImuResult:
         """Levenberg–Marquardt on :meth:`build_problem`'s problem (built first if needed)."""
         problem = self.problem or self.build_problem()
-        before = {c.name: reprojection_rms(problem, c.name) for c in self.cameras}
+        before = {c.name: reprojection_residuals(problem, c.name) for c in self.cameras}
         tic = time.perf_counter()
         solver = est.solve(problem, max_iterations=self.options.max_iterations, function_tolerance=function_tolerance, callback=callback)
         return CameraImuResult(self, problem, solver, before, time.perf_counter() - tic)
@@ -380,8 +380,7 @@ def reprojection_residuals(problem: est.Problem, camera_name: str) -> Tensor:
 
 def reprojection_rms(problem: est.Problem, camera_name: str) -> float:
     """√(mean of Δu² and Δv²) [px per coordinate] over one camera's observations (all, outliers included)."""
-    r = reprojection_residuals(problem, camera_name)
-    return float(r.square().mean().sqrt())
+    return float(reprojection_residuals(problem, camera_name).square().mean().sqrt())
 
 
 def _finite(values) -> list[float | None]:
@@ -405,7 +404,7 @@ class CameraImuResult:
     session: CameraImuCalibration
     problem: est.Problem
     solver: est.SolverResult
-    initial_rms: dict[str, float]
+    initial_residuals: dict[str, Tensor]  # camera name → (M, 2) reprojection residuals [px] at the start
     seconds: float
     systematic: dict = field(default_factory=dict)
 
@@ -487,7 +486,7 @@ class CameraImuResult:
                 "line_delay_s": float(calibrated.extra.get("line_delay", 0.0)),
                 "intrinsics": calibrated.intrinsics.tolist(),
                 "reprojection_rms_px": rms[camera.name],
-                "initial_reprojection_rms_px": self.initial_rms[camera.name],
+                "initial_reprojection_rms_px": float(self.initial_residuals[camera.name].square().mean().sqrt()),
                 "frames_used": len(f.index),
                 "frames_skipped": f.skipped,
                 "corners_used": int(camera.observations.select(f.index).num_corners),
@@ -518,3 +517,62 @@ class CameraImuResult:
         if self.systematic:
             out["systematic"] = self.systematic
         return out
+
+    def plot(self, out) -> list[str]:
+        """The report plots (:mod:`.camera_imu_plots`) into the folder ``out``; returns their paths."""
+        from .camera_imu_plots import plot_camera_imu
+
+        return plot_camera_imu(self, out)
+
+    def extrinsic_difference(self, other: CameraImuResult) -> dict[str, dict[str, float]]:
+        """Per camera, how far ``other``'s calibration is from this one: the rotation angle of
+        R_BC,otherᵀ R_BC [rad], the camera centre's distance [m], the time offset's difference [s]."""
+        out = {}
+        mine, theirs = self.parameters, other.parameters
+        for camera in self.session.cameras:
+            names = self.session.parameter_names(camera)
+            R, R2 = mine[names["rotation"]], theirs[names["rotation"]]
+            entry = {
+                "rotation_rad": float(so3.log(R2.T @ R).norm()),
+                "translation_m": float((mine[names["translation"]] - theirs[names["translation"]]).norm()),
+            }
+            if names["time_offset"] in mine and names["time_offset"] in theirs:
+                entry["timeshift_s"] = float(theirs[names["time_offset"]] - mine[names["time_offset"]])
+            out[camera.name] = entry
+        return out
+
+    def systematic_range(self, variants: Sequence[str] = ("intrinsics", "half_dt"), callback: Callable | None = None) -> dict:
+        """How much the calibration moves under other modelling choices, beside the formal std:
+        refits with the intrinsics estimated too (``"intrinsics"``) and with half the knot
+        spacing (``"half_dt"``), each started from this result. Returns (and keeps in
+        :attr:`systematic`) per variant the difference per camera (:meth:`extrinsic_difference`),
+        the variant's reprojection RMS and, for ``"intrinsics"``, the intrinsics it found."""
+        o = self.session.options
+        out = {}
+        for variant in variants:
+            if variant == "intrinsics":
+                options = replace(o, estimate_intrinsics=True)
+                dt = self.problem.spline.dt
+            elif variant == "half_dt":
+                options, dt = o, self.problem.spline.dt / 2
+            else:
+                raise ValueError(f"unknown variant {variant!r}: 'intrinsics' or 'half_dt'")
+            tic = time.perf_counter()
+            # Started from this result: its extrinsics and time offsets as the cameras' first guesses.
+            session = CameraImuCalibration(self.session.imu, self.cameras, replace(options, dt=dt))
+            session.initialize(dt)
+            session.build_problem()
+            result = session.solve(callback)
+            entry = {
+                "difference": self.extrinsic_difference(result),
+                "reprojection_rms_px": result.reprojection_rms_px(),
+                "dt": result.problem.spline.dt,
+                "iterations": result.solver.num_iterations,
+                "seconds": time.perf_counter() - tic,
+            }
+            if variant == "intrinsics":
+                entry["intrinsics"] = {c.name: c.intrinsics.tolist() for c in result.cameras}
+            out[variant] = entry
+        self.systematic = out
+        return out
+
