@@ -30,12 +30,19 @@ class CalibrationTarget:
     cols: int
 
     @staticmethod
-    def checkerboard(rows: int, cols: int, spacing: float, dtype: torch.dtype = torch.float64) -> CalibrationTarget:
+    def checkerboard(
+        rows: int, cols: int, spacing: float, dtype: torch.dtype = torch.float64, *, col_spacing: float | None = None
+    ) -> CalibrationTarget:
         """The rows × cols inner corners of a checkerboard with squares of ``spacing`` metres,
-        row-major: corner (i, j) at (j·spacing, i·spacing, 0)."""
+        row-major: corner (i, j) at (j·spacing, i·spacing, 0). ``col_spacing``: the distance [m]
+        between columns where it differs from the one between rows (Kalibr's colSpacingMeters
+        beside rowSpacingMeters), corner (i, j) then at (j·col_spacing, i·spacing, 0)."""
+        col_spacing = spacing if col_spacing is None else col_spacing
         _check_grid(rows, cols, spacing, "checkerboard")
+        if not col_spacing > 0:
+            raise ValueError(f"a checkerboard's col_spacing must be positive, got {col_spacing}")
         i, j = torch.meshgrid(torch.arange(rows, dtype=dtype), torch.arange(cols, dtype=dtype), indexing="ij")
-        points = torch.stack((j * spacing, i * spacing, torch.zeros_like(i)), -1).reshape(-1, 3)
+        points = torch.stack((j * col_spacing, i * spacing, torch.zeros_like(i)), -1).reshape(-1, 3)
         return CalibrationTarget(points, "checkerboard", rows, cols)
 
     @staticmethod
