@@ -10,13 +10,13 @@ counter-clockwise from the tag's origin, for a checkerboard the inner corner's r
 that corner is on the target (z = 0), checked against the target description so that a file from
 another target is an error, not a calibration against the wrong geometry; ``image`` (optional):
 the image the frame came from. Rows of one frame need not be adjacent; frames come out sorted by
-stamp. :func:`read_corners` returns a :class:`~torchspline.targets.TargetObservations`;
+stamp. ``#`` starts a comment and blank lines are skipped; an error names the file line, counting
+them. Pixels are written to the last bit (``repr``), so that a round trip is exact. :func:`read_corners` returns a :class:`~torchspline.targets.TargetObservations`;
 :func:`write_corners` writes one back.
 """
 
 from __future__ import annotations
 
-import csv
 import gzip
 import warnings
 from pathlib import Path
@@ -25,7 +25,18 @@ import numpy as np
 import torch
 
 from ..targets import CalibrationTarget, TargetObservations
-from .recording import FormatError, broken_line, damaged_gzip, data_line_numbers, open_text, undecodable_line
+from .recording import (
+    NS_RANGE_TEXT,
+    FormatError,
+    broken_line,
+    damaged_gzip,
+    data_line_numbers,
+    data_lines,
+    integer_out_of_range,
+    is_number,
+    open_text,
+    undecodable_line,
+)
 
 COLUMNS = ("timestamp_ns", "tag_id", "corner", "u_px", "v_px", "x_m", "y_m", "z_m")
 # How far (m) a corner's coordinates in the file may be from the target description's: the
@@ -66,7 +77,9 @@ def read_corners(path: str | Path, target: CalibrationTarget) -> TargetObservati
     names = [c.strip().lstrip("#").strip() for c in header.strip().split(",")]
     missing = [c for c in COLUMNS if c not in names]
     if missing:
-        raise FormatError(f"{path}:1: the header lacks the columns {missing} (expected {','.join(COLUMNS)}[,image], got {header.strip()[:100]!r})")
+        raise FormatError(
+            f"{path}:1: the header lacks the columns {missing} (expected {','.join(COLUMNS)}[,image], got {header.strip()[:100]!r})"
+        )
     use = [names.index(c) for c in COLUMNS]
     try:
         with warnings.catch_warnings(), damaged_gzip(path):
@@ -74,10 +87,12 @@ def read_corners(path: str | Path, target: CalibrationTarget) -> TargetObservati
             ints = np.loadtxt(path, delimiter=",", skiprows=1, usecols=use[:3], dtype=np.int64, ndmin=2)
             floats = np.loadtxt(path, delimiter=",", skiprows=1, usecols=use[3:], dtype=np.float64, ndmin=2)
     except (ValueError, OverflowError) as error:
-        raise broken_line(path, names, error, skip=1, columns=use, stamp_first=use[0] == 0) from None
+        raise _broken_integer(path, names, use[:3]) or broken_line(path, names, error, skip=1, columns=use) from None
     if len(ints) == 0:
         raise FormatError(f"{path}:1: only a header, no corners")
-    lines = lambda: data_line_numbers(path, skip=1, comments=None)  # noqa: E731 (on an error only)
+    # The file line of each row, counted as np.loadtxt takes rows (its default comments="#", blank
+    # lines skipped); on an error only.
+    lines = lambda: data_line_numbers(path, skip=1)  # noqa: E731
     stamps, tag_id, corner = ints[:, 0], ints[:, 1], ints[:, 2]
     index = corner_index(target, tag_id, corner)
     if (index < 0).any():
@@ -110,19 +125,38 @@ def read_corners(path: str | Path, target: CalibrationTarget) -> TargetObservati
     return TargetObservations(target, torch.as_tensor(frame_stamps), torch.as_tensor(pixels.reshape(F, N, 2)), images, str(path))
 
 
+def _broken_integer(path: Path, names: list[str], columns: list[int]) -> FormatError | None:
+    """The error for the first row whose timestamp_ns, tag_id or corner (``columns``) is not an
+    integer np.loadtxt takes as an int64; None if the first broken row is broken otherwise (too few
+    fields, a float column that is not a number: :func:`broken_line` names it)."""
+    for number, text in data_lines(path, skip=1):
+        fields = text.split(",")
+        if len(fields) != len(names) or not all(is_number(f) for i, f in enumerate(fields) if names[i] != "image"):
+            return None
+        for c in columns:
+            if not is_number(fields[c], integer=True):
+                if c == columns[0] and integer_out_of_range(fields[c]):
+                    return FormatError(
+                        f"{path}:{number}: the timestamp {fields[c].strip()[:40]} ns is out of range: {NS_RANGE_TEXT}"
+                    )
+                return FormatError(
+                    f"{path}:{number}: column {c + 1} ({names[c]}) must be an integer, got {fields[c].strip()[:40]!r}"
+                )
+    return None
+
+
 def _frame_images(path: Path, names: list[str], frame: np.ndarray, frames: int) -> tuple[str, ...]:
     """The ``image`` column per frame (the same on every row of a frame, else an error)."""
     column = names.index("image")
     images: list[str | None] = [None] * frames
-    with open_text(path) as f:
-        rows = csv.reader(f)
-        next(rows)
-        for (number, row), i in zip(enumerate(rows, 2), frame):
-            name = row[column].strip() if len(row) > column else ""
-            if images[i] is None:
-                images[i] = name
-            elif images[i] != name:
-                raise FormatError(f"{path}:{number}: image {name!r} for a frame whose other corners name {images[i]!r}")
+    # The rows as np.loadtxt took them (comments and blank lines skipped), so that they pair with ``frame``.
+    for (number, text), i in zip(data_lines(path, skip=1), frame):
+        row = text.split(",")
+        name = row[column].strip() if len(row) > column else ""
+        if images[i] is None:
+            images[i] = name
+        elif images[i] != name:
+            raise FormatError(f"{path}:{number}: image {name!r} for a frame whose other corners name {images[i]!r}")
     return tuple(name or "" for name in images)
 
 
@@ -140,13 +174,17 @@ def write_corners(path: str | Path, observations: TargetObservations) -> Path:
     uv = observations.pixels.numpy()[frame, index]
     xyz = target.points.to(torch.float64).numpy()[index]
     stamps = observations.stamps_ns.numpy()[frame]
+    for name in observations.images or ():
+        if any(c in name for c in ",#\n\r"):
+            raise ValueError(f"cannot write the image name {name!r} in a corner file: a comma, '#' or line break in it")
     header = ",".join(COLUMNS) + (",image" if observations.images is not None else "")
     opener = gzip.open if path.suffix == ".gz" else open
     with opener(path, "wt", newline="") as f:
         f.write(header + "\n")
         for r in range(len(frame)):
+            # repr: the shortest text that reads back the same float64, so that a round trip is exact.
             line = (
-                f"{stamps[r]},{tag_id[r]},{corner[r]},{uv[r, 0]:.10g},{uv[r, 1]:.10g},"
+                f"{stamps[r]},{tag_id[r]},{corner[r]},{float(uv[r, 0])!r},{float(uv[r, 1])!r},"
                 f"{xyz[r, 0]:.6f},{xyz[r, 1]:.6f},{xyz[r, 2]:.6f}"
             )
             if observations.images is not None:
