@@ -6,6 +6,7 @@
     rec = ts.io.load("broad_10.csv")                     # BROAD trial CSV (IMU and mocap side by side)
     t_imu, t_pose = rec.imu_times, rec.pose_times        # float64 seconds since rec.origin_ns (exact from int64 ns)
     ts.io.write_tum("fit.txt", spline_poses, stamps_ns)  # hand a trajectory to evo and friends
+    cameras = ts.io.read_camchain("camchain.yaml")       # Kalibr's camera chain, target and IMU files
 
 Every reader returns a :class:`Recording` (see :mod:`torchspline.io.recording`): int64-nanosecond
 stamps, rows with non-finite values dropped and counted, :class:`FormatError` for a file that
@@ -20,6 +21,7 @@ from pathlib import Path
 from .broad import read_broad
 from .corners import read_corners, write_corners
 from .euroc import read_euroc, write_euroc
+from .kalibr import read_camchain, read_imu_yaml, read_target_yaml, write_camchain, write_imu_yaml
 from .recording import FormatError, ImuSamples, PoseSamples, Recording, damaged_gzip, open_text
 from .rosbag import bag_topics, read_bag, write_bag
 from .tum import read_tum, write_tum
@@ -115,11 +117,16 @@ __all__ = [
     "load",
     "read_bag",
     "read_broad",
+    "read_camchain",
     "read_corners",
     "read_euroc",
+    "read_imu_yaml",
+    "read_target_yaml",
     "read_tum",
-    "write_corners",
     "write_bag",
+    "write_camchain",
+    "write_corners",
     "write_euroc",
+    "write_imu_yaml",
     "write_tum",
 ]
