@@ -40,12 +40,10 @@ def _moving_mean(t: np.ndarray, y: np.ndarray, window: float) -> tuple[np.ndarra
 
 def plot_reprojection(result, camera, out: Path) -> str:
     """reprojection_<camera>.png (see the module docstring)."""
-    from .camera_imu import reprojection_residuals
-
     plt = pyplot()
     problem = result.problem
     block = next(res for res in problem.residuals if res.name == f"reprojection {camera.name}")
-    after = reprojection_residuals(problem, camera.name)
+    after = problem.residual_values(block).detach()
     before = result.initial_residuals[camera.name]
     times = block.times
     pixels = block.measured.numpy()
