@@ -34,31 +34,46 @@ def _nearest(t: torch.Tensor, times: torch.Tensor) -> tuple[torch.Tensor, torch.
     return right, torch.where(left_closer, right - 1, right)
 
 
-def initial_knots(recording: io.Recording, knot_times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Rotation (N, 3, 3) and position (N, 3) knots from the poses nearest the knot times.
+def knots_from_poses(
+    pose_times: torch.Tensor, rotations: torch.Tensor, positions: torch.Tensor, knot_times: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Rotation (N, 3, 3) and position (N, 3) knots from poses (times (P,) s, rotations (P, 3, 3),
+    positions (P, 3)) nearest the knot times (N,).
 
     A starting point for the solver, not an estimate: each knot takes the rotation of the pose
     closest in time; positions are linearly interpolated between poses.
     """
+    if len(pose_times) < 2:
+        raise ValueError("fewer than two poses to start the knots from")
+    t = pose_times
+    tk = knot_times.clamp(float(t[0]), float(t[-1]))
+    right, idx = _nearest(t, tk)
+    w = ((tk - t[right - 1]) / (t[right] - t[right - 1])).unsqueeze(-1)
+    positions = (1 - w) * positions[right - 1] + w * positions[right]
+    return so3.project(rotations[idx]), positions
+
+
+def initial_knots(recording: io.Recording, knot_times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`knots_from_poses` on the poses of a recording (which must have orientations)."""
     poses = recording.poses
     if poses is None or len(poses) < 2:
         raise ValueError("the recording has fewer than two poses")
-    t, q, p = recording.pose_times, poses.quaternion, poses.position
-    tk = knot_times.clamp(float(t[0]), float(t[-1]))
-    right, idx = _nearest(t, tk)
-    rotations = so3.from_quaternion(q[idx] / q[idx].norm(dim=-1, keepdim=True))
-    w = ((tk - t[right - 1]) / (t[right] - t[right - 1])).unsqueeze(-1)
-    positions = (1 - w) * p[right - 1] + w * p[right]
-    return so3.project(rotations), positions
+    return knots_from_poses(recording.pose_times, poses.rotations(), poses.position, knot_times)
 
 
-def nearest_pose_rows(recording: io.Recording, times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """For each time (M,): the index of the nearest pose, and whether that pose lies within half
-    the median pose interval (a pose of "the same instant"; BROAD stamps the IMU and the mocap alike)."""
-    t = recording.pose_times
+def nearest_rows(pose_times: torch.Tensor, times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """For each time (M,): the index of the nearest pose (pose_times (P,), sorted), and whether
+    that pose lies within half the median pose interval (a pose of "the same instant"; BROAD stamps
+    the IMU and the mocap alike)."""
+    t = pose_times
     _, idx = _nearest(t, times)
     tolerance = 0.5 * float(t.diff().median()) if len(t) > 1 else 0.0
     return idx, (t[idx] - times).abs() <= tolerance
+
+
+def nearest_pose_rows(recording: io.Recording, times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`nearest_rows` on the pose times of a recording."""
+    return nearest_rows(recording.pose_times, times)
 
 
 def gravity_from_accelerometer(R: torch.Tensor, accel: torch.Tensor, magnitude: float) -> torch.Tensor:
@@ -95,16 +110,30 @@ def rotation_from_rates(imu_times, gyro, pose_times, rotations, spacing: float =
     return U @ S @ Vh
 
 
-def initial_gravity(recording: io.Recording, magnitude: float, seconds: float = GRAVITY_INIT_SECONDS) -> torch.Tensor:
-    """g (3,) "up" in the world frame from the first ``seconds`` of accelerometer samples: with the
-    IMU near rest ã ≈ Rᵀ g, so g ≈ mean(R ã) (R from the pose at the same instant), scaled to ``magnitude``."""
-    t_imu, imu = recording.imu_times, recording.imu
-    idx, matched = nearest_pose_rows(recording, t_imu)
-    rows = matched & (t_imu < float(recording.pose_times[0]) + seconds)
+def gravity_from_poses(
+    imu_times: torch.Tensor,
+    accel: torch.Tensor,
+    pose_times: torch.Tensor,
+    rotations: torch.Tensor,
+    magnitude: float,
+    seconds: float = GRAVITY_INIT_SECONDS,
+) -> torch.Tensor:
+    """g (3,) "up" in the world frame from the first ``seconds`` of accelerometer samples (times
+    (S,) s, accel (S, 3) m/s²): with the IMU near rest ã ≈ Rᵀ g, so g ≈ mean(R ã) (R (P, 3, 3) from
+    the pose at the same instant, pose_times (P,)), scaled to ``magnitude``. Without a pose at the
+    same instant as any sample: g = (0, 0, magnitude)."""
+    idx, matched = nearest_rows(pose_times, imu_times)
+    rows = matched & (imu_times < float(pose_times[0]) + seconds)
     if int(rows.sum()) == 0:
         rows = matched
     if int(rows.sum()) == 0:
-        return torch.tensor([0.0, 0.0, magnitude], dtype=t_imu.dtype)
-    # Indexing the quaternions, not selecting poses: with poses slower than the IMU an index repeats.
-    R = so3.from_quaternion(recording.poses.quaternion[idx[rows]])
-    return gravity_from_accelerometer(R, imu.accel[rows], magnitude)
+        return torch.tensor([0.0, 0.0, magnitude], dtype=imu_times.dtype)
+    # Indexing the rotations, not selecting poses: with poses slower than the IMU an index repeats.
+    return gravity_from_accelerometer(rotations[idx[rows]], accel[rows], magnitude)
+
+
+def initial_gravity(recording: io.Recording, magnitude: float, seconds: float = GRAVITY_INIT_SECONDS) -> torch.Tensor:
+    """:func:`gravity_from_poses` on the IMU and pose streams of a recording."""
+    return gravity_from_poses(
+        recording.imu_times, recording.imu.accel, recording.pose_times, recording.poses.rotations(), magnitude, seconds
+    )

@@ -19,6 +19,7 @@ import torch
 from torch import Tensor
 
 from ..cameras import INTRINSICS, camera_model
+from ..lie import se3
 from ..targets import TargetObservations
 
 F64 = torch.float64
@@ -149,3 +150,57 @@ class Camera:
         from dataclasses import replace
 
         return replace(self, observations=observations)
+
+
+@dataclass(frozen=True)
+class PoseSource:
+    """A pose stream (motion capture, a laser tracker, a reference trajectory) of the body the
+    IMU is mounted on: times (P,) float64 s on the session clock, strictly increasing; rotations
+    (P, 3, 3) body → world, or None for a position-only tracker; positions (P, 3) m, the body
+    origin in the world."""
+
+    times: Tensor
+    rotations: Tensor | None
+    positions: Tensor
+    name: str = "poses"
+
+    def __post_init__(self):
+        times = torch.as_tensor(self.times, dtype=F64)
+        P = len(times)
+        if times.ndim != 1 or P < 2:
+            raise ValueError(f"a pose source needs at least 2 poses with times (P,), got {tuple(times.shape)}")
+        if not bool(torch.isfinite(times).all()) or not bool((times.diff() > 0).all()):
+            raise ValueError(f"{self.name}: pose times must be finite and strictly increasing")
+        positions = torch.as_tensor(self.positions, dtype=F64)
+        if positions.shape != (P, 3):
+            raise ValueError(f"{self.name}: positions must have shape ({P}, 3) like the times, got {tuple(positions.shape)}")
+        if self.rotations is not None:
+            rotations = torch.as_tensor(self.rotations, dtype=F64)
+            if rotations.shape != (P, 3, 3):
+                raise ValueError(f"{self.name}: rotations must have shape ({P}, 3, 3) like the times, got {tuple(rotations.shape)}")
+            object.__setattr__(self, "rotations", rotations)
+        object.__setattr__(self, "times", times)
+        object.__setattr__(self, "positions", positions)
+
+    def __len__(self) -> int:
+        return len(self.times)
+
+    @property
+    def has_orientation(self) -> bool:
+        return self.rotations is not None
+
+    def matrices(self) -> Tensor:
+        """(P, 4, 4) homogeneous poses T_world_body (raises ValueError without rotations)."""
+        if self.rotations is None:
+            raise ValueError(f"{self.name}: the pose source has positions only (no orientation)")
+        return se3.from_rotation_translation(self.rotations, self.positions)
+
+    @staticmethod
+    def from_recording(recording, name: str = "poses") -> PoseSource:
+        """The pose stream of a :class:`torchspline.io.Recording` (times since its origin;
+        rotations None when the stream has positions only)."""
+        poses = recording.poses
+        if poses is None or len(poses) == 0:
+            raise ValueError(f"{recording.source or 'the recording'}: no poses")
+        rotations = poses.rotations() if poses.has_orientation else None
+        return PoseSource(recording.pose_times, rotations, poses.position, name)
