@@ -20,6 +20,8 @@ from torch import Tensor
 import torchspline as ts
 
 COLUMNS = ts.io.broad.COLUMNS
+# The bundled 30 s excerpt of BROAD trial 10: the default recording of the jobs that read one.
+DEFAULT_DATA = Path(__file__).resolve().parents[1] / "data" / "broad" / "broad_10_slow_translation_A_30s.csv"
 
 
 @dataclass

@@ -26,7 +26,7 @@ from pathlib import Path
 import torchspline as ts
 
 from . import cli
-from .fit_imu import DEFAULT_DATA
+from .broad import DEFAULT_DATA
 
 TARGETS = ("euroc", "tum", "rosbag1", "rosbag2")
 

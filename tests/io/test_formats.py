@@ -14,7 +14,7 @@ import pytest
 import torch
 
 import torchspline as ts
-from train.fit_imu import DEFAULT_DATA
+from train.broad import DEFAULT_DATA
 
 EPOCH = 1_403_636_579_763_555_584  # a EuRoC stamp (MH_01_easy), beyond float64's integer range
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import torchspline as ts
+from torchspline.calibration.initialization import initial_gravity
 from train import broad, fit_imu
 
 KEYS = (
@@ -117,7 +118,7 @@ def test_fixed_parameters_stay_put(tmp_path):
         ["--duration", "1.5", "--fix", "gravity", "time_offset", "lever_arm", "--out", str(tmp_path), "--quiet", "--no-plots"]
     )
     recording = ts.io.load(fit_imu.DEFAULT_DATA).window(None, 1.5)
-    assert summary["gravity"] == fit_imu.initial_gravity(recording, 9.81).tolist() and summary["time_offset_s"] == 0.0
+    assert summary["gravity"] == initial_gravity(recording, 9.81).tolist() and summary["time_offset_s"] == 0.0
     assert summary["lever_arm_m"] == [0.0, 0.0, 0.0]
     assert set(summary["std"]) == {"gyro_bias", "accel_bias"}  # fixed parameters have no uncertainty
     with pytest.raises(ValueError, match="does not have"):
@@ -126,7 +127,7 @@ def test_fixed_parameters_stay_put(tmp_path):
 
 def test_initial_gravity_is_the_mean_specific_force_in_the_world():
     """At rest ã = Rᵀ g: the first samples rotated by the mocap orientation give g's direction."""
-    g = fit_imu.initial_gravity(ts.io.load(fit_imu.DEFAULT_DATA), 9.81)
+    g = initial_gravity(ts.io.load(fit_imu.DEFAULT_DATA), 9.81)
     assert float(g.norm()) == pytest.approx(9.81)
     # ENU "up" up to the IMU's tilt errors and the (slow) motion: within 2 degrees of +z.
     assert float(g[2] / g.norm()) > math.cos(math.radians(2))

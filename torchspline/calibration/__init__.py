@@ -4,11 +4,25 @@ A session gathers sensor objects (an IMU with its noise model, a pose source suc
 capture, cameras with their target observations), builds the estimation problem from them, solves
 it and returns a result with the estimates, their std and correlations, residual statistics and
 report plots. See docs/calibration.md ("Calibrate your rig").
+
+    from torchspline.calibration import Imu, PoseSource, ImuPoseCalibration, ImuPoseOptions
+    result = ImuPoseCalibration(Imu.from_recording(rec), PoseSource.from_recording(rec)).run()
 """
 
 from __future__ import annotations
 
-from . import initialization
-from .sensors import Camera, Imu, ImuNoise
+from . import initialization, report
+from .imu_poses import ImuPoseCalibration, ImuPoseOptions, ImuPoseResult
+from .sensors import Camera, Imu, ImuNoise, PoseSource
 
-__all__ = ["Camera", "Imu", "ImuNoise", "initialization"]
+__all__ = [
+    "Camera",
+    "Imu",
+    "ImuNoise",
+    "ImuPoseCalibration",
+    "ImuPoseOptions",
+    "ImuPoseResult",
+    "PoseSource",
+    "initialization",
+    "report",
+]
