@@ -14,8 +14,8 @@ g = 9.81 e_z (up). Measurements: poses at ``--pose-rate`` Hz (orientation Exp(n_
 σ_R² I); position p + n_p), gyroscope and accelerometer at ``--imu-rate`` Hz with white noise. The
 IMU is calibrated (no biases unless ``--biases``), gravity known and held fixed.
 
-Estimator. The spline (order ``--order``, knots every ``--dt`` s) starts with k knots at the
-first pose. Every ``--update`` seconds the measurements of that interval arrive, and
+Estimator (:class:`torchspline.estimation.online.SlidingWindowEstimator`). The spline (order
+``--order``, knots every ``--dt`` s) starts with k knots at the first pose. Every ``--update`` seconds the measurements of that interval arrive, and
 
 1. ``spline.extend_to(t_newest, fill="extrapolate")`` adds the knots the new data needs, initialized
    by continuing the last relative motion (a constant-velocity prediction);
@@ -71,7 +71,7 @@ import math
 import statistics
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -79,6 +79,7 @@ from torch import Tensor
 
 import torchspline as ts
 import torchspline.estimation as est
+from torchspline.estimation.online import SensorModel, SlidingWindowEstimator, UpdateLog
 
 from . import cli
 from .cli import pyplot, save_figure
@@ -88,7 +89,6 @@ GRAVITY = (0.0, 0.0, 9.81)  # world "up", as est.AccelerometerResidual expects
 # Ground truth: per axis amplitude, angular frequency (rad/s) and phase of φ(t) and p(t).
 ROTATION_WAVES = ((0.6, 1.3, 0.0), (0.4, 2.1, 0.5), (1.0, 0.7, 1.0))  # rad
 POSITION_WAVES = ((1.0, 0.9, 0.0), (0.8, 1.4, 1.0), (0.3, 2.9, 0.3))  # m
-SENSORS = ("pose", "gyroscope", "accelerometer")
 # --dt auto looks at the first max(--window, DT_PROBE_SECONDS) of the stream: one window alone is
 # short for a spectrum (on 2 s of BROAD trial 10 the accelerometer's band is noise-limited and the
 # choice 9 ms, on 10 s 19 ms), and waiting longer delays a live estimator's start for little gain.
@@ -155,150 +155,6 @@ def stream(measurements: dict[str, tuple[Tensor, Tensor]], update: float, durati
             sel = (t <= hi + 1e-9) & ((t > lo + 1e-9) if n > 1 else torch.ones_like(t, dtype=torch.bool))
             batch[name] = (t[sel], x[sel])
         yield hi, batch
-
-
-# ---- the estimator ----------------------------------------------------------------------------
-@dataclass
-class UpdateLog:
-    """One update: when, the window, the solve, and the errors against the reference."""
-
-    time: float
-    t0: float
-    num_knots: int
-    knots_added: int
-    knots_dropped: int
-    measurements: int
-    iterations: int
-    converged: bool
-    cost: float
-    update_seconds: float
-    solve_seconds: float
-    newest_orientation_deg: float
-    newest_position_mm: float
-    window_orientation_rms_deg: float
-    window_position_rms_mm: float
-
-
-@dataclass
-class SensorModel:
-    """The residual blocks built from a window's measurements, and the extra parameters they use.
-
-    information: sensor name → information of its block; gravity: a fixed (3,) tensor or the name
-    of the gravity parameter; parameters / spaces: initial values and spaces of the extra
-    parameters (biases "gyro_bias" / "accel_bias" when ``biases``).
-    """
-
-    information: dict
-    gravity: Tensor | str
-    biases: bool = False
-    parameters: dict[str, Tensor] = field(default_factory=dict)
-    spaces: dict[str, str | est.ParameterSpace] = field(default_factory=dict)
-
-    def residuals(self, data: dict[str, tuple[Tensor, Tensor]]) -> list[est.Residual]:
-        """Pose, gyroscope and accelerometer blocks of the sensors that have measurements."""
-        info, blocks = self.information, []
-        bias = (lambda name: name) if self.biases else (lambda name: None)
-        if len(data["pose"][0]):
-            blocks.append(est.PoseResidual(*data["pose"], information=info["pose"], name="pose"))
-        if len(data["gyroscope"][0]):
-            blocks.append(
-                est.GyroscopeResidual(*data["gyroscope"], bias=bias("gyro_bias"), information=info["gyroscope"], name="gyroscope")
-            )
-        if len(data["accelerometer"][0]):
-            blocks.append(
-                est.AccelerometerResidual(
-                    *data["accelerometer"],
-                    bias=bias("accel_bias"),
-                    gravity=self.gravity,
-                    information=info["accelerometer"],
-                    name="accelerometer",
-                )
-            )
-        return blocks
-
-
-class SlidingWindowEstimator:
-    """An SO(3)×R³ spline over the last ``window`` seconds of pose + IMU data (see the module docstring),
-    with knots every ``dt`` seconds (:func:`knot_spacing`).
-
-    With ``args.marginalize`` the knots and measurements that leave the window become a
-    :class:`~torchspline.estimation.MarginalPrior` on the knots that stay and on the extra
-    parameters (:func:`~torchspline.estimation.marginalize`).
-    """
-
-    def __init__(self, first_pose: Tensor, t_first: float, args, model: SensorModel, dt: float) -> None:
-        k = args.order
-        R = first_pose[:3, :3].expand(k, 3, 3)
-        p = first_pose[:3, 3].expand(k, 3)
-        self.spline = ts.SO3xR3Spline(R, p, order=k, dt=dt, t0=t_first, trainable=False)
-        self.t_first = t_first
-        self.args, self.model = args, model
-        self.parameters = {n: v.clone() for n, v in model.parameters.items()}
-        self.buffer = {name: [] for name in SENSORS}  # per sensor: a list of (times, values) batches
-        self.prior: est.MarginalPrior | None = None
-        self.popped: list[Tensor] = []  # the estimate of every knot when it left the window
-
-    def _window_data(self, name: str, before: float | None = None) -> tuple[Tensor, Tensor]:
-        """The buffered measurements of one sensor (only those stamped before ``before``, if given)."""
-        times = torch.cat([t for t, _ in self.buffer[name]]) if self.buffer[name] else torch.zeros(0, dtype=F64)
-        values = torch.cat([x for _, x in self.buffer[name]]) if self.buffer[name] else None
-        if values is None:
-            return times, torch.zeros(0, *((4, 4) if name == "pose" else (3,)), dtype=F64)
-        if before is not None:
-            keep = times < before
-            return times[keep], values[keep]
-        return times, values
-
-    def _forget(self) -> None:
-        """Drop buffered measurements before t0 (the knots they constrained are gone)."""
-        t0 = self.spline.t0
-        for name, batches in self.buffer.items():
-            kept = [(t[t >= t0], x[t >= t0]) for t, x in batches]
-            self.buffer[name] = [(t, x) for t, x in kept if len(t)]
-
-    def _pop(self, count: int) -> None:
-        """Drop the first ``count`` knots; with marginalization, keep what their measurements said."""
-        s = self.spline
-        if self.args.marginalize:
-            before = s.t0 + count * s.dt  # the measurements of the popped knots' segments
-            old = self.model.residuals({name: self._window_data(name, before) for name in SENSORS})
-            blocks = old + ([self.prior] if self.prior is not None else [])
-            if blocks:
-                problem = est.Problem(s, blocks, self.parameters, spaces=self.model.spaces)
-                self.prior = est.marginalize(problem, count)
-        self.popped.append(s.knots[:count].clone())
-        s.pop_front(count)
-
-    def residuals(self) -> list[est.Residual]:
-        blocks = self.model.residuals({name: self._window_data(name) for name in SENSORS})
-        return blocks + ([self.prior] if self.prior is not None else [])
-
-    def update(self, t_now: float, batch: dict[str, tuple[Tensor, Tensor]]) -> tuple[est.SolverResult, dict]:
-        """Take the new measurements, move the window to end at the newest one, and re-solve."""
-        s, args = self.spline, self.args
-        for name, (t, x) in batch.items():
-            if len(t):
-                self.buffer[name].append((t, x))
-        t_newest = max(float(t[-1]) for batches in self.buffer.values() for t, _ in batches)
-        added = s.extend_to(t_newest, fill="extrapolate")
-        # Knot 0 shapes only [t0, t0 + dt): pop while that lies wholly before the window start,
-        # keeping t0 ≤ t_newest − window (and at least k knots).
-        stale = math.floor((t_newest - args.window - s.t0) / s.dt + 1e-9)
-        dropped = max(0, min(stale, s.num_knots - s.order))
-        if dropped:
-            self._pop(dropped)
-        self._forget()
-        residuals = self.residuals()
-        problem = est.Problem(s, residuals, self.parameters, spaces=self.model.spaces)
-        result = est.solve(problem, max_iterations=args.iterations, function_tolerance=args.function_tolerance, covariance=False)
-        self.parameters = problem.parameters
-        measurements = sum(len(r) for r in residuals if not isinstance(r, est.MarginalPrior))
-        info = {"t_newest": t_newest, "added": added, "dropped": dropped, "measurements": measurements}
-        return result, info
-
-    def trajectory_knots(self) -> Tensor:
-        """Every knot since the start: the popped ones as they left the window, then the window's."""
-        return torch.cat(self.popped + [self.spline.knots])
 
 
 def batch_solution(estimator: SlidingWindowEstimator, measurements: dict, t_end: float, args) -> tuple[ts.SO3xR3Spline, dict]:
@@ -435,7 +291,17 @@ def run(
     measurements = source.measurements
     dt, dt_reason = spacing or knot_spacing(measurements, args)
     t_pose, poses = measurements["pose"]
-    estimator = SlidingWindowEstimator(poses[0], float(t_pose[0]), args, source.model, dt)
+    estimator = SlidingWindowEstimator(
+        poses[0],
+        float(t_pose[0]),
+        source.model,
+        dt,
+        order=args.order,
+        window=args.window,
+        iterations=args.iterations,
+        function_tolerance=args.function_tolerance,
+        marginalize=args.marginalize,
+    )
     updates = list(stream(measurements, args.update, args.duration))
     bar = cli.progress(len(updates), "sliding window", unit="update", enabled=progress)
     logs = []
