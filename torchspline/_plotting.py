@@ -11,7 +11,7 @@ PLOT_POINTS = 4000
 
 
 def pyplot():
-    """matplotlib.pyplot on the non-interactive Agg backend (the scripts only write PNG files)."""
+    """matplotlib.pyplot on the non-interactive Agg backend (the reports only write PNG files)."""
     import matplotlib
 
     matplotlib.use("Agg")

@@ -44,6 +44,7 @@ __all__ = [
     "knot_spacing_option",
 ]
 
+
 def knot_spacing_option(dt, times, gyro, accel, order: int) -> tuple[float, str]:
     """A job's ``--dt`` as (spacing [s], why): a number as given, ``"auto"`` from the bandwidth of
     the IMU samples the job passes (:func:`torchspline.fitting.suggest_imu_dt`; accel may be None),

@@ -29,7 +29,7 @@ default, ``--no-lever-arm``); optionally the rotation Q of the IMU axes in the b
 lower-triangular scale-and-misalignment matrices T_g, T_a (``--intrinsics``). Every estimated
 parameter gets a standard deviation from the Gauss–Newton matrix at the solution, scaled by the
 a-posteriori variance factor, and the correlation matrix; parameters whose std exceeds
-``POORLY_DETERMINED`` are reported (e.g. a lever arm without rotation). ``--estimate-noise``
+``torchspline.calibration.imu_poses.POORLY_DETERMINED`` are reported (e.g. a lever arm without rotation). ``--estimate-noise``
 replaces the σ options by estimates from the data (variance-component estimation). Rows with NaN
 (mocap dropouts) are dropped per stream when read.
 
@@ -37,6 +37,11 @@ Writes DIR/summary.json (with the evo-style APE of the fit against the poses) an
 residual with and without the lever-arm terms, residual histograms, convergence). The std assume
 white measurement noise; real residuals are correlated in time (the spline cannot follow every
 vibration), so they are lower bounds of the actual uncertainty.
+
+The workflow is the library's (:class:`torchspline.calibration.ImuPoseCalibration`, from an
+:class:`~torchspline.calibration.Imu` and a :class:`~torchspline.calibration.PoseSource`); this
+module reads the recording, turns the options into :class:`~torchspline.calibration.ImuPoseOptions`,
+and writes summary.json, the plots and the TUM file.
 """
 
 from __future__ import annotations

@@ -74,9 +74,7 @@ def adam_fit(initial: est.Problem, args, progress: bool = False) -> dict:
     }
 
 
-def compare(
-    session: ImuPoseCalibration, initial: est.Problem, analytic: est.SolverResult, analytic_seconds: float, args
-) -> dict:
+def compare(session: ImuPoseCalibration, initial: est.Problem, analytic: est.SolverResult, analytic_seconds: float, args) -> dict:
     """LM with analytic Jacobians (done), LM with jacfwd Jacobians, and Adam — same data, same start
     (``initial``: a copy of the session's problem before the fit)."""
     problem = copy.deepcopy(initial)

@@ -39,12 +39,10 @@ from torch.nn.parallel import DistributedDataParallel
 import torchspline as ts
 
 from . import cli
-from .broad import load_trial
+from .broad import DEFAULT_DATA, load_trial
 from .imu_windows import MotionWindows, broad_windows, predicted_motion, simulated_windows
 from .networks import ARCHITECTURES, KnotPredictor
 
-REPO = Path(__file__).resolve().parent.parent
-DEFAULT_DATA = REPO / "data" / "broad" / "broad_10_slow_translation_A_30s.csv"
 # The kinds of 3-D motion an IMU window can teach (the planar kinds have no 3-D rotation).
 GROUPS = tuple(name for name in ts.splines.kind_names() if ts.kind_by_name(name, 3).rotation_matrix_size == 3)
 # Error scales that make the loss terms dimensionless: an error of this size costs 1.

@@ -161,7 +161,9 @@ class ImuPoseOptions:
         for name in ("max_iterations", "init_iterations", "noise_rounds"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < (1 if name == "noise_rounds" else 0):
-                raise ValueError(f"ImuPoseOptions.{name} must be a whole number ≥ {1 if name == 'noise_rounds' else 0}, got {value!r}")
+                raise ValueError(
+                    f"ImuPoseOptions.{name} must be a whole number ≥ {1 if name == 'noise_rounds' else 0}, got {value!r}"
+                )
         _positive("function_tolerance", self.function_tolerance, allow_zero=True)
 
 
@@ -421,12 +423,12 @@ class ImuPoseResult:
     the fit (uncertainty included), why the knot spacing, the noise estimate (``estimate_noise``),
     the pre-fit (``init="poses"``: iterations, seconds, cost) and the seconds per step."""
 
-    session: ImuPoseCalibration
-    problem: est.Problem
-    solver: est.SolverResult
+    session: ImuPoseCalibration = field(repr=False)
+    problem: est.Problem = field(repr=False)
+    solver: est.SolverResult = field(repr=False)
     seconds: float
     dt_reason: str = ""
-    noise: est.NoiseEstimate | None = None
+    noise: est.NoiseEstimate | None = field(default=None, repr=False)
     init: dict | None = None
     timing: dict[str, float] = field(default_factory=dict)
 

@@ -177,7 +177,9 @@ class PoseSource:
         if self.rotations is not None:
             rotations = torch.as_tensor(self.rotations, dtype=F64)
             if rotations.shape != (P, 3, 3):
-                raise ValueError(f"{self.name}: rotations must have shape ({P}, 3, 3) like the times, got {tuple(rotations.shape)}")
+                raise ValueError(
+                    f"{self.name}: rotations must have shape ({P}, 3, 3) like the times, got {tuple(rotations.shape)}"
+                )
             object.__setattr__(self, "rotations", rotations)
         object.__setattr__(self, "times", times)
         object.__setattr__(self, "positions", positions)
