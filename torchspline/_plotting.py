@@ -1,7 +1,6 @@
-"""Headless plotting shared by the library's report plots and the command-line jobs.
-
-matplotlib is an optional extra (``plot``): it is imported when a plot is drawn, never at import.
-"""
+"""Headless figures for the reports of jobs and calibration sessions: matplotlib on the Agg
+backend (imported on first use: matplotlib is an optional extra), curves thinned for drawing, PNG
+files written fast, and the removal of an earlier run's plots."""
 
 from __future__ import annotations
 
@@ -12,7 +11,7 @@ PLOT_POINTS = 4000
 
 
 def pyplot():
-    """matplotlib.pyplot on the non-interactive Agg backend (the scripts only write PNG files)."""
+    """matplotlib.pyplot on the non-interactive Agg backend (the reports only write PNG files)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -56,3 +55,21 @@ def save_figure(fig, path, dpi: int = 110) -> str:
     fig.savefig(path, dpi=dpi, pil_kwargs={"compress_level": 1})
     pyplot().close(fig)
     return str(path)
+
+
+def remove_stale(out, names) -> list[str]:
+    """Delete the files ``names`` (plain file names, no folders) from the folder ``out`` where they
+    exist; returns the paths removed. A job run with --no-plots calls it with the plot files it
+    writes otherwise, so that its output folder never mixes a new summary with the plots of an
+    earlier run. Only those names are touched, nothing else in ``out``."""
+    from pathlib import Path
+
+    out, removed = Path(out), []
+    for name in names:
+        if Path(name).name != name or name in ("", ".", ".."):
+            raise ValueError(f"remove_stale takes plain file names, got {name!r}")
+        path = out / name
+        if path.is_file() or path.is_symlink():
+            path.unlink()
+            removed.append(str(path))
+    return removed

@@ -1,5 +1,6 @@
 """Shared pieces of the train/ command-line scripts: the parser, errors and progress (from
-torchspline's own command-line helpers, which the package's demo uses too) and headless plotting."""
+torchspline's own command-line helpers, which the package's demo uses too), headless plotting
+(from torchspline._plotting, which the calibration reports use too) and the knot-spacing option."""
 
 from __future__ import annotations
 
@@ -17,11 +18,12 @@ from torchspline._cli import (
     positive_int,
     run_job,
 )
-from torchspline._plotting import PLOT_POINTS, envelope, pyplot, save_figure, thin
+from torchspline._plotting import PLOT_POINTS, envelope, pyplot, remove_stale, save_figure, thin
 from torchspline.progress import progress
 
 __all__ = [
     "EXPECTED_ERRORS",
+    "PLOT_POINTS",
     "HelpFormatter",
     "JobError",
     "add_debug",
@@ -40,8 +42,8 @@ __all__ = [
     "thin",
     "envelope",
     "knot_spacing_option",
-    "PLOT_POINTS",
 ]
+
 
 def knot_spacing_option(dt, times, gyro, accel, order: int) -> tuple[float, str]:
     """A job's ``--dt`` as (spacing [s], why): a number as given, ``"auto"`` from the bandwidth of
@@ -56,21 +58,3 @@ def knot_spacing_option(dt, times, gyro, accel, order: int) -> tuple[float, str]
     except ValueError as error:
         raise ValueError(f"--dt auto: {error}; give the knot spacing with --dt S") from None
     return s.dt, s.reason
-
-
-def remove_stale(out, names) -> list[str]:
-    """Delete the files ``names`` (plain file names, no folders) from the folder ``out`` where they
-    exist; returns the paths removed. A job run with --no-plots calls it with the plot files it
-    writes otherwise, so that its output folder never mixes a new summary with the plots of an
-    earlier run. Only those names are touched, nothing else in ``out``."""
-    from pathlib import Path
-
-    out, removed = Path(out), []
-    for name in names:
-        if Path(name).name != name or name in ("", ".", ".."):
-            raise ValueError(f"remove_stale takes plain file names, got {name!r}")
-        path = out / name
-        if path.is_file() or path.is_symlink():
-            path.unlink()
-            removed.append(str(path))
-    return removed

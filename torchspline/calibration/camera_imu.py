@@ -49,7 +49,7 @@ from ..fitting import suggest_imu_dt
 from ..lie import se3, so3
 from ..splines import SO3xR3Spline
 from ..targets import target_pose
-from .initialization import gravity_from_accelerometer, initial_knots_from_poses, knot_times, rotation_from_rates
+from .initialization import gravity_from_accelerometer, knot_times, knots_from_poses, rotation_from_rates
 from .sensors import Camera, Imu
 
 F64 = torch.float64
@@ -274,7 +274,7 @@ class CameraImuCalibration:
         segments = max(1, round((t_end - t_begin) / dt))
         dt = (t_end - t_begin) / segments
         k = o.order
-        rotations, positions = initial_knots_from_poses(ref.times, T_wb, knot_times(t_begin, dt, segments + k - 1, k))
+        rotations, positions = knots_from_poses(ref.times, T_wb[:, :3, :3], T_wb[:, :3, 3], knot_times(t_begin, dt, segments + k - 1, k))
         spline = SO3xR3Spline(rotations, positions, order=k, dt=dt, t0=t_begin, trainable=False)
         rows = (imu.times >= spline.t0) & (imu.times <= spline.t_max)
         with torch.no_grad():
