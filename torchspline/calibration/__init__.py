@@ -8,7 +8,18 @@ report plots. See docs/calibration.md ("Calibrate your rig").
 
 from __future__ import annotations
 
-from . import initialization
+from . import initialization, intrinsics
+from .intrinsics import IntrinsicsResult, calibrate_intrinsics, initial_intrinsics, reprojection_step
 from .sensors import Camera, Imu, ImuNoise
 
-__all__ = ["Camera", "Imu", "ImuNoise", "initialization"]
+__all__ = [
+    "Camera",
+    "Imu",
+    "ImuNoise",
+    "IntrinsicsResult",
+    "calibrate_intrinsics",
+    "initial_intrinsics",
+    "initialization",
+    "intrinsics",
+    "reprojection_step",
+]
