@@ -50,6 +50,11 @@ CENTRAL_FRACTIONS = (0.25, 0.35, 0.5, 0.75, 1.0, math.inf)
 # height) before the first guess falls back to the centre: further out is an ill-conditioned
 # solution (nearly fronto-parallel views), not a real lens.
 PRINCIPAL_POINT_BAND = 0.25
+# Below this ratio of the second-smallest to the largest eigenvalue of the conic's constraints the
+# closed form counts as ill-conditioned. Measured on simulated views with 0.3 px noise: tilts of
+# ±30° or more give 1e-2 to 1e-1 (and f within 1 %), tilts of ±1–8° give 2e-6 to 2e-4 (and f
+# off by 3 % to a factor 6); EuRoC's cam1 recording gives 9e-3.
+NULL_SPACE_GAP = 1e-3
 
 
 @dataclass(frozen=True)
@@ -216,10 +221,18 @@ def initial_intrinsics(
         )
     H = torch.cat([h for _, h in pieces])
     H = H / H.flatten(1).norm(dim=-1)[:, None, None]
-    fx, fy, cx, cy = _zhang(H)
-    if not _plausible(fx, fy, cx, cy, width / scale, height / scale):
-        fx, fy = _focal_with_centre(H)
-        cx = cy = 0.0
+    (fx, fy, cx, cy), determined = _zhang(H)
+    plausible = _plausible(fx, fy, cx, cy, width / scale, height / scale)
+    if not (determined and plausible):
+        focal = _focal_with_centre(H)
+        if focal is not None:
+            (fx, fy), cx, cy = focal, 0.0, 0.0
+        elif not plausible:
+            raise ValueError(
+                "initial intrinsics: the views do not determine a focal length (are they all nearly fronto-parallel?); "
+                "tilt the target in some frames, or pass initial intrinsics"
+            )
+        # else: the closed form, ill-conditioned but a camera's K, is the better of the two guesses.
     K = torch.zeros(INTRINSICS, dtype=F64)
     K[0], K[1] = fx * scale, fy * scale
     K[2], K[3] = cx * scale + width / 2, cy * scale + height / 2
@@ -240,17 +253,18 @@ def _conic_rows(H: Tensor, terms) -> Tensor:
 
 
 def _null_vector(A: Tensor) -> tuple[Tensor, bool]:
-    """The unit vector minimizing |A b|, and whether it is unique (the next eigenvalue of AᵀA
-    clearly above the smallest)."""
+    """The unit vector minimizing |A b|, and whether it is well determined: the second-smallest
+    eigenvalue of AᵀA at least ``NULL_SPACE_GAP`` of the largest (its rows are unit vectors in
+    normalized pixels, so the ratio does not depend on the image size or the number of views)."""
     eigenvalues, eigenvectors = torch.linalg.eigh(A.T @ A)
-    unique = bool(eigenvalues[1] > 1e-10 * eigenvalues[-1])
-    return eigenvectors[:, 0], unique
+    return eigenvectors[:, 0], bool(eigenvalues[1] > NULL_SPACE_GAP * eigenvalues[-1])
 
 
-def _zhang(H: Tensor) -> tuple[float, float, float, float]:
-    """fx, fy, cx, cy (in the normalized pixels of H) from B = [[B11, 0, B13], [0, B22, B23],
-    [B13, B23, B33]] ∝ K⁻ᵀK⁻¹; NaN where the closed form has no unique, valid solution."""
-    nan = (math.nan,) * 4
+def _zhang(H: Tensor) -> tuple[tuple[float, float, float, float], bool]:
+    """(fx, fy, cx, cy) (in the normalized pixels of H) from B = [[B11, 0, B13], [0, B22, B23],
+    [B13, B23, B33]] ∝ K⁻ᵀK⁻¹, NaN where B is not the conic of a camera, and whether the
+    constraints determine B well (:func:`_null_vector`)."""
+    nan = (math.nan,) * 4, False
     terms = (
         lambda a, b: a[..., 0] * b[..., 0],  # B11
         lambda a, b: a[..., 1] * b[..., 1],  # B22
@@ -258,9 +272,7 @@ def _zhang(H: Tensor) -> tuple[float, float, float, float]:
         lambda a, b: a[..., 2] * b[..., 1] + a[..., 1] * b[..., 2],  # B23
         lambda a, b: a[..., 2] * b[..., 2],  # B33
     )
-    b, unique = _null_vector(_conic_rows(H, terms))
-    if not unique:
-        return nan
+    b, determined = _null_vector(_conic_rows(H, terms))
     B11, B22, B13, B23, B33 = b.tolist()
     if B11 * B22 <= 0:
         return nan
@@ -269,7 +281,7 @@ def _zhang(H: Tensor) -> tuple[float, float, float, float]:
     lam = B33 - B13 * B13 / B11 - B23 * B23 / B22
     if lam / B11 <= 0 or lam / B22 <= 0:
         return nan
-    return math.sqrt(lam / B11), math.sqrt(lam / B22), cx, cy
+    return (math.sqrt(lam / B11), math.sqrt(lam / B22), cx, cy), determined
 
 
 def _plausible(fx, fy, cx, cy, width, height) -> bool:
@@ -281,18 +293,19 @@ def _plausible(fx, fy, cx, cy, width, height) -> bool:
     return 0.5 <= fx / fy <= 2 and abs(cx) <= PRINCIPAL_POINT_BAND * width and abs(cy) <= PRINCIPAL_POINT_BAND * height
 
 
-def _focal_with_centre(H: Tensor) -> tuple[float, float]:
+def _focal_with_centre(H: Tensor) -> tuple[float, float] | None:
     """fx, fy with the principal point at the origin (the image centre): B = diag(1/fx², 1/fy², 1)
-    up to scale; fx = fy from the same constraints when the two are not determined apart."""
+    up to scale; fx = fy from the same constraints when the two are not determined apart; None
+    when the views give no positive focal length."""
     terms = (
         lambda a, b: a[..., 0] * b[..., 0],
         lambda a, b: a[..., 1] * b[..., 1],
         lambda a, b: a[..., 2] * b[..., 2],
     )
     rows = _conic_rows(H, terms)
-    b, unique = _null_vector(rows)
+    b, determined = _null_vector(rows)
     # B ∝ diag(1/fx², 1/fy², 1) up to a scale of either sign: the ratios B33/B11, B33/B22 are fx², fy².
-    if unique and float(b[0] / b[2]) > 0 and float(b[1] / b[2]) > 0:
+    if determined and float(b[0] / b[2]) > 0 and float(b[1] / b[2]) > 0:
         fx, fy = float((b[2] / b[0]).sqrt()), float((b[2] / b[1]).sqrt())
         if 0.5 <= fx / fy <= 2:
             return fx, fy
@@ -300,10 +313,7 @@ def _focal_with_centre(H: Tensor) -> tuple[float, float]:
     a = rows[:, 0] + rows[:, 1]
     w = float(-(a * rows[:, 2]).sum() / (a * a).sum().clamp_min(1e-300))
     if not (math.isfinite(w) and w > 0):
-        raise ValueError(
-            "initial intrinsics: the views do not determine a focal length (are they all nearly fronto-parallel?); "
-            "tilt the target in some frames, or pass initial intrinsics"
-        )
+        return None
     return 1 / math.sqrt(w), 1 / math.sqrt(w)
 
 
