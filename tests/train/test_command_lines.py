@@ -26,6 +26,7 @@ JOBS = [
     "train.fit_imu",
     "train.convert",
     "train.fit_camera_imu",
+    "train.calibrate_camera",
     "train.fit_simulated",
     "train.learn_layer",
     "train.robot_reach",
