@@ -11,18 +11,28 @@ report plots. See docs/calibration.md ("Calibrate your rig").
 
 from __future__ import annotations
 
-from . import initialization, report
+from . import initialization, intrinsics, report
+from .camera_imu import CameraImuCalibration, CameraImuOptions, CameraImuResult
 from .imu_poses import ImuPoseCalibration, ImuPoseOptions, ImuPoseResult
+from .intrinsics import IntrinsicsResult, calibrate_intrinsics, initial_intrinsics, reprojection_step
 from .sensors import Camera, Imu, ImuNoise, PoseSource
 
 __all__ = [
     "Camera",
+    "CameraImuCalibration",
+    "CameraImuOptions",
+    "CameraImuResult",
     "Imu",
     "ImuNoise",
     "ImuPoseCalibration",
     "ImuPoseOptions",
     "ImuPoseResult",
+    "IntrinsicsResult",
     "PoseSource",
+    "calibrate_intrinsics",
+    "initial_intrinsics",
     "initialization",
+    "intrinsics",
     "report",
+    "reprojection_step",
 ]
