@@ -28,7 +28,6 @@ import torch
 from torch import Tensor
 
 import torchspline as ts
-
 from torchspline.calibration.initialization import knot_times
 
 F64 = torch.float64

@@ -44,6 +44,7 @@ import torchspline as ts
 from torchspline.calibration import Camera, Imu
 from torchspline.calibration.camera_imu import CameraImuCalibration, CameraImuOptions, reprojection_residuals
 from torchspline.calibration.camera_imu_plots import plot_files
+from torchspline.calibration.report import finite_or_none, simulation_errors
 
 from . import camera_simulation, cli
 from .cli import remove_stale
@@ -79,7 +80,9 @@ def load_rig(args) -> tuple[Imu, list[Camera]]:
         observations = ts.io.read_corners(corners, target)
         _check_in_image(observations, camera, corners)
         rolling = args.rolling_shutter or camera.rolling_shutter
-        rigs.append(camera.with_observations(observations) if rolling == camera.rolling_shutter else _rolling(camera, observations))
+        rigs.append(
+            camera.with_observations(observations) if rolling == camera.rolling_shutter else _rolling(camera, observations)
+        )
     return imu, rigs
 
 
@@ -114,7 +117,10 @@ def simulated_rig(args):
     observations = ts.targets.TargetObservations(rec.target, stamps, rec.pixels, source="simulation")
     intrinsics = initial_intrinsics(rec.truth.intrinsics) if args.intrinsics else rec.truth.intrinsics
     camera = Camera(
-        intrinsics, (camera_simulation.WIDTH, camera_simulation.HEIGHT), observations, name=SIMULATED_CAMERA,
+        intrinsics,
+        (camera_simulation.WIDTH, camera_simulation.HEIGHT),
+        observations,
+        name=SIMULATED_CAMERA,
         rolling_shutter=not args.global_shutter,
     )
     return imu, [camera], rec
@@ -187,25 +193,13 @@ def simulated_truth(truth: camera_simulation.CameraImuTruth) -> dict[str, torch.
     }
 
 
-def z_scores(result, truth: dict[str, torch.Tensor]) -> dict[str, list[float | None]]:
-    """Per free parameter: its error (the step from the estimate to the truth, in its tangent
-    coordinates) over its std — |z| of a few at most when the std is right."""
-    problem, std, z = result.problem, result.solver.std, {}
-    for name in problem.free:
-        if name not in std or name not in truth:
-            continue
-        error = problem.spaces[name].local(truth[name].to(F64), problem.parameters[name].detach())
-        z[name] = [float(e / s) if math.isfinite(float(e / s)) else None for e, s in zip(error, std[name])]
-    return z
-
-
 def simulation_summary(result, rec, args) -> dict:
     """The comparison with the simulation's truth, the goals, and the inlier RMS against the noise."""
     errors = calibration_errors(result, rec.truth)
     inlier = ~rec.outlier[torch.isfinite(rec.pixels).all(-1)]
     # The residual block keeps the observations in frame-major order of the frames used: the
     # simulation's outlier flags of those frames, in the same order.
-    frames = result.session.initial.frames[0].index
+    frames = result.session.initial.frames[0].residual_index
     seen = torch.isfinite(rec.pixels[frames]).all(-1)
     inlier = ~rec.outlier[frames][seen]
     after = reprojection_residuals(result.problem, SIMULATED_CAMERA)
@@ -228,7 +222,7 @@ def simulation_summary(result, rec, args) -> dict:
         "outliers": int(rec.outlier.sum()),
         "truth": {name: value.tolist() for name, value in truth.items() if name in result.problem.parameters},
         **errors,
-        **{f"{name}_in_std": z for name, z in z_scores(result, truth).items()},
+        **{f"{name}_in_std": z for name, z in simulation_errors(result.problem, result.solver, truth)["z"].items()},
         "initial_extrinsic_rotation_error_rad": float(ts.so3.log(initial_rotation @ rec.truth.rotation.T).norm()),
         "inlier_reprojection_rms_px": {"initial": float(before[inlier].square().mean().sqrt()), "fitted": rms_after},
         "goals": goals,
@@ -239,34 +233,77 @@ def simulation_summary(result, rec, args) -> dict:
 def parse_args(argv=None):
     p = cli.parser("train.fit_camera_imu", __doc__.split("\n\n")[0])
     real = p.add_argument_group("a real recording (Kalibr's files)")
-    real.add_argument("--corners", type=cli.existing_path, action="append", default=[], metavar="FILE",
-                      help="the target corners of one camera (once per camera, in the camchain's order)")
-    real.add_argument("--imu", type=cli.existing_path, metavar="FILE", help="the IMU samples (EuRoC imu0.csv, a EuRoC folder, a bag)")
+    real.add_argument(
+        "--corners",
+        type=cli.existing_path,
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="the target corners of one camera (once per camera, in the camchain's order)",
+    )
+    real.add_argument(
+        "--imu", type=cli.existing_path, metavar="FILE", help="the IMU samples (EuRoC imu0.csv, a EuRoC folder, a bag)"
+    )
     real.add_argument("--target", type=cli.existing_path, metavar="FILE", help="Kalibr's target YAML (aprilgrid, checkerboard)")
-    real.add_argument("--camchain", type=cli.existing_path, metavar="FILE", help="Kalibr's camchain YAML (models, intrinsics, resolution)")
-    real.add_argument("--imu-yaml", type=cli.existing_path, metavar="FILE", help="Kalibr's imu.yaml (noise densities); else --gyro/accel-sigma")
+    real.add_argument(
+        "--camchain", type=cli.existing_path, metavar="FILE", help="Kalibr's camchain YAML (models, intrinsics, resolution)"
+    )
+    real.add_argument(
+        "--imu-yaml", type=cli.existing_path, metavar="FILE", help="Kalibr's imu.yaml (noise densities); else --gyro/accel-sigma"
+    )
     real.add_argument("--rolling-shutter", action="store_true", help="estimate a line delay for every camera")
-    real.add_argument("--no-systematic", action="store_true",
-                      help="skip the refits that show how far the extrinsic moves with the intrinsics free and with half the knot spacing")
+    real.add_argument(
+        "--no-systematic",
+        action="store_true",
+        help="skip the refits that show how far the extrinsic moves with the intrinsics free and with half the knot spacing",
+    )
     sim = p.add_argument_group("a simulated recording")
-    sim.add_argument("--simulate", "--seed", dest="seed", type=int, default=None, metavar="SEED",
-                     help="calibrate a simulated recording of this seed instead")
+    sim.add_argument(
+        "--simulate",
+        "--seed",
+        dest="seed",
+        type=int,
+        default=None,
+        metavar="SEED",
+        help="calibrate a simulated recording of this seed instead",
+    )
     sim.add_argument("--quick", action="store_true", help="12 s of simulated data (under a minute)")
-    sim.add_argument("--duration", type=cli.positive_float, default=None, help="seconds of simulated data (default 60, --quick 12)")
-    sim.add_argument("--global-shutter", action="store_true", help="simulate a global-shutter camera (d = 0) and fit no line delay")
+    sim.add_argument(
+        "--duration", type=cli.positive_float, default=None, help="seconds of simulated data (default 60, --quick 12)"
+    )
+    sim.add_argument(
+        "--global-shutter", action="store_true", help="simulate a global-shutter camera (d = 0) and fit no line delay"
+    )
     p.add_argument("--out", type=Path, default=Path("out/fit_camera_imu"), help="output folder")
     p.add_argument("--intrinsics", action="store_true", help="also estimate the cameras' intrinsics")
     p.add_argument("--order", type=int, default=5, help="spline order k")
-    p.add_argument("--dt", type=cli.auto_or_positive_float, default="auto", metavar="auto|S",
-                   help="knot spacing [s] (adjusted so whole segments span the frames); auto: from the IMU's bandwidth "
-                   "(torchspline.fitting.suggest_imu_dt; the choice and its reason are printed and in summary.json)")
+    p.add_argument(
+        "--dt",
+        type=cli.auto_or_positive_float,
+        default="auto",
+        metavar="auto|S",
+        help="knot spacing [s] (adjusted so whole segments span the frames); auto: from the IMU's bandwidth "
+        "(torchspline.fitting.suggest_imu_dt; the choice and its reason are printed and in summary.json)",
+    )
     p.add_argument("--pixel-sigma", type=cli.positive_float, default=0.5, help="reprojection noise [px per coordinate]")
-    p.add_argument("--gyro-sigma", type=cli.positive_float, default=None,
-                   help="gyroscope noise [rad/s] (default: from --imu-yaml, else 0.005)")
-    p.add_argument("--accel-sigma", type=cli.positive_float, default=None,
-                   help="accelerometer noise [m/s²] (default: from --imu-yaml, else 0.05)")
-    p.add_argument("--robust", choices=("none", "huber", "cauchy"), default="huber", help="robust loss on the reprojection residuals")
-    p.add_argument("--robust-scale", type=cli.positive_float, default=3.0, help="whitened residual norm where the robust loss bends")
+    p.add_argument(
+        "--gyro-sigma",
+        type=cli.positive_float,
+        default=None,
+        help="gyroscope noise [rad/s] (default: from --imu-yaml, else 0.005)",
+    )
+    p.add_argument(
+        "--accel-sigma",
+        type=cli.positive_float,
+        default=None,
+        help="accelerometer noise [m/s²] (default: from --imu-yaml, else 0.05)",
+    )
+    p.add_argument(
+        "--robust", choices=("none", "huber", "cauchy"), default="huber", help="robust loss on the reprojection residuals"
+    )
+    p.add_argument(
+        "--robust-scale", type=cli.positive_float, default=3.0, help="whitened residual norm where the robust loss bends"
+    )
     p.add_argument("--max-iterations", type=cli.nonnegative_int, default=30, help="the most Levenberg–Marquardt iterations")
     p.add_argument("--threads", type=cli.positive_int, default=None, help="torch intra-op threads (default: torch's choice)")
     p.add_argument("--no-plots", action="store_true", help="no plots (and remove this job's plots from an earlier run in --out)")
@@ -290,21 +327,32 @@ def _print_result(summary: dict, say) -> None:
         sd = cam["std"]
         T = torch.tensor(cam["T_imu_cam"], dtype=F64)
         angle = [round(math.degrees(v), 3) for v in ts.so3.log(T[:3, :3]).tolist()]
-        print(f"{name}: T_imu_cam rotation (axis·angle, °) {angle}, camera centre in the IMU frame "
-              f"{[round(1e3 * v, 3) for v in T[:3, 3].tolist()]} mm")
+        print(
+            f"{name}: T_imu_cam rotation (axis·angle, °) {angle}, camera centre in the IMU frame "
+            f"{[round(1e3 * v, 3) for v in T[:3, 3].tolist()]} mm"
+        )
         if "rotation_rad" in sd:
-            print(f"  std: rotation {[round(1e3 * v, 3) if v is not None else None for v in sd['rotation_rad']]} mrad, "
-                  f"translation {[round(1e3 * v, 3) if v is not None else None for v in sd['translation_m']]} mm")
+            print(
+                f"  std: rotation {[round(1e3 * v, 3) if v is not None else None for v in sd['rotation_rad']]} mrad, "
+                f"translation {[round(1e3 * v, 3) if v is not None else None for v in sd['translation_m']]} mm"
+            )
         shift = cam["timeshift_cam_imu_s"]
-        print(f"  timeshift_cam_imu {1e3 * shift:+.4f} ms" + (f" ± {1e3 * sd['timeshift_s']:.4f}" if sd.get("timeshift_s") else "")
-              + (f", line delay {1e6 * cam['line_delay_s']:.3f} µs/row" if cam["line_delay_s"] else "")
-              + f"; reprojection RMS {cam['reprojection_rms_px']:.3f} px per coordinate (start {cam['initial_reprojection_rms_px']:.3g}), "
-              f"{cam['frames_used']} frames")
-    print(f"gyro bias {[round(v, 6) for v in summary['gyro_bias']]} rad/s, accel bias {[round(v, 4) for v in summary['accel_bias']]} m/s²")
+        print(
+            f"  timeshift_cam_imu {1e3 * shift:+.4f} ms"
+            + (f" ± {1e3 * sd['timeshift_s']:.4f}" if sd.get("timeshift_s") else "")
+            + (f", line delay {1e6 * cam['line_delay_s']:.3f} µs/row" if cam["line_delay_s"] else "")
+            + f"; reprojection RMS {cam['reprojection_rms_px']:.3f} px per coordinate (start {cam['initial_reprojection_rms_px']:.3g}), "
+            f"{cam['frames_used']} frames"
+        )
+    print(
+        f"gyro bias {[round(v, 6) for v in summary['gyro_bias']]} rad/s, accel bias {[round(v, 4) for v in summary['accel_bias']]} m/s²"
+    )
     for variant, entry in summary.get("systematic", {}).items():
         for name, d in entry["difference"].items():
-            print(f"  {variant:10s} {name}: the extrinsic moves {1e3 * d['rotation_rad']:.2f} mrad, {1e3 * d['translation_m']:.2f} mm"
-                  + (f", τ {1e3 * d['timeshift_s']:+.3f} ms" if "timeshift_s" in d else ""))
+            print(
+                f"  {variant:10s} {name}: the extrinsic moves {1e3 * d['rotation_rad']:.2f} mrad, {1e3 * d['translation_m']:.2f} mm"
+                + (f", τ {1e3 * d['timeshift_s']:+.3f} ms" if "timeshift_s" in d else "")
+            )
 
 
 def main(argv=None) -> dict:
@@ -316,11 +364,16 @@ def main(argv=None) -> dict:
     tic = time.perf_counter()
     if simulated:
         imu, cameras, rec = simulated_rig(args)
-        say(f"simulated {float(rec.imu_times[-1]):g} s: {len(imu)} IMU samples, {len(rec.frame_times)} frames, "
-            f"{rec.observations} corner observations")
+        say(
+            f"simulated {float(rec.imu_times[-1]):g} s: {len(imu)} IMU samples, {len(rec.frame_times)} frames, "
+            f"{rec.observations} corner observations"
+        )
     else:
         imu, cameras = load_rig(args)
-        say(f"read {len(imu)} IMU samples and " + ", ".join(f"{c.name}: {len(c.observations)} frames, {c.observations.num_corners} corners" for c in cameras))
+        say(
+            f"read {len(imu)} IMU samples and "
+            + ", ".join(f"{c.name}: {len(c.observations)} frames, {c.observations.num_corners} corners" for c in cameras)
+        )
     load_s = time.perf_counter() - tic
     session = CameraImuCalibration(imu, cameras, options_from(args))
     tic = time.perf_counter()
@@ -332,8 +385,13 @@ def main(argv=None) -> dict:
     spline = initial.spline
     # On stdout, where the results go: what the spacing was and why belongs with them.
     print(f"knot spacing: dt = {spline.dt:.5g} s, {spline.num_knots} knots; {dt_reason}")
-    say(f"initialized in {init_s:.1f} s from " + ", ".join(f"{c.name}: {len(f.index)} frames" for c, f in zip(cameras, initial.frames)))
-    log = (lambda it: say(f"  iteration {it.iteration}: cost {it.cost:.6g}, damping {it.damping:.1e}")) if not args.quiet else None
+    say(
+        f"initialized in {init_s:.1f} s from "
+        + ", ".join(f"{c.name}: {len(f.index)} frames" for c, f in zip(cameras, initial.frames))
+    )
+    log = (
+        (lambda it: say(f"  iteration {it.iteration}: cost {it.cost:.6g}, damping {it.damping:.1e}")) if not args.quiet else None
+    )
     result = session.solve(log)
     say(f"{result.solver.termination} after {result.solver.num_iterations} iterations, {result.seconds:.1f} s")
     systematic_s = 0.0
@@ -345,7 +403,10 @@ def main(argv=None) -> dict:
     summary = result.summary()
     first = summary["cameras"][cameras[0].name]
     summary = {
-        **{key: first[key] for key in ("T_cam_imu", "timeshift_cam_imu_s", "line_delay_s", "intrinsics", "reprojection_rms_px", "std")},
+        **{
+            key: first[key]
+            for key in ("T_cam_imu", "timeshift_cam_imu_s", "line_delay_s", "intrinsics", "reprojection_rms_px", "std")
+        },
         **summary,
         "dt_requested": args.dt,
         "estimate_intrinsics": args.intrinsics,
@@ -355,22 +416,39 @@ def main(argv=None) -> dict:
         summary.update(simulation_summary(result, rec, args))
         summary["global_shutter"] = args.global_shutter
         summary["estimates"] = {name: value.tolist() for name, value in result.parameters.items()}
-        summary["std"] = {name: [float(v) if math.isfinite(float(v)) else None for v in sd] for name, sd in result.solver.std.items()}
+        summary["std"] = {name: [finite_or_none(float(v)) for v in sd] for name, sd in result.solver.std.items()}
     else:
-        summary["inputs"] = {"corners": [str(c) for c in args.corners], "imu": str(args.imu), "target": str(args.target),
-                             "camchain": str(args.camchain), "imu_yaml": str(args.imu_yaml) if args.imu_yaml else None}
+        summary["inputs"] = {
+            "corners": [str(c) for c in args.corners],
+            "imu": str(args.imu),
+            "target": str(args.target),
+            "camchain": str(args.camchain),
+            "imu_yaml": str(args.imu_yaml) if args.imu_yaml else None,
+        }
     args.out.mkdir(parents=True, exist_ok=True)
     tic = time.perf_counter()
-    files = [str(ts.io.write_camchain(args.out / "camchain-imucam.yaml", result.cameras,
-                                      comment="written by torchspline (python -m train.fit_camera_imu)"))]
+    files = [
+        str(
+            ts.io.write_camchain(
+                args.out / "camchain-imucam.yaml",
+                result.cameras,
+                comment="written by torchspline (python -m train.fit_camera_imu)",
+            )
+        )
+    ]
     if imu.noise is not None:
         files.append(str(ts.io.write_imu_yaml(args.out / "imu.yaml", imu.noise)))
     if not args.no_plots:
         summary["plots"] = result.plot(args.out)
     else:
         remove_stale(args.out, plot_files(c.name for c in cameras))
-    summary["seconds"] = {"load": load_s, "initialize": init_s, "solve": result.seconds, "systematic": systematic_s,
-                          "write": time.perf_counter() - tic}
+    summary["seconds"] = {
+        "load": load_s,
+        "initialize": init_s,
+        "solve": result.seconds,
+        "systematic": systematic_s,
+        "write": time.perf_counter() - tic,
+    }
     summary["files"] = files
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
     _print_result(summary, say)
@@ -379,8 +457,10 @@ def main(argv=None) -> dict:
             verdict = "met" if goal["met"] else "MISSED"
             if "rms_px" in goal:
                 lo, hi = goal["range_px"]
-                print(f"  {'reprojection RMS per axis':36s} {goal['rms_px']:.3g} px, {100 * (goal['ratio'] - 1):+.1f}% from the simulated "
-                      f"noise σ = {goal['noise_px']:g} px (goal: within 10%, {lo:.3g}–{hi:.3g} px): {verdict}")
+                print(
+                    f"  {'reprojection RMS per axis':36s} {goal['rms_px']:.3g} px, {100 * (goal['ratio'] - 1):+.1f}% from the simulated "
+                    f"noise σ = {goal['noise_px']:g} px (goal: within 10%, {lo:.3g}–{hi:.3g} px): {verdict}"
+                )
             else:
                 print(f"  {name:36s} {goal['error']:.3g} (goal ≤ {goal['goal']:g}): {verdict}")
     print(f"wrote {args.out / 'summary.json'}, " + ", ".join(Path(f).name for f in files + summary.get("plots", [])))

@@ -60,21 +60,11 @@ import torchspline.estimation as est
 from torchspline.calibration import Imu, PoseSource
 from torchspline.calibration.imu_poses import PARAMETERS, ImuPoseCalibration, ImuPoseOptions
 from torchspline.calibration.plots import PLOT_FILES
-from torchspline.calibration.report import finite_or_none, simulation_errors
-from torchspline.calibration.report import robust_loss as _robust_loss
+from torchspline.calibration.report import simulation_errors
 
 from . import STARTED, cli, imu_comparison, imu_simulation
 from .broad import DEFAULT_DATA
 from .cli import remove_stale
-
-# train.fit_camera_imu imports these three from here until it imports them from
-# torchspline.calibration.report itself.
-__all__ = ["finite_or_none", "robust_loss", "simulation_errors"]
-
-
-def robust_loss(args):
-    """The ``--robust`` / ``--robust-scale`` options as a loss (None: least squares)."""
-    return _robust_loss(args.robust, args.robust_scale)
 
 
 def options(args) -> ImuPoseOptions:

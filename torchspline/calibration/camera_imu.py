@@ -50,6 +50,7 @@ from ..lie import se3, so3
 from ..splines import SO3xR3Spline
 from ..targets import target_pose
 from .initialization import gravity_from_accelerometer, knot_times, knots_from_poses, rotation_from_rates
+from .report import finite_or_none, robust_loss
 from .sensors import Camera, Imu
 
 F64 = torch.float64
@@ -70,7 +71,9 @@ class CameraImuOptions:
     model is given. robust / robust_scale: the loss on the reprojection residuals ("huber",
     "cauchy", "none") and where it bends (whitened norm). min_corners: frames with fewer corners
     are left out. max_pose_rms: frames whose single-frame pose fit is worse [px per coordinate] are
-    left out (a misdetection). gravity: its magnitude [m/s²]. max_iterations: of the solver.
+    left out — a misdetection, not noise: the bound is loose because a single-frame pose of a
+    moving rolling-shutter camera fits its own frame only to a few px, and the robust loss
+    handles single wrong corners. gravity: its magnitude [m/s²]. max_iterations: of the solver.
     """
 
     order: int = 5
@@ -84,7 +87,7 @@ class CameraImuOptions:
     robust: str = "huber"
     robust_scale: float = 3.0
     min_corners: int = 12
-    max_pose_rms: float = 2.0
+    max_pose_rms: float = 10.0
     gravity: float = 9.81
     max_iterations: int = 30
 
@@ -111,27 +114,29 @@ class CameraImuOptions:
 
 @dataclass
 class FramePoses:
-    """One camera's frames that enter the fit: their indices into its observations (F',), times
-    (F',) s on the IMU clock (before τ), camera poses T_WC (F', 4, 4) and single-frame pose RMS
-    [px per coordinate] (F',); ``skipped``: reason → frames left out."""
+    """One camera's frames in the fit. ``index`` (F',): the frames with a pose of their own (at least
+    ``min_corners`` corners and a pose fit within ``max_pose_rms``), with their times (F',) s on
+    the IMU clock (before τ), camera poses T_WC (F', 4, 4) and single-frame pose RMS [px per
+    coordinate] (F',): they start the fit. ``residual_index`` (F'',): every frame whose corners
+    enter the fit — those, and the frames with fewer corners (which need no pose of their own), all
+    within the IMU's time span. ``skipped``: reason → frames left out of the fit."""
 
     index: Tensor
     times: Tensor
     T_wc: Tensor
     rms: Tensor
+    residual_index: Tensor
+    residual_times: Tensor
     skipped: dict[str, int]
 
 
-def _robust_loss(options: CameraImuOptions):
-    return {"none": None, "huber": est.HuberLoss(options.robust_scale), "cauchy": est.CauchyLoss(options.robust_scale)}[options.robust]
-
-
 def frame_poses(camera: Camera, imu: Imu, options: CameraImuOptions) -> FramePoses:
-    """The camera poses T_WC of the frames a calibration can use (step 1 of the module docstring).
+    """The frames of one camera a calibration uses and the camera poses that start it (step 1 of
+    the module docstring; see :class:`FramePoses`).
 
-    Frames with fewer than ``options.min_corners`` corners, outside the IMU's time span (by more
-    than the margin), or whose pose fit exceeds ``options.max_pose_rms`` are left out and counted.
-    Raises ValueError, naming the camera and the file, when fewer than 3 frames remain."""
+    Frames outside the IMU's time span (by more than the margin) and frames whose pose fit exceeds
+    ``options.max_pose_rms`` are left out and counted. Raises ValueError, naming the camera and
+    its file, when the clocks do not overlap or fewer than 3 frames have a pose."""
     obs = camera.observations
     where = f"{camera.name} ({obs.source})" if obs is not None and obs.source else camera.name
     if obs is None or len(obs) == 0:
@@ -147,26 +152,27 @@ def frame_poses(camera: Camera, imu: Imu, options: CameraImuOptions) -> FramePos
             f"{imu.origin_ns} ns); the stamps must be on one clock (or give timeshift_cam_imu)"
         )
     enough = counts >= options.min_corners
-    keep = enough & inside
-    skipped = {
-        f"fewer than {options.min_corners} corners": int((~enough).sum()),
-        "outside the IMU's time span": int((enough & ~inside).sum()),
-    }
-    index = torch.nonzero(keep).flatten()
+    skipped = {"no corners": int((counts == 0).sum()), "outside the IMU's time span": int(((counts > 0) & ~inside).sum())}
+    index = torch.nonzero(enough & inside).flatten()
     if len(index) < 3:
         raise ValueError(
             f"{where}: only {len(index)} frames see at least {options.min_corners} corners of the target within the IMU's time "
             f"span (of {len(obs)} frames): too few to calibrate (at least 3; a useful calibration has hundreds)"
         )
     pose = _target_poses(camera, obs.pixels[index])
-    T_wc = se3.inverse(pose.pose)
     rms = pose.rms
     good = torch.isfinite(rms) & (rms <= options.max_pose_rms)
     skipped[f"single-frame pose fit worse than {options.max_pose_rms:g} px"] = int((~good).sum())
-    index, T_wc, rms = index[good], T_wc[good], rms[good]
-    if len(index) < 3:
-        raise ValueError(f"{where}: only {len(index)} frames have a pose fit within {options.max_pose_rms:g} px: too few to calibrate")
-    return FramePoses(index, times[index], T_wc, rms, skipped)
+    if int(good.sum()) < 3:
+        raise ValueError(
+            f"{where}: only {int(good.sum())} frames have a pose fit within {options.max_pose_rms:g} px: too few to calibrate"
+        )
+    used = (counts > 0) & inside
+    used[index[~good]] = False
+    residual_index = torch.nonzero(used).flatten()
+    return FramePoses(
+        index[good], times[index[good]], se3.inverse(pose.pose[good]), rms[good], residual_index, times[residual_index], skipped
+    )
 
 
 def _target_poses(camera: Camera, pixels: Tensor):
@@ -269,12 +275,14 @@ class CameraImuCalibration:
         reason = ""
         if dt is None:
             dt, reason = self.knot_spacing()
-        t_begin = min(float(f.times[0]) for f in frames) - o.margin
-        t_end = max(float(f.times[-1]) for f in frames) + o.margin
+        t_begin = min(float(f.residual_times[0]) for f in frames) - o.margin
+        t_end = max(float(f.residual_times[-1]) for f in frames) + o.margin
         segments = max(1, round((t_end - t_begin) / dt))
         dt = (t_end - t_begin) / segments
         k = o.order
-        rotations, positions = knots_from_poses(ref.times, T_wb[:, :3, :3], T_wb[:, :3, 3], knot_times(t_begin, dt, segments + k - 1, k))
+        rotations, positions = knots_from_poses(
+            ref.times, T_wb[:, :3, :3], T_wb[:, :3, 3], knot_times(t_begin, dt, segments + k - 1, k)
+        )
         spline = SO3xR3Spline(rotations, positions, order=k, dt=dt, t0=t_begin, trainable=False)
         rows = (imu.times >= spline.t0) & (imu.times <= spline.t_max)
         with torch.no_grad():
@@ -305,12 +313,12 @@ class CameraImuCalibration:
         """The estimation problem from a start (default: :meth:`initialize`'s)."""
         o, imu = self.options, self.imu
         initial = initial or self.initial or self.initialize()
-        loss = _robust_loss(o)
+        loss = robust_loss(o.robust, o.robust_scale)
         residuals, params = [], {}
         spaces: dict = {"gravity": est.Sphere(o.gravity)}
         for camera, f, R_bc, p_bc in zip(self.cameras, initial.frames, initial.rotations, initial.translations):
             names = self.parameter_names(camera)
-            sub = camera.observations.select(f.index)
+            sub = camera.observations.select(f.residual_index)
             times, pixels, points, _ = sub.flat(imu.origin_ns)
             if o.estimate_time_offset:
                 params[names["time_offset"]] = torch.tensor([camera.timeshift_cam_imu], dtype=F64)
@@ -349,9 +357,7 @@ class CameraImuCalibration:
                 t, accel, bias="accel_bias", gravity="gravity", information=self.accel_sigma**-2, name="accelerometer"
             )
         )
-        params.update(
-            gyro_bias=torch.zeros(3, dtype=F64), accel_bias=torch.zeros(3, dtype=F64), gravity=initial.gravity.clone()
-        )
+        params.update(gyro_bias=torch.zeros(3, dtype=F64), accel_bias=torch.zeros(3, dtype=F64), gravity=initial.gravity.clone())
         self.problem = est.Problem(initial.spline, residuals, params, spaces=spaces)
         return self.problem
 
@@ -361,7 +367,9 @@ class CameraImuCalibration:
         problem = self.problem or self.build_problem()
         before = {c.name: reprojection_residuals(problem, c.name) for c in self.cameras}
         tic = time.perf_counter()
-        solver = est.solve(problem, max_iterations=self.options.max_iterations, function_tolerance=function_tolerance, callback=callback)
+        solver = est.solve(
+            problem, max_iterations=self.options.max_iterations, function_tolerance=function_tolerance, callback=callback
+        )
         return CameraImuResult(self, problem, solver, before, time.perf_counter() - tic)
 
     def run(self, callback: Callable | None = None) -> CameraImuResult:
@@ -384,7 +392,7 @@ def reprojection_rms(problem: est.Problem, camera_name: str) -> float:
 
 
 def _finite(values) -> list[float | None]:
-    return [float(v) if math.isfinite(float(v)) else None for v in torch.as_tensor(values).flatten()]
+    return [finite_or_none(float(v)) for v in torch.as_tensor(values).flatten()]
 
 
 @dataclass
@@ -443,8 +451,13 @@ class CameraImuResult:
         for camera in self.session.cameras:
             names = self.session.parameter_names(camera)
             entry = {}
-            for role, key in (("rotation", "rotation_rad"), ("translation", "translation_m"), ("time_offset", "timeshift_s"),
-                              ("line_delay", "line_delay_s"), ("intrinsics", "intrinsics")):
+            for role, key in (
+                ("rotation", "rotation_rad"),
+                ("translation", "translation_m"),
+                ("time_offset", "timeshift_s"),
+                ("line_delay", "line_delay_s"),
+                ("intrinsics", "intrinsics"),
+            ):
                 if names[role] in sd:
                     values = _finite(sd[names[role]])
                     entry[key] = values[0] if role in ("time_offset", "line_delay") else values
@@ -487,9 +500,10 @@ class CameraImuResult:
                 "intrinsics": calibrated.intrinsics.tolist(),
                 "reprojection_rms_px": rms[camera.name],
                 "initial_reprojection_rms_px": float(self.initial_residuals[camera.name].square().mean().sqrt()),
-                "frames_used": len(f.index),
+                "frames_used": len(f.residual_index),
+                "frames_with_a_pose": len(f.index),
                 "frames_skipped": f.skipped,
-                "corners_used": int(camera.observations.select(f.index).num_corners),
+                "corners_used": int(camera.observations.select(f.residual_index).num_corners),
                 "std": std[camera.name],
             }
         out = {
@@ -498,8 +512,11 @@ class CameraImuResult:
             "accel_bias": p["accel_bias"].tolist(),
             "gravity": p["gravity"].tolist(),
             "std": {"imu": std["imu"]},
-            "sigmas": {"pixel_px": self.session.options.pixel_sigma, "gyro_rad_s": self.session.gyro_sigma,
-                       "accel_m_s2": self.session.accel_sigma},
+            "sigmas": {
+                "pixel_px": self.session.options.pixel_sigma,
+                "gyro_rad_s": self.session.gyro_sigma,
+                "accel_m_s2": self.session.accel_sigma,
+            },
             "variance_factor": self.solver.uncertainty.variance_factor if self.solver.uncertainty else None,
             "uncertainty_unavailable": self.solver.uncertainty_unavailable or None,
             "residuals": self.residual_statistics(),
@@ -575,4 +592,3 @@ class CameraImuResult:
             out[variant] = entry
         self.systematic = out
         return out
-

@@ -58,8 +58,14 @@ def plot_reprojection(result, camera, out: Path) -> str:
     width, height = camera.resolution
     norms = after.norm(dim=-1).numpy()
     image = axes[1].hexbin(
-        pixels[:, 0], pixels[:, 1], C=norms, reduce_C_function=np.mean, gridsize=(24, 16), extent=(0, width, 0, height),
-        cmap="viridis", mincnt=5,
+        pixels[:, 0],
+        pixels[:, 1],
+        C=norms,
+        reduce_C_function=np.mean,
+        gridsize=(24, 16),
+        extent=(0, width, 0, height),
+        cmap="viridis",
+        mincnt=5,
     )
     axes[1].set_xlim(0, width), axes[1].set_ylim(height, 0), axes[1].set_aspect("equal")
     axes[1].set_xlabel("u [px]"), axes[1].set_ylabel("v [px]")

@@ -130,12 +130,18 @@ class Camera:
         camera_model(self.model)  # an unknown name is an error here, not in the solver
         intrinsics = torch.as_tensor(self.intrinsics, dtype=F64)
         if intrinsics.shape != (INTRINSICS,) or not bool(torch.isfinite(intrinsics).all()):
-            raise ValueError(f"{self.name}: intrinsics must be {INTRINSICS} finite numbers (fx, fy, cx, cy, 4 distortion), got {tuple(intrinsics.shape)}")
+            raise ValueError(
+                f"{self.name}: intrinsics must be {INTRINSICS} finite numbers (fx, fy, cx, cy, 4 distortion), got {tuple(intrinsics.shape)}"
+            )
         if not (float(intrinsics[0]) > 0 and float(intrinsics[1]) > 0):
-            raise ValueError(f"{self.name}: the focal lengths must be positive, got fx = {float(intrinsics[0])}, fy = {float(intrinsics[1])}")
+            raise ValueError(
+                f"{self.name}: the focal lengths must be positive, got fx = {float(intrinsics[0])}, fy = {float(intrinsics[1])}"
+            )
         width, height = (int(v) for v in self.resolution)
         if width < 1 or height < 1 or (width, height) != tuple(self.resolution):
-            raise ValueError(f"{self.name}: resolution must be two whole numbers of pixels (width, height), got {self.resolution}")
+            raise ValueError(
+                f"{self.name}: resolution must be two whole numbers of pixels (width, height), got {self.resolution}"
+            )
         object.__setattr__(self, "intrinsics", intrinsics)
         object.__setattr__(self, "resolution", (width, height))
         if self.T_cam_imu is not None:
