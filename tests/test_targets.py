@@ -62,7 +62,13 @@ def test_pose_from_one_image(camera, K):
     assert exact.rms < 1e-8 and torch.allclose(exact.pose, T_ct, atol=1e-9)
     _, _, blurred = _view(camera, K, noise=0.5)
     noisy = ts.targets.target_pose(target, blurred, K, camera)
-    assert 0.6 < noisy.rms < 0.75  # the pixel noise: σ√2 = 0.71 px RMS of (Δu, Δv), less the 6 fitted dof
+    # Per coordinate: the pixel noise σ = 0.5 px per axis, less the 6 fitted dof of 2·144 coordinates.
+    assert 0.45 < noisy.rms < 0.53
+    # The oracle: the returned pose's reprojection, √(mean of Δu² and Δv²) = per-corner RMS / √2.
+    T = noisy.pose
+    delta = ts.cameras.camera_model(camera).project(target.points @ T[:3, :3].T + T[:3, 3], K) - blurred
+    assert float(noisy.rms) == pytest.approx(float(delta.square().mean().sqrt()), rel=1e-12)
+    assert float(noisy.rms) == pytest.approx(float(delta.norm(dim=-1).square().mean().sqrt()) / 2**0.5, rel=1e-12)
     angle = float(ts.so3.log(noisy.pose[:3, :3] @ T_ct[:3, :3].T).norm())
     assert angle < 3e-3 and float((noisy.pose[:3, 3] - T_ct[:3, 3]).norm()) < 6e-3  # (the fisheye: 190 px focal length)
 

@@ -89,10 +89,14 @@ class TargetObservations:
         F, N = len(stamps), len(self.target)
         pixels = torch.as_tensor(self.pixels, dtype=torch.float64)
         if pixels.shape != (F, N, 2):
-            raise ValueError(f"pixels must have shape (F, N, 2) = ({F}, {N}, 2) (frames, target corners), got {tuple(pixels.shape)}")
+            raise ValueError(
+                f"pixels must have shape (F, N, 2) = ({F}, {N}, 2) (frames, target corners), got {tuple(pixels.shape)}"
+            )
         if F > 1 and not bool((stamps.diff() > 0).all()):
             i = int(torch.nonzero(stamps.diff() <= 0)[0])
-            raise ValueError(f"{self.source or 'observations'}: frame stamps must increase, frame {i + 1} ({int(stamps[i + 1])} ns) follows {int(stamps[i])} ns")
+            raise ValueError(
+                f"{self.source or 'observations'}: frame stamps must increase, frame {i + 1} ({int(stamps[i + 1])} ns) follows {int(stamps[i])} ns"
+            )
         if self.images is not None and len(self.images) != F:
             raise ValueError(f"images must name each of the {F} frames, got {len(self.images)}")
         object.__setattr__(self, "stamps_ns", stamps)
@@ -195,7 +199,12 @@ def homography(source: Tensor, target: Tensor, valid: Tensor | None = None) -> T
 @dataclass(frozen=True)
 class TargetPose:
     """The target's pose in the camera T_CT (..., 4, 4), the RMS reprojection error [px] of its
-    observed corners (...,), and the Gauss–Newton iterations run."""
+    observed corners (...,), and the Gauss–Newton iterations run.
+
+    ``rms`` is per coordinate: √(mean over the observed corners of Δu² and Δv²), i.e. the
+    per-corner RMS of |Δ| divided by √2, so that it compares directly with a pixel noise σ per axis
+    (as every other reprojection figure of the project: the camera–IMU fit's summary, the docs).
+    """
 
     pose: Tensor
     rms: Tensor
@@ -275,8 +284,10 @@ def target_pose(
 
 
 def _reprojection_rms(model, R, t, points, pixels, valid, intrinsics) -> Tensor:
-    """(B,) √(mean over the observed corners of |π(R X + t) − z|²)."""
+    """(B,) √(mean over the observed corners and their two coordinates of (π(R X + t) − z)²) [px]:
+    the RMS per coordinate, √(mean |π(R X + t) − z|² / 2)."""
     uv = model.project(points @ R.transpose(-1, -2) + t.unsqueeze(-2), intrinsics)
     # A NaN at an observed corner (pushed behind the camera) makes the image's error infinite.
     squared = torch.where(valid, (uv - pixels).square().sum(-1).nan_to_num(float("inf")), 0.0)
-    return (squared.sum(-1) / valid.sum(-1)).sqrt()
+    # Two coordinates per corner: the mean over u and v, not over the corners' 2-D norms.
+    return (squared.sum(-1) / (2 * valid.sum(-1))).sqrt()
