@@ -1,5 +1,6 @@
 """BandedNormalEquations against a dense Jᵀ W J assembled by hand from the same blocks."""
 
+import numpy as np
 import pytest
 import torch
 
@@ -206,3 +207,69 @@ def test_native_accumulation_rejects_bad_input():
         normal.add(bad, J, r, W)
     with pytest.raises(RuntimeError, match="W must be"):
         normal.add(start, J, r, W[:, :1, :1].contiguous())
+
+
+def _without(H, drop):
+    """H with the rows and columns ``drop`` removed, and the kept indices."""
+    keep = torch.tensor([i for i in range(H.shape[0]) if i not in set(drop)])
+    return H[keep][:, keep], keep
+
+
+def test_a_knot_no_residual_touches_is_held_fixed_by_the_undamped_solver():
+    """The last knot has no measurement: its directions are reported, and the covariance and H⁻¹ X
+    are those of the dense system without its rows and columns (0 in its rows of H⁻¹ X)."""
+    N, D, k, E = 7, 3, 4, 2
+    start, J, r, W, extra = random_blocks(N, D, k, E, 40, 3, seed=4, skip_last_knot=True)
+    normal = est.BandedNormalEquations(N, D, k, E)
+    normal.add(start, J, r, W, extra)
+    expected = torch.zeros(N, D, dtype=torch.bool)
+    expected[-1] = True
+    assert torch.equal(normal.undetermined(), expected)
+    H, _ = dense_system(N, D, E, start, J, r, W, extra)
+    drop = list(range((N - 1) * D, N * D))
+    reduced, keep = _without(H, drop)
+    inverse = torch.linalg.inv(reduced)
+    cov, observable = normal.extra_covariance()
+    assert bool(observable.all())
+    assert torch.allclose(cov, inverse[-E:, -E:], rtol=1e-10, atol=0)
+    X = torch.randn(N * D + E, 3, generator=torch.Generator().manual_seed(1), dtype=F64)
+    Y = normal.inverse_times(X)
+    assert torch.allclose(Y[keep], inverse @ X[keep], rtol=1e-10, atol=1e-12)
+    assert torch.all(Y[drop] == 0)
+    with pytest.raises(est.NotPositiveDefinite):  # the damped solves stay strict: λ = 0 is singular
+        normal.solve(0.0)
+
+
+def test_a_dependent_knot_direction_is_found_by_its_pivot():
+    """Two tangent coordinates of the last knot enter every residual alike: the diagonal is not
+    zero, but the second has no information of its own; its pivot exposes it, and only it is
+    held fixed. Both factorizations (native, LAPACK) find the same direction."""
+    N, D, k, E = 6, 3, 3, 2
+    start, J, r, W, extra = random_blocks(N, D, k, E, 40, 3, seed=9)
+    last = start == N - k  # the residuals whose window ends at knot N − 1
+    J[last, k - 1, :, 2] = 2.0 * J[last, k - 1, :, 1]
+    normal = est.BandedNormalEquations(N, D, k, E)
+    normal.add(start, J, r, W, extra)
+    H, _ = dense_system(N, D, E, start, J, r, W, extra)
+    assert float(H[(N - 1) * D + 2, (N - 1) * D + 2]) > 0
+    undetermined = normal.undetermined()
+    assert undetermined.nonzero().tolist() == [[N - 1, 2]]
+    reduced, _ = _without(H, [(N - 1) * D + 2])
+    cov, _ = normal.extra_covariance()
+    assert torch.allclose(cov, torch.linalg.inv(reduced)[-E:, -E:], rtol=1e-8, atol=0)
+
+
+def test_held_fixed_band_is_the_identity_in_those_rows_and_columns():
+    N, D, k = 5, 2, 3
+    start, J, r, W, _ = random_blocks(N, D, k, 0, 30, 2, seed=2)
+    normal = est.BandedNormalEquations(N, D, k, 0)
+    normal.add(start, J, r, W)
+    excluded = np.zeros(N * D, dtype=bool)
+    excluded[[0, 5, 9]] = True
+    work = est.BandedNormalEquations(N, D, k, 0)
+    work.band.copy_(torch.from_numpy(normal._held_fixed(normal.band.numpy(), excluded)))
+    H, held = normal.dense(), work.dense()
+    for j in (0, 5, 9):
+        H[j, :], H[:, j] = 0, 0
+        H[j, j] = 1
+    assert torch.equal(held, H)

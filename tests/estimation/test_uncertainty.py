@@ -107,19 +107,93 @@ def test_a_direction_without_information_is_reported_undetermined():
     assert float(cov[0, 0]) == pytest.approx(float(expected), rel=1e-9)
 
 
-def test_undetermined_knots_leave_no_uncertainty_and_say_why():
-    """Measurements on the first half only: LM (damped) still converges, but the knots at the end
-    are not determined, so there is no covariance of the parameters; the result says why."""
-    problem, _ = _gyro_bias_problem(0)
-    spline = problem.spline
-    early = [type(r) for r in problem.residuals]
+def _truncated_gyro_problem(spline, problem):
+    """``problem``'s gyroscope and orientations on the first 40 % of the spline only."""
     t = problem.residuals[0].times
     half = t < spline.t0 + 0.4 * (spline.t_max - spline.t0)
-    residuals = [
+    return [
         est.GyroscopeResidual(t[half], problem.residuals[0].measured[half], bias="b", information=1e4),
         est.OrientationResidual(t[half], problem.residuals[1].measured[half], information=2500.0),
     ]
-    assert early == [est.GyroscopeResidual, est.OrientationResidual]
-    result = est.solve(est.Problem(spline, residuals, {"b": torch.zeros(3, dtype=F64)}))
-    assert result.uncertainty is None and result.std == {}
-    assert "not all determined" in result.uncertainty_unavailable
+
+
+def test_knots_without_measurements_are_held_fixed_and_reported(kernels):
+    """Measurements on the first 40 % only: LM (damped) converges, the knots past the data are
+    reported and held fixed, and the std (formal and misfit-aware) equal those of the problem
+    whose spline ends where the data do (its knots and the estimate copied from the solution)."""
+    problem, _ = _gyro_bias_problem(0)
+    spline = problem.spline
+    big = est.Problem(spline, _truncated_gyro_problem(spline, problem), {"b": torch.zeros(3, dtype=F64)})
+    with pytest.warns(est.UndeterminedKnotsWarning, match=r"knots \[6, 7, 8, 9\] at t = \[1\.2, 1\.4, 1\.6, 1\.8\]"):
+        result = est.solve(big)
+    assert result.converged and result.uncertainty is not None
+    assert result.undetermined_knots == (6, 7, 8, 9)
+    assert result.uncertainty.undetermined.any(dim=1).nonzero().flatten().tolist() == [6, 7, 8, 9]
+    assert bool(result.uncertainty.undetermined[6:].all())
+    # The oracle: the spline of knots 0 … 5 (valid to t0 + 3·dt, past the last measurement).
+    short = make_spline("so3", (spline.knots[:6].clone(),), order=4, dt=0.2, t0=0.0)
+    small = est.Problem(short, _truncated_gyro_problem(spline, problem), {"b": big.parameters["b"].clone()})
+    cost, normal = small.linearize()
+    assert cost == pytest.approx(result.cost, rel=1e-12)
+    assert not bool(normal.undetermined().any())
+    expected = est.parameter_uncertainty(small, normal, cost)
+    assert expected.undetermined_knots == () and expected.undetermined is None
+    assert result.uncertainty.variance_factor == pytest.approx(expected.variance_factor, rel=1e-12)
+    assert torch.allclose(result.std["b"], expected.std["b"], rtol=1e-9, atol=0)
+    assert torch.allclose(result.misfit_std["b"], expected.misfit_std["b"], rtol=1e-9, atol=0)
+    assert bool(torch.isfinite(result.std["b"]).all())
+
+
+def _imu_pose_problem(num_knots, knots=None, parameters=None, sigma=(1e-3, 0.01, 0.05)):
+    """An SO(3)×R³ trajectory of 12 knots (k = 4, dt = 0.1 s: valid on [0, 0.9] s) seen by a pose
+    stream, a biased gyroscope and a biased accelerometer until t = 0.78 s, before the last
+    segment: knot 11 has no measurement. ``num_knots`` 11: the same problem without it."""
+    g = torch.Generator().manual_seed(4)
+    rotations = ts.so3.exp(0.3 * torch.randn(12, 3, generator=g, dtype=F64).cumsum(0))
+    positions = (0.2 * torch.randn(12, 3, generator=g, dtype=F64)).cumsum(0)
+    truth = ts.SO3xR3Spline(rotations, positions, order=4, dt=0.1, t0=0.0, trainable=False)
+    t = torch.linspace(0.0, 0.78, 157, dtype=F64)
+    out = truth.evaluate(t, derivatives=2)
+    up = torch.tensor([0.0, 0.0, 9.81], dtype=F64)
+    R = out.value[:, :3, :3]
+    s_pose, s_gyro, s_accel = sigma
+    gyro = out.velocity[:, 3:] + torch.tensor([0.01, -0.02, 0.005], dtype=F64)
+    accel = (R.transpose(-1, -2) @ (out.acceleration[:, :3] + up).unsqueeze(-1)).squeeze(-1) + 0.1
+    noisy = lambda x, s: x + s * torch.randn(x.shape, generator=g, dtype=F64)  # noqa: E731
+    poses = ts.se3.from_rotation_translation(
+        ts.so3.exp(noisy(torch.zeros(len(t), 3, dtype=F64), s_pose)) @ R, noisy(out.value[:, :3, 3], s_pose)
+    )
+    residuals = [
+        est.PoseResidual(t[::4], poses[::4], information=s_pose**-2),
+        est.GyroscopeResidual(t, noisy(gyro, s_gyro), bias="bg", information=s_gyro**-2),
+        est.AccelerometerResidual(t, noisy(accel, s_accel), bias="ba", gravity=up, information=s_accel**-2),
+    ]
+    if knots is None:
+        knots = (truth.rotations.clone(), truth.positions.clone())
+    spline = ts.SO3xR3Spline(knots[0][:num_knots], knots[1][:num_knots], order=4, dt=0.1, t0=0.0, trainable=False)
+    if parameters is None:
+        parameters = {"bg": torch.zeros(3, dtype=F64), "ba": torch.zeros(3, dtype=F64)}
+    return est.Problem(spline, residuals, parameters)
+
+
+def test_a_last_knot_without_measurements_leaves_the_std_of_the_problem_without_it(kernels):
+    """A pose stream and an IMU that end before the grid's last segment: the std of the biases
+    are finite and equal (1e-9) those of the same problem on a spline without the last knot."""
+    problem = _imu_pose_problem(12)
+    with pytest.warns(
+        est.UndeterminedKnotsWarning,
+        match=r"1 of the 12 knots .*\(6 tangent directions\): knots \[11\] at t = \[1\.1\] s .*acting on t in \[0\.8, 0\.9\] s",
+    ):
+        result = est.solve(problem)
+    assert result.converged and result.undetermined_knots == (11,)
+    s = problem.spline
+    oracle = _imu_pose_problem(
+        11, (s.rotations.clone(), s.positions.clone()), {n: v.clone() for n, v in problem.parameters.items()}
+    )
+    cost, normal = oracle.linearize()
+    assert cost == pytest.approx(result.cost, rel=1e-12)
+    expected = est.parameter_uncertainty(oracle, normal, cost)
+    for name in ("bg", "ba"):
+        assert bool(torch.isfinite(result.std[name]).all())
+        assert torch.allclose(result.std[name], expected.std[name], rtol=1e-9, atol=0), name
+        assert torch.allclose(result.misfit_std[name], expected.misfit_std[name], rtol=1e-9, atol=0), name

@@ -60,7 +60,9 @@ def block_redundancies(
     weighted squares, which are sums over rows. Memory is the band, the probes' (variables,
     probes) Z and H⁻¹ Z and one chunk's Jacobians, whatever the length of the recording.
 
-    Raises :class:`~.normal_equations.NotPositiveDefinite` if H is singular.
+    Knot tangent directions the measurements do not determine are held fixed (they absorb
+    nothing: :meth:`~.normal_equations.BandedNormalEquations.inverse_times`). Raises
+    :class:`~.normal_equations.NotPositiveDefinite` if the extra parameters' block is singular.
     """
     chunk = problem.LINEARIZE_CHUNK if chunk is None else chunk
     _, normal = problem.assemble(problem.block_linearizations(chunk=chunk))

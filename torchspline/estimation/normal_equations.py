@@ -16,6 +16,19 @@ per residual only the products it needs, summed per segment before they touch th
 columns that are not structurally zero (e.g. a gyroscope on an SO(3)×R³ spline touches only the
 rotation tangents) — no (M, kD, kD) intermediate. Otherwise, and as its test oracle, the torch
 path forms each residual's dense kD × kD block and scatters it with ``index_add_``.
+
+Undetermined knots: in the damped solves of Levenberg–Marquardt the damping determines what the
+data do not, but the undamped factorization behind the covariances
+(:meth:`BandedNormalEquations.undamped_knot_solver`) would fail on a knot that no measurement
+touches (a grid that reaches past the data) and lose every std with it. It holds such knot
+tangent directions fixed instead: a column whose diagonal is zero (or below ``UNTOUCHED_RTOL`` of
+the largest diagonal of the same tangent coordinate: touched only by rounding), or whose Cholesky
+pivot falls below ``PIVOT_RTOL`` of its diagonal (it adds nothing the earlier columns do not
+already fix), has its row and column of A replaced by the identity's and its rows of B and of
+every right-hand side zeroed. That is the factorization of A with those variables removed: what
+follows (the Schur complement, the covariances, H⁻¹ X) is that of the problem with them held at
+their values. The same loop runs over either factorization (the native one or LAPACK's ``pbtrf``),
+so both exclude the same directions.
 """
 
 from __future__ import annotations
@@ -33,30 +46,56 @@ class NotPositiveDefinite(RuntimeError):
     """The (damped) normal equations could not be factorized: the problem is not observable enough."""
 
 
+# A knot tangent direction is held fixed by the undamped factorization (see the module docstring)
+# when its Cholesky pivot is below PIVOT_RTOL times its diagonal: its std would exceed 10⁵ times
+# the one its own measurements alone give (the same order as extra_covariance's rcond), and below
+# that the pivot is mostly the rounding of the elimination. UNTOUCHED_RTOL: a diagonal below it
+# times the largest of the same tangent coordinate is rounding, not a measurement (a Jacobian
+# that should be exactly zero, e.g. at a basis function's end, is ~1e-16 of the others, so its
+# square ~1e-32).
+PIVOT_RTOL = 1e-10
+UNTOUCHED_RTOL = 1e-24
+
+
 class _KnotSolver:
     """A factorized knot block A = L Lᵀ: ``solver(Y)`` = A⁻¹ Y, ``forward(Y)`` = L⁻¹ Y and
     ``backward(Y)`` = L⁻ᵀ Y for Y (N·D, s) numpy arrays; the factor is the native operator's
-    (``native`` True: a tensor in its column layout) or LAPACK's lower band (a numpy array)."""
+    (``native`` True: a tensor in its column layout) or LAPACK's lower band (a numpy array).
 
-    def __init__(self, factor, native: bool) -> None:
+    ``excluded`` (N·D,) bool or None: variables held fixed (their rows and columns of A were
+    replaced by the identity's before the factorization); every product zeroes their rows of Y
+    first, so that they get 0 in every result, as if they had been removed from the system."""
+
+    def __init__(self, factor, native: bool, excluded: np.ndarray | None = None) -> None:
         self.factor, self.native = factor, native
+        self.excluded = excluded if excluded is not None and excluded.any() else None
+
+    def _held(self, Y: np.ndarray) -> np.ndarray:
+        if self.excluded is None:
+            return Y
+        Y = np.array(Y, dtype=np.float64, copy=True)
+        Y[self.excluded] = 0.0
+        return Y
 
     def _native_solve(self, Y: np.ndarray, passes: int) -> np.ndarray:
         rhs = torch.from_numpy(np.ascontiguousarray(Y, dtype=np.float64))
         return torch.ops.torchspline.band_cholesky_solve(self.factor, rhs, passes).numpy()
 
     def __call__(self, Y: np.ndarray) -> np.ndarray:
+        Y = self._held(Y)
         if self.native:
             return self._native_solve(Y, 3)
         return scipy.linalg.cho_solve_banded((self.factor, True), Y, check_finite=False)
 
     def forward(self, Y: np.ndarray) -> np.ndarray:
+        Y = self._held(Y)
         if self.native:
             return self._native_solve(Y, 1)
         # solve_banded's layout ab[u + i − j, j] = L[i, j] with u = 0 is LAPACK's lower band layout.
         return scipy.linalg.solve_banded((self.factor.shape[0] - 1, 0), self.factor, Y, check_finite=False)
 
     def backward(self, Y: np.ndarray) -> np.ndarray:
+        Y = self._held(Y)
         if self.native:
             return self._native_solve(Y, 2)
         return scipy.linalg.solve_banded((0, self.factor.shape[0] - 1), self._upper(), Y, check_finite=False)
@@ -202,27 +241,78 @@ class BandedNormalEquations:
     def inverse_times(self, rhs: Tensor) -> Tensor:
         """H⁻¹ X for X (N·D + E, s), undamped: banded Cholesky of A and the Schur complement.
 
-        Raises :class:`NotPositiveDefinite` if H is singular.
+        Knot tangent directions the data do not determine (:meth:`undetermined`) are held fixed:
+        the result is that of the system without them, and 0 in their rows. Raises
+        :class:`NotPositiveDefinite` if the extra parameters' block (the Schur complement) is singular.
         """
         return torch.from_numpy(self._solve_system(None, self.C.numpy(), rhs.to(self.band.dtype).numpy()))
 
-    def _knot_solver(self, band: np.ndarray) -> _KnotSolver:
-        """The knot block in band form, factorized once (:class:`_KnotSolver`): by the native
-        banded Cholesky (torchspline::band_cholesky, vectorized along the band) where the kernels
-        are built and selected, else by LAPACK's through scipy."""
+    @staticmethod
+    def _factorize(band: np.ndarray) -> tuple[object, bool, int, np.ndarray]:
+        """The banded Cholesky of a knot block in band form: by the native operator
+        (torchspline::band_cholesky, vectorized along the band) where the kernels are built and
+        selected, else by LAPACK's ``dpbtrf``. Returns (factor, native, failed, roots): ``failed``
+        the first column whose pivot was not positive (−1: none; the factor is then incomplete),
+        ``roots`` L[j, j] of the columns before it (both layouts have them complete there)."""
         if _native.AVAILABLE and kernels.get_kernels() == "native":
             factor, failed = torch.ops.torchspline.band_cholesky(torch.from_numpy(np.ascontiguousarray(band)))
-            if failed >= 0:
-                raise NotPositiveDefinite(
-                    f"knot block of the normal equations is not positive definite (the leading minor of order {failed + 1} "
-                    "is not positive)"
-                )
-            return _KnotSolver(factor, native=True)
-        try:
-            factor = scipy.linalg.cholesky_banded(band, lower=True, check_finite=False)
-        except np.linalg.LinAlgError as error:
-            raise NotPositiveDefinite(f"knot block of the normal equations is not positive definite ({error})") from None
-        return _KnotSolver(factor, native=False)
+            done = factor.shape[0] if failed < 0 else failed
+            return factor, True, failed, factor[:done, 0].numpy()
+        factor, info = scipy.linalg.lapack.dpbtrf(band, lower=1)
+        if info < 0:  # an argument LAPACK rejects: a bug here, not a property of the data
+            raise ValueError(f"dpbtrf rejected argument {-info} (band of shape {band.shape})")
+        failed = info - 1 if info > 0 else -1
+        done = factor.shape[1] if failed < 0 else failed
+        return factor, False, failed, factor[0, :done]
+
+    def _knot_solver(self, band: np.ndarray) -> _KnotSolver:
+        """The knot block in band form, factorized once (:class:`_KnotSolver`, :meth:`_factorize`).
+        Raises :class:`NotPositiveDefinite` if it is not positive definite (the damped solves)."""
+        factor, native, failed, _ = self._factorize(band)
+        if failed >= 0:
+            raise NotPositiveDefinite(
+                f"knot block of the normal equations is not positive definite (the leading minor of order {failed + 1} "
+                "is not positive)"
+            )
+        return _KnotSolver(factor, native)
+
+    def _determined_knot_solver(self, band: np.ndarray) -> _KnotSolver:
+        """:meth:`_knot_solver` with the undetermined knot tangent directions held fixed (see the
+        module docstring): first the columns no measurement touches, then, column by column, the
+        first whose pivot is not positive or below ``PIVOT_RTOL`` of its diagonal, refactorizing
+        after each (holding a variable fixed only raises the later pivots, so the earlier columns'
+        verdicts stand). Each exclusion past the untouched columns costs one factorization."""
+        n = band.shape[1]
+        diag = band[0]
+        largest = diag.reshape(self.N, self.D).max(axis=0)  # per tangent coordinate (D,)
+        excluded = ~(diag > UNTOUCHED_RTOL * np.tile(largest, self.N))  # also NaN
+        while True:
+            if excluded.all():  # nothing is determined: there is no std to give
+                raise NotPositiveDefinite(f"knot block of the normal equations has no determined direction (all {n} held fixed)")
+            work = self._held_fixed(band, excluded)
+            factor, native, failed, roots = self._factorize(work)
+            small = np.flatnonzero(roots**2 < PIVOT_RTOL * work[0, : len(roots)])
+            if len(small):
+                excluded[small[0]] = True
+            elif failed >= 0:
+                excluded[failed] = True
+            else:
+                return _KnotSolver(factor, native, excluded)
+
+    @staticmethod
+    def _held_fixed(band: np.ndarray, excluded: np.ndarray) -> np.ndarray:
+        """The band of A with the rows and columns of the ``excluded`` variables replaced by the
+        identity's (a copy; ``band`` itself where none is excluded)."""
+        if not excluded.any():
+            return band
+        work = band.copy()
+        columns = np.flatnonzero(excluded)
+        work[1:, columns] = 0.0  # A[j + o, j], below the diagonal in column j
+        for o in range(1, band.shape[0]):  # A[j, j − o], row j left of the diagonal: band[o, j − o]
+            left = columns[columns >= o] - o
+            work[o, left] = 0.0
+        work[0, columns] = 1.0
+        return work
 
     def zero_(self) -> None:
         """Set every sum to zero in place (the buffers are reused for another linearization)."""
@@ -244,12 +334,22 @@ class BandedNormalEquations:
         return self._border
 
     def undamped_knot_solver(self) -> _KnotSolver:
-        """:meth:`_knot_solver` of the accumulated knot block itself (no damping), factorized on
-        first use and kept (the covariance and the misfit-aware covariance share it)."""
+        """The solver of the accumulated knot block itself (no damping), with its undetermined
+        tangent directions held fixed (:meth:`_determined_knot_solver`, :meth:`undetermined`),
+        factorized on first use and kept (the covariance and the misfit-aware covariance share it)."""
         solver = self._undamped
         if solver is None:
-            solver = self._undamped = self._knot_solver(self.band.numpy())
+            solver = self._undamped = self._determined_knot_solver(self.band.numpy())
         return solver
+
+    def undetermined(self) -> Tensor:
+        """(N, D) bool: the knot tangent directions the undamped factorization holds fixed (no
+        measurement touches them, or their pivot is below ``PIVOT_RTOL`` of their diagonal); all
+        False when every knot is determined. Factorizes the knot block if that was not done yet."""
+        excluded = self.undamped_knot_solver().excluded
+        if excluded is None:
+            return torch.zeros(self.N, self.D, dtype=torch.bool)
+        return torch.from_numpy(excluded.reshape(self.N, self.D).copy())
 
     def _solve_system(self, band: np.ndarray | None, C: np.ndarray, X: np.ndarray) -> np.ndarray:
         """[[A, B], [Bᵀ, C]]⁻¹ X (X: (N·D + E, s)) with A given by ``band`` (None: the accumulated,
@@ -277,8 +377,9 @@ class BandedNormalEquations:
         Returns (covariance, observable): ``observable`` (E,) is False for the variables that take
         part in a direction S cannot determine (an eigenvalue of the Jacobi-scaled S below
         ``rcond`` times the largest); their rows and columns of the covariance are inf, the rest is
-        the pseudo-inverse restricted to the determined directions. Raises
-        :class:`NotPositiveDefinite` if the knot block A itself is singular.
+        the pseudo-inverse restricted to the determined directions. Knot tangent directions the
+        data do not determine are held fixed (:meth:`undetermined`): S is then the Schur
+        complement of the system without them.
         """
         E = self.E
         if E == 0:

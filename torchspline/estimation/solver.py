@@ -43,6 +43,12 @@ JACOBIANS = ("analytic", "autograd")
 METHODS = ("levenberg-marquardt", "gauss-newton")
 
 
+class UndeterminedKnotsWarning(UserWarning):
+    """Some knots are not determined by the measurements (none touches them, e.g. a grid that
+    reaches past the data, or too few to fix all their tangent directions): the uncertainty holds
+    them fixed (:attr:`ParameterUncertainty.undetermined_knots`)."""
+
+
 class EmptyResidualWarning(UserWarning):
     """A residual block of a :class:`Problem` has no usable rows (every measurement was dropped as
     non-finite, or none was given): it constrains nothing."""
@@ -414,6 +420,13 @@ class ParameterUncertainty:
         when it was not computed. The formal covariance assumes white residuals with the right
         weights; the misfit one assumes only that segments are independent, so it also covers
         time-correlated noise and model errors that vary from segment to segment.
+    undetermined: (N, D) bool, the knot tangent directions the measurements do not determine
+        (:meth:`~.normal_equations.BandedNormalEquations.undetermined`: no measurement touches
+        them, or their Cholesky pivot is below ``PIVOT_RTOL`` of their diagonal), or None (none).
+        Both covariances hold them fixed: they are the covariances of the problem without those
+        variables (conditional on their values), and the variance factor does not count them.
+    undetermined_knots: the indices of the knots with an undetermined direction (knot n sits at
+        t0 + n·dt), in increasing order; () when every knot is determined.
     """
 
     covariance: Tensor
@@ -421,6 +434,8 @@ class ParameterUncertainty:
     slices: dict[str, slice]
     observable: Tensor
     misfit: MisfitCovariance | None = None
+    undetermined: Tensor | None = None
+    undetermined_knots: tuple[int, ...] = ()
 
     @property
     def std(self) -> dict[str, Tensor]:
@@ -494,6 +509,12 @@ class SolverResult:
         return self.uncertainty.misfit_std if self.uncertainty is not None else {}
 
     @property
+    def undetermined_knots(self) -> tuple[int, ...]:
+        """The knots the uncertainty held fixed as undetermined (:attr:`ParameterUncertainty.
+        undetermined_knots`; () without an uncertainty)."""
+        return self.uncertainty.undetermined_knots if self.uncertainty is not None else ()
+
+    @property
     def num_iterations(self) -> int:
         """Accepted steps."""
         return sum(1 for it in self.iterations if it.accepted)
@@ -544,7 +565,9 @@ def solve(
         covariance: also compute the extra parameters' :class:`ParameterUncertainty` at the
             solution (``result.uncertainty``, ``result.std``): the formal covariance (one more
             factorization) and the misfit-aware one over time segments (:func:`misfit_uncertainty`,
-            ``result.misfit_std``: one more linearization pass).
+            ``result.misfit_std``: one more linearization pass). Knots the measurements do not
+            determine are held fixed for it, with an :class:`UndeterminedKnotsWarning`
+            (``result.undetermined_knots``).
 
     Stops on the first criterion met, or after ``max_iterations`` (``converged`` is then False).
     A problem none of whose residual blocks has a usable row (all measurements non-finite) is not
@@ -680,7 +703,7 @@ def solve(
         try:
             result.uncertainty = parameter_uncertainty(problem, normal, cost)
         except NotPositiveDefinite as error:
-            result.uncertainty_unavailable = f"the knots are not all determined by the measurements ({error})"
+            result.uncertainty_unavailable = f"the normal equations at the solution cannot be inverted ({error})"
         result.uncertainty_seconds = time.perf_counter() - tic
     result.seconds = time.perf_counter() - started
     return result
@@ -690,19 +713,53 @@ def parameter_uncertainty(
     problem: Problem, normal: BandedNormalEquations, cost: float, *, misfit: bool = True, segment: float | None = None
 ) -> ParameterUncertainty:
     """The :class:`ParameterUncertainty` of the problem's free extra parameters from the normal
-    equations at the solution. Raises :class:`NotPositiveDefinite` if the knots themselves are not
-    all determined (their block of JᵀWJ is singular: knots without measurements).
+    equations at the solution.
+
+    Knot tangent directions the measurements do not determine (no measurement touches them, e.g.
+    knots of a grid that reaches past the data, or their pivot in the banded Cholesky is below
+    ``PIVOT_RTOL`` of their diagonal) are held fixed: the covariances are those of the problem
+    without them, the variance factor's redundancy does not count them, and they are reported
+    (``undetermined``, ``undetermined_knots``) with an :class:`UndeterminedKnotsWarning` that names
+    the knots and their times. Raises :class:`NotPositiveDefinite` only if no knot direction at all
+    is determined.
 
     misfit: also compute the misfit-aware covariance (:func:`misfit_uncertainty`, one more
     linearization pass over the residuals, in chunks); segment: its segment length in seconds
     (None: the default there).
     """
     cov, observable = normal.extra_covariance()
-    redundancy = problem.num_observations - problem.num_variables
+    undetermined = normal.undetermined()  # (N, D), of the factorization extra_covariance used
+    held = int(undetermined.sum())
+    knots = tuple(undetermined.any(dim=1).nonzero().flatten().tolist())
+    if knots:
+        _warn_undetermined(problem.spline, knots, held)
+    redundancy = problem.num_observations - (problem.num_variables - held)
     factor = 2 * cost / redundancy if redundancy > 0 else math.nan
     scaled = cov * factor if math.isfinite(factor) else cov
     sandwich = misfit_uncertainty(problem, normal, segment, extra_covariance=(cov, observable)) if misfit else None
-    return ParameterUncertainty(scaled, factor, problem.parameter_slices(), observable, sandwich)
+    return ParameterUncertainty(
+        scaled, factor, problem.parameter_slices(), observable, sandwich, undetermined if knots else None, knots
+    )
+
+
+def _warn_undetermined(spline: UniformSpline, knots: tuple[int, ...], held: int) -> None:
+    """The :class:`UndeterminedKnotsWarning` naming the knots (the first 10) and their times."""
+    shown = knots[:10]
+    more = f" and {len(knots) - len(shown)} more" if len(knots) > len(shown) else ""
+    times = ", ".join(f"{spline.t0 + n * spline.dt:.6g}" for n in shown)
+    # Knot n weighs on the segments n − k + 1 … n: the times it acts on, within the valid range.
+    low = spline.t0 + max(0, knots[0] - spline.order + 1) * spline.dt
+    high = min(spline.t_max, spline.t0 + (knots[-1] + 1) * spline.dt)
+    warnings.warn(
+        UndeterminedKnotsWarning(
+            f"{len(knots)} of the {spline.num_knots} knots are not determined by the measurements ({held} tangent "
+            f"directions): knots {list(shown)}{more} at t = [{times}{' …' if more else ''}] s (knot n at t0 + n·dt), "
+            f"acting on t in [{low:.6g}, {high:.6g}] s of the valid range [{spline.t0:.6g}, {spline.t_max:.6g}] s. "
+            "No measurement touches them (a grid reaching past the data?) or too few to fix them; the uncertainty "
+            "holds them fixed, so the std are conditional on their values"
+        ),
+        stacklevel=3,
+    )
 
 
 def indexed_block_linearizations(
@@ -835,8 +892,10 @@ def misfit_uncertainty(
         min_segments: with fewer segments the covariance is not given (``unavailable`` says why).
 
     Returns a :class:`MisfitCovariance`. Raises ValueError for a segment that is not a positive
-    finite number or makes more segments than observations, :class:`NotPositiveDefinite` if the
-    knot block is singular.
+    finite number or makes more segments than observations, :class:`NotPositiveDefinite` if no
+    knot direction is determined. Knot directions the data do not determine are held fixed, as in
+    :func:`parameter_uncertainty` (``normal.undetermined()`` says which): K is 0 in their rows, and
+    the probes' fit does not move them.
     """
     if not isinstance(problem, Problem):
         raise TypeError(f"misfit_uncertainty needs a Problem, got {type(problem).__name__}")
