@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from .. import _validation as V
 from ..lie import component_major, se3, so3
+from . import _rigid_knots
 from ._lie_group import LieGroupSpline, MatrixLieGroup, RigidMotionKind
 from .kind import register_kind
 
@@ -26,7 +27,7 @@ class SE3Kind(RigidMotionKind):
         super().__init__(so3)
 
     def make_spline(self, knots, order=4, dt=1.0, t0=0.0, trainable=None):
-        return SE3Spline(knots, order, dt, t0, trainable)
+        return SE3Spline(knots, order=order, dt=dt, t0=t0, trainable=trainable)
 
     def body_acceleration(self, out):
         v, w = out.velocity[..., :3], out.velocity[..., 3:]
@@ -64,12 +65,25 @@ class SE3Spline(LieGroupSpline):
     T(u) = T_i Π_j Exp(λ_j(u) d_j), d_j ∈ R⁶ ordered [v, ω]. Velocity is the body twist
     ξ = [v, ω] with Ṫ = T ξ^ (per second), acceleration dξ/dt, jerk d²ξ/dt².
 
-    Args:
-        knots: (*B, N, 4, 4) homogeneous transforms [[R, p], [0, 1]], N ≥ order. May carry an
-            autograd graph; gradients reach it as tangential matrices.
+    Args (the same knot forms as :class:`~torchspline.SO3xR3Spline`'s):
+        knots: (*B, N, 4, 4) homogeneous transforms [[R, p], [0, 1]], N ≥ order; or rotations
+            (*B, N, 3, 3) with ``positions`` (*B, N, 3) as the second argument; or a
+            (rotations, positions) pair. May carry an autograd graph; gradients reach it as
+            tangential matrices (through R and p for the split forms).
+        positions: (*B, N, 3) with rotation ``knots``, else None. (A number as the second
+            positional argument is the order: ``SE3Spline(poses, 4, 0.1)``.)
         order: k ≥ 2. dt: knot spacing (> 0, seconds). t0: time of knot 0.
         trainable: (default: unless the knots require grad) add the tangent-space parameter
             ``delta`` (*B, N, 6) [v, ω], knots = Exp(δ)·T̄.
+
+    Raises ValueError for knots of none of the three forms (the message lists them), TypeError
+    for arguments the constructor does not take.
     """
 
     kind = SE3
+
+    def __init__(self, *args, **kwargs) -> None:
+        knots, positions, order, dt, t0, trainable = _rigid_knots.parse("SE3Spline", "knots", args, kwargs)
+        super().__init__(_rigid_knots.poses("SE3Spline", knots, positions), order, dt, t0, trainable)
+
+    __init__.__signature__ = _rigid_knots.init_signature("knots")

@@ -12,6 +12,7 @@ from torch import Tensor
 from .. import _validation as V
 from .. import basis
 from ..lie import se3, so3
+from . import _rigid_knots
 from ._lie_group import _add
 from .base import UniformSpline
 from .grid import TimeGrid
@@ -39,9 +40,8 @@ class SO3xR3Kind(SplineKind):
     supports_accelerometer = True
 
     def make_spline(self, knots, order=4, dt=1.0, t0=0.0, trainable=None):
-        knots = V.check_tensor(knots, "knots")
-        V.check_knot_shape(knots, "knots", (4, 4), 0)
-        return SO3xR3Spline(knots[..., :3, :3], knots[..., :3, 3], order, dt, t0, trainable)
+        # Poses (*B, N, 4, 4) or a (rotations, positions) pair, as SO3xR3Spline (and SE3Spline) take them.
+        return SO3xR3Spline(knots, order=order, dt=dt, t0=t0, trainable=trainable)
 
     def from_tangents(self, tangents):
         return se3.from_rotation_translation(so3.exp(tangents[..., 3:]), tangents[..., :3])
@@ -204,34 +204,28 @@ class SO3xR3Spline(UniformSpline):
     loading the spline moves both. Knots to append are (*B, n, 4, 4) matrices or a
     (rotations, positions) pair.
 
-    Args:
-        rotations: (*B, N, 3, 3) rotation knots (body → world).
-        positions: (*B, N, 3) position knots (world frame), same *B and N.
+    Args (the same knot forms as :class:`~torchspline.SE3Spline`'s):
+        rotations: (*B, N, 3, 3) rotation knots (body → world), with ``positions``; or, without
+            them, (*B, N, 4, 4) poses [[R_n, p_n], [0, 1]] (split into the two parts), or a
+            (rotations, positions) pair.
+        positions: (*B, N, 3) position knots (world frame), same *B and N; None with poses or a
+            pair. (A number as the second positional argument is the order:
+            ``SO3xR3Spline(poses, 4, 0.1)``.)
         order: k ≥ 2. dt: knot spacing (> 0, seconds). t0: time of knot 0.
         trainable: the parts each get their tangent parameter ``delta``.
+
+    Raises ValueError for knots of none of the three forms (the message lists them), TypeError
+    for arguments the constructor does not take.
     """
 
     kind = SO3XR3
 
-    def __init__(
-        self,
-        rotations: Tensor,
-        positions: Tensor,
-        order: int = 4,
-        dt: float = 1.0,
-        t0: float = 0.0,
-        trainable: bool | None = None,
-    ) -> None:
+    def __init__(self, *args, **kwargs) -> None:
+        rotations, positions, order, dt, t0, trainable = _rigid_knots.parse("SO3xR3Spline", "rotations", args, kwargs)
         order = V.check_order(order)
-        rotations = V.check_tensor(rotations, "rotations")
-        positions = V.check_tensor(positions, "positions")
+        rotations, positions = _rigid_knots.split("SO3xR3Spline", rotations, positions)
         V.check_knot_shape(positions, "positions", (3,), order)
         V.check_knot_shape(rotations, "rotations", (3, 3), order)
-        if positions.shape[:-1] != rotations.shape[:-2]:
-            raise ValueError(
-                f"rotations {tuple(rotations.shape)} and positions {tuple(positions.shape)} must have "
-                "the same batch shape and number of knots: (*B, N, 3, 3) and (*B, N, 3)"
-            )
         V.check_placement(positions, "positions", rotations.dtype, rotations.device, "rotations")
         # Checked here too so that errors name the argument (the parts call everything "knots").
         SO3.check_knots(rotations.detach(), "rotations")
@@ -239,6 +233,8 @@ class SO3xR3Spline(UniformSpline):
         super().__init__(SO3XR3, TimeGrid(order, dt, t0, rotations.shape[-3]))
         self.rotation = SO3Spline(rotations, order, dt, t0, trainable, grid=self.grid)
         self.position = RdSpline(positions, order, dt, t0, trainable, grid=self.grid)
+
+    __init__.__signature__ = _rigid_knots.init_signature("rotations")
 
     @property
     def rotations(self) -> Tensor:
