@@ -137,6 +137,70 @@ def test_fit_grid_and_errors():
         fitting.fit(t, y, "rd", smoothness=-1.0)
 
 
+@pytest.mark.parametrize("kind", ["rd", "so3", "so3xr3", "se3"])
+@pytest.mark.parametrize("margin", [0.12, (0.0, 0.25), 0.2])
+def test_fit_with_a_margin_covers_it_and_keeps_the_fit_on_the_data(kind, margin):
+    """The valid range covers [first − margin, last + margin] in whole segments of dt; on the data
+    the curve is the fit without a margin (the data's segments keep their knots); the knots past
+    the data are copies of the end knots."""
+    truth = random_spline(kind, order=4, num_knots=12, dt=0.2, t0=0.3, step=0.4, seed=3)
+    t, values = samples_of(truth, count=200, seed=1)
+    g = torch.Generator().manual_seed(2)
+    if kind == "rd":
+        values = values + 0.01 * torch.randn(values.shape, generator=g, dtype=torch.float64)
+    plain = fitting.fit(t, values, kind, order=4, dt=0.1)
+    wide = fitting.fit(t, values, kind, order=4, dt=0.1, margin=margin)
+    before, after = margin if isinstance(margin, tuple) else (margin, margin)
+    first, last = float(t.min()), float(t.max())
+    s, p = wide.spline, plain.spline
+    assert s.t0 <= first - before + 1e-12 and s.t_max >= last + after - 1e-12
+    # The fewest whole segments: one fewer would not cover the margin.
+    n_before, n_after = round((p.t0 - s.t0) / 0.1), round((s.t_max - p.t_max) / 0.1)
+    assert (n_before, n_after) == (int(np.ceil(before / 0.1 - 1e-9)), int(np.ceil(after / 0.1 - 1e-9)))
+    assert s.dt == p.dt and s.num_knots == p.num_knots + n_before + n_after and wide.rms == plain.rms
+    torch.testing.assert_close(s.knots[n_before : n_before + p.num_knots], p.knots, atol=0, rtol=0)
+    assert torch.equal(s.knots[:n_before], p.knots[:1].expand_as(s.knots[:n_before]))
+    assert torch.equal(s.knots[s.num_knots - n_after :], p.knots[-1:].expand_as(s.knots[s.num_knots - n_after :]))
+    inside = torch.linspace(p.t0, p.t_max, 97, dtype=torch.float64)
+    a, b = s.evaluate(inside, derivatives=2), p.evaluate(inside, derivatives=2)
+    torch.testing.assert_close(a.value, b.value, atol=1e-12, rtol=0)
+    torch.testing.assert_close(a.acceleration, b.acceleration, atol=1e-8, rtol=0)
+    # The whole margin evaluates (an error would raise), and the curve there is finite.
+    ends = torch.tensor([first - before, last + after], dtype=torch.float64)
+    assert bool(torch.isfinite(s.evaluate(ends, derivatives=2).acceleration).all())
+
+
+def test_fit_margin_errors():
+    t = torch.linspace(0, 1, 30, dtype=torch.float64)
+    y = t[:, None].expand(30, 2).clone()
+    for bad in (-0.1, float("nan"), (0.1,), (0.1, -1.0), "0.1", True):
+        with pytest.raises(ValueError, match="margin must be seconds"):
+            fitting.fit(t, y, "rd", dt=0.1, margin=bad)
+
+
+def test_grid_spanning_is_whole_segments_over_the_span():
+    # The oracle: the hand formula (segments = max(1, round(span / dt)), dt = span / segments).
+    for t_begin, t_end, dt, order in ((0.0, 10.0, 0.3, 4), (-1.25, 3.5, 0.05, 5), (2.0, 2.04, 0.1, 3), (0.0, 1.0, 7.0, 2)):
+        span = t_end - t_begin
+        segments = max(1, round(span / dt))
+        t0, dt_out, num_knots = fitting.grid_spanning(t_begin, t_end, dt, order)
+        assert (t0, num_knots) == (t_begin, segments + order - 1)
+        assert dt_out == pytest.approx(span / segments, rel=1e-15)
+        spline = ts.RdSpline(torch.zeros(num_knots, 1, dtype=torch.float64), order=order, dt=dt_out, t0=t0)
+        assert spline.t0 == t_begin and spline.t_max == pytest.approx(t_end, rel=0, abs=1e-12)
+    assert fitting.grid_spanning(0.0, 10.0, 0.3, 4) == (0.0, 10.0 / 33, 36)  # 33.3 segments → 33
+    with pytest.raises(ValueError, match="t_end > t_begin"):
+        fitting.grid_spanning(1.0, 1.0, 0.1, 4)
+    with pytest.raises(ValueError, match="t_end must be finite"):
+        fitting.grid_spanning(0.0, float("inf"), 0.1, 4)
+    with pytest.raises(ValueError, match="dt"):
+        fitting.grid_spanning(0.0, 1.0, 0.0, 4)
+    with pytest.raises(ValueError):
+        fitting.grid_spanning(0.0, 1.0, 0.1, 1)
+    with pytest.raises(ValueError, match="knots"):
+        fitting.grid_spanning(0.0, 1e9, 1e-6, 4)
+
+
 def test_suggest_dt_by_validation_finds_the_generating_spacing():
     """Samples of a spline with dt = 0.2: coarser grids miss the motion, finer ones gain nothing."""
     for kind in ("rd", "so3xr3"):

@@ -15,7 +15,11 @@ r = ``smoothness_order``, over the whole valid range):
   (:func:`torchspline.priors.motion_prior`).
 
 The grid: t0 = the first sample time (unless given), and the fewest whole segments of ``dt``
-that cover the last sample. Knots whose basis functions see no sample are held only by the
+that cover the last sample; ``margin`` adds whole segments at both ends, so that the valid range
+covers [first − margin, last + margin] (e.g. for a time offset a calibration will estimate), with
+the knots there copies of the fitted end knots (the fit on the data is unchanged: its segments
+keep their knots). :func:`grid_spanning` is the grid of whole segments over a given span with dt
+adjusted to fit it (what a calibration builds its spline on). Knots whose basis functions see no sample are held only by the
 smoothness prior: without one they are undetermined and :func:`fit` raises (use ``smoothness`` > 0
 or a larger dt). Knots that see only a few samples near the ends of their support are determined
 but poorly: their derivatives follow the samples' noise. For derivatives of measured poses, a small
@@ -111,6 +115,63 @@ def _grid(times: Tensor, order: int, dt: float, t0: float | None) -> tuple[float
     return dt, t0, segments + order - 1
 
 
+def grid_spanning(t_begin: float, t_end: float, dt: float, order: int) -> tuple[float, float, int]:
+    """The uniform grid of whole segments over [t_begin, t_end]: (t0, dt', num_knots).
+
+    segments = max(1, round((t_end − t_begin) / dt)), dt' = (t_end − t_begin) / segments (the
+    requested spacing adjusted, by at most half a segment over the span, so that whole segments
+    end exactly at t_end), t0 = t_begin and num_knots = segments + order − 1: a spline built as
+    ``kind.make_spline(knots (num_knots, …), order=order, dt=dt', t0=t0)`` is valid on exactly
+    [t_begin, t_end] (t_max = t0 + segments·dt').
+
+    Args:
+        t_begin, t_end: the span in seconds, finite, t_end > t_begin (e.g. the first frame time
+            minus the largest time offset to allow, and the last plus it).
+        dt: the requested knot spacing (> 0, seconds). order: k ≥ 2.
+    Raises ValueError for a span that is empty or not finite, or a dt that is not positive, or
+    one that makes more than ``MAX_KNOTS`` knots.
+    """
+    order = V.check_order(order)
+    t_begin, t_end = V.check_real(t_begin, "t_begin"), V.check_real(t_end, "t_end")
+    dt, _ = V.check_time_parameters(dt, 0.0)
+    if not (math.isfinite(t_begin) and math.isfinite(t_end) and t_end > t_begin):
+        raise ValueError(f"grid_spanning needs a finite span with t_end > t_begin, got [{t_begin!r}, {t_end!r}]")
+    span = t_end - t_begin
+    segments_f = span / dt
+    if not math.isfinite(segments_f) or segments_f + order - 1 > MAX_KNOTS:
+        raise ValueError(
+            f"dt = {dt:g} s over a span of {span:g} s needs ~{segments_f:.3g} segments, more than {MAX_KNOTS:.0e} knots"
+        )
+    segments = max(1, round(segments_f))
+    return t_begin, span / segments, segments + order - 1
+
+
+def _margins(margin) -> tuple[float, float]:
+    """(before, after) seconds ≥ 0 from ``fit``'s margin: one number for both ends or a pair."""
+    pair = tuple(margin) if isinstance(margin, (tuple, list)) else (margin, margin)
+    if len(pair) != 2:
+        raise ValueError(f"margin must be seconds ≥ 0 or a pair (before, after) of them, got {margin!r}")
+    out = []
+    for value in pair:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+            raise ValueError(f"margin must be seconds ≥ 0 or a pair (before, after) of them, got {margin!r}")
+        out.append(float(value))
+    return out[0], out[1]
+
+
+def _with_margin(spline: UniformSpline, kind: SplineKind, before: int, after: int) -> UniformSpline:
+    """``spline`` with ``before`` copies of its first knot prepended and ``after`` copies of its
+    last appended (t0 moved back by before·dt): the data's segments keep their knots."""
+    if not (before or after):
+        return spline
+    knots = spline.knots.detach()  # (N, *value_shape)
+    first, last = knots[:1], knots[-1:]
+    parts = [first.expand(before, *first.shape[1:]), knots, last.expand(after, *last.shape[1:])]
+    return kind.make_spline(
+        torch.cat(parts), order=spline.order, dt=spline.dt, t0=spline.t0 - before * spline.dt, trainable=False
+    )
+
+
 def fit(
     times: Tensor,
     values: Tensor,
@@ -119,6 +180,7 @@ def fit(
     dt: float = 0.1,
     *,
     t0: float | None = None,
+    margin: float | tuple[float, float] = 0.0,
     smoothness: float = 0.0,
     smoothness_order: int = 2,
     weights: Tensor | None = None,
@@ -131,7 +193,14 @@ def fit(
             SO(3) (M, 3, 3); SE(3) and SO(3)×R³ (M, 4, 4); SE(2) (M, 3, 3); SO(2) (M, 2, 2).
         kind: a registered kind name (``"rd"``, ``"so3"``, ``"se3"``, ``"so3xr3"``, ``"se2"``,
             ``"so2"``) or a :class:`~torchspline.splines.SplineKind`. order: k. dt: knot spacing (s).
-        t0: time of knot 0 (default: the first sample time; must not be later).
+        t0: time of knot 0 of the data's grid (default: the first sample time; must not be later).
+        margin: seconds ≥ 0 (or a pair (before, after)) the valid range must extend past the
+            samples: ceil(margin / dt) whole segments are added at each end, so that [t0', t_max']
+            ⊇ [first − margin, last + margin] (t0' = t0 − before-segments·dt). Their knots are
+            copies of the fitted end knots — no sample sees them, so the fit cannot set them: the
+            curve in the margin eases from the data's end towards the end knot, an initial guess
+            for a solver with measurements there (a calibration's IMU under a time offset τ). The
+            fit on the data is unchanged (same knots for the data's segments); ``rms`` is on the data.
         smoothness: λ ≥ 0, the weight of ∫ x⁽ʳ⁾ᵀ x⁽ʳ⁾ dt. smoothness_order: r (R^d: 0 … k − 1;
             Lie groups: 1 or 2).
         weights: (M,) per-sample weights w_m ≥ 0 (default 1).
@@ -149,14 +218,22 @@ def fit(
         raise ValueError(f"weights must be finite, ≥ 0 and of shape {tuple(times.shape)}")
     if not bool((w > 0).any()):
         raise ValueError("weights are all zero: no sample constrains the fit")
+    before, after = _margins(margin)
     dt, t0, num_knots = _grid(times, order, dt, t0)
+    # Whole segments covering the margins (a hair of tolerance: a margin of exactly n·dt is n).
+    extra = [max(0, math.ceil(m / dt - 1e-9)) for m in (before, after)]
+    if num_knots + sum(extra) > MAX_KNOTS:
+        raise ValueError(f"margin = {margin!r} s with dt = {dt:g} s needs more than {MAX_KNOTS:.0e} knots")
     if smoothness == 0:
         _check_support(times, w, order, dt, t0, num_knots)
     if kind.euclidean:
         spline = _fit_rd(times, values, w, order, dt, t0, num_knots, smoothness, smoothness_order)
         err = (spline.evaluate(times, 0).value - values).norm(dim=-1)
-        return FitResult(spline, _rms(err, w), seconds=_time.perf_counter() - started)
-    return _fit_lie(times, values, w, kind, order, dt, t0, num_knots, smoothness, smoothness_order, max_iterations, started)
+        result = FitResult(spline, _rms(err, w), seconds=_time.perf_counter() - started)
+    else:
+        result = _fit_lie(times, values, w, kind, order, dt, t0, num_knots, smoothness, smoothness_order, max_iterations, started)
+    result.spline = _with_margin(result.spline, kind, *extra)
+    return result
 
 
 def _check_support(times: Tensor, w: Tensor, order: int, dt: float, t0: float, num_knots: int) -> None:
