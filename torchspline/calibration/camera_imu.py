@@ -47,6 +47,7 @@ from torch import Tensor
 from .. import estimation as est
 from ..fitting import suggest_imu_dt
 from ..lie import se3, so3
+from ..priors import motion_prior
 from ..splines import SO3xR3Spline
 from ..targets import target_pose
 from .initialization import gravity_from_accelerometer, knot_times, knots_from_poses, rotation_from_rates
@@ -73,7 +74,10 @@ class CameraImuOptions:
     are left out. max_pose_rms: frames whose single-frame pose fit is worse [px per coordinate] are
     left out — a misdetection, not noise: the bound is loose because a single-frame pose of a
     moving rolling-shutter camera fits its own frame only to a few px, and the robust loss
-    handles single wrong corners. gravity: its magnitude [m/s²]. max_iterations: of the solver.
+    handles single wrong corners. end_prior_sigma: the std [m/s², rad/s², per √s] of a weak prior
+    on the acceleration over the margins alone, where no measurement is: the knots that act only
+    there would otherwise be undetermined (and the solver would wander along them); a unit std is
+    weaker than the IMU's information over the same time by five orders of magnitude. gravity: its magnitude [m/s²]. max_iterations: of the solver.
     """
 
     order: int = 5
@@ -90,13 +94,14 @@ class CameraImuOptions:
     max_pose_rms: float = 10.0
     gravity: float = 9.81
     max_iterations: int = 30
+    end_prior_sigma: float = 1.0
 
     def __post_init__(self):
         if not (isinstance(self.order, int) and self.order >= 2):
             raise ValueError(f"order must be an integer ≥ 2, got {self.order!r}")
         if self.dt != "auto" and not (isinstance(self.dt, (int, float)) and math.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"dt must be 'auto' or a positive number of seconds, got {self.dt!r}")
-        for name in ("pixel_sigma", "robust_scale", "gravity", "max_pose_rms"):
+        for name in ("pixel_sigma", "robust_scale", "gravity", "max_pose_rms", "end_prior_sigma"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number, got {value!r}")
@@ -358,6 +363,7 @@ class CameraImuCalibration:
             )
         )
         params.update(gyro_bias=torch.zeros(3, dtype=F64), accel_bias=torch.zeros(3, dtype=F64), gravity=initial.gravity.clone())
+        residuals += end_priors(initial.spline, t, initial.frames, o.end_prior_sigma)
         self.problem = est.Problem(initial.spline, residuals, params, spaces=spaces)
         return self.problem
 
@@ -377,6 +383,19 @@ class CameraImuCalibration:
         self.initialize()
         self.build_problem()
         return self.solve(callback)
+
+
+def end_priors(spline: SO3xR3Spline, imu_times: Tensor, frames: Sequence[FramePoses], sigma: float) -> list:
+    """Motion priors ½∫|ẍ|²/σ² dt on the spline's ends before the first and after the last
+    measurement (IMU sample or frame): they fix the knots that only those ends feel, and do not
+    touch the rest (see ``CameraImuOptions.end_prior_sigma``)."""
+    first = min([float(imu_times[0])] + [float(f.residual_times[0]) for f in frames])
+    last = max([float(imu_times[-1])] + [float(f.residual_times[-1]) for f in frames])
+    priors = []
+    for a, b, where in ((spline.t0, first, "start"), (last, spline.t_max, "end")):
+        if b - a > 1e-9:
+            priors.append(motion_prior(spline, order=2, weight=sigma**-2, t_start=a, t_end=b, name=f"end prior ({where})"))
+    return priors
 
 
 @torch.no_grad()
