@@ -12,7 +12,15 @@ import torch
 import torchspline as ts
 from train import camera_simulation, fit_camera_imu
 
-FREE = ("camera_rotation", "camera_translation", "camera_time_offset", "line_delay", "gyro_bias", "accel_bias", "gravity")
+FREE = (
+    "camera_rotation",
+    "camera_translation",
+    "camera_time_offset",
+    "camera_line_delay",
+    "gyro_bias",
+    "accel_bias",
+    "gravity",
+)
 
 
 def _run(tmp_path, *argv):
@@ -22,17 +30,19 @@ def _run(tmp_path, *argv):
 def test_quick_run_meets_the_goals(tmp_path, capsys):
     """--quick (12 s): extrinsic rotation ≤ 1 mrad, translation ≤ 2 mm, τ ≤ 0.2 ms, d ≤ 1 µs/row and
     the fitted reprojection RMS within 10 % of the 0.5 px noise (measured at the automatic 0.1 s:
-    0.37 mrad, 1.6 mm, 0.8 µs, 1.1 ns/row, 0.499 px; at the fixed 0.05 s used before, with twice
-    the knots: 0.37 mrad, 1.6 mm, 3 µs, 0.7 ns/row, 0.498 px)."""
+    0.37 mrad, 1.6 mm, 1.5 µs, 0.8 ns/row, 0.498 px)."""
     summary = _run(tmp_path, "--quick")
     assert summary["converged"]
     # --dt auto (the default): the simulated sway (bandwidth about 0.7 Hz) asks for more than the
-    # 0.1 s upper bound, and gets it; 12 s in whole segments of it.
+    # 0.1 s upper bound, and gets it; the frames' span plus the margins in whole segments of it.
     rec = camera_simulation.simulate(0, 12.0)
     expected = ts.fitting.suggest_imu_dt(rec.imu_times, rec.gyro, rec.accel, order=5)
     assert expected.dt == 0.1 and "clamped" in expected.reason
     assert summary["dt_requested"] == "auto" and summary["dt_reason"] == expected.reason
-    assert summary["dt"] == pytest.approx(0.1) and summary["knots"] == 120 + 5 - 1
+    t0, t_max = summary["spline_range_s"]
+    segments = round((t_max - t0) / 0.1)
+    assert summary["dt"] == pytest.approx((t_max - t0) / segments) and summary["knots"] == segments + 5 - 1
+    assert abs(summary["dt"] - 0.1) < 1e-3
     failed = {name: goal for name, goal in summary["goals"].items() if not goal["met"]}
     assert not failed, failed
     written = json.loads((tmp_path / "summary.json").read_text())
@@ -48,8 +58,8 @@ def test_quick_run_meets_the_goals(tmp_path, capsys):
         assert key in written and written[key] == summary[key]
     assert set(written["std"]) == set(FREE)
     # The start is far from the answer: pixels off by several px RMS, R_BC by about a degree.
-    assert summary["reprojection_rms_px"]["initial"] > 3 and summary["initial_extrinsic_rotation_error_rad"] > 0.01
-    png = tmp_path / "reprojection.png"
+    assert summary["inlier_reprojection_rms_px"]["initial"] > 3 and summary["initial_extrinsic_rotation_error_rad"] > 0.01
+    png = tmp_path / "reprojection_camera.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
     # The RMS is compared with the simulated noise (a ±10 % band), not with 0.5 px as a limit.
     reprojection = summary["goals"]["reprojection_rms_within_10_percent"]
@@ -57,8 +67,8 @@ def test_quick_run_meets_the_goals(tmp_path, capsys):
         reprojection["rms_px"] / 0.5
     )
     out = capsys.readouterr().out
-    assert f"knot spacing: dt = 0.1 s, 124 knots; {expected.reason}" in out
-    line = next(line for line in out.splitlines() if "reprojection RMS" in line)
+    assert f"knot spacing: dt = {summary['dt']:.5g} s, {summary['knots']} knots; {expected.reason}" in out
+    line = next(line for line in out.splitlines() if "reprojection RMS per axis" in line)
     assert "px" in line and "simulated noise σ = 0.5 px" in line and "within 10%" in line and line.endswith(": met")
     assert "goal 0.5)" not in line
 
@@ -78,12 +88,12 @@ def test_global_shutter_and_intrinsics(tmp_path):
     """A global-shutter camera (d = 0, no line-delay parameter), and the intrinsics estimated from
     a start 1 % / 3 px off with no distortion."""
     glob = _run(tmp_path / "g", "--duration", "5", "--global-shutter", "--no-plots")
-    assert "line_delay" not in glob["estimates"] and glob["global_shutter"]
-    assert abs(glob["reprojection_rms_px"]["fitted"] / 0.5 - 1) < 0.1 and glob["time_offset_error_s"] < 1e-3
+    assert "camera_line_delay" not in glob["estimates"] and glob["global_shutter"] and glob["line_delay_s"] == 0
+    assert abs(glob["inlier_reprojection_rms_px"]["fitted"] / 0.5 - 1) < 0.1 and glob["time_offset_error_s"] < 1e-3
     full = _run(tmp_path / "i", "--duration", "5", "--intrinsics", "--no-plots")
     truth = camera_simulation.CameraImuTruth().intrinsics
-    estimate = torch.tensor(full["estimates"]["intrinsics"])
-    std = torch.tensor(full["std"]["intrinsics"])
+    estimate = torch.tensor(full["estimates"]["camera_intrinsics"])
+    std = torch.tensor(full["std"]["camera_intrinsics"])
     assert bool(((estimate - truth).abs() < 4 * std).all()), ((estimate - truth) / std).tolist()
     assert abs(estimate[0] / truth[0] - 1) < 2e-3  # fx from 1 % off to within 0.2 %
     assert full["extrinsic_rotation_error_rad"] < math.radians(0.2)
@@ -101,12 +111,15 @@ def test_dt_is_auto_by_default_a_positive_number_or_refused(capsys):
 
 
 def test_a_fixed_spacing_is_kept_and_written(tmp_path, capsys):
-    """--dt 0.03 over 2 s: whole segments of 0.03 s would not fit (66.7), so 67 of 29.85 ms."""
+    """--dt 0.03 over 2 s: the frames and the margins in whole segments of about 0.03 s (the span is
+    1.71 s here: 57 of exactly 0.03 s)."""
     summary = _run(tmp_path, "--duration", "2", "--max-iterations", "1", "--dt", "0.03", "--no-plots")
     written = json.loads((tmp_path / "summary.json").read_text())
     assert written["dt_requested"] == 0.03 and written["dt_reason"] == "--dt 0.03"
-    assert written["dt"] == summary["dt"] == pytest.approx(2.0 / 67) and written["knots"] == 67 + 5 - 1
-    assert "knot spacing: dt = 0.029851 s, 71 knots; --dt 0.03" in capsys.readouterr().out
+    t0, t_max = written["spline_range_s"]
+    segments = round((t_max - t0) / 0.03)
+    assert written["dt"] == summary["dt"] == pytest.approx((t_max - t0) / segments) and written["knots"] == segments + 5 - 1
+    assert f"knot spacing: dt = {written['dt']:.5g} s, {segments + 4} knots; --dt 0.03" in capsys.readouterr().out
 
 
 def test_auto_spacing_says_what_it_needs():
