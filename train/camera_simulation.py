@@ -54,16 +54,17 @@ class CameraImuTruth:
     gravity: Tensor = field(default_factory=lambda: torch.tensor([0.0, -9.81, 0.0], dtype=F64))
     intrinsics: Tensor = field(default_factory=lambda: torch.tensor(INTRINSICS, dtype=F64))
 
-    def as_dict(self) -> dict[str, Tensor]:
+    def as_dict(self, camera: str = "camera") -> dict[str, Tensor]:
+        """The truth under the names a camera–IMU session gives its parameters (camera ``camera``)."""
         return {
-            "camera_rotation": self.rotation,
-            "camera_translation": self.translation,
-            "camera_time_offset": torch.tensor([self.time_offset], dtype=F64),
-            "line_delay": torch.tensor([self.line_delay], dtype=F64),
+            f"{camera}_rotation": self.rotation,
+            f"{camera}_translation": self.translation,
+            f"{camera}_time_offset": torch.tensor([self.time_offset], dtype=F64),
+            f"{camera}_line_delay": torch.tensor([self.line_delay], dtype=F64),
+            f"{camera}_intrinsics": self.intrinsics,
             "gyro_bias": self.gyro_bias,
             "accel_bias": self.accel_bias,
             "gravity": self.gravity,
-            "intrinsics": self.intrinsics,
         }
 
 
@@ -152,8 +153,26 @@ def simulate(
     readout = truth.line_delay * HEIGHT
     first, last = 0.15 - truth.time_offset, spline.t_max - 0.15 - readout - truth.time_offset
     frame_times = first + torch.arange(0, int((last - first) * camera_rate) + 1, dtype=F64) / camera_rate
+    measured, outlier = render(spline, frame_times, target, T_bc, truth.intrinsics, truth.time_offset, truth.line_delay, noise, g)
+    return CameraImuRecording(imu_times, gyro, accel, frame_times, measured, outlier, target, truth, noise, spline)
+
+
+def render(
+    spline: ts.SO3xR3Spline,
+    frame_times: Tensor,
+    target: ts.targets.CalibrationTarget,
+    T_bc: Tensor,
+    intrinsics: Tensor,
+    time_offset: float,
+    line_delay: float,
+    noise: Noise,
+    g: torch.Generator,
+) -> tuple[Tensor, Tensor]:
+    """The pixels (F, N, 2) a camera at T_BC (4, 4) on the body sees of the target's corners in the
+    frames stamped ``frame_times`` (F,) on its clock (NaN: outside the image or behind it), with
+    the noise and outliers of ``noise``, and which are outliers (F, N). Corner X in row v is seen
+    at t_v = t + τ + d·v (v by fixed-point iteration)."""
     model = ts.cameras.PinholeRadtan()
-    K = truth.intrinsics
     F, N = len(frame_times), len(target)
     points = target.points
 
@@ -163,18 +182,18 @@ def simulate(
             T = spline.evaluate(times.reshape(-1), derivatives=0).value.reshape(F, N, 4, 4) @ T_bc
         Rt = T[..., :3, :3].transpose(-1, -2)
         X_C = (Rt @ (points - T[..., :3, 3]).unsqueeze(-1)).squeeze(-1)
-        return model.project(X_C, K), X_C[..., 2]
+        return model.project(X_C, intrinsics), X_C[..., 2]
 
-    t_obs = (frame_times + truth.time_offset)[:, None].expand(F, N)
+    t_obs = (frame_times + time_offset)[:, None].expand(F, N)
     for _ in range(6):  # the row depends on the time and the time on the row: converges in a few steps (d·dv/dt ≪ 1)
         pixels, depth = project_at(t_obs)
         row = pixels[..., 1].nan_to_num(0.0).clamp(0, HEIGHT)
-        t_obs = frame_times[:, None] + truth.time_offset + truth.line_delay * row
+        t_obs = frame_times[:, None] + time_offset + line_delay * row
     visible = (depth > 0.1) & (pixels[..., 0] >= 0) & (pixels[..., 0] < WIDTH) & (pixels[..., 1] >= 0) & (pixels[..., 1] < HEIGHT)
-    measured = pixels + white(pixels.shape, noise.pixel)
+    measured = pixels + noise.pixel * torch.randn(pixels.shape, generator=g, dtype=F64)
     outlier = (torch.rand(F, N, generator=g, dtype=F64) < noise.outliers) & visible
     angle = 2 * math.pi * torch.rand(F, N, generator=g, dtype=F64)
     size = 10 + 20 * torch.rand(F, N, generator=g, dtype=F64)
     measured = measured + outlier[..., None] * size[..., None] * torch.stack((angle.cos(), angle.sin()), -1)
     measured[~visible] = float("nan")
-    return CameraImuRecording(imu_times, gyro, accel, frame_times, measured, outlier, target, truth, noise, spline)
+    return measured, outlier

@@ -178,21 +178,6 @@ def calibration_errors(result, truth: camera_simulation.CameraImuTruth) -> dict[
     return errors
 
 
-def simulated_truth(truth: camera_simulation.CameraImuTruth) -> dict[str, torch.Tensor]:
-    """The truth under the session's parameter names."""
-    name = SIMULATED_CAMERA
-    return {
-        f"{name}_rotation": truth.rotation,
-        f"{name}_translation": truth.translation,
-        f"{name}_time_offset": torch.tensor([truth.time_offset], dtype=F64),
-        f"{name}_line_delay": torch.tensor([truth.line_delay], dtype=F64),
-        f"{name}_intrinsics": truth.intrinsics,
-        "gyro_bias": truth.gyro_bias,
-        "accel_bias": truth.accel_bias,
-        "gravity": truth.gravity,
-    }
-
-
 def simulation_summary(result, rec, args) -> dict:
     """The comparison with the simulation's truth, the goals, and the inlier RMS against the noise."""
     errors = calibration_errors(result, rec.truth)
@@ -215,7 +200,7 @@ def simulation_summary(result, rec, args) -> dict:
         "range_px": [0.9 * args.pixel_sigma, 1.1 * args.pixel_sigma],
         "met": abs(rms_after / args.pixel_sigma - 1) <= 0.1,
     }
-    truth = simulated_truth(rec.truth)
+    truth = rec.truth.as_dict(SIMULATED_CAMERA)
     initial_rotation = result.session.initial.rotations[0]
     return {
         "seed": args.seed,
@@ -403,11 +388,10 @@ def main(argv=None) -> dict:
     summary = result.summary()
     first = summary["cameras"][cameras[0].name]
     summary = {
-        **{
-            key: first[key]
-            for key in ("T_cam_imu", "timeshift_cam_imu_s", "line_delay_s", "intrinsics", "reprojection_rms_px", "std")
-        },
-        **summary,
+        **{key: first[key] for key in ("T_cam_imu", "timeshift_cam_imu_s", "line_delay_s", "intrinsics", "reprojection_rms_px")},
+        # The first camera's std and the IMU's: rotation_rad, translation_m, timeshift_s, …, gyro_bias, accel_bias, gravity.
+        "std": {**first["std"], **summary["imu_std"]},
+        **{key: value for key, value in summary.items() if key != "imu_std"},
         "dt_requested": args.dt,
         "estimate_intrinsics": args.intrinsics,
         "imu_samples": len(imu),

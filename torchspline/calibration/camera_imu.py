@@ -530,7 +530,7 @@ class CameraImuResult:
             "gyro_bias": p["gyro_bias"].tolist(),
             "accel_bias": p["accel_bias"].tolist(),
             "gravity": p["gravity"].tolist(),
-            "std": {"imu": std["imu"]},
+            "imu_std": std["imu"],
             "sigmas": {
                 "pixel_px": self.session.options.pixel_sigma,
                 "gyro_rad_s": self.session.gyro_sigma,
