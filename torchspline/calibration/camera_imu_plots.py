@@ -3,9 +3,9 @@
 - ``reprojection_<camera>.png``: the reprojection errors over time (RMS per frame and coordinate,
   at the start and fitted), where in the image they are (the mean error over a grid of image
   cells: a lens model that does not fit shows at the edges), and their distribution;
-- ``imu.png``: the gyroscope and accelerometer residuals over time, and the biases — the constant
-  estimate with its std beside the 1-second mean of (residual + bias), i.e. the bias each second of
-  data alone would give: a drift there says the recording wants a time-varying bias.
+- ``imu.png``: the gyroscope and accelerometer residuals over time, and the biases — the 1-second
+  means of (bias − residual), i.e. the bias each second of data alone would give, against the
+  constant estimate and its std: a drift there says the recording wants a time-varying bias.
 """
 
 from __future__ import annotations
@@ -104,14 +104,16 @@ def plot_imu(result, out: Path) -> str:
         b = p[bias].numpy()
         centres, local = _moving_mean(t, b[None, :] - r.numpy(), 1.0)
         sd = std.get(bias)
+        # The deviation from the estimate, so that the three axes share one scale around 0.
         for i, axis in enumerate(AXES):
-            axes[row, 1].plot(centres, local[:, i], ".-", ms=3, lw=0.6, color=f"C{i}", label=f"{axis}: 1 s means")
-            axes[row, 1].axhline(b[i], color=f"C{i}", lw=1.2, ls="--")
-            if sd is not None and math.isfinite(float(sd[i])):
-                axes[row, 1].axhspan(b[i] - float(sd[i]), b[i] + float(sd[i]), color=f"C{i}", alpha=0.15)
-        axes[row, 1].set_ylabel(f"{bias.replace('_', ' ')} [{unit}]")
-        axes[row, 1].set_title(f"{bias.replace('_', ' ')}: the estimate (dashed, ±std) and what each second says")
-        axes[row, 1].legend(fontsize=7, ncols=3, loc="upper right")
+            axes[row, 1].plot(centres, local[:, i] - b[i], ".-", ms=3, lw=0.6, color=f"C{i}", label=f"{axis}: b = {b[i]:.4g}")
+        if sd is not None and all(math.isfinite(float(v)) for v in sd):
+            band = float(max(sd))
+            axes[row, 1].axhspan(-band, band, color="0.5", alpha=0.2, label=f"±{band:.2g}: the largest std")
+        axes[row, 1].axhline(0.0, color="0.3", lw=1)
+        axes[row, 1].set_ylabel(f"1 s bias − estimate [{unit}]")
+        axes[row, 1].set_title(f"{bias.replace('_', ' ')}: what each second alone says, against the constant estimate")
+        axes[row, 1].legend(fontsize=7, ncols=4, loc="upper right")
     for ax in axes[1]:
         ax.set_xlabel("time [s, IMU clock]")
     return save_figure(fig, Path(out) / "imu.png")
