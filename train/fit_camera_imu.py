@@ -93,18 +93,19 @@ def _rolling(camera: Camera, observations) -> Camera:
 
 
 def _check_in_image(observations, camera: Camera, path) -> None:
-    """Corners far outside the camchain's resolution: the corners are of another camera (or the
-    resolution is wrong), an error before anything is fitted."""
+    """More than 1 % of the corners beyond the camchain's resolution (by 2 px or more): the corners
+    are of another camera, or the resolution is wrong — an error before anything is fitted. (A
+    few strays are a detector's outliers, which the robust loss takes.)"""
     width, height = camera.resolution
     uv = observations.pixels[observations.seen]
     if len(uv) == 0:
         raise ValueError(f"{path}: no corners")
-    outside = (uv[:, 0] < -0.5) | (uv[:, 0] > width - 0.5 + 1) | (uv[:, 1] < -0.5) | (uv[:, 1] > height - 0.5 + 1)
-    if bool(outside.any()):
+    outside = (uv[:, 0] < -2) | (uv[:, 0] > width + 2) | (uv[:, 1] < -2) | (uv[:, 1] > height + 2)
+    if float(outside.double().mean()) > 0.01:
         u_max, v_max = float(uv[:, 0].max()), float(uv[:, 1].max())
         raise ValueError(
-            f"{path}: {int(outside.sum())} corners lie outside {camera.name}'s {width} × {height} image (up to u = {u_max:.0f}, "
-            f"v = {v_max:.0f} px): corners of another camera, or the camchain's resolution is wrong"
+            f"{path}: {int(outside.sum())} of {len(uv)} corners lie outside {camera.name}'s {width} × {height} image (up to "
+            f"u = {u_max:.0f}, v = {v_max:.0f} px): corners of another camera, or the camchain's resolution is wrong"
         )
 
 
