@@ -1,9 +1,10 @@
 """Camera–IMU calibration: one IMU and any number of cameras looking at a calibration target.
 
-    imu = Imu.from_recording(ts.io.load("imu0.csv"), noise)            # noise: ImuNoise or None
-    cameras = [camera.with_observations(ts.io.read_corners("cam1_corners.csv.gz", target))]
-    result = CameraImuCalibration(imu, cameras).run()
-    result.cameras[0].T_cam_imu, result.std["cam1"]["rotation_rad"]
+    target = ts.io.read_target_yaml("target.yaml")
+    camera = ts.io.read_camchain("camchain.yaml")[0].with_observations(ts.io.read_corners("cam1_corners.csv.gz", target))
+    imu = Imu.from_recording(ts.io.load("imu0.csv"), ts.io.read_imu_yaml("imu.yaml")[0])
+    result = CameraImuCalibration(imu, [camera]).run()
+    result.cameras[0].T_cam_imu, result.std[camera.name]["rotation_rad"]
 
 What is estimated: the IMU's trajectory T_WB(t) (an SO(3)×R³ spline; the world is the target's
 frame, the body frame is the IMU's), per camera its extrinsic (R_BC, p_BC: the camera's rotation
@@ -15,19 +16,21 @@ recording) and gravity, a direction of fixed magnitude in the target frame.
 The start, from the images and the IMU alone (no motion capture, no extrinsic guess):
 
 1. each frame's camera pose T_WC = T_CT⁻¹ from its corners (:func:`torchspline.targets.target_pose`:
-   a homography, then Gauss–Newton), frames with fewer than ``min_corners`` corners or a pose fit
-   worse than ``max_pose_rms`` px per coordinate left out (and counted: a bad detection);
-2. the reference camera's (the one with the most frames) rotation R_BC from the rotation rates: the
+   a homography, then Gauss–Newton) where it has at least ``min_corners``; a frame whose pose fit
+   is worse than ``max_pose_rms`` px per coordinate is a misdetection and left out (counted);
+2. the reference camera's (the one with the most poses) rotation R_BC from the rotation rates: the
    gyroscope's ω_B against the camera's ω_C between frames (ω_B = R_BC ω_C, Kabsch), its centre at
-   the IMU's origin (unless the camera gives a T_cam_imu to start from);
+   the IMU's origin — unless the camera gives a T_cam_imu to start from;
 3. the body spline through those poses, on a grid that spans every frame of every camera plus
    ``margin`` seconds at both ends (so that the solver may shift the frames by τ without leaving the
    spline); the other cameras' extrinsics from their own poses against that spline;
 4. gravity "up" in the target frame from the whole accelerometer record: over a recording that
    starts and ends near rest the mean of R·ã is g, since the mean of p̈ is the change of velocity
    over the duration;
-5. Levenberg–Marquardt on the reprojection (Huber at ``robust_scale`` σ), gyroscope and
-   accelerometer residuals over all of it at once.
+5. Levenberg–Marquardt on the reprojection (Huber at ``robust_scale`` σ; every frame's corners,
+   those without a pose of their own too), gyroscope and accelerometer residuals over all of it at
+   once, with a weak acceleration prior on the spline's ends beyond the measurements (whose knots
+   nothing else determines).
 
 The IMU noise: σ = density · √rate from the IMU's :class:`~.sensors.ImuNoise` (Kalibr's imu.yaml),
 else ``gyro_sigma`` / ``accel_sigma``. The reprojection noise: ``pixel_sigma`` per coordinate.
@@ -63,21 +66,28 @@ DEFAULT_ACCEL_SIGMA = 0.05  # m/s²
 class CameraImuOptions:
     """What a :class:`CameraImuCalibration` estimates and how.
 
-    order: the spline order k. dt: the knot spacing [s], or "auto" (from the IMU's bandwidth,
-    :func:`torchspline.fitting.suggest_imu_dt`); adjusted so that whole segments span the grid.
-    margin: seconds of spline before the first and after the last frame (the largest |τ| the
-    solver can reach). estimate_intrinsics: the cameras' intrinsics too. estimate_time_offset: τ
-    per camera (else fixed at the camera's ``timeshift_cam_imu``). pixel_sigma [px per
-    coordinate], gyro_sigma [rad/s], accel_sigma [m/s²]: the noise, the IMU's unless its noise
-    model is given. robust / robust_scale: the loss on the reprojection residuals ("huber",
-    "cauchy", "none") and where it bends (whitened norm). min_corners: frames with fewer corners
-    are left out. max_pose_rms: frames whose single-frame pose fit is worse [px per coordinate] are
-    left out — a misdetection, not noise: the bound is loose because a single-frame pose of a
-    moving rolling-shutter camera fits its own frame only to a few px, and the robust loss
-    handles single wrong corners. end_prior_sigma: the std [m/s², rad/s², per √s] of a weak prior
-    on the acceleration over the margins alone, where no measurement is: the knots that act only
-    there would otherwise be undetermined (and the solver would wander along them); a unit std is
-    weaker than the IMU's information over the same time by five orders of magnitude. gravity: its magnitude [m/s²]. max_iterations: of the solver.
+    - order: the spline order k. dt: the knot spacing [s], or "auto" (from the IMU's bandwidth,
+      :func:`torchspline.fitting.suggest_imu_dt`); adjusted so that whole segments span the grid.
+    - margin: seconds of spline before the first and after the last frame (the largest |τ| the
+      solver can reach beyond the data).
+    - estimate_intrinsics: the cameras' intrinsics too. estimate_time_offset: τ per camera (else
+      fixed at the camera's ``timeshift_cam_imu``).
+    - pixel_sigma: the reprojection noise [px per coordinate]. gyro_sigma [rad/s], accel_sigma
+      [m/s²]: the IMU's noise per sample; None takes it from the IMU's noise model (density ·
+      √rate), else 0.005 rad/s and 0.05 m/s².
+    - robust / robust_scale: the loss on the reprojection residuals ("huber", "cauchy", "none")
+      and the whitened norm where it bends.
+    - min_corners: a frame needs this many corners for a pose of its own (the start); frames with
+      fewer still enter the fit.
+    - max_pose_rms: frames whose single-frame pose fit is worse [px per coordinate] are left out —
+      a misdetection, not noise: the bound is loose because a single-frame pose of a moving
+      rolling-shutter camera fits its own frame only to a few px, and the robust loss handles
+      single wrong corners.
+    - gravity: its magnitude [m/s²]. max_iterations: of the solver.
+    - end_prior_sigma: the std [m/s², rad/s², per √s] of a weak prior on the acceleration over the
+      spline's ends beyond the measurements: the knots that act only there would otherwise be
+      undetermined (and the solver would wander along them); a unit std is weaker than the IMU's
+      information over the same time by five orders of magnitude.
     """
 
     order: int = 5
