@@ -48,7 +48,7 @@ import torch
 from torch import Tensor
 
 from .. import estimation as est
-from ..fitting import suggest_imu_dt
+from ..fitting import grid_spanning, suggest_imu_dt
 from ..lie import se3, so3
 from ..priors import motion_prior
 from ..splines import SO3xR3Spline
@@ -292,13 +292,10 @@ class CameraImuCalibration:
             dt, reason = self.knot_spacing()
         t_begin = min(float(f.residual_times[0]) for f in frames) - o.margin
         t_end = max(float(f.residual_times[-1]) for f in frames) + o.margin
-        segments = max(1, round((t_end - t_begin) / dt))
-        dt = (t_end - t_begin) / segments
         k = o.order
-        rotations, positions = knots_from_poses(
-            ref.times, T_wb[:, :3, :3], T_wb[:, :3, 3], knot_times(t_begin, dt, segments + k - 1, k)
-        )
-        spline = SO3xR3Spline(rotations, positions, order=k, dt=dt, t0=t_begin, trainable=False)
+        t0, dt, num_knots = grid_spanning(t_begin, t_end, dt, k)
+        rotations, positions = knots_from_poses(ref.times, T_wb[:, :3, :3], T_wb[:, :3, 3], knot_times(t0, dt, num_knots, k))
+        spline = SO3xR3Spline(rotations, positions, order=k, dt=dt, t0=t0, trainable=False)
         rows = (imu.times >= spline.t0) & (imu.times <= spline.t_max)
         with torch.no_grad():
             R = spline.evaluate(imu.times[rows], derivatives=0).value[:, :3, :3]

@@ -288,9 +288,7 @@ class ImuPoseCalibration:
         # dt is adjusted slightly so that a whole number of segments fits.
         if dt is None:
             dt = self.knot_spacing()[0]
-        segments = max(1, round((t_last - t_first) / dt))
-        t0, dt = t_first, (t_last - t_first) / segments
-        num_knots = segments + k - 1
+        t0, dt, num_knots = fitting.grid_spanning(t_first, t_last, dt, k)
         rotations, positions = knots_from_poses(t_pose, poses.rotations, poses.positions, knot_times(t0, dt, num_knots, k))
         spline = make_spline(o.group, rotations, positions, k, dt, t0)
         loss = robust_loss(o.robust, o.robust_scale)
