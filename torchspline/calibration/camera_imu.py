@@ -54,7 +54,7 @@ from ..priors import motion_prior
 from ..splines import SO3xR3Spline
 from ..targets import target_pose
 from .initialization import gravity_from_accelerometer, knot_times, knots_from_poses, rotation_from_rates
-from .report import finite_or_none, robust_loss
+from .report import finite_or_none, residual_statistics, robust_loss
 from .sensors import Camera, Imu
 
 F64 = torch.float64
@@ -495,17 +495,9 @@ class CameraImuResult:
         """Per camera, the fitted reprojection RMS [px per coordinate], all observations."""
         return {c.name: reprojection_rms(self.problem, c.name) for c in self.session.cameras}
 
-    def residual_statistics(self) -> dict[str, dict[str, float]]:
-        """Per residual block: count, RMS per coordinate (its units), and the whitened RMS
-        √(mean rᵀWr / m) (1 when the residuals scatter as the σ the fit assumed)."""
-        stats = {}
-        for block in self.problem.residuals:
-            r = self.problem.residual_values(block).detach()
-            if not r.numel():
-                continue
-            whitened = float((block.squared_norms(r).mean() / r.shape[1]).sqrt())
-            stats[block.name] = {"count": len(r), "rms": float(r.square().mean().sqrt()), "whitened_rms": whitened}
-        return stats
+    def residual_statistics(self) -> dict[str, dict]:
+        """Per residual block (:func:`.report.residual_statistics`): rows, RMS, the whitened RMS, cost."""
+        return residual_statistics(self.problem)
 
     def summary(self) -> dict:
         """A JSON-ready dict: per camera T_cam_imu (4 × 4, p_cam = T_cam_imu · p_imu),

@@ -45,7 +45,9 @@ def residual_table(problem: est.Problem) -> dict[str, torch.Tensor]:
 
 def residual_statistics(problem: est.Problem) -> dict[str, dict]:
     """Per block at the current estimate: rows used, rows skipped (non-finite), RMS of ‖r‖ and the
-    RMS per component (the block's units), the largest ‖r‖, and the block's cost ½Σρ(rᵀWr)."""
+    RMS per component (the block's units), the largest ‖r‖, the block's cost ½Σρ(rᵀWr), and the
+    whitened RMS per component √(mean rᵀWr / m) — 1 when the residuals scatter as the information
+    the fit assumed says (above 1: the σ are too small for the data)."""
     costs = problem.residual_costs()
     stats = {}
     for res in problem.residuals:
@@ -58,6 +60,7 @@ def residual_statistics(problem: est.Problem) -> dict[str, dict]:
             "rms_per_axis": r.pow(2).mean(0).sqrt().tolist(),
             "max": float(norm.max()) if len(norm) else None,
             "cost": costs[res.name],
+            "whitened_rms": float((res.squared_norms(r).mean() / r.shape[1]).sqrt()) if len(r) else None,
         }
     return stats
 
