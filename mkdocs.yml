@@ -16,6 +16,7 @@ nav:
       - Evaluating splines: usage.md
       - Gradients and training: gradients.md
       - Estimation: estimation.md
+      - Calibrate your rig: calibration.md
       - Learning pipelines: learning.md
       - Priors, integrals and fitting: priors.md
       - Online use: online.md
@@ -31,6 +32,7 @@ nav:
       - Kinds, grid and kernels: api/internals.md
       - Estimation: api/estimation.md
       - Cameras and targets: api/cameras.md
+      - Calibration: api/calibration.md
       - Priors and fitting: api/priors.md
       - Layers and kinematics: api/layers.md
       - Formats and metrics: api/io.md
