@@ -61,8 +61,9 @@ SIMULATED_CAMERA = "camera"  # the simulated camera's name: its parameters are c
 
 
 # -- inputs ------------------------------------------------------------------------------------
-def load_rig(args) -> tuple[Imu, list[Camera]]:
-    """The IMU and the cameras of a real recording from the command line's files."""
+def load_rig(args) -> tuple[Imu, list[Camera], dict]:
+    """The IMU and the cameras of a real recording from the command line's files, and what else
+    the imu.yaml holds (its rostopic, …: written back beside the noise)."""
     target = ts.io.read_target_yaml(args.target)
     cameras = ts.io.read_camchain(args.camchain)
     if len(args.corners) != len(cameras):
@@ -70,9 +71,7 @@ def load_rig(args) -> tuple[Imu, list[Camera]]:
             f"{args.camchain} describes {len(cameras)} camera(s) ({', '.join(c.name for c in cameras)}) but "
             f"{len(args.corners)} corner file(s) were given: one --corners per camera, in the camchain's order"
         )
-    noise = None
-    if args.imu_yaml is not None:
-        noise, _ = ts.io.read_imu_yaml(args.imu_yaml)
+    noise, imu_extra = (None, {}) if args.imu_yaml is None else ts.io.read_imu_yaml(args.imu_yaml)
     recording = ts.io.load(args.imu)
     imu = Imu.from_recording(recording, noise)
     rigs = []
@@ -83,7 +82,7 @@ def load_rig(args) -> tuple[Imu, list[Camera]]:
         rigs.append(
             camera.with_observations(observations) if rolling == camera.rolling_shutter else _rolling(camera, observations)
         )
-    return imu, rigs
+    return imu, rigs, imu_extra
 
 
 def _rolling(camera: Camera, observations) -> Camera:
@@ -350,12 +349,13 @@ def main(argv=None) -> dict:
     tic = time.perf_counter()
     if simulated:
         imu, cameras, rec = simulated_rig(args)
+        imu_extra = {}
         say(
             f"simulated {float(rec.imu_times[-1]):g} s: {len(imu)} IMU samples, {len(rec.frame_times)} frames, "
             f"{rec.observations} corner observations"
         )
     else:
-        imu, cameras = load_rig(args)
+        imu, cameras, imu_extra = load_rig(args)
         say(
             f"read {len(imu)} IMU samples and "
             + ", ".join(f"{c.name}: {len(c.observations)} frames, {c.observations.num_corners} corners" for c in cameras)
@@ -422,7 +422,10 @@ def main(argv=None) -> dict:
         )
     ]
     if imu.noise is not None:
-        files.append(str(ts.io.write_imu_yaml(args.out / "imu.yaml", imu.noise)))
+        extra = dict(imu_extra)
+        files.append(
+            str(ts.io.write_imu_yaml(args.out / "imu.yaml", imu.noise, rostopic=extra.pop("rostopic", None), extra=extra))
+        )
     if not args.no_plots:
         summary["plots"] = result.plot(args.out)
     else:

@@ -85,5 +85,5 @@ def test_the_written_camchain_reads_back_as_the_summary(calibrated):
     assert camera.model == "pinhole-radtan" and camera.resolution == (752, 480) and camera.rostopic == "/cam1/image_raw"
     torch.testing.assert_close(camera.T_cam_imu, torch.tensor(summary["T_cam_imu"], dtype=F64), atol=1e-15, rtol=0)
     assert camera.timeshift_cam_imu == summary["timeshift_cam_imu_s"]
-    noise, _ = ts.io.read_imu_yaml(out / "imu.yaml")
-    assert noise == ts.io.read_imu_yaml(SHARED / "imu.yaml")[0]
+    # Kalibr's imu.yaml back as it came in: the noise and the rostopic.
+    assert ts.io.read_imu_yaml(out / "imu.yaml") == ts.io.read_imu_yaml(SHARED / "imu.yaml")

@@ -444,6 +444,7 @@ class CameraImuResult:
 
     @property
     def parameters(self) -> dict[str, Tensor]:
+        """The solver's estimates by parameter name (:meth:`CameraImuCalibration.parameter_names`)."""
         return {k: v.detach() for k, v in self.problem.parameters.items()}
 
     def T_bc(self, camera: Camera) -> Tensor:
@@ -453,6 +454,9 @@ class CameraImuResult:
 
     @property
     def cameras(self) -> list[Camera]:
+        """The session's cameras with the calibration in them: ``T_cam_imu`` (4, 4),
+        ``timeshift_cam_imu`` [s], ``intrinsics`` (8,) and, for a rolling shutter,
+        ``extra["line_delay"]`` [s per row] — what :func:`torchspline.io.write_camchain` writes."""
         out, p = [], self.parameters
         for camera in self.session.cameras:
             names = self.session.parameter_names(camera)
@@ -472,6 +476,10 @@ class CameraImuResult:
 
     @property
     def std(self) -> dict[str, dict[str, list | float | None]]:
+        """The formal std: per camera name ``rotation_rad`` (3,), ``translation_m`` (3,),
+        ``timeshift_s``, ``line_delay_s``, ``intrinsics`` (8,) (those estimated), and under
+        ``"imu"`` ``gyro_bias`` (3,), ``accel_bias`` (3,), ``gravity`` (2,); None where a value is
+        not determined (see the class docstring for the frames)."""
         sd = self.solver.std
         out: dict = {}
         for camera in self.session.cameras:
