@@ -47,7 +47,8 @@ class MarginalPrior(Residual):
 
     Args:
         first: index of the first knot it constrains (in the spline it will be used with).
-        knots: (count, *value_shape) the reference values x̄ of those knots.
+        knots: (count, *value_shape) the reference values x̄ of those knots, or None for a prior
+            on the extra parameters alone (count = 0; e.g. :func:`~.bias.bias_random_walk_prior`).
         parameters: name → reference value of each extra parameter it constrains.
         spaces: name → :class:`~.parameters.ParameterSpace` of each of those parameters.
         jacobian: (m, count·D + E) J over [knot tangents, parameter tangents] in that order.
@@ -62,15 +63,18 @@ class MarginalPrior(Residual):
     def __init__(
         self,
         first: int,
-        knots: Tensor,
+        knots: Tensor | None,
         parameters: dict[str, Tensor],
         spaces: dict[str, ParameterSpace],
         jacobian: Tensor,
         residual: Tensor,
         name: str = "marginal prior",
     ) -> None:
-        self.first, self.reference = int(first), knots.detach().clone()
-        self.count = knots.shape[0]
+        if knots is None and not parameters:
+            raise ValueError(f"{name}: a prior without knots needs at least one parameter")
+        self.first = int(first)
+        self.reference = None if knots is None else knots.detach().clone()
+        self.count = 0 if knots is None else knots.shape[0]
         self.parameter_reference = {n: v.detach().clone() for n, v in parameters.items()}
         self.spaces = dict(spaces)
         self.jacobian, self.r0 = jacobian.detach().clone(), residual.detach().clone()
@@ -79,7 +83,7 @@ class MarginalPrior(Residual):
         self.loss = TrivialLoss()
         self.time_offset = None
         self.num_dropped = 0
-        self.times = knots.new_zeros(1)  # one "measurement": the whole prior
+        self.times = self.r0.new_zeros(1)  # one "measurement": the whole prior
         self.information = torch.eye(self.dim, dtype=self.r0.dtype, device=self.r0.device).unsqueeze(0)
 
     def __len__(self) -> int:
@@ -101,7 +105,7 @@ class MarginalPrior(Residual):
                 f"{self.name}: it constrains knots {self.first}…{self.first + self.count - 1} and needs a spline of at least "
                 f"{self.first + max(self.count, spline.order)} knots, got {spline.num_knots}"
             )
-        if tuple(self.reference.shape[1:]) != kind.value_shape:
+        if self.reference is not None and tuple(self.reference.shape[1:]) != kind.value_shape:
             raise ValueError(f"{self.name}: reference knots {tuple(self.reference.shape)} do not fit a {kind.name} spline")
         missing = set(self.parameter_reference) - set(params)
         if missing:
@@ -111,8 +115,10 @@ class MarginalPrior(Residual):
     def _difference(self, spline: UniformSpline, params: dict[str, Tensor]) -> Tensor:
         """e(x) (count·D + E,): the kept variables' tangent difference from their references."""
         kind = spline.kind
-        knots = spline.knots[self.first : self.first + self.count]
-        parts = [kind.error(knots, self.reference.to(knots.dtype)).reshape(-1)]
+        parts = []
+        if self.reference is not None:
+            knots = spline.knots[self.first : self.first + self.count]
+            parts.append(kind.error(knots, self.reference.to(knots.dtype)).reshape(-1))
         for n, ref in self.parameter_reference.items():
             parts.append(self.spaces[n].local(params[n], ref.to(params[n].dtype)).reshape(-1))
         return torch.cat(parts)
@@ -129,10 +135,11 @@ class MarginalPrior(Residual):
         k, D = spline.order, spline.tangent_dim
         blocks = r.new_zeros(1, k, self.dim, D)
         J = self.jacobian.to(r.dtype)
-        knots = spline.knots[self.first : self.first + self.count]
-        de = kind.error_jacobian(kind.error(knots, self.reference.to(knots.dtype)))  # (count, D, D)
-        for j in range(self.count):  # the prior spans count ≤ k − 1 knots; later blocks stay zero
-            blocks[0, j] = J[:, j * D : (j + 1) * D] @ de[j]
+        if self.reference is not None:
+            knots = spline.knots[self.first : self.first + self.count]
+            de = kind.error_jacobian(kind.error(knots, self.reference.to(knots.dtype)))  # (count, D, D)
+            for j in range(self.count):  # the prior spans count ≤ k − 1 knots; later blocks stay zero
+                blocks[0, j] = J[:, j * D : (j + 1) * D] @ de[j]
         jac, offset = {}, self.count * D
         for n, ref in self.parameter_reference.items():
             space = self.spaces[n]
