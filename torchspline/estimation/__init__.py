@@ -8,6 +8,7 @@ banded structure of spline problems.
     result = est.solve(problem)           # knots and problem.parameters are updated in place
 """
 
+from .bias import BiasSpline, bias_random_walk_prior, bias_spline_for
 from .camera import ReprojectionResidual
 from .marginalization import MarginalPrior, marginalize
 from .noise import NoiseEstimate, block_redundancies, estimate_noise
@@ -47,6 +48,7 @@ __all__ = [
     "AccelerationResidual",
     "AccelerometerResidual",
     "BandedNormalEquations",
+    "BiasSpline",
     "CauchyLoss",
     "EmptyResidualWarning",
     "GyroscopeResidual",
@@ -82,4 +84,6 @@ __all__ = [
     "estimate_noise",
     "solve",
     "triangular",
+    "bias_random_walk_prior",
+    "bias_spline_for",
 ]

@@ -13,7 +13,8 @@ same operator without the Jacobians gives the cost of a trial step. No tensor pe
 is formed: on 185 s of BROAD at 25 ms knots (212,040 residuals) one linearization takes
 0.17–0.23 s instead of 0.74–1.10 s through the torch Jacobians and ``normal_add`` (2 threads).
 
-Everything else — other residual types, subclasses, other kinds, float32, other devices, the
+Everything else — other residual types, subclasses, IMU blocks with a bias spline
+(:class:`~.bias.BiasSpline`), other kinds, float32, other devices, the
 torch kernels, ``jacobians="autograd"``, the product-rule derivatives — takes the torch path
 (:meth:`~.residuals.Residual.linearize` and :meth:`~.normal_equations.BandedNormalEquations.add`),
 which is also the oracle of the tests (tests/estimation/test_fused_residuals.py: the same
@@ -68,6 +69,9 @@ def applies(problem, res) -> bool:
         and res.dim in (3, 6)
         and _loss_code(res.loss) is not None
         and len(res) > 0
+        # The operator's bias is one (3,) vector per block; a bias spline (per-row bias, (M, 3, N·3)
+        # Jacobian) takes the torch path.
+        and getattr(res, "bias_spline", None) is None
     )
 
 

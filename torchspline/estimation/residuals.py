@@ -49,6 +49,7 @@ from .. import _validation as V
 from ..lie import so3
 from ..splines import SplineEvaluation, SplineKind, UniformSpline, check_spline
 from ..splines.kind import apply as _apply
+from .bias import BiasSpline, blend, blend_jacobian
 from .robust import RobustLoss, TrivialLoss
 
 
@@ -627,20 +628,45 @@ class _ImuResidual(Residual):
     the spline holds, T a lower-triangular scale-and-misalignment matrix (the intrinsics; Kalibr's
     model, 6 parameters), b the bias. Each of them is optional and named by a parameter:
 
-        bias: (3,) (or (1,) for a planar gyroscope), Euclidean.
+        bias: (3,) (or (1,) for a planar gyroscope), Euclidean; with ``bias_spline`` (a
+            :class:`~.bias.BiasSpline` of N knots) the knots of a bias that drifts, (N·3,) (or
+            (N,)), knot-major: ``b.view(N, 3)[j]`` is knot j's xyz.
         rotation: (3, 3), a :class:`~.parameters.Rotation` parameter (left steps Q ← Exp(φ) Q).
         intrinsics: (6,), the entries of T row by row (:func:`triangular`; T = I is
             ``IDENTITY_INTRINSICS``), Euclidean.
 
     With A = T Qᵀ: ∂s/∂v = A, ∂s/∂φ = T Qᵀ v^ (Qᵀ ← Qᵀ Exp(−φ)), ∂s/∂T from x = Qᵀ v.
+
+    A bias spline: the bias at row m is b(t_m) = Σ_j w_j(t_m) b_{s_m + j} (the k knots of t_m's
+    segment, :meth:`~.bias.BiasSpline.locate`), so ∂r/∂b_j = w_j(t_m) I (dense over the knots,
+    (M, m, N·m), as the solver's extra Jacobians are). t_m is the measurement's own stamp, on the
+    sensor's clock: a time offset τ shifts the trajectory query to t_m + τ, not the bias (the bias
+    is a property of the sensor, sampled with its readings), and ∂r/∂τ has no bias term. The
+    weights are computed once, at construction (times outside the bias spline raise ValueError
+    there), and sliced by :meth:`rows`. The native kernels (:mod:`.fused`) take only constant
+    biases: a block with a bias spline is linearized by the torch path.
     """
 
-    def __init__(self, times, measured, *, bias=None, rotation=None, intrinsics=None, **kwargs) -> None:
+    def __init__(self, times, measured, *, bias=None, rotation=None, intrinsics=None, bias_spline=None, **kwargs) -> None:
         super().__init__(times, measured, **kwargs)
         for what, value in (("bias", bias), ("rotation", rotation), ("intrinsics", intrinsics)):
             if value is not None and not isinstance(value, str):
                 raise TypeError(f"{what} must be a parameter name or None, got {type(value).__name__}")
         self.bias, self.rotation, self.intrinsics = bias, rotation, intrinsics
+        self.bias_spline = bias_spline
+        if bias_spline is not None:
+            if not isinstance(bias_spline, BiasSpline):
+                raise TypeError(f"bias_spline must be a BiasSpline or None, got {type(bias_spline).__name__}")
+            if bias is None:
+                raise ValueError(f"{self.name}: a bias_spline needs bias= the name of the parameter holding its knots")
+            # The kept rows' stamps (sensor clock, not shifted by a time offset).
+            self._bias_start, self._bias_weights = bias_spline.locate(self.times, f"{self.name}: measurement times")
+
+    def rows(self, index: slice) -> Residual:
+        part = super().rows(index)
+        if self.bias_spline is not None:
+            part._bias_start, part._bias_weights = self._bias_start[index], self._bias_weights[index]
+        return part
 
     def parameter_names(self):
         names = super().parameter_names()
@@ -649,7 +675,7 @@ class _ImuResidual(Residual):
     def parameter_shapes(self):
         shapes = dict(super().parameter_shapes())
         if self.bias:
-            shapes[self.bias] = (self.dim,)
+            shapes[self.bias] = (self.dim,) if self.bias_spline is None else self.bias_spline.parameter_shape(self.dim)
         if self.rotation:
             shapes[self.rotation] = (3, 3)
         if self.intrinsics:
@@ -681,15 +707,25 @@ class _ImuResidual(Residual):
         A = self._sensor_matrix(params, J)
         return J if A is None else A @ J
 
+    def _bias_value(self, params, like: Tensor) -> Tensor:
+        """The bias: (m,) constant, or (M, m) at each row's stamp from the bias spline's knots."""
+        b = params[self.bias].to(like.dtype)
+        if self.bias_spline is None:
+            return b
+        return blend(b.view(self.bias_spline.num_knots, self.dim), self._bias_start, self._bias_weights)
+
     def _measurement(self, v: Tensor, params) -> Tensor:
         r = self._sensor(v, params) - self.measured.to(v.dtype)
-        return r + params[self.bias] if self.bias else r
+        return r + self._bias_value(params, r) if self.bias else r
 
     def _calibration_jacobians(self, v: Tensor, params) -> dict[str, Tensor]:
         """∂r/∂(bias, rotation, intrinsics) at the body-frame quantity v (M, 3)."""
         jac = {}
-        if self.bias:
+        if self.bias and self.bias_spline is None:
             jac[self.bias] = _identity(v)
+        elif self.bias:
+            s = self.bias_spline
+            jac[self.bias] = blend_jacobian(self._bias_start, self._bias_weights, s.num_knots, self.dim, v.dtype)
         x = v
         if self.rotation:
             Qt = params[self.rotation].to(v.dtype).transpose(0, 1)
@@ -709,16 +745,20 @@ class GyroscopeResidual(_ImuResidual):
 
     Args:
         bias: name of a parameter b_g of the measurements' size, or None for no bias.
+        bias_spline: a :class:`~.bias.BiasSpline`: ``bias`` then holds its knots (N·m,), a bias
+            that drifts (see :class:`_ImuResidual`); None: a constant bias.
         rotation, intrinsics: names of the IMU-to-body rotation Q and the intrinsics T, or None
             (see :class:`_ImuResidual`; 3-axis sensors only).
     """
 
     derivatives = 1
 
-    def __init__(self, times, measured, *, bias: str | None = None, rotation=None, intrinsics=None, **kwargs) -> None:
+    def __init__(
+        self, times, measured, *, bias: str | None = None, bias_spline=None, rotation=None, intrinsics=None, **kwargs
+    ) -> None:
         measured = _as_float_tensor(measured, "measured", times)
         self.dim = 1 if measured.ndim == 2 and measured.shape[1] == 1 else 3
-        super().__init__(times, measured, bias=bias, rotation=rotation, intrinsics=intrinsics, **kwargs)
+        super().__init__(times, measured, bias=bias, bias_spline=bias_spline, rotation=rotation, intrinsics=intrinsics, **kwargs)
 
     @classmethod
     def supports(cls, kind):
@@ -760,6 +800,8 @@ class AccelerometerResidual(_ImuResidual):
 
     Args:
         bias: name of a (3,) parameter b_a, or None.
+        bias_spline: a :class:`~.bias.BiasSpline`: ``bias`` then holds its knots (N·3,), a bias
+            that drifts (see :class:`_ImuResidual`); None: a constant bias.
         gravity: name of a (3,) parameter g (world frame, pointing up: ≈ [0, 0, 9.81] in ENU), or a
             fixed (3,) tensor. As a :class:`~.parameters.Sphere` parameter it is a direction of
             fixed magnitude.
@@ -782,13 +824,14 @@ class AccelerometerResidual(_ImuResidual):
         measured,
         *,
         bias: str | None = None,
+        bias_spline=None,
         gravity: str | Tensor = "gravity",
         lever_arm: str | None = None,
         rotation: str | None = None,
         intrinsics: str | None = None,
         **kwargs,
     ) -> None:
-        super().__init__(times, measured, bias=bias, rotation=rotation, intrinsics=intrinsics, **kwargs)
+        super().__init__(times, measured, bias=bias, bias_spline=bias_spline, rotation=rotation, intrinsics=intrinsics, **kwargs)
         if not isinstance(gravity, str):
             if gravity is None or isinstance(gravity, bool):
                 raise TypeError(f"gravity must be a parameter name or a (3,) tensor, got {gravity!r}")
