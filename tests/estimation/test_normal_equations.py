@@ -194,6 +194,27 @@ def test_native_accumulation_equals_the_torch_path(E, layout, threads):
         assert x.shape == y.shape and torch.allclose(x, y, rtol=1e-12, atol=1e-12 * scale), name
 
 
+@pytest.mark.parametrize("used", [(), (1, 4, 5, 9), tuple(range(7))])
+def test_sparse_extra_columns_equal_hand_assembled(used):
+    """Extra Jacobians that use few of the E columns (a bias spline's knots: a chunk of rows
+    touches a few) are accumulated in those columns alone (add() compresses when at most half are
+    used): the same H and g as the dense oracle, zeros elsewhere; also with all columns unused (a
+    pose block among IMU blocks) and with more than half used (no compression)."""
+    N, D, k, E, M, m = 9, 3, 4, 12, 31, 3
+    start, J, r, W, extra = random_blocks(N, D, k, E, M, m, seed=17)
+    mask = torch.zeros(E, dtype=torch.bool)
+    mask[list(used)] = True
+    extra = extra * mask
+    extra[::3, :, 1] = 0.0  # a used column may be zero in some rows
+    normal = est.BandedNormalEquations(N, D, k, E)
+    normal.add(start, J, r, W, extra)
+    H, g = dense_system(N, D, E, start, J, r, W, extra)
+    assert torch.allclose(normal.dense(), H, atol=1e-11, rtol=0)
+    assert torch.allclose(normal.gradient, g, atol=1e-11, rtol=0)
+    unused = torch.nonzero(~mask).flatten()
+    assert not normal.B[:, unused].any() and not normal.C[unused].any() and not normal.g_extra[unused].any()
+
+
 @pytest.mark.one_backend
 @needs_native
 def test_native_accumulation_rejects_bad_input():

@@ -144,10 +144,10 @@ class BandedNormalEquations:
 
         start: (M,) first active knot. knot_jacobian: (M, k, m, D). residual: (M, m).
         weight: (M or 1, m, m) the effective information (robust weights applied).
-        extra_jacobian: (M, m, E) or None.
+        extra_jacobian: (M, m, E) or None. Only the columns some row uses (non-zero) are
+            accumulated when they are at most half of E (the rest would add zeros).
         """
         self.changed()
-        dtype = self.band.dtype
         if knot_jacobian.ndim != 4:
             raise ValueError(f"knot_jacobian must be (M, k = {self.k}, m, D = {self.D}), got {tuple(knot_jacobian.shape)}")
         M, k, m, D = knot_jacobian.shape
@@ -155,8 +155,35 @@ class BandedNormalEquations:
             return
         if (k, D) != (self.k, self.D):
             raise ValueError(f"knot_jacobian must be (M, k = {self.k}, m, D = {self.D}), got {tuple(knot_jacobian.shape)}")
+        border = (self.B, self.C, self.g_extra)
+        used = None
+        if extra_jacobian is not None and self.E:
+            # The extra columns some row uses: a bias spline's rows touch k of its N knots, so a
+            # chunk of rows uses a few of the E columns. The products Jeᵀ W Je cost E² per row;
+            # accumulating into the used columns alone and scattering them is the same sum.
+            used = torch.nonzero(extra_jacobian.detach().ne(0).flatten(0, 1).any(0)).flatten().to(self.B.device)
+            if not len(used):  # e.g. a pose block among IMU blocks: nothing to add to the border
+                extra_jacobian, used = None, None
+            elif len(used) * 2 > self.E:  # dense enough: the scatter would not pay
+                used = None
+            else:
+                extra_jacobian = extra_jacobian.index_select(2, used)
+                e = len(used)
+                border = (self.B.new_zeros(self.B.shape[0], e), self.C.new_zeros(e, e), self.g_extra.new_zeros(e))
+        self._accumulate(start, knot_jacobian, residual, weight, extra_jacobian, *border)
+        if used is not None:
+            B, C, g = border
+            self.B.index_add_(1, used, B)
+            self.C.view(-1).index_add_(0, (used[:, None] * self.E + used).reshape(-1), C.reshape(-1))
+            self.g_extra.index_add_(0, used, g)
+
+    def _accumulate(self, start, knot_jacobian, residual, weight, extra_jacobian, B, C, g_extra) -> None:
+        """Add the knot block to the band and g_knots, and the border to B (N·D, e), C (e, e) and
+        g_extra (e,) for the e columns of ``extra_jacobian`` (M, m, e) (all E, or the used ones)."""
+        M, k, m, D = knot_jacobian.shape
+        dtype = self.band.dtype
         if self._native(knot_jacobian):
-            self._add_native(start, knot_jacobian, residual, weight, extra_jacobian)
+            self._add_native(start, knot_jacobian, residual, weight, extra_jacobian, B, C, g_extra)
             return
         self._check_start(start)
         J = knot_jacobian.to(dtype).permute(0, 2, 1, 3).reshape(M, m, k * D)  # columns: knot-major
@@ -172,9 +199,9 @@ class BandedNormalEquations:
         self.g_knots.index_add_(0, cols, (Jt @ Wr.unsqueeze(-1)).reshape(-1))
         if extra_jacobian is not None and self.E:
             Je = extra_jacobian.to(dtype)
-            self.B.index_add_(0, cols, (WJ.transpose(1, 2) @ Je).reshape(-1, self.E))
-            self.C += torch.einsum("mae,maf->ef", Je, W @ Je)
-            self.g_extra += torch.einsum("mae,ma->e", Je, Wr)
+            B.index_add_(0, cols, (WJ.transpose(1, 2) @ Je).reshape(-1, B.shape[1]))
+            C += torch.einsum("mae,maf->ef", Je, W @ Je)
+            g_extra += torch.einsum("mae,ma->e", Je, Wr)
 
     def _check_start(self, start: Tensor) -> None:
         """The torch path's bounds test (the native operator makes the same one, with the same
@@ -197,17 +224,17 @@ class BandedNormalEquations:
             and knot_jacobian.device.type == "cpu"
         )
 
-    def _add_native(self, start, knot_jacobian, residual, weight, extra_jacobian) -> None:
+    def _add_native(self, start, knot_jacobian, residual, weight, extra_jacobian, B, C, g_extra) -> None:
         f64 = torch.float64
         J = knot_jacobian.to(f64).contiguous()
         columns = J.new_zeros(0, dtype=torch.long)  # empty: the operator finds the columns some residual uses
         Je = extra_jacobian.to(f64).contiguous() if extra_jacobian is not None and self.E else J.new_zeros(0)
         torch.ops.torchspline.normal_add(
             self.band,
-            self.B,
-            self.C,
+            B,
+            C,
             self.g_knots,
-            self.g_extra,
+            g_extra,
             start.to(torch.long).contiguous(),
             J,
             Je,
