@@ -147,6 +147,7 @@ def options_from(args) -> CameraImuOptions:
         robust=args.robust,
         robust_scale=args.robust_scale,
         max_iterations=args.max_iterations,
+        bias_dt=args.bias_spline,
     )
 
 
@@ -288,6 +289,14 @@ def parse_args(argv=None):
     )
     p.add_argument(
         "--robust-scale", type=cli.positive_float, default=3.0, help="whitened residual norm where the robust loss bends"
+    )
+    p.add_argument(
+        "--bias-spline",
+        type=cli.positive_float,
+        default=None,
+        metavar="DT",
+        help="biases that drift: a cubic bias spline with knots DT seconds apart and the random-walk prior of "
+        "--imu-yaml's random walks (Kalibr's model); default: constant biases",
     )
     p.add_argument("--max-iterations", type=cli.nonnegative_int, default=30, help="the most Levenberg–Marquardt iterations")
     p.add_argument("--threads", type=cli.positive_int, default=None, help="torch intra-op threads (default: torch's choice)")

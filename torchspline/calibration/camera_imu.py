@@ -88,6 +88,10 @@ class CameraImuOptions:
       spline's ends beyond the measurements: the knots that act only there would otherwise be
       undetermined (and the solver would wander along them); a unit std is weaker than the IMU's
       information over the same time by five orders of magnitude.
+    - bias_dt: None for constant biases; a spacing [s] for biases that drift — each a cubic bias
+      spline with knots bias_dt apart and the random-walk prior ½∫|ḃ|²/σ_rw² dt (Kalibr's model,
+      :mod:`torchspline.estimation.bias`), σ_rw from ``gyro_random_walk`` [rad/s²/√Hz] and
+      ``accel_random_walk`` [m/s³/√Hz], by default the IMU noise model's random walks.
     """
 
     order: int = 5
@@ -105,6 +109,9 @@ class CameraImuOptions:
     gravity: float = 9.81
     max_iterations: int = 30
     end_prior_sigma: float = 1.0
+    bias_dt: float | None = None
+    gyro_random_walk: float | None = None
+    accel_random_walk: float | None = None
 
     def __post_init__(self):
         if not (isinstance(self.order, int) and self.order >= 2):
@@ -116,6 +123,10 @@ class CameraImuOptions:
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number, got {value!r}")
         for name in ("gyro_sigma", "accel_sigma"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number or None, got {value!r}")
+        for name in ("bias_dt", "gyro_random_walk", "accel_random_walk"):
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number or None, got {value!r}")
@@ -254,6 +265,7 @@ class CameraImuCalibration:
         self.options = options or CameraImuOptions()
         self.initial: InitialState | None = None
         self.problem: est.Problem | None = None
+        self.bias_grid: est.BiasSpline | None = None  # the biases' grid, when they drift (options.bias_dt)
 
     # -- the sigmas ----------------------------------------------------------------------------
     @property
@@ -265,6 +277,25 @@ class CameraImuCalibration:
     def accel_sigma(self) -> float:
         o, noise = self.options, self.imu.noise
         return o.accel_sigma or (noise.accelerometer_sigma if noise else DEFAULT_ACCEL_SIGMA)
+
+    def bias_spline(self, times: Tensor) -> est.BiasSpline | None:
+        """The biases' time grid over the IMU samples ``times`` used (None: constant biases)."""
+        if self.options.bias_dt is None:
+            return None
+        return est.bias_spline_for(times, self.options.bias_dt, order=4)
+
+    def random_walks(self) -> tuple[float, float]:
+        """σ_rw of the gyroscope [rad/s²/√Hz] and accelerometer [m/s³/√Hz] biases: the options', else
+        the IMU noise model's; ValueError when neither gives them."""
+        o, noise = self.options, self.imu.noise
+        gyro = o.gyro_random_walk or (noise.gyroscope_random_walk if noise else None)
+        accel = o.accel_random_walk or (noise.accelerometer_random_walk if noise else None)
+        if not gyro or not accel:
+            raise ValueError(
+                "biases that drift (bias_dt) need the random walks of the biases: give an IMU noise model with "
+                "gyroscope_random_walk and accelerometer_random_walk (Kalibr's imu.yaml), or gyro_random_walk and accel_random_walk"
+            )
+        return gyro, accel
 
     # -- the start -----------------------------------------------------------------------------
     def knot_spacing(self) -> tuple[float, str]:
@@ -363,13 +394,26 @@ class CameraImuCalibration:
             )
         rows = initial.imu_rows
         t, gyro, accel = imu.times[rows], imu.gyro[rows], imu.accel[rows]
-        residuals.append(est.GyroscopeResidual(t, gyro, bias="gyro_bias", information=self.gyro_sigma**-2, name="gyroscope"))
+        bias = self.bias_grid = self.bias_spline(t)
+        residuals.append(
+            est.GyroscopeResidual(t, gyro, bias="gyro_bias", bias_spline=bias, information=self.gyro_sigma**-2, name="gyroscope")
+        )
         residuals.append(
             est.AccelerometerResidual(
-                t, accel, bias="accel_bias", gravity="gravity", information=self.accel_sigma**-2, name="accelerometer"
+                t, accel, bias="accel_bias", bias_spline=bias, gravity="gravity", information=self.accel_sigma**-2,
+                name="accelerometer",
             )
+        )  # fmt: skip
+        size = 3 if bias is None else bias.parameter_shape(3)[0]
+        params.update(
+            gyro_bias=torch.zeros(size, dtype=F64), accel_bias=torch.zeros(size, dtype=F64), gravity=initial.gravity.clone()
         )
-        params.update(gyro_bias=torch.zeros(3, dtype=F64), accel_bias=torch.zeros(3, dtype=F64), gravity=initial.gravity.clone())
+        if bias is not None:
+            gyro_walk, accel_walk = self.random_walks()
+            residuals.append(est.bias_random_walk_prior("gyro_bias", bias, gyro_walk, prior_name="gyroscope bias random walk"))
+            residuals.append(
+                est.bias_random_walk_prior("accel_bias", bias, accel_walk, prior_name="accelerometer bias random walk")
+            )
         residuals += end_priors(initial.spline, t, initial.frames, o.end_prior_sigma)
         self.problem = est.Problem(initial.spline, residuals, params, spaces=spaces)
         return self.problem
@@ -446,6 +490,14 @@ class CameraImuResult:
     def parameters(self) -> dict[str, Tensor]:
         """The solver's estimates by parameter name (:meth:`CameraImuCalibration.parameter_names`)."""
         return {k: v.detach() for k, v in self.problem.parameters.items()}
+
+    def bias(self, name: str, times: Tensor) -> Tensor:
+        """(M, 3) the bias ``name`` ("gyro_bias", "accel_bias") at the IMU times (M,): the constant,
+        or the bias spline's values when the biases drift."""
+        value, grid = self.parameters[name], self.session.bias_grid
+        if grid is None:
+            return value.expand(len(times), 3)
+        return grid.values(value.view(-1, 3), times.clamp(grid.t0, grid.t_max))
 
     def T_bc(self, camera: Camera) -> Tensor:
         """(4, 4) the camera's pose in the IMU frame (Kalibr's T_imu_cam)."""
@@ -534,8 +586,9 @@ class CameraImuResult:
             }
         out = {
             "cameras": cams,
-            "gyro_bias": p["gyro_bias"].tolist(),
-            "accel_bias": p["accel_bias"].tolist(),
+            # The biases (3,) each; for biases that drift, their mean over the IMU samples, and the
+            # bias spline under "bias_spline".
+            **{name: self.bias(name, self._imu_times()).mean(0).tolist() for name in ("gyro_bias", "accel_bias")},
             "gravity": p["gravity"].tolist(),
             "imu_std": std["imu"],
             "sigmas": {
@@ -557,9 +610,20 @@ class CameraImuResult:
             "final_cost": self.solver.cost,
             "solve_seconds": self.seconds,
         }
+        grid = self.session.bias_grid
+        if grid is not None:
+            out["bias_spline"] = {
+                "t0": grid.t0, "dt": grid.dt, "order": grid.order,
+                "gyro_knots": p["gyro_bias"].view(-1, 3).tolist(), "accel_knots": p["accel_bias"].view(-1, 3).tolist(),
+                "random_walks": list(self.session.random_walks()),
+            }  # fmt: skip
         if self.systematic:
             out["systematic"] = self.systematic
         return out
+
+    def _imu_times(self) -> Tensor:
+        """(S,) the IMU sample times the fit used."""
+        return next(res for res in self.problem.residuals if res.name == "gyroscope").times
 
     def plot(self, out) -> list[str]:
         """The report plots (:mod:`.camera_imu_plots`) into the folder ``out``; returns their paths."""

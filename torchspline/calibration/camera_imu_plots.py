@@ -86,7 +86,7 @@ def plot_reprojection(result, camera, out: Path) -> str:
 def plot_imu(result, out: Path) -> str:
     """imu.png (see the module docstring)."""
     plt = pyplot()
-    problem, p, std = result.problem, result.parameters, result.solver.std
+    problem, std = result.problem, result.solver.std
     blocks = {res.name: res for res in problem.residuals}
     fig, axes = plt.subplots(2, 2, figsize=(17, 8), layout="constrained", sharex=True)
     for row, (name, bias, unit) in enumerate((("gyroscope", "gyro_bias", "rad/s"), ("accelerometer", "accel_bias", "m/s²"))):
@@ -101,18 +101,24 @@ def plot_imu(result, out: Path) -> str:
         axes[row, 0].legend(fontsize=8, loc="upper right")
         # The bias each second alone would give: the residual r = model − measured = (ω + b) − ω̃
         # moves with the bias the data want, b_local = b − r.
-        b = p[bias].numpy()
-        centres, local = _moving_mean(t, b[None, :] - r.numpy(), 1.0)
-        sd = std.get(bias)
-        # The deviation from the estimate, so that the three axes share one scale around 0.
+        b_t = result.bias(bias, block.times).numpy()  # (M, 3): constant, or the bias spline
+        centres, local = _moving_mean(t, b_t - r.numpy(), 1.0)
+        _, b_centres = _moving_mean(t, b_t, 1.0)
+        mean = b_t.mean(0)
+        drifts = result.session.bias_grid is not None
+        # Deviations from the (mean) estimate, so that the three axes share one scale around 0.
         for i, axis in enumerate(AXES):
-            axes[row, 1].plot(centres, local[:, i] - b[i], ".-", ms=3, lw=0.6, color=f"C{i}", label=f"{axis}: b = {b[i]:.4g}")
-        if sd is not None and all(math.isfinite(float(v)) for v in sd):
+            axes[row, 1].plot(centres, local[:, i] - mean[i], ".", ms=3, color=f"C{i}", label=f"{axis}: mean {mean[i]:.4g}")
+            if drifts:
+                axes[row, 1].plot(centres, b_centres[:, i] - mean[i], "-", lw=1.5, color=f"C{i}")
+        sd = std.get(bias)
+        if not drifts and sd is not None and all(math.isfinite(float(v)) for v in sd):
             band = float(max(sd))
             axes[row, 1].axhspan(-band, band, color="0.5", alpha=0.2, label=f"±{band:.2g}: the largest std")
         axes[row, 1].axhline(0.0, color="0.3", lw=1)
-        axes[row, 1].set_ylabel(f"1 s bias − estimate [{unit}]")
-        axes[row, 1].set_title(f"{bias.replace('_', ' ')}: what each second alone says, against the constant estimate")
+        axes[row, 1].set_ylabel(f"bias − its mean [{unit}]")
+        model = "the bias spline (lines)" if drifts else "the constant estimate (0)"
+        axes[row, 1].set_title(f"{bias.replace('_', ' ')}: what each second alone says (dots), {model}")
         axes[row, 1].legend(fontsize=7, ncols=4, loc="upper right")
     for ax in axes[1]:
         ax.set_xlabel("time [s, IMU clock]")
