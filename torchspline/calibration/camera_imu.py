@@ -52,7 +52,7 @@ from ..fitting import grid_spanning, suggest_imu_dt
 from ..lie import se3, so3
 from ..priors import motion_prior
 from ..splines import SO3xR3Spline
-from ..targets import target_pose
+from ..targets import TargetObservations, target_pose
 from .initialization import gravity_from_accelerometer, knot_times, knots_from_poses, rotation_from_rates
 from .report import finite_or_none, residual_statistics, robust_loss
 from .sensors import Camera, Imu
@@ -201,10 +201,17 @@ def frame_poses(camera: Camera, imu: Imu, options: CameraImuOptions) -> FramePos
     )
 
 
+def _observations(camera: Camera) -> TargetObservations:
+    """The camera's target observations (CameraImuCalibration refuses a camera without them)."""
+    if camera.observations is None:
+        raise ValueError(f"{camera.name}: no target observations")
+    return camera.observations
+
+
 def _target_poses(camera: Camera, pixels: Tensor):
     """target_pose of all frames at once; where one degenerate view fails the batch, frame by
     frame, a failed frame getting an infinite RMS (so that it is left out)."""
-    target = camera.observations.target
+    target = _observations(camera).target
     try:
         return target_pose(target, pixels, camera.intrinsics, camera.model)
     except ValueError:
@@ -212,9 +219,11 @@ def _target_poses(camera: Camera, pixels: Tensor):
         for frame in pixels:
             try:
                 p = target_pose(target, frame, camera.intrinsics, camera.model)
-                poses.append(p.pose), rms.append(p.rms)
+                poses.append(p.pose)
+                rms.append(p.rms)
             except ValueError:
-                poses.append(torch.eye(4, dtype=F64)), rms.append(torch.tensor(float("inf"), dtype=F64))
+                poses.append(torch.eye(4, dtype=F64))
+                rms.append(torch.tensor(float("inf"), dtype=F64))
         from ..targets import TargetPose
 
         return TargetPose(torch.stack(poses), torch.stack(rms), 0)
@@ -342,7 +351,8 @@ class CameraImuCalibration:
                 with torch.no_grad():
                     T_wb_f = spline.evaluate(f.times.clamp(spline.t0, spline.t_max), derivatives=0).value
                 T = average_pose(se3.inverse(T_wb_f) @ f.T_wc)
-            rots.append(T[:3, :3].clone()), trans.append(T[:3, 3].clone())
+            rots.append(T[:3, :3].clone())
+            trans.append(T[:3, 3].clone())
         self.initial = InitialState(spline, rots, trans, frames, gravity, reason, rows)
         return self.initial
 
@@ -357,11 +367,12 @@ class CameraImuCalibration:
         o, imu = self.options, self.imu
         initial = initial or self.initial or self.initialize()
         loss = robust_loss(o.robust, o.robust_scale)
-        residuals, params = [], {}
+        residuals: list[est.Residual] = []
+        params = {}
         spaces: dict = {"gravity": est.Sphere(o.gravity)}
         for camera, f, R_bc, p_bc in zip(self.cameras, initial.frames, initial.rotations, initial.translations):
             names = self.parameter_names(camera)
-            sub = camera.observations.select(f.residual_index)
+            sub = _observations(camera).select(f.residual_index)
             times, pixels, points, _ = sub.flat(imu.origin_ns)
             if o.estimate_time_offset:
                 params[names["time_offset"]] = torch.tensor([camera.timeshift_cam_imu], dtype=F64)
@@ -565,9 +576,14 @@ class CameraImuResult:
         intrinsics, reprojection_rms_px (per coordinate, before and after) and std; the biases,
         gravity and their std; the solver's log; the systematic range when computed."""
         p, std = self.parameters, self.std
+        initial = self.session.initial
+        if initial is None:  # the session's problem was built from it
+            raise ValueError("the session has no initial state (CameraImuCalibration.initialize)")
         cams = {}
         rms = self.reprojection_rms_px()
-        for camera, calibrated, f in zip(self.session.cameras, self.cameras, self.session.initial.frames):
+        for camera, calibrated, f in zip(self.session.cameras, self.cameras, initial.frames):
+            if calibrated.T_cam_imu is None:  # CameraImuResult.cameras sets it
+                raise ValueError(f"{camera.name}: no calibrated T_cam_imu")
             cams[camera.name] = {
                 "model": camera.model,
                 "resolution": list(camera.resolution),
@@ -581,10 +597,10 @@ class CameraImuResult:
                 "frames_used": len(f.residual_index),
                 "frames_with_a_pose": len(f.index),
                 "frames_skipped": f.skipped,
-                "corners_used": int(camera.observations.select(f.residual_index).num_corners),
+                "corners_used": int(_observations(camera).select(f.residual_index).num_corners),
                 "std": std[camera.name],
             }
-        out = {
+        out: dict = {  # JSON values of many types
             "cameras": cams,
             # The biases (3,) each; for biases that drift, their mean over the IMU samples, and the
             # bias spline under "bias_spline".
@@ -601,7 +617,7 @@ class CameraImuResult:
             "residuals": self.residual_statistics(),
             "knots": self.problem.spline.num_knots,
             "dt": self.problem.spline.dt,
-            "dt_reason": self.session.initial.dt_reason,
+            "dt_reason": initial.dt_reason,
             "spline_range_s": [self.problem.spline.t0, self.problem.spline.t_max],
             "iterations": self.solver.num_iterations,
             "termination": self.solver.termination,

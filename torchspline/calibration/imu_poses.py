@@ -225,6 +225,12 @@ class ImuPoseCalibration:
             else (noise.accelerometer_sigma if noise is not None else DEFAULT_ACCEL_SIGMA),
         }
 
+    def _rotations(self) -> torch.Tensor:
+        """(P, 3, 3) the poses' rotations (the constructor refuses a position-only source)."""
+        if self.poses.rotations is None:
+            raise ValueError(f"{self.poses.name}: the pose source has positions only: the IMU + poses fit needs orientations")
+        return self.poses.rotations
+
     def _used(self) -> torch.Tensor:
         """(S,) the IMU samples the fit uses: those more than max_time_offset inside the poses, so
         that t + τ stays inside the spline while τ is estimated."""
@@ -250,25 +256,26 @@ class ImuPoseCalibration:
             raise ValueError(f"dt 'auto': {error}; give the knot spacing in seconds") from None
         return s.dt, s.reason
 
-    def initial_parameters(self) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
+    def initial_parameters(self) -> tuple[dict[str, torch.Tensor], dict[str, est.ParameterSpace | str]]:
         """Initial values and spaces of the parameters the options ask for: zero biases, offset and
         lever arm, identity intrinsics, the IMU rotation from the rotation rates
         (:func:`~.initialization.rotation_from_rates`), gravity from the first accelerometer
         samples (a direction of ``gravity_magnitude``, or a free 3-vector)."""
         o, imu, poses = self.options, self.imu, self.poses
+        rotations = self._rotations()
         params = {
             "gyro_bias": torch.zeros(3, dtype=F64),
             "accel_bias": torch.zeros(3, dtype=F64),
-            "gravity": gravity_from_poses(imu.times, imu.accel, poses.times, poses.rotations, o.gravity_magnitude),
+            "gravity": gravity_from_poses(imu.times, imu.accel, poses.times, rotations, o.gravity_magnitude),
             "time_offset": torch.zeros(1, dtype=F64),
         }
-        spaces = {"gravity": "sphere" if o.gravity == "direction" else "euclidean"}
+        spaces: dict[str, est.ParameterSpace | str] = {"gravity": "sphere" if o.gravity == "direction" else "euclidean"}
         if o.lever_arm:
             params["lever_arm"] = torch.zeros(3, dtype=F64)
         if o.imu_rotation:
             # From the rates (ω_body = Q ω_imu): the IMU's axes may be turned far from the pose body's
             # (a mocap marker frame), beyond what the solver reaches from the identity.
-            params["imu_rotation"] = rotation_from_rates(imu.times, imu.gyro, poses.times, poses.rotations)
+            params["imu_rotation"] = rotation_from_rates(imu.times, imu.gyro, poses.times, rotations)
             spaces["imu_rotation"] = "rotation"
         if o.intrinsics:
             params["gyro_intrinsics"] = torch.tensor(est.IDENTITY_INTRINSICS, dtype=F64)
@@ -283,13 +290,14 @@ class ImuPoseCalibration:
         k = o.order
         t_pose = poses.times
         t_first, t_last = float(t_pose[0]), float(t_pose[-1])
+        pose_rotations = self._rotations()
         # The spline spans exactly the poses: its end knots are weakly observed already (their largest
         # weight is 1/(k-1)! at the very end), and knots beyond the data would not be observed at all.
         # dt is adjusted slightly so that a whole number of segments fits.
         if dt is None:
             dt = self.knot_spacing()[0]
         t0, dt, num_knots = fitting.grid_spanning(t_first, t_last, dt, k)
-        rotations, positions = knots_from_poses(t_pose, poses.rotations, poses.positions, knot_times(t0, dt, num_knots, k))
+        rotations, positions = knots_from_poses(t_pose, pose_rotations, poses.positions, knot_times(t0, dt, num_knots, k))
         spline = make_spline(o.group, rotations, positions, k, dt, t0)
         loss = robust_loss(o.robust, o.robust_scale)
         used = self._used()
@@ -298,7 +306,7 @@ class ImuPoseCalibration:
         sensor = {"rotation": "imu_rotation" if o.imu_rotation else None}
         sigma = self.sigmas
         residuals = [
-            est.OrientationResidual(t_pose, poses.rotations, information=sigma["orientation"] ** -2, name="orientation"),
+            est.OrientationResidual(t_pose, pose_rotations, information=sigma["orientation"] ** -2, name="orientation"),
             est.PositionResidual(t_pose, poses.positions, information=sigma["position"] ** -2, name="position"),
             est.GyroscopeResidual(
                 t_imu,
@@ -393,6 +401,8 @@ class ImuPoseCalibration:
         noise = None
         if self.options.estimate_noise:
             noise, seconds = self.fit_with_noise_estimation(problem, progress)
+            if noise.result is None:  # estimate_noise fits at least once
+                raise ValueError("noise estimation returned no solver result")
             result = noise.result
         else:
             result, seconds = self.fit(problem, progress=progress)

@@ -134,6 +134,9 @@ def gravity_from_poses(
 
 def initial_gravity(recording: io.Recording, magnitude: float, seconds: float = GRAVITY_INIT_SECONDS) -> torch.Tensor:
     """:func:`gravity_from_poses` on the IMU and pose streams of a recording."""
+    if recording.imu is None or recording.poses is None:  # the message of Recording.imu_times / pose_times
+        what = "IMU samples" if recording.imu is None else "poses"
+        raise ValueError(f"{recording.source or 'the recording'} has no {what}")
     return gravity_from_poses(
         recording.imu_times, recording.imu.accel, recording.pose_times, recording.poses.rotations(), magnitude, seconds
     )

@@ -28,7 +28,9 @@ information of the intrinsics with the poses marginalized: the formal covariance
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import torch
 from torch import Tensor
@@ -38,6 +40,8 @@ from ..lie import se3, so3
 from ..progress import progress as _progress
 from ..targets import TargetObservations, homography, target_pose
 from .sensors import Camera
+
+_R = TypeVar("_R")
 
 F64 = torch.float64
 MIN_FRAMES = 3  # Zhang's closed form needs 3 views (2 with zero skew); so does a well-posed fit
@@ -140,7 +144,7 @@ def _kalibr_name(model: CameraModel) -> str:
     return "pinhole-equi" if isinstance(model, Equidistant) else model.name
 
 
-def _split_failures(fn, index: Tensor) -> tuple[list[tuple[Tensor, object]], list[int]]:
+def _split_failures(fn: Callable[[Tensor], _R], index: Tensor) -> tuple[list[tuple[Tensor, _R]], list[int]]:
     """``fn(index)`` on all of ``index`` at once (one batched call); where it raises ValueError,
     on halves, recursively, down to the single items that fail. Returns the (indices, result)
     pieces that worked and the items that failed: a few bad frames cost O(bad · log F) calls."""
@@ -364,7 +368,7 @@ def _huber(r: Tensor, scale: float | None) -> tuple[Tensor, Tensor]:
     return cost, weight
 
 
-def _normal_blocks(r, J_pose, J_K, weight, frame, frames):
+def _normal_blocks(r, J_pose, J_K, weight, frame, frames) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
     """The blocks of JᵀWJ and JᵀWr: U (F, 6, 6), W (F, 6, 8), V (8, 8), g_pose (F, 6), g_K (8,)."""
     wJp = J_pose * weight[:, None, None]
     wJk = J_K * weight[:, None, None]

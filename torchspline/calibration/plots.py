@@ -42,6 +42,8 @@ def plot_imu_poses(
     PLOT_FILES, accelerometer_lever_arm.png only with a lever arm (an earlier run's is removed
     otherwise). adam_costs: the cost per step of Adam from the same start, drawn on a second x axis
     of convergence.png. Returns the paths written."""
+    if poses.rotations is None:  # ImuPoseCalibration refuses such a source: the fit needs orientations
+        raise ValueError(f"{poses.name}: the pose source has positions only: the figures need orientations")
     plt = pyplot()
     from matplotlib.ticker import MaxNLocator
 

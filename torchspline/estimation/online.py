@@ -78,7 +78,8 @@ class SensorModel:
 
     def residuals(self, data: dict[str, tuple[Tensor, Tensor]]) -> list[Residual]:
         """Pose, gyroscope and accelerometer blocks of the sensors that have measurements."""
-        info, blocks = self.information, []
+        info = self.information
+        blocks: list[Residual] = []
         bias = (lambda name: name) if self.biases else (lambda name: None)
         if len(data["pose"][0]):
             blocks.append(PoseResidual(*data["pose"], information=info["pose"], name="pose"))
@@ -139,7 +140,8 @@ class SlidingWindowEstimator:
         self.window, self.iterations, self.function_tolerance = window, iterations, function_tolerance
         self.marginalize = marginalize
         self.parameters = {n: v.clone() for n, v in model.parameters.items()}
-        self.buffer = {name: [] for name in SENSORS}  # per sensor: a list of (times, values) batches
+        # Per sensor: a list of (times, values) batches.
+        self.buffer: dict[str, list[tuple[Tensor, Tensor]]] = {name: [] for name in SENSORS}
         self.prior: MarginalPrior | None = None
         self.popped: list[Tensor] = []  # the estimate of every knot when it left the window
 

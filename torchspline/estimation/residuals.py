@@ -664,6 +664,7 @@ class _ImuResidual(Residual):
 
     def rows(self, index: slice) -> Residual:
         part = super().rows(index)
+        assert isinstance(part, _ImuResidual)  # a copy of self (as in ReprojectionResidual.rows)
         if self.bias_spline is not None:
             part._bias_start, part._bias_weights = self._bias_start[index], self._bias_weights[index]
         return part

@@ -86,4 +86,6 @@ class SE3Spline(LieGroupSpline):
         knots, positions, order, dt, t0, trainable = _rigid_knots.parse("SE3Spline", "knots", args, kwargs)
         super().__init__(_rigid_knots.poses("SE3Spline", knots, positions), order, dt, t0, trainable)
 
-    __init__.__signature__ = _rigid_knots.init_signature("knots")
+    # Set through the function's __dict__ (where attribute assignment puts it): typeshed declares no
+    # __signature__ on functions, and inspect.signature reads it from there.
+    __init__.__dict__["__signature__"] = _rigid_knots.init_signature("knots")

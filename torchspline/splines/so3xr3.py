@@ -234,7 +234,9 @@ class SO3xR3Spline(UniformSpline):
         self.rotation = SO3Spline(rotations, order, dt, t0, trainable, grid=self.grid)
         self.position = RdSpline(positions, order, dt, t0, trainable, grid=self.grid)
 
-    __init__.__signature__ = _rigid_knots.init_signature("rotations")
+    # Set through the function's __dict__ (where attribute assignment puts it): typeshed declares no
+    # __signature__ on functions, and inspect.signature reads it from there.
+    __init__.__dict__["__signature__"] = _rigid_knots.init_signature("rotations")
 
     @property
     def rotations(self) -> Tensor:
