@@ -21,7 +21,11 @@ JOBS = {
             "convergence.png",
         ),
     ),
-    "fit_camera_imu": (fit_camera_imu, ["--duration", "2", "--max-iterations", "2", "--quiet"], ("reprojection_camera.png", "imu.png")),
+    "fit_camera_imu": (
+        fit_camera_imu,
+        ["--duration", "2", "--max-iterations", "2", "--quiet"],
+        ("reprojection_camera.png", "imu.png"),
+    ),
     "sliding_window": (
         sliding_window,
         ["--quick", "--duration", "2.5", "--iterations", "1", "--quiet"],

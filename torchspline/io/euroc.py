@@ -142,7 +142,9 @@ def read_euroc_imu(path: str | Path) -> Recording:
     file): a :class:`Recording` of the IMU only, origin at its first stamp."""
     path = Path(path)
     stamps, values, dropped = read_sensor_csv(path, IMU_COLUMNS)
-    return Recording.of(ImuSamples(stamps, values[:, :3], values[:, 3:], dropped=dropped), None, source=str(path), format="euroc-imu")
+    return Recording.of(
+        ImuSamples(stamps, values[:, :3], values[:, 3:], dropped=dropped), None, source=str(path), format="euroc-imu"
+    )
 
 
 def _sensor_yaml(kind: str, rate_hz: float, comment: str) -> str:
