@@ -46,6 +46,7 @@ from torch import Tensor
 from . import _validation as V
 from . import basis, priors
 from .splines import RdSpline, SplineKind, UniformSpline, kind_by_name, kind_names
+from .splines.grid import MAX_GRID_KNOTS, grid_spanning  # noqa: F401 (ts.fitting.grid_spanning: the grid of a fit)
 
 
 @dataclass
@@ -90,7 +91,7 @@ def _check_samples(times, values, kind: str | SplineKind) -> tuple[Tensor, Tenso
 MAX_KNOTS_PER_SAMPLE = 10
 """fit refuses grids with more than 10 knots per sample (+ k): almost all would be set by the prior alone."""
 
-MAX_KNOTS = 10_000_000
+MAX_KNOTS = MAX_GRID_KNOTS
 """An absolute cap on the knots of one fit (a grid that large is a wrong dt, not a fit)."""
 
 
@@ -113,37 +114,6 @@ def _grid(times: Tensor, order: int, dt: float, t0: float | None) -> tuple[float
         )
     segments = max(1, math.ceil(segments_f))
     return dt, t0, segments + order - 1
-
-
-def grid_spanning(t_begin: float, t_end: float, dt: float, order: int) -> tuple[float, float, int]:
-    """The uniform grid of whole segments over [t_begin, t_end]: (t0, dt', num_knots).
-
-    segments = max(1, round((t_end − t_begin) / dt)), dt' = (t_end − t_begin) / segments (the
-    requested spacing adjusted, by at most half a segment over the span, so that whole segments
-    end exactly at t_end), t0 = t_begin and num_knots = segments + order − 1: a spline built as
-    ``kind.make_spline(knots (num_knots, …), order=order, dt=dt', t0=t0)`` is valid on exactly
-    [t_begin, t_end] (t_max = t0 + segments·dt').
-
-    Args:
-        t_begin, t_end: the span in seconds, finite, t_end > t_begin (e.g. the first frame time
-            minus the largest time offset to allow, and the last plus it).
-        dt: the requested knot spacing (> 0, seconds). order: k ≥ 2.
-    Raises ValueError for a span that is empty or not finite, or a dt that is not positive, or
-    one that makes more than ``MAX_KNOTS`` knots.
-    """
-    order = V.check_order(order)
-    t_begin, t_end = V.check_real(t_begin, "t_begin"), V.check_real(t_end, "t_end")
-    dt, _ = V.check_time_parameters(dt, 0.0)
-    if not (math.isfinite(t_begin) and math.isfinite(t_end) and t_end > t_begin):
-        raise ValueError(f"grid_spanning needs a finite span with t_end > t_begin, got [{t_begin!r}, {t_end!r}]")
-    span = t_end - t_begin
-    segments_f = span / dt
-    if not math.isfinite(segments_f) or segments_f + order - 1 > MAX_KNOTS:
-        raise ValueError(
-            f"dt = {dt:g} s over a span of {span:g} s needs ~{segments_f:.3g} segments, more than {MAX_KNOTS:.0e} knots"
-        )
-    segments = max(1, round(segments_f))
-    return t_begin, span / segments, segments + order - 1
 
 
 def _margins(margin) -> tuple[float, float]:

@@ -162,7 +162,7 @@ def test_rows_slice_the_weights_chunked_linearization_is_the_same():
 
 def test_analytic_normal_equations_equal_autograd_with_the_prior():
     spline, res, params, bias, _ = _imu_case("accelerometer", seed=3)
-    prior = est.bias_random_walk_prior("b", bias, sigma=0.05)
+    prior = ts.priors.bias_random_walk_prior("b", bias, sigma=0.05)
     problem = est.Problem(spline, [res, prior], params, spaces={"gravity": "sphere"})
     cost_a, analytic = problem.linearize("analytic")
     cost_f, forward = problem.linearize("autograd")
@@ -195,7 +195,7 @@ def test_residual_validation():
 def test_prior_cost_is_the_integral_of_the_squared_rate(order):
     bias = est.BiasSpline(t0=2.0, dt=1.5, num_knots=11, order=order)
     sigma = torch.tensor([0.01, 0.02, 0.005], dtype=F64)
-    prior = est.bias_random_walk_prior("b", bias, sigma)
+    prior = ts.priors.bias_random_walk_prior("b", bias, sigma)
     g = torch.Generator().manual_seed(1)
     knots = torch.randn(bias.num_knots, 3, generator=g, dtype=F64) * 0.1
     spline = make_spline("so3", random_knots("so3", 6), order=4, dt=0.5, t0=0.0)  # the trajectory: unused
@@ -224,12 +224,12 @@ def test_prior_cost_is_the_integral_of_the_squared_rate(order):
 def test_prior_validation():
     bias = est.BiasSpline(0.0, 1.0, 6)
     with pytest.raises(ValueError, match="finite and > 0"):
-        est.bias_random_walk_prior("b", bias, 0.0)
+        ts.priors.bias_random_walk_prior("b", bias, 0.0)
     with pytest.raises(ValueError, match=r"\(3,\) per axis"):
-        est.bias_random_walk_prior("b", bias, [0.1, 0.2])
+        ts.priors.bias_random_walk_prior("b", bias, [0.1, 0.2])
     with pytest.raises(TypeError, match="BiasSpline"):
-        est.bias_random_walk_prior("b", (0.0, 1.0, 6), 0.1)
-    assert est.bias_random_walk_prior("b", bias, 0.1, dim=1).jacobian.shape == (5, 6)
+        ts.priors.bias_random_walk_prior("b", (0.0, 1.0, 6), 0.1)
+    assert ts.priors.bias_random_walk_prior("b", bias, 0.1, dim=1).jacobian.shape == (5, 6)
 
 
 # ---- a simulated drifting gyroscope bias ----------------------------------------------------------
@@ -273,7 +273,7 @@ def _fit(drifting, bias_spline):
         b0 = torch.zeros(bias_spline.num_knots * 3, dtype=F64)
         # σ_rw: the drift's rate is ≤ 0.01·2π/60 ≈ 1e-3 rad/s²; a density of that size per √Hz
         # keeps the prior's cost (≈ 45) well below the data's and still smooths the knots.
-        blocks.append(est.bias_random_walk_prior("b_g", bias_spline, sigma=1e-3))
+        blocks.append(ts.priors.bias_random_walk_prior("b_g", bias_spline, sigma=1e-3))
     problem = est.Problem(spline, blocks, {"b_g": b0})
     result = est.solve(problem, max_iterations=10, covariance=False)
     estimate = problem.parameters["b_g"]

@@ -50,7 +50,7 @@ from torch import Tensor
 from .. import estimation as est
 from ..fitting import grid_spanning, suggest_imu_dt
 from ..lie import se3, so3
-from ..priors import motion_prior
+from ..priors import bias_random_walk_prior, motion_prior
 from ..splines import SO3xR3Spline
 from ..targets import TargetObservations, target_pose
 from .initialization import gravity_from_accelerometer, knot_times, knots_from_poses, rotation_from_rates
@@ -421,10 +421,8 @@ class CameraImuCalibration:
         )
         if bias is not None:
             gyro_walk, accel_walk = self.random_walks()
-            residuals.append(est.bias_random_walk_prior("gyro_bias", bias, gyro_walk, prior_name="gyroscope bias random walk"))
-            residuals.append(
-                est.bias_random_walk_prior("accel_bias", bias, accel_walk, prior_name="accelerometer bias random walk")
-            )
+            residuals.append(bias_random_walk_prior("gyro_bias", bias, gyro_walk, prior_name="gyroscope bias random walk"))
+            residuals.append(bias_random_walk_prior("accel_bias", bias, accel_walk, prior_name="accelerometer bias random walk"))
         residuals += end_priors(initial.spline, t, initial.frames, o.end_prior_sigma)
         self.problem = est.Problem(initial.spline, residuals, params, spaces=spaces)
         return self.problem

@@ -8,7 +8,7 @@ banded structure of spline problems.
     result = est.solve(problem)           # knots and problem.parameters are updated in place
 """
 
-from .bias import BiasSpline, bias_random_walk_prior, bias_spline_for
+from .bias import BiasSpline, bias_spline_for
 from .camera import ReprojectionResidual
 from .marginalization import MarginalPrior, marginalize
 from .noise import NoiseEstimate, block_redundancies, estimate_noise
@@ -84,6 +84,5 @@ __all__ = [
     "estimate_noise",
     "solve",
     "triangular",
-    "bias_random_walk_prior",
     "bias_spline_for",
 ]

@@ -15,7 +15,7 @@ noise of density σ_rw (imu.yaml's ``gyroscope_random_walk`` [rad/s²/√Hz],
 :class:`BiasSpline` is the spline's time grid (no values: the knots are a solver parameter, held
 flat, knot-major — entries j·d … j·d + d − 1 are knot j's xyz); an IMU residual takes it as
 ``bias_spline=`` next to ``bias="name"`` (:class:`~.residuals.GyroscopeResidual`,
-:class:`~.residuals.AccelerometerResidual`). :func:`bias_random_walk_prior` is the prior as a
+:class:`~.residuals.AccelerometerResidual`). :func:`torchspline.priors.bias_random_walk_prior` is the prior as a
 :class:`~.marginalization.MarginalPrior` on that parameter; :func:`bias_spline_for` a grid of
 whole segments over given times.
 
@@ -38,7 +38,7 @@ from torch import Tensor
 
 from .. import _validation as V
 from .. import basis
-from ..splines.grid import TimeGrid
+from ..splines.grid import TimeGrid, grid_spanning
 
 
 class BiasSpline:
@@ -179,7 +179,7 @@ def blend_jacobian(start: Tensor, w: Tensor, num_knots: int, dim: int, dtype: to
 def bias_spline_for(times, dt: float, order: int = 4) -> BiasSpline:
     """A bias spline of whole segments over [min(times), max(times)]: t0 = the first time and the
     spacing ``dt`` adjusted (by at most half a segment over the span) so that the last segment ends
-    at the last time (:func:`torchspline.fitting.grid_spanning`).
+    at the last time (:func:`torchspline.splines.grid.grid_spanning`, also ``ts.fitting.grid_spanning``).
 
     Args:
         times: the measurement stamps [s] (sensor clock), a tensor or a sequence; they need not be
@@ -187,8 +187,6 @@ def bias_spline_for(times, dt: float, order: int = 4) -> BiasSpline:
             seconds, not the trajectory's milliseconds). order: k ≥ 2.
     Raises ValueError for times that are empty, not finite or all equal.
     """
-    from ..fitting import grid_spanning
-
     t = torch.as_tensor(times, dtype=torch.float64) if not isinstance(times, Tensor) else times.detach()
     if not t.is_floating_point() or t.ndim != 1 or not len(t):
         raise ValueError(f"times must be a non-empty (M,) floating-point tensor, got {tuple(t.shape)} {t.dtype}")
@@ -199,67 +197,3 @@ def bias_spline_for(times, dt: float, order: int = 4) -> BiasSpline:
         raise ValueError(f"a bias spline needs times spanning a positive interval, got all times = {lo:g} s")
     t0, spacing, num_knots = grid_spanning(lo, hi, dt, order)
     return BiasSpline(t0, spacing, num_knots, order)
-
-
-def bias_random_walk_prior(name: str, bias_spline: BiasSpline, sigma, dim: int = 3, prior_name: str | None = None):
-    """The random-walk prior ½ ∫_{t0}^{t_max} Σ_a ḃ_a(t)² / σ_a² dt on the bias knots ``name``.
-
-    Args:
-        name: the parameter holding the knots, shape (N·dim,) knot-major (as the IMU residual with
-            ``bias_spline=bias_spline`` uses it).
-        bias_spline: the :class:`BiasSpline`.
-        sigma: σ_rw, the random walk density — a float or (dim,) per axis, > 0: Kalibr's imu.yaml
-            ``gyroscope_random_walk`` [rad/s²/√Hz] or ``accelerometer_random_walk`` [m/s³/√Hz]
-            (units of the bias per √s). A larger σ lets the bias wander more.
-        dim: the bias's size (3; 1 for a planar gyroscope).
-        prior_name: a label for logs (default "<name> random walk").
-
-    Returns:
-        A :class:`~.marginalization.MarginalPrior` on the parameter alone (no knots of the
-        trajectory): r = J b with JᵀJ = H = Q ⊗ diag(σ⁻²), Q (N × N) the Gram matrix of ∫ ẇ_i ẇ_j dt
-        (:func:`torchspline.priors.quadratic_integral_matrix`), so that ½ |r|² = ½ bᵀ H b is the
-        integral above exactly. J has (N − 1)·dim rows: H's null space, the constant biases, is
-        left out, so the prior does not pull the mean bias anywhere. It has the first-estimate
-        semantics of a marginal prior, which for a quadratic prior are exact (J is constant).
-    """
-    from ..priors import quadratic_integral_matrix
-    from ..splines import RdSpline
-    from .marginalization import MarginalPrior
-    from .parameters import Euclidean
-
-    if not isinstance(name, str):
-        raise TypeError(f"name must be a parameter name, got {type(name).__name__}")
-    if not isinstance(bias_spline, BiasSpline):
-        raise TypeError(f"bias_spline must be a BiasSpline, got {type(bias_spline).__name__}")
-    dim = V.check_int(dim, "dim", 1)
-    try:
-        s = torch.as_tensor(sigma, dtype=torch.float64).reshape(-1)
-    except (TypeError, ValueError, RuntimeError) as e:
-        raise TypeError(f"sigma must be a float or ({dim},) floats, got {type(sigma).__name__}: {e}") from None
-    if s.numel() == 1:
-        s = s.expand(dim)
-    if s.shape != (dim,):
-        raise ValueError(f"sigma must be a float or ({dim},) per axis, got {tuple(s.shape)}")
-    if not bool((torch.isfinite(s) & (s > 0)).all()):
-        raise ValueError(f"sigma (the random walk density) must be finite and > 0, got {s.tolist()}")
-    N, k = bias_spline.num_knots, bias_spline.order
-    grid = RdSpline(torch.zeros(N, 1, dtype=torch.float64), order=k, dt=bias_spline.dt, t0=bias_spline.t0, trainable=False)
-    Q = quadratic_integral_matrix(grid, order=1).dense()  # (N, N): ∫ ẇ_i ẇ_j dt, the scalar Gram matrix
-    # Q = U Λ Uᵀ: the N B-splines are independent on the range, so Q's only null direction is the
-    # constant vector (Σ_j w_j ≡ 1, ḃ ≡ 0), with λ₀ ≈ 1e-16 λ_max against a next eigenvalue of
-    # order λ_max / N² (a slow sine over the span): eigh's smallest eigenpair is that one. Dropping
-    # it, and projecting the rounding of the others off the constant, makes J·1 = 0 to rounding
-    # (1e-16 of |J|): the prior puts no information on the mean bias.
-    lam, U = torch.linalg.eigh(0.5 * (Q + Q.T))
-    root = lam[1:].clamp_min(0).sqrt()[:, None] * U[:, 1:].T  # (N − 1, N), rootᵀ root = Q on 1⊥
-    root = root - root.mean(1, keepdim=True)
-    J = torch.kron(root, torch.diag(1.0 / s))  # knot-major: column j·dim + a is knot j, axis a
-    return MarginalPrior(
-        first=0,
-        knots=None,
-        parameters={name: torch.zeros(N * dim, dtype=torch.float64)},
-        spaces={name: Euclidean()},
-        jacobian=J,
-        residual=torch.zeros(J.shape[0], dtype=torch.float64),
-        name=prior_name or f"{name} random walk",
-    )

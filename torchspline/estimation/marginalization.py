@@ -48,7 +48,7 @@ class MarginalPrior(Residual):
     Args:
         first: index of the first knot it constrains (in the spline it will be used with).
         knots: (count, *value_shape) the reference values x̄ of those knots, or None for a prior
-            on the extra parameters alone (count = 0; e.g. :func:`~.bias.bias_random_walk_prior`).
+            on the extra parameters alone (count = 0; e.g. :func:`torchspline.priors.bias_random_walk_prior`).
         parameters: name → reference value of each extra parameter it constrains.
         spaces: name → :class:`~.parameters.ParameterSpace` of each of those parameters.
         jacobian: (m, count·D + E) J over [knot tangents, parameter tangents] in that order.
