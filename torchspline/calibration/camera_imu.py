@@ -362,8 +362,10 @@ class CameraImuCalibration:
         line_delay, intrinsics → "<camera name>_<role>"."""
         return {role: f"{camera.name}_{role}" for role in ("rotation", "translation", "time_offset", "line_delay", "intrinsics")}
 
-    def build_problem(self, initial: InitialState | None = None) -> est.Problem:
-        """The estimation problem from a start (default: :meth:`initialize`'s)."""
+    def build_problem(self, initial: InitialState | None = None, start: dict[str, Tensor] | None = None) -> est.Problem:
+        """The estimation problem from a start (default: :meth:`initialize`'s); ``start``: values
+        of parameters by name (:meth:`parameter_names`, "gyro_bias", …) that replace the start's,
+        where the shapes agree (e.g. another fit's estimates, to start a refit there)."""
         o, imu = self.options, self.imu
         initial = initial or self.initial or self.initialize()
         loss = robust_loss(o.robust, o.robust_scale)
@@ -424,6 +426,9 @@ class CameraImuCalibration:
             residuals.append(bias_random_walk_prior("gyro_bias", bias, gyro_walk, prior_name="gyroscope bias random walk"))
             residuals.append(bias_random_walk_prior("accel_bias", bias, accel_walk, prior_name="accelerometer bias random walk"))
         residuals += end_priors(initial.spline, t, initial.frames, o.end_prior_sigma)
+        for name, value in (start or {}).items():
+            if name in params and params[name].shape == value.shape:
+                params[name] = value.detach().clone()
         self.problem = est.Problem(initial.spline, residuals, params, spaces=spaces)
         return self.problem
 
@@ -635,6 +640,19 @@ class CameraImuResult:
             out["systematic"] = self.systematic
         return out
 
+    @torch.no_grad()
+    def _trajectory_on(self, grid: SO3xR3Spline) -> SO3xR3Spline:
+        """A spline on ``grid``'s knots started from this result's trajectory: the same knots where
+        the grids agree, else the fitted pose at each knot's time (where it has its largest weight)."""
+        fitted = self.problem.spline
+        if (grid.num_knots, grid.dt, grid.t0, grid.order) == (fitted.num_knots, fitted.dt, fitted.t0, fitted.order):
+            rotations, positions = fitted.rotations.detach().clone(), fitted.positions.detach().clone()
+        else:
+            t = knot_times(grid.t0, grid.dt, grid.num_knots, grid.order).clamp(fitted.t0, fitted.t_max)
+            T = fitted.evaluate(t, derivatives=0).value
+            rotations, positions = so3.project(T[:, :3, :3]), T[:, :3, 3].clone()
+        return SO3xR3Spline(rotations, positions, order=grid.order, dt=grid.dt, t0=grid.t0, trainable=False)
+
     def _imu_times(self) -> Tensor:
         """(S,) the IMU sample times the fit used."""
         return next(res for res in self.problem.residuals if res.name == "gyroscope").times
@@ -662,12 +680,19 @@ class CameraImuResult:
             out[camera.name] = entry
         return out
 
-    def systematic_range(self, variants: Sequence[str] = ("intrinsics", "half_dt"), callback: Callable | None = None) -> dict:
+    def systematic_range(
+        self,
+        variants: Sequence[str] = ("intrinsics", "half_dt"),
+        callback: Callable | None = None,
+        function_tolerance: float = 1e-8,
+    ) -> dict:
         """How much the calibration moves under other modelling choices, beside the formal std:
         refits with the intrinsics estimated too (``"intrinsics"``) and with half the knot
         spacing (``"half_dt"``), each started from this result. Returns (and keeps in
         :attr:`systematic`) per variant the difference per camera (:meth:`extrinsic_difference`),
-        the variant's reprojection RMS and, for ``"intrinsics"``, the intrinsics it found."""
+        the variant's reprojection RMS and, for ``"intrinsics"``, the intrinsics it found. The refits
+        stop at a relative cost change of ``function_tolerance`` (1e-8: the last steps of a tighter
+        one move the extrinsic by micro-radians, far below the differences they are to show)."""
         o = self.session.options
         out = {}
         for variant in variants:
@@ -680,10 +705,13 @@ class CameraImuResult:
                 raise ValueError(f"unknown variant {variant!r}: 'intrinsics' or 'half_dt'")
             tic = time.perf_counter()
             # Started from this result: its extrinsics and time offsets as the cameras' first guesses.
+            # Started from this result: its extrinsics and time offsets as the cameras' first guesses,
+            # its trajectory (sampled at the new grid's knot times) and every other estimate.
             session = CameraImuCalibration(self.session.imu, self.cameras, replace(options, dt=dt))
-            session.initialize(dt)
-            session.build_problem()
-            result = session.solve(callback)
+            initial = session.initialize(dt)
+            initial.spline = self._trajectory_on(initial.spline)
+            session.build_problem(initial, start=self.parameters)
+            result = session.solve(callback, function_tolerance=function_tolerance)
             entry = {
                 "difference": self.extrinsic_difference(result),
                 "reprojection_rms_px": result.reprojection_rms_px(),
