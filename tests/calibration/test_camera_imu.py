@@ -168,3 +168,23 @@ def test_biases_that_drift_follow_a_bias_spline():
     assert len(summary["gyro_bias"]) == 3
     with pytest.raises(ValueError, match="need the random walks of the biases"):
         CameraImuCalibration(drifting, cameras, CameraImuOptions(dt=0.1, bias_dt=1.0)).run()
+
+
+def test_the_systematic_range_refits_from_the_result():
+    """systematic_range: the intrinsics freed and half the knot spacing, each refit started from the
+    result. On a simulated rig whose model is right both move the extrinsic little (measured: the
+    intrinsics 0.36 mrad / 1.1 mm, half the spacing 0.008 mrad / 0.03 mm) and the freed intrinsics
+    land near the truth (within 0.5 px here)."""
+    imu, cameras, rec = _rig(seed=1, duration=5.0)
+    result = CameraImuCalibration(imu, cameras, CameraImuOptions(dt=0.1)).run()
+    out = result.systematic_range()
+    assert set(out) == {"intrinsics", "half_dt"} and result.systematic is out
+    assert out["half_dt"]["dt"] == pytest.approx(result.problem.spline.dt / 2)
+    for entry in out.values():
+        d = entry["difference"]["cam0"]
+        assert 0 < d["rotation_rad"] < 2e-3 and 0 < d["translation_m"] < 3e-3 and abs(d["timeshift_s"]) < 2e-4
+    intrinsics = torch.tensor(out["intrinsics"]["intrinsics"]["cam0"], dtype=F64)
+    assert float((intrinsics[:4] - rec.truth.intrinsics[:4]).abs().max()) < 3.0  # px
+    assert "systematic" in result.summary()
+    with pytest.raises(ValueError, match="unknown variant"):
+        result.systematic_range(("quarter_dt",))
