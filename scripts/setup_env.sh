@@ -32,7 +32,7 @@ if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
     # tools come first. ninja lets torch's cpp_extension compile in parallel.
     "${PIP[@]}" "setuptools>=70" wheel ninja
     build=$(date +%s)
-    "${PIP[@]}" --no-build-isolation -e ".[test,plot,docs,lint]"
+    "${PIP[@]}" --no-build-isolation -e ".[test,plot,docs,lint,vision]"
     end=$(date +%s)
     echo "setup_env: set up $VENV in $((end - start)) s (torchspline and its native kernels: $((end - build)) s)" >&2
     "$VENV/bin/python" -c "import torchspline as ts; print('torchspline kernels:', ts.get_kernels())" >&2

@@ -7,7 +7,8 @@
 Conventions (time, frames, tangent order, left perturbations) are documented in docs/conventions.md.
 """
 
-from . import basis, calibration, cameras, estimation, fitting, io, metrics, priors, splines, targets
+# detection imports cv2 inside its functions only: importing torchspline does not need OpenCV.
+from . import basis, calibration, cameras, detection, estimation, fitting, io, metrics, priors, splines, targets
 from ._validation import checks_enabled, manifold_tolerance, set_checks, unchecked
 from .layers import SplineLayer
 from .lie import se2, se3, so2, so3
@@ -62,6 +63,7 @@ __all__ = [
     "calibration",
     "cameras",
     "targets",
+    "detection",
     "estimation",
     "priors",
     "fitting",
