@@ -10,9 +10,15 @@ order, ready for :class:`~torchspline.targets.TargetObservations` or
 
 Why OpenCV. OpenCV (``opencv-python-headless``) is a maintained library with wheels for every
 platform, and it has both detectors needed here: ``cv2.aruco`` decodes AprilTag 36h11 (the tags of
-Kalibr's AprilGrid) and ``cv2.findChessboardCornersSB`` finds checkerboards. The ``aprilgrid``
-package (made for Kalibr's grid) was the alternative considered; see the comparison in
-:data:`_DETECTOR_CHOICE`.
+Kalibr's AprilGrid) and ``cv2.findChessboardCornersSB`` finds checkerboards. The alternative, the
+``aprilgrid`` package (pure Python on OpenCV, made for Kalibr's grid), found all 36 tags of both
+EuRoC frames too, as accurately (target_pose RMS 0.124 / 0.111 px on cam0 / cam1, against this
+module's 0.123 / 0.111 px) and no faster (41–46 ms a frame against ~30–40 ms), but it is one
+person's project, depends on the GUI build ``opencv-python`` (which conflicts with the headless
+wheel in one environment) and has no checkerboard: OpenCV alone is one dependency fewer. Of
+OpenCV's own refinements, aruco's ``CORNER_REFINE_SUBPIX`` left the corners at 1.6 px RMS and
+``CORNER_REFINE_APRILTAG`` at 0.31 px with only 80–100 of the 144 corners, in 130–150 ms;
+``cv2.cornerSubPix`` on the grid's X junctions (below) is both the most accurate and fast.
 
 AprilGrid. Kalibr's tags are tag36h11 with a black border two bits wide (Kalibr's
 ``blackTagBorder: 2``); OpenCV's default of one bit finds almost none of them. Kalibr's grid
@@ -155,6 +161,8 @@ def _detect_aprilgrid(cv2, gray8, gray_full, target, refine) -> np.ndarray:
     n_tags = target.rows * target.cols
     tags: dict[int, np.ndarray] = {}  # id → (4, 2) corners in our numbering
     for detector in _aruco_detectors(cv2):
+        if len(tags) == n_tags:
+            break  # the second threshold only looks for the tags the first one missed
         corners, ids, _ = detector.detectMarkers(gray8)
         if ids is None:
             continue
@@ -226,6 +234,15 @@ def _consistent_tags(target: CalibrationTarget, tags: dict[int, np.ndarray]) -> 
     return keep
 
 
+def _tag_spacing(target: CalibrationTarget) -> float:
+    """The gap between tags as a fraction of the tag's side (Kalibr's tagSpacing)."""
+    tag0 = _tag_plane(target, 0)
+    side = float(tag0[1, 0] - tag0[0, 0])
+    if target.cols > 1:
+        return float(_tag_plane(target, 1)[0, 0] - tag0[1, 0]) / side
+    return float(_tag_plane(target, target.cols)[0, 1] - tag0[3, 1]) / side
+
+
 def _quad_homography(plane: np.ndarray, image: np.ndarray) -> np.ndarray | None:
     """The 3 × 3 homography from 4 plane points to 4 image points (exact), None if degenerate."""
     A = []
@@ -248,9 +265,10 @@ def _refine_tag_corners(cv2, gray_full, tags, target) -> dict[int, np.ndarray]:
     refined = {}
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 1e-3)
     h, w = gray_full.shape
+    fraction = _WINDOW_FRACTION * min(1.0, _tag_spacing(target) / 0.3)
     for tag, quad in tags.items():
         size_px = _perimeter(quad) / 4
-        half = int(np.clip(round(_WINDOW_FRACTION * size_px), 2, 12))
+        half = int(np.clip(round(fraction * size_px), 2, 12))
         points = quad.astype(np.float32).reshape(-1, 1, 2).copy()
         inside = (
             (points[:, 0, 0] >= half + 1)
@@ -265,8 +283,12 @@ def _refine_tag_corners(cv2, gray_full, tags, target) -> dict[int, np.ndarray]:
     return refined
 
 
-# cornerSubPix's half window as a fraction of the tag's side in pixels.
-_WINDOW_FRACTION = 0.12
+# cornerSubPix's half window as a fraction of the tag's side in pixels, for Kalibr's usual gap
+# of 0.3 tag sides (scaled down for a narrower gap, so that the window stays inside the gap's
+# small square and the tag's 2-bit border). On EuRoC's frames (tags ~35 px, gap 0.3) the RMS of
+# target_pose is 0.124 / 0.111 px (cam0 / cam1) for 0.15–0.2, 0.13 / 0.22 at 0.12, 0.7 at 0.09
+# and 0.66 / 0.26 at 0.25 (the window then reaches the next edges).
+_WINDOW_FRACTION = 0.17
 
 
 # --- checkerboard ------------------------------------------------------------------------------
@@ -278,9 +300,6 @@ def _detect_checkerboard(cv2, gray8, gray_full, target, refine) -> np.ndarray:
     if rows < 2 or cols < 2:
         raise ValueError(f"detect_target finds checkerboards of at least 2 × 2 inner corners, got {rows} × {cols}")
     flags = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE
-    if refine:
-        # The sector-based detector's own sub-pixel fit (on an upsampled image): no cornerSubPix.
-        flags |= cv2.CALIB_CB_ACCURACY
     found, corners = cv2.findChessboardCornersSB(gray8, (cols, rows), flags=flags)
     if not found or corners is None or len(corners) != rows * cols:
         return pixels
@@ -288,7 +307,19 @@ def _detect_checkerboard(cv2, gray8, gray_full, target, refine) -> np.ndarray:
     grid = _order_checkerboard(gray_full, grid)
     if grid is None:
         return pixels
-    return grid.reshape(-1, 2)
+    corners = grid.reshape(-1, 2)
+    if refine:
+        # findChessboardCornersSB's corners are biased by up to ~0.4 px where the board's edges
+        # run along the pixel rows or columns (rendered boards, 0° and 90°); cornerSubPix on the
+        # full-precision image brings them to ~0.1 px at every angle. Its window: a sixth of a
+        # square, so that it holds one X junction.
+        square = float(np.median(np.linalg.norm(np.diff(grid, axis=1), axis=-1)))
+        half = int(np.clip(round(_WINDOW_FRACTION * square), 2, 12))
+        points = corners.astype(np.float32).reshape(-1, 1, 2).copy()
+        criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 1e-3)
+        cv2.cornerSubPix(gray_full, points, (half, half), (-1, -1), criteria)
+        corners = points.reshape(-1, 2).astype(np.float64)
+    return corners
 
 
 def _order_checkerboard(gray, grid: np.ndarray) -> np.ndarray | None:
@@ -321,16 +352,16 @@ def _order_checkerboard(gray, grid: np.ndarray) -> np.ndarray | None:
             continue
         centre = g[:2, :2].reshape(4, 2).mean(0)
         inside = _sample(gray, centre)
-        # The squares next to it (across corner (0, 1) or (1, 0)) have the other colour.
-        neighbours = [_sample(gray, g[0, 1] + (g[0, 1] - centre)), _sample(gray, g[1, 0] + (g[1, 0] - centre))]
+        # The squares beside it along a row and a column have the other colour.
+        neighbours = [_sample(gray, centre + dx), _sample(gray, centre + dy)]
         contrast = np.nanmean(neighbours) - inside if not np.isnan(neighbours).all() else np.nan
         black_first = 0 if np.isnan(contrast) else (0 if contrast > 0 else 1)
         corner = g[0, 0]
-        scored.append((black_first if (rows + cols) % 2 else 0, corner[0] - (corner[1] - h), id(g), g))
+        scored.append((black_first if (rows + cols) % 2 else 0, corner[0] - (corner[1] - h), g))
     if not scored:
         return None
     scored.sort(key=lambda s: (s[0], s[1]))
-    return np.ascontiguousarray(scored[0][3])
+    return np.ascontiguousarray(scored[0][2])
 
 
 def _sample(gray: np.ndarray, point: np.ndarray) -> float:
