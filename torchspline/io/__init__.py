@@ -7,6 +7,7 @@
     t_imu, t_pose = rec.imu_times, rec.pose_times        # float64 seconds since rec.origin_ns (exact from int64 ns)
     ts.io.write_tum("fit.txt", spline_poses, stamps_ns)  # hand a trajectory to evo and friends
     cameras = ts.io.read_camchain("camchain.yaml")       # Kalibr's camera chain, target and IMU files
+    for stamp_ns, name, image in ts.io.image_source("mav0/cam0"):   # images: folders, EuRoC, bags
 
 Every reader returns a :class:`Recording` (see :mod:`torchspline.io.recording`): int64-nanosecond
 stamps, rows with non-finite values dropped and counted, :class:`FormatError` for a file that
@@ -21,6 +22,7 @@ from pathlib import Path
 from .broad import read_broad
 from .corners import read_corners, write_corners
 from .euroc import read_euroc, read_euroc_imu, write_euroc
+from .images import BagImages, ImageFiles, ImageSource, image_source, read_image
 from .kalibr import read_camchain, read_imu_yaml, read_target_yaml, write_camchain, write_imu_yaml
 from .recording import FormatError, ImuSamples, PoseSamples, Recording, damaged_gzip, open_text
 from .rosbag import bag_topics, read_bag, write_bag
@@ -112,12 +114,16 @@ def load(
 
 __all__ = [
     "FORMATS",
+    "BagImages",
     "FormatError",
+    "ImageFiles",
+    "ImageSource",
     "ImuSamples",
     "PoseSamples",
     "Recording",
     "bag_topics",
     "detect_format",
+    "image_source",
     "load",
     "read_bag",
     "read_broad",
@@ -125,6 +131,7 @@ __all__ = [
     "read_corners",
     "read_euroc",
     "read_euroc_imu",
+    "read_image",
     "read_imu_yaml",
     "read_target_yaml",
     "read_tum",
