@@ -15,6 +15,7 @@
 #   bash run.sh camera [args] — camera–IMU calibration (train.fit_camera_imu): Kalibr's files (--corners, --imu,
 #                               --target, --camchain, --imu-yaml), or a simulated rolling-shutter rig (no inputs; --quick)
 #   bash run.sh calibrate-camera [args] — camera intrinsics from target corners (train.calibrate_camera)
+#   bash run.sh detect [args] — target corners detected in images, a EuRoC camera folder or a bag (train.detect_corners)
 #   bash run.sh convert [args] — write a recording (default: the BROAD excerpt) as EuRoC, TUM or a ROS bag (train.convert)
 #   bash run.sh docs [args]   — the documentation site: mkdocs build --strict into out/docs/site (mkdocs.yml, docs/)
 #   bash run.sh lint          — ruff (lint + format check), mypy, and the import-cycle check (scripts/check_imports.py)
@@ -72,6 +73,7 @@ case "$cmd" in
     sliding) job train.sliding_window "$@" ;;
     camera) job train.fit_camera_imu "$@" ;;
     calibrate-camera) job train.calibrate_camera "$@" ;;
+    detect) job train.detect_corners "$@" ;;
     convert) job train.convert "$@" ;;
     docs) exec "$PY" -m mkdocs build --strict -f "$ROOT/mkdocs.yml" "$@" ;;
     lint)
@@ -79,6 +81,6 @@ case "$cmd" in
         cd "$ROOT"
         "$VENV/bin/ruff" check . && "$VENV/bin/ruff" format --check . && "$VENV/bin/mypy" && "$PY" scripts/check_imports.py ;;
     *)
-        echo "usage: bash run.sh {fit|test|test-latest|lock|demo|simulated|bench|bench-learning|learn|learn-ddp|robot|sliding|camera|calibrate-camera|convert|docs|lint} [args...]" >&2
+        echo "usage: bash run.sh {fit|test|test-latest|lock|demo|simulated|bench|bench-learning|learn|learn-ddp|robot|sliding|camera|calibrate-camera|detect|convert|docs|lint} [args...]" >&2
         exit 2 ;;
 esac

@@ -3,7 +3,8 @@ with exit code 2 for the errors a user can fix (a missing or broken file, a bad 
 
 Those errors are :data:`EXPECTED_ERRORS`: a file that is missing, unreadable or malformed
 (``OSError``, :class:`~torchspline.io.FormatError`) and values the library or the job refuses
-(``ValueError``, :class:`JobError`). Anything else is a bug and keeps its traceback. ``--debug``
+(``ValueError``, :class:`JobError`), and a missing optional package that the message names
+(:class:`~torchspline.detection.DetectorUnavailable`: OpenCV for images). Anything else is a bug and keeps its traceback. ``--debug``
 shows the traceback of an expected error too.
 """
 
@@ -15,6 +16,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from .detection import DetectorUnavailable
 from .io.recording import FormatError
 
 
@@ -23,7 +25,7 @@ class JobError(Exception):
     message says what to change."""
 
 
-EXPECTED_ERRORS: tuple[type[BaseException], ...] = (FormatError, OSError, ValueError, JobError)
+EXPECTED_ERRORS: tuple[type[BaseException], ...] = (FormatError, OSError, ValueError, JobError, DetectorUnavailable)
 # Set by run_job from the TORCHSPLINE_PROG variable (run.sh names its own entry there) and read by
 # program_name; popped, so that processes the job starts do not inherit it.
 _program_override: str | None = None

@@ -2,6 +2,7 @@
 
     python -m train.calibrate_camera --corners cam1_corners.csv.gz --target target.yaml \\
         --model pinhole-radtan --resolution 752 480 --out out/cam1
+    python -m train.calibrate_camera --images mav0/cam1 --target target.yaml --resolution 752 480 --out out/cam1
 
 The corners (:func:`torchspline.io.read_corners`: one row per detected corner) and the target
 (Kalibr's target.yaml, :func:`torchspline.io.read_target_yaml`) go to
@@ -9,7 +10,9 @@ The corners (:func:`torchspline.io.read_corners`: one row per detected corner) a
 the frames' homographies, each frame's target pose, then Levenberg–Marquardt over the 8
 intrinsics and all the poses (the per-frame pose blocks eliminated by a Schur complement).
 Frames with fewer than --min-corners corners, or whose pose cannot be found, are skipped and
-counted.
+counted. With ``--images`` (a folder, image files, a EuRoC camera folder, a bag: see
+``python -m train.detect_corners``) the corners are detected first, into DIR/corners_<camera>.csv,
+and reused by the next run while that file is newer than the images and the target.
 
 Writes DIR/camchain.yaml (Kalibr's camchain layout, one camera), DIR/summary.json (the
 intrinsics with their formal std, the reprojection RMS per coordinate, frames used and skipped,
@@ -31,7 +34,7 @@ import torchspline as ts
 from torchspline.calibration import IntrinsicsResult, calibrate_intrinsics
 from torchspline.cameras import camera_model
 
-from . import cli
+from . import cli, detect_corners
 from .cli import pyplot, remove_stale, save_figure
 
 F64 = torch.float64
@@ -60,6 +63,7 @@ def summarize(result: IntrinsicsResult, observations, args, seconds: dict) -> di
     names = camera_model(result.model).intrinsic_names
     return {
         "corners": str(args.corners),
+        "images": None if args.images is None else [str(p) for p in args.images],
         "target": str(args.target),
         "model": result.model,
         "resolution": list(result.resolution),
@@ -141,9 +145,10 @@ def parse_args(argv=None):
     p.add_argument(
         "--corners",
         type=cli.existing_path,
-        required=True,
-        help="the detected corners (torchspline.io.read_corners' CSV, .gz allowed)",
+        default=None,
+        help="the detected corners (torchspline.io.read_corners' CSV, .gz allowed); or --images",
     )
+    detect_corners.add_image_options(p, per_camera=False)
     p.add_argument("--target", type=cli.existing_path, required=True, help="the target, Kalibr's target.yaml")
     p.add_argument("--model", choices=MODELS, default="pinhole-radtan", help="the camera model (Kalibr's names)")
     p.add_argument(
@@ -174,7 +179,12 @@ def parse_args(argv=None):
     )
     p.add_argument("--quiet", action="store_true", help="no progress output")
     cli.add_debug(p)
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if (args.corners is None) == (args.images is None):
+        p.error("give the corners (--corners FILE) or the images to detect them in (--images PATH), one of the two")
+    if args.images is None and args.topic is not None:
+        p.error("--topic picks the images of a bag given with --images")
+    return args
 
 
 def main(argv=None) -> dict:
@@ -183,11 +193,29 @@ def main(argv=None) -> dict:
         torch.set_num_threads(args.threads)
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr))
     start = time.perf_counter()
+    width, height = args.resolution
+    seconds = {}
+    if args.images is not None:
+        args.corners = detect_corners.cached_corners(
+            args.images,
+            args.target,
+            args.out,
+            args.camera_name,
+            topic=args.topic,
+            rostopic=args.rostopic,
+            size=(width, height),
+            where="--resolution",
+            jobs=args.jobs,
+            redetect=args.redetect,
+            progress=not args.quiet,
+            say=say,
+        )
+        seconds["detect"] = time.perf_counter() - start
+    tic = time.perf_counter()
     target = ts.io.read_target_yaml(args.target)
     observations = ts.io.read_corners(args.corners, target)
-    width, height = args.resolution
     check_resolution(observations, width, height)
-    read_s = time.perf_counter() - start
+    read_s = time.perf_counter() - tic
     say(
         f"read {len(observations)} frames, {observations.num_corners} corners of {target.layout} {target.rows} × {target.cols} ({read_s:.1f} s)"
     )
@@ -208,7 +236,7 @@ def main(argv=None) -> dict:
         [result.camera(name=args.camera_name, rostopic=args.rostopic)],
         comment=f"intrinsics of {args.corners.name} by train.calibrate_camera ({result.model}, RMS {result.reprojection_rms_px:.3f} px per coordinate)",
     )
-    seconds = {"read": read_s, "calibrate": calibrate_s}
+    seconds.update(read=read_s, calibrate=calibrate_s)
     if not args.no_plots:
         tic = time.perf_counter()
         plots = [plot(result, observations, args.out)]

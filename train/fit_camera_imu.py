@@ -6,7 +6,10 @@ gravity of a rig of an IMU and cameras looking at a calibration target — from 
     python -m train.fit_camera_imu --simulate 0 --quick      # a simulated rolling-shutter rig, 12 s
 
 Inputs: the target's corners per camera (``--corners``, once per camera of the camchain, in its
-order; the layout of :mod:`torchspline.io.corners`), the IMU samples (``--imu``: a EuRoC
+order; the layout of :mod:`torchspline.io.corners`) or the images to detect them in (``--images``,
+likewise once per camera: a folder, a EuRoC camera folder, a bag — see ``python -m
+train.detect_corners``; the corners are cached as DIR/corners_<camera>.csv and reused while newer
+than the images and the target), the IMU samples (``--imu``: a EuRoC
 ``imu0/data.csv``, a EuRoC folder, a ROS bag — anything :func:`torchspline.io.load` reads — on the
 cameras' clock), Kalibr's target YAML, Kalibr's camchain YAML (each camera's model, intrinsics and
 resolution; a ``T_cam_imu`` there is taken as the first guess) and, optionally, Kalibr's imu.yaml
@@ -46,7 +49,7 @@ from torchspline.calibration.camera_imu import CameraImuCalibration, CameraImuOp
 from torchspline.calibration.camera_imu_plots import plot_files
 from torchspline.calibration.report import finite_or_none, simulation_errors
 
-from . import camera_simulation, cli
+from . import camera_simulation, cli, detect_corners
 from .cli import remove_stale
 
 F64 = torch.float64
@@ -66,6 +69,8 @@ def load_rig(args) -> tuple[Imu, list[Camera], dict]:
     the imu.yaml holds (its rostopic, …: written back beside the noise)."""
     target = ts.io.read_target_yaml(args.target)
     cameras = ts.io.read_camchain(args.camchain)
+    if args.images:
+        args.corners = detect_rig(args, cameras)
     if len(args.corners) != len(cameras):
         raise ValueError(
             f"{args.camchain} describes {len(cameras)} camera(s) ({', '.join(c.name for c in cameras)}) but "
@@ -83,6 +88,35 @@ def load_rig(args) -> tuple[Imu, list[Camera], dict]:
             camera.with_observations(observations) if rolling == camera.rolling_shutter else _rolling(camera, observations)
         )
     return imu, rigs, imu_extra
+
+
+def detect_rig(args, cameras: list[Camera]) -> list[Path]:
+    """The corner files of ``--images`` (one per camera, in the camchain's order): detected, or
+    reused from DIR/corners_<camera>.csv (see train.detect_corners.cached_corners)."""
+    if len(args.images) != len(cameras):
+        raise ValueError(
+            f"{args.camchain} describes {len(cameras)} camera(s) ({', '.join(c.name for c in cameras)}) but "
+            f"{len(args.images)} --images were given: one --images per camera, in the camchain's order"
+        )
+    topics = args.topic or [None] * len(cameras)
+    say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr))
+    return [
+        detect_corners.cached_corners(
+            [images],
+            args.target,
+            args.out,
+            camera.name,
+            topic=topic,
+            rostopic=camera.rostopic,
+            size=camera.resolution,
+            where=f"{camera.name}'s resolution in {args.camchain}",
+            jobs=args.jobs,
+            redetect=args.redetect,
+            progress=not args.quiet,
+            say=say,
+        )
+        for camera, images, topic in zip(cameras, args.images, topics)
+    ]
 
 
 def _rolling(camera: Camera, observations) -> Camera:
@@ -225,8 +259,9 @@ def parse_args(argv=None):
         action="append",
         default=[],
         metavar="FILE",
-        help="the target corners of one camera (once per camera, in the camchain's order)",
+        help="the target corners of one camera (once per camera, in the camchain's order); or --images",
     )
+    detect_corners.add_image_options(real, per_camera=True)
     real.add_argument(
         "--imu", type=cli.existing_path, metavar="FILE", help="the IMU samples (EuRoC imu0.csv, a EuRoC folder, a bag)"
     )
@@ -304,15 +339,27 @@ def parse_args(argv=None):
     p.add_argument("--quiet", action="store_true", help="no progress output")
     cli.add_debug(p)
     args = p.parse_args(argv)
-    real_inputs = {"--corners": args.corners, "--imu": args.imu, "--target": args.target, "--camchain": args.camchain}
+    if args.corners and args.images:
+        p.error("give the corners (--corners) or the images to detect them in (--images), not both")
+    if args.topic and len(args.topic) != len(args.images):
+        p.error(f"{len(args.topic)} --topic for {len(args.images)} --images: give one --topic per --images, or none")
+    real_inputs = {
+        "--corners": args.corners or args.images,
+        "--imu": args.imu,
+        "--target": args.target,
+        "--camchain": args.camchain,
+    }
     if args.seed is None:
         missing = [name for name, value in real_inputs.items() if not value]
         if missing and len(missing) < len(real_inputs):
-            p.error(f"a real recording needs --corners, --imu, --target and --camchain; missing {', '.join(missing)}")
+            missing = [m if m != "--corners" else "--corners (or --images)" for m in missing]
+            p.error(
+                f"a real recording needs --corners (or --images), --imu, --target and --camchain; missing {', '.join(missing)}"
+            )
         if missing:  # nothing given: the simulated quick calibration, as this job always did
             args.seed = 0
     elif any(real_inputs.values()):
-        p.error("--simulate runs on a simulated recording: leave out --corners, --imu, --target and --camchain")
+        p.error("--simulate runs on a simulated recording: leave out --corners, --images, --imu, --target and --camchain")
     return args
 
 
@@ -414,6 +461,7 @@ def main(argv=None) -> dict:
     else:
         summary["inputs"] = {
             "corners": [str(c) for c in args.corners],
+            "images": [str(c) for c in args.images] or None,
             "imu": str(args.imu),
             "target": str(args.target),
             "camchain": str(args.camchain),

@@ -27,6 +27,7 @@ JOBS = [
     "train.convert",
     "train.fit_camera_imu",
     "train.calibrate_camera",
+    "train.detect_corners",
     "train.fit_simulated",
     "train.learn_layer",
     "train.robot_reach",
