@@ -310,7 +310,11 @@ def parse_args(argv=None):
     p.add_argument("--images", type=cli.existing_path, nargs="+", required=True, metavar="PATH", help="the images (see below)")
     p.add_argument("--target", type=cli.existing_path, required=True, help="the target, Kalibr's target.yaml")
     p.add_argument("--out", type=Path, required=True, help="the corner file to write (.csv, or .csv.gz compressed)")
-    p.add_argument("--topic", default=None, help="the image topic of a bag (default: its only one, or --camera's rostopic)")
+    p.add_argument(
+        "--topic",
+        default=None,
+        help="the image topic of a bag (default: the camchain camera's rostopic if the bag has it, else its only image topic)",
+    )
     p.add_argument("--jobs", type=cli.positive_int, default=1, help="worker processes for the detection")
     p.add_argument("--camchain", type=cli.existing_path, default=None, help="Kalibr's camchain: check the images' size")
     p.add_argument("--camera", default=None, help="the camchain's camera (default: its only one)")

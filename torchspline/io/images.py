@@ -263,8 +263,8 @@ def image_message_array(msg: Any, msgtype: str) -> np.ndarray:
         raise ValueError(f"{len(data)} bytes with step {step} do not hold a {width} × {height} {encoding} image")
     # Rows are ``step`` bytes apart and may be padded beyond width · channels · item.
     rows = data[: step * height].reshape(height, step)[:, : width * channels * item]
-    big = ">" if msg.is_bigendian else "<"
-    image = rows.copy().view(np.dtype(dtype).newbyteorder(big) if item > 1 else dtype).astype(dtype, copy=False)
+    stored = np.dtype(dtype).newbyteorder(">" if msg.is_bigendian else "<")
+    image = rows.copy().view(stored).astype(dtype, copy=False)  # native byte order
     image = image.reshape(height, width, channels) if channels > 1 else image.reshape(height, width)
     if order == "rgb":  # RGB(A) → BGR(A), OpenCV's order, as cv2.imread returns colour
         image = np.ascontiguousarray(image[..., [2, 1, 0, 3][:channels]])
