@@ -78,8 +78,9 @@ def tag_bits(target: CalibrationTarget) -> np.ndarray:
     return _marker_cells(target.rows * target.cols) == WHITE
 
 
-def texture(target: CalibrationTarget, x: np.ndarray, y: np.ndarray, corner_squares: bool = True) -> np.ndarray:
-    """The grey level (float32, shape of x) of the grid's front at target-plane points (x, y) [m]."""
+def _texture_at(target: CalibrationTarget, x: np.ndarray, y: np.ndarray, corner_squares: bool) -> np.ndarray:
+    """The grey level (float32, shape of x) of the grid's front at target-plane points (x, y) [m],
+    from the layout (what :func:`texture` tabulates)."""
     side, pitch = grid_geometry(target)
     gap = pitch - side
     cells = _marker_cells(target.rows * target.cols)
@@ -103,6 +104,37 @@ def texture(target: CalibrationTarget, x: np.ndarray, y: np.ndarray, corner_squa
     if corner_squares:
         out[grid_x & grid_y & ~in_x & ~in_y] = BLACK
     return out
+
+
+@functools.lru_cache(maxsize=8)
+def _texture_table(rows: int, cols: int, side: float, pitch: float, corner_squares: bool):
+    """The texture as a table: the sorted edges (along x, along y) [m] where its grey level can
+    change, and the level (len(edges_y) + 1, len(edges_x) + 1) float32 on each box between them
+    (the outer boxes are the wall)."""
+    target = CalibrationTarget.aprilgrid(rows, cols, side, pitch / side - 1)
+    gap, margin, cell = pitch - side, MARGIN * side, side / 10
+
+    def edges(count: int) -> np.ndarray:
+        starts = np.arange(count)[:, None] * pitch
+        inside = (starts + np.concatenate(([-gap], cell * np.arange(11)))).reshape(-1)  # each gap, then the tag's cells
+        return np.unique(np.concatenate(([-gap - margin, count * pitch + margin, count * pitch], inside)))
+
+    edges_x, edges_y = edges(cols), edges(rows)
+
+    def middles(e: np.ndarray) -> np.ndarray:
+        return np.concatenate(([e[0] - 1.0], 0.5 * (e[1:] + e[:-1]), [e[-1] + 1.0]))
+
+    mx, my = np.meshgrid(middles(edges_x), middles(edges_y), indexing="xy")
+    return edges_x, edges_y, _texture_at(target, mx, my, corner_squares)
+
+
+def texture(target: CalibrationTarget, x: np.ndarray, y: np.ndarray, corner_squares: bool = True) -> np.ndarray:
+    """The grey level (float32, shape of x) of the grid's front at target-plane points (x, y) [m]:
+    a look-up in :func:`_texture_table` (the level is constant between its edges; a search for the
+    box of each point is several times faster than the layout's arithmetic on millions of rays)."""
+    side, pitch = grid_geometry(target)
+    edges_x, edges_y, table = _texture_table(target.rows, target.cols, side, pitch, bool(corner_squares))
+    return table[np.searchsorted(edges_y, y, side="right"), np.searchsorted(edges_x, x, side="right")]
 
 
 def sample_offsets(supersample: int) -> np.ndarray:
@@ -202,7 +234,12 @@ def render(
         side, pitch = grid_geometry(target)
         gap, margin = pitch - side, MARGIN * side
         xb, yb = x[back], y[back]
-        board = (xb >= -gap - margin) & (xb < target.cols * pitch + margin) & (yb >= -gap - margin) & (yb < target.rows * pitch + margin)
+        board = (
+            (xb >= -gap - margin)
+            & (xb < target.cols * pitch + margin)
+            & (yb >= -gap - margin)
+            & (yb < target.rows * pitch + margin)
+        )
         value[back] = np.where(board, BACK, BACKGROUND)
     image = value.mean(0)
     if blur_px > 0:
