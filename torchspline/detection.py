@@ -68,12 +68,13 @@ def _cv2():
     return cv2
 
 
-def detect_target(image, target: CalibrationTarget, *, refine: bool = True) -> Tensor:
+def detect_target(image, target: CalibrationTarget, *, refine: bool = True, channels: str = "rgb") -> Tensor:
     """The pixels (N, 2) float64 [px] of ``target``'s N corners in ``image``, in
     ``target.points`` order, NaN where a corner was not detected.
 
-    image: a numpy array or tensor (H, W) grayscale, or (H, W, 3) RGB / (H, W, 4) RGBA, uint8 or
-    uint16, any size. A 16-bit image is scaled to 8 bits by its maximum for the detection (so a
+    image: a numpy array or tensor (H, W) grayscale, or (H, W, 3) / (H, W, 4) colour, uint8 or
+    uint16, any size; ``channels``: the colour order, "rgb" (RGB / RGBA, as PIL and imageio read
+    images) or "bgr" (BGR / BGRA, as ``cv2.imread`` and :func:`torchspline.io.image_source` give them). A 16-bit image is scaled to 8 bits by its maximum for the detection (so a
     10- or 12-bit image in a 16-bit container is not nearly black), and the sub-pixel refinement
     runs on the full-precision image. Pixel (0, 0) is the centre of the top-left pixel; u runs
     along a row, v down the columns.
@@ -91,8 +92,10 @@ def detect_target(image, target: CalibrationTarget, *, refine: bool = True) -> T
         raise TypeError(f"detect_target needs a CalibrationTarget, got {type(target).__name__}")
     if target.layout not in ("aprilgrid", "checkerboard"):
         raise ValueError(f"detect_target finds AprilGrids and checkerboards, not a target of layout {target.layout!r}")
+    if channels not in ("rgb", "bgr"):
+        raise ValueError(f"channels must be 'rgb' or 'bgr', got {channels!r}")
     cv2 = _cv2()
-    gray8, gray_full = _grayscale(cv2, image)
+    gray8, gray_full = _grayscale(cv2, image, channels)
     if target.layout == "aprilgrid":
         pixels = _detect_aprilgrid(cv2, gray8, gray_full, target, refine)
     else:
@@ -100,9 +103,9 @@ def detect_target(image, target: CalibrationTarget, *, refine: bool = True) -> T
     return torch.from_numpy(pixels)
 
 
-def _grayscale(cv2, image) -> tuple[np.ndarray, np.ndarray]:
+def _grayscale(cv2, image, channels: str = "rgb") -> tuple[np.ndarray, np.ndarray]:
     """(gray 8-bit (H, W) uint8 for the detectors, gray (H, W) float32 at full precision for the
-    refinement) of an image (H, W), (H, W, 3) RGB or (H, W, 4) RGBA, uint8 or uint16."""
+    refinement) of an image (H, W), (H, W, 3) or (H, W, 4) in the order ``channels``, uint8 or uint16."""
     if isinstance(image, Tensor):
         image = image.detach().cpu().numpy()
     image = np.asarray(image)
@@ -117,7 +120,10 @@ def _grayscale(cv2, image) -> tuple[np.ndarray, np.ndarray]:
     image = np.ascontiguousarray(image)
     if image.ndim == 3:
         # cvtColor keeps the dtype; float32 first so that the 16-bit luma is not rounded.
-        code = cv2.COLOR_RGB2GRAY if image.shape[2] == 3 else cv2.COLOR_RGBA2GRAY
+        if channels == "rgb":
+            code = cv2.COLOR_RGB2GRAY if image.shape[2] == 3 else cv2.COLOR_RGBA2GRAY
+        else:
+            code = cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
         full = cv2.cvtColor(image.astype(np.float32), code)
     else:
         full = image.astype(np.float32)

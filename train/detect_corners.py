@@ -120,7 +120,7 @@ def _detect_one(name: str, payload, target, size, where) -> np.ndarray:
         )
     from torchspline.detection import detect_target
 
-    return detect_target(image, target).numpy()
+    return detect_target(image, target, channels="bgr").numpy()  # the sources give OpenCV's order
 
 
 def _work(task) -> np.ndarray:

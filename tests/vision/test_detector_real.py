@@ -129,6 +129,17 @@ def test_sixteen_bit_and_colour_give_the_same_corners(target, frames):
         again = ts.detection.detect_target(other, target)
         assert torch.equal(torch.isnan(again), torch.isnan(pixels))
         assert float((again - pixels).nan_to_num(0.0).abs().max()) < 0.01
+    # The colour order matters once the channels differ: the frame in the red channel alone is the
+    # same grey frame scaled by the luma weight of red (0.299) read as RGB, of blue (0.114) as BGR.
+    red = np.zeros_like(colour)
+    red[:, :, 0] = image
+    weights = {}
+    for channels in ("rgb", "bgr"):
+        gray8, _ = ts.detection._grayscale(cv2, red, channels)
+        weights[channels] = float(gray8.astype(np.float64).sum() / image.astype(np.float64).sum())
+    assert abs(weights["rgb"] - 0.299) < 0.01 and abs(weights["bgr"] - 0.114) < 0.01, weights
+    with pytest.raises(ValueError, match="channels must be 'rgb' or 'bgr'"):
+        ts.detection.detect_target(colour, target, channels="hsv")
 
 
 def _render_checkerboard(rows, cols, angle_deg):
