@@ -267,24 +267,36 @@ def _apply(H: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 
 def _refine_tag_corners(cv2, gray_full, tags, target) -> dict[int, np.ndarray]:
-    """The tags' corners refined with cornerSubPix, each tag's in a window scaled to its size."""
+    """The tags' corners refined with cornerSubPix, each corner in a window scaled to the tag's
+    shorter edge at that corner (in pixels).
+
+    Why the shorter edge: a tag corner is an X-junction with the grid's small corner square, whose
+    other corners lie a gap (tagSpacing · the tag's side) away along the tag's edges. In an
+    oblique view the gap shrinks along one edge; a window reaching past it locks onto the corner
+    square's far corner (measured: 3–5 px off in such views). The window stays inside the gap
+    along both edges; for a frontal view it is ``_WINDOW_FRACTION`` of the tag's side."""
     refined = {}
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 1e-3)
     h, w = gray_full.shape
     fraction = _WINDOW_FRACTION * min(1.0, _tag_spacing(target) / 0.3)
     for tag, quad in tags.items():
-        size_px = _perimeter(quad) / 4
-        half = int(np.clip(round(fraction * size_px), 2, 12))
-        points = quad.astype(np.float32).reshape(-1, 1, 2).copy()
-        inside = (
-            (points[:, 0, 0] >= half + 1)
-            & (points[:, 0, 0] < w - half - 1)
-            & (points[:, 0, 1] >= half + 1)
-            & (points[:, 0, 1] < h - half - 1)
-        )
-        cv2.cornerSubPix(gray_full, points, (half, half), (-1, -1), criteria)
-        out = points.reshape(4, 2).astype(np.float64)
-        out[~inside] = np.nan  # its window leaves the image: no reliable refinement, not reported
+        out = np.full((4, 2), np.nan)
+        for c in range(4):
+            shorter = min(np.linalg.norm(quad[c] - quad[c - 1]), np.linalg.norm(quad[(c + 1) % 4] - quad[c]))
+            half = int(np.clip(round(fraction * shorter), 2, 12))
+            u, v = quad[c]
+            if not (half + 1 <= u < w - half - 1 and half + 1 <= v < h - half - 1):
+                continue  # its window leaves the image: no reliable refinement, not reported
+            start = quad[c].astype(np.float32)
+            point = start.reshape(1, 1, 2).copy()
+            cv2.cornerSubPix(gray_full, point, (half, half), (-1, -1), criteria)
+            moved = float(np.linalg.norm(point.reshape(2) - start))
+            # Not reported: a corner cornerSubPix left exactly where it started (its window held no
+            # junction to converge to: the guess was off by more than the window, and is all there
+            # is, pixels off), and one that ended more than a window from the guess (cornerSubPix
+            # moves its window as it iterates: it walked to another junction).
+            if 0.0 < moved <= half:
+                out[c] = point.reshape(2)
         refined[tag] = out
     return refined
 
