@@ -127,7 +127,7 @@ def test_a_rolling_shutter_calibration_from_rendered_frames():
     per row) for 8 s; each 10 Hz frame rendered row by row, row v from the pose at t + τ + d·v
     (752 × 480, blur σ 0.5 px, noise 2 grey levels), its corners detected, the camera–IMU
     calibration run with a rolling shutter and the true intrinsics: the truth within 2 mrad, 3 mm,
-    0.2 ms and 2 µs/row (measured 0.99 mrad, 0.89 mm, 0.03 ms, 0.03 µs/row; the corners 0.06 px
+    0.2 ms and 2 µs/row (measured 0.99 mrad, 0.92 mm, 0.035 ms, 0.021 µs/row; the corners 0.053 px
     RMS)."""
     rec = camera_simulation.simulate(0, duration=8.0, camera_rate=10.0)
     truth = rec.truth
