@@ -645,6 +645,8 @@ class CameraImuResult:
         """A spline on ``grid``'s knots started from this result's trajectory: the same knots where
         the grids agree, else the fitted pose at each knot's time (where it has its largest weight)."""
         fitted = self.problem.spline
+        if not isinstance(fitted, SO3xR3Spline):
+            raise TypeError(f"a camera–IMU result holds an SO3xR3Spline, got {type(fitted).__name__}")
         if (grid.num_knots, grid.dt, grid.t0, grid.order) == (fitted.num_knots, fitted.dt, fitted.t0, fitted.order):
             rotations, positions = fitted.rotations.detach().clone(), fitted.positions.detach().clone()
         else:
