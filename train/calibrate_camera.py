@@ -34,7 +34,7 @@ import torchspline as ts
 from torchspline.calibration import IntrinsicsResult, calibrate_intrinsics
 from torchspline.cameras import camera_model
 
-from . import cli, detect_corners
+from . import cli, corner_detection
 from .cli import pyplot, remove_stale, save_figure
 
 F64 = torch.float64
@@ -148,7 +148,7 @@ def parse_args(argv=None):
         default=None,
         help="the detected corners (torchspline.io.read_corners' CSV, .gz allowed); or --images",
     )
-    detect_corners.add_image_options(p, per_camera=False)
+    corner_detection.add_image_options(p, per_camera=False)
     p.add_argument("--target", type=cli.existing_path, required=True, help="the target, Kalibr's target.yaml")
     p.add_argument("--model", choices=MODELS, default="pinhole-radtan", help="the camera model (Kalibr's names)")
     p.add_argument(
@@ -196,7 +196,7 @@ def main(argv=None) -> dict:
     width, height = args.resolution
     seconds = {}
     if args.images is not None:
-        args.corners = detect_corners.cached_corners(
+        args.corners = corner_detection.cached_corners(
             args.images,
             args.target,
             args.out,

@@ -49,7 +49,7 @@ from torchspline.calibration.camera_imu import CameraImuCalibration, CameraImuOp
 from torchspline.calibration.camera_imu_plots import plot_files
 from torchspline.calibration.report import finite_or_none, simulation_errors
 
-from . import camera_simulation, cli, detect_corners
+from . import camera_simulation, cli, corner_detection
 from .cli import remove_stale
 
 F64 = torch.float64
@@ -92,7 +92,7 @@ def load_rig(args) -> tuple[Imu, list[Camera], dict]:
 
 def detect_rig(args, cameras: list[Camera]) -> list[Path]:
     """The corner files of ``--images`` (one per camera, in the camchain's order): detected, or
-    reused from DIR/corners_<camera>.csv (see train.detect_corners.cached_corners)."""
+    reused from DIR/corners_<camera>.csv (see train.corner_detection.cached_corners)."""
     if len(args.images) != len(cameras):
         raise ValueError(
             f"{args.camchain} describes {len(cameras)} camera(s) ({', '.join(c.name for c in cameras)}) but "
@@ -101,7 +101,7 @@ def detect_rig(args, cameras: list[Camera]) -> list[Path]:
     topics = args.topic or [None] * len(cameras)
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr))
     return [
-        detect_corners.cached_corners(
+        corner_detection.cached_corners(
             [images],
             args.target,
             args.out,
@@ -261,7 +261,7 @@ def parse_args(argv=None):
         metavar="FILE",
         help="the target corners of one camera (once per camera, in the camchain's order); or --images",
     )
-    detect_corners.add_image_options(real, per_camera=True)
+    corner_detection.add_image_options(real, per_camera=True)
     real.add_argument(
         "--imu", type=cli.existing_path, metavar="FILE", help="the IMU samples (EuRoC imu0.csv, a EuRoC folder, a bag)"
     )
