@@ -279,13 +279,14 @@ class CameraImuCalibration:
     # -- the sigmas ----------------------------------------------------------------------------
     @property
     def gyro_sigma(self) -> float:
-        o, noise = self.options, self.imu.noise
-        return o.gyro_sigma or (noise.gyroscope_sigma if noise else DEFAULT_GYRO_SIGMA)
+        return self._sigmas()[0]
 
     @property
     def accel_sigma(self) -> float:
-        o, noise = self.options, self.imu.noise
-        return o.accel_sigma or (noise.accelerometer_sigma if noise else DEFAULT_ACCEL_SIGMA)
+        return self._sigmas()[1]
+
+    def _sigmas(self) -> tuple[float, float]:
+        return self.imu.sigmas(self.options.gyro_sigma, self.options.accel_sigma, (DEFAULT_GYRO_SIGMA, DEFAULT_ACCEL_SIGMA))
 
     def bias_spline(self, times: Tensor) -> est.BiasSpline | None:
         """The biases' time grid over the IMU samples ``times`` used (None: constant biases)."""

@@ -212,17 +212,13 @@ class ImuPoseCalibration:
         self.imu, self.poses = imu, poses
         self.options = options if options is not None else ImuPoseOptions()
         o = self.options
-        noise = imu.noise
         # σ per block: the options, else the IMU's noise model (the discrete σ of one sample), else round defaults.
+        gyro, accel = imu.sigmas(o.gyro_sigma, o.accel_sigma, (DEFAULT_GYRO_SIGMA, DEFAULT_ACCEL_SIGMA))
         self.sigmas = {
             "orientation": o.orientation_sigma,
             "position": o.position_sigma,
-            "gyroscope": o.gyro_sigma
-            if o.gyro_sigma is not None
-            else (noise.gyroscope_sigma if noise is not None else DEFAULT_GYRO_SIGMA),
-            "accelerometer": o.accel_sigma
-            if o.accel_sigma is not None
-            else (noise.accelerometer_sigma if noise is not None else DEFAULT_ACCEL_SIGMA),
+            "gyroscope": gyro,
+            "accelerometer": accel,
         }
 
     def _rotations(self) -> torch.Tensor:

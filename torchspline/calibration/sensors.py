@@ -102,6 +102,14 @@ class Imu:
     def select(self, keep: Tensor) -> Imu:
         return Imu(self.times[keep], self.gyro[keep], self.accel[keep], self.noise, self.name, self.origin_ns)
 
+    def sigmas(self, gyro: float | None, accel: float | None, defaults: tuple[float, float]) -> tuple[float, float]:
+        """The σ of one gyroscope [rad/s] and accelerometer [m/s²] sample a fit weighs them with:
+        ``gyro`` / ``accel`` where given, else the noise model's (density · √rate), else ``defaults``."""
+        noise = self.noise
+        sigma_g = gyro if gyro is not None else (noise.gyroscope_sigma if noise is not None else defaults[0])
+        sigma_a = accel if accel is not None else (noise.accelerometer_sigma if noise is not None else defaults[1])
+        return sigma_g, sigma_a
+
 
 @dataclass(frozen=True)
 class Camera:
